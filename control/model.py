@@ -1,0 +1,80 @@
+"""Model equations of the paper, shared by the controller and the simulated plant.
+
+Plant (1): ``m1 x1'' + F1(x1') + f(x1, x2) = u + w1`` and ``m2 x2'' + F2(x2') = f(x1, x2) + w2``.
+The functions here are pure and accept floats or numpy arrays alike.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TypeVar
+
+import numpy as np
+
+from ecp210.settings import Settings, nonneg, param, positive
+
+T = TypeVar("T", float, np.ndarray)
+
+
+@dataclass(frozen=True)
+class Mechanics(Settings):
+    """Mechanical parameters of model (1)-(5); defaults are Table 1 of the paper."""
+
+    m1: float = param(1.0, positive(), "first (actuated) cart mass", "kg")
+    m2: float = param(0.6, positive(), "second (unactuated) cart mass", "kg")
+    c: float = param(0.01, nonneg(), "backlash clearance", "m")
+    sigma01: float = param(10.0, nonneg(), "viscous friction of cart 1", "kg/s")
+    sigma02: float = param(17.0, nonneg(), "viscous friction of cart 2", "kg/s")
+    fc1: float = param(0.1, nonneg(), "Coulomb friction level of cart 1", "N")
+    fc2: float = param(0.1, nonneg(), "Coulomb friction level of cart 2", "N")
+    k: float = param(375.0, nonneg(), "spring stiffness", "N/m")
+
+
+def dead_zone(dx: T, c: float) -> T:
+    """Dead-zone deflection of (2): ``dx - c/2`` above the gap, ``dx + c/2`` below, else 0."""
+    h = 0.5 * c
+    return np.where(dx >= h, dx - h, np.where(dx <= -h, dx + h, 0.0)) if isinstance(
+        dx, np.ndarray) else (dx - h if dx >= h else (dx + h if dx <= -h else 0.0))
+
+
+def contact_force(x1: T, x2: T, k: float, c: float) -> T:
+    """Contact force of the spring with backlash, (2)/(3): ``f = k * deadzone(x1 - x2)``."""
+    return k * dead_zone(x1 - x2, c)
+
+
+def spring_energy(x1: T, x2: T, k: float, c: float) -> T:
+    """Potential energy of the dead-zone spring, ``k/2 * deadzone(x1 - x2)**2`` (cf. (28))."""
+    d = dead_zone(x1 - x2, c)
+    return 0.5 * k * d * d
+
+
+def sign(v: float) -> float:
+    """Signum (5): 1, 0 or -1."""
+    return 1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)
+
+
+def friction(v: T, sigma0: float, fc: float) -> T:
+    """Viscous + Coulomb friction (4) with the single-valued sign (5) (used off the stick set)."""
+    return sigma0 * v + fc * np.sign(v)
+
+
+def x2d_from_x1d(x1d: float, c: float) -> float:
+    """Setpoint map (9)/(10): the cart-2 position that rests against the spring for ``x1d``."""
+    return 0.5 * (2.0 * x1d + abs(x1d - 0.5 * c) - abs(x1d + 0.5 * c))
+
+
+def x1d_from_x2d(x2d: float, c: float) -> float:
+    """Inverse of (9) for the user's setpoint: ``x1d = x2d ± c/2`` (``x1d = 0`` for ``x2d = 0``).
+
+    (9) maps the whole interval ``|x1d| <= c/2`` to ``x2d = 0``; we pick its centre.
+    """
+    if x2d > 0.0:
+        return x2d + 0.5 * c
+    if x2d < 0.0:
+        return x2d - 0.5 * c
+    return 0.0
+
+
+def delta_q(q1: float, q3: float, x1d: float, c: float) -> float:
+    """``δq`` of (12): ``x1 - x2`` written in the error coordinates (8)."""
+    return q1 - q3 - 0.5 * abs(x1d - 0.5 * c) + 0.5 * abs(x1d + 0.5 * c)

@@ -1,0 +1,88 @@
+"""Controller settings: sections ``[controller]``, ``[observer]`` and ``[hinf]`` of the config.
+
+Defaults are the gains of §6 of the paper. Each setting that resolves an inconsistency of the
+paper (DESIGN.md, "The paper, exactly") says so in its description.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ecp210.errors import ConfigError
+from ecp210.settings import (
+    Settings,
+    boolean,
+    choice,
+    either,
+    matrix,
+    nonneg,
+    param,
+    positive,
+    real,
+)
+
+CONTROLLERS = ("smc-hinf", "hinf", "smc", "pi")
+
+
+@dataclass(frozen=True)
+class ControllerSettings(Settings):
+    """Section ``[controller]``: which law, its gains (§6) and the setpoint."""
+
+    type: str = param("smc-hinf", choice(*CONTROLLERS), "control law")
+    x2d: float = param(0.02, real(-0.05, 0.05), "cart-2 setpoint (paper: 2.0 cm)", "m")
+    beta: float = param(0.35, positive(), "discontinuous gain β of (15)", "N")
+    lam: float = param(0.05, nonneg(), "surface gain λ of (15)", "1/s")
+    delta0: float = param(0.1, real(0.0, 1.0, lo_open=True), "reaching law δ0 of (16), in (0, 1]")
+    alpha: float = param(10.0, positive(), "reaching law α of (16)")
+    p: float = param(10.0, positive(), "reaching law exponent p of (16)")
+    s0: str = param("paper-literal", choice("paper-literal", "zero"),
+                    "surface integrator start: 'paper-literal' sets the integral so that s(0) = 0 "
+                    "as §6 states; 'zero' starts both integrals of (14) at 0")
+    w1_bound: float = param(0.0, nonneg(), "M of (7) used to report the sliding condition", "N")
+    warmup: float = param(0.0, nonneg(), "hold 0 N this long so the observer converges (§5)", "s")
+    pi_kp: float = param(60.0, nonneg(), "PI baseline proportional gain on x2 error", "N/m")
+    pi_ki: float = param(120.0, nonneg(), "PI baseline integral gain", "N/(m s)")
+    pi_umax: float = param(5.0, positive(), "PI baseline output limit (anti-windup)", "N")
+
+
+@dataclass(frozen=True)
+class ObserverSettings(Settings):
+    """Section ``[observer]``: gains k1..k8 of (44) (paper §6) and the initial state."""
+
+    k1: float = param(1.0, positive(), "observer gain k1 of (44)")
+    k2: float = param(7.0, nonneg(), "observer gain k2 of (44)")
+    k3: float = param(1.0, positive(), "observer gain k3 of (44)")
+    k4: float = param(10.0, nonneg(), "observer gain k4 of (44)")
+    k5: float = param(1.0, positive(), "observer gain k5 of (44)")
+    k6: float = param(7.0, nonneg(), "observer gain k6 of (44)")
+    k7: float = param(1.0, positive(), "observer gain k7 of (44)")
+    k8: float = param(10.0, nonneg(), "observer gain k8 of (44)")
+    start: str = param("zero", choice("zero", "measured"),
+                       "q̂(0): 'zero' as §6 states (q̂(0) = 0), or the measured positions")
+    psi1: float = param(0.0, nonneg(), "bound Ψ1 of (46) checked against (47); 0 skips", "m/s²")
+    psi2: float = param(0.0, nonneg(), "bound Ψ2 of (46) checked against (47); 0 skips", "m/s²")
+
+
+@dataclass(frozen=True)
+class HinfSettings(Settings):
+    """Section ``[hinf]``: the H∞ stage (41)/(42)."""
+
+    gamma: float = param(1.0, positive(), "attenuation level γ of (41)")
+    rho: float = param(1.0, positive(), "output weight ρ of (30)")
+    eps: float = param(0.0, nonneg(), "perturbation ε of (41) (paper: 0)")
+    P: str | tuple[tuple[float, ...], ...] = param(
+        "paper", either(choice("paper", "synthesized"), matrix(4, 4)),
+        "P of (42): 'paper' = the printed P_ε (does NOT solve (41), DESIGN.md #1), "
+        "'synthesized' = solved from (41), or an explicit 4x4 matrix")
+    g2: str = param("e1", choice("e1", "e2"),
+                    "input direction of u∞: 'e1' = g2 = [1 0 0 0]ᵀ as printed in (37) "
+                    "(u∞ uses row 1 of P), 'e2' = [0 1 0 0]ᵀ as (15) injects it (DESIGN.md #2)")
+    enabled: bool = param(True, boolean(), "false forces u∞ ≡ 0")
+
+    def validate(self) -> None:
+        if isinstance(self.P, tuple):
+            for i in range(4):
+                for j in range(i):
+                    if abs(self.P[i][j] - self.P[j][i]) > 1e-9 * (1 + abs(self.P[i][j])):
+                        raise ConfigError(f"P = {self.P!r}: must be symmetric (P[{i}][{j}] "
+                                          f"!= P[{j}][{i}])")

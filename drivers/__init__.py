@@ -1,0 +1,1 @@
+"""Drivers: the ``Driver`` protocol, the URL registry and the sim / serial / CAN backends."""

@@ -1,0 +1,21 @@
+"""Section ``[driver]``: which rig to talk to and how to convert its units."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ecp210.settings import Settings, integer, param, positive, real, text
+
+
+@dataclass(frozen=True)
+class DriverSettings(Settings):
+    """How the host reaches the rig; the rig's INFO frame overrides the unit conversions."""
+
+    url: str = param("sim://", text(), "driver URL (sim://, serial:///dev/..., can://...)")
+    read_timeout: float = param(0.005, real(1e-4, 10.0), "time to wait for a sample", "s")
+    watchdog: float = param(0.010, real(1e-3, 10.0), "rig-side watchdog period", "s")
+    max_errors: int = param(5, integer(1, 10_000), "consecutive bad frames/timeouts -> fault")
+    counts_per_m1: float = param(226_000.0, positive(), "cart 1 encoder scale if the rig "
+                                 "does not report it", "counts/m")
+    counts_per_m2: float = param(226_000.0, positive(), "cart 2 encoder scale", "counts/m")
+    newtons_per_count: float = param(20.0 / 32767, positive(), "DAC scale if not reported", "N")

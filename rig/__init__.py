@@ -1,0 +1,1 @@
+"""The loop executive: clocks, safety supervisor, configuration, telemetry sinks and the CLI."""

@@ -1,0 +1,21 @@
+"""``ecp210 config show [FILE]``: print the effective configuration as TOML."""
+
+from __future__ import annotations
+
+import argparse
+
+from ecp210.rig.config import dump_config, load_config
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("config", help="show the effective configuration")
+    csub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    show = csub.add_parser("show", help="print every key with its effective value")
+    show.add_argument("file", nargs="?", default=None,
+                      help="TOML file or shipped name (paper, w1, k105); default: the paper's")
+    show.set_defaults(func=_show)
+
+
+def _show(args: argparse.Namespace) -> int:
+    print(dump_config(load_config(args.file)), end="")
+    return 0

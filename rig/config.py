@@ -1,0 +1,133 @@
+"""The one configuration file: TOML with sections ``[plant] [model] [controller] [observer]
+[hinf] [loop] [safety] [driver] [log]``.
+
+Defaults are Table 1 and the gains of §6 of the paper. Unknown keys, wrong types and
+out-of-range values are rejected with one line naming the file, the key, the value and what is
+allowed -- before anything moves.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ecp210.control.model import Mechanics
+from ecp210.control.params import ControllerSettings, HinfSettings, ObserverSettings
+from ecp210.drivers.settings import DriverSettings
+from ecp210.errors import ConfigError
+from ecp210.rig.settings import LogSettings, LoopSettings, SafetySettings
+from ecp210.settings import Settings, from_mapping
+from ecp210.sim.params import PlantSettings
+
+CONFIG_DIR = Path(__file__).parent / "configs"
+"""Configurations shipped with the package (copies of the repository's ``configs/``)."""
+
+
+@dataclass(frozen=True)
+class Config(Settings):
+    """The whole effective configuration of a run."""
+
+    plant: PlantSettings = PlantSettings()
+    model: Mechanics = Mechanics()
+    controller: ControllerSettings = ControllerSettings()
+    observer: ObserverSettings = ObserverSettings()
+    hinf: HinfSettings = HinfSettings()
+    loop: LoopSettings = LoopSettings()
+    safety: SafetySettings = SafetySettings()
+    driver: DriverSettings = DriverSettings()
+    log: LogSettings = LogSettings()
+
+    def with_overrides(self, **sections: dict[str, Any]) -> Config:
+        """A copy with some keys changed, e.g. ``with_overrides(controller={"x2d": 0.01})``;
+        validated like the file."""
+        data = self.to_dict()
+        for name, keys in sections.items():
+            if name not in data:
+                raise ConfigError(f"unknown section [{name}]; allowed: {', '.join(data)}")
+            data[name] = _merge(data[name], keys)
+        return config_from_dict(data, "override")
+
+
+def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in extra.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def config_from_dict(data: dict[str, Any], where: str = "config") -> Config:
+    """Build a :class:`Config` from a parsed TOML document."""
+    fields = {f.name: f for f in dataclasses.fields(Config)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ConfigError(f"{where}: unknown section [{unknown[0]}]; allowed sections: "
+                          f"{', '.join('[' + n + ']' for n in fields)}")
+    sections = {}
+    for name, f in fields.items():
+        sections[name] = from_mapping(type(f.default), data.get(name, {}), f"{where}: [{name}]")
+    return Config(**sections)
+
+
+def resolve_path(path: str | Path) -> Path:
+    """A config path as given, or the name of a shipped config (``paper``, ``w1.toml``...)."""
+    p = Path(path)
+    if p.exists():
+        return p
+    for cand in (CONFIG_DIR / p.name, CONFIG_DIR / f"{p.name}.toml"):
+        if cand.exists():
+            return cand
+    raise ConfigError(f"config file {str(path)!r}: not found (give a path or one of "
+                      f"{', '.join(sorted(c.stem for c in CONFIG_DIR.glob('*.toml')))})")
+
+
+def load_config(path: str | Path | None = None) -> Config:
+    """Read and validate a TOML configuration; ``None`` gives the paper's defaults."""
+    if path is None:
+        return Config()
+    p = resolve_path(path)
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read: {exc.strerror}") from None
+    return config_from_dict(data, str(p))
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, float):
+        return repr(v) if math.isfinite(v) else ("nan" if math.isnan(v) else
+                                                 ("inf" if v > 0 else "-inf"))
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return str(v)
+
+
+def dump_config(cfg: Settings | dict[str, Any]) -> str:
+    """The configuration as TOML text (round-trips through :func:`load_config`)."""
+    data = cfg.to_dict() if isinstance(cfg, Settings) else cfg
+    lines: list[str] = []
+
+    def table(prefix: str, d: dict[str, Any]) -> None:
+        lines.append(f"[{prefix}]")
+        subs = []
+        for k, v in d.items():
+            if isinstance(v, dict):
+                subs.append((k, v))
+            else:
+                lines.append(f"{k} = {_toml_value(v)}")
+        lines.append("")
+        for k, v in subs:
+            table(f"{prefix}.{k}", v)
+
+    for name, section in data.items():
+        table(name, section)
+    return "\n".join(lines)

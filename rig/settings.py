@@ -1,0 +1,78 @@
+"""Sections ``[loop]``, ``[safety]`` and ``[log]`` of the configuration."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ecp210.errors import ConfigError
+from ecp210.settings import (
+    Settings,
+    boolean,
+    choice,
+    integer,
+    param,
+    positive,
+    real,
+    text,
+)
+
+
+@dataclass(frozen=True)
+class LoopSettings(Settings):
+    """Section ``[loop]``: rate, clock and real-time knobs of the executive."""
+
+    rate: float = param(1000.0, real(10.0, 20_000.0), "control rate", "Hz")
+    duration: float = param(10.0, positive(), "run length", "s")
+    clock: str = param("auto", choice("auto", "lockstep", "realtime"),
+                       "auto = lockstep for sim://, real time for every other driver")
+    overrun: str = param("skip", choice("skip", "catch-up"),
+                         "skip keeps the phase and counts missed ticks; catch-up runs them late")
+    max_missed: int = param(20, integer(1), "consecutive missed ticks that trip a fault")
+    spin: float = param(150e-6, real(0.0, 1e-3), "busy-wait the last part of each period", "s")
+    priority: int = param(80, integer(0, 99), "SCHED_FIFO priority (0 = leave the scheduler)")
+    cpu: int = param(-1, integer(-1), "pin the loop thread to this CPU (-1 = no affinity)")
+    mlock: bool = param(True, boolean(), "mlockall(MCL_CURRENT | MCL_FUTURE) when permitted")
+    gc: str = param("freeze", choice("freeze", "disable", "keep"), "garbage collector in the run")
+    timer_slack: int = param(1, integer(0), "prctl timer slack (ns); 0 leaves it", "ns")
+    require_rt: bool = param(False, boolean(), "fail when a real-time knob is not permitted")
+
+    @property
+    def period(self) -> float:
+        """Nominal control period (s)."""
+        return 1.0 / self.rate
+
+
+@dataclass(frozen=True)
+class SafetySettings(Settings):
+    """Section ``[safety]``: limits enforced between controller and driver; a trip is 0 N."""
+
+    force_limit: float = param(10.0, positive(), "clamp of the commanded force", "N")
+    x1_min: float = param(-0.04, real(), "cart 1 travel limit, low", "m")
+    x1_max: float = param(0.06, real(), "cart 1 travel limit, high", "m")
+    x2_min: float = param(-0.04, real(), "cart 2 travel limit, low", "m")
+    x2_max: float = param(0.06, real(), "cart 2 travel limit, high", "m")
+    dx_limit: float = param(0.03, positive(), "limit of |x1 - x2| (the backlash stud)", "m")
+    v_limit: float = param(1.0, positive(), "limit of the observed velocities", "m/s")
+    stale_ticks: int = param(5, integer(1), "ticks with an unchanged sample seq -> fault")
+
+    def validate(self) -> None:
+        for a in ("x1", "x2"):
+            lo, hi = getattr(self, f"{a}_min"), getattr(self, f"{a}_max")
+            if lo >= hi:
+                raise ConfigError(f"{a}_min = {lo!r}: must be < {a}_max = {hi!r}")
+
+
+@dataclass(frozen=True)
+class LogSettings(Settings):
+    """Section ``[log]``: MCAP file and Rerun streaming."""
+
+    out: str = param("run.mcap", text(), "MCAP log file ('' = no log)")
+    flush: float = param(0.25, real(0.01, 0.25), "close a chunk at least this often", "s")
+    queue: int = param(1 << 16, integer(256), "telemetry hand-off buffer, records")
+    batch: int = param(100, integer(1), "records per Rerun send_columns batch")
+    rerun: str = param("off", choice("off", "spawn", "connect", "save"), "live Rerun sink")
+    rerun_addr: str = param("", text(), "rerun+http://host:port/proxy for 'connect', "
+                            "or the .rrd path for 'save'")
+    zstd: bool = param(True, boolean(), "zstd chunk compression")
+    chunk_size: int = param(1 << 20, integer(1024), "MCAP chunk size", "bytes")
+

@@ -1,0 +1,77 @@
+"""Section ``[plant]``: the simulated (or real) plant, its perturbations, sensors and actuator."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from ecp210.control.model import Mechanics
+from ecp210.settings import (
+    Settings,
+    choice,
+    integer,
+    nonneg,
+    param,
+    positive,
+    real,
+)
+
+
+@dataclass(frozen=True)
+class Perturbation(Settings):
+    """A perturbation force w(t) of (1): none, constant, step or sine (e.g. (48))."""
+
+    kind: str = param("none", choice("none", "constant", "step", "sine"), "shape of w(t)")
+    amplitude: float = param(0.0, real(), "amplitude (constant value, step height)", "N")
+    omega: float = param(1.0, nonneg(), "angular frequency of the sine", "rad/s")
+    phase: float = param(0.0, real(), "phase of the sine", "rad")
+    t0: float = param(0.0, nonneg(), "time the step (or any kind) switches on", "s")
+
+    def bound(self) -> float:
+        """sup |w(t)|, the M of (7)."""
+        return 0.0 if self.kind == "none" else abs(self.amplitude)
+
+    def __call__(self, t: float) -> float:
+        if self.kind == "none" or t < self.t0:
+            return 0.0
+        if self.kind == "sine":
+            return self.amplitude * math.sin(self.omega * t + self.phase)
+        return self.amplitude
+
+
+@dataclass(frozen=True)
+class EncoderSettings(Settings):
+    """Quadrature encoders of both carts."""
+
+    counts_per_m1: float = param(226_000.0, positive(), "cart 1 encoder resolution", "counts/m")
+    counts_per_m2: float = param(226_000.0, positive(), "cart 2 encoder resolution", "counts/m")
+    noise: float = param(0.0, nonneg(), "standard deviation of added Gaussian noise", "m")
+    seed: int = param(0, integer(0), "seed of the noise generator")
+
+
+@dataclass(frozen=True)
+class ActuatorSettings(Settings):
+    """Servo amplifier and DAC."""
+
+    force_limit: float = param(20.0, positive(), "amplifier saturation", "N")
+    newtons_per_count: float = param(0.0, nonneg(), "DAC quantum; 0 disables quantisation", "N")
+
+
+@dataclass(frozen=True)
+class PlantSettings(Mechanics):
+    """The plant that moves: Table 1 by default; may differ from ``[model]`` on purpose."""
+
+    substep: float = param(1e-5, real(1e-7, 1e-3), "integrator substep inside a period", "s")
+    x1_0: float = param(0.0, real(), "initial cart 1 position", "m")
+    x2_0: float = param(0.0, real(), "initial cart 2 position", "m")
+    v1_0: float = param(0.0, real(), "initial cart 1 velocity", "m/s")
+    v2_0: float = param(0.0, real(), "initial cart 2 velocity", "m/s")
+    w1: Perturbation = Perturbation()
+    w2: Perturbation = Perturbation()
+    encoder: EncoderSettings = EncoderSettings()
+    actuator: ActuatorSettings = ActuatorSettings()
+
+    def mechanics(self) -> Mechanics:
+        """Just the parameters of model (1)-(5)."""
+        return Mechanics(m1=self.m1, m2=self.m2, c=self.c, sigma01=self.sigma01,
+                         sigma02=self.sigma02, fc1=self.fc1, fc2=self.fc2, k=self.k)

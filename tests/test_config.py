@@ -1,0 +1,100 @@
+"""Configuration: shipped files load, bad values are rejected with one line naming the key."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from ecp210.errors import ConfigError
+from ecp210.rig.config import Config, config_from_dict, dump_config, load_config
+
+CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "c.toml"
+    p.write_text(text)
+    return p
+
+
+def test_defaults_are_table1_and_section6() -> None:
+    cfg = load_config(CONFIGS / "paper.toml")
+    assert cfg == Config()  # the file only spells out the defaults
+    m = cfg.model
+    assert (m.m1, m.m2, m.c, m.sigma01, m.sigma02, m.fc1, m.fc2, m.k) == (
+        1.0, 0.6, 0.01, 10.0, 17.0, 0.1, 0.1, 375.0)
+    c = cfg.controller
+    assert (c.beta, c.lam, c.delta0, c.alpha, c.p, c.x2d) == (0.35, 0.05, 0.1, 10.0, 10.0, 0.02)
+    o = cfg.observer
+    assert (o.k1, o.k2, o.k3, o.k4, o.k5, o.k6, o.k7, o.k8) == (1, 7, 1, 10, 1, 7, 1, 10)
+    assert (cfg.hinf.gamma, cfg.hinf.rho, cfg.hinf.eps) == (1.0, 1.0, 0.0)
+
+
+def test_w1_and_k105_configs() -> None:
+    w1 = load_config(CONFIGS / "w1.toml")
+    assert w1.plant.w1.kind == "sine" and w1.plant.w1.amplitude == 0.03
+    assert w1.plant.w1(math.pi / 2) == pytest.approx(0.03)
+    k = load_config(CONFIGS / "k105.toml")
+    assert k.plant.k == 105.0 and k.model.k == 375.0
+
+
+def test_shipped_names_resolve() -> None:
+    assert load_config("k105").plant.k == 105.0
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("[plant]\nm1 = 0.0\n", "[plant] m1 = 0.0: must be a finite number > 0"),
+        ("[model]\nk = -1.0\n", "[model] k = -1.0: must be a finite number >= 0"),
+        ("[model]\nsigma01 = -0.5\n", "[model] sigma01 = -0.5"),
+        ("[plant]\nm2 = nan\n", "[plant] m2 = nan"),
+        ("[plant]\nm2 = \"heavy\"\n", "[plant] m2 = 'heavy'"),
+        ("[plant]\nmass = 1.0\n", "unknown key 'mass'"),
+        ("[plantt]\n", "unknown section [plantt]"),
+        ("[plant.w1]\nkind = \"square\"\n", "[plant.w1] kind = 'square': must be one of"),
+        ("[controller]\ndelta0 = 0.0\n", "[controller] delta0 = 0.0"),
+        ("[controller]\nbeta = -0.35\n", "[controller] beta = -0.35"),
+        ("[controller]\ntype = \"lqr\"\n", "'smc-hinf', 'hinf', 'smc', 'pi'"),
+        ("[hinf]\ngamma = 0\n", "[hinf] gamma = 0"),
+        ("[hinf]\nP = [[1.0, 2.0], [3.0, 4.0]]\n", "4x4 array"),
+        ("[loop]\nrate = true\n", "[loop] rate = True"),
+        ("[safety]\nx1_min = 0.1\n", "x1_min = 0.1: must be < x1_max"),
+        ("[log]\nflush = 1.0\n", "[log] flush = 1.0"),
+        ("plant = 3\n", "[plant]: must be a table"),
+        ("[plant\n", "not valid TOML"),
+    ],
+)
+def test_bad_values_rejected_with_one_line(tmp_path: Path, text: str, needle: str) -> None:
+    p = write(tmp_path, text)
+    with pytest.raises(ConfigError) as exc:
+        load_config(p)
+    msg = str(exc.value)
+    assert needle in msg
+    assert "\n" not in msg
+    assert str(p) in msg
+
+
+def test_asymmetric_P_rejected() -> None:
+    P = [[1.0, 2.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
+    with pytest.raises(ConfigError, match="symmetric"):
+        config_from_dict({"hinf": {"P": P}})
+
+
+def test_dump_round_trips(tmp_path: Path) -> None:
+    cfg = load_config(CONFIGS / "w1.toml").with_overrides(controller={"x2d": 0.01})
+    back = load_config(write(tmp_path, dump_config(cfg)))
+    assert back == cfg
+    assert back.controller.x2d == 0.01
+
+
+def test_override_is_validated() -> None:
+    with pytest.raises(ConfigError, match="x2d"):
+        Config().with_overrides(controller={"x2d": float("inf")})
+
+
+def test_missing_file_names_it() -> None:
+    with pytest.raises(ConfigError, match=r"nope\.toml"):
+        load_config("nope.toml")
