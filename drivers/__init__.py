@@ -1,1 +1,129 @@
-"""Drivers: the ``Driver`` protocol, the URL registry and the sim / serial / CAN backends."""
+"""Drivers: the ``Driver`` protocol, the URL registry and the sim / serial / CAN backends.
+
+:func:`open_driver` picks the backend from the URL scheme, in the manner of pyserial's
+``serial_for_url``; backends are imported only when used::
+
+    sim://                                       in-process SIL plant (lockstep by default)
+    sim://?lockstep=0                            the same plant advanced by the wall clock
+    serial:///dev/ttyUSB0?baud=1000000&timeout=0.005
+    can://socketcan/can0?bitrate=1000000         any python-can interface / channel
+    can://virtual/rig   can://slcan//dev/ttyACM0
+
+Common options: ``timeout`` (read timeout, s), ``watchdog`` (rig-side watchdog period requested
+in the handshake, s), ``max_errors`` (failed reads in a row that fault the driver).
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING
+from urllib.parse import parse_qs, urlsplit
+
+from ecp210.drivers.settings import DriverSettings
+from ecp210.errors import ConfigError, DriverInitializationError
+
+if TYPE_CHECKING:
+    from ecp210.drivers.base import DriverBase
+    from ecp210.sim.params import PlantSettings
+
+BACKENDS: dict[str, tuple[str, str]] = {
+    "sim": ("ecp210.drivers.sim", "SimDriver"),
+    "serial": ("ecp210.drivers.serial", "SerialDriver"),
+    "can": ("ecp210.drivers.can", "CanDriver"),
+}
+"""URL scheme -> (module, class)."""
+
+URL_FORMS: dict[str, str] = {
+    "sim": "sim://[?lockstep=1|0]",
+    "serial": "serial:///dev/ttyUSB0[?baud=1000000&timeout=0.005]",
+    "can": "can://<interface>/<channel>[?bitrate=1000000] (e.g. can://socketcan/can0, "
+           "can://virtual/rig, can://slcan//dev/ttyACM0)",
+}
+"""URL scheme -> the expected shape, quoted in error messages."""
+
+COMMON_OPTIONS: dict[str, tuple[str, type]] = {
+    "timeout": ("read_timeout", float),
+    "watchdog": ("watchdog", float),
+    "max_errors": ("max_errors", int),
+}
+"""Query options every backend accepts -> (DriverSettings field, type)."""
+
+
+def expected_forms() -> str:
+    """The URL shapes of every backend, for error messages."""
+    return "; ".join(URL_FORMS.values())
+
+
+def _backend(scheme: str) -> type[DriverBase]:
+    module, cls = BACKENDS[scheme]
+    return getattr(importlib.import_module(module), cls)
+
+
+def split_url(url: str) -> tuple[str, str, dict[str, str]]:
+    """``scheme``, ``location`` (netloc + path) and the single-valued query options of a URL."""
+    if not isinstance(url, str) or "://" not in url:
+        raise DriverInitializationError(
+            f"driver URL {url!r}: not a URL; expected one of {expected_forms()}")
+    parts = urlsplit(url)
+    try:
+        query = parse_qs(parts.query, keep_blank_values=True, strict_parsing=bool(parts.query))
+    except ValueError:
+        raise DriverInitializationError(
+            f"driver URL {url!r}: malformed query {parts.query!r}") from None
+    options: dict[str, str] = {}
+    for key, values in query.items():
+        if len(values) != 1:
+            raise DriverInitializationError(f"driver URL {url!r}: option {key!r} given twice")
+        options[key] = values[0]
+    return parts.scheme.lower(), parts.netloc + parts.path, options
+
+
+def open_driver(url: str, *, settings: DriverSettings | None = None,
+                plant: PlantSettings | None = None, period: float = 1e-3,
+                lockstep: bool | None = None) -> DriverBase:
+    """The driver for ``url`` (not yet opened: call ``open()`` or use it in ``with``).
+
+    ``settings`` gives timeouts, watchdog and fallback scales (URL options override them);
+    ``plant`` is the simulated plant of ``sim://``; ``period`` the control period (s);
+    ``lockstep`` forces the virtual clock on (only ``sim://``) or off.
+    Unknown schemes or options raise DriverInitializationError with the expected form.
+    """
+    scheme, location, options = split_url(url)
+    if scheme not in BACKENDS:
+        raise DriverInitializationError(
+            f"driver URL {url!r}: unknown scheme {scheme + '://'!r}; expected one of "
+            f"{expected_forms()}")
+    cls = _backend(scheme)
+    allowed = {**{k: "" for k in COMMON_OPTIONS}, **cls.options}
+    unknown = sorted(set(options) - set(allowed))
+    if unknown:
+        raise DriverInitializationError(
+            f"driver URL {url!r}: unknown option {unknown[0]!r}; allowed: "
+            f"{', '.join(sorted(allowed))} (expected {cls.url_form})")
+    settings = settings if settings is not None else DriverSettings()
+    changes = {}
+    for key, (field, typ) in COMMON_OPTIONS.items():
+        if key in options:
+            changes[field] = parse_option(url, key, options.pop(key), typ)
+    try:
+        settings = settings.replace(url=url, **changes)
+    except ConfigError as exc:
+        raise DriverInitializationError(f"driver URL {url!r}: {exc}") from None
+    return cls.from_url(url, location, options, settings=settings, plant=plant, period=period,
+                        lockstep=lockstep)
+
+
+def parse_option(url: str, key: str, value: str, typ: type) -> object:
+    """A URL option value as ``typ`` (bool accepts 0/1/true/false), or a one-line error."""
+    if typ is bool:
+        if value.lower() in ("1", "true", "yes", "on"):
+            return True
+        if value.lower() in ("0", "false", "no", "off"):
+            return False
+        raise DriverInitializationError(f"driver URL {url!r}: option {key}={value!r}: "
+                                        "must be 0/1/true/false")
+    try:
+        return typ(value)
+    except ValueError:
+        raise DriverInitializationError(
+            f"driver URL {url!r}: option {key}={value!r}: must be {typ.__name__}") from None

@@ -1,0 +1,333 @@
+"""What the loop depends on: the :class:`Driver` protocol, and :class:`DriverBase` that every
+backend derives from, in the manner of python-can's ``BusABC``.
+
+A backend implements the ``_*_internal`` methods in **rig units** (encoder counts, DAC counts,
+rig time in seconds); the public :meth:`DriverBase.read` / :meth:`DriverBase.write` check the
+values, keep the error counters, time the calls and convert to SI units with the scales of the
+rig's INFO (a scale the rig reports as 0 is taken from :class:`DriverSettings`).
+
+Error policy of :meth:`DriverBase.read`: an isolated miss (timeout, bad frame) returns the previous
+sample again with :attr:`Status.STALE` set and its ``seq`` unchanged, so the safety supervisor sees
+stale data; ``max_errors`` misses in a row raise :class:`DriverTimeoutError` (all timeouts) or
+:class:`ProtocolError`. A lost connection raises :class:`DriverError` at once, naming the port.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import math
+import time
+import warnings
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from enum import IntFlag
+from typing import Any, ClassVar, NamedTuple, Protocol, runtime_checkable
+
+from ecp210.control.sample import Sample
+from ecp210.drivers.settings import DriverSettings
+from ecp210.errors import (
+    DriverError,
+    DriverInitializationError,
+    DriverTimeoutError,
+    ProtocolError,
+)
+
+
+class Status(IntFlag):
+    """Status bits of a sample. Bits 0-7 travel on the wire (``docs/protocol.md``); bits 8+ are
+    added by the host driver."""
+
+    ENABLED = 0x01
+    """Amplifier enabled: the rig obeys the force of the commands."""
+    WATCHDOG = 0x02
+    """Rig-side watchdog tripped (no valid command for the watchdog period): 0 N, latched until a
+    command with ``enable = 0`` re-arms the rig."""
+    LIMIT = 0x04
+    """A travel limit switch is active (either cart)."""
+    SATURATED = 0x08
+    """The last command exceeded the rig's force limit and was clipped."""
+    ESTOP = 0x10
+    """Emergency stop input open: amplifier off."""
+    FAULT = 0x20
+    """The rig latched a fault (a FAULT frame says why): 0 N until re-armed."""
+    STALE = 0x100
+    """Host side: no fresh sample arrived this tick; the previous one is repeated."""
+    CMD_LOST = 0x200
+    """Host side: the rig's last obeyed command is not the last one sent."""
+
+    WIRE = 0xFF
+    """Mask of the bits that travel on the wire."""
+    TRIPPED = WATCHDOG | ESTOP | FAULT
+    """Any of these means the rig is applying 0 N whatever is commanded."""
+
+
+@dataclass(frozen=True)
+class RigInfo:
+    """What the rig reports in its INFO frame (or what the sim backend is configured with)."""
+
+    protocol: int
+    """Wire protocol version (``protocol.PROTOCOL_VERSION``; 0 for the in-process sim)."""
+    counts_per_m1: float
+    """Cart 1 encoder scale (counts/m); positive counts = positive x1."""
+    counts_per_m2: float
+    """Cart 2 encoder scale (counts/m)."""
+    newtons_per_count: float
+    """DAC scale (N per count); positive counts push cart 1 towards positive x1."""
+    force_limit: float
+    """Largest force the rig applies (N); commands beyond are clipped."""
+    watchdog: float
+    """Rig-side watchdog period (s) in force for this session."""
+    name: str = ""
+    """Rig / firmware identification."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict, for the log's config record."""
+        return dataclasses.asdict(self)
+
+
+class RawSample(NamedTuple):
+    """A sample in rig units, as a backend's ``_read_internal`` returns it."""
+
+    seq: int
+    t: float
+    """Rig time (s), unwrapped."""
+    enc1: int
+    enc2: int
+    status: int
+
+
+@dataclass
+class DriverStats:
+    """Counters of one driver session (read them any time; they never reset)."""
+
+    reads: int = 0
+    writes: int = 0
+    timeouts: int = 0
+    crc_errors: int = 0
+    protocol_errors: int = 0
+    seq_gaps: int = 0
+    """Samples answering an older request (late) plus commands the rig did not see."""
+    clipped: int = 0
+    """Commands clipped at the rig's force limit."""
+    consecutive: int = 0
+    """Current run of failed reads."""
+    read_max: float = 0.0
+    """Longest ``read`` call (s)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@runtime_checkable
+class Driver(Protocol):
+    """What the loop needs of a rig connection."""
+
+    url: str
+    lockstep: bool
+    """True: each ``write`` advances virtual time by one period and ``read`` never blocks."""
+    info: RigInfo | None
+
+    def open(self) -> RigInfo:
+        """Connect and handshake; returns the rig's description."""
+
+    def read(self, timeout: float | None = None) -> Sample:
+        """The freshest sample, in SI units."""
+
+    def write(self, force_n: float) -> None:
+        """Command the force (N) on cart 1, held until the next write."""
+
+    def close(self) -> None:
+        """Command 0 N, disable, release the connection; safe to call twice."""
+
+    def __enter__(self) -> Driver: ...
+
+    def __exit__(self, *exc: object) -> None: ...
+
+
+class InvalidForceError(DriverError, ValueError):
+    """A non-finite force was commanded; 0 N was written instead."""
+
+
+class DriverBase(ABC):
+    """Base of every backend: checking, error counting, timing and units around the internals."""
+
+    scheme: ClassVar[str] = ""
+    url_form: ClassVar[str] = ""
+    """The expected URL shape, quoted in error messages."""
+    options: ClassVar[dict[str, str]] = {}
+    """URL query options accepted by this backend -> one-line description."""
+    lockstep: bool = False
+
+    _closed: bool = True  # class default: nothing to release until open() succeeds
+
+    def __init__(self, url: str, settings: DriverSettings | None = None,
+                 period: float = 1e-3) -> None:
+        if not (math.isfinite(period) and period > 0.0):
+            raise ValueError(f"period = {period!r}: must be a finite number > 0 (s)")
+        self.url = url
+        self.settings = settings if settings is not None else DriverSettings()
+        self.period = period
+        self.info: RigInfo | None = None
+        self.stats = DriverStats()
+        self._last: Sample | None = None
+        self._last_error = ""
+        self._m1 = self._m2 = 1.0
+        self._npc = 1.0
+        self._limit = 0.0
+        self._max_counts = 0
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__} {self.url} {'closed' if self._closed else 'open'}>"
+
+    # -- lifecycle ---------------------------------------------------------------------------
+
+    def open(self) -> RigInfo:
+        """Connect and handshake (idempotent); scales come from the rig's INFO."""
+        if self.info is not None and not self._closed:
+            return self.info
+        info = self._open_internal()
+        self._closed = False
+        if self.period >= info.watchdog:
+            self.close()
+            raise DriverInitializationError(
+                f"{self.url}: control period {self.period:g} s is not shorter than the rig "
+                f"watchdog {info.watchdog:g} s; the rig would trip every tick")
+        s = self.settings
+        self._m1 = 1.0 / (info.counts_per_m1 or s.counts_per_m1)
+        self._m2 = 1.0 / (info.counts_per_m2 or s.counts_per_m2)
+        self._npc = info.newtons_per_count or s.newtons_per_count
+        self._limit = info.force_limit
+        self._max_counts = max(1, math.floor(info.force_limit / self._npc))
+        self.info = dataclasses.replace(
+            info, counts_per_m1=1.0 / self._m1, counts_per_m2=1.0 / self._m2,
+            newtons_per_count=self._npc)
+        return self.info
+
+    def close(self) -> None:
+        """Command 0 N with the amplifier disabled, then release; safe to call twice.
+
+        If the 0 N command cannot be sent, the connection is still released and the error is
+        raised, saying so.
+        """
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._write_internal(0, False)
+        except OSError as exc:
+            raise DriverError(f"{self.url}: could not command 0 N on close: {exc}") from exc
+        finally:
+            self._close_internal()
+
+    def __enter__(self) -> DriverBase:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        if not self._closed:
+            warnings.warn(f"{self!r} was never closed", ResourceWarning, stacklevel=2)
+            with contextlib.suppress(Exception):  # best effort in a finaliser
+                self.close()
+
+    # -- hot path ----------------------------------------------------------------------------
+
+    def read(self, timeout: float | None = None) -> Sample:
+        """The freshest sample in SI units; see the module docstring for the error policy."""
+        if self._closed:
+            raise DriverError(f"{self.url}: driver is not open (call open() or use 'with')")
+        t0 = time.perf_counter()
+        raw = self._read_internal(self.settings.read_timeout if timeout is None else timeout)
+        st = self.stats
+        st.reads += 1
+        dt = time.perf_counter() - t0
+        if dt > st.read_max:
+            st.read_max = dt
+        if raw is None:
+            return self._miss(t0)
+        st.consecutive = 0
+        s = Sample(raw.seq, raw.t, raw.enc1 * self._m1, raw.enc2 * self._m2, raw.status)
+        self._last = s
+        return s
+
+    def _miss(self, t0: float) -> Sample:
+        st = self.stats
+        st.consecutive += 1
+        if st.consecutive >= self.settings.max_errors or self._last is None:
+            what = self._last_error or "timeout"
+            msg = f"{self.url}: {st.consecutive} failed reads in a row (last: {what})"
+            raise (DriverTimeoutError if what == "timeout" else ProtocolError)(msg)
+        last = self._last
+        return last._replace(status=last.status | Status.STALE)
+
+    def note_error(self, kind: str) -> None:
+        """Backends call this for each bad frame: ``crc``, ``protocol``, ``gap`` or ``timeout``."""
+        st = self.stats
+        if kind == "crc":
+            st.crc_errors += 1
+        elif kind == "gap":
+            st.seq_gaps += 1
+        elif kind == "timeout":
+            st.timeouts += 1
+        else:
+            st.protocol_errors += 1
+        self._last_error = kind
+
+    def write(self, force_n: float) -> None:
+        """Command ``force_n`` (N); non-finite -> 0 N is written and InvalidForceError raised."""
+        if self._closed:
+            raise DriverError(f"{self.url}: driver is not open (call open() or use 'with')")
+        self.stats.writes += 1
+        if not math.isfinite(force_n):
+            self._write_internal(0, True)
+            raise InvalidForceError(f"{self.url}: commanded force {force_n!r} is not finite; "
+                                    "wrote 0 N")
+        counts = round(force_n / self._npc)
+        lim = self._max_counts
+        if counts > lim or counts < -lim:
+            self.stats.clipped += 1
+            counts = lim if counts > 0 else -lim
+        self._write_internal(counts, True)
+
+    def rearm(self) -> None:
+        """Clear a latched watchdog/fault: send 0 N with ``enable = 0``; the next write enables."""
+        if self._closed:
+            raise DriverError(f"{self.url}: driver is not open (call open() or use 'with')")
+        self._write_internal(0, False)
+
+    def force_of(self, counts: int) -> float:
+        """DAC counts -> N with this session's scale."""
+        return counts * self._npc
+
+    # -- backend -----------------------------------------------------------------------------
+
+    @classmethod
+    @abstractmethod
+    def from_url(cls, url: str, location: str, options: dict[str, str], *,
+                 settings: DriverSettings, plant: Any, period: float,
+                 lockstep: bool | None) -> DriverBase:
+        """Build from a URL split by ``open_driver`` (common options already applied)."""
+
+    def _reject_lockstep(self, lockstep: bool | None) -> None:
+        if lockstep:
+            raise DriverInitializationError(
+                f"driver URL {self.url!r}: lockstep needs a virtual clock; only sim:// has one")
+
+    @abstractmethod
+    def _open_internal(self) -> RigInfo:
+        """Acquire the connection and handshake; raise DriverInitializationError on failure."""
+
+    @abstractmethod
+    def _read_internal(self, timeout: float) -> RawSample | None:
+        """The fresh sample in rig units, or None after ``timeout`` s (call note_error)."""
+
+    @abstractmethod
+    def _write_internal(self, counts: int, enable: bool) -> None:
+        """Send a command of ``counts`` DAC counts."""
+
+    @abstractmethod
+    def _close_internal(self) -> None:
+        """Release the connection (never raises)."""

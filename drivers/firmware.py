@@ -1,0 +1,115 @@
+"""The interface box's behaviour (``docs/protocol.md``, "Rig behaviour") around the SIL plant.
+
+One model of the firmware serves the in-process ``sim://`` backend and the wire emulator, so the
+watchdog, enable latch, force clipping and status flags behave the same everywhere. It works in
+rig units (encoder and DAC counts) on a rig clock given by the caller (virtual or wall time).
+"""
+
+from __future__ import annotations
+
+import math
+
+from ecp210.drivers.base import RigInfo, Status
+from ecp210.sim.params import PlantSettings
+from ecp210.sim.plant import Plant
+from ecp210.sim.sensors import Actuator, Encoder
+
+DAC_FULL_SCALE = 32767
+"""Largest magnitude of a force command in DAC counts (int16)."""
+
+
+class Firmware:
+    """Rig-side state machine: disabled -> enabled by a CMD with ``enable = 1``; no valid CMD for
+    the watchdog period -> 0 N and :attr:`Status.WATCHDOG`, latched until a CMD with
+    ``enable = 0``."""
+
+    def __init__(self, plant: PlantSettings, *, watchdog: float = 0.010,
+                 protocol: int = 0, name: str = "ecp210-sil", travel: float = 0.06,
+                 trace: list[tuple[float, int]] | None = None) -> None:
+        self.settings = plant
+        self.plant = Plant(plant)
+        self.encoder = Encoder(plant.encoder)
+        self.actuator = Actuator(plant.actuator)
+        act = plant.actuator
+        self.newtons_per_count = act.newtons_per_count or act.force_limit / DAC_FULL_SCALE
+        self.default_watchdog = watchdog
+        self.watchdog = watchdog
+        self.protocol = protocol
+        self.name = name
+        self.travel = travel
+        self.trace = trace
+        """When a list, every obeyed command is appended as ``(rig time, counts)``."""
+        self.enabled = False
+        self.latched = 0
+        self.saturated = False
+        self.force = 0.0
+        self.last_cmd = 0.0
+        self.cmd_seq = 0
+        self.commands = 0
+        self.trips = 0
+
+    def info(self) -> RigInfo:
+        """What INFO reports."""
+        return RigInfo(self.protocol, self.encoder.counts_per_m1, self.encoder.counts_per_m2,
+                       self.newtons_per_count, self.settings.actuator.force_limit,
+                       self.watchdog, self.name)
+
+    def hello(self, t: float, watchdog: float) -> RigInfo:
+        """A handshake: disable, adopt the requested watchdog period (0 = the rig's default)."""
+        self.advance(t)
+        self.watchdog = watchdog if watchdog > 0.0 else self.default_watchdog
+        self._disable()
+        return self.info()
+
+    def _disable(self) -> None:
+        self.enabled = False
+        self.latched = 0
+        self.force = 0.0
+        self.saturated = False
+
+    def advance(self, t: float) -> None:
+        """Run the plant up to rig time ``t`` with the held force, tripping the watchdog on time."""
+        plant = self.plant
+        if self.enabled and not self.latched:
+            deadline = self.last_cmd + self.watchdog
+            if t > deadline:
+                if deadline > plant.state.t:
+                    plant.step(self.force, deadline - plant.state.t)
+                self.latched = Status.WATCHDOG
+                self.force = 0.0
+                self.trips += 1
+        dt = t - plant.state.t
+        if dt > 0.0:
+            plant.step(self.force, dt)
+
+    def command(self, t: float, seq: int, counts: int, enable: bool) -> None:
+        """A valid CMD arrived at rig time ``t``."""
+        self.advance(t)
+        self.last_cmd = t
+        self.cmd_seq = seq
+        self.commands += 1
+        if not enable:
+            self._disable()
+            return
+        if self.latched:
+            return
+        self.enabled = True
+        u = counts * self.newtons_per_count
+        self.force = self.actuator.force(u)
+        self.saturated = abs(u) > self.settings.actuator.force_limit
+        if self.trace is not None:
+            self.trace.append((t, counts))
+
+    def sample(self, t: float) -> tuple[int, int, int]:
+        """Encoder counts and status flags at rig time ``t``."""
+        self.advance(t)
+        st = self.plant.state
+        enc1, enc2 = self.encoder.counts(st.x1, st.x2)
+        status = self.latched
+        if self.enabled and not self.latched:
+            status |= Status.ENABLED
+        if self.saturated:
+            status |= Status.SATURATED
+        if max(abs(st.x1), abs(st.x2)) > self.travel or not math.isfinite(st.x1 + st.x2):
+            status |= Status.LIMIT
+        return enc1, enc2, int(status)

@@ -1,0 +1,211 @@
+"""Serial wire protocol of the interface box, version 1 (``docs/protocol.md``): pure encode/decode.
+
+A frame on the wire is ``COBS(type | payload | crc16) 0x00``; ``crc16`` is CRC-16/CCITT-FALSE
+(``binascii.crc_hqx(type | payload, 0xFFFF)``, little-endian); every field is little-endian.
+Malformed input raises a :class:`~ecp210.errors.ProtocolError` subclass, nothing else.
+"""
+
+from __future__ import annotations
+
+import binascii
+import struct
+from typing import ClassVar, NamedTuple
+
+from cobs import cobs
+
+from ecp210.errors import ProtocolError
+
+PROTOCOL_VERSION = 1
+DELIMITER = b"\x00"
+MAX_FRAME = 64
+"""Longest encoded frame (bytes, without the delimiter); longer runs are garbage."""
+NAME_LEN = 16
+DETAIL_LEN = 32
+
+
+class FramingError(ProtocolError):
+    """Not valid COBS, empty, or too long."""
+
+
+class CrcError(ProtocolError):
+    """The CRC does not match the frame's bytes."""
+
+
+class FrameError(ProtocolError):
+    """Valid CRC but an unknown type or a wrong length for the type."""
+
+
+class Hello(NamedTuple):
+    """Host -> rig: start a session; the rig disables and answers INFO."""
+
+    version: int
+    watchdog_us: int
+    """Requested watchdog period (µs); 0 = the rig's default."""
+    TYPE: ClassVar[int] = 0x01
+    FMT: ClassVar[struct.Struct] = struct.Struct("<HI")
+
+
+class Cmd(NamedTuple):
+    """Host -> rig: force command, feeds the watchdog; ``enable = 0`` also re-arms after a trip."""
+
+    seq: int
+    counts: int
+    """Force in DAC counts (int16), positive pushes cart 1 towards positive x."""
+    enable: bool
+    TYPE: ClassVar[int] = 0x02
+    FMT: ClassVar[struct.Struct] = struct.Struct("<HhB")
+
+
+class Poll(NamedTuple):
+    """Host -> rig: latch the encoders now and answer SAMPLE."""
+
+    seq: int
+    TYPE: ClassVar[int] = 0x03
+    FMT: ClassVar[struct.Struct] = struct.Struct("<H")
+
+
+class Info(NamedTuple):
+    """Rig -> host: answer to HELLO. A scale of 0 means "not calibrated in the box"."""
+
+    version: int
+    counts_per_m1: float
+    counts_per_m2: float
+    newtons_per_count: float
+    force_limit: float
+    watchdog_us: int
+    name: str
+    TYPE: ClassVar[int] = 0x81
+    FMT: ClassVar[struct.Struct] = struct.Struct(f"<HffffI{NAME_LEN}s")
+
+
+class SampleFrame(NamedTuple):
+    """Rig -> host: answer to POLL, encoders latched when the POLL arrived."""
+
+    seq: int
+    """The POLL's seq, echoed."""
+    cmd_seq: int
+    """Seq of the last valid CMD."""
+    t_us: int
+    """Rig clock (µs, uint32, wraps)."""
+    enc1: int
+    enc2: int
+    status: int
+    """Status bits 0-7 (``ecp210.drivers.base.Status``)."""
+    TYPE: ClassVar[int] = 0x82
+    FMT: ClassVar[struct.Struct] = struct.Struct("<HHIiiB")
+
+
+class Fault(NamedTuple):
+    """Rig -> host: the rig latched a fault (or rejected the HELLO); 0 N until re-armed."""
+
+    code: int
+    detail: str
+    TYPE: ClassVar[int] = 0x83
+    FMT: ClassVar[struct.Struct] = struct.Struct("<B")
+
+
+FAULT_CODES = {1: "version", 2: "estop", 3: "amplifier", 4: "limit", 5: "encoder", 255: "other"}
+"""FAULT codes -> names."""
+
+Frame = Hello | Cmd | Poll | Info | SampleFrame | Fault
+FRAMES: dict[int, type] = {f.TYPE: f for f in (Hello, Cmd, Poll, Info, SampleFrame, Fault)}
+
+
+def _text(raw: bytes) -> str:
+    return raw.rstrip(b"\x00").decode("utf-8", "replace")
+
+
+def payload(frame: Frame) -> bytes:
+    """``type | fields`` of a frame, before the CRC."""
+    t = frame.TYPE
+    if t == Info.TYPE:
+        f = frame
+        name = f.name.encode("utf-8")[:NAME_LEN]
+        return bytes((t,)) + Info.FMT.pack(f.version, f.counts_per_m1, f.counts_per_m2,
+                                           f.newtons_per_count, f.force_limit,
+                                           f.watchdog_us, name)
+    if t == Fault.TYPE:
+        return bytes((t, frame.code)) + frame.detail.encode("utf-8")[:DETAIL_LEN]
+    if t == Cmd.TYPE:
+        return bytes((t,)) + Cmd.FMT.pack(frame.seq, frame.counts, 1 if frame.enable else 0)
+    return bytes((t,)) + frame.FMT.pack(*frame)
+
+
+def encode(frame: Frame) -> bytes:
+    """The bytes on the wire, delimiter included."""
+    body = payload(frame)
+    body += (binascii.crc_hqx(body, 0xFFFF)).to_bytes(2, "little")
+    return cobs.encode(body) + DELIMITER
+
+
+def decode(chunk: bytes) -> Frame:
+    """One frame from the bytes between two delimiters."""
+    if not chunk:
+        raise FramingError("empty frame")
+    if len(chunk) > MAX_FRAME:
+        raise FramingError(f"frame of {len(chunk)} bytes is longer than {MAX_FRAME}")
+    try:
+        body = cobs.decode(chunk)
+    except cobs.DecodeError as exc:
+        raise FramingError(f"bad COBS: {exc}") from None
+    if len(body) < 3:
+        raise FramingError(f"frame of {len(body)} bytes is shorter than type + CRC")
+    data, crc = body[:-2], int.from_bytes(body[-2:], "little")
+    if binascii.crc_hqx(data, 0xFFFF) != crc:
+        raise CrcError(f"CRC mismatch on a {len(data)}-byte frame")
+    cls = FRAMES.get(data[0])
+    if cls is None:
+        raise FrameError(f"unknown frame type 0x{data[0]:02x}")
+    fields = data[1:]
+    if cls is Fault:
+        if not 1 <= len(fields) <= 1 + DETAIL_LEN:
+            raise FrameError(f"FAULT frame with {len(fields)} payload bytes")
+        return Fault(fields[0], _text(fields[1:]))
+    if len(fields) != cls.FMT.size:
+        raise FrameError(f"{cls.__name__} frame with {len(fields)} payload bytes, "
+                         f"expected {cls.FMT.size}")
+    values = cls.FMT.unpack(fields)
+    if cls is Info:
+        return Info(*values[:-1], _text(values[-1]))
+    if cls is Cmd:
+        if values[2] & ~1:
+            raise FrameError(f"CMD flags 0x{values[2]:02x}: only bit 0 (enable) is defined")
+        return Cmd(values[0], values[1], bool(values[2]))
+    return cls(*values)
+
+
+class Deframer:
+    """Splits a byte stream at delimiters; resynchronises after garbage or overlong runs."""
+
+    def __init__(self) -> None:
+        self._buf = bytearray()
+
+    def feed(self, data: bytes) -> list[bytes]:
+        """The non-empty chunks (delimiters removed) that ``data`` completes. An overlong run
+        comes out cut to ``MAX_FRAME + 1`` bytes, so :func:`decode` reports it."""
+        out = []
+        buf = self._buf
+        *parts, tail = data.split(DELIMITER)
+        for part in parts:
+            buf += part[:MAX_FRAME + 1]
+            if buf:
+                out.append(bytes(buf[:MAX_FRAME + 1]))
+                buf.clear()
+        buf += tail[:MAX_FRAME + 1]
+        del buf[MAX_FRAME + 1:]
+        return out
+
+
+class Unwrap:
+    """Extends a wrapping unsigned counter (rig time) to an ever-increasing integer."""
+
+    def __init__(self, bits: int) -> None:
+        self._mod = 1 << bits
+        self._base = 0
+        self._last = -1
+
+    def __call__(self, value: int) -> int:
+        if value < self._last:
+            self._base += self._mod
+        self._last = value
+        return self._base + value
