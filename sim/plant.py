@@ -1,15 +1,18 @@
-"""Plant (1)-(5) integrated by Moreau–Jean time stepping.
+"""Plant (1)-(5) integrated by Moreau–Jean time stepping (:mod:`ecp210.sim.moreau`).
 
-Each substep ``h`` solves the velocity update implicitly with the Coulomb sign taken as the set
-``[-1, 1]`` at zero velocity (Filippov / Moreau), so sticking is exact (``v == 0.0`` while the
-applied force is within ``Fc``) and the plant never chatters by itself.
+Each control period ``dt`` is split into substeps of ``settings.substep`` with the command held
+(zero-order hold); the Coulomb friction (4) is set-valued, so sticking is exact
+(``v == 0.0`` while the applied force is within ``Fc``) and the plant never chatters by itself.
+Without input the discrete energy (kinetic + spring) never increases (proof in ``moreau``).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
-from ecp210.control.model import contact_force, spring_energy
+from ecp210.control.model import spring_energy
+from ecp210.sim.moreau import substep
 from ecp210.sim.params import PlantSettings
 
 
@@ -24,16 +27,12 @@ class PlantState:
     v2: float = 0.0
 
 
-def coulomb_update(mv_plus_impulse: float, m: float, h_sigma: float, h_fc: float) -> float:
-    """Backward-Euler velocity with set-valued Coulomb friction (4).
-
-    Solves ``(m + h σ) v⁺ = z − h Fc s`` with ``s ∈ Sign(v⁺)``, where ``z = m v + h F``:
-    ``v⁺ = 0`` exactly when ``|z| <= h Fc`` (stick), else the slip solution.
-    """
-    z = mv_plus_impulse
-    if -h_fc <= z <= h_fc:
-        return 0.0
-    return (z - h_fc if z > 0.0 else z + h_fc) / (m + h_sigma)
+def check_step(u: float, dt: float) -> None:
+    """Reject a non-finite force or a non-positive / non-finite period (one line)."""
+    if not math.isfinite(u):
+        raise ValueError(f"plant step: force u = {u!r} must be a finite number (N)")
+    if not (math.isfinite(dt) and dt > 0.0):
+        raise ValueError(f"plant step: dt = {dt!r} must be a finite number > 0 (s)")
 
 
 class Plant:
@@ -50,22 +49,21 @@ class Plant:
         self.state = PlantState(0.0, s.x1_0, s.v1_0, s.x2_0, s.v2_0)
 
     def step(self, u: float, dt: float) -> None:
-        """Advance by ``dt`` with the force ``u`` (N) held, in substeps of ``settings.substep``."""
+        """Advance by ``dt`` (s) with the force ``u`` (N) held, in substeps of ``substep``."""
+        check_step(u, dt)
         p = self.settings
         n = max(1, round(dt / p.substep))
         h = dt / n
         st = self.state
         t, x1, v1, x2, v2 = st.t, st.x1, st.v1, st.x2, st.v2
-        k, c, m1, m2 = p.k, p.c, p.m1, p.m2
-        hs1, hs2, hf1, hf2 = h * p.sigma01, h * p.sigma02, h * p.fc1, h * p.fc2
+        m1, m2, s1, s2, k, hc = p.m1, p.m2, p.sigma01, p.sigma02, p.k, 0.5 * p.c
+        tau1, tau2 = h * p.fc1, h * p.fc2
         w1, w2 = p.w1, p.w2
         for i in range(n):
-            ti = t + i * h
-            f = contact_force(x1, x2, k, c)
-            v1 = coulomb_update(m1 * v1 + h * (u + w1(ti) - f), m1, hs1, hf1)
-            v2 = coulomb_update(m2 * v2 + h * (f + w2(ti)), m2, hs2, hf2)
-            x1 += h * v1
-            x2 += h * v2
+            tm = t + (i + 0.5) * h
+            te = t + (i + 1) * h
+            x1, v1, x2, v2 = substep(x1, v1, x2, v2, u + w1(tm), w2(tm), u + w1(te), w2(te), h,
+                                     m1, m2, s1, s2, tau1, tau2, k, hc)
         st.t, st.x1, st.v1, st.x2, st.v2 = t + dt, x1, v1, x2, v2
 
     def energy(self) -> float:

@@ -1,0 +1,70 @@
+"""Encoder and actuator models of the simulated rig (counts exist only here and in drivers)."""
+
+from __future__ import annotations
+
+import math
+import random
+
+from ecp210.sim.params import ActuatorSettings, EncoderSettings
+
+
+class Encoder:
+    """Quadrature encoders of both carts: optional seeded Gaussian noise (m), then quantisation.
+
+    Counts are rounded to the nearest integer (ties away from zero), so the quantisation error
+    is at most half a count.
+    """
+
+    def __init__(self, settings: EncoderSettings) -> None:
+        self.settings = settings
+        self.counts_per_m1 = settings.counts_per_m1
+        self.counts_per_m2 = settings.counts_per_m2
+        self._noise = settings.noise
+        self._rng = random.Random(settings.seed)
+
+    def reset(self) -> None:
+        """Restart the noise sequence from the seed."""
+        self._rng = random.Random(self.settings.seed)
+
+    def counts(self, x1: float, x2: float) -> tuple[int, int]:
+        """Encoder counts of positions ``x1``, ``x2`` (m)."""
+        if self._noise > 0.0:
+            g = self._rng.gauss
+            x1 += g(0.0, self._noise)
+            x2 += g(0.0, self._noise)
+        return _nearest(x1 * self.counts_per_m1, "x1"), _nearest(x2 * self.counts_per_m2, "x2")
+
+
+def _nearest(c: float, name: str) -> int:
+    if not math.isfinite(c):
+        raise ValueError(f"encoder: position {name} is not finite ({c!r} counts)")
+    return int(math.copysign(math.floor(abs(c) + 0.5), c))
+
+
+class Actuator:
+    """Servo amplifier and DAC: saturation at ``±force_limit``, then DAC quantisation.
+
+    A non-finite command gives 0 N (zero force on any doubt). With quantisation the output is
+    the nearest DAC level within the limit.
+    """
+
+    def __init__(self, settings: ActuatorSettings) -> None:
+        self.settings = settings
+        self._limit = settings.force_limit
+        self._q = settings.newtons_per_count
+        self._max_counts = (math.floor(settings.force_limit / self._q * (1.0 + 1e-12))
+                            if self._q > 0.0 else 0)
+
+    def force(self, u: float) -> float:
+        """Force (N) actually applied for the command ``u`` (N)."""
+        try:
+            if not math.isfinite(u):
+                return 0.0
+        except TypeError:
+            return 0.0
+        lim = self._limit
+        u = lim if u > lim else (-lim if u < -lim else float(u))
+        if self._q > 0.0:
+            n = min(_nearest(u / self._q, "u"), self._max_counts)
+            return max(n, -self._max_counts) * self._q
+        return u
