@@ -110,6 +110,8 @@ class DriverStats:
     """Samples answering an older request (late) plus commands the rig did not see."""
     clipped: int = 0
     """Commands clipped at the rig's force limit."""
+    write_drops: int = 0
+    """Commands that could not be handed to the port (its buffer was full)."""
     consecutive: int = 0
     """Current run of failed reads."""
     read_max: float = 0.0
@@ -264,7 +266,8 @@ class DriverBase(ABC):
         return last._replace(status=last.status | Status.STALE)
 
     def note_error(self, kind: str) -> None:
-        """Backends call this for each bad frame: ``crc``, ``protocol``, ``gap`` or ``timeout``."""
+        """Backends call this for each problem: ``crc``, ``protocol``, ``gap``, ``timeout`` or
+        ``write`` (a command not sent)."""
         st = self.stats
         if kind == "crc":
             st.crc_errors += 1
@@ -272,6 +275,9 @@ class DriverBase(ABC):
             st.seq_gaps += 1
         elif kind == "timeout":
             st.timeouts += 1
+        elif kind == "write":
+            st.write_drops += 1
+            return
         else:
             st.protocol_errors += 1
         self._last_error = kind

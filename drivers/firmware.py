@@ -58,6 +58,8 @@ class Firmware:
         """A handshake: disable, adopt the requested watchdog period (0 = the rig's default)."""
         self.advance(t)
         self.watchdog = watchdog if watchdog > 0.0 else self.default_watchdog
+        self.cmd_seq = 0
+        self.last_cmd = t
         self._disable()
         return self.info()
 

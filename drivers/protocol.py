@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import binascii
 import struct
-from typing import ClassVar, NamedTuple
+from typing import NamedTuple
 
 from cobs import cobs
 
@@ -41,8 +41,8 @@ class Hello(NamedTuple):
     version: int
     watchdog_us: int
     """Requested watchdog period (µs); 0 = the rig's default."""
-    TYPE: ClassVar[int] = 0x01
-    FMT: ClassVar[struct.Struct] = struct.Struct("<HI")
+    TYPE = 0x01
+    FMT = struct.Struct("<HI")
 
 
 class Cmd(NamedTuple):
@@ -52,16 +52,16 @@ class Cmd(NamedTuple):
     counts: int
     """Force in DAC counts (int16), positive pushes cart 1 towards positive x."""
     enable: bool
-    TYPE: ClassVar[int] = 0x02
-    FMT: ClassVar[struct.Struct] = struct.Struct("<HhB")
+    TYPE = 0x02
+    FMT = struct.Struct("<HhB")
 
 
 class Poll(NamedTuple):
     """Host -> rig: latch the encoders now and answer SAMPLE."""
 
     seq: int
-    TYPE: ClassVar[int] = 0x03
-    FMT: ClassVar[struct.Struct] = struct.Struct("<H")
+    TYPE = 0x03
+    FMT = struct.Struct("<H")
 
 
 class Info(NamedTuple):
@@ -74,8 +74,8 @@ class Info(NamedTuple):
     force_limit: float
     watchdog_us: int
     name: str
-    TYPE: ClassVar[int] = 0x81
-    FMT: ClassVar[struct.Struct] = struct.Struct(f"<HffffI{NAME_LEN}s")
+    TYPE = 0x81
+    FMT = struct.Struct(f"<HffffI{NAME_LEN}s")
 
 
 class SampleFrame(NamedTuple):
@@ -91,8 +91,8 @@ class SampleFrame(NamedTuple):
     enc2: int
     status: int
     """Status bits 0-7 (``ecp210.drivers.base.Status``)."""
-    TYPE: ClassVar[int] = 0x82
-    FMT: ClassVar[struct.Struct] = struct.Struct("<HHIiiB")
+    TYPE = 0x82
+    FMT = struct.Struct("<HHIiiB")
 
 
 class Fault(NamedTuple):
@@ -100,8 +100,8 @@ class Fault(NamedTuple):
 
     code: int
     detail: str
-    TYPE: ClassVar[int] = 0x83
-    FMT: ClassVar[struct.Struct] = struct.Struct("<B")
+    TYPE = 0x83
+    FMT = struct.Struct("<B")
 
 
 FAULT_CODES = {1: "version", 2: "estop", 3: "amplifier", 4: "limit", 5: "encoder", 255: "other"}

@@ -1,0 +1,267 @@
+"""Rig emulator: the SIL plant behind the wire protocols, in real time.
+
+:class:`SerialEmulator` serves ``docs/protocol.md`` on the master side of a pseudo-terminal pair
+(the host opens :attr:`SerialEmulator.port`); :class:`ecp210.drivers.can_emulator.CanEmulator`
+serves the DBC over python-can or slcan. Both drive :class:`~ecp210.drivers.firmware.Firmware`
+on the wall clock, and apply the :class:`Faults` injected for testing the host.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import heapq
+import os
+import random
+import select
+import threading
+import time
+import tty
+from dataclasses import dataclass
+from typing import Any
+
+from ecp210.drivers.firmware import Firmware
+from ecp210.drivers.protocol import (
+    DELIMITER,
+    PROTOCOL_VERSION,
+    Cmd,
+    CrcError,
+    Deframer,
+    Fault,
+    Hello,
+    Info,
+    Poll,
+    SampleFrame,
+    decode,
+    encode,
+)
+from ecp210.errors import ConfigError, ProtocolError
+from ecp210.sim.params import PlantSettings
+
+TICK = 1e-3
+"""The emulator's plant/watchdog update period when no frame arrives (s)."""
+
+
+@dataclass(frozen=True)
+class Faults:
+    """Faults injected by the emulator (all off by default)."""
+
+    drop: float = 0.0
+    """Probability that a frame (either direction) is lost."""
+    corrupt: float = 0.0
+    """Probability that a byte (either direction) is replaced by another."""
+    latency: float = 0.0
+    """Extra delay before each reply (s)."""
+    disconnect_after: float = 0.0
+    """Close the line this long after the start (s); 0 = never."""
+    stall: float = 0.0
+    """Freeze (read nothing, answer nothing) for this long (s) ..."""
+    stall_at: float = 1.0
+    """... this long after the start (s)."""
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("drop", "corrupt"):
+            v = getattr(self, name)
+            if not 0.0 <= v < 1.0:
+                raise ConfigError(f"fault {name} = {v!r}: must be a probability in [0, 1)")
+        for name in ("latency", "disconnect_after", "stall", "stall_at"):
+            v = getattr(self, name)
+            if not v >= 0.0:
+                raise ConfigError(f"fault {name} = {v!r}: must be >= 0 (s)")
+
+
+@dataclass
+class EmulatorStats:
+    """What the emulator saw and did."""
+
+    frames: int = 0
+    crc_errors: int = 0
+    protocol_errors: int = 0
+    dropped: int = 0
+    corrupted: int = 0
+    polls: int = 0
+    commands: int = 0
+    ignored: int = 0
+    """Commands ignored because no HELLO with a supported version opened a session."""
+    watchdog_trips: int = 0
+    disconnected: bool = False
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+class FaultInjector:
+    """Drops frames and corrupts bytes with the configured probabilities (seeded)."""
+
+    def __init__(self, faults: Faults, stats: EmulatorStats) -> None:
+        self.faults = faults
+        self.stats = stats
+        self.rng = random.Random(faults.seed)
+
+    def drop(self) -> bool:
+        if self.faults.drop and self.rng.random() < self.faults.drop:
+            self.stats.dropped += 1
+            return True
+        return False
+
+    def corrupt(self, data: bytes) -> bytes:
+        p = self.faults.corrupt
+        if not p:
+            return data
+        rng = self.rng
+        out = bytearray(data)
+        for i in range(len(out)):
+            if rng.random() < p:
+                out[i] ^= rng.randrange(1, 256)
+                self.stats.corrupted += 1
+        return bytes(out)
+
+
+class EmulatorBase:
+    """Wall clock, firmware, faults, delayed replies and the serve loop; subclasses do the wire."""
+
+    def __init__(self, plant: PlantSettings, *, watchdog: float = 0.010,
+                 faults: Faults | None = None, name: str = "ecp210-emulator",
+                 trace: list[tuple[float, int]] | None = None) -> None:
+        self.firmware = Firmware(plant, watchdog=watchdog, protocol=PROTOCOL_VERSION, name=name,
+                                 trace=trace)
+        self.faults = faults if faults is not None else Faults()
+        self.stats = EmulatorStats()
+        self.inject = FaultInjector(self.faults, self.stats)
+        self._stop = threading.Event()
+        self._outbox: list[tuple[float, int, Any]] = []
+        self._n_out = 0
+        self._t0 = time.monotonic()
+
+    def now(self) -> float:
+        """Rig time (s) since the emulator started."""
+        return time.monotonic() - self._t0
+
+    def stop(self) -> None:
+        """Ask :meth:`serve` to return (thread safe)."""
+        self._stop.set()
+
+    def reply(self, item: Any) -> None:
+        """Queue an outgoing frame, after the configured latency."""
+        self._n_out += 1
+        heapq.heappush(self._outbox, (self.now() + self.faults.latency, self._n_out, item))
+
+    def serve(self, duration: float | None = None) -> EmulatorStats:
+        """Run until :meth:`stop`, ``duration`` s, or the injected disconnect."""
+        f = self.faults
+        stalled = f.stall == 0.0
+        try:
+            while not self._stop.is_set():
+                now = self.now()
+                if duration is not None and now >= duration:
+                    break
+                if f.disconnect_after and now >= f.disconnect_after:
+                    self.stats.disconnected = True
+                    break
+                if not stalled and now >= f.stall_at:
+                    time.sleep(f.stall)
+                    stalled = True
+                    continue
+                while self._outbox and self._outbox[0][0] <= now:
+                    self.transmit(heapq.heappop(self._outbox)[2])
+                wait = TICK if not self._outbox else min(TICK, self._outbox[0][0] - now)
+                self.receive(max(wait, 0.0))
+                self.firmware.advance(self.now())
+        finally:
+            self.stats.watchdog_trips = self.firmware.trips
+            self.close()
+        return self.stats
+
+    def receive(self, timeout: float) -> None:
+        """Wait up to ``timeout`` s for incoming data and handle it."""
+        raise NotImplementedError
+
+    def transmit(self, item: Any) -> None:
+        """Put one queued reply on the wire."""
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Release the wire."""
+
+
+class SerialEmulator(EmulatorBase):
+    """The serial protocol on a pseudo-terminal; the host opens ``serial://`` + :attr:`port`."""
+
+    def __init__(self, plant: PlantSettings, **kwargs: Any) -> None:
+        super().__init__(plant, **kwargs)
+        self._master, self._slave = os.openpty()
+        tty.setraw(self._slave)
+        os.set_blocking(self._master, False)
+        self.port = os.ttyname(self._slave)
+        self._deframer = Deframer()
+        self._session = False
+
+    @property
+    def url(self) -> str:
+        """What to pass to ``ecp210 run --driver``."""
+        return f"serial://{self.port}"
+
+    def receive(self, timeout: float) -> None:
+        try:
+            ready, _, _ = select.select((self._master,), (), (), timeout)
+            data = os.read(self._master, 4096) if ready else b""
+        except BlockingIOError:
+            return
+        except OSError:  # EIO: no host has the port open
+            return
+        if not data:
+            return
+        now = self.now()
+        for chunk in self._deframer.feed(self.inject.corrupt(data)):
+            self.handle(chunk, now)
+
+    def handle(self, chunk: bytes, now: float) -> None:
+        """One received chunk: decode, obey, answer."""
+        try:
+            frame = decode(chunk)
+        except CrcError:
+            self.stats.crc_errors += 1
+            return
+        except ProtocolError:
+            self.stats.protocol_errors += 1
+            return
+        self.stats.frames += 1
+        if self.inject.drop():
+            return
+        fw = self.firmware
+        if isinstance(frame, Poll):
+            self.stats.polls += 1
+            enc1, enc2, status = fw.sample(now)
+            self.reply(SampleFrame(frame.seq, fw.cmd_seq, round(now * 1e6) & 0xFFFFFFFF,
+                                   enc1, enc2, status))
+        elif isinstance(frame, Cmd):
+            if not self._session:
+                self.stats.ignored += 1
+                return
+            self.stats.commands += 1
+            fw.command(now, frame.seq, frame.counts, frame.enable)
+        elif isinstance(frame, Hello):
+            self._session = frame.version == fw.protocol
+            if not self._session:
+                self.reply(Fault(1, f"unsupported protocol version {frame.version}; "
+                                    f"this rig speaks {fw.protocol}"))
+            info = fw.hello(now, frame.watchdog_us / 1e6)
+            self.reply(Info(info.protocol, info.counts_per_m1, info.counts_per_m2,
+                            info.newtons_per_count, info.force_limit,
+                            round(info.watchdog * 1e6), info.name))
+        else:
+            self.stats.protocol_errors += 1  # a rig-to-host frame sent to the rig
+
+    def transmit(self, item: Any) -> None:
+        if self.inject.drop():
+            return
+        data = self.inject.corrupt(DELIMITER + encode(item))
+        with contextlib.suppress(OSError):  # host not reading / not connected: lost
+            os.write(self._master, data)
+
+    def close(self) -> None:
+        for fd in (self._master, self._slave):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+        self._master = self._slave = -1

@@ -1,0 +1,72 @@
+"""``ecp210 emulate serial|can``: serve the SIL plant in real time behind the wire protocols.
+
+The first line on stdout is the driver URL for the host (``ecp210 run --driver URL``); the
+emulator then runs until interrupted, ``--duration`` or the injected disconnect, and prints its
+counters on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("emulate", help="serve the SIL plant behind the serial/CAN protocol",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("wire", choices=("serial", "can"), help="which protocol to serve")
+    p.add_argument("--config", default=None, help="TOML file or shipped name; its [plant] "
+                   "moves, its [driver] watchdog is the rig's default")
+    p.add_argument("--watchdog", type=float, default=None,
+                   help="rig default watchdog period (s); the host's HELLO may change it")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many s")
+    c = p.add_argument_group("CAN")
+    c.add_argument("--interface", default="slcan",
+                   help="slcan (a pseudo-terminal speaking slcan, default) or a python-can "
+                        "interface name (e.g. socketcan, udp_multicast)")
+    c.add_argument("--channel", default=None, help="python-can channel (not for slcan)")
+    c.add_argument("--bitrate", type=int, default=1_000_000, help="CAN bit rate (bit/s)")
+    f = p.add_argument_group("fault injection")
+    f.add_argument("--drop", type=float, default=0.0, help="probability a frame is lost")
+    f.add_argument("--corrupt", type=float, default=0.0,
+                   help="probability a byte is corrupted (serial; CAN: a frame's data)")
+    f.add_argument("--latency", type=float, default=0.0, help="extra reply delay (ms)")
+    f.add_argument("--disconnect-after", type=float, default=0.0,
+                   help="close the line after this many s (0 = never)")
+    f.add_argument("--stall", type=float, default=0.0, help="freeze for this many ms ...")
+    f.add_argument("--stall-at", type=float, default=1.0, help="... this many s after start")
+    f.add_argument("--seed", type=int, default=0, help="seed of the fault generator")
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from ecp210.drivers.emulator import Faults
+    from ecp210.rig.config import load_config
+
+    cfg = load_config(args.config)
+    faults = Faults(drop=args.drop, corrupt=args.corrupt, latency=args.latency * 1e-3,
+                    disconnect_after=args.disconnect_after, stall=args.stall * 1e-3,
+                    stall_at=args.stall_at, seed=args.seed)
+    watchdog = cfg.driver.watchdog if args.watchdog is None else args.watchdog
+    if args.wire == "serial":
+        from ecp210.drivers.emulator import SerialEmulator
+
+        em = SerialEmulator(cfg.plant, watchdog=watchdog, faults=faults)
+    else:
+        from ecp210.drivers.can_emulator import CanEmulator
+
+        em = CanEmulator(cfg.plant, interface=args.interface, channel=args.channel,
+                         bitrate=args.bitrate, watchdog=watchdog, faults=faults)
+    print(em.url, flush=True)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, lambda *_: em.stop())
+    try:
+        stats = em.serve(args.duration)
+    except KeyboardInterrupt:
+        em.close()
+        stats = em.stats
+    print("emulator: " + " ".join(f"{k}={v}" for k, v in stats.to_dict().items()),
+          file=sys.stderr, flush=True)
+    return 0

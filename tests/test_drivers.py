@@ -1,0 +1,175 @@
+"""Driver base, URL registry and the sim:// backend: behaviour seen through the Driver API."""
+
+from __future__ import annotations
+
+import gc
+import math
+import time
+
+import pytest
+
+from ecp210.drivers import open_driver
+from ecp210.drivers.base import Driver, InvalidForceError, Status
+from ecp210.drivers.settings import DriverSettings
+from ecp210.errors import DriverError, DriverInitializationError
+from ecp210.sim.params import ActuatorSettings, PlantSettings
+
+
+@pytest.mark.parametrize("url, fragment", [
+    ("ftp://rig", "sim://"),
+    ("not a url", "serial://"),
+    ("sim://?speed=3", "'speed'"),
+    ("sim://host", "no host"),
+    ("serial:///dev/ttyUSB0?baudrate=9600", "baud"),
+    ("serial:///dev/ttyUSB0?timeout=abc", "timeout"),
+    ("can://socketcan/can0?bitrate=fast", "bitrate"),
+    ("can://socketcan", "can://<interface>/<channel>"),
+    ("can://nosuchinterface/x", "nosuchinterface"),
+    ("sim://?timeout=0", "read_timeout"),
+])
+def test_bad_urls_are_rejected_with_the_expected_form(url: str, fragment: str) -> None:
+    with pytest.raises(DriverInitializationError) as exc:
+        open_driver(url)
+    msg = str(exc.value)
+    assert fragment in msg and "\n" not in msg
+
+
+def test_lockstep_only_for_sim() -> None:
+    with pytest.raises(DriverInitializationError, match="lockstep"):
+        open_driver("serial:///dev/ttyUSB0", lockstep=True)
+    with pytest.raises(DriverInitializationError, match="contradicts"):
+        open_driver("sim://?lockstep=0", lockstep=True)
+    assert open_driver("sim://").lockstep is True
+    assert open_driver("sim://?lockstep=0").lockstep is False
+    assert open_driver("serial:///dev/ttyUSB0").lockstep is False
+
+
+def test_url_options_override_settings() -> None:
+    d = open_driver("sim://?timeout=0.5&watchdog=0.2&max_errors=9",
+                    settings=DriverSettings(read_timeout=0.01))
+    assert (d.settings.read_timeout, d.settings.watchdog, d.settings.max_errors) == (0.5, 0.2, 9)
+    assert d.settings.url == "sim://?timeout=0.5&watchdog=0.2&max_errors=9"
+
+
+def test_sim_is_a_driver_and_reports_info() -> None:
+    plant = PlantSettings(actuator=ActuatorSettings(force_limit=7.0))
+    with open_driver("sim://", plant=plant) as d:
+        assert isinstance(d, Driver)
+        info = d.info
+        assert info.force_limit == 7.0
+        assert info.counts_per_m1 == plant.encoder.counts_per_m1
+        assert set(info.to_dict()) >= {"protocol", "counts_per_m1", "counts_per_m2",
+                                       "newtons_per_count", "force_limit", "watchdog", "name"}
+
+
+def test_lockstep_advances_one_period_per_write() -> None:
+    period = 2e-3
+    with open_driver("sim://", period=period) as d:
+        s0 = d.read()
+        assert d.read() == s0  # no write, no time passes, same sample
+        for k in range(1, 6):
+            d.write(0.0)
+            s = d.read()
+            assert s.seq == s0.seq + k
+            assert s.t == pytest.approx(s0.t + k * period)
+
+
+def test_positive_force_moves_cart1_positive_and_zero_stops_it() -> None:
+    with open_driver("sim://") as d:
+        x0 = d.read().x1
+        for _ in range(300):
+            d.write(3.0)
+        pushed = d.read()
+        assert pushed.x1 > x0 + 1e-3
+        assert pushed.status & Status.ENABLED
+        for _ in range(2000):
+            d.write(0.0)
+        a = d.read()
+        for _ in range(200):
+            d.write(0.0)
+        b = d.read()
+        assert b.x1 == a.x1  # Coulomb friction holds the cart once the spring lets go
+
+
+def test_positions_are_quantised_encoder_readings_in_metres() -> None:
+    plant = PlantSettings(x1_0=0.0123, x2_0=-0.004)
+    with open_driver("sim://", plant=plant) as d:
+        s = d.read()
+        q1 = 1.0 / d.info.counts_per_m1
+        q2 = 1.0 / d.info.counts_per_m2
+        assert abs(s.x1 - 0.0123) <= q1 and abs(s.x2 + 0.004) <= q2
+        assert s.x1 / q1 == pytest.approx(round(s.x1 / q1))
+
+
+def test_non_finite_force_writes_zero_and_raises() -> None:
+    with open_driver("sim://") as d:
+        d.write(2.0)
+        for bad in (math.nan, math.inf, -math.inf):
+            with pytest.raises(InvalidForceError, match="not finite"):
+                d.write(bad)
+            assert d.firmware.force == 0.0
+
+
+def test_force_is_clipped_to_the_rig_limit() -> None:
+    plant = PlantSettings(actuator=ActuatorSettings(force_limit=5.0))
+    with open_driver("sim://", plant=plant) as d:
+        d.write(100.0)
+        assert d.firmware.force == pytest.approx(5.0, abs=d.info.newtons_per_count)
+        assert d.stats.clipped == 1
+        d.write(-100.0)
+        assert d.firmware.force == pytest.approx(-5.0, abs=d.info.newtons_per_count)
+
+
+def test_close_commands_zero_and_is_idempotent() -> None:
+    trace: list = []
+    d = open_driver("sim://")
+    d.open()
+    fw = d.firmware
+    fw.trace = trace
+    d.write(4.0)
+    d.close()
+    assert fw.force == 0.0 and not fw.enabled
+    d.close()
+    with pytest.raises(DriverError, match="not open"):
+        d.read()
+    with pytest.raises(DriverError, match="not open"):
+        d.write(1.0)
+
+
+def test_unclosed_driver_warns() -> None:
+    d = open_driver("sim://")
+    d.open()
+    with pytest.warns(ResourceWarning, match="never closed"):
+        del d
+        gc.collect()
+
+
+def test_period_must_be_shorter_than_watchdog() -> None:
+    with pytest.raises(DriverInitializationError, match="watchdog"):
+        open_driver("sim://?watchdog=0.002", period=0.005).open()
+
+
+def test_realtime_watchdog_trips_latches_and_rearms() -> None:
+    with open_driver("sim://?lockstep=0&watchdog=0.02") as d:
+        d.write(1.0)
+        assert d.read().status & Status.ENABLED
+        time.sleep(0.05)  # longer than the watchdog: the host "stalled"
+        s = d.read()
+        assert s.status & Status.WATCHDOG and not s.status & Status.ENABLED
+        assert d.firmware.force == 0.0
+        d.write(1.0)  # not obeyed while latched
+        assert d.read().status & Status.WATCHDOG and d.firmware.force == 0.0
+        d.rearm()
+        d.write(1.0)
+        s = d.read()
+        assert s.status & Status.ENABLED and not s.status & Status.WATCHDOG
+        assert d.firmware.force == pytest.approx(1.0, abs=d.info.newtons_per_count)
+
+
+def test_realtime_sim_follows_the_wall_clock() -> None:
+    with open_driver("sim://?lockstep=0&watchdog=1") as d:
+        a = d.read()
+        time.sleep(0.03)
+        b = d.read()
+        assert b.seq > a.seq
+        assert b.t - a.t >= 0.03  # at least the sleep, however late the reading
