@@ -35,6 +35,10 @@ class LoopSettings(Settings):
     gc: str = param("freeze", choice("freeze", "disable", "keep"), "garbage collector in the run")
     timer_slack: int = param(1, integer(0), "prctl timer slack (ns); 0 leaves it", "ns")
     require_rt: bool = param(False, boolean(), "fail when a real-time knob is not permitted")
+    switch_interval: float = param(1e-4, real(0.0, 0.1),
+                                   "sys.setswitchinterval in real-time runs: the longest a "
+                                   "busy telemetry thread keeps the GIL from a waking tick "
+                                   "(0 leaves it)", "s")
 
     @property
     def period(self) -> float:

@@ -1,0 +1,135 @@
+"""Clocks of the loop executive: host-paced absolute deadlines or virtual lockstep time.
+
+Both clocks put tick ``k`` on the grid ``t_k = k * period`` (s since the start of the run).
+:meth:`wait_next` returns the tick time of the next tick to run and leaves on the clock what the
+loop records about it: ``k`` (grid index), ``late_ns`` (start lateness), ``missed`` (grid points
+skipped just before it) and ``behind`` (how many periods the tick is behind schedule; the loop
+trips a fault when it reaches ``[loop] max_missed``).
+
+Definitions (used by counters, logs and ``docs/benchmarks.md``):
+
+* **overrun**: when the loop asks for the next tick, its deadline has already passed (the work of
+  the previous tick did not fit in one period).
+* ``skip`` policy: after an overrun the clock moves to the next grid point still in the future;
+  the grid points passed over are **missed ticks**. The phase never changes.
+* ``catch-up`` policy: no tick is dropped; the late ones run back to back until the loop is on
+  time again. ``behind`` is the backlog in periods.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+from ecp210.errors import ConfigError
+
+OVERRUN_POLICIES = ("skip", "catch-up")
+
+
+class LockstepClock:
+    """Virtual time for software-in-the-loop runs: never sleeps, never late."""
+
+    realtime = False
+
+    def __init__(self, period: float) -> None:
+        if not period > 0.0:
+            raise ConfigError(f"period = {period!r}: must be > 0 s")
+        self.period = period
+        self.measured_period = period
+        self.k = -1
+        self.late_ns = 0
+        self.missed = 0
+        self.behind = 0
+        self.overruns = 0
+        self.missed_total = 0
+
+    def start(self) -> None:
+        """Back to before tick 0."""
+        self.k = -1
+
+    def wait_next(self) -> float:
+        """The next tick time, at once."""
+        self.k += 1
+        return self.k * self.period
+
+
+class RealTimeClock:
+    """Absolute deadlines on ``CLOCK_MONOTONIC`` with a hybrid sleep + short spin.
+
+    The thread sleeps until ``spin`` before the deadline (``time.sleep`` releases the GIL and
+    uses ``clock_nanosleep``), then busy-waits the rest. Spinning only the last ~150 µs keeps a
+    SCHED_FIFO thread clear of RT throttling (DESIGN.md, Real time). Deadlines are
+    ``t0 + round(k * period)`` in integer nanoseconds, so there is no drift however long the run.
+    """
+
+    realtime = True
+
+    def __init__(self, period: float, *, spin: float = 150e-6, overrun: str = "skip",
+                 now: Callable[[], int] = time.monotonic_ns,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
+        if not period > 0.0:
+            raise ConfigError(f"period = {period!r}: must be > 0 s")
+        if overrun not in OVERRUN_POLICIES:
+            raise ConfigError(f"overrun = {overrun!r}: must be one of "
+                              f"{', '.join(map(repr, OVERRUN_POLICIES))}")
+        if not 0.0 <= spin < period:
+            raise ConfigError(f"spin = {spin!r}: must be in [0, period = {period:g}) s")
+        self.period = period
+        self.period_ns = period * 1e9
+        self.spin_ns = int(spin * 1e9)
+        self.skip = overrun == "skip"
+        self._now = now
+        self._sleep = sleep
+        self.t0_ns = 0
+        self.start_ns = 0
+        self.measured_period = period
+        """Start-to-start interval of the last two ticks (s), beside the nominal ``period``."""
+        self.k = -1
+        self.late_ns = 0
+        self.missed = 0
+        self.behind = 0
+        self.overruns = 0
+        self.missed_total = 0
+
+    def start(self, t0_ns: int | None = None) -> None:
+        """Put tick 0 at ``t0_ns`` (default: one period from now, time to settle)."""
+        self.t0_ns = self._now() + int(self.period_ns) if t0_ns is None else t0_ns
+        self.start_ns = self.t0_ns - int(self.period_ns)
+        self.k = -1
+        self.overruns = self.missed_total = 0
+
+    def deadline_ns(self, k: int) -> int:
+        """Absolute deadline of grid point ``k`` (ns, monotonic clock)."""
+        return self.t0_ns + round(k * self.period_ns)
+
+    def wait_next(self) -> float:
+        """Sleep until the next tick's deadline; returns its tick time (s since tick 0)."""
+        now = self._now
+        k = self.k + 1
+        deadline = self.t0_ns + round(k * self.period_ns)
+        t = now()
+        missed = 0
+        if t > deadline:
+            self.overruns += 1
+            if self.skip:
+                missed = int((t - deadline) // self.period_ns) + 1
+                k += missed
+                deadline = self.t0_ns + round(k * self.period_ns)
+                self.missed_total += missed
+        rest = deadline - t - self.spin_ns
+        if rest > 0:
+            self._sleep(rest * 1e-9)
+            t = now()
+        while t < deadline:
+            t = now()
+        self.k = k
+        self.missed = missed
+        self.late_ns = t - deadline
+        self.behind = missed if self.skip else int(self.late_ns // self.period_ns)
+        self.measured_period = (t - self.start_ns) * 1e-9
+        self.start_ns = t
+        return k * self.period
+
+
+Clock = LockstepClock | RealTimeClock
+"""Either clock; the loop needs ``start``, ``wait_next`` and the attributes set by it."""

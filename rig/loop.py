@@ -1,0 +1,372 @@
+"""The loop executive: read -> update -> safety -> write -> push at absolute deadlines.
+
+The executive owns time and safety; drivers own I/O; controllers own math (DESIGN.md, One
+tick), in the manner of ros2_control's controller manager. :func:`run` takes everything built
+and opened by its caller (``ecp210 run``, the experiment runner, tests) and **owns** the driver
+and the telemetry from then on: whatever happens, it writes 0 N and closes both.
+
+One tick ``k`` (scheduled time ``t = k * period``)::
+
+    clock.wait_next()          absolute deadline (real time) or virtual (lockstep)
+    sample = driver.read()     read_us
+    out = controller.step()    compute_us (controller + safety filter)
+    u = safety.filter()
+    driver.write(u)            write_us
+    telemetry.push(record)     push_us, measured after the push: stored with tick k+1
+
+The record is ``TICK_BASE_FIELDS + controller.fields``: ``seq`` is the tick number ``k`` on the
+clock grid (gaps are missed ticks), ``t`` the scheduled time, ``u_cmd`` the controller's force,
+``u`` the force written, ``fault`` the code of :data:`ecp210.rig.safety.FAULT_REASONS` (0 = ok),
+``late_us`` the start lateness. Every record is also kept in a preallocated float64 array
+(``8 * len(fields)`` bytes per tick of the run's duration) for the end-of-run summary.
+
+0 N: written before the first tick (real drivers; a lockstep plant starts at rest with no
+command, and a write would advance its virtual time), in the tick of any fault, and on every
+way out -- normal end, exception, SIGINT (exit 130), SIGTERM (exit 143). Overruns are recorded
+as ``overrun`` events, faults as ``fault`` events, the start (with the real-time knobs) and the
+stop as ``start``/``stop`` events.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from ecp210.control.sample import Controller
+from ecp210.errors import DriverError, Ecp210Error
+from ecp210.rig.clock import Clock
+from ecp210.rig.config import Config
+from ecp210.rig.metrics import RunMetrics, percentiles, run_metrics
+from ecp210.rig.rt import RtState, apply_rt
+from ecp210.rig.safety import SafetySupervisor
+from ecp210.rig.telemetry import TICK_BASE_FIELDS, Telemetry, TelemetryStats
+
+TIMING_FIELDS = ("late_us", "read_us", "compute_us", "write_us", "push_us")
+"""Timing columns of the tick record (µs)."""
+
+EXIT_OK, EXIT_FAULT, EXIT_SIGINT, EXIT_SIGTERM = 0, 1, 130, 143
+
+
+class Live(Protocol):
+    """A live view of a running :class:`Executive` (``ecp210.rig.progress``); its thread must
+    only read the executive's counters and array, never touch the tick."""
+
+    def start(self, executive: Executive) -> None: ...
+
+    def note(self, text: str) -> None: ...
+
+    def stop(self) -> None: ...
+
+
+@dataclass
+class RunResult:
+    """What a run did: exit code, one-line message, every tick record and the counters."""
+
+    exit_code: int
+    status: str
+    """``completed``, ``fault``, ``sigint`` or ``sigterm``."""
+    message: str
+    fields: tuple[str, ...]
+    data: np.ndarray
+    """One row per executed tick, one column per field (float64)."""
+    period: float
+    x2d: float
+    realtime: bool
+    fault_reason: str = ""
+    fault_detail: str = ""
+    overruns: int = 0
+    missed: int = 0
+    clamped: int = 0
+    last_push_us: float = math.nan
+    wall: float = 0.0
+    """Wall-clock length of the tick loop (s)."""
+    rt: list[str] = field(default_factory=list)
+    telemetry: TelemetryStats | None = None
+
+    @property
+    def ticks(self) -> dict[str, np.ndarray]:
+        """Column views by field name (the same shape as ``read_log(...).ticks``)."""
+        return {f: self.data[:, i] for i, f in enumerate(self.fields)}
+
+    @property
+    def duration(self) -> float:
+        """Tick time covered (s)."""
+        return len(self.data) * self.period if len(self.data) else 0.0
+
+    @property
+    def speed(self) -> float:
+        """Tick time per wall time (× real time)."""
+        return self.duration / self.wall if self.wall > 0 else math.nan
+
+    def timing(self) -> dict[str, dict[str, float]]:
+        """p50/p99/p99.9/max of each timing column (µs); push_us re-aligned to its own tick."""
+        out = {}
+        for name in TIMING_FIELDS:
+            col = self.data[:, self.fields.index(name)]
+            if name == "push_us":
+                col = np.concatenate((col[1:], [self.last_push_us]))
+                col = col[np.isfinite(col)]
+            out[name] = percentiles(col)
+        return out
+
+    def metrics(self) -> RunMetrics:
+        """Settle time, steady error, overshoot, u rms/max, chattering, time stuck (metrics)."""
+        return run_metrics(self.ticks, self.x2d)
+
+    def summary(self) -> list[str]:
+        """The end-of-run summary, a few lines."""
+        lines = [f"{self.status}: {self.message}"]
+        if len(self.data):
+            m = self.metrics()
+            settle = "not settled" if math.isnan(m.settle_time) else f"{m.settle_time:.3f} s"
+            lines.append(f"x2d {self.x2d * 1e3:.2f} mm: settle (±0.5 mm) {settle}, steady error "
+                         f"{m.steady_error * 1e3:.3f} mm, overshoot {m.overshoot * 1e3:.3f} mm, "
+                         f"max |u| {m.u_max:.3f} N, u rms {m.u_rms:.3f} N, "
+                         f"chattering {m.chattering:.1f} N/s, stuck {m.time_stuck:.2f} s")
+        mode = "real time" if self.realtime else "lockstep"
+        lines.append(f"{len(self.data)} ticks in {self.wall:.2f} s ({mode}, "
+                     f"{self.speed:.1f}× real time); overruns {self.overruns}, missed ticks "
+                     f"{self.missed}, clamped {self.clamped}")
+        for name, p in self.timing().items():
+            lines.append(f"  {name:<11} p50 {p['p50']:8.1f}  p99 {p['p99']:8.1f}  "
+                         f"p99.9 {p['p99.9']:8.1f}  max {p['max']:8.1f} µs")
+        if self.telemetry is not None:
+            lines.append(self.telemetry.summary())
+        return lines
+
+
+class Executive:
+    """One run of the loop; see the module docstring. Counters ``i`` (ticks done) and ``data``
+    may be read from another thread while it runs."""
+
+    def __init__(self, config: Config, driver: Any, controller: Controller,
+                 telemetry: Telemetry | None, clock: Clock, *, live: Live | None = None,
+                 handle_signals: bool = True, apply_knobs: bool = True) -> None:
+        self.config = config
+        self.driver = driver
+        self.controller = controller
+        self.telemetry = telemetry
+        self.clock = clock
+        self.live = live
+        self.handle_signals = handle_signals
+        self.apply_knobs = apply_knobs
+        self.fields = TICK_BASE_FIELDS + tuple(controller.fields)
+        self.period = config.loop.period
+        if not math.isclose(clock.period, self.period, rel_tol=1e-12):
+            raise ValueError(f"clock period {clock.period!r} s != [loop] period "
+                             f"{self.period!r} s")
+        self.n_ticks = max(1, round(config.loop.duration / self.period))
+        self.safety = SafetySupervisor(config.safety, tuple(controller.fields),
+                                       config.loop.max_missed)
+        self.data = np.zeros((self.n_ticks, len(self.fields)))
+        self.i = 0
+        self.t = 0.0
+        self.signal = 0
+        self._last_push_us = math.nan
+        self._stats: TelemetryStats | None = None
+        self._old_handlers: dict[int, Any] = {}
+
+    # -- signals -------------------------------------------------------------------------------
+
+    def _on_signal(self, signum: int, frame: object) -> None:
+        if self.signal:  # a second signal: the loop is stuck somewhere, leave through finally
+            raise KeyboardInterrupt
+        self.signal = signum
+
+    def _install_signals(self) -> None:
+        if self.handle_signals and threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old_handlers[sig] = signal.signal(sig, self._on_signal)
+
+    def _restore_signals(self) -> None:
+        while self._old_handlers:
+            sig, old = self._old_handlers.popitem()
+            signal.signal(sig, old)
+
+    # -- the run -------------------------------------------------------------------------------
+
+    def run(self) -> RunResult:
+        """Run to the end of ``[loop] duration``, a fault or a signal; always 0 N and closed."""
+        tel, rt = self.telemetry, RtState()
+        wall = 0.0
+        error = ""
+        self._install_signals()
+        try:
+            if tel is not None:
+                tel.start()
+            if self.live is not None:
+                self.live.start(self)  # its thread starts before SCHED_FIFO: it does not inherit
+            if self.apply_knobs:
+                rt = apply_rt(self.config.loop, realtime=self.clock.realtime)
+            mode = "real time" if self.clock.realtime else "lockstep"
+            start = (f"{self.driver.url} {self.controller.name} {mode} {1 / self.period:g} Hz; "
+                     f"{rt.summary()}")
+            if tel is not None:
+                tel.event(0.0, "start", start)
+            if self.live is not None:
+                self.live.note(f"start: {start}")
+            if not self.driver.lockstep:
+                self._settle_link()
+                self.driver.write(0.0)
+            w0 = time.perf_counter()
+            try:
+                self._ticks()
+            finally:
+                wall = time.perf_counter() - w0
+        except DriverError as exc:
+            self.safety.trip("driver", str(exc))
+        except Ecp210Error as exc:
+            self.safety.trip("exception", f"{type(exc).__name__}: {exc}")
+        except BaseException as exc:
+            if tel is not None:
+                tel.event(self.t, "error", f"{type(exc).__name__}: {exc}; 0 N written")
+            raise
+        finally:
+            error = self._shutdown(rt)
+        return self._result(rt, wall, error)
+
+    def _settle_link(self, tries: int = 50) -> None:
+        """Read until a read returns within a quarter period (at most ``tries``), before the
+        first command arms the rig's watchdog: it checks the link, drains samples queued
+        during the setup, and lets a real-time SIL plant catch up with the setup time."""
+        read, timeout = self.driver.read, self.config.driver.read_timeout
+        for _ in range(tries):
+            a = time.perf_counter()
+            read(timeout)
+            if time.perf_counter() - a < 0.25 * self.period:
+                return
+
+    def _ticks(self) -> None:
+        """The hot path; locals only, no I/O, no allocation beyond the record tuple."""
+        clock, safety, data = self.clock, self.safety, self.data
+        read, write, step = self.driver.read, self.driver.write, self.controller.step
+        reset, filt, wait = self.controller.reset, safety.filter, clock.wait_next
+        tel = self.telemetry
+        push = tel.push if tel is not None else _discard
+        event = tel.event if tel is not None else _discard
+        mono = time.monotonic_ns
+        timeout = self.config.driver.read_timeout
+        n = self.n_ticks
+        pending_reset = True
+        overruns = 0
+        push_us = math.nan
+        i = 0
+        clock.start()
+        while not self.signal:
+            t = wait()
+            k = clock.k
+            if k >= n:
+                break
+            a = mono()
+            sample = read(timeout)
+            b = mono()
+            if pending_reset:
+                reset(sample)
+                pending_reset = False
+            out = step(t, sample)
+            u = filt(sample, out.u, out.signals, clock.behind)
+            c = mono()
+            write(u)
+            d = mono()
+            rec = (k, t, sample.x1, sample.x2, out.u, u, float(safety.code),
+                   clock.late_ns * 1e-3, (b - a) * 1e-3, (c - b) * 1e-3, (d - c) * 1e-3,
+                   push_us, *out.signals)
+            push(rec)
+            push_us = (mono() - d) * 1e-3
+            data[i] = rec
+            i += 1
+            self.i = i
+            self.t = t
+            if clock.overruns != overruns:
+                overruns = clock.overruns
+                event(t, "overrun", f"tick {k}: {clock.late_ns * 1e-3:.0f} µs late, "
+                      f"{clock.missed} ticks missed")
+            if safety.code:
+                event(t, "fault", f"{safety.reason}: {safety.detail}; 0 N written")
+                break
+        self._last_push_us = push_us
+
+    def _shutdown(self, rt: RtState) -> str:
+        """0 N, undo the knobs, close driver and telemetry. Returns what failed ('' if none)."""
+        problems = []
+        driver = self.driver
+        try:
+            driver.write(0.0)
+        except Exception as exc:  # close() below tries 0 N once more
+            problems.append(f"writing 0 N failed: {exc}")
+        rt.restore()
+        self._restore_signals()
+        if self.live is not None:
+            self.live.stop()
+        try:
+            driver.close()
+        except Exception as exc:  # reported in the result
+            problems.append(f"closing {driver.url} failed: {exc}")
+        if self.telemetry is not None:
+            status, code = self._status()
+            self.telemetry.event(self.t, "stop", f"{status} (exit {code}); 0 N written"
+                                 + "".join(f"; {p}" for p in problems))
+            self._stats = self.telemetry.close()
+        return "; ".join(problems)
+
+    def _status(self) -> tuple[str, int]:
+        if self.safety.faulted:
+            return "fault", EXIT_FAULT
+        if self.signal == signal.SIGINT:
+            return "sigint", EXIT_SIGINT
+        if self.signal == signal.SIGTERM:
+            return "sigterm", EXIT_SIGTERM
+        return "completed", EXIT_OK
+
+    def _result(self, rt: RtState, wall: float, error: str) -> RunResult:
+        status, code = self._status()
+        s = self.safety
+        if status == "fault":
+            message = f"fault {s.reason} at t = {self.t:.3f} s: {s.detail}; 0 N written"
+        elif status == "completed":
+            message = f"{self.i} ticks, {self.i * self.period:.3f} s"
+        else:
+            message = f"stopped by {status.upper()} at t = {self.t:.3f} s; 0 N written"
+        if error:
+            message += f"; {error}"
+            code = code or EXIT_FAULT
+        return RunResult(
+            exit_code=code, status=status, message=message, fields=self.fields,
+            data=self.data[:self.i], period=self.period, x2d=self.config.controller.x2d,
+            realtime=self.clock.realtime, fault_reason=s.reason, fault_detail=s.detail,
+            overruns=self.clock.overruns, missed=self.clock.missed_total, clamped=s.clamped,
+            last_push_us=self._last_push_us, wall=wall, rt=[str(k) for k in rt.knobs],
+            telemetry=self._stats)
+
+
+def _discard(*args: object) -> None:
+    """Stands in for the telemetry when a run has none."""
+
+
+def run(config: Config, driver: Any, controller: Controller, telemetry: Telemetry | None,
+        clock: Clock, *, live: Live | None = None, handle_signals: bool = True,
+        apply_knobs: bool = True) -> RunResult:
+    """Run the loop once (see :class:`Executive`); the driver (opened or not -- it is opened
+    here if needed) and the telemetry belong to the run and are closed by it.
+
+    ``handle_signals``: turn SIGINT/SIGTERM into a clean stop (main thread only);
+    ``apply_knobs``: apply the real-time knobs of ``[loop]`` (lockstep runs: only the gc).
+    """
+    try:
+        ex = Executive(config, driver, controller, telemetry, clock, live=live,
+                       handle_signals=handle_signals, apply_knobs=apply_knobs)
+        driver.open()
+    except BaseException:
+        try:
+            driver.close()
+        finally:
+            if telemetry is not None:
+                telemetry.close()
+        raise
+    return ex.run()

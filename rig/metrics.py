@@ -1,0 +1,131 @@
+"""Run metrics: pure functions on numpy arrays of a run (from ``RunResult`` or an MCAP log).
+
+Positions in m, force in N, time in s. The setpoint band of the paper's comparison is ±0.5 mm.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+BAND = 5e-4
+"""Settling band around x2d (m)."""
+
+
+def _dt(t: np.ndarray) -> float:
+    return float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+
+
+def settle_time(t: np.ndarray, x2: np.ndarray, x2d: float, band: float = BAND) -> float:
+    """Time of the last entry of x2 into ``x2d ± band`` after which it stays (s since ``t[0]``);
+    ``nan`` when the last sample is outside the band."""
+    out = np.flatnonzero(np.abs(np.asarray(x2) - x2d) > band)
+    if len(out) == 0:
+        return 0.0
+    i = out[-1] + 1
+    return float(t[i] - t[0]) if i < len(t) else math.nan
+
+
+def steady_error(t: np.ndarray, x2: np.ndarray, x2d: float, window: float = 1.0) -> float:
+    """Mean |x2 − x2d| over the last ``window`` seconds (m)."""
+    if len(t) == 0:
+        return math.nan
+    sel = t >= t[-1] - window + 0.5 * _dt(t)
+    return float(np.mean(np.abs(np.asarray(x2)[sel] - x2d)))
+
+
+def overshoot(x2: np.ndarray, x2d: float) -> float:
+    """Largest excursion of x2 past x2d, in the direction of the step from ``x2[0]`` (m, >= 0)."""
+    x2 = np.asarray(x2)
+    if len(x2) == 0:
+        return math.nan
+    direction = 1.0 if x2d >= x2[0] else -1.0
+    return float(max(0.0, np.max(direction * (x2 - x2d))))
+
+
+def u_rms(u: np.ndarray) -> float:
+    """Root mean square of the force (N)."""
+    return float(np.sqrt(np.mean(np.square(u)))) if len(u) else math.nan
+
+
+def u_max(u: np.ndarray) -> float:
+    """Largest |u| (N)."""
+    return float(np.max(np.abs(u))) if len(u) else math.nan
+
+
+def chattering(t: np.ndarray, u: np.ndarray) -> float:
+    """Total variation of u per second, ``Σ|Δu| / T`` (N/s)."""
+    span = float(t[-1] - t[0]) if len(t) > 1 else 0.0
+    return float(np.sum(np.abs(np.diff(u)))) / span if span > 0 else math.nan
+
+
+def time_stuck(t: np.ndarray, x1: np.ndarray, x2: np.ndarray, window: float = 0.02,
+               tol: float = 1e-6) -> float:
+    """Time both carts stand still (s): a sample counts when neither position moves more than
+    ``tol`` over the next ``window`` seconds. Logs hold no true velocity; ``tol`` below one
+    encoder count (4.4 µm) means "no count changed"."""
+    dt = _dt(t)
+    if dt <= 0:
+        return 0.0
+    m = max(1, round(window / dt))
+    if len(t) <= m:
+        return 0.0
+    x1, x2 = np.asarray(x1), np.asarray(x2)
+    still = (np.abs(x1[m:] - x1[:-m]) <= tol) & (np.abs(x2[m:] - x2[:-m]) <= tol)
+    return float(np.count_nonzero(still)) * dt
+
+
+def missed_ticks(seq: np.ndarray) -> int:
+    """Grid points skipped, from the gaps of the tick number ``seq`` of the records."""
+    d = np.diff(np.asarray(seq, dtype=np.int64))
+    return int(np.sum(d[d > 1] - 1))
+
+
+def percentiles(x: np.ndarray) -> dict[str, float]:
+    """p50, p99, p99.9 and max of ``x`` (nan when empty)."""
+    if len(x) == 0:
+        return dict.fromkeys(("p50", "p99", "p99.9", "max"), math.nan)
+    p = np.percentile(x, (50.0, 99.0, 99.9))
+    return {"p50": float(p[0]), "p99": float(p[1]), "p99.9": float(p[2]),
+            "max": float(np.max(x))}
+
+
+@dataclass(frozen=True)
+class RunMetrics:
+    """The metrics table of one run (issue 7's report uses the same)."""
+
+    settle_time: float
+    steady_error: float
+    overshoot: float
+    u_rms: float
+    u_max: float
+    chattering: float
+    time_stuck: float
+    faults: int
+    missed: int
+
+    def to_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+
+def run_metrics(ticks: Mapping[str, np.ndarray], x2d: float | None = None,
+                band: float = BAND) -> RunMetrics:
+    """All metrics from the tick columns (``t x1 x2 u fault seq``; ``x2d`` column if present)."""
+    t, x1, x2, u = (np.asarray(ticks[k], dtype=float) for k in ("t", "x1", "x2", "u"))
+    if x2d is None:
+        x2d = float(ticks["x2d"][-1])
+    fault = np.asarray(ticks.get("fault", np.zeros(len(t))))
+    return RunMetrics(
+        settle_time=settle_time(t, x2, x2d, band),
+        steady_error=steady_error(t, x2, x2d),
+        overshoot=overshoot(x2, x2d),
+        u_rms=u_rms(u),
+        u_max=u_max(u),
+        chattering=chattering(t, u),
+        time_stuck=time_stuck(t, x1, x2),
+        faults=int(np.count_nonzero(np.diff(np.concatenate(([0.0], fault))) > 0)),
+        missed=missed_ticks(ticks["seq"]) if "seq" in ticks else 0,
+    )
