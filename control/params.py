@@ -30,16 +30,26 @@ class ControllerSettings(Settings):
 
     type: str = param("smc-hinf", choice(*CONTROLLERS), "control law")
     x2d: float = param(0.02, real(-0.05, 0.05), "cart-2 setpoint (paper: 2.0 cm)", "m")
-    beta: float = param(0.35, positive(), "discontinuous gain β of (15)", "N")
+    beta: float = param(0.35, positive(),
+                        "discontinuous gain β of (15); multiplied by m1 in (15), so an "
+                        "acceleration (§6 prints 'N', the same number for m1 = 1 kg)", "m/s²")
     lam: float = param(0.05, nonneg(), "surface gain λ of (15)", "1/s")
     delta0: float = param(0.1, real(0.0, 1.0, lo_open=True), "reaching law δ0 of (16), in (0, 1]")
     alpha: float = param(10.0, positive(), "reaching law α of (16)")
     p: float = param(10.0, positive(), "reaching law exponent p of (16)")
     s0: str = param("paper-literal", choice("paper-literal", "zero"),
-                    "surface integrator start: 'paper-literal' sets the integral so that s(0) = 0 "
-                    "as §6 states; 'zero' starts both integrals of (14) at 0")
+                    "surface integrator start at activation: 'paper-literal' sets the ∫q1 "
+                    "state so that s(0) = 0 as §6 states; 'zero' starts both integrals of (14) "
+                    "at 0 (a reaching phase first; measured: x2 then stops ~0.9 mm off, "
+                    "DESIGN.md #6)")
     w1_bound: float = param(0.0, nonneg(), "M of (7) used to report the sliding condition", "N")
-    warmup: float = param(0.0, nonneg(), "hold 0 N this long so the observer converges (§5)", "s")
+    warmup: float = param(
+        0.3, nonneg(),
+        "hold 0 N this long while the observer converges, then start the surface integrals (§5: "
+        "'the controller will be activated after the settling-time of the observer'). 0.3 s = "
+        "the measured settling time of (44) from q̂(0) = 0 (0.21 s) plus margin; with 0 and "
+        "q̂(0) = 0 the law acts on a wrong q̂2 and x2 stops ~1 mm off (tests/test_closed_loop.py)",
+        "s")
     pi_kp: float = param(60.0, nonneg(), "PI baseline proportional gain on x2 error", "N/m")
     pi_ki: float = param(120.0, nonneg(), "PI baseline integral gain", "N/(m s)")
     pi_umax: float = param(5.0, positive(), "PI baseline output limit (anti-windup)", "N")
@@ -58,7 +68,13 @@ class ObserverSettings(Settings):
     k7: float = param(1.0, positive(), "observer gain k7 of (44)")
     k8: float = param(10.0, nonneg(), "observer gain k8 of (44)")
     start: str = param("zero", choice("zero", "measured"),
-                       "q̂(0): 'zero' as §6 states (q̂(0) = 0), or the measured positions")
+                       "q̂(0): 'zero' as §6 states (q̂(0) = 0; needs controller.warmup), or "
+                       "the measured positions (q̂2 = q̂4 = 0)")
+    discretisation: str = param(
+        "explicit", choice("explicit", "implicit"),
+        "'explicit' = forward Euler at the period, as the paper's 1 kHz Simulink model (chatters "
+        "at ~2 k3 T in q̂2); 'implicit' = backward Euler of the injection terms (ours, no "
+        "numerical chattering)")
     psi1: float = param(0.0, nonneg(), "bound Ψ1 of (46) checked against (47); 0 skips", "m/s²")
     psi2: float = param(0.0, nonneg(), "bound Ψ2 of (46) checked against (47); 0 skips", "m/s²")
 
@@ -72,11 +88,14 @@ class HinfSettings(Settings):
     eps: float = param(0.0, nonneg(), "perturbation ε of (41) (paper: 0)")
     P: str | tuple[tuple[float, ...], ...] = param(
         "paper", either(choice("paper", "synthesized"), matrix(4, 4)),
-        "P of (42): 'paper' = the printed P_ε (does NOT solve (41), DESIGN.md #1), "
-        "'synthesized' = solved from (41), or an explicit 4x4 matrix")
+        "P of (42): 'paper' = the printed P_ε (does NOT solve (41): residual ‖·‖_F = 898 "
+        "for g2 = e1, 3.7 for e2, DESIGN.md #1; x2 settles in 1.28 s to 0.26 mm), "
+        "'synthesized' = the stabilising solution of (41) (residual ~1e-11; its q3 gain is "
+        "5e-3, x2 stalls ~4 mm short, DESIGN.md #3), or an explicit symmetric 4x4 matrix")
     g2: str = param("e1", choice("e1", "e2"),
                     "input direction of u∞: 'e1' = g2 = [1 0 0 0]ᵀ as printed in (37) "
-                    "(u∞ uses row 1 of P), 'e2' = [0 1 0 0]ᵀ as (15) injects it (DESIGN.md #2)")
+                    "(u∞ uses row 1 of P), 'e2' = [0 1 0 0]ᵀ as (15) injects it (DESIGN.md #2; "
+                    "with the printed P: settles in 3.1 s to 0.07 mm)")
     enabled: bool = param(True, boolean(), "false forces u∞ ≡ 0")
 
     def validate(self) -> None:

@@ -1,0 +1,176 @@
+"""The controllers behind the :class:`~ecp210.control.sample.Controller` protocol.
+
+- ``smc-hinf``: the paper: observer (44), surface (14), law (15) with reaching law (16) and the
+  H∞ stage u∞ = −g2ᵀ P q (42).
+- ``hinf``: law (15) without the λ and discontinuous terms, u∞ kept. Our stand-in for the H∞
+  controller of §6.1 (Rascón et al. 2016, whose gains and velocity filter the paper does not
+  give); it shows what the sliding-mode terms add.
+- ``smc``: law (15) with u∞ ≡ 0 (the plain sliding-mode controller of §3.3).
+- ``pi``: PI on the cart-2 error with output limit and anti-windup, the classical baseline.
+
+Every controller runs the observer (44) and holds 0 N for ``controller.warmup`` seconds while it
+converges (§5: "the controller will be activated after the settling-time of the observer");
+the surface integrals start at the activation tick. u∞ uses the measured q1, q3 and the observed
+q̂2, q̂4 (§6.1: the observed velocities "were used as feedback in the controller").
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+from ecp210.control.checks import require
+from ecp210.control.hinf import HinfDesign, hinf_from_settings
+from ecp210.control.model import Mechanics, x1d_from_x2d
+from ecp210.control.observer import Observer, ObserverConditions
+from ecp210.control.params import CONTROLLERS, ControllerSettings, HinfSettings, ObserverSettings
+from ecp210.control.pi import PI
+from ecp210.control.reaching import SlidingCondition, sliding_condition
+from ecp210.control.sample import Controller, Output, Sample
+from ecp210.control.smc import SlidingLaw
+from ecp210.control.surface import SlidingSurface
+from ecp210.settings import choice, positive
+
+COMMON_FIELDS = ("x1d", "x2d", "q1", "q2", "q3", "q4", "qhat1", "qhat2", "qhat3", "qhat4",
+                 "s", "n_s", "uinf")
+"""Signals every controller reports first: setpoints (m), q of (8) as used by the law (q1, q3
+measured, q2, q4 observed), the observer state q̂, s (14), N(s) (16) and u∞ (42)."""
+
+SLIDING_FIELDS = (*COMMON_FIELDS, "u_visc", "u_spring", "u_lin", "u_hinf", "u_lam", "u_disc",
+                  "warmup")
+"""Common signals, then the terms of (15) (they sum to u) and the warm-up flag (1.0 while 0 N
+is held)."""
+
+PI_FIELDS = (*COMMON_FIELDS, "u_p", "u_i", "warmup")
+"""Common signals (s = N(s) = u∞ = 0), then the PI terms and the warm-up flag."""
+
+
+class Design(NamedTuple):
+    """What was checked when the controller was built (printed by ``ecp210 synth``)."""
+
+    observer: ObserverConditions
+    hinf: HinfDesign | None
+    sliding: SlidingCondition | None
+
+
+class _Base:
+    """Observer, setpoints and warm-up shared by every controller."""
+
+    name: str
+    fields: tuple[str, ...]
+
+    def __init__(self, name: str, controller: ControllerSettings, model: Mechanics,
+                 observer: ObserverSettings, period: float) -> None:
+        self.name = name
+        self.x2d = controller.x2d
+        self.x1d = x1d_from_x2d(controller.x2d, model.c)
+        self.observer = Observer(model, observer, period=period, x1d=self.x1d, x2d=self.x2d)
+        self.warm_ticks = round(controller.warmup / period)
+        self.tick = 0
+        self.u = 0.0
+        self.started = False
+
+    def reset(self, sample: Sample) -> None:
+        """Observer start from this sample; integrators and warm-up restart."""
+        self.observer.reset(sample.x1 - self.x1d, sample.x2 - self.x2d)
+        self.tick = 0
+        self.u = 0.0
+        self.started = False
+
+    def _observe(self, sample: Sample) -> tuple[float, float]:
+        """q1, q3 of this sample; advances the observer over the last period."""
+        q1 = sample.x1 - self.x1d
+        q3 = sample.x2 - self.x2d
+        if self.started:
+            self.observer.advance(q1, q3, self.u)
+        else:
+            self.started = True
+        return q1, q3
+
+
+class SlidingModeController(_Base):
+    """``smc-hinf``, ``hinf`` and ``smc``: observer (44), surface (14), law (15), u∞ (42)."""
+
+    fields = SLIDING_FIELDS
+
+    def __init__(self, name: str, controller: ControllerSettings, model: Mechanics,
+                 observer: ObserverSettings, hinf: HinfSettings, period: float) -> None:
+        super().__init__(name, controller, model, observer, period)
+        c = controller
+        self.law = SlidingLaw(model, beta=c.beta, lam=c.lam, delta0=c.delta0, alpha=c.alpha,
+                              p=c.p, sliding=name != "hinf")
+        self.surface = SlidingSurface(period=period, s0=c.s0)
+        hd = hinf_from_settings(model, hinf)
+        self.gain = (0.0, 0.0, 0.0, 0.0) if name == "smc" else hd.K
+        self.design = Design(self.observer.conditions, hd, sliding_condition(
+            beta=c.beta, delta0=c.delta0, fc1=model.fc1, m1=model.m1, w1_bound=c.w1_bound))
+
+    def step(self, t: float, sample: Sample) -> Output:
+        """One period of (44), (14), (42), (16) and (15)."""
+        q1, q3 = self._observe(sample)
+        ob = self.observer
+        q2, q4 = ob.q2, ob.q4
+        if self.tick < self.warm_ticks:
+            self.tick += 1
+            self.u = 0.0
+            return Output(0.0, (self.x1d, self.x2d, q1, q2, q3, q4, ob.q1, q2, ob.q3, q4,
+                                0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0))
+        if self.tick == self.warm_ticks:
+            self.tick += 1
+            self.surface.reset(q1, q2)
+        k1, k2, k3, k4 = self.gain
+        uinf = -(k1 * q1 + k2 * q2 + k3 * q3 + k4 * q4)
+        surface = self.surface
+        s = surface.value(q1, q2)
+        t_ = self.law.terms(sample.x1, sample.x2, q1, q2, s, uinf)
+        u = t_.u_visc + t_.u_spring + t_.u_lin + t_.u_hinf + t_.u_lam + t_.u_disc
+        surface.advance(q1, uinf)
+        self.u = u
+        return Output(u, (self.x1d, self.x2d, q1, q2, q3, q4, ob.q1, q2, ob.q3, q4, s, t_.n_s,
+                          uinf, t_.u_visc, t_.u_spring, t_.u_lin, t_.u_hinf, t_.u_lam,
+                          t_.u_disc, 0.0))
+
+
+class PIController(_Base):
+    """``pi``: PI on the cart-2 error; the observer runs for the logged q̂ only."""
+
+    fields = PI_FIELDS
+
+    def __init__(self, controller: ControllerSettings, model: Mechanics,
+                 observer: ObserverSettings, period: float) -> None:
+        super().__init__("pi", controller, model, observer, period)
+        self.pi = PI(kp=controller.pi_kp, ki=controller.pi_ki, umax=controller.pi_umax,
+                     period=period)
+        self.design = Design(self.observer.conditions, None, None)
+
+    def reset(self, sample: Sample) -> None:
+        super().reset(sample)
+        self.pi.reset()
+
+    def step(self, t: float, sample: Sample) -> Output:
+        """One PI period."""
+        q1, q3 = self._observe(sample)
+        ob = self.observer
+        if self.tick < self.warm_ticks:
+            self.tick += 1
+            u = u_p = u_i = 0.0
+            warm = 1.0
+        else:
+            u, u_p, u_i = self.pi.step(-q3)
+            warm = 0.0
+        self.u = u
+        return Output(u, (self.x1d, self.x2d, q1, ob.q2, q3, ob.q4, ob.q1, ob.q2, ob.q3, ob.q4,
+                          0.0, 0.0, 0.0, u_p, u_i, warm))
+
+
+def make_controller(controller: ControllerSettings, model: Mechanics, observer: ObserverSettings,
+                    hinf: HinfSettings, period: float) -> Controller:
+    """The controller named by ``controller.type`` for the model and the control period (s).
+
+    Raises :class:`~ecp210.errors.DesignError` when a design condition fails (observer (47) with
+    configured Ψ, P not positive definite, no solution of (41)).
+    """
+    require("period", period, positive(), "make_controller")
+    require("type", controller.type, choice(*CONTROLLERS), "[controller]")
+    if controller.type == "pi":
+        return PIController(controller, model, observer, period)
+    return SlidingModeController(controller.type, controller, model, observer, hinf, period)
