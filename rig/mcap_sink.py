@@ -1,0 +1,162 @@
+"""MCAP file sink: every tick, every event and the run's configuration, as protobuf.
+
+Channels (DESIGN.md, Telemetry): ``/ecp210/tick`` (``ecp210.Tick``, one message per tick, the
+fields of the run), ``/ecp210/event`` (``ecp210.Event``: t, kind, text) and ``/ecp210/config``
+(``ecp210.Config``, once, first: effective configuration, package version, driver URL, rig info,
+the tick field list and the epoch, see :mod:`ecp210.rig.proto`).
+
+Times: ``log_time = epoch_ns + round(t * 1e9)`` with ``t`` the scheduled tick time (s, field
+``t``) and ``epoch_ns`` the Unix time (ns) of ``t = 0`` -- ``meta["epoch_ns"]`` if the caller
+knows it, otherwise the wall clock when the sink was created; it is stored in the config message,
+so relative time is ``log_time - epoch_ns``. ``publish_time`` is when the record was produced:
+``log_time`` + ``late_us + read_us + compute_us + write_us`` (those present). Events use the
+wall clock at which they were raised.
+
+Crash safety: chunks are zstd-compressed; the sink closes the current chunk (``Writer.flush``)
+every ``0.8 * flush`` s, so with the telemetry thread's 10 ms poll at most ``flush`` seconds of
+ticks are lost on SIGKILL. ``close`` (also ``__exit__``) writes the summary and footer.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+from mcap.well_known import MessageEncoding, SchemaEncoding
+from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
+
+from ecp210 import __version__
+from ecp210.errors import ConfigError
+from ecp210.rig.proto import (
+    CONFIG_TYPE,
+    EVENT_TYPE,
+    TICK_TYPE,
+    TickCodec,
+    config_schema,
+    event_schema,
+    message_class,
+    tick_schema,
+)
+
+TICK_TOPIC = "/ecp210/tick"
+EVENT_TOPIC = "/ecp210/event"
+CONFIG_TOPIC = "/ecp210/config"
+_PRODUCED = ("late_us", "read_us", "compute_us", "write_us")
+
+
+def _json(value: Any) -> str:
+    return json.dumps(value, default=str, sort_keys=False)
+
+
+class McapSink:
+    """Telemetry sink writing one MCAP file (see the module docstring)."""
+
+    def __init__(self, path: str | Path, config: dict[str, Any], meta: dict[str, Any],
+                 flush: float = 0.25, *, zstd: bool = True, chunk_size: int = 1 << 20) -> None:
+        if not 0 < flush <= 60:
+            raise ConfigError(f"McapSink flush = {flush!r}: must be in (0, 60] s")
+        self.path = Path(path)
+        self.config = dict(config)
+        self.meta = dict(meta)
+        self.epoch_ns = int(self.meta.get("epoch_ns") or time.time_ns())
+        self.meta["epoch_ns"] = self.epoch_ns
+        self.meta.setdefault("version", __version__)
+        self.interval = 0.8 * flush
+        self._compression = CompressionType.ZSTD if zstd else CompressionType.NONE
+        self._chunk_size = chunk_size
+        try:
+            self._file: IO[bytes] | None = open(self.path, "wb")  # noqa: SIM115 - kept open
+        except OSError as exc:
+            raise ConfigError(f"log file {str(path)!r}: cannot create: {exc.strerror}") from None
+        self._writer: Writer | None = None
+        self._codec: TickCodec | None = None
+        self._produced: list[int] = []
+        self._event_cls: Any = None
+        self._last_flush = time.monotonic()
+        self.ticks = 0
+        """Tick messages written so far."""
+
+    def __enter__(self) -> McapSink:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def open(self, fields: tuple[str, ...]) -> None:
+        """Start the file: header, schemas, channels and the config message, flushed at once."""
+        if self._file is None or self._writer is not None:
+            return
+        self._codec = TickCodec(fields)
+        self._produced = [fields.index(f) for f in _PRODUCED if f in fields]
+        w = Writer(self._file, chunk_size=self._chunk_size, compression=self._compression)
+        w.start(profile="", library=f"ecp210/{__version__} {LIBRARY_IDENTIFIER}")
+        channels = {}
+        for topic, name, schema in ((CONFIG_TOPIC, CONFIG_TYPE, config_schema()),
+                                    (TICK_TOPIC, TICK_TYPE, tick_schema(fields)),
+                                    (EVENT_TOPIC, EVENT_TYPE, event_schema())):
+            sid = w.register_schema(name=name, encoding=SchemaEncoding.Protobuf, data=schema)
+            channels[topic] = w.register_channel(topic=topic, schema_id=sid,
+                                                 message_encoding=MessageEncoding.Protobuf)
+        self._tick_ch, self._event_ch = channels[TICK_TOPIC], channels[EVENT_TOPIC]
+        self._event_cls = message_class(event_schema(), EVENT_TYPE)
+        cfg = message_class(config_schema(), CONFIG_TYPE)(
+            version=str(self.meta["version"]), driver_url=str(self.meta.get("driver_url", "")),
+            config_json=_json(self.config), meta_json=_json(self.meta),
+            rig_json=_json(self.meta.get("rig", {})), epoch_ns=self.epoch_ns,
+            tick_fields=list(fields))
+        now = time.time_ns()
+        w.add_message(channels[CONFIG_TOPIC], self.epoch_ns, cfg.SerializeToString(), now)
+        self._writer = w
+        self._flush_now()
+
+    def write_ticks(self, rows: np.ndarray) -> None:
+        """Encode and write a batch of ticks (one message each)."""
+        if self._writer is None or self._codec is None or not len(rows):
+            return
+        datas = self._codec.encode(rows)
+        t = np.nan_to_num(rows[:, 1], nan=0.0, posinf=0.0, neginf=0.0)
+        log_ns = np.maximum(np.rint(t * 1e9).astype(np.int64) + self.epoch_ns, 0)
+        pub_ns = log_ns.copy()
+        if self._produced:
+            spent = np.nan_to_num(rows[:, self._produced], nan=0.0, posinf=0.0, neginf=0.0)
+            pub_ns = np.maximum(log_ns + np.rint(spent.sum(axis=1) * 1e3).astype(np.int64), 0)
+        seq32 = (rows[:, 0].astype(np.uint64) & np.uint64(0xFFFFFFFF)).tolist()
+        add, ch = self._writer.add_message, self._tick_ch
+        for data, lt, pt, sq in zip(datas, log_ns.tolist(), pub_ns.tolist(), seq32, strict=True):
+            add(ch, lt, data, pt, sq)
+        self.ticks += len(datas)
+        self.flush()
+
+    def write_event(self, t: float, kind: str, text: str, wall_ns: int) -> None:
+        """Write one event at tick time ``t`` (s)."""
+        if self._writer is None:
+            return
+        t = float(t) if np.isfinite(t) else 0.0
+        msg = self._event_cls(t=t, kind=kind, text=text)
+        self._writer.add_message(self._event_ch, max(self.epoch_ns + round(t * 1e9), 0),
+                                 msg.SerializeToString(), int(wall_ns))
+
+    def flush(self) -> None:
+        """Close the current chunk if the flush interval has passed."""
+        if self._writer is not None and time.monotonic() - self._last_flush >= self.interval:
+            self._flush_now()
+
+    def _flush_now(self) -> None:
+        assert self._writer is not None
+        self._writer.flush()
+        self._last_flush = time.monotonic()
+
+    def close(self) -> None:
+        """Finish the file (summary, index, footer) and close it; safe twice."""
+        if self._file is None:
+            return
+        try:
+            if self._writer is not None:
+                self._writer.finish()
+        finally:
+            self._file.close()
+            self._file = None
+            self._writer = None

@@ -1,0 +1,253 @@
+"""Telemetry hand-off: the tick pushes a tuple, one background thread feeds the sinks.
+
+DESIGN.md, One tick: ``telemetry.push(record)`` is the last step of a tick and must never block
+it. :class:`Telemetry` keeps a bounded ``collections.deque`` (append and popleft are atomic
+under the GIL, so there is no lock the tick could wait on); when it holds ``capacity`` records
+the push counts the record as dropped instead (exactly: only the tick thread increments the
+counter). The telemetry thread wakes every ``poll`` seconds, takes everything queued in batches
+of at most ``batch`` records, turns each batch into one float64 array (shape (n, len(fields)))
+and hands it to every sink; new drops are reported to the sinks as a ``dropped`` event. A sink
+that raises is disabled (the run goes on) and the failure is reported as a ``sink_error`` event
+and in :class:`TelemetryStats`.
+
+GIL note: a busy telemetry thread holds the interpreter for up to ``sys.getswitchinterval()``
+(5 ms by default) before a waking tick thread gets it back; the loop should lower the switch
+interval (e.g. ``sys.setswitchinterval(1e-4)``) for real-time runs.
+"""
+
+from __future__ import annotations
+
+import atexit
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from ecp210.rig.proto import check_fields
+
+TICK_BASE_FIELDS: tuple[str, ...] = (
+    "seq", "t", "x1", "x2", "u_cmd", "u", "fault",
+    "late_us", "read_us", "compute_us", "write_us", "push_us",
+)
+"""Leading fields of every tick record; the controller's ``fields`` follow (brief, contracts)."""
+
+log = logging.getLogger("ecp210.telemetry")
+
+
+class Sink(Protocol):
+    """A consumer of tick batches and events; every method runs on the telemetry thread
+    (``close`` on the thread that closes the :class:`Telemetry`, after that thread stopped)."""
+
+    def open(self, fields: tuple[str, ...]) -> None:
+        """Prepare for records with these fields (``TICK_BASE_FIELDS + controller.fields``)."""
+
+    def write_ticks(self, rows: np.ndarray) -> None:
+        """A batch of ticks: float64 array, one row per tick, one column per field."""
+
+    def write_event(self, t: float, kind: str, text: str, wall_ns: int) -> None:
+        """One event at tick time ``t`` (s); ``wall_ns`` is the Unix time it was raised."""
+
+    def flush(self) -> None:
+        """Called after every drain cycle (each ``poll`` s); persist what the sink's own flush
+        interval requires."""
+
+    def close(self) -> None:
+        """Write out everything and release the resource; safe to call twice."""
+
+
+@dataclass(frozen=True)
+class TelemetryStats:
+    """What the telemetry did over a run."""
+
+    written: int
+    """Tick records handed to the sinks."""
+    dropped: int
+    """Tick records refused by ``push`` because the buffer was full."""
+    events: int
+    """Events handed to the sinks."""
+    events_dropped: int
+    """Events refused because the event buffer was full."""
+    batches: int
+    """Batches handed to the sinks."""
+    high_water: int
+    """Most records found queued at the start of a drain cycle."""
+    sink_errors: tuple[str, ...]
+    """One line per sink disabled after an exception."""
+
+    @property
+    def pushed(self) -> int:
+        """Records offered to ``push`` (written + dropped, once closed)."""
+        return self.written + self.dropped
+
+    def summary(self) -> str:
+        """One line for the end-of-run summary."""
+        text = (f"telemetry: {self.written} ticks written, {self.dropped} dropped, "
+                f"{self.events} events, buffer high-water {self.high_water}")
+        return text + "".join(f"; sink disabled: {e}" for e in self.sink_errors)
+
+
+class Telemetry:
+    """Bounded, non-blocking hand-off from the tick to the sinks (see the module docstring)."""
+
+    def __init__(self, fields: Sequence[str], sinks: Sequence[Sink], capacity: int = 65536,
+                 *, batch: int = 2048, poll: float = 0.01) -> None:
+        if capacity < 1 or batch < 1 or not 0 < poll <= 0.05:
+            raise ValueError(f"Telemetry(capacity={capacity}, batch={batch}, poll={poll}): "
+                             "need capacity >= 1, batch >= 1, 0 < poll <= 0.05 s")
+        self.fields = check_fields(fields)
+        self.capacity = capacity
+        self.batch = batch
+        self.poll = poll
+        self.dropped = 0
+        """Tick records refused because the buffer was full (incremented by ``push`` only)."""
+        self._buf: deque[tuple] = deque()
+        self._events: deque[tuple[float, str, str, int]] = deque()
+        self._events_dropped = 0
+        self._sinks = list(sinks)
+        self._errors: list[str] = []
+        self._written = self._nevents = self._batches = self._high = 0
+        self._reported = 0
+        self._last_t = 0.0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._opened = False
+        self._stats: TelemetryStats | None = None
+
+    def __enter__(self) -> Telemetry:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def start(self) -> Telemetry:
+        """Open the sinks and start the telemetry thread (records pushed before are kept)."""
+        if self._thread is None and self._stats is None:
+            self._open_sinks()
+            self._thread = threading.Thread(target=self._run, name="ecp210-telemetry",
+                                            daemon=True)
+            atexit.register(self.close)
+            self._thread.start()
+        return self
+
+    def push(self, record: tuple) -> None:
+        """Queue one tick record (``fields`` order); never blocks, counts a drop when full."""
+        if len(self._buf) < self.capacity:
+            self._buf.append(record)
+        else:
+            self.dropped += 1
+
+    def event(self, t: float, kind: str, text: str) -> None:
+        """Queue an event (fault, mode change, overrun...) at tick time ``t`` (s)."""
+        if len(self._events) < self.capacity:
+            self._events.append((float(t), kind, text, time.time_ns()))
+        else:
+            self._events_dropped += 1
+
+    def close(self) -> TelemetryStats:
+        """Drain everything, close the sinks and return the statistics; safe twice."""
+        if self._stats is not None:
+            return self._stats
+        if self._thread is not None:
+            self._stop.set()
+            self._thread.join()
+            atexit.unregister(self.close)
+        else:
+            self._open_sinks()
+            self._cycle()
+        self._stats = self.stats()
+        for sink in self._sinks:
+            self._call(sink, "write_event", self._last_t, "telemetry",
+                       self._stats.summary(), time.time_ns())
+        for sink in list(self._sinks):
+            self._call(sink, "close")
+        return self._stats
+
+    def stats(self) -> TelemetryStats:
+        """Current statistics (final once closed)."""
+        if self._stats is not None:
+            return self._stats
+        return TelemetryStats(self._written, self.dropped, self._nevents, self._events_dropped,
+                              self._batches, self._high, tuple(self._errors))
+
+    def _open_sinks(self) -> None:
+        if not self._opened:
+            self._opened = True
+            for sink in list(self._sinks):
+                self._call(sink, "open", self.fields)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.poll):
+            self._cycle()
+        self._cycle()
+
+    def _cycle(self) -> None:
+        """One drain: ticks in batches, then events, then drops, then a flush hint."""
+        buf, pop = self._buf, self._buf.popleft
+        self._high = max(self._high, len(buf))
+        while buf:
+            records = [pop() for _ in range(min(len(buf), self.batch))]
+            rows = self._rows(records)
+            self._last_t = float(rows[-1, 1]) if len(rows) and len(self.fields) > 1 else 0.0
+            for sink in list(self._sinks):
+                self._call(sink, "write_ticks", rows)
+            self._written += len(rows)
+            self._batches += 1
+        while self._events:
+            ev = self._events.popleft()
+            self._nevents += 1
+            for sink in list(self._sinks):
+                self._call(sink, "write_event", *ev)
+        dropped = self.dropped
+        if dropped > self._reported:
+            self._emit("dropped", f"{dropped - self._reported} tick records dropped (buffer of "
+                       f"{self.capacity} full); {dropped} in total")
+            self._reported = dropped
+        for sink in list(self._sinks):
+            self._call(sink, "flush")
+
+    def _rows(self, records: list[tuple]) -> np.ndarray:
+        """The batch as float64 rows; malformed records are left out and reported."""
+        try:
+            rows = np.array(records, dtype=np.float64)
+            if rows.ndim == 2 and rows.shape[1] == len(self.fields):
+                return rows
+        except (ValueError, TypeError):
+            pass
+        good = [r for r in records if _well_formed(r, len(self.fields))]
+        self._emit("malformed", f"{len(records) - len(good)} tick records without "
+                   f"{len(self.fields)} numbers left out")
+        return np.array(good, dtype=np.float64).reshape(len(good), len(self.fields))
+
+    def _emit(self, kind: str, text: str) -> None:
+        log.warning("%s", text)
+        self._nevents += 1
+        for sink in list(self._sinks):
+            self._call(sink, "write_event", self._last_t, kind, text, time.time_ns())
+
+    def _call(self, sink: Sink, method: str, *args: object) -> None:
+        """Call a sink; one that raises is closed, dropped from the run and reported."""
+        if sink not in self._sinks:
+            return
+        try:
+            getattr(sink, method)(*args)
+        except Exception as exc:
+            self._sinks.remove(sink)
+            line = f"{type(sink).__name__}.{method}: {type(exc).__name__}: {exc}"
+            self._errors.append(line)
+            self._emit("sink_error", f"sink disabled: {line}")
+            try:
+                sink.close()
+            except Exception as exc2:  # already failed; note it and go on
+                log.warning("closing failed sink %s: %s", type(sink).__name__, exc2)
+
+
+def _well_formed(record: object, n: int) -> bool:
+    try:
+        return np.asarray(record, dtype=np.float64).shape == (n,)
+    except (ValueError, TypeError):
+        return False
