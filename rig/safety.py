@@ -2,13 +2,12 @@
 
 Checks every tick, in this order: non-finite input (sample), the rig applying 0 N on its own
 (status bits ``Status.TRIPPED``: watchdog, emergency stop, rig fault), stale sample (``seq``
-unchanged for ``[safety] stale_ticks`` ticks), travel limits on x1, x2 and x1 − x2 (the
-backlash stud),
-observed velocities q̂2 and q̂4 (the observer (44) outputs, when the controller has them),
-non-finite controller output, timing (``[loop] max_missed`` ticks behind). Any trip latches a
-fault and the force becomes 0 N in the same tick; the loop records the reason as an event and
-ends the run with a non-zero exit code. A force above ``force_limit`` is clamped, which is not a
-fault (``clamped`` counts the ticks).
+unchanged for ``[safety] stale_ticks`` ticks), travel limits on x1, x2 and x1 − x2 (the backlash
+stud), observed velocities q̂2 and q̂4 (the observer (44) outputs, when the controller has
+them), non-finite controller output, timing (``[loop] max_missed`` ticks behind). Any trip
+latches a fault and the force becomes 0 N in the same tick; the loop records the reason as an
+event and ends the run with a non-zero exit code. A force above ``force_limit`` is clamped,
+which is not a fault (``clamped`` counts the ticks).
 """
 
 from __future__ import annotations

@@ -1,0 +1,187 @@
+"""Clocks: absolute deadlines keep the phase; overruns and missed ticks are counted exactly.
+
+The fast tests drive :class:`RealTimeClock` with a fake monotonic clock (every reading advances
+it 1 µs, ``sleep`` advances it by the time asked), so they are exact. The slow tests run the
+loop on the real clock with a controller that sleeps 3 ms every 100 ticks.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_loop_fakes import FakeController, FakeDriver, FakeTelemetry, config
+
+from ecp210.errors import ConfigError
+from ecp210.rig.clock import LockstepClock, RealTimeClock
+from ecp210.rig.loop import run
+
+P = 1_000_000  # ns
+
+
+class FakeTime:
+    def __init__(self) -> None:
+        self.ns = 0
+        self.slept = 0
+
+    def now(self) -> int:
+        self.ns += 1000
+        return self.ns
+
+    def sleep(self, s: float) -> None:
+        self.slept += 1
+        self.ns += round(s * 1e9)
+
+    def work(self, s: float) -> None:
+        self.ns += round(s * 1e9)
+
+
+def make(policy: str = "skip", spin: float = 150e-6) -> tuple[RealTimeClock, FakeTime]:
+    ft = FakeTime()
+    clock = RealTimeClock(1e-3, spin=spin, overrun=policy, now=ft.now, sleep=ft.sleep)
+    clock.start(t0_ns=10 * P)
+    return clock, ft
+
+
+def test_on_time_ticks_start_on_the_grid_after_sleep_and_spin() -> None:
+    clock, ft = make()
+    for k in range(100):
+        t = clock.wait_next()
+        assert clock.k == k and t == pytest.approx(k * 1e-3)
+        assert ft.ns - clock.deadline_ns(k) == clock.late_ns
+        assert 0 <= clock.late_ns <= 1000  # within one reading of the fake clock
+        assert clock.missed == 0
+        ft.work(0.3e-3)
+    assert clock.overruns == 0 and ft.slept == 100
+
+
+def test_skip_keeps_the_phase_and_counts_missed_ticks() -> None:
+    clock, ft = make("skip")
+    clock.wait_next()
+    ft.work(3.2e-3)  # tick 0 overruns ticks 1, 2, 3
+    clock.wait_next()
+    assert (clock.k, clock.missed, clock.overruns, clock.missed_total) == (4, 3, 1, 3)
+    assert clock.behind == 3
+    assert ft.ns - clock.deadline_ns(4) == clock.late_ns and clock.late_ns <= 1000
+    ft.work(0.1e-3)
+    clock.wait_next()
+    assert (clock.k, clock.missed) == (5, 0)
+    assert clock.deadline_ns(5) == 10 * P + 5 * P  # the original grid
+
+
+def test_catch_up_runs_every_tick_late_then_is_on_time_again() -> None:
+    clock, ft = make("catch-up")
+    clock.wait_next()
+    ft.work(3.5e-3)
+    ks, lates = [], []
+    for _ in range(6):
+        clock.wait_next()
+        ks.append(clock.k)
+        lates.append(clock.late_ns)
+        ft.work(0.05e-3)
+    assert ks == [1, 2, 3, 4, 5, 6] and clock.missed_total == 0
+    assert lates[0] > 2 * P and clock.overruns == 3  # ticks 1, 2, 3 found their deadline past
+    assert lates[3] <= 1000  # tick 4 is on time again, on the original grid
+
+
+def test_no_drift_over_a_long_run() -> None:
+    clock, ft = make()
+    clock.start(t0_ns=P)
+    n = 1_000_000
+    clock.k = n - 2  # jump near the end of a 1000 s run
+    ft.ns = clock.deadline_ns(n - 1) - 200_000
+    clock.wait_next()
+    assert clock.k == n - 1 and ft.ns - (P + (n - 1) * P) <= 1000
+
+
+def test_rates_that_do_not_divide_a_second_stay_on_their_grid() -> None:
+    ft = FakeTime()
+    clock = RealTimeClock(1 / 3000, spin=0.0, now=ft.now, sleep=ft.sleep)
+    clock.start(t0_ns=P)
+    for _ in range(3000):
+        clock.wait_next()
+    assert clock.k == 2999 and clock.overruns == 0
+    assert clock.deadline_ns(2999) == P + round(2999 * 1e9 / 3000)
+    assert 0 <= ft.ns - (P + 1e9 * 2999 / 3000) <= 2000  # two readings of the fake clock
+
+
+def test_measured_period_beside_the_nominal_one() -> None:
+    clock, ft = make()
+    clock.wait_next()
+    ft.work(2.5e-3)
+    clock.wait_next()  # skipped to tick 3
+    assert clock.period == 1e-3
+    assert clock.measured_period == pytest.approx(3e-3, abs=2e-6)
+
+
+def test_bad_clock_settings_are_rejected() -> None:
+    with pytest.raises(ConfigError, match="overrun"):
+        RealTimeClock(1e-3, overrun="later")
+    with pytest.raises(ConfigError, match="spin"):
+        RealTimeClock(1e-3, spin=2e-3)
+
+
+def test_lockstep_clock_never_waits() -> None:
+    clock = LockstepClock(1e-3)
+    clock.start()
+    ts = [clock.wait_next() for _ in range(5)]
+    assert ts == [k * 1e-3 for k in range(5)] and clock.late_ns == 0
+
+
+def _slow_run(policy: str):
+    cfg = config(1.0, loop={"overrun": policy})
+    ctrl = FakeController(slow_every=100)
+    tel = FakeTelemetry()
+    res = run(cfg, FakeDriver(lockstep=False), ctrl, tel,
+              RealTimeClock(cfg.loop.period, spin=cfg.loop.spin, overrun=policy),
+              handle_signals=False)
+    return res, ctrl, tel
+
+
+def _phase_drift(stamps: list[int], period_ns: int, slow: np.ndarray) -> float:
+    """How far (ns, circular) the median phase of the tick starts after the first slow tick is
+    from the median phase before it (the slow ticks and the 4 after each left out)."""
+    s = np.asarray(stamps, dtype=np.int64)
+    ph = (s - s[0]) % period_ns
+    ref = np.median(ph[:slow[0]])
+    keep = np.ones(len(s), bool)
+    for i in slow:
+        keep[i:i + 5] = False
+    keep[:slow[0]] = False
+    d = (ph[keep] - ref) % period_ns
+    return float(np.median(np.minimum(d, period_ns - d)))
+
+
+@pytest.mark.slow
+def test_slow_controller_skip_policy() -> None:
+    res, ctrl, tel = _slow_run("skip")
+    assert res.exit_code == 0
+    seq = res.ticks["seq"].astype(int)
+    slow = np.flatnonzero(np.isin(res.ticks["t"], ctrl.slow_ticks))
+    assert len(slow) >= 5
+    gaps = np.diff(seq)
+    # every 3 ms sleep (plus the rest of its tick) covers 3 more deadlines: 3 missed ticks
+    assert all(gaps[i] == 4 for i in slow if i < len(gaps))
+    injected = sum(1 for i in slow if i < len(gaps))
+    extra = res.overruns - injected  # VM stalls on a shared machine; few under SCHED_FIFO
+    assert 0 <= extra <= max(3, len(seq) // 100)
+    assert res.missed >= 3 * injected
+    assert tel.kinds().count("overrun") == res.overruns
+    # phase: tick starts stay on the original grid (a duration-based clock would drift by the
+    # fraction of a period that every slow tick spills over)
+    p_ns = round(res.period * 1e9)
+    assert _phase_drift(ctrl.stamps, p_ns, slow) < 0.05 * p_ns
+
+
+@pytest.mark.slow
+def test_slow_controller_catch_up_policy() -> None:
+    res, ctrl, _ = _slow_run("catch-up")
+    assert res.exit_code == 0 and res.missed == 0
+    seq = res.ticks["seq"].astype(int)
+    assert np.array_equal(seq, np.arange(len(seq)))  # no tick dropped
+    slow = np.flatnonzero(np.isin(res.ticks["t"], ctrl.slow_ticks))
+    late = res.ticks["late_us"]
+    for i in slow:
+        if i + 3 < len(seq):
+            assert late[i + 1] > 1000.0  # the next tick starts more than a period late
+    p_ns = round(res.period * 1e9)
+    assert _phase_drift(ctrl.stamps, p_ns, slow) < 0.05 * p_ns

@@ -1,0 +1,137 @@
+"""The executive: a lockstep run is the plain fixed-step loop of plant + controller, records are
+complete, and every way out (end, exception, SIGINT, SIGTERM) writes 0 N and closes."""
+
+from __future__ import annotations
+
+import signal
+
+import numpy as np
+import pytest
+from test_loop_fakes import FakeController, FakeDriver, FakeTelemetry, config
+
+from ecp210.control.controllers import make_controller
+from ecp210.control.sample import Sample
+from ecp210.drivers import open_driver
+from ecp210.rig.clock import LockstepClock
+from ecp210.rig.config import load_config
+from ecp210.rig.loop import TIMING_FIELDS, run
+from ecp210.rig.telemetry import TICK_BASE_FIELDS
+from ecp210.sim.plant import Plant
+from ecp210.sim.sensors import Actuator, Encoder
+
+
+def plain_loop(cfg, n: int, newtons_per_count: float) -> dict[str, np.ndarray]:
+    """Plant + sensors + controller stepped by hand: sample, control, DAC, hold for a period."""
+    p, period = cfg.plant, cfg.loop.period
+    plant, enc, act = Plant(p), Encoder(p.encoder), Actuator(p.actuator)
+    ctrl = make_controller(cfg.controller, cfg.model, cfg.observer, cfg.hinf, period)
+    out = {k: np.zeros(n) for k in ("x1", "x2", "u")}
+    for k in range(n):
+        c1, c2 = enc.counts(plant.state.x1, plant.state.x2)
+        s = Sample(k, k * period, c1 / enc.counts_per_m1, c2 / enc.counts_per_m2, 0)
+        if k == 0:
+            ctrl.reset(s)
+        u = ctrl.step(k * period, s).u
+        u = max(-cfg.safety.force_limit, min(cfg.safety.force_limit, u))
+        plant.step(act.force(round(u / newtons_per_count) * newtons_per_count), period)
+        out["x1"][k], out["x2"][k], out["u"][k] = s.x1, s.x2, u
+    return out
+
+
+@pytest.mark.parametrize("name", ["paper", "w1"])
+def test_lockstep_run_is_the_plain_fixed_step_loop(name: str) -> None:
+    cfg = load_config(name).with_overrides(loop={"duration": 1.5})
+    period = cfg.loop.period
+    drv = open_driver("sim://", settings=cfg.driver, plant=cfg.plant, period=period)
+    info = drv.open()
+    ctrl = make_controller(cfg.controller, cfg.model, cfg.observer, cfg.hinf, period)
+    res = run(cfg, drv, ctrl, None, LockstepClock(period), apply_knobs=False)
+    assert res.exit_code == 0 and len(res.data) == 1500
+    ref = plain_loop(cfg, 1500, info.newtons_per_count)
+    tk = res.ticks
+    assert np.array_equal(tk["seq"], np.arange(1500)) and np.allclose(tk["t"], np.arange(1500) *
+                                                                       period)
+    assert np.max(np.abs(tk["x2"])) > 5e-3  # the carts moved
+    for key in ("x1", "x2", "u"):
+        np.testing.assert_allclose(tk[key], ref[key], rtol=0, atol=1e-9, err_msg=key)
+
+
+def test_records_carry_base_fields_then_controller_signals() -> None:
+    tel = FakeTelemetry()
+    ctrl = FakeController()
+    cfg = config(0.05)
+    res = run(cfg, FakeDriver(), ctrl, tel, LockstepClock(cfg.loop.period))
+    assert res.fields == TICK_BASE_FIELDS + ctrl.fields
+    assert len(tel.records) == len(res.data) == 50 and ctrl.resets == 1
+    rec = tel.records[10]
+    assert all(isinstance(v, float) for v in rec[1:]) and isinstance(rec[0], int)
+    assert rec[:2] == (10, 10 * cfg.loop.period)
+    np.testing.assert_array_equal(np.array(tel.records, dtype=float), res.data)
+    assert tel.kinds()[0] == "start" and tel.kinds()[-1] == "stop" and tel.closed
+    # push_us of tick k travels with tick k+1; tick 0 has none yet
+    assert np.isnan(res.ticks["push_us"][0]) and np.all(res.ticks["push_us"][1:] >= 0)
+    assert set(res.timing()) == set(TIMING_FIELDS)
+    assert all(np.isfinite(v["p99"]) for v in res.timing().values())
+
+
+def test_lockstep_driver_gets_no_command_before_the_first_tick() -> None:
+    drv = FakeDriver()
+    cfg = config(0.01)
+    run(cfg, drv, FakeController(), None, LockstepClock(cfg.loop.period))
+    assert drv.writes[0] == (1, 1.0)  # a lockstep write would advance the virtual plant
+
+
+def test_real_driver_gets_zero_before_the_first_tick() -> None:
+    from ecp210.rig.clock import RealTimeClock
+
+    drv = FakeDriver(lockstep=False)
+    cfg = config(0.01)
+    res = run(cfg, drv, FakeController(), None, RealTimeClock(cfg.loop.period),
+              apply_knobs=False)
+    first_tick_read = drv.reads - len(res.data)  # reads before the ticks check the link
+    assert drv.writes[0] == (first_tick_read, 0.0)
+    assert drv.writes[1][1] == 1.0 and drv.writes[-2:] == [(drv.reads, 0.0), (drv.reads, "close")]
+
+
+def test_exception_in_the_controller_writes_zero_closes_and_propagates() -> None:
+    drv, tel = FakeDriver(), FakeTelemetry()
+    cfg = config(0.1)
+    with pytest.raises(ZeroDivisionError):
+        run(cfg, drv, FakeController(raise_at=20), tel, LockstepClock(cfg.loop.period))
+    assert drv.writes[-2:] == [(21, 0.0), (21, "close")] and drv.closed and tel.closed
+    assert "error" in tel.kinds()
+
+
+@pytest.mark.parametrize(("signum", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_signal_stops_the_run_with_zero_written(signum: int, code: int) -> None:
+    before = signal.getsignal(signum)
+    drv, tel = FakeDriver(signal_at=30, signum=signum), FakeTelemetry()
+    cfg = config(1.0)
+    res = run(cfg, drv, FakeController(), tel, LockstepClock(cfg.loop.period))
+    assert res.exit_code == code and res.status in ("sigint", "sigterm")
+    assert len(res.data) == 31  # the tick that was running finishes, no other starts
+    assert drv.writes[-2:] == [(31, 0.0), (31, "close")] and tel.closed
+    assert signal.getsignal(signum) is before  # handlers restored
+
+
+def test_a_run_without_telemetry_or_signals_works_off_the_main_thread() -> None:
+    import threading
+
+    out = {}
+    cfg = config(0.05)
+
+    def target() -> None:
+        out["res"] = run(cfg, FakeDriver(), FakeController(), None,
+                         LockstepClock(cfg.loop.period))
+
+    th = threading.Thread(target=target)
+    th.start()
+    th.join()
+    assert out["res"].exit_code == 0 and len(out["res"].data) == 50
+
+
+def test_clock_period_must_match_the_config() -> None:
+    drv, tel = FakeDriver(), FakeTelemetry()
+    with pytest.raises(ValueError, match="period"):
+        run(config(0.05), drv, FakeController(), tel, LockstepClock(2e-3))
+    assert drv.closed and tel.closed
