@@ -25,8 +25,10 @@ class Firmware:
 
     def __init__(self, plant: PlantSettings, *, watchdog: float = 0.010,
                  protocol: int = 0, name: str = "ecp210-sil", travel: float = 0.06,
-                 trace: list[tuple[float, int]] | None = None) -> None:
+                 quantum: float = 1e-4, trace: list[tuple[float, int]] | None = None) -> None:
         self.settings = plant
+        self.quantum = quantum
+        """The plant advances in steps of this length (s): the rig's internal sample period."""
         self.plant = Plant(plant)
         self.encoder = Encoder(plant.encoder)
         self.actuator = Actuator(plant.actuator)
@@ -70,19 +72,22 @@ class Firmware:
         self.saturated = False
 
     def advance(self, t: float) -> None:
-        """Run the plant up to rig time ``t`` with the held force, tripping the watchdog on time."""
-        plant = self.plant
-        if self.enabled and not self.latched:
-            deadline = self.last_cmd + self.watchdog
-            if t > deadline:
-                if deadline > plant.state.t:
-                    plant.step(self.force, deadline - plant.state.t)
-                self.latched = Status.WATCHDOG
-                self.force = 0.0
-                self.trips += 1
-        dt = t - plant.state.t
-        if dt > 0.0:
-            plant.step(self.force, dt)
+        """Run the plant up to rig time ``t`` in steps of ``quantum`` with the held force,
+        tripping the watchdog at the first step past its deadline."""
+        plant, q = self.plant, self.quantum
+        st = plant.state
+        end = t + 1e-6 * q
+        while st.t + q <= end:
+            if self.enabled and not self.latched and st.t > self.last_cmd + self.watchdog:
+                self._trip()
+            plant.step(self.force, q)
+        if self.enabled and not self.latched and t > self.last_cmd + self.watchdog:
+            self._trip()
+
+    def _trip(self) -> None:
+        self.latched = Status.WATCHDOG
+        self.force = 0.0
+        self.trips += 1
 
     def command(self, t: float, seq: int, counts: int, enable: bool) -> None:
         """A valid CMD arrived at rig time ``t``."""

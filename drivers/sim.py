@@ -18,6 +18,9 @@ from ecp210.drivers.settings import DriverSettings
 from ecp210.errors import DriverInitializationError
 from ecp210.sim.params import PlantSettings
 
+REALTIME_QUANTUM = 1e-4
+"""Plant step of the real-time mode (s); lockstep steps one control period per write."""
+
 
 class SimDriver(DriverBase):
     """In-process plant; see the module docstring."""
@@ -58,7 +61,8 @@ class SimDriver(DriverBase):
         return self._t if self.lockstep else time.monotonic() - self._t0
 
     def _open_internal(self) -> RigInfo:
-        fw = Firmware(self.plant_settings, watchdog=self.settings.watchdog)
+        quantum = self.period if self.lockstep else REALTIME_QUANTUM
+        fw = Firmware(self.plant_settings, watchdog=self.settings.watchdog, quantum=quantum)
         self.firmware = fw
         self._t0 = time.monotonic() - fw.plant.state.t
         self._t = fw.plant.state.t

@@ -1,0 +1,188 @@
+"""The host driver against the rig emulator over real pseudo-terminals: the whole wire path.
+
+Behaviour only (convergence, flags, counters, error messages), never absolute timing; the
+watchdog is raised to 100 ms because these VMs stall for tens of ms.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+
+import pytest
+
+from ecp210.control.controllers import make_controller
+from ecp210.drivers import open_driver
+from ecp210.drivers.base import DriverBase, Status
+from ecp210.drivers.emulator import Faults, SerialEmulator
+from ecp210.errors import DriverError, DriverInitializationError, DriverTimeoutError
+from ecp210.rig.config import load_config
+from ecp210.sim.params import PlantSettings
+
+OPTS = "?watchdog=0.1&timeout=0.02&max_errors=20"
+
+
+class Emulator:
+    """``ecp210 emulate serial`` in a subprocess."""
+
+    def __init__(self, *args: str) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "ecp210.rig.cli", "emulate", "serial", *args],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.url = self.proc.stdout.readline().strip()
+        assert self.url.startswith("serial:///"), self.proc.stderr.read()
+        self.port = self.url[len("serial://"):]
+
+    def stop(self) -> dict[str, str]:
+        """Terminate; the counters it printed."""
+        if self.proc.poll() is None:
+            self.proc.terminate()
+        _, err = self.proc.communicate(timeout=10)
+        line = next(ln for ln in err.splitlines() if ln.startswith("emulator:"))
+        return dict(kv.split("=") for kv in line.split()[1:])
+
+
+@pytest.fixture
+def emulator() -> Iterator[Emulator]:
+    em = Emulator()
+    yield em
+    em.stop()
+
+
+@pytest.fixture
+def threaded() -> Iterator[callable]:
+    """An in-process emulator on a pty, served by a thread (for looking inside the firmware)."""
+    started: list[tuple[SerialEmulator, threading.Thread]] = []
+
+    def start(**kwargs: object) -> SerialEmulator:
+        em = SerialEmulator(kwargs.pop("plant", PlantSettings()), **kwargs)
+        th = threading.Thread(target=em.serve, daemon=True)
+        th.start()
+        started.append((em, th))
+        return em
+
+    yield start
+    for em, th in started:
+        em.stop()
+        th.join(5)
+
+
+def host_loop(d: DriverBase, duration: float, law: callable, period: float = 1e-3) -> list:
+    """A plain real-time loop: read, compute, write at absolute deadlines (late ticks skipped)."""
+    out = []
+    t0 = time.monotonic()
+    k = 0
+    while (now := time.monotonic() - t0) < duration:
+        s = d.read()
+        d.write(law(k * period, s))
+        out.append(s)
+        k = max(k + 1, int(now / period) + 1)
+        time.sleep(max(0.0, t0 + k * period - time.monotonic()))
+    return out
+
+
+def test_paper_controller_converges_over_the_serial_wire(emulator: Emulator) -> None:
+    cfg = load_config("paper")
+    ctl = make_controller(cfg.controller, cfg.model, cfg.observer, cfg.hinf, 1e-3)
+    limit = cfg.safety.force_limit
+    with open_driver(emulator.url + OPTS) as d:
+        ctl.reset(d.read())
+        samples = host_loop(d, 3.0, lambda t, s: max(-limit, min(limit, ctl.step(t, s).u)))
+        d.write(0.0)
+        stats = d.stats
+    x2d = cfg.controller.x2d
+    assert abs(samples[-1].x2 - x2d) < 0.25 * x2d  # from 2 cm of error to a few mm
+    assert all(s.status & Status.ENABLED for s in samples[10:] if not s.status & Status.STALE)
+    counters = emulator.stop()
+    assert int(counters["polls"]) >= len(samples) - stats.timeouts
+    assert int(counters["watchdog_trips"]) == 0
+
+
+def test_disconnect_mid_run_raises_a_driver_error_naming_the_port() -> None:
+    em = Emulator("--disconnect-after", "0.7")
+    with pytest.raises(DriverError) as exc, open_driver(em.url + OPTS) as d:
+        host_loop(d, 10.0, lambda t, s: 0.5)
+    msg = str(exc.value)
+    assert em.port in msg and "\n" not in msg
+    assert em.stop()["disconnected"] == "True"
+
+
+def test_host_stall_longer_than_the_watchdog_zeroes_the_force(emulator: Emulator) -> None:
+    with open_driver(emulator.url + OPTS) as d:
+        host_loop(d, 0.2, lambda t, s: 1.0)
+        assert d.read().status & Status.ENABLED
+        time.sleep(0.4)  # the host stalls: no CMD for 4 watchdog periods
+        s = d.read()
+        assert s.status & Status.WATCHDOG and not s.status & Status.ENABLED
+        d.write(1.0)
+        assert d.read().status & Status.WATCHDOG  # latched: commands are not obeyed
+        d.rearm()
+        d.write(1.0)
+        assert d.read().status & Status.ENABLED
+    assert int(emulator.stop()["watchdog_trips"]) >= 1
+
+
+def test_host_stall_applies_zero_force_inside_the_rig(threaded: callable) -> None:
+    em = threaded(watchdog=0.1)
+    with open_driver(em.url + OPTS) as d:
+        host_loop(d, 0.1, lambda t, s: 2.0)
+        assert em.firmware.force == pytest.approx(2.0, abs=d.info.newtons_per_count)
+        time.sleep(0.4)
+        d.read()
+        assert em.firmware.force == 0.0 and em.firmware.trips == 1
+
+
+def test_corrupted_bytes_are_counted_not_obeyed(threaded: callable) -> None:
+    trace: list[tuple[float, int]] = []
+    em = threaded(watchdog=0.1, faults=Faults(corrupt=0.004, seed=3), trace=trace)
+    forces = (1.5, -1.5)
+    with open_driver(em.url + "?watchdog=0.1&timeout=0.01&max_errors=50") as d:
+        samples = host_loop(d, 1.5, lambda t, s: forces[int(t * 50) % 2])
+        sent = {round(f / d.info.newtons_per_count) for f in forces}
+        bad_in = d.stats.crc_errors + d.stats.protocol_errors + d.stats.timeouts
+    assert bad_in > 0 and em.stats.crc_errors + em.stats.protocol_errors > 0
+    assert trace and {c for _, c in trace} <= sent  # every obeyed command was one we sent
+    fresh = [s for s in samples if not s.status & Status.STALE]
+    assert all(abs(s.x1) < 0.1 and abs(s.x2) < 0.1 for s in fresh)
+    assert [s.seq for s in fresh] == sorted({s.seq for s in fresh})
+
+
+def test_dropped_frames_give_stale_samples_then_recover(threaded: callable) -> None:
+    em = threaded(watchdog=0.1, faults=Faults(drop=0.05, seed=1))
+    with open_driver(em.url + "?watchdog=0.1&timeout=0.01&max_errors=50") as d:
+        samples = host_loop(d, 1.0, lambda t, s: 0.0)
+        stale = sum(1 for s in samples if s.status & Status.STALE)
+        assert d.stats.timeouts == stale > 0
+        assert d.stats.reads - stale > 0.8 * d.stats.reads
+
+
+def test_rig_stall_faults_the_driver_after_max_errors(threaded: callable) -> None:
+    emu = threaded(watchdog=0.5, faults=Faults(stall=0.5, stall_at=0.3))
+    with pytest.raises(DriverTimeoutError, match="failed reads in a row"), \
+            open_driver(emu.url + "?watchdog=0.5&timeout=0.01&max_errors=5") as d:
+        host_loop(d, 3.0, lambda t, s: 0.0)
+
+
+def test_version_mismatch_is_rejected_by_the_host(threaded: callable) -> None:
+    em = threaded()
+    em.firmware.protocol = 2
+    with pytest.raises(DriverInitializationError, match="rejected protocol version 1"):
+        open_driver(em.url).open()
+
+
+def test_silent_port_and_missing_port_fail_the_handshake_naming_the_port() -> None:
+    master, slave = os.openpty()
+    try:
+        port = os.ttyname(slave)
+        with pytest.raises(DriverInitializationError, match=re.escape(port)):
+            open_driver(f"serial://{port}").open()
+    finally:
+        os.close(master)
+        os.close(slave)
+    with pytest.raises(DriverInitializationError, match="/dev/nonexistent-tty"):
+        open_driver("serial:///dev/nonexistent-tty").open()
