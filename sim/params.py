@@ -61,6 +61,10 @@ class ActuatorSettings(Settings):
 class PlantSettings(Mechanics):
     """The plant that moves: Table 1 by default; may differ from ``[model]`` on purpose."""
 
+    integrator: str = param(
+        "exact", choice("exact", "substep"),
+        "exact: event-driven per-mode exact propagation (fast); substep: the Moreau–Jean "
+        "reference stepper with steps of `substep` (also the exact path's fallback)")
     substep: float = param(1e-5, real(1e-7, 1e-3), "integrator substep inside a period", "s")
     x1_0: float = param(0.0, real(), "initial cart 1 position", "m")
     x2_0: float = param(0.0, real(), "initial cart 2 position", "m")

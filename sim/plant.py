@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass
 
 from ecp210.control.model import spring_energy
+from ecp210.sim.exact import ExactStepper
 from ecp210.sim.moreau import substep
 from ecp210.sim.params import PlantSettings
 
@@ -41,6 +42,7 @@ class Plant:
     def __init__(self, settings: PlantSettings) -> None:
         self.settings = settings
         self.state = PlantState()
+        self._exact = ExactStepper(settings) if settings.integrator == "exact" else None
         self.reset()
 
     def reset(self) -> None:
@@ -50,11 +52,17 @@ class Plant:
 
     def step(self, u: float, dt: float) -> None:
         """Advance by ``dt`` (s) with the force ``u`` (N) held, in substeps of ``substep``."""
-        check_step(u, dt)
+        if not (math.isfinite(u) and math.isfinite(dt) and dt > 0.0):
+            check_step(u, dt)
+        st = self.state
+        if self._exact is not None:
+            st.x1, st.v1, st.x2, st.v2 = self._exact.advance((st.x1, st.v1, st.x2, st.v2), st.t,
+                                                             u, dt)
+            st.t += dt
+            return
         p = self.settings
         n = max(1, round(dt / p.substep))
         h = dt / n
-        st = self.state
         t, x1, v1, x2, v2 = st.t, st.x1, st.v1, st.x2, st.v2
         m1, m2, s1, s2, k, hc = p.m1, p.m2, p.sigma01, p.sigma02, p.k, 0.5 * p.c
         tau1, tau2 = h * p.fc1, h * p.fc2

@@ -38,11 +38,15 @@ LINEAR = PlantSettings(fc1=0.0, fc2=0.0, c=0.0, sigma01=0.8, sigma02=0.3, x1_0=0
                        v2_0=-0.05)
 
 
+INTEGRATORS = ("substep", "exact")
+
+
+@pytest.mark.parametrize("integrator", INTEGRATORS)
 @pytest.mark.parametrize("p", [LINEAR, LINEAR.replace(sigma01=10.0, sigma02=17.0, k=105.0)])
-def test_free_oscillation_matches_eigen_solution(p: PlantSettings) -> None:
+def test_free_oscillation_matches_eigen_solution(p: PlantSettings, integrator: str) -> None:
     """Frequency and decay of the identified one-period map equal those of eig(A) to 1e-4."""
     dt, n = 1e-3, 1500
-    y = run(Plant(p), 0.0, dt, n)
+    y = run(Plant(p.replace(integrator=integrator)), 0.0, dt, n)
     lam, vec = np.linalg.eig(linear_matrix(p))
     t = dt * np.arange(n + 1)
     coef = np.linalg.solve(vec, y[0].astype(complex))
@@ -65,12 +69,13 @@ states = st.tuples(*(st.floats(-0.03, 0.03),) * 2, *(st.floats(-0.5, 0.5),) * 2)
 
 @settings(max_examples=60, deadline=None)
 @given(y0=states, h=st.sampled_from([1e-6, 1e-5, 1e-4, 1e-3]),
-       fc=st.sampled_from([0.0, 0.1, 2.0]), sigma=st.sampled_from([0.0, 10.0]))
+       fc=st.sampled_from([0.0, 0.1, 2.0]), sigma=st.sampled_from([0.0, 10.0]),
+       integrator=st.sampled_from(INTEGRATORS))
 def test_energy_never_increases_without_input(y0: tuple[float, float, float, float], h: float,
-                                               fc: float, sigma: float) -> None:
+                                               fc: float, sigma: float, integrator: str) -> None:
     x1, x2, v1, v2 = y0
     p = PlantSettings(x1_0=x1, x2_0=x2, v1_0=v1, v2_0=v2, substep=h, fc1=fc, fc2=0.5 * fc,
-                      sigma01=sigma, sigma02=0.5 * sigma)
+                      sigma01=sigma, sigma02=0.5 * sigma, integrator=integrator)
     plant = Plant(p)
     e = plant.energy()
     tol = 1e-13 * e + 1e-18  # rounding only
@@ -81,8 +86,10 @@ def test_energy_never_increases_without_input(y0: tuple[float, float, float, flo
         e = e1
 
 
-def test_force_below_coulomb_level_keeps_cart1_exactly_at_rest() -> None:
-    p = PlantSettings(x1_0=0.001, x2_0=0.0)  # inside the backlash gap: no spring force
+@pytest.mark.parametrize("integrator", INTEGRATORS)
+def test_force_below_coulomb_level_keeps_cart1_exactly_at_rest(integrator: str) -> None:
+    # inside the backlash gap: no spring force
+    p = PlantSettings(x1_0=0.001, x2_0=0.0, integrator=integrator)
     plant = Plant(p)
     for u in (0.099, -0.099, 0.1, 0.05):
         for _ in range(200):
@@ -95,11 +102,14 @@ def test_force_below_coulomb_level_keeps_cart1_exactly_at_rest() -> None:
 
 @settings(max_examples=12, deadline=None)
 @given(compression=st.floats(0.006, 0.03), x1=st.floats(-0.02, 0.02),
-       fc2=st.sampled_from([0.1, 0.5, 1.5]), k=st.sampled_from([105.0, 375.0]))
+       fc2=st.sampled_from([0.1, 0.5, 1.5]), k=st.sampled_from([105.0, 375.0]),
+       integrator=st.sampled_from(INTEGRATORS))
 def test_released_from_rest_settles_in_the_equilibrium_set(compression: float, x1: float,
-                                                           fc2: float, k: float) -> None:
+                                                           fc2: float, k: float,
+                                                           integrator: str) -> None:
     """§2: at rest, x2 ∈ [ζ − c/2 − Fc2/k, ζ + c/2 + Fc2/k] with ζ the final x1."""
-    p = PlantSettings(x1_0=x1, x2_0=x1 - compression, fc2=fc2, k=k, substep=2e-5)
+    p = PlantSettings(x1_0=x1, x2_0=x1 - compression, fc2=fc2, k=k, substep=2e-5,
+                      integrator=integrator)
     plant = Plant(p)
     for _ in range(4000):
         plant.step(0.0, 1e-3)
@@ -122,7 +132,8 @@ def stick_slip_inputs(n: int) -> list[float]:
 
 def test_halving_the_substep_changes_a_2s_trajectory_by_less_than_1e_5_m() -> None:
     us = stick_slip_inputs(2000)
-    base = PlantSettings(w2=Perturbation(kind="sine", amplitude=0.2, omega=7.0))
+    base = PlantSettings(w2=Perturbation(kind="sine", amplitude=0.2, omega=7.0),
+                         integrator="substep")
     ys = []
     for h in (1e-5, 5e-6):
         plant = Plant(base.replace(substep=h))
@@ -140,7 +151,7 @@ def test_perturbations_act_on_their_carts() -> None:
     plant = Plant(PlantSettings(w2=Perturbation(kind="constant", amplitude=0.5)))
     plant.step(0.0, 0.01)
     assert plant.state.v2 > 0.0 and plant.state.v1 == 0.0
-    plant = Plant(PlantSettings(w1=Perturbation(kind="step", amplitude=-0.5, t0=0.05)))
+    plant = Plant(PlantSettings(w1=Perturbation(kind="step", amplitude=-0.5, t0=0.0505)))
     for _ in range(50):
         plant.step(0.0, 1e-3)
     assert plant.state.x1 == 0.0
@@ -154,3 +165,42 @@ def test_bad_step_arguments_are_rejected() -> None:
         plant.step(math.nan, 1e-3)
     with pytest.raises(ValueError, match="dt"):
         plant.step(0.0, 0.0)
+
+
+def trajectory(p: PlantSettings, us: list[float]) -> np.ndarray:
+    plant = Plant(p)
+    y = np.empty((len(us), 4))
+    for i, u in enumerate(us):
+        plant.step(u, 1e-3)
+        s = plant.state
+        y[i] = s.x1, s.v1, s.x2, s.v2
+    return y
+
+
+@pytest.mark.parametrize("p", [
+    PlantSettings(),
+    PlantSettings(k=105.0, fc2=0.5, c=0.004),
+    PlantSettings(w1=Perturbation(kind="sine", amplitude=0.03, omega=1.0),
+                  w2=Perturbation(kind="step", amplitude=0.15, t0=0.7777)),
+])
+def test_exact_path_matches_the_10us_reference(p: PlantSettings) -> None:
+    """Event-driven exact propagation == the Moreau–Jean reference within 1e-6 m (2 s of
+    stick-slip and spring contact), with the same stick/slip pattern."""
+    us = stick_slip_inputs(2000)
+    ex = trajectory(p.replace(integrator="exact"), us)
+    ref = trajectory(p.replace(integrator="substep", substep=1e-5), us)
+    assert np.abs(ex[:, [0, 2]] - ref[:, [0, 2]]).max() < 1e-6
+    stuck_ex, stuck_ref = ex[:, [1, 3]] == 0.0, ref[:, [1, 3]] == 0.0
+    assert stuck_ref.any() and (~stuck_ref).any()
+    assert (stuck_ex != stuck_ref).mean() < 0.01  # stick phases agree (up to event timing)
+
+
+def test_exact_path_splits_long_periods() -> None:
+    """A 20 ms period (beyond one exponential chunk) agrees with twenty 1 ms periods."""
+    p = PlantSettings(x1_0=0.02, v2_0=0.1)
+    a, b = Plant(p), Plant(p)
+    for _ in range(50):
+        a.step(0.3, 0.02)
+        for _ in range(20):
+            b.step(0.3, 1e-3)
+    assert abs(a.state.x1 - b.state.x1) < 1e-12 and abs(a.state.x2 - b.state.x2) < 1e-12

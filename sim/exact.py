@@ -1,0 +1,407 @@
+"""Event-driven exact propagation of model (1)-(5) (``integrator = "exact"``).
+
+Between events the plant is linear and time-invariant: each cart either slips in a fixed
+direction (friction (4) is then ``σ v + Fc s``) or sticks (``v = 0``), and the dead-zone
+spring (2)/(3) acts on one piece (gap, or ``k (d ∓ c/2)``). Such a *mode* is propagated
+exactly: over a whole chunk (the control period, split if the dynamics is fast) by the
+matrix exponential of the mode with the inputs (command, constant perturbation, sine
+perturbation as an oscillator) appended to the state (Van Loan), computed once per mode.
+
+Events — a slipping cart reaching ``v = 0``, a stuck cart's applied force leaving
+``[−Fc, Fc]``, ``d = x1 − x2`` crossing ``±c/2`` — are detected by a conservative Hermite bound
+on each event function over the chunk; a suspect chunk is redone with a degree-10 Taylor
+series of the mode flow (exact to rounding for ``ρ T <= 0.1``), whose event functions are
+polynomials in time: the first root is bracketed on a grid and refined by regula falsi, the
+mode switches there (a cart that stops gets ``v == 0.0`` exactly, and sticks iff its applied
+force is within ``Fc``, the Filippov/Moreau choice) and propagation continues. After
+``MAX_EVENTS`` events in one chunk the Moreau–Jean substep scheme finishes the chunk.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.linalg import expm
+
+from ecp210.sim.moreau import substep
+from ecp210.sim.params import Perturbation, PlantSettings
+
+DEGREE = 10
+"""Degree of the Taylor series used inside chunks that contain an event."""
+RHO_CHUNK = 0.1
+"""Chunks are short enough that ``ρ T <= RHO_CHUNK`` (ρ bounds the mode's rates)."""
+SAMPLES = 8
+"""Grid on which event functions are bracketed."""
+MAX_EVENTS = 32
+"""Events per chunk before the substep scheme takes over."""
+BOUNDARY = 1e-13
+"""Distance (m) from ``±c/2`` within which the spring piece is chosen by the direction of motion."""
+
+Mode = tuple[int, int, int]
+"""``(cart 1, cart 2, piece)``: cart ``+1``/``−1`` slips that way, ``0`` sticks; piece ``+1``
+``d >= c/2``, ``−1`` ``d <= −c/2``, ``0`` the gap."""
+
+
+def _sine(w: Perturbation) -> bool:
+    return w.kind == "sine" and w.amplitude != 0.0
+
+
+def _const(w: Perturbation, t: float) -> float:
+    """The constant part of w at t (constant / step kinds)."""
+    return w.amplitude if w.kind in ("constant", "step") and t >= w.t0 else 0.0
+
+
+class ExactStepper:
+    """Exact per-mode propagation of the plant over one control period."""
+
+    def __init__(self, p: PlantSettings) -> None:
+        self.p = p
+        self.hc = 0.5 * p.c
+        self.pieces = p.c > 0.0 and p.k > 0.0
+        self.sine1, self.sine2 = _sine(p.w1), _sine(p.w2)
+        rho = (p.sigma01 / p.m1 + p.sigma02 / p.m2 + math.sqrt(p.k * (1 / p.m1 + 1 / p.m2))
+               + (p.w1.omega if self.sine1 else 0.0) + (p.w2.omega if self.sine2 else 0.0))
+        self.max_chunk = RHO_CHUNK / rho if rho > 0.0 else math.inf
+        self.perturbed = p.w1.kind != "none" or p.w2.kind != "none"
+        self.switches = sorted({w.t0 for w in (p.w1, p.w2) if w.kind != "none" and w.t0 > 0.0})
+        self._coef: dict[Mode, tuple[float, ...]] = {}
+        self._flow: dict[tuple[Mode, float], tuple[tuple[float, ...], ...]] = {}
+
+    # ---------------------------------------------------------------- mode data
+    def coef(self, mode: Mode) -> tuple[float, ...]:
+        """``(a1, al1, be1, ga1, im1, a2, al2, be2, ga2, im2, κ, e)`` of the mode:
+        ``v̇1 = al1 v1 + be1 d + ga1 + im1 F1`` (all zero for a stuck cart), likewise cart 2."""
+        c = self._coef.get(mode)
+        if c is None:
+            p = self.p
+            c1, c2, piece = mode
+            kap = p.k if (piece != 0 or not self.pieces) else 0.0
+            e = piece * self.hc if self.pieces else 0.0
+            a1, a2 = float(c1 != 0), float(c2 != 0)
+            c = (a1, -a1 * p.sigma01 / p.m1, -a1 * kap / p.m1, a1 * (kap * e - p.fc1 * c1) / p.m1,
+                 a1 / p.m1,
+                 a2, -a2 * p.sigma02 / p.m2, a2 * kap / p.m2, a2 * (-kap * e - p.fc2 * c2) / p.m2,
+                 a2 / p.m2, kap, e)
+            self._coef[mode] = c
+        return c
+
+    def flow(self, mode: Mode, T: float) -> tuple[tuple[float, ...], ...]:
+        """Rows of ``expm(M T)`` for ``z = (x1, v1, x2, v2, 1, F1, F2, P1, Q1, P2, Q2)``,
+        ``F`` the constant forces, ``(P, Q) = (sin, cos)`` of the sine perturbations."""
+        key = (mode, T)
+        rows = self._flow.get(key)
+        if rows is None:
+            p = self.p
+            a1, al1, be1, ga1, im1, a2, al2, be2, ga2, im2, _, _ = self.coef(mode)
+            M = np.zeros((11, 11))
+            M[0, 1] = a1
+            M[1, :7] = (be1, al1, -be1, 0.0, ga1, im1, 0.0)
+            M[1, 7] = im1 * p.w1.amplitude if self.sine1 else 0.0
+            M[2, 3] = a2
+            M[3, :7] = (be2, 0.0, -be2, al2, ga2, 0.0, im2)
+            M[3, 9] = im2 * p.w2.amplitude if self.sine2 else 0.0
+            M[7, 8], M[8, 7] = p.w1.omega, -p.w1.omega
+            M[9, 10], M[10, 9] = p.w2.omega, -p.w2.omega
+            E = expm(M * T)[:4]
+            rows = tuple(tuple(float(v) for v in r) for r in E)
+            self._flow[key] = rows
+        return rows
+
+    # ---------------------------------------------------------------- forces
+    def forces(self, t: float, u: float) -> tuple[float, float]:
+        """``F1 = u + w1(t)``, ``F2 = w2(t)``."""
+        return u + self.p.w1(t), self.p.w2(t)
+
+    def applied(self, mode: Mode, y: tuple[float, float, float, float], f1: float,
+                f2: float) -> tuple[float, float]:
+        """Force each cart's friction has to hold: ``F1 − f``, ``F2 + f`` (f on the mode piece)."""
+        c = self.coef(mode)
+        f = c[10] * (y[0] - y[2] - c[11])
+        return f1 - f, f2 + f
+
+    def piece(self, d: float, dv: float) -> int:
+        """Spring piece of ``d``; within ``BOUNDARY`` of ``±c/2`` the direction of motion decides.
+        """
+        if not self.pieces:
+            return 1
+        hc = self.hc
+        if abs(d - hc) <= BOUNDARY:
+            return 1 if dv > 0.0 else 0
+        if abs(d + hc) <= BOUNDARY:
+            return -1 if dv < 0.0 else 0
+        return 1 if d > hc else (-1 if d < -hc else 0)
+
+    def select(self, y: tuple[float, float, float, float], t: float, u: float) -> Mode:
+        """The mode at a state: slip direction, or stick iff the applied force is within Fc."""
+        p = self.p
+        piece = self.piece(y[0] - y[2], y[1] - y[3])
+        f1, f2 = self.forces(t, u)
+        g1, g2 = self.applied((1, 1, piece), y, f1, f2)
+        return (_cart(y[1], g1, p.fc1), _cart(y[3], g2, p.fc2), piece)
+
+    def advance(self, y: tuple[float, float, float, float], t: float, u: float,
+                dt: float) -> tuple[float, float, float, float]:
+        """State after ``dt`` with the command ``u`` held, starting at time ``t``."""
+        n = 1 if dt <= self.max_chunk else math.ceil(dt / self.max_chunk - 1e-9)
+        T = dt / n
+        for i in range(n):
+            t0 = t + i * T
+            t1 = t + (i + 1) * T
+            cuts = [s for s in self.switches if t0 < s < t1] if self.switches else None
+            if not cuts:
+                y = self.chunk(y, t0, u, T, True)
+                continue
+            for a, b in zip([t0, *cuts], [*cuts, t1], strict=True):
+                y = self.chunk(y, a, u, b - a, False)
+        return y
+
+    def chunk(self, y: tuple[float, float, float, float], t: float, u: float, T: float,
+              cached: bool) -> tuple[float, float, float, float]:
+        """Propagate over ``[t, t + T]`` (no perturbation switch inside).
+
+        With ``cached`` the whole chunk is first taken with the cached exponential of the
+        starting mode; it stands unless a Hermite bound on an event function (value ``g >= 0``
+        and rate ``ġ`` at both ends: ``min g − 4T/27 (|ġ0| + |ġ1|) > 0`` proves no root) fails.
+        """
+        if not cached:
+            return self.events_path(self.select(y, t, u), y, t, u, T)
+        p = self.p
+        x1, v1, x2, v2 = y
+        te = t + T
+        w1, w2 = p.w1, p.w2
+        if self.perturbed:
+            fa1, fa2, fb1, fb2 = u + w1(t), w2(t), u + w1(te), w2(te)
+        else:
+            fa1, fa2, fb1, fb2 = u, 0.0, u, 0.0
+        d, dv = x1 - x2, v1 - v2
+        piece = self.piece(d, dv)
+        kap, e = (p.k, piece * self.hc) if piece != 0 or not self.pieces else (0.0, 0.0)
+        f = kap * (d - e)
+        c1, c2 = _cart(v1, fa1 - f, p.fc1), _cart(v2, fa2 + f, p.fc2)
+        if c1 == 0 and c2 == 0 and not (self.sine1 or self.sine2):
+            return y  # both stuck under constant forces: nothing moves
+        mode = (c1, c2, piece)
+        _, al1, be1, ga1, im1, _, al2, be2, ga2, im2, _, _ = self.coef(mode)
+        r0, r1, r2, r3 = self.flow(mode, T)
+        if self.perturbed:
+            g1, g2 = u + _const(w1, t), _const(w2, t)
+        else:
+            g1, g2 = u, 0.0
+        x1e = r0[0] * x1 + r0[1] * v1 + r0[2] * x2 + r0[3] * v2 + r0[4] + r0[5] * g1 + r0[6] * g2
+        v1e = r1[0] * x1 + r1[1] * v1 + r1[2] * x2 + r1[3] * v2 + r1[4] + r1[5] * g1 + r1[6] * g2
+        x2e = r2[0] * x1 + r2[1] * v1 + r2[2] * x2 + r2[3] * v2 + r2[4] + r2[5] * g1 + r2[6] * g2
+        v2e = r3[0] * x1 + r3[1] * v1 + r3[2] * x2 + r3[3] * v2 + r3[4] + r3[5] * g1 + r3[6] * g2
+        for j, w, on in ((7, w1, self.sine1), (9, w2, self.sine2)):
+            if on and t >= w.t0:
+                th = w.omega * t + w.phase
+                sn, cs = math.sin(th), math.cos(th)
+                x1e += r0[j] * sn + r0[j + 1] * cs
+                v1e += r1[j] * sn + r1[j + 1] * cs
+                x2e += r2[j] * sn + r2[j + 1] * cs
+                v2e += r3[j] * sn + r3[j + 1] * cs
+        if c1 == 0:
+            x1e, v1e = x1, 0.0
+        if c2 == 0:
+            x2e, v2e = x2, 0.0
+        de, dve = x1e - x2e, v1e - v2e
+        b = 4.0 / 27.0 * T
+        if c1:
+            ok = (min(c1 * v1, c1 * v1e) - b * (abs(al1 * v1 + be1 * d + ga1 + im1 * fa1)
+                                               + abs(al1 * v1e + be1 * de + ga1 + im1 * fb1)))
+        else:
+            ok = (p.fc1 - max(abs(fa1 - kap * (d - e)), abs(fb1 - kap * (de - e)))
+                  - b * (abs(_rate(w1, t) - kap * dv) + abs(_rate(w1, te) - kap * dve)))
+        if ok > 0.0:
+            if c2:
+                ok = (min(c2 * v2, c2 * v2e) - b * (abs(al2 * v2 + be2 * d + ga2 + im2 * fa2)
+                                                   + abs(al2 * v2e + be2 * de + ga2 + im2 * fb2)))
+            else:
+                ok = (p.fc2 - max(abs(fa2 + kap * (d - e)), abs(fb2 + kap * (de - e)))
+                      - b * (abs(_rate(w2, t) + kap * dv) + abs(_rate(w2, te) + kap * dve)))
+        if ok > 0.0 and self.pieces:
+            hc = self.hc
+            if piece == 1:
+                ok = min(d, de) - hc - b * (abs(dv) + abs(dve))
+            elif piece == -1:
+                ok = -hc - max(d, de) - b * (abs(dv) + abs(dve))
+            else:
+                ok = hc - max(abs(d), abs(de)) - b * (abs(dv) + abs(dve))
+        if ok > 0.0:
+            return x1e, v1e, x2e, v2e
+        return self.events_path(mode, y, t, u, T)
+
+    def events_path(self, mode: Mode, y: tuple[float, float, float, float], t: float, u: float,
+                    T: float) -> tuple[float, float, float, float]:
+        """Propagate over ``[t, t + T]`` from ``mode``, locating and crossing every event."""
+        for _ in range(MAX_EVENTS):
+            tc = self.taylor(mode, y, t, u)
+            ev = self.first_event(mode, tc, T)
+            if ev is None:
+                return _horner4(tc, T)
+            tau, kind, which = ev
+            y = _horner4(tc, tau)
+            t += tau
+            T -= tau
+            mode = self.switch(mode, y, t, u, kind, which)
+            if kind == "v":
+                y = (y[0], 0.0, y[2], y[3]) if which == 0 else (y[0], y[1], y[2], 0.0)
+            if T <= 0.0:
+                return y
+        return self.substeps(y, t, u, T)
+
+    def taylor(self, mode: Mode, y: tuple[float, float, float, float], t: float,
+               u: float) -> tuple[list[float], ...]:
+        """Taylor coefficients (in time from ``t``) of the mode flow and of both forces."""
+        p = self.p
+        a1, al1, be1, ga1, im1, a2, al2, be2, ga2, im2, _, _ = self.coef(mode)
+        F1 = _series(p.w1, t, u)
+        F2 = _series(p.w2, t, 0.0)
+        X1, V1, X2, V2 = [y[0]], [y[1]], [y[2]], [y[3]]
+        ga1n, ga2n = ga1, ga2
+        for n in range(DEGREE):
+            d = X1[n] - X2[n]
+            k = 1.0 / (n + 1)
+            X1.append(a1 * V1[n] * k)
+            V1.append((al1 * V1[n] + be1 * d + ga1n + im1 * F1[n]) * k)
+            X2.append(a2 * V2[n] * k)
+            V2.append((al2 * V2[n] + be2 * d + ga2n + im2 * F2[n]) * k)
+            ga1n = ga2n = 0.0
+        return X1, V1, X2, V2, F1, F2
+
+    def first_event(self, mode: Mode, tc: tuple[list[float], ...],
+                    T: float) -> tuple[float, str, int] | None:
+        """Earliest ``(τ, kind, which)`` in ``(0, T]`` with an event function below zero."""
+        p = self.p
+        X1, V1, X2, V2, F1, F2 = tc
+        kap, e = self.coef(mode)[10:]
+        D = [a - b for a, b in zip(X1, X2, strict=True)]
+        funcs: list[tuple[list[float], str, int]] = []
+        for i, (c, V, F, fc, sgn) in enumerate(((mode[0], V1, F1, p.fc1, -1.0),
+                                                (mode[1], V2, F2, p.fc2, 1.0))):
+            if c:
+                funcs.append(([c * v for v in V], "v", i))
+            else:
+                g = [f + sgn * kap * dd for f, dd in zip(F, D, strict=True)]
+                g[0] -= sgn * kap * e
+                funcs.append(([fc - g[0], *(-x for x in g[1:])], "f", 2 * i + 1))
+                funcs.append(([fc + g[0], *g[1:]], "f", 2 * i))
+        if self.pieces:
+            hc = self.hc
+            if mode[2] == 1:
+                funcs.append(([D[0] - hc, *D[1:]], "d", 0))
+            elif mode[2] == -1:
+                funcs.append(([-hc - D[0], *(-x for x in D[1:])], "d", 0))
+            else:
+                funcs.append(([hc - D[0], *(-x for x in D[1:])], "d", 1))
+                funcs.append(([D[0] + hc, *D[1:]], "d", -1))
+        best: tuple[float, str, int] | None = None
+        grid = [T * j / SAMPLES for j in range(1, SAMPLES + 1)]
+        for g, kind, which in funcs:
+            lo = 0.0
+            for s in grid:
+                if best is not None and s > best[0] + T / SAMPLES:
+                    break
+                if _horner(g, s) < 0.0:
+                    tau = _root(g, lo, s)
+                    if best is None or tau < best[0]:
+                        best = (tau, kind, which)
+                    break
+                lo = s
+        return best
+
+    def switch(self, mode: Mode, y: tuple[float, float, float, float], t: float, u: float,
+               kind: str, which: int) -> Mode:
+        """The mode after an event (Filippov: a stopping cart sticks iff it can)."""
+        c1, c2, piece = mode
+        if kind == "d":
+            return c1, c2, (0 if piece else which)
+        if kind == "f":
+            cart, direction = divmod(which, 2)
+            s = 1 if direction == 1 else -1
+            return (s, c2, piece) if cart == 0 else (c1, s, piece)
+        f1, f2 = self.forces(t, u)
+        g1, g2 = self.applied(mode, y, f1, f2)
+        if which == 0:
+            return _cart(0.0, g1, self.p.fc1), c2, piece
+        return c1, _cart(0.0, g2, self.p.fc2), piece
+
+    def substeps(self, y: tuple[float, float, float, float], t: float, u: float,
+                 T: float) -> tuple[float, float, float, float]:
+        """Fallback: the Moreau–Jean substep scheme over ``[t, t + T]``."""
+        p = self.p
+        n = max(1, round(T / p.substep))
+        h = T / n
+        x1, v1, x2, v2 = y
+        for i in range(n):
+            tm, te = t + (i + 0.5) * h, t + (i + 1) * h
+            x1, v1, x2, v2 = substep(x1, v1, x2, v2, u + p.w1(tm), p.w2(tm), u + p.w1(te),
+                                     p.w2(te), h, p.m1, p.m2, p.sigma01, p.sigma02,
+                                     h * p.fc1, h * p.fc2, p.k, self.hc)
+        return x1, v1, x2, v2
+
+
+def _cart(v: float, g: float, fc: float) -> int:
+    """Slip direction of a cart from its velocity, or at rest from its applied force."""
+    if v > 0.0:
+        return 1
+    if v < 0.0:
+        return -1
+    if -fc <= g <= fc:
+        return 0
+    return 1 if g > 0.0 else -1
+
+
+def _rate(w: Perturbation, t: float) -> float:
+    """dw/dt (only a sine has one between switches)."""
+    if w.kind != "sine" or t < w.t0:
+        return 0.0
+    return w.amplitude * w.omega * math.cos(w.omega * t + w.phase)
+
+
+def _series(w: Perturbation, t: float, u: float) -> list[float]:
+    """Taylor coefficients of ``u + w(t + s)`` in ``s``."""
+    out = [u + w(t)] + [0.0] * DEGREE
+    if w.kind == "sine" and t >= w.t0 and w.amplitude != 0.0:
+        th = w.omega * t + w.phase
+        cyc = (math.sin(th), math.cos(th), -math.sin(th), -math.cos(th))
+        c = w.amplitude
+        for n in range(1, DEGREE + 1):
+            c *= w.omega / n
+            out[n] = c * cyc[n % 4]
+    return out
+
+
+def _horner(c: list[float], s: float) -> float:
+    acc = 0.0
+    for a in reversed(c):
+        acc = acc * s + a
+    return acc
+
+
+def _horner4(tc: tuple[list[float], ...], s: float) -> tuple[float, float, float, float]:
+    return _horner(tc[0], s), _horner(tc[1], s), _horner(tc[2], s), _horner(tc[3], s)
+
+
+def _root(g: list[float], lo: float, hi: float) -> float:
+    """Smallest ``s`` found in ``(lo, hi]`` with ``g(s) < 0`` next to the root (Illinois)."""
+    glo, ghi = _horner(g, lo), _horner(g, hi)
+    side = 0
+    for _ in range(60):
+        if hi - lo <= 1e-15 + 1e-13 * hi:
+            break
+        s = hi - ghi * (hi - lo) / (ghi - glo) if ghi != glo else 0.5 * (lo + hi)
+        if not lo < s < hi:
+            s = 0.5 * (lo + hi)
+        gs = _horner(g, s)
+        if gs < 0.0:
+            hi, ghi = s, gs
+            if side == -1:
+                glo *= 0.5
+            side = -1
+        else:
+            lo, glo = s, gs
+            if side == 1:
+                ghi *= 0.5
+            side = 1
+    return hi
