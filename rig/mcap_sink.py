@@ -2,8 +2,9 @@
 
 Channels (DESIGN.md, Telemetry): ``/ecp210/tick`` (``ecp210.Tick``, one message per tick, the
 fields of the run), ``/ecp210/event`` (``ecp210.Event``: t, kind, text) and ``/ecp210/config``
-(``ecp210.Config``, once, first: effective configuration, package version, driver URL, rig info,
-the tick field list and the epoch, see :mod:`ecp210.rig.proto`).
+(``ecp210.Config``, once, first: effective configuration, package version, ``meta["driver_url"]``,
+``meta["rig_info"]`` (``RigInfo.to_dict()``), the tick field list, the epoch and the whole
+``meta`` as JSON; see :mod:`ecp210.rig.proto`).
 
 Times: ``log_time = epoch_ns + round(t * 1e9)`` with ``t`` the scheduled tick time (s, field
 ``t``) and ``epoch_ns`` the Unix time (ns) of ``t = 0`` -- ``meta["epoch_ns"]`` if the caller
@@ -105,7 +106,7 @@ class McapSink:
         cfg = message_class(config_schema(), CONFIG_TYPE)(
             version=str(self.meta["version"]), driver_url=str(self.meta.get("driver_url", "")),
             config_json=_json(self.config), meta_json=_json(self.meta),
-            rig_json=_json(self.meta.get("rig", {})), epoch_ns=self.epoch_ns,
+            rig_json=_json(self.meta.get("rig_info", {})), epoch_ns=self.epoch_ns,
             tick_fields=list(fields))
         now = time.time_ns()
         w.add_message(channels[CONFIG_TOPIC], self.epoch_ns, cfg.SerializeToString(), now)

@@ -25,7 +25,7 @@ from ecp210.rig.telemetry import TICK_BASE_FIELDS, Telemetry
 CONTROLLER = ("x1d", "x2d", "q1", "q2", "q3", "q4", "qhat1", "qhat2", "qhat3", "qhat4",
               "s", "n_s", "uinf", "term_a")
 FIELDS = TICK_BASE_FIELDS + CONTROLLER
-META = {"driver_url": "sim://", "rig": {"name": "test", "counts_per_m1": 1e5},
+META = {"driver_url": "sim://", "rig_info": {"name": "test", "counts_per_m1": 1e5},
         "epoch_ns": 1_700_000_000_000_000_000}
 
 
@@ -60,7 +60,7 @@ def test_every_tick_is_logged_with_its_values_and_the_file_is_finished(tmp_path:
         assert np.array_equal(log.ticks[f], rows[:, i]), f
     assert np.signbit(log.ticks["fault"][::11]).all()  # -0.0 survives
     assert log.config == json.loads(json.dumps(Config().to_dict()))
-    assert log.meta["driver_url"] == "sim://" and log.meta["rig"]["name"] == "test"
+    assert log.meta["driver_url"] == "sim://" and log.meta["rig_info"]["name"] == "test"
     assert np.array_equal(log.log_time, META["epoch_ns"] + np.arange(n) * 1_000_000)
     assert ("fault", "x1 above 0.06 m") in [(e.kind, e.text) for e in log.events]
     # an independent reader: the summary (written on close) counts every message

@@ -1,0 +1,118 @@
+"""``ecp210 log info RUN.mcap``: what a log holds -- ticks, gaps, faults, overruns, config."""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+import warnings
+from collections import Counter
+from typing import Any
+
+import numpy as np
+
+_DROPPED = re.compile(r"(\d+) dropped")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("log", help="inspect an MCAP log")
+    lsub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    info = lsub.add_parser("info", help="duration, ticks, seq gaps, faults, overruns, config")
+    info.add_argument("log", metavar="RUN.mcap", help="an ecp210 MCAP log (truncated is fine)")
+    info.set_defaults(func=_info)
+
+
+def _info(args: argparse.Namespace) -> int:
+    from ecp210.rig.logread import read_log
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        log = read_log(args.log)
+    for w in caught:
+        print(f"ecp210: warning: {w.message}", file=sys.stderr)
+    print("\n".join(info_lines(log)))
+    return 0
+
+
+def info_lines(log: Any) -> list[str]:
+    """The report of ``ecp210 log info`` for a :class:`~ecp210.rig.logread.Log`."""
+    meta, cfg, ticks, n = log.meta, log.config, log.ticks, len(log)
+    lines = [f"file:        {log.path} ({log.path.stat().st_size / 1e6:.1f} MB"
+             f"{', TRUNCATED' if log.truncated else ', complete'})",
+             f"written by:  ecp210 {meta.get('version', '?')}, driver "
+             f"{meta.get('driver_url', '?')}, controller {meta.get('controller', '?')}, "
+             f"clock {meta.get('clock', '?')}"]
+    rate = float(cfg.get("loop", {}).get("rate", 0.0)) or _rate_from(ticks)
+    period_us = 1e6 / rate if rate else float("nan")
+    if n:
+        seq, t = ticks["seq"], ticks["t"]
+        step = np.diff(seq)
+        gaps = step != 1
+        missing = int(np.sum(step[step > 1] - 1))
+        lines += [f"ticks:       {n}, seq {seq[0]}..{seq[-1]}, t {t[0]:.3f}..{t[-1]:.3f} s "
+                  f"(duration {log.duration:.3f} s at {rate:g} Hz)",
+                  f"seq gaps:    {int(gaps.sum())} ({missing} ticks missing"
+                  f"{f', {int(np.sum(step <= 0))} out of order' if np.any(step <= 0) else ''})"]
+    else:
+        lines.append("ticks:       0")
+    kinds = Counter(ev.kind for ev in log.events)
+    if n and "fault" in ticks:
+        faulted = np.flatnonzero(ticks["fault"] != 0)
+        first = f", first at t = {ticks['t'][faulted[0]]:.3f} s" if len(faulted) else ""
+        lines.append(f"faults:      {len(faulted)} ticks with fault set{first}, "
+                     f"{kinds.get('fault', 0)} fault events")
+        lines += [f"             {ev.t:.3f} s  {ev.text}" for ev in log.events
+                  if ev.kind == "fault"][:5]
+    if n and "late_us" in ticks:
+        late = ticks["late_us"]
+        over = int(np.sum(late > period_us))
+        lines.append(f"overruns:    {over} ticks later than one period ({period_us:.0f} µs), "
+                     f"{kinds.get('overrun', 0)} overrun events; late_us p99 "
+                     f"{_pct(late, 99)}, max {_pct(late, 100)}")
+    for name in ("compute_us", "read_us", "write_us"):
+        if n and name in ticks:
+            col = ticks[name]
+            lines.append(f"{name + ':':<12} p50 {_pct(col, 50)}, p99 {_pct(col, 99)}, "
+                         f"max {_pct(col, 100)}")
+    lines.append(f"dropped:     {_dropped(log.events)} tick records (telemetry buffer full)")
+    lines.append("events:      " + (", ".join(f"{k} {v}" for k, v in sorted(kinds.items()))
+                                    or "none"))
+    lines += _config_lines(cfg)
+    return lines
+
+
+def _rate_from(ticks: dict[str, np.ndarray]) -> float:
+    t = ticks.get("t")
+    if t is None or len(t) < 2:
+        return 0.0
+    dt = float(np.median(np.diff(t)))
+    return 1.0 / dt if dt > 0 else 0.0
+
+
+def _pct(col: np.ndarray, q: float) -> str:
+    col = col[np.isfinite(col)]
+    return f"{np.percentile(col, q):.1f} µs" if len(col) else "n/a"
+
+
+def _dropped(events: list[Any]) -> int:
+    """Dropped records: the total of the last telemetry report (summary or drop event)."""
+    totals = [int(m.group(1)) for ev in events if ev.kind in ("telemetry", "dropped")
+              for m in [_DROPPED.search(ev.text) if ev.kind == "telemetry"
+                        else re.search(r"(\d+) in total", ev.text)] if m]
+    return max(totals, default=0)
+
+
+def _config_lines(cfg: dict[str, Any]) -> list[str]:
+    if not cfg:
+        return ["config:      (none in the log)"]
+    c, h, o = cfg.get("controller", {}), cfg.get("hinf", {}), cfg.get("observer", {})
+    p, m, lp = cfg.get("plant", {}), cfg.get("model", {}), cfg.get("loop", {})
+    return [
+        f"config:      controller {c.get('type')}, x2d = {c.get('x2d')} m, beta = "
+        f"{c.get('beta')}, lam = {c.get('lam')}, alpha = {c.get('alpha')}, p = {c.get('p')}, "
+        f"s0 = {c.get('s0')}",
+        f"             hinf P = {h.get('P')}, g2 = {h.get('g2')}, gamma = {h.get('gamma')}; "
+        f"observer start = {o.get('start')}",
+        f"             plant k = {p.get('k')} N/m, model k = {m.get('k')} N/m; loop "
+        f"{lp.get('rate')} Hz, {lp.get('duration')} s, clock {lp.get('clock')}",
+    ]

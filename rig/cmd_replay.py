@@ -1,0 +1,64 @@
+"""``ecp210 replay RUN.mcap [--save out.rrd | --connect ADDR]``: a log into Rerun.
+
+The log is read with :func:`~ecp210.rig.logread.read_log` (truncated logs too) and sent
+through the same :class:`~ecp210.rig.rerun_sink.RerunSink` as a live run, so the entities and
+the blueprint are the same; by default a viewer is spawned.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import warnings
+
+_BLOCK = 1 << 16
+"""Tick rows per ``send_columns``."""
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("replay", help="send an MCAP log to Rerun (spawned viewer by default)",
+                       description="Send an ecp210 MCAP log to Rerun with the live layout.")
+    p.add_argument("log", metavar="RUN.mcap", help="an ecp210 MCAP log (truncated is fine)")
+    to = p.add_mutually_exclusive_group()
+    to.add_argument("--save", metavar="OUT.rrd", help="write a Rerun .rrd file instead")
+    to.add_argument("--connect", metavar="ADDR", nargs="?", const="",
+                    help="send to a running viewer/server (rerun+http://host:port/proxy; "
+                         "default the local viewer)")
+    p.set_defaults(func=_replay)
+
+
+def _replay(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from ecp210.rig.logread import read_log
+    from ecp210.rig.rerun_sink import RerunSink
+
+    started = time.perf_counter()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        log = read_log(args.log)
+    for w in caught:
+        print(f"ecp210: warning: {w.message}", file=sys.stderr)
+    if args.save:
+        mode, addr, where = "save", args.save, args.save
+    elif args.connect is not None:
+        mode, addr, where = "connect", args.connect, args.connect or "the local viewer"
+    else:
+        mode, addr, where = "spawn", "", "a new viewer"
+    sink = RerunSink(mode, addr, batch=_BLOCK, name=log.path.name)
+    sink.open(log.fields)
+    if not sink.enabled:
+        print(f"ecp210: error: nothing replayed (Rerun {mode} failed, see above); "
+              "--save OUT.rrd works anywhere", file=sys.stderr)
+        return 1
+    if len(log):
+        rows = np.column_stack([log.ticks[f].astype(np.float64) for f in log.fields])
+        for a in range(0, len(rows), _BLOCK):
+            sink.write_ticks(rows[a:a + _BLOCK])
+    for ev in log.events:
+        sink.write_event(ev.t, ev.kind, ev.text, ev.wall_ns)
+    sink.close()
+    print(f"replayed {len(log)} ticks ({log.duration:.3f} s) and {len(log.events)} events of "
+          f"{log.path} to {where} in {time.perf_counter() - started:.1f} s")
+    return 0
