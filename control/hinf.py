@@ -159,12 +159,16 @@ def hinf_design(model: Mechanics, *, gamma: float = 1.0, rho: float = 1.0, eps: 
         raise DesignError(f"H∞ stage (42): P ({source}) must be symmetric positive definite; "
                           f"eigenvalues {np.array2string(eig_P, precision=4)}")
     res = riccati_residual(Pm, plant, gamma=gamma, eps=eps)
+    rel = relative_residual(Pm, plant, gamma=gamma, eps=eps)
+    if source == "synthesized" and not rel < 1e-6:
+        raise DesignError(f"Riccati equation (41): the solver's P has relative residual {rel:.3g}"
+                          f" for gamma = {gamma!r} (no reliable solution)")
     gain = (plant.B2.T @ Pm).ravel() if enabled else np.zeros(4)
     sliding = E_SLIDING @ gain[None, :]
     return HinfDesign(
         source=source, g2=g2, P=Pm, K=tuple(float(v) for v in gain),
         residual=float(np.linalg.norm(res)), residual_max=float(np.abs(res).max()),
-        residual_rel=relative_residual(Pm, plant, gamma=gamma, eps=eps), eig_P=eig_P,
+        residual_rel=rel, eig_P=eig_P,
         eig_design=np.linalg.eigvals(plant.A - plant.B2 @ plant.B2.T @ Pm),
         eig_sliding=np.linalg.eigvals(plant.A - sliding),
         eig_gap=np.linalg.eigvals(gamma_matrix(model, spring=False) - sliding),

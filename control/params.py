@@ -50,9 +50,15 @@ class ControllerSettings(Settings):
         "the measured settling time of (44) from q̂(0) = 0 (0.21 s) plus margin; with 0 and "
         "q̂(0) = 0 the law acts on a wrong q̂2 and x2 stops ~1 mm off (tests/test_closed_loop.py)",
         "s")
-    pi_kp: float = param(60.0, nonneg(), "PI baseline proportional gain on x2 error", "N/m")
-    pi_ki: float = param(120.0, nonneg(), "PI baseline integral gain", "N/(m s)")
-    pi_umax: float = param(5.0, positive(), "PI baseline output limit (anti-windup)", "N")
+    pi_kp: float = param(150.0, nonneg(),
+                         "PI baseline proportional gain on the x2 error; with the carts engaged "
+                         "(1.6 kg, 27 kg/s) 150 N/m gives ζ ≈ 0.87, ωn ≈ 9.7 rad/s", "N/m")
+    pi_ki: float = param(120.0, nonneg(),
+                         "PI baseline integral gain; tuned on configs/paper.toml (grid kp 30-800, "
+                         "ki 20-400): settles in 3.5 s, 2 mm overshoot, steady error < 0.01 mm "
+                         "(the integral breaks the stiction the paper's law leaves)", "N/(m s)")
+    pi_umax: float = param(5.0, positive(), "PI baseline output limit (anti-windup: no "
+                           "integration while saturated in the error's direction)", "N")
 
 
 @dataclass(frozen=True)
