@@ -69,7 +69,7 @@ class LiveStatus:
     def note(self, text: str) -> None:
         """A line of its own (the status line, if any, is redrawn after it)."""
         with self._lock:
-            self.stream.write("\r" + text.ljust(self._width) + "\n")
+            self.stream.write("\r" + text.ljust(self._width) + "\n" if self.tty else text + "\n")
             self.stream.flush()
 
     def stop(self) -> None:
