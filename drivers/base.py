@@ -251,7 +251,7 @@ class DriverBase(ABC):
         if raw is None:
             return self._miss(t0)
         st.consecutive = 0
-        s = Sample(raw.seq, raw.t, raw.enc1 * self._m1, raw.enc2 * self._m2, raw.status)
+        s = Sample(raw.seq, raw.t, raw.enc1 * self._m1, raw.enc2 * self._m2, int(raw.status))
         self._last = s
         return s
 
@@ -263,7 +263,7 @@ class DriverBase(ABC):
             msg = f"{self.url}: {st.consecutive} failed reads in a row (last: {what})"
             raise (DriverTimeoutError if what == "timeout" else ProtocolError)(msg)
         last = self._last
-        return last._replace(status=last.status | Status.STALE)
+        return last._replace(status=int(last.status | Status.STALE))
 
     def note_error(self, kind: str) -> None:
         """Backends call this for each problem: ``crc``, ``protocol``, ``gap``, ``timeout`` or

@@ -122,7 +122,7 @@ class EmulatorBase:
     """Wall clock, firmware, faults, delayed replies and the serve loop; subclasses do the wire."""
 
     def __init__(self, plant: PlantSettings, *, watchdog: float = 0.010,
-                 faults: Faults | None = None, name: str = "ecp210-emulator",
+                 faults: Faults | None = None, name: str = "emulator",
                  trace: list[tuple[float, int]] | None = None) -> None:
         self.firmware = Firmware(plant, watchdog=watchdog, protocol=PROTOCOL_VERSION, name=name,
                                  trace=trace)

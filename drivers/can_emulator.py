@@ -1,0 +1,185 @@
+"""CAN side of the rig emulator: the DBC protocol over a python-can bus, or as an slcan adapter
+on a pseudo-terminal (the host opens ``can://slcan/<pty>``, python-can's slcan interface).
+
+Corruption: on the slcan serial link bytes change (the check bytes catch it); on a CAN bus a
+corrupted frame is dropped, as the controllers' CRC would.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import select
+import tty
+from typing import Any
+
+import can
+
+from ecp210.drivers.canmsg import CanCodec
+from ecp210.drivers.emulator import EmulatorBase, FaultInjector
+from ecp210.errors import ConfigError, ProtocolError
+from ecp210.sim.params import PlantSettings
+
+Frame = tuple[int, bytes]
+
+
+class BusWire:
+    """A python-can bus (``virtual`` works within one process only)."""
+
+    def __init__(self, interface: str, channel: str, bitrate: int | None,
+                 inject: FaultInjector) -> None:
+        kwargs = {"bitrate": bitrate} if bitrate else {}
+        self.bus = can.Bus(interface=interface, channel=channel, **kwargs)
+        self.url = f"can://{interface}/{channel}"
+        self.inject = inject
+
+    def recv(self, timeout: float) -> list[Frame]:
+        msg = self.bus.recv(timeout)
+        if msg is None or msg.is_error_frame or msg.is_extended_id:
+            return []
+        data = bytes(msg.data)
+        if self.inject.corrupt(data) != data:
+            return []  # the CAN CRC would reject it
+        return [(msg.arbitration_id, data)]
+
+    def send(self, frame: Frame) -> None:
+        fid, data = frame
+        if self.inject.corrupt(data) != data:
+            return
+        with contextlib.suppress(can.CanError):
+            self.bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+
+    def close(self) -> None:
+        self.bus.shutdown()
+
+
+class SlcanWire:
+    """The adapter end of an slcan (Lawicel) serial link on a pty master."""
+
+    def __init__(self, inject: FaultInjector) -> None:
+        self._master, self._slave = os.openpty()
+        tty.setraw(self._slave)
+        os.set_blocking(self._master, False)
+        self.port = os.ttyname(self._slave)
+        self.url = f"can://slcan/{self.port}?sleep_after_open=0"
+        self.inject = inject
+        self.bad_lines = 0
+        self._buf = bytearray()
+
+    def recv(self, timeout: float) -> list[Frame]:
+        try:
+            ready, _, _ = select.select((self._master,), (), (), timeout)
+            data = os.read(self._master, 4096) if ready else b""
+        except OSError:  # EIO / EAGAIN: nobody connected, nothing there
+            return []
+        self._buf += self.inject.corrupt(data)
+        *lines, rest = self._buf.split(b"\r")
+        self._buf = bytearray(rest[-64:])
+        out = []
+        for line in lines:
+            if line[:1] == b"t":
+                try:
+                    fid, dlc = int(line[1:4], 16), int(line[4:5], 16)
+                    payload = bytes.fromhex(line[5:5 + 2 * dlc].decode("ascii"))
+                    if len(payload) != dlc or len(line) != 5 + 2 * dlc:
+                        raise ValueError(line)
+                except ValueError:
+                    self.bad_lines += 1
+                    continue
+                out.append((fid, payload))
+            elif line:
+                self._write(b"\r")  # O, C, S6, V...: acknowledge, as an adapter does
+        return out
+
+    def _write(self, data: bytes) -> None:
+        with contextlib.suppress(OSError):  # host not reading / not connected: lost
+            os.write(self._master, self.inject.corrupt(data))
+
+    def send(self, frame: Frame) -> None:
+        fid, data = frame
+        self._write(f"t{fid:03X}{len(data)}{data.hex().upper()}\r".encode())
+
+    def close(self) -> None:
+        for fd in (self._master, self._slave):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+        self._master = self._slave = -1
+
+
+class CanEmulator(EmulatorBase):
+    """The CAN protocol around the SIL plant; the host connects to :attr:`url`."""
+
+    def __init__(self, plant: PlantSettings, *, interface: str = "slcan",
+                 channel: str | None = None, bitrate: int | None = None, **kwargs: Any) -> None:
+        super().__init__(plant, **kwargs)
+        self.codec = CanCodec()
+        if interface == "slcan":
+            if channel:
+                raise ConfigError("emulate can --interface slcan: the channel is the "
+                                  "pseudo-terminal it creates; do not give --channel")
+            self.wire: BusWire | SlcanWire = SlcanWire(self.inject)
+        else:
+            self.wire = BusWire(interface, channel or "ecp210", bitrate, self.inject)
+        self._session = False
+
+    @property
+    def url(self) -> str:
+        """What to pass to ``ecp210 run --driver``."""
+        return self.wire.url
+
+    def receive(self, timeout: float) -> None:
+        frames = self.wire.recv(timeout)
+        if isinstance(self.wire, SlcanWire):
+            self.stats.protocol_errors += self.wire.bad_lines
+            self.wire.bad_lines = 0
+        now = self.now()
+        for fid, data in frames:
+            self.handle(fid, data, now)
+
+    def handle(self, fid: int, data: bytes, now: float) -> None:
+        """One received frame: decode, obey, answer."""
+        try:
+            decoded = self.codec.decode(fid, data)
+        except ProtocolError:
+            self.stats.protocol_errors += 1
+            return
+        if decoded is None:
+            return  # someone else's message
+        self.stats.frames += 1
+        if self.inject.drop():
+            return
+        name, sig = decoded
+        fw = self.firmware
+        if name == "POLL":
+            self.stats.polls += 1
+            enc1, enc2, status = fw.sample(now)
+            for frame in self.codec.sample(sig["Seq"], fw.cmd_seq, round(now * 1e6), enc1,
+                                           enc2, status):
+                self.reply(frame)
+        elif name == "CMD":
+            if not self.codec.cmd_ok(data):
+                self.stats.crc_errors += 1
+            elif not self._session:
+                self.stats.ignored += 1
+            else:
+                self.stats.commands += 1
+                fw.command(now, sig["Seq"], sig["Force"], bool(sig["Enable"]))
+        elif name == "HELLO":
+            self._session = sig["Version"] == fw.protocol
+            if not self._session:
+                self.reply(self.codec.encode("FAULT", {"Code": 1, "Info": fw.protocol}))
+            info = fw.hello(now, sig["Watchdog"] / 1e6)
+            for frame in self.codec.info(info.protocol, info.counts_per_m1, info.counts_per_m2,
+                                         info.newtons_per_count, info.force_limit,
+                                         round(info.watchdog * 1e6), info.name):
+                self.reply(frame)
+        else:
+            self.stats.protocol_errors += 1  # a rig-to-host message sent to the rig
+
+    def transmit(self, item: Any) -> None:
+        if not self.inject.drop():
+            self.wire.send(item)
+
+    def close(self) -> None:
+        with contextlib.suppress(OSError, can.CanError):
+            self.wire.close()

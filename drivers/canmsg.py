@@ -1,0 +1,116 @@
+"""CAN protocol of the interface box: the messages of ``ecp210.dbc``, encoded and decoded with
+cantools, plus the check bytes that protect CMD and the SAMPLE/STATUS pair.
+
+The check byte is the low byte of CRC-16/CCITT-FALSE (as on the serial line): CAN's own CRC
+covers the bus, but not an slcan adapter's serial link, where a byte can change unnoticed.
+"""
+
+from __future__ import annotations
+
+import binascii
+import functools
+from pathlib import Path
+from typing import Any
+
+import cantools
+
+from ecp210.drivers.base import Status
+from ecp210.errors import ProtocolError
+
+DBC_PATH = Path(__file__).with_name("ecp210.dbc")
+
+FLAG_SIGNALS = (("Enabled", Status.ENABLED), ("Watchdog", Status.WATCHDOG),
+                ("Limit", Status.LIMIT), ("Saturated", Status.SATURATED),
+                ("Estop", Status.ESTOP), ("Fault", Status.FAULT))
+"""SAMPLE's flag signals and the Status bits they carry."""
+
+
+@functools.cache
+def database() -> Any:
+    """The DBC, loaded once."""
+    return cantools.database.load_file(str(DBC_PATH))
+
+
+def check_byte(data: bytes) -> int:
+    """Low byte of CRC-16/CCITT-FALSE."""
+    return binascii.crc_hqx(data, 0xFFFF) & 0xFF
+
+
+class CanCodec:
+    """Encode/decode the ecp210 messages; ids and lengths come from the DBC."""
+
+    def __init__(self) -> None:
+        db = database()
+        self.by_name = {m.name: m for m in db.messages}
+        self.by_id = {m.frame_id: m for m in db.messages}
+        self.ids = {m.name: m.frame_id for m in db.messages}
+        self._cmd_check = self.by_name["CMD"].get_signal_by_name("Check").start // 8
+        self._status_check = self.by_name["STATUS"].get_signal_by_name("Check").start // 8
+
+    def encode(self, name: str, values: dict[str, Any]) -> tuple[int, bytes]:
+        m = self.by_name[name]
+        return m.frame_id, m.encode(values, scaling=False, strict=True)
+
+    def decode(self, frame_id: int, data: bytes) -> tuple[str, dict[str, Any]] | None:
+        """``(name, signals)``; None for an id that is not ours; ProtocolError if malformed."""
+        m = self.by_id.get(frame_id)
+        if m is None:
+            return None
+        if len(data) != m.length:
+            raise ProtocolError(f"CAN {m.name} (0x{frame_id:03x}) with {len(data)} data bytes, "
+                                f"expected {m.length}")
+        return m.name, m.decode(bytes(data), decode_choices=False, scaling=False)
+
+    # -- host to rig -------------------------------------------------------------------------
+
+    def cmd(self, seq: int, counts: int, enable: bool) -> tuple[int, bytes]:
+        fid, data = self.encode("CMD", {"Seq": seq, "Force": counts, "Enable": int(enable),
+                                        "Check": 0})
+        out = bytearray(data)
+        out[self._cmd_check] = check_byte(data[:self._cmd_check])
+        return fid, bytes(out)
+
+    def cmd_ok(self, data: bytes) -> bool:
+        """The CMD's check byte matches."""
+        return data[self._cmd_check] == check_byte(data[:self._cmd_check])
+
+    # -- rig to host -------------------------------------------------------------------------
+
+    def sample(self, seq: int, cmd_seq: int, t_us: int, enc1: int, enc2: int,
+               status: int) -> tuple[tuple[int, bytes], tuple[int, bytes]]:
+        """SAMPLE then STATUS answering the POLL ``seq``."""
+        values = {name: int(bool(status & bit)) for name, bit in FLAG_SIGNALS}
+        values.update(Seq8=seq & 0xFF, Enc1=enc1, Enc2=enc2)
+        s = self.encode("SAMPLE", values)
+        fid, st = self.encode("STATUS", {"Seq": seq, "CmdSeq": cmd_seq,
+                                         "RigTime": t_us & 0xFFFFFF, "Check": 0})
+        out = bytearray(st)
+        out[self._status_check] = check_byte(s[1] + st[:self._status_check])
+        return s, (fid, bytes(out))
+
+    def pair_ok(self, sample: bytes, status: bytes) -> bool:
+        """The STATUS's check byte covers this SAMPLE and itself."""
+        n = self._status_check
+        return status[n] == check_byte(bytes(sample) + bytes(status[:n]))
+
+    @staticmethod
+    def flags(signals: dict[str, Any]) -> int:
+        """Status bits of a decoded SAMPLE."""
+        return sum(int(bit) for name, bit in FLAG_SIGNALS if signals[name])
+
+    def info(self, version: int, counts_per_m1: float, counts_per_m2: float,
+             newtons_per_count: float, force_limit: float, watchdog_us: int,
+             name: str) -> list[tuple[int, bytes]]:
+        """The four INFO messages answering a HELLO."""
+        raw = name.encode("utf-8")[:8].ljust(8, b"\x00")
+        return [self.encode("INFO", {"Version": version, "Watchdog": watchdog_us}),
+                self.encode("INFO_ENC", {"CountsPerM1": counts_per_m1,
+                                         "CountsPerM2": counts_per_m2}),
+                self.encode("INFO_DAC", {"NewtonsPerCount": newtons_per_count,
+                                         "ForceLimit": force_limit}),
+                self.encode("INFO_NAME", {"Name": int.from_bytes(raw, "little")})]
+
+    @staticmethod
+    def name_of(value: int) -> str:
+        """INFO_NAME's Name signal as text."""
+        return value.to_bytes(8, "little").rstrip(b"\x00").decode("utf-8", "replace")
