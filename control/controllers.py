@@ -10,8 +10,9 @@
 
 Every controller runs the observer (44) and holds 0 N for ``controller.warmup`` seconds while it
 converges (§5: "the controller will be activated after the settling-time of the observer");
-the surface integrals start at the activation tick. u∞ uses the measured q1, q3 and the observed
-q̂2, q̂4 (§6.1: the observed velocities "were used as feedback in the controller").
+the surface integrals start at the activation tick (the first tick at or after ``warmup``).
+u∞ uses the measured q1, q3 and the observed q̂2, q̂4 (§6.1: the observed velocities "were used
+as feedback in the controller").
 """
 
 from __future__ import annotations
@@ -53,8 +54,14 @@ class Design(NamedTuple):
 
 
 class _Base:
-    """Observer, setpoints and warm-up shared by every controller."""
+    """Observer, setpoints, elapsed time and warm-up shared by every controller.
 
+    Integrators (observer, surface, PI) advance at each tick by the time elapsed since the
+    previous tick, ``t − t_prev``: the period in lockstep, more after a skipped tick. A time that
+    does not advance or jumps by more than ``MAX_GAP`` periods counts as one period.
+    """
+
+    MAX_GAP = 10
     name: str
     fields: tuple[str, ...]
 
@@ -63,28 +70,36 @@ class _Base:
         self.name = name
         self.x2d = controller.x2d
         self.x1d = x1d_from_x2d(controller.x2d, model.c)
-        self.observer = Observer(model, observer, period=period, x1d=self.x1d, x2d=self.x2d)
-        self.warm_ticks = round(controller.warmup / period)
-        self.tick = 0
+        self.observer = Observer(model, observer, x1d=self.x1d, x2d=self.x2d)
+        self.period = float(period)
+        self.max_gap = self.MAX_GAP * self.period
+        self.warmup = controller.warmup
+        self.t_prev = self.t_on = 0.0
         self.u = 0.0
-        self.started = False
+        self.started = self.active = False
 
     def reset(self, sample: Sample) -> None:
-        """Observer start from this sample; integrators and warm-up restart."""
+        """Observer start from this sample; integrators and warm-up restart at the next step."""
         self.observer.reset(sample.x1 - self.x1d, sample.x2 - self.x2d)
-        self.tick = 0
         self.u = 0.0
-        self.started = False
+        self.started = self.active = False
 
-    def _observe(self, sample: Sample) -> tuple[float, float]:
-        """q1, q3 of this sample; advances the observer over the last period."""
+    def _observe(self, t: float, sample: Sample) -> tuple[float, float, float]:
+        """q1, q3 of this sample and the time since the previous tick; advances the observer
+        over that interval (the first step after reset starts the warm-up clock instead)."""
         q1 = sample.x1 - self.x1d
         q3 = sample.x2 - self.x2d
         if self.started:
-            self.observer.advance(q1, q3, self.u)
+            h = t - self.t_prev
+            if not 0.0 < h <= self.max_gap:
+                h = self.period
+            self.observer.advance(q1, q3, self.u, h)
         else:
             self.started = True
-        return q1, q3
+            self.t_on = t + self.warmup - 0.5 * self.period
+            h = self.period
+        self.t_prev = t
+        return q1, q3, h
 
 
 class SlidingModeController(_Base):
@@ -98,36 +113,39 @@ class SlidingModeController(_Base):
         c = controller
         self.law = SlidingLaw(model, beta=c.beta, lam=c.lam, delta0=c.delta0, alpha=c.alpha,
                               p=c.p, sliding=name != "hinf")
-        self.surface = SlidingSurface(period=period, s0=c.s0)
+        self.surface = SlidingSurface(s0=c.s0)
         hd = hinf_from_settings(model, hinf)
         self.gain = (0.0, 0.0, 0.0, 0.0) if name == "smc" else hd.K
         self.design = Design(self.observer.conditions, hd, sliding_condition(
             beta=c.beta, delta0=c.delta0, fc1=model.fc1, m1=model.m1, w1_bound=c.w1_bound))
+        self.q1_prev = self.uinf_prev = 0.0
 
     def step(self, t: float, sample: Sample) -> Output:
-        """One period of (44), (14), (42), (16) and (15)."""
-        q1, q3 = self._observe(sample)
+        """One tick of (44), (14), (42), (16) and (15)."""
+        q1, q3, h = self._observe(t, sample)
         ob = self.observer
         q2, q4 = ob.q2, ob.q4
-        if self.tick < self.warm_ticks:
-            self.tick += 1
+        surface = self.surface
+        if self.active:
+            surface.advance(self.q1_prev, self.uinf_prev, h)
+        elif t < self.t_on:
             self.u = 0.0
             return Output(0.0, (self.x1d, self.x2d, q1, q2, q3, q4, ob.q1, q2, ob.q3, q4,
                                 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0))
-        if self.tick == self.warm_ticks:
-            self.tick += 1
-            self.surface.reset(q1, q2)
+        else:
+            self.active = True
+            surface.reset(q1, q2)
         k1, k2, k3, k4 = self.gain
         uinf = -(k1 * q1 + k2 * q2 + k3 * q3 + k4 * q4)
-        surface = self.surface
         s = surface.value(q1, q2)
-        t_ = self.law.terms(sample.x1, sample.x2, q1, q2, s, uinf)
-        u = t_.u_visc + t_.u_spring + t_.u_lin + t_.u_hinf + t_.u_lam + t_.u_disc
-        surface.advance(q1, uinf)
+        tm = self.law.terms(sample.x1, sample.x2, q1, q2, s, uinf)
+        u = tm.u_visc + tm.u_spring + tm.u_lin + tm.u_hinf + tm.u_lam + tm.u_disc
         self.u = u
-        return Output(u, (self.x1d, self.x2d, q1, q2, q3, q4, ob.q1, q2, ob.q3, q4, s, t_.n_s,
-                          uinf, t_.u_visc, t_.u_spring, t_.u_lin, t_.u_hinf, t_.u_lam,
-                          t_.u_disc, 0.0))
+        self.q1_prev = q1
+        self.uinf_prev = uinf
+        return Output(u, (self.x1d, self.x2d, q1, q2, q3, q4, ob.q1, q2, ob.q3, q4, s, tm.n_s,
+                          uinf, tm.u_visc, tm.u_spring, tm.u_lin, tm.u_hinf, tm.u_lam,
+                          tm.u_disc, 0.0))
 
 
 class PIController(_Base):
@@ -138,8 +156,7 @@ class PIController(_Base):
     def __init__(self, controller: ControllerSettings, model: Mechanics,
                  observer: ObserverSettings, period: float) -> None:
         super().__init__("pi", controller, model, observer, period)
-        self.pi = PI(kp=controller.pi_kp, ki=controller.pi_ki, umax=controller.pi_umax,
-                     period=period)
+        self.pi = PI(kp=controller.pi_kp, ki=controller.pi_ki, umax=controller.pi_umax)
         self.design = Design(self.observer.conditions, None, None)
 
     def reset(self, sample: Sample) -> None:
@@ -147,16 +164,16 @@ class PIController(_Base):
         self.pi.reset()
 
     def step(self, t: float, sample: Sample) -> Output:
-        """One PI period."""
-        q1, q3 = self._observe(sample)
+        """One PI tick."""
+        q1, q3, h = self._observe(t, sample)
         ob = self.observer
-        if self.tick < self.warm_ticks:
-            self.tick += 1
+        if self.active or t >= self.t_on:
+            self.active = True
+            u, u_p, u_i = self.pi.step(-q3, h)
+            warm = 0.0
+        else:
             u = u_p = u_i = 0.0
             warm = 1.0
-        else:
-            u, u_p, u_i = self.pi.step(-q3)
-            warm = 0.0
         self.u = u
         return Output(u, (self.x1d, self.x2d, q1, ob.q2, q3, ob.q4, ob.q1, ob.q2, ob.q3, ob.q4,
                           0.0, 0.0, 0.0, u_p, u_i, warm))

@@ -2,7 +2,8 @@
 
 Discretisation ``"explicit"`` (default, faithful): forward Euler at the control period, as a
 1 kHz fixed-step Simulink model with ode1 would run it:
-``q̂(t_k) = q̂(t_{k-1}) + T · (44)(q̂(t_{k-1}), y(t_{k-1}), u(t_{k-1}))``.
+``q̂(t_k) = q̂(t_{k-1}) + T · (44)(q̂(t_{k-1}), y(t_{k-1}), u(t_{k-1}))``, with T the time
+elapsed since the previous tick (the period; more after a skipped tick).
 Explicit Euler cannot stay on the sliding set of (45): once converged the estimates chatter in a
 band of the order ``2 k3 T`` in q̂2 and ``2 k7 T`` in q̂4 (measured 2.0e-3 m/s for the paper's
 gains at 1 kHz, with the plant at rest; tests/test_observer.py).
@@ -23,7 +24,7 @@ from ecp210.control.checks import require
 from ecp210.control.model import Mechanics, contact_force, sign
 from ecp210.control.params import ObserverSettings
 from ecp210.errors import DesignError
-from ecp210.settings import choice, positive, real
+from ecp210.settings import choice, real
 
 DISCRETISATIONS = ("explicit", "implicit")
 
@@ -71,13 +72,12 @@ class Observer:
     setpoint); ``"measured"``: q̂1, q̂3 start at the measured positions, q̂2 = q̂4 = 0.
     """
 
-    __slots__ = ("a1", "a2", "b1", "b2", "c", "conditions", "dt", "implicit", "k", "k1", "k2",
+    __slots__ = ("a1", "a2", "b1", "b2", "c", "conditions", "implicit", "k", "k1", "k2",
                  "k3", "k4", "k5", "k6", "k7", "k8", "q1", "q2", "q3", "q4", "start", "x1d",
                  "x2d", "y1", "y3")
 
-    def __init__(self, model: Mechanics, settings: ObserverSettings, *, period: float,
-                 x1d: float, x2d: float) -> None:
-        require("period", period, positive(), "observer (44)")
+    def __init__(self, model: Mechanics, settings: ObserverSettings, *, x1d: float,
+                 x2d: float) -> None:
         require("x1d", x1d, real(), "observer (44)")
         require("x2d", x2d, real(), "observer (44)")
         require("start", settings.start, choice("zero", "measured"), "observer (44)")
@@ -89,7 +89,6 @@ class Observer:
         self.k5, self.k6, self.k7, self.k8 = o.k5, o.k6, o.k7, o.k8
         self.start = o.start
         self.implicit = o.discretisation == "implicit"
-        self.dt = float(period)
         self.x1d, self.x2d = float(x1d), float(x2d)
         self.k, self.c = model.k, model.c
         self.a1, self.b1 = model.sigma01 / model.m1, 1.0 / model.m1
@@ -105,19 +104,19 @@ class Observer:
         self.q2 = self.q4 = 0.0
         self.y1, self.y3 = q1, q3
 
-    def advance(self, q1: float, q3: float, u: float) -> None:
-        """One period of (44), from the previous tick to this one: ``q1``, ``q3`` are measured
-        now, ``u`` is the command that was held over the period."""
+    def advance(self, q1: float, q3: float, u: float, h: float) -> None:
+        """(44) over ``h`` seconds (one period, more after a skipped tick), from the previous
+        tick to this one: ``q1``, ``q3`` are measured now, ``u`` was held over the interval."""
         f = contact_force(self.q1 + self.x1d, self.q3 + self.x2d, self.k, self.c)
         d2 = self.b1 * (u - f) - self.a1 * self.q2
         d4 = self.b2 * f - self.a2 * self.q4
         if self.implicit:
-            self.q1, self.q2 = self._implicit(q1, self.q1, self.q2, d2, self.k1, self.k2,
+            self.q1, self.q2 = self._implicit(h, q1, self.q1, self.q2, d2, self.k1, self.k2,
                                               self.k3, self.k4)
-            self.q3, self.q4 = self._implicit(q3, self.q3, self.q4, d4, self.k5, self.k6,
+            self.q3, self.q4 = self._implicit(h, q3, self.q3, self.q4, d4, self.k5, self.k6,
                                               self.k7, self.k8)
         else:
-            dt = self.dt
+            dt = h
             e1 = self.y1 - self.q1
             e3 = self.y3 - self.q3
             s1 = sign(e1)
@@ -128,12 +127,13 @@ class Observer:
             self.q4 += dt * (d4 + self.k7 * s3 + self.k8 * e3)
         self.y1, self.y3 = q1, q3
 
-    def _implicit(self, y: float, p: float, v: float, drift: float, ka: float, kb: float,
+    @staticmethod
+    def _implicit(h: float, y: float, p: float, v: float, drift: float, ka: float, kb: float,
                   kc: float, kd: float) -> tuple[float, float]:
         """Backward-Euler step of one pair of (44) (position p, velocity v) with the error
         ``z = y − p⁺`` implicit: ``r = z (1 + T kb + T² kd) + T ka √|z| sign z + T² kc σ``,
-        ``σ ∈ Sign(z)``, ``r = y − p − T v − T² drift``; ``z = 0`` when ``|r| <= T² kc``."""
-        h = self.dt
+        ``σ ∈ Sign(z)``, ``r = y − p − T v − T² drift``; ``z = 0`` when ``|r| <= T² kc``
+        (T = ``h``)."""
         r = y - p - h * (v + h * drift)
         thr = h * h * kc
         if -thr <= r <= thr:

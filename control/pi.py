@@ -10,32 +10,37 @@ from ecp210.settings import nonneg, positive
 
 
 class PI:
-    """Discrete PI (forward-Euler integral at the period) with output limit and anti-windup."""
+    """Discrete PI with output limit and anti-windup; the integral advances at each tick by the
+    elapsed time times the previous tick's error (forward Euler)."""
 
-    __slots__ = ("dt", "i_max", "integral", "ki", "kp", "umax")
+    __slots__ = ("e_prev", "i_max", "integral", "ki", "kp", "umax", "winding")
 
-    def __init__(self, *, kp: float, ki: float, umax: float, period: float) -> None:
+    def __init__(self, *, kp: float, ki: float, umax: float) -> None:
         require("pi_kp", kp, nonneg(), "PI baseline")
         require("pi_ki", ki, nonneg(), "PI baseline")
         require("pi_umax", umax, positive(), "PI baseline")
-        require("period", period, positive(), "PI baseline")
-        self.kp, self.ki, self.umax, self.dt = float(kp), float(ki), float(umax), float(period)
+        self.kp, self.ki, self.umax = float(kp), float(ki), float(umax)
         self.i_max = umax / ki if ki > 0.0 else 0.0
-        self.integral = 0.0
+        self.integral = self.e_prev = 0.0
+        self.winding = False
 
     def reset(self) -> None:
         """Integral back to 0."""
-        self.integral = 0.0
+        self.integral = self.e_prev = 0.0
+        self.winding = False
 
-    def step(self, error: float) -> tuple[float, float, float]:
-        """Output ``(u, u_p, u_i)`` for this error, then integrate (unless winding up)."""
+    def step(self, error: float, h: float) -> tuple[float, float, float]:
+        """Integrate the previous error over the ``h`` seconds since the last tick (unless the
+        output was saturated in its direction), then output ``(u, u_p, u_i)`` for ``error``."""
+        if not self.winding:
+            i = self.integral + h * self.e_prev
+            lim = self.i_max
+            self.integral = lim if i > lim else (-lim if i < -lim else i)
         u_p = self.kp * error
         u_i = self.ki * self.integral
         raw = u_p + u_i
         umax = self.umax
         u = umax if raw > umax else (-umax if raw < -umax else raw)
-        if u == raw or (raw > 0.0) != (error > 0.0):
-            i = self.integral + self.dt * error
-            self.integral = self.i_max if i > self.i_max else (-self.i_max if i < -self.i_max
-                                                                else i)
+        self.e_prev = error
+        self.winding = u != raw and (raw > 0.0) == (error > 0.0)
         return u, u_p, u_i

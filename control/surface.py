@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 from ecp210.control.checks import require
-from ecp210.settings import choice, positive
+from ecp210.settings import choice
 
 S0_MODES = ("paper-literal", "zero")
 
 
 class SlidingSurface:
-    """Surface (14) with its two integrals as state, integrated by explicit Euler at the period.
+    """Surface (14) with its two integrals as state, integrated by explicit Euler per tick.
 
     ``s0 = "paper-literal"``: §6 states s(0) = 0, which cannot hold with both integrals at 0 for a
     step from rest (q1(0) = −x1d ≠ 0, DESIGN.md #6); we read it as the ∫q1 state starting at
@@ -18,12 +18,10 @@ class SlidingSurface:
     (16)/(22) comes first. The sliding dynamics (23) are the same; only the transient differs.
     """
 
-    __slots__ = ("dt", "i_q1", "i_uinf", "s0")
+    __slots__ = ("i_q1", "i_uinf", "s0")
 
-    def __init__(self, *, period: float, s0: str = "paper-literal") -> None:
-        require("period", period, positive(), "surface (14)")
+    def __init__(self, *, s0: str = "paper-literal") -> None:
         require("s0", s0, choice(*S0_MODES), "surface (14)")
-        self.dt = float(period)
         self.s0 = s0
         self.i_q1 = 0.0
         self.i_uinf = 0.0
@@ -37,7 +35,7 @@ class SlidingSurface:
         """s of (14) for the current q1, q2 and integrals."""
         return q1 + q2 + self.i_q1 - self.i_uinf
 
-    def advance(self, q1: float, uinf: float) -> None:
-        """One explicit-Euler period of both integrals."""
-        self.i_q1 += self.dt * q1
-        self.i_uinf += self.dt * uinf
+    def advance(self, q1: float, uinf: float, h: float) -> None:
+        """Both integrals over ``h`` seconds (explicit Euler: this tick's values held)."""
+        self.i_q1 += h * q1
+        self.i_uinf += h * uinf

@@ -74,16 +74,16 @@ def test_sliding_condition_18() -> None:
 
 
 def test_surface_14_start_modes() -> None:
-    lit = SlidingSurface(period=T, s0="paper-literal")
+    lit = SlidingSurface(s0="paper-literal")
     lit.reset(-0.025, 0.003)
     assert lit.value(-0.025, 0.003) == pytest.approx(0.0)
-    zero = SlidingSurface(period=T, s0="zero")
+    zero = SlidingSurface(s0="zero")
     zero.reset(-0.025, 0.003)
     assert zero.value(-0.025, 0.003) == pytest.approx(-0.022)
-    zero.advance(-0.025, 0.5)        # ∫q1 − ∫u∞ over one period
+    zero.advance(-0.025, 0.5, T)     # ∫q1 − ∫u∞ over one period
     assert zero.value(0.0, 0.0) == pytest.approx(T * (-0.025 - 0.5))
     with pytest.raises(DesignError, match="s0 = 'one'"):
-        SlidingSurface(period=T, s0="one")
+        SlidingSurface(s0="one")
 
 
 def test_law_15_terms() -> None:
@@ -145,13 +145,26 @@ def test_warmup_holds_zero_newton_then_starts_on_the_surface() -> None:
 
 
 def test_pi_output_limit_and_anti_windup() -> None:
-    pi = PI(kp=100.0, ki=50.0, umax=1.0, period=T)
+    pi = PI(kp=100.0, ki=50.0, umax=1.0)
     for _ in range(5000):                  # large error for 5 s: saturated throughout
-        u, _, u_i = pi.step(0.02)
+        u, _, u_i = pi.step(0.02, T)
     assert u == 1.0 and u_i <= 1.0
     assert pi.integral < 0.02 * 5.0         # did not integrate the whole 5 s
-    u, _, _ = pi.step(-0.001)               # error reverses: leaves saturation at once
+    u, _, _ = pi.step(-0.001, T)            # error reverses: leaves saturation at once
     assert u < 1.0
+
+
+def test_integrators_advance_by_the_elapsed_time_of_skipped_ticks() -> None:
+    """A tick skipped by the loop (t jumps by 3 periods) integrates over 3 periods; a time that
+    does not advance counts as one period."""
+    c = build(type="pi", pi_kp=0.0, pi_ki=100.0, warmup=0.0)
+    c.reset(Sample(0, 0.0, 0.0, 0.0))
+    times = [0.0, T, 2 * T, 5 * T, 5 * T, 6 * T]     # gap of 3 T, then a repeated time
+    outs = [c.step(t, Sample(i, t, 0.0, 0.0)) for i, t in enumerate(times)]
+    u_i = [dict(zip(c.fields, o.signals, strict=True))["u_i"] for o in outs]
+    e = 0.02                                          # x2d − x2 with x2 = 0
+    expected_time = [0.0, T, 2 * T, 5 * T, 6 * T, 7 * T]
+    assert u_i == pytest.approx([100.0 * e * t for t in expected_time])
 
 
 def test_make_controller_rejects_a_bad_period_and_reports_its_design() -> None:

@@ -22,7 +22,7 @@ def velocity_errors(settings: ObserverSettings, force, duration: float = 3.0,
                     after: float = 0.5) -> tuple[float, float]:
     """max |q̂2 − ẋ1| and max |q̂4 − ẋ2| for t >= ``after`` with the open-loop ``force(t)``."""
     plant = Plant(PlantSettings())
-    obs = Observer(Mechanics(), settings, period=T, x1d=X1D, x2d=X2D)
+    obs = Observer(Mechanics(), settings, x1d=X1D, x2d=X2D)
     st = plant.state
     obs.reset(st.x1 - X1D, st.x2 - X2D)
     e2 = e4 = 0.0
@@ -30,7 +30,7 @@ def velocity_errors(settings: ObserverSettings, force, duration: float = 3.0,
     for i in range(round(duration / T)):
         st = plant.state
         if i:
-            obs.advance(st.x1 - X1D, st.x2 - X2D, u)
+            obs.advance(st.x1 - X1D, st.x2 - X2D, u, T)
         if i * T >= after:
             e2 = max(e2, abs(obs.q2 - st.v1))
             e4 = max(e4, abs(obs.q4 - st.v2))
@@ -80,10 +80,10 @@ def test_explicit_observer_settles_into_its_band_in_finite_time() -> None:
 
 
 def test_measured_start_takes_the_positions_and_zero_velocities() -> None:
-    obs = Observer(Mechanics(), ObserverSettings(start="measured"), period=T, x1d=X1D, x2d=X2D)
+    obs = Observer(Mechanics(), ObserverSettings(start="measured"), x1d=X1D, x2d=X2D)
     obs.reset(-0.025, -0.02)
     assert (obs.q1, obs.q2, obs.q3, obs.q4) == (-0.025, 0.0, -0.02, 0.0)
-    obs = Observer(Mechanics(), ObserverSettings(start="zero"), period=T, x1d=X1D, x2d=X2D)
+    obs = Observer(Mechanics(), ObserverSettings(start="zero"), x1d=X1D, x2d=X2D)
     obs.reset(-0.025, -0.02)
     assert (obs.q1, obs.q2, obs.q3, obs.q4) == (0.0, 0.0, 0.0, 0.0)
 
@@ -102,12 +102,12 @@ def test_conditions_47_bounds_for_the_paper_gains() -> None:
 ])
 def test_violated_condition_47_is_a_design_error_naming_it(kw: dict, needle: str) -> None:
     with pytest.raises(DesignError, match=re.escape("observer condition (47) violated")) as exc:
-        Observer(Mechanics(), ObserverSettings(**kw), period=T, x1d=X1D, x2d=X2D)
+        Observer(Mechanics(), ObserverSettings(**kw), x1d=X1D, x2d=X2D)
     assert needle in str(exc.value)
 
 
 def test_bad_settings_rejected() -> None:
     with pytest.raises(ConfigError, match="discretisation = 'rk4'"):
         ObserverSettings(discretisation="rk4")
-    with pytest.raises(DesignError, match=re.escape("period = 0.0")):
-        Observer(Mechanics(), ObserverSettings(), period=0.0, x1d=X1D, x2d=X2D)
+    with pytest.raises(DesignError, match=re.escape("x1d = nan")):
+        Observer(Mechanics(), ObserverSettings(), x1d=math.nan, x2d=X2D)
