@@ -92,14 +92,12 @@ class CanDriver(DriverBase):
         while (left := deadline - time.monotonic()) > 0.0:
             try:
                 msg = self._bus.recv(left)
-            except can.CanOperationError as exc:
-                raise DriverError(f"{self.url}: {self.interface} channel {self.channel} "
-                                  f"failed: {exc}") from None
-            except (ValueError, IndexError):  # an slcan line garbled on its serial link
-                self.note_error("protocol")
-                buf = getattr(self._bus, "_buffer", None)  # python-can keeps undecodable bytes
-                if isinstance(buf, bytearray):
-                    buf.clear()
+            except (can.CanOperationError, ValueError, IndexError) as exc:
+                if not isinstance(exc, ValueError | IndexError) and not isinstance(
+                        exc.__cause__, ValueError):
+                    raise DriverError(f"{self.url}: {self.interface} channel {self.channel} "
+                                      f"failed: {exc}") from None
+                self._garbled()
                 continue
             if msg is None:
                 return None
@@ -113,6 +111,14 @@ class CanDriver(DriverBase):
             if decoded is not None:
                 return decoded[0], decoded[1], bytes(msg.data)
         return None
+
+    def _garbled(self) -> None:
+        """An slcan line garbled on the adapter's serial link: python-can raised on it (and
+        keeps bytes that are not UTF-8 in its line buffer, wedging every later read)."""
+        self.note_error("protocol")
+        buf = getattr(self._bus, "_buffer", None)
+        if isinstance(buf, bytearray):
+            buf.clear()
 
     def _open_internal(self) -> RigInfo:
         filters = [{"can_id": i, "can_mask": 0x7FF, "extended": False}

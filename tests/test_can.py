@@ -1,0 +1,200 @@
+"""CAN protocol: the DBC codec, and the host driver end to end on python-can's virtual bus and
+over slcan on a pseudo-terminal (emulator in a subprocess)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from ecp210.control.controllers import make_controller
+from ecp210.drivers import open_driver
+from ecp210.drivers.base import DriverBase, Status
+from ecp210.drivers.can_emulator import CanEmulator
+from ecp210.drivers.canmsg import CanCodec, database
+from ecp210.drivers.emulator import Faults
+from ecp210.errors import DriverInitializationError, ProtocolError
+from ecp210.rig.config import load_config
+from ecp210.sim.params import PlantSettings
+
+codec = CanCodec()
+OPTS = "watchdog=0.1&timeout=0.02&max_errors=20"
+
+
+def with_opts(url: str, opts: str = OPTS) -> str:
+    return url + ("&" if "?" in url else "?") + opts
+
+
+def test_dbc_has_the_messages_of_the_protocol() -> None:
+    names = {m.name for m in database().messages}
+    assert names == {"FAULT", "CMD", "POLL", "SAMPLE", "STATUS", "HELLO", "INFO", "INFO_ENC",
+                     "INFO_DAC", "INFO_NAME"}
+    for m in database().messages:
+        assert m.length <= 8 and not m.is_extended_frame
+
+
+@given(st.integers(0, 0xFFFF), st.integers(-0x8000, 0x7FFF), st.booleans())
+def test_cmd_round_trip_and_check(seq: int, counts: int, enable: bool) -> None:
+    fid, data = codec.cmd(seq, counts, enable)
+    name, sig = codec.decode(fid, data)
+    assert (name, sig["Seq"], sig["Force"], bool(sig["Enable"])) == ("CMD", seq, counts, enable)
+    assert codec.cmd_ok(data)
+
+
+@given(st.integers(0, 0xFFFF), st.integers(0, 0xFFFF), st.integers(0, 2**32 - 1),
+       st.integers(-2**23, 2**23 - 1), st.integers(-2**23, 2**23 - 1), st.integers(0, 0x3F))
+def test_sample_pair_round_trip(seq: int, cmd_seq: int, t_us: int, e1: int, e2: int,
+                                status: int) -> None:
+    (sid, s), (tid, t) = codec.sample(seq, cmd_seq, t_us, e1, e2, status)
+    _, ss = codec.decode(sid, s)
+    _, ts = codec.decode(tid, t)
+    assert (ss["Seq8"], ss["Enc1"], ss["Enc2"], codec.flags(ss)) == (seq & 0xFF, e1, e2, status)
+    assert (ts["Seq"], ts["CmdSeq"], ts["RigTime"]) == (seq, cmd_seq, t_us & 0xFFFFFF)
+    assert codec.pair_ok(s, t)
+
+
+def test_check_bytes_catch_corrupted_bytes() -> None:
+    _, cmd = codec.cmd(1234, -555, True)
+    (_, s), (_, t) = codec.sample(77, 1234, 5_000_000, 12345, -678, 1)
+    missed = total = 0
+    for pos in range(5):
+        for x in range(1, 256):
+            bad = bytearray(cmd)
+            bad[pos] ^= x
+            missed += codec.cmd_ok(bad)
+            total += 1
+    for pos in range(15):
+        for x in range(1, 256):
+            pair = bytearray(s + t)
+            pair[pos] ^= x
+            missed += codec.pair_ok(pair[:8], pair[8:])
+            total += 1
+    assert missed / total < 0.01
+
+
+def test_wrong_length_is_a_protocol_error_and_foreign_ids_are_ignored() -> None:
+    with pytest.raises(ProtocolError, match="CMD"):
+        codec.decode(codec.ids["CMD"], b"\x00\x01")
+    assert codec.decode(0x555, b"") is None
+
+
+def test_info_round_trip() -> None:
+    frames = codec.info(1, 226000.0, 1000.5, 0.0006103701889514923, 20.0, 10000, "box-7")
+    got = {n: s for n, s in (codec.decode(f, d) for f, d in frames)}
+    assert got["INFO"] == {"Version": 1, "Watchdog": 10000}
+    assert got["INFO_ENC"]["CountsPerM2"] == 1000.5
+    assert got["INFO_DAC"]["NewtonsPerCount"] == pytest.approx(0.00061037, rel=1e-6)
+    assert codec.name_of(got["INFO_NAME"]["Name"]) == "box-7"
+
+
+@pytest.fixture
+def virtual_rig() -> Iterator[callable]:
+    ems: list[tuple[CanEmulator, threading.Thread]] = []
+
+    def start(channel: str, **kwargs: object) -> CanEmulator:
+        em = CanEmulator(PlantSettings(), interface="virtual", channel=channel, **kwargs)
+        th = threading.Thread(target=em.serve, daemon=True)
+        th.start()
+        ems.append((em, th))
+        return em
+
+    yield start
+    for em, th in ems:
+        em.stop()
+        th.join(5)
+
+
+def run_loop(d: DriverBase, duration: float, law: callable, period: float = 1e-3) -> list:
+    out = []
+    t0 = time.monotonic()
+    k = 0
+    while (now := time.monotonic() - t0) < duration:
+        s = d.read()
+        d.write(law(k * period, s))
+        out.append(s)
+        k = max(k + 1, int(now / period) + 1)
+        time.sleep(max(0.0, t0 + k * period - time.monotonic()))
+    return out
+
+
+def paper_law(d: DriverBase, period: float = 1e-3) -> callable:
+    cfg = load_config("paper")
+    ctl = make_controller(cfg.controller, cfg.model, cfg.observer, cfg.hinf, period)
+    ctl.reset(d.read())
+    lim = cfg.safety.force_limit
+    return lambda t, s: max(-lim, min(lim, ctl.step(t, s).u))
+
+
+def test_virtual_bus_closed_loop_converges(virtual_rig: callable) -> None:
+    em = virtual_rig("cl")
+    with open_driver(with_opts(em.url)) as d:
+        assert d.info.protocol == 1 and d.info.force_limit == 20.0
+        samples = run_loop(d, 3.0, paper_law(d))
+    assert abs(samples[-1].x2 - 0.02) < 0.005
+    assert em.stats.polls > 0 and em.firmware.trips == 0
+
+
+def test_virtual_bus_watchdog_trips_and_rearms(virtual_rig: callable) -> None:
+    em = virtual_rig("wd")
+    with open_driver(with_opts(em.url)) as d:
+        run_loop(d, 0.1, lambda t, s: 1.0)
+        time.sleep(0.4)
+        s = d.read()
+        assert s.status & Status.WATCHDOG and em.firmware.force == 0.0
+        d.rearm()
+        d.write(1.0)
+        assert d.read().status & Status.ENABLED
+
+
+def test_virtual_bus_version_mismatch_rejected(virtual_rig: callable) -> None:
+    em = virtual_rig("ver")
+    em.firmware.protocol = 7
+    with pytest.raises(DriverInitializationError, match="rejected protocol version 1"):
+        open_driver(em.url).open()
+
+
+def test_silent_bus_fails_the_handshake_naming_the_channel() -> None:
+    with pytest.raises(DriverInitializationError, match="channel nobody"):
+        open_driver("can://virtual/nobody").open()
+
+
+def test_slcan_corruption_is_counted_not_obeyed() -> None:
+    trace: list[tuple[float, int]] = []
+    em = CanEmulator(PlantSettings(), interface="slcan", watchdog=0.1, trace=trace,
+                     faults=Faults(corrupt=0.002, seed=5))
+    th = threading.Thread(target=em.serve, daemon=True)
+    th.start()
+    forces = (1.5, -1.5)
+    try:
+        with open_driver(with_opts(em.url, "watchdog=0.1&timeout=0.01&max_errors=50")) as d:
+            samples = run_loop(d, 1.5, lambda t, s: forces[int(t * 50) % 2])
+            sent = {round(f / d.info.newtons_per_count) for f in forces}
+            host_bad = d.stats.crc_errors + d.stats.protocol_errors + d.stats.timeouts
+    finally:
+        em.stop()
+        th.join(5)
+    assert host_bad > 0 and em.stats.corrupted > 0
+    assert trace and {c for _, c in trace} <= sent
+    fresh = [s for s in samples if not s.status & Status.STALE]
+    assert fresh and all(abs(s.x1) < 0.1 and abs(s.x2) < 0.1 for s in fresh)
+
+
+def test_slcan_pty_emulator_subprocess_end_to_end() -> None:
+    proc = subprocess.Popen([sys.executable, "-m", "ecp210.rig.cli", "emulate", "can"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        url = proc.stdout.readline().strip()
+        assert url.startswith("can://slcan//dev/"), proc.stderr.read()
+        with open_driver(with_opts(url)) as d:
+            samples = run_loop(d, 2.5, paper_law(d, 2e-3), period=2e-3)
+        assert samples[-1].x2 > 0.01  # halfway to x2d = 2 cm at least
+    finally:
+        proc.terminate()
+        _, err = proc.communicate(timeout=10)
+    assert "watchdog_trips=0" in err
