@@ -98,20 +98,22 @@ class RerunSink:
 
     def write_ticks(self, rows: np.ndarray) -> None:
         """Buffer a batch; send when ``batch`` rows are pending."""
-        if self._rec is None:
+        if self._rec is None or not len(rows):
             return
+        if self._first is None:
+            self._first = (float(rows[0, 0]), float(rows[0, 1]))
+        self._last = (float(rows[-1, 0]), float(rows[-1, 1]))
         self._pending.append(rows)
         self._npending += len(rows)
         if self._npending >= self.batch:
             self._send()
 
     def write_event(self, t: float, kind: str, text: str, wall_ns: int) -> None:
-        """A text-log row at the event's tick (pending ticks are sent first)."""
+        """A text-log row at the event's time and (interpolated) tick."""
         if self._rec is None:
             return
         import rerun as rr
 
-        self._send()
         self._rec.set_time("time", duration=float(t) if np.isfinite(t) else 0.0)
         self._rec.set_time("tick", sequence=self._tick_at(t))
         self._rec.log(EVENTS, rr.TextLog(f"{kind}: {text}", level=_LEVELS.get(kind, "INFO")))
@@ -135,7 +137,7 @@ class RerunSink:
         rec.disconnect()
 
     def _tick_at(self, t: float) -> int:
-        """The tick of time ``t``, interpolated between the first and last rows sent."""
+        """The tick of time ``t``, interpolated between the first and last rows seen."""
         if self._first is None or self._last is None:
             return 0
         (s0, t0), (s1, t1) = self._first, self._last
@@ -153,9 +155,6 @@ class RerunSink:
         rows = np.concatenate(self._pending) if len(self._pending) > 1 else self._pending[0]
         self._pending, self._npending = [], 0
         seq, t = rows[:, 0], rows[:, 1]
-        if self._first is None:
-            self._first = (float(seq[0]), float(t[0]))
-        self._last = (float(seq[-1]), float(t[-1]))
         cols = self._columns(rows)
         index = [rr.TimeColumn("tick", sequence=seq.astype(np.int64)),
                  rr.TimeColumn("time", duration=t)]

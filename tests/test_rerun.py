@@ -147,3 +147,30 @@ def test_live_stream_into_a_headless_rerun_server(tmp_path: Path) -> None:
         server.wait(timeout=30)
     assert np.array_equal(tick, np.arange(len(rows)))
     assert np.array_equal(values[:, 1], rows[:, fields.index("x2")])
+
+
+@pytest.mark.skipif(_rerun_binary() is None, reason="no rerun binary")
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")
+def test_rerun_own_mcap_importer_decodes_the_protobuf_ticks(tmp_path: Path) -> None:
+    """What ``rerun RUN.mcap`` shows: Rerun's importer turns ecp210.Tick into typed columns."""
+    from rerun.chunk import RrdReader
+
+    from ecp210.rig.config import Config
+    from ecp210.rig.mcap_sink import McapSink
+
+    rows = rows_of(700)
+    path, out = tmp_path / "run.mcap", tmp_path / "conv.rrd"
+    with Telemetry(FIELDS, [McapSink(path, Config().to_dict(), {})]) as tel:
+        for r in rows.tolist():
+            tel.push((int(r[0]), *r[1:]))
+    tel.close()
+    subprocess.run([str(_rerun_binary()), "mcap", "convert", str(path), "-o", str(out)],
+                   check=True, capture_output=True, timeout=120)
+    decoded = [row for chunk in RrdReader(out).stream()
+               if chunk.entity_path == "/ecp210/tick" and not chunk.is_static
+               for rows_ in chunk.to_record_batch().column("ecp210.Tick:message").to_pylist()
+               for row in rows_]
+    assert len(decoded) == len(rows)
+    decoded.sort(key=lambda d: d["seq"])
+    assert [d["seq"] for d in decoded] == list(range(len(rows)))
+    assert np.array_equal([d["x2"] for d in decoded], rows[:, FIELDS.index("x2")])
