@@ -31,6 +31,7 @@ EVENT_TYPE = f"{PACKAGE}.Event"
 CONFIG_TYPE = f"{PACKAGE}.Config"
 
 _F = descriptor_pb2.FieldDescriptorProto
+_MAX_FIELDS = 2047
 _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 _EVENT_FIELDS = (("t", _F.TYPE_DOUBLE), ("kind", _F.TYPE_STRING), ("text", _F.TYPE_STRING))
 _CONFIG_FIELDS = (("version", _F.TYPE_STRING), ("driver_url", _F.TYPE_STRING),
@@ -44,6 +45,8 @@ def check_fields(fields: Sequence[str]) -> tuple[str, ...]:
     fields = tuple(fields)
     if not fields or fields[0] != "seq":
         raise ConfigError(f"tick fields {fields[:3]!r}...: the first field must be 'seq'")
+    if len(fields) > _MAX_FIELDS:
+        raise ConfigError(f"{len(fields)} tick fields: at most {_MAX_FIELDS} (2-byte tags)")
     seen: set[str] = set()
     for name in fields:
         if not isinstance(name, str) or not _NAME.match(name):
