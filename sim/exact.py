@@ -9,7 +9,7 @@ perturbation as an oscillator) appended to the state (Van Loan), computed once p
 
 Events — a slipping cart reaching ``v = 0``, a stuck cart's applied force leaving
 ``[−Fc, Fc]``, ``d = x1 − x2`` crossing ``±c/2`` — are detected by a conservative Hermite bound
-on each event function over the chunk; a suspect chunk is redone with a degree-10 Taylor
+on each event function over the chunk; a suspect chunk is redone with a degree-9 Taylor
 series of the mode flow (exact to rounding for ``ρ T <= 0.1``), whose event functions are
 polynomials in time: the first root is bracketed on a grid and refined by regula falsi, the
 mode switches there (a cart that stops gets ``v == 0.0`` exactly, and sticks iff its applied
@@ -20,6 +20,7 @@ force is within ``Fc``, the Filippov/Moreau choice) and propagation continues. A
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from scipy.linalg import expm
@@ -27,8 +28,9 @@ from scipy.linalg import expm
 from ecp210.sim.moreau import substep
 from ecp210.sim.params import Perturbation, PlantSettings
 
-DEGREE = 10
-"""Degree of the Taylor series used inside chunks that contain an event."""
+DEGREE = 9
+"""Degree of the Taylor series used inside chunks that contain an event (remainder
+``<= (ρT)^10 / 10! < 3e-17`` relative for ``ρ T <= 0.1``)."""
 RHO_CHUNK = 0.1
 """Chunks are short enough that ``ρ T <= RHO_CHUNK`` (ρ bounds the mode's rates)."""
 SAMPLES = 8
@@ -52,6 +54,40 @@ def _const(w: Perturbation, t: float) -> float:
     return w.amplitude if w.kind in ("constant", "step") and t >= w.t0 else 0.0
 
 
+def mode_coef(mode: Mode, m1: Any, m2: Any, s1: Any, s2: Any, fc1: Any, fc2: Any, k: Any,
+              hc: Any, pieces: Any) -> tuple[Any, ...]:
+    """``(a1, al1, be1, ga1, im1, a2, al2, be2, ga2, im2, κ, e)`` of a mode:
+    ``ẋ1 = a1 v1``, ``v̇1 = al1 v1 + be1 d + ga1 + im1 F1`` (all zero for a stuck cart),
+    likewise cart 2, spring ``κ (d − e)``. Floats or numpy arrays (parameters per scenario)."""
+    c1, c2, piece = mode
+    flat = 1.0 - pieces * 1.0  # no piece structure (c = 0 or k = 0): one linear spring
+    kap = k if piece else k * flat
+    e = piece * hc * pieces
+    a1, a2 = float(c1 != 0), float(c2 != 0)
+    return (a1, -a1 * s1 / m1, -a1 * kap / m1, a1 * (kap * e - fc1 * c1) / m1, a1 / m1,
+            a2, -a2 * s2 / m2, a2 * kap / m2, a2 * (-kap * e - fc2 * c2) / m2, a2 / m2, kap, e)
+
+
+def mode_matrix(coef: tuple[Any, ...], amp1: Any, om1: Any, amp2: Any, om2: Any) -> np.ndarray:
+    """Generator of the mode for ``z = (x1, v1, x2, v2, 1, F1, F2, P1, Q1, P2, Q2)``: ``F`` the
+    constant forces, ``(P, Q) = (sin, cos)`` of the sine perturbations (amplitudes ``amp``,
+    angular frequencies ``om``), appended as inputs (Van Loan); shape ``(..., 11, 11)``."""
+    a1, al1, be1, ga1, im1, a2, al2, be2, ga2, im2, _, _ = coef
+    shape = np.broadcast(*coef, amp1, om1, amp2, om2).shape
+    M = np.zeros((*shape, 11, 11))
+    M[..., 0, 1] = a1
+    M[..., 1, 0], M[..., 1, 1], M[..., 1, 2], M[..., 1, 4], M[..., 1, 5] = (be1, al1, -be1,
+                                                                          ga1, im1)
+    M[..., 1, 7] = im1 * amp1
+    M[..., 2, 3] = a2
+    M[..., 3, 0], M[..., 3, 2], M[..., 3, 3], M[..., 3, 4], M[..., 3, 6] = (be2, -be2, al2,
+                                                                          ga2, im2)
+    M[..., 3, 9] = im2 * amp2
+    M[..., 7, 8], M[..., 8, 7] = om1, -np.asarray(om1)
+    M[..., 9, 10], M[..., 10, 9] = om2, -np.asarray(om2)
+    return M
+
+
 class ExactStepper:
     """Exact per-mode propagation of the plant over one control period."""
 
@@ -70,41 +106,24 @@ class ExactStepper:
 
     # ---------------------------------------------------------------- mode data
     def coef(self, mode: Mode) -> tuple[float, ...]:
-        """``(a1, al1, be1, ga1, im1, a2, al2, be2, ga2, im2, κ, e)`` of the mode:
-        ``v̇1 = al1 v1 + be1 d + ga1 + im1 F1`` (all zero for a stuck cart), likewise cart 2."""
+        """:func:`mode_coef` of the mode (cached)."""
         c = self._coef.get(mode)
         if c is None:
             p = self.p
-            c1, c2, piece = mode
-            kap = p.k if (piece != 0 or not self.pieces) else 0.0
-            e = piece * self.hc if self.pieces else 0.0
-            a1, a2 = float(c1 != 0), float(c2 != 0)
-            c = (a1, -a1 * p.sigma01 / p.m1, -a1 * kap / p.m1, a1 * (kap * e - p.fc1 * c1) / p.m1,
-                 a1 / p.m1,
-                 a2, -a2 * p.sigma02 / p.m2, a2 * kap / p.m2, a2 * (-kap * e - p.fc2 * c2) / p.m2,
-                 a2 / p.m2, kap, e)
+            c = mode_coef(mode, p.m1, p.m2, p.sigma01, p.sigma02, p.fc1, p.fc2, p.k, self.hc,
+                          self.pieces)
             self._coef[mode] = c
         return c
 
     def flow(self, mode: Mode, T: float) -> tuple[tuple[float, ...], ...]:
-        """Rows of ``expm(M T)`` for ``z = (x1, v1, x2, v2, 1, F1, F2, P1, Q1, P2, Q2)``,
-        ``F`` the constant forces, ``(P, Q) = (sin, cos)`` of the sine perturbations."""
+        """Rows of :func:`mode_matrix` exponentiated over ``T`` (cached)."""
         key = (mode, T)
         rows = self._flow.get(key)
         if rows is None:
             p = self.p
-            a1, al1, be1, ga1, im1, a2, al2, be2, ga2, im2, _, _ = self.coef(mode)
-            M = np.zeros((11, 11))
-            M[0, 1] = a1
-            M[1, :7] = (be1, al1, -be1, 0.0, ga1, im1, 0.0)
-            M[1, 7] = im1 * p.w1.amplitude if self.sine1 else 0.0
-            M[2, 3] = a2
-            M[3, :7] = (be2, 0.0, -be2, al2, ga2, 0.0, im2)
-            M[3, 9] = im2 * p.w2.amplitude if self.sine2 else 0.0
-            M[7, 8], M[8, 7] = p.w1.omega, -p.w1.omega
-            M[9, 10], M[10, 9] = p.w2.omega, -p.w2.omega
-            E = expm(M * T)[:4]
-            rows = tuple(tuple(float(v) for v in r) for r in E)
+            M = mode_matrix(self.coef(mode), p.w1.amplitude if self.sine1 else 0.0, p.w1.omega,
+                            p.w2.amplitude if self.sine2 else 0.0, p.w2.omega)
+            rows = tuple(tuple(float(v) for v in r) for r in expm(M * T)[:4])
             self._flow[key] = rows
         return rows
 
@@ -246,7 +265,7 @@ class ExactStepper:
             mode = self.switch(mode, y, t, u, kind, which)
             if kind == "v":
                 y = (y[0], 0.0, y[2], y[3]) if which == 0 else (y[0], y[1], y[2], 0.0)
-            if T <= 0.0:
+            if T <= 0.0 or (mode[0] == 0 and mode[1] == 0 and not (self.sine1 or self.sine2)):
                 return y
         return self.substeps(y, t, u, T)
 
@@ -258,46 +277,66 @@ class ExactStepper:
         F1 = _series(p.w1, t, u)
         F2 = _series(p.w2, t, 0.0)
         X1, V1, X2, V2 = [y[0]], [y[1]], [y[2]], [y[3]]
+        zeros = [0.0] * DEGREE
+        if not a1:
+            X1 += zeros
+            V1 += zeros
+        if not a2:
+            X2 += zeros
+            V2 += zeros
         ga1n, ga2n = ga1, ga2
         for n in range(DEGREE):
             d = X1[n] - X2[n]
             k = 1.0 / (n + 1)
-            X1.append(a1 * V1[n] * k)
-            V1.append((al1 * V1[n] + be1 * d + ga1n + im1 * F1[n]) * k)
-            X2.append(a2 * V2[n] * k)
-            V2.append((al2 * V2[n] + be2 * d + ga2n + im2 * F2[n]) * k)
+            if a1:
+                X1.append(V1[n] * k)
+                V1.append((al1 * V1[n] + be1 * d + ga1n + im1 * F1[n]) * k)
+            if a2:
+                X2.append(V2[n] * k)
+                V2.append((al2 * V2[n] + be2 * d + ga2n + im2 * F2[n]) * k)
             ga1n = ga2n = 0.0
         return X1, V1, X2, V2, F1, F2
 
     def first_event(self, mode: Mode, tc: tuple[list[float], ...],
                     T: float) -> tuple[float, str, int] | None:
-        """Earliest ``(τ, kind, which)`` in ``(0, T]`` with an event function below zero."""
+        """Earliest ``(τ, kind, which)`` in ``(0, T]`` with an event function below zero.
+
+        Each event function is ``g(s) = g0 + sgn Σ_{n>=1} tail_n s^n``; it is skipped when
+        ``g0 > Σ |tail_n| T^n`` (no root possible), else bracketed on a grid and refined.
+        """
         p = self.p
         X1, V1, X2, V2, F1, F2 = tc
         kap, e = self.coef(mode)[10:]
         D = [a - b for a, b in zip(X1, X2, strict=True)]
-        funcs: list[tuple[list[float], str, int]] = []
+        cands: list[tuple[float, float, list[float], str, int]] = []
         for i, (c, V, F, fc, sgn) in enumerate(((mode[0], V1, F1, p.fc1, -1.0),
                                                 (mode[1], V2, F2, p.fc2, 1.0))):
             if c:
-                funcs.append(([c * v for v in V], "v", i))
+                tail = V[1:]
+                if c * V[0] <= _reach(tail, T):
+                    cands.append((c * V[0], float(c), tail, "v", i))
             else:
-                g = [f + sgn * kap * dd for f, dd in zip(F, D, strict=True)]
-                g[0] -= sgn * kap * e
-                funcs.append(([fc - g[0], *(-x for x in g[1:])], "f", 2 * i + 1))
-                funcs.append(([fc + g[0], *g[1:]], "f", 2 * i))
+                tail = [f + sgn * kap * dd for f, dd in zip(F[1:], D[1:], strict=True)]
+                phi = F[0] + sgn * kap * (D[0] - e)
+                if fc - abs(phi) <= _reach(tail, T):
+                    cands.append((fc - phi, -1.0, tail, "f", 2 * i + 1))
+                    cands.append((fc + phi, 1.0, tail, "f", 2 * i))
         if self.pieces:
-            hc = self.hc
+            hc, tail = self.hc, D[1:]
+            r = _reach(tail, T)
             if mode[2] == 1:
-                funcs.append(([D[0] - hc, *D[1:]], "d", 0))
+                cands.append((D[0] - hc, 1.0, tail, "d", 0))
             elif mode[2] == -1:
-                funcs.append(([-hc - D[0], *(-x for x in D[1:])], "d", 0))
+                cands.append((-hc - D[0], -1.0, tail, "d", 0))
             else:
-                funcs.append(([hc - D[0], *(-x for x in D[1:])], "d", 1))
-                funcs.append(([D[0] + hc, *D[1:]], "d", -1))
+                cands.append((hc - D[0], -1.0, tail, "d", 1))
+                cands.append((D[0] + hc, 1.0, tail, "d", -1))
+            if cands and cands[-1][3] == "d" and min(c[0] for c in cands if c[3] == "d") > r:
+                cands = [c for c in cands if c[3] != "d"]
         best: tuple[float, str, int] | None = None
         grid = [T * j / SAMPLES for j in range(1, SAMPLES + 1)]
-        for g, kind, which in funcs:
+        for g0, sgn, tail, kind, which in cands:
+            g = [g0, *(sgn * x for x in tail)]
             lo = 0.0
             for s in grid:
                 if best is not None and s > best[0] + T / SAMPLES:
@@ -376,6 +415,14 @@ def _horner(c: list[float], s: float) -> float:
     acc = 0.0
     for a in reversed(c):
         acc = acc * s + a
+    return acc
+
+
+def _reach(tail: list[float], s: float) -> float:
+    """``Σ_{n>=1} |c_n| s^n`` for ``tail = c[1:]``: bounds ``|p(σ) − p(0)|`` on ``[0, s]``."""
+    acc = 0.0
+    for a in reversed(tail):
+        acc = (acc + abs(a)) * s
     return acc
 
 

@@ -1,0 +1,359 @@
+"""Batched plant: N scenarios of model (1)-(5) stepped together over numpy arrays.
+
+Each scenario is a full :class:`PlantSettings` (its own masses, friction, backlash, spring,
+perturbations — validated, so bad values raise :class:`ConfigError`); all share the
+integrator and the substep. ``integrator = "substep"`` runs the Moreau–Jean scheme of
+:mod:`ecp210.sim.moreau` elementwise (the same floating-point operations as the scalar path);
+``"exact"`` propagates every scenario's mode by its matrix exponential at once and hands the
+few scenarios with an event inside the period to the scalar event-driven stepper.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from scipy.linalg import expm
+
+from ecp210.errors import ConfigError
+from ecp210.sim.exact import BOUNDARY, ExactStepper, mode_coef, mode_matrix
+from ecp210.sim.params import PlantSettings
+
+_KINDS = {"none": 0, "constant": 1, "step": 2, "sine": 3}
+_MODES = [(c1, c2, pc) for c1 in (-1, 0, 1) for c2 in (-1, 0, 1) for pc in (-1, 0, 1)]
+
+
+class Waves:
+    """Perturbations of N scenarios, vectorised ``w(t)`` of :class:`Perturbation`."""
+
+    def __init__(self, ws: Sequence[Any]) -> None:
+        self.kind = np.array([_KINDS[w.kind] for w in ws])
+        self.amp = np.array([w.amplitude for w in ws])
+        self.omega = np.array([w.omega for w in ws])
+        self.phase = np.array([w.phase for w in ws])
+        self.t0 = np.array([w.t0 for w in ws])
+        self.sine = (self.kind == 3) & (self.amp != 0.0)
+        self.any = bool((self.kind != 0).any())
+
+    def __call__(self, t: float) -> np.ndarray:
+        on = (self.kind != 0) & (t >= self.t0)
+        return np.where(on, self.amp * np.where(self.kind == 3,
+                                                np.sin(self.omega * t + self.phase), 1.0), 0.0)
+
+    def const(self, t: float) -> np.ndarray:
+        """Constant part (constant / step kinds)."""
+        return np.where(((self.kind == 1) | (self.kind == 2)) & (t >= self.t0), self.amp, 0.0)
+
+    def rate(self, t: float) -> np.ndarray:
+        """dw/dt."""
+        return np.where(self.sine & (t >= self.t0),
+                        self.amp * self.omega * np.cos(self.omega * t + self.phase), 0.0)
+
+
+def shrink(z: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """Elementwise :func:`ecp210.sim.moreau.shrink`."""
+    return np.where(z > tau, z - tau, np.where(z < -tau, z + tau, 0.0))
+
+
+def solve_friction(r1: np.ndarray, r2: np.ndarray, a1: np.ndarray, a2: np.ndarray,
+                   g: np.ndarray, tau1: np.ndarray, tau2: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Elementwise :func:`ecp210.sim.moreau.solve_friction`."""
+    b0 = shrink(r2, tau2) / a2
+    z1 = r1 + g * b0
+    stick = (-tau1 <= z1) & (z1 <= tau1)
+    t1 = np.where(z1 > 0.0, tau1, -tau1)
+    q = g / a1
+    z2 = r2 + q * (r1 - t1)
+    b = shrink(z2, tau2) / (a2 - g * q)
+    a = (r1 - t1 + g * b) / a1
+    a = np.where(a * t1 < 0.0, 0.0, a)
+    return (np.where(stick, 0.0, a), np.where(stick, b0, b), z1, np.where(stick, r2, z2))
+
+
+class BatchPlant:
+    """N plants (1)-(5); state arrays ``t`` (scalar) and ``x1 v1 x2 v2`` (shape ``(N,)``)."""
+
+    def __init__(self, scenarios: Sequence[PlantSettings]) -> None:
+        if not scenarios:
+            raise ConfigError("batch plant: needs at least one scenario")
+        first = scenarios[0]
+        for i, s in enumerate(scenarios):
+            if not isinstance(s, PlantSettings):
+                raise ConfigError(f"batch plant: scenario {i} is not a PlantSettings")
+            if (s.integrator, s.substep) != (first.integrator, first.substep):
+                raise ConfigError(f"batch plant: scenario {i} has integrator/substep "
+                                  f"{s.integrator}/{s.substep:g}; all must share "
+                                  f"{first.integrator}/{first.substep:g}")
+        self.scenarios = list(scenarios)
+        self.n = len(scenarios)
+        col = {f: np.array([getattr(s, f) for s in scenarios]) for f in (
+            "m1", "m2", "c", "sigma01", "sigma02", "fc1", "fc2", "k")}
+        self.m1, self.m2, self.c = col["m1"], col["m2"], col["c"]
+        self.s1, self.s2, self.fc1, self.fc2, self.k = (col["sigma01"], col["sigma02"],
+                                                        col["fc1"], col["fc2"], col["k"])
+        self.hc = 0.5 * self.c
+        self.w1 = Waves([s.w1 for s in scenarios])
+        self.w2 = Waves([s.w2 for s in scenarios])
+        self.exact = first.integrator == "exact"
+        self.substep = first.substep
+        self._steppers: dict[int, ExactStepper] = {}
+        self._rows: dict[float, np.ndarray] = {}
+        self._have: dict[float, np.ndarray] = {}
+        self.reset()
+
+    @classmethod
+    def from_arrays(cls, base: PlantSettings, **columns: Any) -> BatchPlant:
+        """Scenarios from ``base`` with some fields given per scenario, e.g. ``k=ks``;
+        perturbation fields as ``w1_amplitude``, ``w2_omega``, ... (all arrays of one length)."""
+        arrays = {name: np.asarray(v) for name, v in columns.items()}
+        sizes = {a.shape for a in arrays.values()}
+        if len(sizes) != 1 or len(next(iter(sizes))) != 1:
+            raise ConfigError(f"batch plant: per-scenario columns must be 1-d arrays of one "
+                              f"length, got shapes {sorted(sizes)}")
+        n = next(iter(sizes))[0]
+        out = []
+        for i in range(n):
+            plain, waves = {}, {"w1": {}, "w2": {}}
+            for name, a in arrays.items():
+                v = a[i].item()
+                if name[:3] in ("w1_", "w2_"):
+                    waves[name[:2]][name[3:]] = v
+                else:
+                    plain[name] = v
+            for w, ch in waves.items():
+                if ch:
+                    plain[w] = getattr(base, w).replace(**ch)
+            try:
+                out.append(base.replace(**plain))
+            except (TypeError, ConfigError) as exc:
+                raise ConfigError(f"batch plant: scenario {i}: {exc}") from None
+        return cls(out)
+
+    def reset(self) -> None:
+        """All scenarios back to their initial states at t = 0."""
+        sc = self.scenarios
+        self.t = 0.0
+        self.x1 = np.array([s.x1_0 for s in sc], dtype=float)
+        self.x2 = np.array([s.x2_0 for s in sc], dtype=float)
+        self.v1 = np.array([s.v1_0 for s in sc], dtype=float)
+        self.v2 = np.array([s.v2_0 for s in sc], dtype=float)
+
+    def energy(self) -> np.ndarray:
+        """Kinetic plus spring energy of every scenario (J)."""
+        d = self.x1 - self.x2
+        dz = np.where(d >= self.hc, d - self.hc, np.where(d <= -self.hc, d + self.hc, 0.0))
+        return 0.5 * (self.m1 * self.v1 ** 2 + self.m2 * self.v2 ** 2 + self.k * dz * dz)
+
+    def step(self, u: np.ndarray | float, dt: float) -> None:
+        """Advance every scenario by ``dt`` (s) with its force ``u[i]`` (N) held."""
+        u = np.broadcast_to(np.asarray(u, dtype=float), (self.n,))
+        if not (np.isfinite(u).all() and np.isfinite(dt) and dt > 0.0):
+            raise ValueError(f"batch plant step: u must be finite (N) and dt = {dt!r} a finite "
+                             f"number > 0 (s)")
+        if self.exact:
+            self._step_exact(u, dt)
+        else:
+            self._step_substep(u, dt)
+        self.t += dt
+
+    # ---------------------------------------------------------------- substep scheme
+    def _step_substep(self, u: np.ndarray, dt: float) -> None:
+        n = max(1, round(dt / self.substep))
+        h = dt / n
+        x1, v1, x2, v2 = self.x1, self.v1, self.x2, self.v2
+        for i in range(n):
+            tm, te = self.t + (i + 0.5) * h, self.t + (i + 1) * h
+            if self.w1.any or self.w2.any:
+                fm1, fm2, fe1, fe2 = u + self.w1(tm), self.w2(tm), u + self.w1(te), self.w2(te)
+            else:
+                fm1 = fe1 = u
+                fm2 = fe2 = np.zeros(self.n)
+            x1, v1, x2, v2 = self._substep(x1, v1, x2, v2, fm1, fm2, fe1, fe2, h)
+        self.x1, self.v1, self.x2, self.v2 = x1, v1, x2, v2
+
+    def _substep(self, x1: np.ndarray, v1: np.ndarray, x2: np.ndarray, v2: np.ndarray,
+                 f1: np.ndarray, f2: np.ndarray, f1e: np.ndarray, f2e: np.ndarray,
+                 h: float) -> tuple[np.ndarray, ...]:
+        """Elementwise :func:`ecp210.sim.moreau.substep`."""
+        m1, m2, s1, s2, k, hc = self.m1, self.m2, self.s1, self.s2, self.k, self.hc
+        tau1, tau2 = h * self.fc1, h * self.fc2
+        d = x1 - x2
+        dv = v1 - v2
+        up, low = d > hc, d < -hc
+        kk = np.where(up | low, k, 0.0)
+        e = np.where(up, hc, np.where(low, -hc, 0.0))
+        f0 = kk * (d - e + 0.25 * h * dv)
+        g = 0.25 * kk * h * h
+        r1 = m1 * v1 + h * (f1 - f0 - 0.5 * s1 * v1)
+        r2 = m2 * v2 + h * (f2 + f0 - 0.5 * s2 * v2)
+        a, b, z1, z2 = solve_friction(r1, r2, m1 + 0.5 * h * s1 + g, m2 + 0.5 * h * s2 + g, g,
+                                      tau1, tau2)
+        dn = d + 0.5 * h * (dv + a - b)
+        same = np.where(up, dn >= hc, np.where(low, dn <= -hc, (-hc <= dn) & (dn <= hc)))
+        ok = (z1 * v1 >= 0.0) & (z2 * v2 >= 0.0) & ((hc == 0.0) | same)
+        nx1, nx2 = x1 + 0.5 * h * (v1 + a), x2 + 0.5 * h * (v2 + b)
+        if ok.all():
+            return nx1, a, nx2, b
+        j = np.flatnonzero(~ok)
+        ea, eb = self._euler(j, d[j], dv[j], v1[j], v2[j], f1e[j], f2e[j], h)
+        nx1[j], nx2[j] = x1[j] + h * ea, x2[j] + h * eb
+        a[j], b[j] = ea, eb
+        return nx1, a, nx2, b
+
+    def _euler(self, j: np.ndarray, d: np.ndarray, dv: np.ndarray, v1: np.ndarray,
+               v2: np.ndarray, f1: np.ndarray, f2: np.ndarray,
+               h: float) -> tuple[np.ndarray, np.ndarray]:
+        """Implicit-Euler substep of the scenarios ``j``: the piece of ``d⁺`` as in the scalar
+        path (candidates in order of the predicted piece, least miss, first on ties)."""
+        m1, m2, s1, s2, k, hc = (self.m1[j], self.m2[j], self.s1[j], self.s2[j], self.k[j],
+                                 self.hc[j])
+        tau1, tau2 = h * self.fc1[j], h * self.fc2[j]
+        inf = np.full_like(d, np.inf)
+        zero = np.zeros_like(d)
+        flat = hc == 0.0
+        up = (k, np.where(flat, 0.0, hc), np.where(flat, -inf, hc), inf)
+        gap = (np.where(flat, k, 0.0), zero, np.where(flat, -inf, -hc), np.where(flat, inf, hc))
+        low = (k, np.where(flat, 0.0, -hc), -inf, np.where(flat, inf, -hc))
+        dp = d + h * dv
+        first_up, first_low, pos = dp > hc, dp < -hc, dp >= 0.0
+        order = [
+            np.where(first_up, 0, np.where(first_low, 2, 1)),
+            np.where(first_up | first_low, 1, np.where(pos, 0, 2)),
+            np.where(first_up, 2, np.where(first_low, 0, np.where(pos, 2, 0))),
+        ]
+        cand = []
+        for kk, e, lo, hi in (up, gap, low):
+            f0 = kk * (d - e)
+            g = kk * h * h
+            a, b, _, _ = solve_friction(m1 * v1 + h * (f1 - f0), m2 * v2 + h * (f2 + f0),
+                                        m1 + h * s1 + g, m2 + h * s2 + g, g, tau1, tau2)
+            dn = d + h * (a - b)
+            cand.append((a, b, np.maximum(np.maximum(lo - dn, dn - hi), 0.0)))
+        pick = np.stack([np.choose(o, [c[2] for c in cand]) for o in order])
+        best = np.zeros(len(j), dtype=int)
+        worst = pick[0]
+        for r in (1, 2):
+            better = ~(pick[r] >= worst)
+            best = np.where(better, r, best)
+            worst = np.where(better, pick[r], worst)
+        which = np.choose(best, order)
+        return (np.choose(which, [c[0] for c in cand]), np.choose(which, [c[1] for c in cand]))
+
+    # ---------------------------------------------------------------- exact scheme
+    def stepper(self, i: int) -> ExactStepper:
+        """The scalar exact stepper of scenario ``i`` (events and perturbation switches)."""
+        s = self._steppers.get(i)
+        if s is None:
+            s = self._steppers[i] = ExactStepper(self.scenarios[i])
+        return s
+
+    def _flows(self, T: float, idx: np.ndarray) -> np.ndarray:
+        """``(27, N, 4, 11)`` exponentials over ``T``, computed for the modes in ``idx``."""
+        rows = self._rows.get(T)
+        if rows is None:
+            rows = self._rows[T] = np.zeros((27, self.n, 4, 11))
+            self._have[T] = np.zeros(27, dtype=bool)
+        have = self._have[T]
+        need = np.unique(idx)
+        for m in need[~have[need]]:
+            coef = mode_coef(_MODES[m], self.m1, self.m2, self.s1, self.s2, self.fc1,
+                             self.fc2, self.k, self.hc, (self.c > 0.0) & (self.k > 0.0))
+            M = mode_matrix(coef, np.where(self.w1.sine, self.w1.amp, 0.0), self.w1.omega,
+                            np.where(self.w2.sine, self.w2.amp, 0.0), self.w2.omega)
+            rows[m] = expm(M * T)[:, :4]
+            have[m] = True
+        return rows
+
+    def _step_exact(self, u: np.ndarray, dt: float) -> None:
+        chunk = min(self.stepper_chunk(), dt)
+        n = max(1, int(np.ceil(dt / chunk - 1e-9)))
+        T = dt / n
+        for i in range(n):
+            self._chunk(u, self.t + i * T, T)
+
+    def stepper_chunk(self) -> float:
+        """Longest chunk every scenario allows (see :data:`ecp210.sim.exact.RHO_CHUNK`)."""
+        c = getattr(self, "_chunk_len", None)
+        if c is None:
+            c = self._chunk_len = min(self.stepper(i).max_chunk for i in range(self.n))
+        return c
+
+    def _chunk(self, u: np.ndarray, t: float, T: float) -> None:
+        """Vectorised :meth:`ExactStepper.chunk`; event scenarios go to the scalar stepper."""
+        x1, v1, x2, v2 = self.x1, self.v1, self.x2, self.v2
+        te = t + T
+        w1, w2 = self.w1, self.w2
+        fa1, fa2, fb1, fb2 = u + w1(t), w2(t), u + w1(te), w2(te)
+        d, dv = x1 - x2, v1 - v2
+        hc, k = self.hc, self.k
+        pieces = (self.c > 0.0) & (k > 0.0)
+        piece = np.where(np.abs(d - hc) <= BOUNDARY, np.where(dv > 0.0, 1, 0),
+                         np.where(np.abs(d + hc) <= BOUNDARY, np.where(dv < 0.0, -1, 0),
+                                  np.where(d > hc, 1, np.where(d < -hc, -1, 0))))
+        piece = np.where(pieces, piece, 1)
+        kap = np.where(piece != 0, k, 0.0)
+        e = np.where(pieces, piece * hc, 0.0)
+        f = kap * (d - e)
+        c1 = _cart(v1, fa1 - f, self.fc1)
+        c2 = _cart(v2, fa2 + f, self.fc2)
+        idx = (c1 + 1) * 9 + (c2 + 1) * 3 + (piece + 1)
+        R = self._flows(T, idx)[idx, np.arange(self.n)]
+        sn1, cs1 = np.sin(w1.omega * t + w1.phase), np.cos(w1.omega * t + w1.phase)
+        sn2, cs2 = np.sin(w2.omega * t + w2.phase), np.cos(w2.omega * t + w2.phase)
+        on1 = w1.sine & (t >= w1.t0)
+        on2 = w2.sine & (t >= w2.t0)
+        z = np.stack([x1, v1, x2, v2, np.ones(self.n), u + w1.const(t), w2.const(t),
+                      np.where(on1, sn1, 0.0), np.where(on1, cs1, 0.0),
+                      np.where(on2, sn2, 0.0), np.where(on2, cs2, 0.0)], axis=1)
+        y = np.einsum("nij,nj->ni", R, z)
+        st1, st2 = c1 == 0, c2 == 0
+        x1e = np.where(st1, x1, y[:, 0])
+        v1e = np.where(st1, 0.0, y[:, 1])
+        x2e = np.where(st2, x2, y[:, 2])
+        v2e = np.where(st2, 0.0, y[:, 3])
+        de, dve = x1e - x2e, v1e - v2e
+        b = 4.0 / 27.0 * T
+        a1 = c1 != 0
+        im1, im2 = a1 / self.m1, (c2 != 0) / self.m2
+        al1, al2 = -self.s1 * im1, -self.s2 * im2
+        be1, be2 = -kap * im1, kap * im2
+        ga1 = (kap * e - self.fc1 * c1) * im1
+        ga2 = (-kap * e - self.fc2 * c2) * im2
+        ok1 = np.where(st1, self.fc1 - np.maximum(np.abs(fa1 - kap * (d - e)),
+                                                  np.abs(fb1 - kap * (de - e)))
+                       - b * (np.abs(w1.rate(t) - kap * dv) + np.abs(w1.rate(te) - kap * dve)),
+                       np.minimum(c1 * v1, c1 * v1e)
+                       - b * (np.abs(al1 * v1 + be1 * d + ga1 + im1 * fa1)
+                              + np.abs(al1 * v1e + be1 * de + ga1 + im1 * fb1)))
+        ok2 = np.where(st2, self.fc2 - np.maximum(np.abs(fa2 + kap * (d - e)),
+                                                  np.abs(fb2 + kap * (de - e)))
+                       - b * (np.abs(w2.rate(t) + kap * dv) + np.abs(w2.rate(te) + kap * dve)),
+                       np.minimum(c2 * v2, c2 * v2e)
+                       - b * (np.abs(al2 * v2 + be2 * d + ga2 + im2 * fa2)
+                              + np.abs(al2 * v2e + be2 * de + ga2 + im2 * fb2)))
+        sep = b * (np.abs(dv) + np.abs(dve))
+        ok3 = np.where(~pieces, 1.0, np.where(
+            piece == 1, np.minimum(d, de) - hc - sep,
+            np.where(piece == -1, -hc - np.maximum(d, de) - sep,
+                     hc - np.maximum(np.abs(d), np.abs(de)) - sep)))
+        still = st1 & st2 & ~w1.sine & ~w2.sine
+        ok = still | ((ok1 > 0.0) & (ok2 > 0.0) & (ok3 > 0.0))
+        sw = (w1.kind != 0) & (t < w1.t0) & (w1.t0 < te) | (w2.kind != 0) & (t < w2.t0) & (
+            w2.t0 < te)
+        self.x1, self.v1, self.x2, self.v2 = x1e, v1e, x2e, v2e
+        for i in np.flatnonzero(~ok | sw):
+            s = self.stepper(int(i))
+            yi = (float(x1[i]), float(v1[i]), float(x2[i]), float(v2[i]))
+            ui = float(u[i])
+            if sw[i]:
+                out = s.advance(yi, t, ui, T)
+            else:
+                out = s.events_path((int(c1[i]), int(c2[i]), int(piece[i])), yi, t, ui, T)
+            self.x1[i], self.v1[i], self.x2[i], self.v2[i] = out
+
+
+def _cart(v: np.ndarray, g: np.ndarray, fc: np.ndarray) -> np.ndarray:
+    """Elementwise :func:`ecp210.sim.exact._cart`."""
+    return np.where(v > 0.0, 1, np.where(v < 0.0, -1, np.where(
+        (-fc <= g) & (g <= fc), 0, np.where(g > 0.0, 1, -1))))
