@@ -123,9 +123,9 @@ class EmulatorBase:
 
     def __init__(self, plant: PlantSettings, *, watchdog: float = 0.010,
                  faults: Faults | None = None, name: str = "emulator",
-                 trace: list[tuple[float, int]] | None = None) -> None:
+                 calibrated: bool = True, trace: list[tuple[float, int]] | None = None) -> None:
         self.firmware = Firmware(plant, watchdog=watchdog, protocol=PROTOCOL_VERSION, name=name,
-                                 trace=trace)
+                                 calibrated=calibrated, trace=trace)
         self.faults = faults if faults is not None else Faults()
         self.stats = EmulatorStats()
         self.inject = FaultInjector(self.faults, self.stats)

@@ -25,7 +25,8 @@ class Firmware:
 
     def __init__(self, plant: PlantSettings, *, watchdog: float = 0.010,
                  protocol: int = 0, name: str = "ecp210-sil", travel: float = 0.06,
-                 quantum: float = 1e-4, trace: list[tuple[float, int]] | None = None) -> None:
+                 quantum: float = 1e-4, calibrated: bool = True,
+                 trace: list[tuple[float, int]] | None = None) -> None:
         self.settings = plant
         self.quantum = quantum
         """The plant advances in steps of this length (s): the rig's internal sample period."""
@@ -39,6 +40,8 @@ class Firmware:
         self.protocol = protocol
         self.name = name
         self.travel = travel
+        self.calibrated = calibrated
+        """False: INFO reports scales of 0, as a box that was never calibrated."""
         self.trace = trace
         """When a list, every obeyed command is appended as ``(rig time, counts)``."""
         self.enabled = False
@@ -52,9 +55,10 @@ class Firmware:
 
     def info(self) -> RigInfo:
         """What INFO reports."""
-        return RigInfo(self.protocol, self.encoder.counts_per_m1, self.encoder.counts_per_m2,
-                       self.newtons_per_count, self.settings.actuator.force_limit,
-                       self.watchdog, self.name)
+        c = 1.0 if self.calibrated else 0.0
+        return RigInfo(self.protocol, c * self.encoder.counts_per_m1,
+                       c * self.encoder.counts_per_m2, c * self.newtons_per_count,
+                       self.settings.actuator.force_limit, self.watchdog, self.name)
 
     def hello(self, t: float, watchdog: float) -> RigInfo:
         """A handshake: disable, adopt the requested watchdog period (0 = the rig's default)."""

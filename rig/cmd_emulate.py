@@ -22,6 +22,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--watchdog", type=float, default=None,
                    help="rig default watchdog period (s); the host's HELLO may change it")
     p.add_argument("--duration", type=float, default=None, help="stop after this many s")
+    p.add_argument("--uncalibrated", action="store_true",
+                   help="report scales of 0 in INFO (the host uses its [driver] scales)")
     c = p.add_argument_group("CAN")
     c.add_argument("--interface", default="slcan",
                    help="slcan (a pseudo-terminal speaking slcan, default) or a python-can "
@@ -53,12 +55,14 @@ def _run(args: argparse.Namespace) -> int:
     if args.wire == "serial":
         from ecp210.drivers.emulator import SerialEmulator
 
-        em = SerialEmulator(cfg.plant, watchdog=watchdog, faults=faults)
+        em = SerialEmulator(cfg.plant, watchdog=watchdog, faults=faults,
+                            calibrated=not args.uncalibrated)
     else:
         from ecp210.drivers.can_emulator import CanEmulator
 
         em = CanEmulator(cfg.plant, interface=args.interface, channel=args.channel,
-                         bitrate=args.bitrate, watchdog=watchdog, faults=faults)
+                         bitrate=args.bitrate, watchdog=watchdog, faults=faults,
+                         calibrated=not args.uncalibrated)
     print(em.url, flush=True)
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, lambda *_: em.stop())
