@@ -18,6 +18,8 @@ Definitions (used by counters, logs and ``docs/benchmarks.md``):
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import time
 from collections.abc import Callable
 
@@ -53,20 +55,45 @@ class LockstepClock:
         return self.k * self.period
 
 
-class RealTimeClock:
-    """Absolute deadlines on ``CLOCK_MONOTONIC`` with a hybrid sleep + short spin.
+class _Timespec(ctypes.Structure):
+    _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
 
-    The thread sleeps until ``spin`` before the deadline (``time.sleep`` releases the GIL and
-    uses ``clock_nanosleep``), then busy-waits the rest. Spinning only the last ~150 µs keeps a
-    SCHED_FIFO thread clear of RT throttling (DESIGN.md, Real time). Deadlines are
-    ``t0 + round(k * period)`` in integer nanoseconds, so there is no drift however long the run.
+
+class _HeldSleep:
+    """``clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)`` called through ``ctypes.PyDLL``,
+    which keeps the GIL during the call: no other Python thread runs until it returns."""
+
+    def __init__(self) -> None:
+        lib = ctypes.PyDLL(ctypes.util.find_library("c") or "libc.so.6")
+        self._call = lib.clock_nanosleep
+        self._ts = _Timespec()
+        self._ref = ctypes.byref(self._ts)
+
+    def __call__(self, until_ns: int) -> None:
+        self._ts.tv_sec, self._ts.tv_nsec = divmod(until_ns, 1_000_000_000)
+        self._call(1, 1, self._ref, None)  # CLOCK_MONOTONIC, TIMER_ABSTIME
+
+
+class RealTimeClock:
+    """Absolute deadlines on ``CLOCK_MONOTONIC``: sleep, GIL-holding sleep, short spin.
+
+    Up to ``hold`` before the deadline the thread sleeps with the GIL released (``time.sleep``,
+    itself ``clock_nanosleep``), so the telemetry thread works then. It then takes the GIL back
+    -- waiting, if need be, for the telemetry thread to finish what it is doing -- and sleeps
+    on *holding* it until ``spin`` before the deadline, so no other Python thread can start
+    work that the tick would have to wait for (measured: without it, p99 start lateness with
+    the MCAP log on is 150-300 µs; with it, ~0). The last ``spin`` is a busy-wait; spinning
+    only the last ~150 µs keeps a SCHED_FIFO thread clear of RT throttling (DESIGN.md, Real
+    time). Deadlines are ``t0 + round(k * period)`` in integer nanoseconds, so there is no
+    drift however long the run.
     """
 
     realtime = True
 
-    def __init__(self, period: float, *, spin: float = 150e-6, overrun: str = "skip",
-                 now: Callable[[], int] = time.monotonic_ns,
-                 sleep: Callable[[float], None] = time.sleep) -> None:
+    def __init__(self, period: float, *, spin: float = 150e-6, hold: float = 0.0,
+                 overrun: str = "skip", now: Callable[[], int] = time.monotonic_ns,
+                 sleep: Callable[[float], None] = time.sleep,
+                 held_sleep: Callable[[int], None] | None = None) -> None:
         if not period > 0.0:
             raise ConfigError(f"period = {period!r}: must be > 0 s")
         if overrun not in OVERRUN_POLICIES:
@@ -74,9 +101,15 @@ class RealTimeClock:
                               f"{', '.join(map(repr, OVERRUN_POLICIES))}")
         if not 0.0 <= spin < period:
             raise ConfigError(f"spin = {spin!r}: must be in [0, period = {period:g}) s")
+        if not (hold == 0.0 or spin <= hold < period):
+            raise ConfigError(f"hold = {hold!r}: must be 0 or in [spin = {spin:g}, period = "
+                              f"{period:g}) s")
         self.period = period
         self.period_ns = period * 1e9
         self.spin_ns = int(spin * 1e9)
+        self.hold_ns = int(hold * 1e9) if hold > spin else 0
+        self._held_sleep = held_sleep if held_sleep is not None or not self.hold_ns \
+            else _HeldSleep()
         self.skip = overrun == "skip"
         self._now = now
         self._sleep = sleep
@@ -116,10 +149,17 @@ class RealTimeClock:
                 k += missed
                 deadline = self.t0_ns + round(k * self.period_ns)
                 self.missed_total += missed
-        rest = deadline - t - self.spin_ns
-        if rest > 0:
-            self._sleep(rest * 1e-9)
+        if self.hold_ns:
+            rest = deadline - t - self.hold_ns
+            if rest > 0:
+                self._sleep(rest * 1e-9)
+            self._held_sleep(deadline - self.spin_ns)
             t = now()
+        else:
+            rest = deadline - t - self.spin_ns
+            if rest > 0:
+                self._sleep(rest * 1e-9)
+                t = now()
         while t < deadline:
             t = now()
         self.k = k

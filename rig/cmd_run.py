@@ -94,7 +94,7 @@ def main(args: argparse.Namespace) -> int:
         driver.close()
         raise
     clock = LockstepClock(lp.period) if lockstep else RealTimeClock(
-        lp.period, spin=lp.spin, overrun=lp.overrun)
+        lp.period, spin=lp.spin, hold=lp.hold, overrun=lp.overrun)
     result = run(cfg, driver, controller, telemetry, clock, live=LiveStatus())
     print("\n".join(result.summary()))
     if cfg.log.out:

@@ -4,9 +4,11 @@ SCHED_FIFO priority and CPU affinity apply to the calling thread (Linux ``pid = 
 :func:`apply_rt` from the loop thread *after* the telemetry thread has started (threads inherit
 the policy at creation). ``mlockall`` is process-wide. The garbage collector is frozen
 (``gc.freeze``: the objects alive at start are never scanned again, young collections stay
-cheap) or disabled. Timer slack 1 ns makes ``clock_nanosleep`` wake on time. A short interpreter
-switch interval bounds how long the telemetry thread can hold the GIL once the tick thread
-wakes (Python's default is 5 ms, five periods). None is fatal unless
+cheap) or disabled. Timer slack 1 ns makes ``clock_nanosleep`` wake on time. The interpreter
+switch interval is set (default Python's 5 ms: long, so that the telemetry thread cannot force
+the GIL away in the middle of a tick; the clock's ``hold`` takes the GIL back before each
+deadline). Other Python threads get a low SCHED_FIFO priority, so that one of them holding the
+GIL is never preempted by an ordinary process. None is fatal unless
 ``[loop] require_rt`` / ``--require-rt``: measured here, under CPU load SCHED_FIFO is the
 difference between hundreds of overruns in 10 s and none (DESIGN.md, Real time).
 """
@@ -19,6 +21,7 @@ import ctypes.util
 import gc
 import os
 import sys
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -87,6 +90,30 @@ def _fifo(st: RtState, priority: int) -> None:
     st._undo.append(lambda: os.sched_setscheduler(0, policy, param))
 
 
+def _helpers(st: RtState, priority: int) -> None:
+    """The other Python threads (telemetry, status line) at a low SCHED_FIFO priority: one of
+    them holding the GIL must not be preempted by ordinary processes, or the tick waits for a
+    whole scheduler slice (a priority inversion through the GIL)."""
+    me = threading.current_thread()
+    done = []
+    for th in threading.enumerate():
+        tid = th.native_id
+        if th is me or tid is None:
+            continue
+        try:
+            policy, param = os.sched_getscheduler(tid), os.sched_getparam(tid)
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+        except OSError as exc:
+            st.knobs.append(Knob("helper threads", False, f"{th.name}: {exc}"))
+            continue
+        done.append(th.name)
+        st._undo.append(lambda tid=tid, policy=policy, param=param:
+                        os.sched_setscheduler(tid, policy, param))
+    if done:
+        st.knobs.append(Knob("helper threads", True, f"SCHED_FIFO {priority}: "
+                             f"{', '.join(done)}"))
+
+
 def _affinity(st: RtState, cpu: int) -> None:
     try:
         before = os.sched_getaffinity(0)
@@ -147,6 +174,8 @@ def apply_rt(loop: LoopSettings, *, realtime: bool = True) -> RtState:
         libc = _libc()
         if loop.priority > 0:
             _fifo(st, loop.priority)
+            if 0 < loop.helper_priority < loop.priority:
+                _helpers(st, loop.helper_priority)
         if loop.cpu >= 0:
             _affinity(st, loop.cpu)
         if loop.mlock:

@@ -29,21 +29,35 @@ class LoopSettings(Settings):
                          "skip keeps the phase and counts missed ticks; catch-up runs them late")
     max_missed: int = param(20, integer(1), "consecutive missed ticks that trip a fault")
     spin: float = param(150e-6, real(0.0, 1e-3), "busy-wait the last part of each period", "s")
+    hold: float = param(500e-6, real(0.0, 0.05), "sleep holding the GIL this long before each "
+                        "deadline, so the telemetry thread cannot delay the tick (0 = off; "
+                        "else >= spin and < the period)", "s")
     priority: int = param(80, integer(0, 99), "SCHED_FIFO priority (0 = leave the scheduler)")
+    helper_priority: int = param(1, integer(0, 98), "SCHED_FIFO priority of the other Python "
+                                 "threads (telemetry) while the loop runs, below `priority` "
+                                 "(0 = leave them)")
     cpu: int = param(-1, integer(-1), "pin the loop thread to this CPU (-1 = no affinity)")
     mlock: bool = param(True, boolean(), "mlockall(MCL_CURRENT | MCL_FUTURE) when permitted")
     gc: str = param("freeze", choice("freeze", "disable", "keep"), "garbage collector in the run")
     timer_slack: int = param(1, integer(0), "prctl timer slack (ns); 0 leaves it", "ns")
     require_rt: bool = param(False, boolean(), "fail when a real-time knob is not permitted")
-    switch_interval: float = param(1e-4, real(0.0, 0.1),
-                                   "sys.setswitchinterval in real-time runs: the longest a "
-                                   "busy telemetry thread keeps the GIL from a waking tick "
-                                   "(0 leaves it)", "s")
+    switch_interval: float = param(5e-3, real(0.0, 0.1),
+                                   "sys.setswitchinterval in real-time runs (0 leaves it): "
+                                   "a short one lets the telemetry thread interrupt the tick "
+                                   "(measured: compute p99 x3); `hold` covers the wake-up",
+                                   "s")
 
     @property
     def period(self) -> float:
         """Nominal control period (s)."""
         return 1.0 / self.rate
+
+    def validate(self) -> None:
+        if self.spin >= self.period:
+            raise ConfigError(f"spin = {self.spin!r}: must be < the period {self.period:g} s")
+        if self.hold and not self.spin <= self.hold < self.period:
+            raise ConfigError(f"hold = {self.hold!r}: must be 0 or in [spin = {self.spin:g}, "
+                              f"period = {self.period:g}) s")
 
 
 @dataclass(frozen=True)

@@ -83,6 +83,28 @@ def test_catch_up_runs_every_tick_late_then_is_on_time_again() -> None:
     assert lates[3] <= 1000  # tick 4 is on time again, on the original grid
 
 
+def test_hold_takes_the_gil_back_before_the_deadline() -> None:
+    ft = FakeTime()
+    held: list[int] = []
+
+    def held_sleep(until_ns: int) -> None:
+        held.append(until_ns)
+        ft.ns = max(ft.ns, until_ns)
+
+    clock = RealTimeClock(1e-3, spin=100e-6, hold=500e-6, now=ft.now, sleep=ft.sleep,
+                          held_sleep=held_sleep)
+    clock.start(t0_ns=10 * P)
+    for k in range(3):
+        before = ft.ns
+        clock.wait_next()
+        d = clock.deadline_ns(k)
+        assert held[-1] == d - 100_000  # GIL-holding sleep ends where the spin starts
+        assert before < d - 500_000 and 0 <= clock.late_ns <= 1000
+        ft.work(0.2e-3)
+    with pytest.raises(ConfigError, match="hold"):
+        RealTimeClock(1e-3, spin=200e-6, hold=100e-6)
+
+
 def test_no_drift_over_a_long_run() -> None:
     clock, ft = make()
     clock.start(t0_ns=P)
@@ -132,7 +154,8 @@ def _slow_run(policy: str):
     ctrl = FakeController(slow_every=100)
     tel = FakeTelemetry()
     res = run(cfg, FakeDriver(lockstep=False), ctrl, tel,
-              RealTimeClock(cfg.loop.period, spin=cfg.loop.spin, overrun=policy),
+              RealTimeClock(cfg.loop.period, spin=cfg.loop.spin, hold=cfg.loop.hold,
+                            overrun=policy),
               handle_signals=False)
     return res, ctrl, tel
 
