@@ -51,7 +51,8 @@ def info_lines(log: Any) -> list[str]:
         missing = int(np.sum(step[step > 1] - 1))
         lines += [f"ticks:       {n}, seq {seq[0]}..{seq[-1]}, t {t[0]:.3f}..{t[-1]:.3f} s "
                   f"(duration {log.duration:.3f} s at {rate:g} Hz)",
-                  f"seq gaps:    {int(gaps.sum())} ({missing} ticks missing"
+                  f"seq gaps:    {int(gaps.sum())} ({missing} ticks missing: skipped by the "
+                  "loop or dropped"
                   f"{f', {int(np.sum(step <= 0))} out of order' if np.any(step <= 0) else ''})"]
     else:
         lines.append("ticks:       0")

@@ -10,9 +10,10 @@ and hands it to every sink; new drops are reported to the sinks as a ``dropped``
 that raises is disabled (the run goes on) and the failure is reported as a ``sink_error`` event
 and in :class:`TelemetryStats`.
 
-GIL note: a busy telemetry thread holds the interpreter for up to ``sys.getswitchinterval()``
-(5 ms by default) before a waking tick thread gets it back; the loop should lower the switch
-interval (e.g. ``sys.setswitchinterval(1e-4)``) for real-time runs.
+GIL note: the telemetry thread competes with the tick for the interpreter lock; how the loop
+keeps it off the tick (switch interval, taking the GIL back before each deadline, helper-thread
+priority) is in :mod:`ecp210.rig.rt`. At 1 kHz a drain cycle handles ~10 records, about 0.1 ms
+of work every ``poll``.
 """
 
 from __future__ import annotations

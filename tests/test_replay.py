@@ -118,7 +118,7 @@ def test_log_info_counts_gaps_faults_overruns_and_drops(tmp_path: Path, capsys: 
     assert main(["log", "info", str(log_path)]) == 0
     out = capsys.readouterr().out
     assert "ticks:       3000, seq 0..3009" in out
-    assert "seq gaps:    1 (10 ticks missing)" in out
+    assert "seq gaps:    1 (10 ticks missing" in out
     assert "faults:      1000 ticks with fault set, first at t = 2.010 s, 1 fault events" in out
     assert "overruns:    3 ticks later than one period" in out
     assert f"dropped:     {len(rows) - 3000} tick records" in out

@@ -6,7 +6,8 @@ reading and replay speed -- each against a reference measured in the same run.
 1. push: ``Telemetry.push`` vs a bare ``deque.append``, each call timed with
    ``perf_counter_ns`` (timer cost included in both): (a) back to back, telemetry thread idle;
    (b) paced at 1 kHz for ``--paced`` s while the telemetry thread drains into an MCAP file
-   (switch interval 1e-4 s, as the loop sets it). Goal: push p99 <= 2 µs.
+   (switch interval of ``[loop] switch_interval``, as a real-time run sets it; plain sleeps,
+   none of the loop's other knobs). Goal: push p99 <= 2 µs.
 2. MCAP writer: ``McapSink.write_ticks`` with the paper controller's fields, ticks/s of the
    writer thread, vs mcap's ``Writer.add_message`` alone on pre-encoded bytes (the floor) and vs
    encoding with the protobuf runtime. Goal: >= 50 000 ticks/s.
@@ -37,6 +38,7 @@ from ecp210.rig.config import Config
 from ecp210.rig.logread import read_log
 from ecp210.rig.mcap_sink import McapSink
 from ecp210.rig.proto import TICK_TYPE, TickCodec, message_class, tick_schema
+from ecp210.rig.settings import LoopSettings
 from ecp210.rig.telemetry import TICK_BASE_FIELDS, Telemetry
 
 FIELDS = TICK_BASE_FIELDS + SLIDING_FIELDS
@@ -82,7 +84,7 @@ def bench_push(n: int, paced_s: float, tmp: Path) -> list[str]:
              f"| {pct(push)[1] / pct(ref)[1]:.1f}× |"]
     k = int(paced_s * 1000)
     before = sys.getswitchinterval()
-    sys.setswitchinterval(1e-4)
+    sys.setswitchinterval(LoopSettings().switch_interval or before)
     try:
         ref = timed_calls(deque().append, records[:k], pace=1e-3)
         sink = McapSink(tmp / "paced.mcap", {}, {})
