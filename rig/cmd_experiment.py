@@ -1,0 +1,139 @@
+"""``ecp210 experiment paper|sweep``: the experiment set of §6 and the robustness map, in SIL.
+
+``paper``: nominal (configs/paper.toml), perturbation (48) (configs/w1.toml) and the 105 N/m
+plant with the 375 N/m model (configs/k105.toml), each with the controllers smc-hinf (printed
+P), smc-hinf (synthesized P), hinf, pi and robust (configs/robust.toml); lockstep, one MCAP log
+per run in DIR, figures per experiment in DIR/<experiment>/, the table in DIR/metrics.md.
+
+``sweep``: every controller over a grid of plants (spring k, Coulomb levels, w1 amplitude,
+m2) with the model fixed at Table 1, batched; heat maps DIR/sweep-<controller>.png, metrics
+DIR/sweep-<controller>.npz, summary DIR/sweep.md.
+
+``--docs FILE`` also rewrites the generated tables of FILE (between ``<!-- begin NAME -->``
+and ``<!-- end NAME -->`` markers) and copies the figures next to it (``figures/``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+DEFAULT_SWEEP = ("smc-hinf-printed", "pi", "robust")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("experiment", help="the paper's experiments and robustness sweep",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    esub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+
+    pp = esub.add_parser("paper", help="the experiment set of §6 in SIL (lockstep)")
+    pp.add_argument("--out", default="runs/paper", metavar="DIR",
+                    help="logs, figures and table (default: runs/paper)")
+    pp.add_argument("--duration", type=float, default=10.0, metavar="S",
+                    help="length of each run (default 10 s)")
+    pp.add_argument("--controllers", metavar="LIST", default="",
+                    help="comma-separated variants or config files (default: all five)")
+    pp.add_argument("--experiments", metavar="LIST", default="",
+                    help="comma-separated subset of nominal,perturbed,k105")
+    _common(pp)
+    pp.set_defaults(func=_paper)
+
+    sp = esub.add_parser("sweep", help="robustness map over a grid of plants (batched SIL)")
+    sp.add_argument("--config", action="append", default=[], metavar="FILE",
+                    help="controller to sweep: a variant name (smc-hinf-printed, "
+                         "smc-hinf-synth, hinf, pi, robust) or a TOML file whose [controller] "
+                         "[observer] [hinf] are used; repeat for several (default: "
+                         f"{', '.join(DEFAULT_SWEEP)})")
+    sp.add_argument("--n", type=int, nargs=4, default=None, metavar=("NK", "NFC", "NW", "NM"),
+                    help="points on the k, Fc factor, w1 amplitude and m2 factor axes "
+                         "(default 10 5 4 5 = 1000 scenarios)")
+    sp.add_argument("--duration", type=float, default=10.0, metavar="S",
+                    help="length of each scenario (default 10 s)")
+    sp.add_argument("--out", default="runs/sweep", metavar="DIR",
+                    help="heat maps, metrics and summary (default: runs/sweep)")
+    sp.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    sp.add_argument("--block", type=int, default=125,
+                    help="scenarios per batched plant (default 125)")
+    sp.add_argument("--backend", choices=("batch", "runs"), default="",
+                    help="batch: one BatchPlant per block (default when sim.batch exists); "
+                         "runs: one single lockstep run per scenario")
+    _common(sp)
+    sp.set_defaults(func=_sweep)
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--docs", metavar="FILE", default="",
+                   help="also update the generated tables of FILE and copy its figures")
+    p.add_argument("--dpi", type=int, default=90, help="figure resolution (default 90)")
+
+
+def _variants(specs: list[str]) -> list:
+    from ecp210.rig.experiment import variant_of
+
+    return [variant_of(s.strip()) for s in specs if s.strip()]
+
+
+def _paper(args: argparse.Namespace) -> int:
+    from ecp210.errors import ConfigError
+    from ecp210.rig.experiment import (
+        EXPERIMENTS,
+        VARIANTS,
+        copy_figures,
+        report_paper,
+        run_paper,
+        update_generated,
+    )
+
+    variants = _variants(args.controllers.split(",")) or list(VARIANTS.values())
+    names = [s.strip() for s in args.experiments.split(",") if s.strip()]
+    known = {e.name: e for e in EXPERIMENTS}
+    bad = [n for n in names if n not in known]
+    if bad:
+        raise ConfigError(f"--experiments {bad[0]!r}: allowed {', '.join(known)}")
+    experiments = [known[n] for n in names] or list(EXPERIMENTS)
+    runs = run_paper(args.out, duration=args.duration, experiments=experiments,
+                     variants=variants, live=sys.stderr.isatty())
+    table, figures = report_paper(runs, args.out, dpi=args.dpi)
+    print(table)
+    print(f"logs, figures and metrics.md in {args.out}/")
+    if args.docs:
+        doc = Path(args.docs)
+        update_generated(doc, {"paper-table": table})
+        copied = copy_figures(figures, doc.parent / "figures", "paper")
+        print(f"updated {doc} and {len(copied)} figures in {doc.parent / 'figures'}/")
+    return 0
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    import shutil
+
+    from ecp210.rig.experiment import EXPERIMENTS, experiment_config, update_generated
+    from ecp210.rig.sweep import DEFAULT_N, Grid, plot_heatmaps, summary_table, sweep
+
+    variants = _variants(args.config or list(DEFAULT_SWEEP))
+    grid = Grid.make(args.n or DEFAULT_N)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    results, maps = [], []
+    for v in variants:
+        cfg = experiment_config(EXPERIMENTS[0], v, args.duration)
+        res = sweep(cfg, grid, name=v.name, backend=args.backend, jobs=args.jobs,
+                    block=args.block)
+        res.save(out / f"sweep-{v.name}.npz")
+        maps.append(plot_heatmaps(res, out / f"sweep-{v.name}.png", dpi=args.dpi))
+        results.append(res)
+        print(f"{v.name}: {grid.size} scenarios × {args.duration:g} s in {res.wall:.1f} s "
+              f"({res.backend}, {args.jobs} jobs)")
+    table = summary_table(results)
+    (out / "sweep.md").write_text(table + "\n", encoding="utf-8")
+    print(table)
+    if args.docs:
+        doc = Path(args.docs)
+        update_generated(doc, {"sweep-table": table})
+        dest = doc.parent / "figures"
+        dest.mkdir(parents=True, exist_ok=True)
+        for m in maps:
+            shutil.copyfile(m, dest / m.name)
+        print(f"updated {doc} and {len(maps)} heat maps in {dest}/")
+    return 0

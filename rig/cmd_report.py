@@ -1,0 +1,37 @@
+"""``ecp210 report RUN.mcap [RUN.mcap ...] [--out DIR]``: figures in the style of Figs. 5–10
+and a metrics table, from the MCAP logs alone (SIL or the real rig).
+
+Several logs are overlaid in each figure and listed in one table, labelled by the controller
+and configuration found in each log's config message (or ``--label``). The table is printed
+and saved as ``DIR/metrics.md`` (and ``metrics.json``).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("report", help="figures and metrics from MCAP logs",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("logs", nargs="+", metavar="RUN.mcap", help="MCAP logs of ecp210 runs")
+    p.add_argument("--out", default="report", metavar="DIR",
+                   help="directory for the figures and metrics.md (default: report)")
+    p.add_argument("--label", action="append", default=[], metavar="TEXT",
+                   help="name of a log in the figures and the table (once per log, in order)")
+    p.add_argument("--title", default="", help="heading of metrics.md")
+    p.add_argument("--dpi", type=int, default=90, help="figure resolution (default 90)")
+    p.add_argument("--no-terms", dest="terms", action="store_false",
+                   help="skip the per-run figures of the terms of u")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    from ecp210.rig.report import load_runs, write_report
+
+    runs = load_runs(args.logs, args.label)
+    table, files = write_report(runs, args.out, dpi=args.dpi, terms=args.terms,
+                                title=args.title)
+    print(table)
+    print(f"wrote {len(files)} files to {args.out}/")
+    return 0

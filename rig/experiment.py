@@ -1,0 +1,249 @@
+"""The experiment set of §6 in SIL (lockstep), one MCAP log per run, and its report.
+
+Experiments (plant side, each a shipped configuration):
+
+- ``nominal``: ``configs/paper.toml`` (Figs. 5, 7);
+- ``perturbed``: ``configs/w1.toml``, the matched perturbation (48) (Figs. 6, 8);
+- ``k105``: ``configs/k105.toml``, a 105 N/m plant spring, model 375 N/m (Figs. 9, 10).
+
+Controller variants (controller side, applied on top of the experiment's configuration):
+``smc-hinf-printed`` (the paper's law with the printed P_ε), ``smc-hinf-synth`` (P solved from
+(41)), ``hinf`` (our stand-in of the §6.1 H∞ controller), ``pi`` (the classical baseline) and
+``robust`` (``configs/robust.toml``: the sections ``[controller] [observer] [hinf]`` written in
+that file). A variant never touches ``[plant]`` or ``[model]``: plant ≠ model stays the
+experiment's choice.
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+import time
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+from ecp210.errors import ConfigError
+from ecp210.rig.config import CONFIG_DIR, Config, load_config, resolve_path
+
+CONTROLLER_SECTIONS = ("controller", "observer", "hinf")
+"""What a controller variant may set."""
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """A plant-side set-up of §6: a shipped configuration."""
+
+    name: str
+    config: str
+    doc: str
+
+    @property
+    def path(self) -> Path:
+        """The shipped file (not a same-named file or folder of the working directory)."""
+        return CONFIG_DIR / f"{self.config}.toml"
+
+
+EXPERIMENTS = (
+    Experiment("nominal", "paper", "nominal, Table 1 plant and model (Figs. 5, 7)"),
+    Experiment("perturbed", "w1", "perturbation (48) w1 = 0.03 sin(t) N (Figs. 6, 8)"),
+    Experiment("k105", "k105", "plant spring 105 N/m, model 375 N/m (Figs. 9, 10)"),
+)
+
+
+@dataclass(frozen=True)
+class Variant:
+    """A controller-side configuration: explicit overrides and/or the controller sections of
+    a TOML file (only the keys written there)."""
+
+    name: str
+    doc: str
+    overrides: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    file: str = ""
+
+    def sections(self) -> dict[str, dict[str, Any]]:
+        """The overrides this variant applies, file first, then the explicit ones."""
+        out: dict[str, dict[str, Any]] = {}
+        if self.file:
+            out = controller_sections(self.file)
+        for name, keys in self.overrides.items():
+            out.setdefault(name, {}).update(keys)
+        return out
+
+    def apply(self, cfg: Config) -> Config:
+        """``cfg`` with this variant's controller, observer and H∞ settings."""
+        return cfg.with_overrides(**self.sections())
+
+
+def controller_sections(path: str | Path) -> dict[str, dict[str, Any]]:
+    """The ``[controller] [observer] [hinf]`` keys written in a TOML file (validated by
+    loading the whole file first)."""
+    load_config(path)
+    p = resolve_path(path)
+    data = tomllib.loads(p.read_text(encoding="utf-8"))
+    return {s: dict(data[s]) for s in CONTROLLER_SECTIONS if s in data}
+
+
+VARIANTS = {v.name: v for v in (
+    Variant("smc-hinf-printed", "sliding mode + H∞, printed P_ε (42)",
+            {"controller": {"type": "smc-hinf"}, "hinf": {"P": "paper"}}),
+    Variant("smc-hinf-synth", "sliding mode + H∞, P solved from (41)",
+            {"controller": {"type": "smc-hinf"}, "hinf": {"P": "synthesized"}}),
+    Variant("hinf", "H∞ stage alone: (15) without the sliding terms",
+            {"controller": {"type": "hinf"}}),
+    Variant("pi", "PI baseline on x2", {"controller": {"type": "pi"}}),
+    Variant("robust", "configs/robust.toml (beyond the paper)",
+            file=str(CONFIG_DIR / "robust.toml")),
+)}
+"""The controller variants of the experiment set, by name."""
+
+
+def variant_of(spec: str) -> Variant:
+    """A variant by name, or ``FILE`` (a TOML file or shipped name: its controller sections)."""
+    if spec in VARIANTS:
+        return VARIANTS[spec]
+    try:
+        p = resolve_path(spec)
+    except ConfigError:
+        raise ConfigError(f"variant {spec!r}: not one of {', '.join(VARIANTS)} and not a "
+                          "config file") from None
+    return Variant(p.stem, f"controller sections of {p}", file=str(p))
+
+
+def experiment_config(experiment: Experiment, variant: Variant, duration: float) -> Config:
+    """The configuration of one run: experiment, then variant, then the duration."""
+    cfg = variant.apply(load_config(experiment.path))
+    return cfg.with_overrides(loop={"duration": duration}, log={"out": ""})
+
+
+def run_sil(cfg: Config, out: str | Path | None = None, meta: Mapping[str, Any] | None = None,
+            *, live: Any = None, handle_signals: bool = False) -> Any:
+    """One lockstep SIL run of ``cfg`` on ``sim://`` (logged to ``out`` if given); returns the
+    :class:`~ecp210.rig.loop.RunResult`. The same path as ``ecp210 run --lockstep``."""
+    from ecp210.control.controllers import make_controller
+    from ecp210.drivers import open_driver
+    from ecp210.rig.clock import LockstepClock
+    from ecp210.rig.loop import run
+    from ecp210.rig.telemetry import TICK_BASE_FIELDS, Telemetry
+
+    period = cfg.loop.period
+    controller = make_controller(cfg.controller, cfg.model, cfg.observer, cfg.hinf, period)
+    driver = open_driver("sim://", settings=cfg.driver, plant=cfg.plant, period=period,
+                         lockstep=True)
+    telemetry = None
+    if out:
+        from ecp210.rig.mcap_sink import McapSink
+
+        try:
+            info = driver.open()
+            sink = McapSink(out, cfg.to_dict(), {
+                "driver_url": driver.url, "rig_info": info.to_dict(),
+                "controller": controller.name, "clock": "lockstep", "argv": sys.argv[1:],
+                "epoch_ns": time.time_ns(), **(meta or {})}, cfg.log.flush,
+                zstd=cfg.log.zstd, chunk_size=cfg.log.chunk_size)
+        except BaseException:
+            driver.close()
+            raise
+        telemetry = Telemetry(TICK_BASE_FIELDS + tuple(controller.fields), [sink],
+                              capacity=cfg.log.queue)
+    return run(cfg, driver, controller, telemetry, LockstepClock(period), live=live,
+               handle_signals=handle_signals)
+
+
+@dataclass
+class PaperRun:
+    """One run of the experiment set."""
+
+    experiment: Experiment
+    variant: Variant
+    log: Path
+    status: str
+    wall: float
+
+
+def run_paper(out: str | Path, *, duration: float = 10.0,
+              experiments: Sequence[Experiment] = EXPERIMENTS,
+              variants: Sequence[Variant] = tuple(VARIANTS.values()),
+              stream: TextIO | None = None, live: bool = False) -> list[PaperRun]:
+    """Every experiment × variant, one MCAP log each in ``out`` (``<experiment>-<variant>``),
+    with a progress line per run on ``stream`` (default stderr) and, when ``live``, the loop's
+    progress bar during each run."""
+    from ecp210.rig.progress import LiveStatus, bar
+
+    stream = stream if stream is not None else sys.stderr
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    total = len(experiments) * len(variants)
+    done: list[PaperRun] = []
+    for e in experiments:
+        for v in variants:
+            n = len(done) + 1
+            path = out / f"{e.name}-{v.name}.mcap"
+            stream.write(f"{bar(n / total, 15)} [{n}/{total}] {e.name} / {v.name} -> {path}\n")
+            stream.flush()
+            cfg = experiment_config(e, v, duration)
+            w0 = time.perf_counter()
+            result = run_sil(cfg, path, {"label": v.name, "experiment": e.name,
+                                         "experiment_doc": e.doc, "variant_doc": v.doc},
+                             live=LiveStatus(stream) if live else None, handle_signals=True)
+            wall = time.perf_counter() - w0
+            if result.status == "sigint":
+                raise KeyboardInterrupt
+            status = result.status if result.status != "completed" else "ok"
+            if result.status == "fault":
+                status = f"fault {result.fault_reason} at {result.data[-1, 1]:.3f} s"
+            stream.write(f"    {status}; {result.summary()[1] if len(result.data) else ''} "
+                         f"({wall:.1f} s)\n")
+            done.append(PaperRun(e, v, path, status, wall))
+    return done
+
+
+def report_paper(runs: Sequence[PaperRun], out: str | Path, *, dpi: int = 90
+                 ) -> tuple[str, dict[str, list[Path]]]:
+    """Figures of each experiment (its variants overlaid) in ``out/<experiment>/`` and the
+    combined metrics table (markdown, one row per run, the experiment first)."""
+    from ecp210.rig.report import COLUMNS, load_run, markdown_table, write_report
+
+    out = Path(out)
+    rows, figures = [], {}
+    for e in dict.fromkeys(r.experiment for r in runs):
+        mine = [r for r in runs if r.experiment == e]
+        loaded = [load_run(r.log) for r in mine]
+        _, files = write_report(loaded, out / e.name, dpi=dpi, terms=True,
+                                title=f"{e.name}: {e.doc}")
+        figures[e.name] = [f for f in files if f.suffix == ".png"]
+        rows += [{"experiment": e.name, **lr.row()} for lr in loaded]
+    table = markdown_table(rows, (("experiment", "experiment"), *COLUMNS))
+    (out / "metrics.md").write_text(table + "\n", encoding="utf-8")
+    return table, figures
+
+
+def update_generated(doc: str | Path, blocks: Mapping[str, str]) -> None:
+    """Replace the text between ``<!-- begin NAME -->`` and ``<!-- end NAME -->`` in ``doc``
+    for each NAME of ``blocks`` (a missing marker raises ConfigError naming it)."""
+    p = Path(doc)
+    text = p.read_text(encoding="utf-8")
+    for name, body in blocks.items():
+        begin, end = f"<!-- begin {name} -->", f"<!-- end {name} -->"
+        i, j = text.find(begin), text.find(end)
+        if i < 0 or j < i:
+            raise ConfigError(f"{p}: markers {begin!r} ... {end!r} not found")
+        text = text[:i + len(begin)] + "\n" + body.rstrip("\n") + "\n" + text[j:]
+    p.write_text(text, encoding="utf-8")
+
+
+def copy_figures(figures: Mapping[str, Sequence[Path]], dest: str | Path, prefix: str,
+                 keep: Sequence[str] = ("positions", "control", "error")) -> list[Path]:
+    """Copy the figures named in ``keep`` to ``dest/<prefix>-<experiment>-<name>.png``."""
+    dest = Path(dest)
+    dest.mkdir(parents=True, exist_ok=True)
+    copied = []
+    for exp, files in figures.items():
+        for f in files:
+            if f.stem in keep:
+                target = dest / f"{prefix}-{exp}-{f.name}"
+                shutil.copyfile(f, target)
+                copied.append(target)
+    return copied
