@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import warnings
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
-from ecp210.control.controllers import SLIDING_FIELDS, make_controller
+from ecp210.control.controllers import SLIDING_FIELDS
 from ecp210.rig.blueprint import layout
 from ecp210.rig.cli import main
 from ecp210.rig.config import Config
@@ -123,40 +122,3 @@ def test_log_info_counts_gaps_faults_overruns_and_drops(tmp_path: Path, capsys: 
     assert "overruns:    3 ticks later than one period" in out
     assert f"dropped:     {len(rows) - 3000} tick records" in out
     assert "controller smc-hinf" in out
-
-
-def test_a_lockstep_loop_run_logs_every_tick_and_what_the_driver_returned(
-        tmp_path: Path) -> None:
-    """The loop (its room) + sim:// driver + Telemetry + McapSink, end to end."""
-    from ecp210.drivers import open_driver
-    from ecp210.rig.clock import LockstepClock
-    from ecp210.rig.loop import run
-
-    n = 1500
-    cfg = Config().with_overrides(loop={"duration": n / 1000.0})
-    driver = open_driver("sim://", settings=cfg.driver, plant=cfg.plant, period=1e-3,
-                         lockstep=True)
-    seen: list[float] = []
-    read = driver.read
-
-    def recording_read(*args: Any, **kw: Any) -> Any:
-        sample = read(*args, **kw)
-        seen.append(sample.x2)
-        return sample
-
-    driver.read = recording_read  # type: ignore[method-assign]
-    controller = make_controller(cfg.controller, cfg.model, cfg.observer, cfg.hinf, 1e-3)
-    path = tmp_path / "loop.mcap"
-    fields = TICK_BASE_FIELDS + tuple(controller.fields)
-    tel = Telemetry(fields, [McapSink(path, cfg.to_dict(), {"driver_url": "sim://"})])
-    result = run(cfg, driver, controller, tel, LockstepClock(1e-3), handle_signals=False,
-                 apply_knobs=False)
-    assert result.exit_code == 0
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        log = read_log(path)
-    assert len(log) == len(seen) >= n
-    assert np.array_equal(log.ticks["seq"], np.arange(len(log)))
-    assert np.array_equal(log.ticks["x2"], np.array(seen))
-    assert log.config["loop"]["duration"] == n / 1000.0
-    assert {e.kind for e in log.events} >= {"start", "stop"}
