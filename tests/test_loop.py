@@ -135,3 +135,70 @@ def test_clock_period_must_match_the_config() -> None:
     with pytest.raises(ValueError, match="period"):
         run(config(0.05), drv, FakeController(), tel, LockstepClock(2e-3))
     assert drv.closed and tel.closed
+
+
+def test_rt_knobs_are_reported_and_restored() -> None:
+    import gc
+    import os
+    import sys
+
+    from ecp210.rig.rt import apply_rt
+
+    before = (os.sched_getscheduler(0), gc.isenabled(), sys.getswitchinterval())
+    lp = config().loop.replace(priority=10, mlock=False, switch_interval=1e-3, gc="disable")
+    st = apply_rt(lp)
+    names = {k.name for k in st.knobs}
+    assert {"SCHED_FIFO", "timer slack", "switch interval", "gc"} <= names
+    assert not gc.isenabled() and sys.getswitchinterval() == pytest.approx(1e-3)
+    if next(k for k in st.knobs if k.name == "SCHED_FIFO").applied:
+        assert os.sched_getscheduler(0) == os.SCHED_FIFO
+    st.restore()
+    st.restore()  # safe twice
+    assert (os.sched_getscheduler(0), gc.isenabled(), sys.getswitchinterval()) == before
+
+
+def test_require_rt_fails_when_a_knob_is_refused(monkeypatch: pytest.MonkeyPatch) -> None:
+    import os
+
+    from ecp210.rig.rt import RealTimeError, apply_rt
+
+    def refuse(*args: object) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    lp = config().loop.replace(mlock=False, gc="keep")
+    st = apply_rt(lp)  # not required: reported, not fatal
+    assert [k.name for k in st.missing] == ["SCHED_FIFO"] and "NOT applied" in st.summary()
+    st.restore()
+    with pytest.raises(RealTimeError, match="SCHED_FIFO"):
+        apply_rt(lp.replace(require_rt=True))
+    # through the loop: a fault, 0 N, exit 1
+    cfg = config(0.05, loop={"require_rt": True, "mlock": False})
+    from ecp210.rig.clock import RealTimeClock
+
+    drv = FakeDriver(lockstep=False)
+    res = run(cfg, drv, FakeController(), None, RealTimeClock(cfg.loop.period))
+    assert res.exit_code == 1 and "real time required" in res.message
+    assert len(res.data) == 0 and drv.writes[-2:] == [(0, 0.0), (0, "close")]
+
+
+def test_live_status_draws_progress_from_counters() -> None:
+    import io
+
+    from ecp210.rig.progress import LiveStatus
+
+    buf = io.StringIO()
+    cfg = config(0.3)
+
+    class SlowDriver(FakeDriver):
+        def write(self, force: float) -> None:
+            import time
+
+            time.sleep(2e-4)
+            super().write(force)
+
+    res = run(cfg, SlowDriver(), FakeController(), None, LockstepClock(cfg.loop.period),
+              live=LiveStatus(buf, interval=0.01, tty=True))
+    text = buf.getvalue()
+    assert res.exit_code == 0 and "\rstart: fake://" in text
+    assert "100%" in text and "x2 err" in text and "real time" in text and text.endswith("\n")
