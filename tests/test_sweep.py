@@ -1,0 +1,83 @@
+"""``ecp210 experiment sweep``: the scenario grid, and the batched sweep against single runs."""
+
+from __future__ import annotations
+
+import io
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ecp210.errors import ConfigError
+from ecp210.rig.experiment import EXPERIMENTS, VARIANTS, experiment_config, run_sil
+from ecp210.rig.sweep import (
+    METRICS,
+    Grid,
+    SweepResult,
+    plot_heatmaps,
+    scenario_plant,
+    summary_rows,
+    sweep,
+)
+from ecp210.sim.params import PlantSettings
+
+
+def test_default_grid_spans_the_issue_ranges_with_the_nominal_plant_inside() -> None:
+    g = Grid.make()
+    assert g.size == 1000 and len(g.points()) == 1000
+    assert (min(g.k), max(g.k)) == (105.0, 375.0)
+    assert min(g.fc) == pytest.approx(0.5) and max(g.fc) == pytest.approx(2.0)
+    assert (min(g.w1), max(g.w1)) == (0.0, 0.3)
+    assert min(g.m2) == pytest.approx(0.8) and max(g.m2) == pytest.approx(1.2)
+    assert 1.0 in g.fc and 0.0 in g.w1 and 1.0 in g.m2
+    with pytest.raises(ConfigError, match="4 positive integers"):
+        Grid.make((3, 0, 1, 1))
+
+
+def test_scenario_plant_changes_only_its_axes() -> None:
+    base = PlantSettings()
+    p = scenario_plant(base, 200.0, 2.0, 0.1, 1.2)
+    assert (p.k, p.fc1, p.fc2, p.m2) == (200.0, 0.2, 0.2, pytest.approx(0.72))
+    assert (p.w1.kind, p.w1.amplitude, p.w1.omega, p.w1(math.pi / 2)) == ("sine", 0.1, 1.0,
+                                                                         0.1)
+    assert (p.m1, p.c, p.sigma01, p.sigma02, p.w2.kind) == (1.0, 0.01, 10.0, 17.0, "none")
+    assert scenario_plant(base, 375.0, 1.0, 0.0, 1.0) == base
+
+
+@pytest.mark.parametrize("variant", ["smc-hinf-printed", "pi"])
+def test_batched_sweep_of_three_scenarios_agrees_with_three_single_runs(variant: str) -> None:
+    cfg = experiment_config(EXPERIMENTS[0], VARIANTS[variant], 2.0)
+    grid = Grid(k=(105.0, 240.0, 375.0), fc=(1.0,), w1=(0.0,), m2=(1.0,))
+    res = sweep(cfg, grid, name=variant, backend="batch", jobs=2, block=2,
+                stream=io.StringIO())
+    assert res.values.shape == (3, 1, 1, 1, len(METRICS))
+    for i, k in enumerate(grid.k):
+        single = run_sil(cfg.with_overrides(plant={"k": k})).metrics()
+        want = [getattr(single, m) for m in METRICS]
+        np.testing.assert_allclose(res.values[i, 0, 0, 0], want, rtol=1e-12, atol=1e-12,
+                                   equal_nan=True, err_msg=f"k = {k}")
+    # and the runs differ between the scenarios (the grid is not one plant three times)
+    assert len({float(v) for v in res.metric("u_rms").ravel()}) == 3
+
+
+def synthetic(values: dict[str, np.ndarray], grid: Grid) -> SweepResult:
+    v = np.zeros((*grid.shape, len(METRICS)))
+    for name, a in values.items():
+        v[..., METRICS.index(name)] = a
+    return SweepResult("synthetic", grid, v, 0.0, "batch")
+
+
+def test_pass_counts_and_heat_map(tmp_path: Path) -> None:
+    grid = Grid(k=(105.0, 375.0), fc=(0.5, 1.0), w1=(0.0,), m2=(1.0,))
+    settle = np.array([[1.0, 3.0], [1.5, np.nan]]).reshape(grid.shape)
+    err = np.array([[1e-4, 1e-4], [6e-4, 2e-4]]).reshape(grid.shape)
+    faults = np.array([[0, 0], [0, 1]]).reshape(grid.shape)
+    res = synthetic({"settle_time": settle, "steady_error": err, "faults": faults}, grid)
+    # only (105, 0.5) settles in time with a small error and no fault
+    assert res.passed().ravel().tolist() == [True, False, False, False]
+    row = summary_rows([res])[0]
+    assert (row["pass"], row["faults"], row["never settled"], row["k line"]) == (
+        "1/4", 1, 1, "0/2")
+    png = plot_heatmaps(res, tmp_path / "h.png")
+    assert png.read_bytes()[:4] == b"\x89PNG"
