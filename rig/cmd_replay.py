@@ -29,8 +29,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _replay(args: argparse.Namespace) -> int:
-    import numpy as np
-
     from ecp210.rig.logread import read_log
     from ecp210.rig.rerun_sink import RerunSink
 
@@ -53,7 +51,7 @@ def _replay(args: argparse.Namespace) -> int:
               "--save OUT.rrd works anywhere", file=sys.stderr)
         return 1
     if len(log):
-        rows = np.column_stack([log.ticks[f].astype(np.float64) for f in log.fields])
+        rows = log.columns.T
         for a in range(0, len(rows), _BLOCK):
             sink.write_ticks(rows[a:a + _BLOCK])
     for ev in log.events:

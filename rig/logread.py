@@ -71,6 +71,9 @@ class Log:
     truncated: bool = False
     log_time: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     """MCAP log_time of each tick (ns)."""
+    columns: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    """Every field as float64, one row per field (``ticks`` holds views of these rows, and
+    an int64 copy for ``seq``); ``columns.T`` is the tick table as the sinks take it."""
 
     def __len__(self) -> int:
         return len(self.log_time)
@@ -212,15 +215,18 @@ class _Reader:
 
     def finish(self) -> Log:
         fields = self.codec.fields if self.codec is not None else ()
-        rows = (np.concatenate(self.blocks) if self.blocks
-                else np.zeros((0, len(fields)), dtype=np.float64))
-        ticks = {f: np.ascontiguousarray(rows[:, i]) for i, f in enumerate(fields)}
+        columns = np.empty((len(fields), sum(len(b) for b in self.blocks)), dtype=np.float64)
+        at = 0
+        for block in self.blocks:
+            columns[:, at:at + len(block)] = block.T
+            at += len(block)
+        ticks = {f: columns[i] for i, f in enumerate(fields)}
         if "seq" in ticks:
             ticks["seq"] = ticks["seq"].astype(np.int64)
         log_time = (np.concatenate(self.log_times).astype(np.int64) if self.log_times
                     else np.zeros(0, dtype=np.int64))
         log = Log(self.path, fields, ticks, self.events, self.config, self.meta,
-                  self.break_at is not None, log_time)
+                  self.break_at is not None, log_time, columns)
         if self.break_at is not None:
             offset, why = self.break_at
             end = (f"up to seq {int(ticks['seq'][-1])}, t = {ticks['t'][-1]:.3f} s"

@@ -183,15 +183,16 @@ def bench_read_replay(n: int, tmp: Path) -> tuple[list[str], float, float]:
     ref = best(iterate, 2)
     ours = best(lambda: read_log(path))
     assert len(read_log(path)) == n
-    t0 = time.perf_counter()
-    assert cli(["replay", str(path), "--save", str(tmp / "big.rrd")]) == 0
-    replay = time.perf_counter() - t0
+    def replay() -> None:
+        assert cli(["replay", str(path), "--save", str(tmp / "big.rrd")]) == 0
+
+    replay_s = best(replay, 2)
     size = (tmp / "big.rrd").stat().st_size / 1e6
     lines = [f"| read_log, {n} ticks ({path.stat().st_size / 1e6:.0f} MB) | {ours:.2f} s | "
              f"NonSeekingReader iteration only {ref:.2f} s | {ref / ours:.1f}× faster |",
-             f"| replay --save, {n} ticks (.rrd {size:.0f} MB) | {replay:.2f} s | "
-             f"read_log {ours:.2f} s | {replay / ours:.1f}× |"]
-    return lines, ours, replay
+             f"| replay --save, {n} ticks (.rrd {size:.0f} MB) | {replay_s:.2f} s | "
+             f"read_log {ours:.2f} s | {replay_s / ours:.1f}× |"]
+    return lines, ours, replay_s
 
 
 def write_section(text: str) -> None:
