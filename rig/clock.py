@@ -43,6 +43,7 @@ class LockstepClock:
         self.missed = 0
         self.behind = 0
         self.overruns = 0
+        self.overrun_ns = 0
         self.missed_total = 0
 
     def start(self) -> None:
@@ -122,6 +123,8 @@ class RealTimeClock:
         self.missed = 0
         self.behind = 0
         self.overruns = 0
+        self.overrun_ns = 0
+        """At the last overrun: how far past its deadline the loop came to wait for the tick."""
         self.missed_total = 0
 
     def start(self, t0_ns: int | None = None) -> None:
@@ -144,6 +147,7 @@ class RealTimeClock:
         missed = 0
         if t > deadline:
             self.overruns += 1
+            self.overrun_ns = t - deadline
             if self.skip:
                 missed = int((t - deadline) // self.period_ns) + 1
                 k += missed

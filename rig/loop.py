@@ -285,8 +285,9 @@ class Executive:
             self.t = t
             if clock.overruns != overruns:
                 overruns = clock.overruns
-                event(t, "overrun", f"tick {k}: {clock.late_ns * 1e-3:.0f} µs late, "
-                      f"{clock.missed} ticks missed")
+                event(t, "overrun", f"tick {k}: the previous tick ended "
+                      f"{clock.overrun_ns * 1e-3:.0f} µs past the next deadline; "
+                      f"{clock.missed} ticks missed, started {clock.late_ns * 1e-3:.0f} µs late")
             if safety.code:
                 event(t, "fault", f"{safety.reason}: {safety.detail}; 0 N written")
                 break
