@@ -1,7 +1,8 @@
 """``can://INTERFACE/CHANNEL?bitrate=…``: the interface box on a CAN bus (``ecp210.dbc``).
 
 Any python-can interface: ``can://socketcan/can0``, ``can://virtual/rig`` (in-process),
-``can://slcan//dev/ttyACM0`` (the channel is everything after the interface's slash). Same
+``can://slcan//dev/ttyACM0`` (the channel is everything after the interface's slash; slcan uses
+:class:`~ecp210.drivers.slcan.BufferedSlcanBus`, python-can's slcan with a faster reader). Same
 semantics as the serial backend: :meth:`read` sends POLL and waits for SAMPLE + STATUS echoing
 its seq; :meth:`write` sends CMD. A pair whose check byte is wrong counts as a CRC error.
 """
@@ -20,6 +21,7 @@ from ecp210.drivers.canmsg import CanCodec
 from ecp210.drivers.protocol import FAULT_CODES, PROTOCOL_VERSION, Unwrap
 from ecp210.drivers.serial import HANDSHAKE_TIMEOUT, HANDSHAKE_TRIES
 from ecp210.drivers.settings import DriverSettings
+from ecp210.drivers.slcan import BufferedSlcanBus
 from ecp210.errors import DriverError, DriverInitializationError, ProtocolError
 
 SLCAN_OPTIONS = {"tty_baudrate": int, "sleep_after_open": float}
@@ -126,8 +128,12 @@ class CanDriver(DriverBase):
                              *(self.codec.ids[n] for n in ("INFO", "INFO_ENC", "INFO_DAC",
                                                            "INFO_NAME")))]
         try:
-            self._bus = can.Bus(interface=self.interface, channel=self.channel,
-                                can_filters=filters, **self.bus_kwargs)
+            if self.interface == "slcan":
+                self._bus = BufferedSlcanBus(channel=self.channel, can_filters=filters,
+                                             **self.bus_kwargs)
+            else:
+                self._bus = can.Bus(interface=self.interface, channel=self.channel,
+                                    can_filters=filters, **self.bus_kwargs)
         except (can.CanError, OSError, ValueError) as exc:
             raise DriverInitializationError(
                 f"{self.url}: cannot open {self.interface} channel {self.channel}: {exc}"

@@ -8,6 +8,7 @@ counters on stderr.
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import threading
@@ -22,6 +23,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--watchdog", type=float, default=None,
                    help="rig default watchdog period (s); the host's HELLO may change it")
     p.add_argument("--duration", type=float, default=None, help="stop after this many s")
+    p.add_argument("--priority", type=int, default=70,
+                   help="SCHED_FIFO priority of the emulator, as a rig's firmware is real time "
+                        "(0 = leave the scheduler; ignored where not permitted)")
     p.add_argument("--uncalibrated", action="store_true",
                    help="report scales of 0 in INFO (the host uses its [driver] scales)")
     c = p.add_argument_group("CAN")
@@ -41,6 +45,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     f.add_argument("--stall-at", type=float, default=1.0, help="... this many s after start")
     f.add_argument("--seed", type=int, default=0, help="seed of the fault generator")
     p.set_defaults(func=_run)
+
+
+def _realtime(priority: int) -> None:
+    """SCHED_FIFO for this process when permitted (one line on stderr when not)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError, ValueError) as exc:
+        print(f"emulator: SCHED_FIFO {priority} not applied ({exc})", file=sys.stderr)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -63,6 +75,8 @@ def _run(args: argparse.Namespace) -> int:
         em = CanEmulator(cfg.plant, interface=args.interface, channel=args.channel,
                          bitrate=args.bitrate, watchdog=watchdog, faults=faults,
                          calibrated=not args.uncalibrated)
+    if args.priority > 0:
+        _realtime(args.priority)
     print(em.url, flush=True)
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, lambda *_: em.stop())

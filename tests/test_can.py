@@ -24,7 +24,8 @@ from ecp210.rig.config import load_config
 from ecp210.sim.params import PlantSettings
 
 codec = CanCodec()
-OPTS = "watchdog=0.1&timeout=0.02&max_errors=20"
+OPTS = "watchdog=1&timeout=0.02&max_errors=20"
+WD_OPTS = "watchdog=0.2&timeout=0.02&max_errors=20"
 
 
 def with_opts(url: str, opts: str = OPTS) -> str:
@@ -142,9 +143,9 @@ def test_virtual_bus_closed_loop_converges(virtual_rig: callable) -> None:
 
 def test_virtual_bus_watchdog_trips_and_rearms(virtual_rig: callable) -> None:
     em = virtual_rig("wd")
-    with open_driver(with_opts(em.url)) as d:
+    with open_driver(with_opts(em.url, WD_OPTS)) as d:
         run_loop(d, 0.1, lambda t, s: 1.0)
-        time.sleep(0.4)
+        time.sleep(0.8)
         s = d.read()
         assert s.status & Status.WATCHDOG and em.firmware.force == 0.0
         d.rearm()
@@ -172,7 +173,7 @@ def test_slcan_corruption_is_counted_not_obeyed() -> None:
     th.start()
     forces = (1.5, -1.5)
     try:
-        with open_driver(with_opts(em.url, "watchdog=0.1&timeout=0.01&max_errors=50")) as d:
+        with open_driver(with_opts(em.url, "watchdog=1&timeout=0.01&max_errors=50")) as d:
             samples = run_loop(d, 1.5, lambda t, s: forces[int(t * 50) % 2])
             sent = {round(f / d.info.newtons_per_count) for f in forces}
             host_bad = d.stats.crc_errors + d.stats.protocol_errors + d.stats.timeouts
@@ -192,8 +193,8 @@ def test_slcan_pty_emulator_subprocess_end_to_end() -> None:
         url = proc.stdout.readline().strip()
         assert url.startswith("can://slcan//dev/"), proc.stderr.read()
         with open_driver(with_opts(url)) as d:
-            samples = run_loop(d, 2.5, paper_law(d, 2e-3), period=2e-3)
-        assert samples[-1].x2 > 0.01  # halfway to x2d = 2 cm at least
+            samples = run_loop(d, 3.0, paper_law(d))
+        assert abs(samples[-1].x2 - 0.02) < 0.005
     finally:
         proc.terminate()
         _, err = proc.communicate(timeout=10)

@@ -1,7 +1,8 @@
 """The host driver against the rig emulator over real pseudo-terminals: the whole wire path.
 
 Behaviour only (convergence, flags, counters, error messages), never absolute timing; the
-watchdog is raised to 100 ms because these VMs stall for tens of ms.
+watchdog is raised (1 s, or 200 ms where it is the subject) because these VMs stall for tens
+of ms.
 """
 
 from __future__ import annotations
@@ -24,7 +25,9 @@ from ecp210.errors import DriverError, DriverInitializationError, DriverTimeoutE
 from ecp210.rig.config import load_config
 from ecp210.sim.params import PlantSettings
 
-OPTS = "?watchdog=0.1&timeout=0.02&max_errors=20"
+OPTS = "?watchdog=1&timeout=0.02&max_errors=20"
+"""Tests that are not about the watchdog: 1 s, so no VM stall trips it."""
+WD_OPTS = "?watchdog=0.2&timeout=0.02&max_errors=20"
 
 
 class Emulator:
@@ -113,10 +116,10 @@ def test_disconnect_mid_run_raises_a_driver_error_naming_the_port() -> None:
 
 
 def test_host_stall_longer_than_the_watchdog_zeroes_the_force(emulator: Emulator) -> None:
-    with open_driver(emulator.url + OPTS) as d:
+    with open_driver(emulator.url + WD_OPTS) as d:
         host_loop(d, 0.2, lambda t, s: 1.0)
         assert d.read().status & Status.ENABLED
-        time.sleep(0.4)  # the host stalls: no CMD for 4 watchdog periods
+        time.sleep(0.8)  # the host stalls: no CMD for 4 watchdog periods
         s = d.read()
         assert s.status & Status.WATCHDOG and not s.status & Status.ENABLED
         d.write(1.0)
@@ -129,10 +132,10 @@ def test_host_stall_longer_than_the_watchdog_zeroes_the_force(emulator: Emulator
 
 def test_host_stall_applies_zero_force_inside_the_rig(threaded: callable) -> None:
     em = threaded(watchdog=0.1)
-    with open_driver(em.url + OPTS) as d:
+    with open_driver(em.url + WD_OPTS) as d:
         host_loop(d, 0.1, lambda t, s: 2.0)
         assert em.firmware.force == pytest.approx(2.0, abs=d.info.newtons_per_count)
-        time.sleep(0.4)
+        time.sleep(0.8)
         d.read()
         assert em.firmware.force == 0.0 and em.firmware.trips == 1
 
@@ -141,7 +144,7 @@ def test_corrupted_bytes_are_counted_not_obeyed(threaded: callable) -> None:
     trace: list[tuple[float, int]] = []
     em = threaded(watchdog=0.1, faults=Faults(corrupt=0.004, seed=3), trace=trace)
     forces = (1.5, -1.5)
-    with open_driver(em.url + "?watchdog=0.1&timeout=0.01&max_errors=50") as d:
+    with open_driver(em.url + "?watchdog=1&timeout=0.01&max_errors=50") as d:
         samples = host_loop(d, 1.5, lambda t, s: forces[int(t * 50) % 2])
         sent = {round(f / d.info.newtons_per_count) for f in forces}
         bad_in = d.stats.crc_errors + d.stats.protocol_errors + d.stats.timeouts
@@ -154,7 +157,7 @@ def test_corrupted_bytes_are_counted_not_obeyed(threaded: callable) -> None:
 
 def test_dropped_frames_give_stale_samples_then_recover(threaded: callable) -> None:
     em = threaded(watchdog=0.1, faults=Faults(drop=0.05, seed=1))
-    with open_driver(em.url + "?watchdog=0.1&timeout=0.01&max_errors=50") as d:
+    with open_driver(em.url + "?watchdog=1&timeout=0.01&max_errors=50") as d:
         samples = host_loop(d, 1.0, lambda t, s: 0.0)
         stale = sum(1 for s in samples if s.status & Status.STALE)
         assert d.stats.timeouts == stale > 0
