@@ -1,0 +1,125 @@
+"""Round trip of one tick (``read()`` + ``write()``) on each driver, against the emulator.
+
+Reference measured in the same run: a bare pty ping-pong (20 bytes out, 20 bytes back, to an
+echo process at the same scheduling), so results are ratios on this machine. Each backend is
+paced at 1 kHz for ``--ticks`` ticks; the emulator runs in its own process (serial, slcan) or
+thread (python-can virtual, which is in-process only).
+
+    python tools/bench_drivers.py [--ticks 3000] [--markdown]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import threading
+import time
+import tty
+
+from ecp210.drivers import open_driver
+from ecp210.drivers.can_emulator import CanEmulator
+from ecp210.sim.params import PlantSettings
+
+ECHO = ("import os, sys, tty\nfd = os.open(sys.argv[1], os.O_RDWR)\ntty.setraw(fd)\n"
+        "print('ok', flush=True)\nwhile True:\n    d = os.read(fd, 64)\n    if not d: break\n"
+        "    os.write(fd, d)\n")
+
+
+def pctl(xs: list[float], q: float) -> float:
+    xs = sorted(xs)
+    return xs[min(len(xs) - 1, int(q * len(xs)))]
+
+
+def pty_reference(n: int) -> list[float]:
+    """Bare ping-pong over a pty pair with an echo process."""
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    port = os.ttyname(slave)
+    proc = subprocess.Popen([sys.executable, "-c", ECHO, port], stdout=subprocess.PIPE, text=True)
+    proc.stdout.readline()
+    msg = b"x" * 20
+    out = []
+    try:
+        for _ in range(n):
+            t = time.perf_counter()
+            os.write(master, msg)
+            got = b""
+            while len(got) < len(msg):
+                got += os.read(master, 64)
+            out.append(time.perf_counter() - t)
+            time.sleep(0.0005)
+    finally:
+        proc.kill()
+        os.close(master)
+        os.close(slave)
+    return out
+
+
+def paced(url: str, n: int) -> tuple[list[float], dict]:
+    """read()+write() times of ``n`` ticks paced at 1 kHz; the driver's counters."""
+    out = []
+    with open_driver(url) as d:
+        t0 = time.monotonic()
+        for k in range(n):
+            t = time.perf_counter()
+            d.read()
+            d.write(0.0)
+            out.append(time.perf_counter() - t)
+            time.sleep(max(0.0, t0 + (k + 1) * 1e-3 - time.monotonic()))
+        return out, d.stats.to_dict()
+
+
+def subprocess_emulator(wire: str) -> tuple[subprocess.Popen, str]:
+    proc = subprocess.Popen([sys.executable, "-m", "ecp210.rig.cli", "emulate", wire],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    return proc, proc.stdout.readline().strip()
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--ticks", type=int, default=3000)
+    ap.add_argument("--markdown", action="store_true", help="print a docs/benchmarks.md table")
+    args = ap.parse_args()
+    n = args.ticks
+    opts = "watchdog=1&timeout=0.02&max_errors=50"
+    results: dict[str, tuple[list[float], dict | None]] = {}
+    results["pty ping-pong (reference)"] = (pty_reference(n), None)
+    results["sim:// lockstep"] = paced("sim://", n)
+    for wire, name in (("serial", "serial:// pty + emulator process"),
+                       ("can", "can://slcan pty + emulator process")):
+        proc, url = subprocess_emulator(wire)
+        try:
+            results[name] = paced(url + ("&" if "?" in url else "?") + opts, n)
+        finally:
+            proc.terminate()
+            proc.communicate(timeout=10)
+    em = CanEmulator(PlantSettings(), interface="virtual", channel="bench")
+    th = threading.Thread(target=em.serve, daemon=True)
+    th.start()
+    try:
+        results["can://virtual + emulator thread"] = paced(f"{em.url}?{opts}", n)
+    finally:
+        em.stop()
+        th.join(5)
+    ref = statistics.median(results["pty ping-pong (reference)"][0])
+    rows = []
+    for name, (xs, stats) in results.items():
+        miss = "" if stats is None else f"{stats['timeouts']}"
+        rows.append((name, statistics.median(xs) * 1e6, pctl(xs, 0.99) * 1e6,
+                     statistics.median(xs) / ref, miss))
+    if args.markdown:
+        print(f"| path ({n} ticks at 1 kHz) | p50 µs | p99 µs | p50 / reference | "
+              "missed samples |\n|---|---|---|---|---|")
+        for name, p50, p99, r, miss in rows:
+            print(f"| {name} | {p50:.0f} | {p99:.0f} | {r:.2f} | {miss} |")
+    else:
+        for name, p50, p99, r, miss in rows:
+            print(f"{name:36s} p50 {p50:7.0f} µs  p99 {p99:7.0f} µs  x{r:5.2f}  missed {miss}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
