@@ -12,7 +12,8 @@ Every controller runs the observer (44) and holds 0 N for ``controller.warmup`` 
 converges (§5: "the controller will be activated after the settling-time of the observer");
 the surface integrals start at the activation tick (the first tick at or after ``warmup``).
 u∞ uses the measured q1, q3 and the observed q̂2, q̂4 (§6.1: the observed velocities "were used
-as feedback in the controller").
+as feedback in the controller"). Beyond the paper, ``controller.ki3 > 0`` adds integral action on
+q3 to u∞ (``−ki3 ∫ q3 dt`` while ``|q3| < i3_zone``; configs/robust.toml); 0 is the paper's (42).
 """
 
 from __future__ import annotations
@@ -116,6 +117,9 @@ class SlidingModeController(_Base):
         self.surface = SlidingSurface(s0=c.s0)
         hd = hinf_from_settings(model, hinf)
         self.gain = (0.0, 0.0, 0.0, 0.0) if name == "smc" else hd.K
+        self.ki3 = c.ki3 if name != "smc" and hinf.enabled else 0.0
+        self.i3_zone = c.i3_zone
+        self.i3 = 0.0
         self.design = Design(self.observer.conditions, hd, sliding_condition(
             beta=c.beta, delta0=c.delta0, fc1=model.fc1, m1=model.m1, w1_bound=c.w1_bound))
         self.q1_prev = self.uinf_prev = 0.0
@@ -128,6 +132,8 @@ class SlidingModeController(_Base):
         surface = self.surface
         if self.active:
             surface.advance(self.q1_prev, self.uinf_prev, h)
+            if -self.i3_zone < q3 < self.i3_zone:
+                self.i3 += h * q3
         elif t < self.t_on:
             self.u = 0.0
             return Output(0.0, (self.x1d, self.x2d, q1, q2, q3, q4, ob.q1, q2, ob.q3, q4,
@@ -135,8 +141,9 @@ class SlidingModeController(_Base):
         else:
             self.active = True
             surface.reset(q1, q2)
+            self.i3 = 0.0
         k1, k2, k3, k4 = self.gain
-        uinf = -(k1 * q1 + k2 * q2 + k3 * q3 + k4 * q4)
+        uinf = -(k1 * q1 + k2 * q2 + k3 * q3 + k4 * q4) - self.ki3 * self.i3
         s = surface.value(q1, q2)
         tm = self.law.terms(sample.x1, sample.x2, q1, q2, s, uinf)
         u = tm.u_visc + tm.u_spring + tm.u_lin + tm.u_hinf + tm.u_lam + tm.u_disc

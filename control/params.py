@@ -43,6 +43,13 @@ class ControllerSettings(Settings):
                     "at 0 (a reaching phase first; measured: x2 then stops ~0.9 mm off, "
                     "DESIGN.md #6)")
     w1_bound: float = param(0.0, nonneg(), "M of (7) used to report the sliding condition", "N")
+    ki3: float = param(
+        0.0, nonneg(),
+        "integral action on q3, beyond the paper (configs/robust.toml): u∞ of (42) gets "
+        "−ki3 ∫ q3 dt, the integral running only while |q3| < i3_zone; it removes the stall "
+        "of cart 2 in the backlash/stiction equilibrium set (DESIGN.md #7). 0 = the paper",
+        "1/s³")
+    i3_zone: float = param(0.003, positive(), "|q3| below which the ki3 integral runs", "m")
     warmup: float = param(
         0.3, nonneg(),
         "hold 0 N this long while the observer converges, then start the surface integrals (§5: "
