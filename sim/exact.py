@@ -103,6 +103,7 @@ class ExactStepper:
         self.switches = sorted({w.t0 for w in (p.w1, p.w2) if w.kind != "none" and w.t0 > 0.0})
         self._coef: dict[Mode, tuple[float, ...]] = {}
         self._flow: dict[tuple[Mode, float], tuple[tuple[float, ...], ...]] = {}
+        self._fast: dict[tuple[Mode, float], tuple[Any, ...]] = {}
 
     # ---------------------------------------------------------------- mode data
     def coef(self, mode: Mode) -> tuple[float, ...]:
@@ -201,28 +202,40 @@ class ExactStepper:
         if c1 == 0 and c2 == 0 and not (self.sine1 or self.sine2):
             return y  # both stuck under constant forces: nothing moves
         mode = (c1, c2, piece)
-        _, al1, be1, ga1, im1, _, al2, be2, ga2, im2, _, _ = self.coef(mode)
-        r0, r1, r2, r3 = self.flow(mode, T)
+        key = (mode, T)
+        fd = self._fast.get(key)
+        if fd is None:
+            fd = self._fast[key] = self.coef(mode) + self.flow(mode, T)
+        _, al1, be1, ga1, im1, _, al2, be2, ga2, im2, _, _, r0, r1, r2, r3 = fd
         if self.perturbed:
             g1, g2 = u + _const(w1, t), _const(w2, t)
         else:
             g1, g2 = u, 0.0
-        x1e = r0[0] * x1 + r0[1] * v1 + r0[2] * x2 + r0[3] * v2 + r0[4] + r0[5] * g1 + r0[6] * g2
-        v1e = r1[0] * x1 + r1[1] * v1 + r1[2] * x2 + r1[3] * v2 + r1[4] + r1[5] * g1 + r1[6] * g2
-        x2e = r2[0] * x1 + r2[1] * v1 + r2[2] * x2 + r2[3] * v2 + r2[4] + r2[5] * g1 + r2[6] * g2
-        v2e = r3[0] * x1 + r3[1] * v1 + r3[2] * x2 + r3[3] * v2 + r3[4] + r3[5] * g1 + r3[6] * g2
-        for j, w, on in ((7, w1, self.sine1), (9, w2, self.sine2)):
-            if on and t >= w.t0:
-                th = w.omega * t + w.phase
-                sn, cs = math.sin(th), math.cos(th)
-                x1e += r0[j] * sn + r0[j + 1] * cs
-                v1e += r1[j] * sn + r1[j + 1] * cs
-                x2e += r2[j] * sn + r2[j + 1] * cs
-                v2e += r3[j] * sn + r3[j + 1] * cs
-        if c1 == 0:
+        if c1:
+            x1e = (r0[0] * x1 + r0[1] * v1 + r0[2] * x2 + r0[3] * v2 + r0[4] + r0[5] * g1
+                   + r0[6] * g2)
+            v1e = (r1[0] * x1 + r1[1] * v1 + r1[2] * x2 + r1[3] * v2 + r1[4] + r1[5] * g1
+                   + r1[6] * g2)
+        else:
             x1e, v1e = x1, 0.0
-        if c2 == 0:
+        if c2:
+            x2e = (r2[0] * x1 + r2[1] * v1 + r2[2] * x2 + r2[3] * v2 + r2[4] + r2[5] * g1
+                   + r2[6] * g2)
+            v2e = (r3[0] * x1 + r3[1] * v1 + r3[2] * x2 + r3[3] * v2 + r3[4] + r3[5] * g1
+                   + r3[6] * g2)
+        else:
             x2e, v2e = x2, 0.0
+        if self.sine1 or self.sine2:
+            for j, w, on in ((7, w1, self.sine1), (9, w2, self.sine2)):
+                if on and t >= w.t0:
+                    th = w.omega * t + w.phase
+                    sn, cs = math.sin(th), math.cos(th)
+                    if c1:
+                        x1e += r0[j] * sn + r0[j + 1] * cs
+                        v1e += r1[j] * sn + r1[j + 1] * cs
+                    if c2:
+                        x2e += r2[j] * sn + r2[j + 1] * cs
+                        v2e += r3[j] * sn + r3[j + 1] * cs
         de, dve = x1e - x2e, v1e - v2e
         b = 4.0 / 27.0 * T
         if c1:
