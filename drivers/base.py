@@ -8,8 +8,8 @@ rig's INFO (a scale the rig reports as 0 is taken from :class:`DriverSettings`).
 
 Error policy of :meth:`DriverBase.read`: an isolated miss (timeout, bad frame) returns the previous
 sample again with :attr:`Status.STALE` set and its ``seq`` unchanged, so the safety supervisor sees
-stale data; ``max_errors`` misses in a row raise :class:`DriverTimeoutError` (all timeouts) or
-:class:`ProtocolError`. A lost connection raises :class:`DriverError` at once, naming the port.
+stale data; ``max_errors`` misses in a row raise :class:`DriverTimeoutError` with the error
+counters. A lost connection raises :class:`DriverError` at once, naming the port.
 """
 
 from __future__ import annotations
@@ -30,7 +30,6 @@ from ecp210.errors import (
     DriverError,
     DriverInitializationError,
     DriverTimeoutError,
-    ProtocolError,
 )
 
 
@@ -56,8 +55,6 @@ class Status(IntFlag):
     CMD_LOST = 0x200
     """Host side: the rig's last obeyed command is not the last one sent."""
 
-    WIRE = 0xFF
-    """Mask of the bits that travel on the wire."""
     TRIPPED = WATCHDOG | ESTOP | FAULT
     """Any of these means the rig is applying 0 N whatever is commanded."""
 
@@ -173,7 +170,6 @@ class DriverBase(ABC):
         self.info: RigInfo | None = None
         self.stats = DriverStats()
         self._last: Sample | None = None
-        self._last_error = ""
         self._m1 = self._m2 = 1.0
         self._npc = 1.0
         self._limit = 0.0
@@ -249,19 +245,20 @@ class DriverBase(ABC):
         if dt > st.read_max:
             st.read_max = dt
         if raw is None:
-            return self._miss(t0)
+            return self._miss()
         st.consecutive = 0
         s = Sample(raw.seq, raw.t, raw.enc1 * self._m1, raw.enc2 * self._m2, int(raw.status))
         self._last = s
         return s
 
-    def _miss(self, t0: float) -> Sample:
+    def _miss(self) -> Sample:
         st = self.stats
         st.consecutive += 1
         if st.consecutive >= self.settings.max_errors or self._last is None:
-            what = self._last_error or "timeout"
-            msg = f"{self.url}: {st.consecutive} failed reads in a row (last: {what})"
-            raise (DriverTimeoutError if what == "timeout" else ProtocolError)(msg)
+            raise DriverTimeoutError(
+                f"{self.url}: no valid sample in {st.consecutive} reads in a row (so far: "
+                f"{st.timeouts} timeouts, {st.crc_errors} CRC errors, {st.protocol_errors} "
+                f"bad frames, {st.seq_gaps} late or lost)")
         last = self._last
         return last._replace(status=int(last.status | Status.STALE))
 
@@ -277,10 +274,8 @@ class DriverBase(ABC):
             st.timeouts += 1
         elif kind == "write":
             st.write_drops += 1
-            return
         else:
             st.protocol_errors += 1
-        self._last_error = kind
 
     def write(self, force_n: float) -> None:
         """Command ``force_n`` (N); non-finite -> 0 N is written and InvalidForceError raised."""
@@ -303,10 +298,6 @@ class DriverBase(ABC):
         if self._closed:
             raise DriverError(f"{self.url}: driver is not open (call open() or use 'with')")
         self._write_internal(0, False)
-
-    def force_of(self, counts: int) -> float:
-        """DAC counts -> N with this session's scale."""
-        return counts * self._npc
 
     # -- backend -----------------------------------------------------------------------------
 

@@ -50,7 +50,6 @@ class Firmware:
         self.force = 0.0
         self.last_cmd = 0.0
         self.cmd_seq = 0
-        self.commands = 0
         self.trips = 0
 
     def info(self) -> RigInfo:
@@ -98,7 +97,6 @@ class Firmware:
         self.advance(t)
         self.last_cmd = t
         self.cmd_seq = seq
-        self.commands += 1
         if not enable:
             self._disable()
             return

@@ -107,6 +107,7 @@ class RigCheck:
 
     def run(self) -> list[Row]:
         from ecp210.drivers.base import Status
+        from ecp210.errors import DriverError
 
         info = self.d.info
         q1, q2 = 1.0 / info.counts_per_m1, 1.0 / info.counts_per_m2
@@ -138,6 +139,8 @@ class RigCheck:
             self.watchdog(force, Status)
         except Abort as exc:
             self.row("check completed", False, f"aborted, 0 N commanded: {exc}")
+        except DriverError as exc:
+            self.row("check completed", False, f"driver fault: {exc}")
         for sign, start, dx1 in pulses:
             predicted = self.model_travel(start, sign * force)
             ratio = dx1 / predicted if predicted else float("nan")
@@ -208,5 +211,5 @@ def _check(args: argparse.Namespace) -> int:
     period = 1.0 / args.rate
     with open_driver(args.driver, settings=cfg.driver, plant=cfg.plant, period=period) as d:
         rows = RigCheck(d, cfg, args.force, args.pulse, period).run()
-    print(table(args.driver, rows))
+        print(table(args.driver, rows), flush=True)  # before close(), which may fail too
     return 1 if any(r.result == "FAIL" for r in rows) else 0

@@ -166,7 +166,7 @@ def test_dropped_frames_give_stale_samples_then_recover(threaded: callable) -> N
 
 def test_rig_stall_faults_the_driver_after_max_errors(threaded: callable) -> None:
     emu = threaded(watchdog=0.5, faults=Faults(stall=0.5, stall_at=0.3))
-    with pytest.raises(DriverTimeoutError, match="failed reads in a row"), \
+    with pytest.raises(DriverTimeoutError, match="no valid sample in 5 reads in a row"), \
             open_driver(emu.url + "?watchdog=0.5&timeout=0.01&max_errors=5") as d:
         host_loop(d, 3.0, lambda t, s: 0.0)
 
@@ -189,3 +189,23 @@ def test_silent_port_and_missing_port_fail_the_handshake_naming_the_port() -> No
         os.close(slave)
     with pytest.raises(DriverInitializationError, match="/dev/nonexistent-tty"):
         open_driver("serial:///dev/nonexistent-tty").open()
+
+
+def test_ecp210_run_over_a_vanishing_port_faults_and_says_so(tmp_path) -> None:
+    """The whole CLI: the host faults, closes the log, exits non-zero with one line naming
+    the port."""
+    from ecp210.rig.logread import read_log
+
+    em = Emulator("--disconnect-after", "1.5")
+    out = tmp_path / "run.mcap"
+    try:
+        run = subprocess.run([sys.executable, "-m", "ecp210.rig.cli", "run", "--driver",
+                              em.url + OPTS, "--duration", "10", "--out", str(out)],
+                             capture_output=True, text=True, timeout=60)
+    finally:
+        em.stop()
+    assert run.returncode != 0
+    last = run.stderr.strip().splitlines()[-1]
+    assert em.port in last and "disconnected" in last
+    log = read_log(out)
+    assert len(log.ticks["seq"]) > 0

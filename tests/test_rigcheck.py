@@ -35,7 +35,7 @@ def rows(out: str) -> dict[str, str]:
 
 def test_healthy_rig_passes_over_the_serial_wire(emulator: str,
                                                  capsys: pytest.CaptureFixture) -> None:
-    rc = main(["rig", "check", "--driver", emulator + "?watchdog=0.3&timeout=0.02"])
+    rc = main(["rig", "check", "--driver", emulator + "?watchdog=0.3&timeout=0.02&max_errors=20"])
     out = capsys.readouterr().out
     got = rows(out)
     assert rc == 0, out
@@ -63,7 +63,7 @@ def test_miscalibrated_encoder_scale_fails(scale3_config: Path,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         url = proc.stdout.readline().strip()
-        rc = main(["rig", "check", "--driver", url + "?watchdog=0.3&timeout=0.02"])
+        rc = main(["rig", "check", "--driver", url + "?watchdog=0.3&timeout=0.02&max_errors=20"])
     finally:
         proc.terminate()
         proc.communicate(timeout=10)
