@@ -199,3 +199,11 @@ def test_slcan_pty_emulator_subprocess_end_to_end() -> None:
         proc.terminate()
         _, err = proc.communicate(timeout=10)
     assert "watchdog_trips=0" in err
+
+
+@given(st.integers(0, 0xFFFF), st.integers(0, 2**32 - 1), st.integers(0, 0xFF))
+def test_hello_poll_fault_round_trip(a: int, b: int, code: int) -> None:
+    for name, values in (("HELLO", {"Version": a, "Watchdog": b}), ("POLL", {"Seq": a}),
+                         ("FAULT", {"Code": code, "Info": b})):
+        fid, data = codec.encode(name, values)
+        assert codec.decode(fid, data) == (name, values)

@@ -209,3 +209,14 @@ def test_ecp210_run_over_a_vanishing_port_faults_and_says_so(tmp_path) -> None:
     assert em.port in last and "disconnected" in last
     log = read_log(out)
     assert len(log.ticks["seq"]) > 0
+
+
+def test_injected_latency_delays_every_answer(threaded: callable) -> None:
+    em = threaded(faults=Faults(latency=0.004))
+    with open_driver(em.url + "?watchdog=1&timeout=0.2") as d:
+        for _ in range(20):
+            t = time.perf_counter()
+            s = d.read()
+            assert time.perf_counter() - t >= 0.004  # a lower bound: the reply waited
+            assert not s.status & Status.STALE
+            d.write(0.0)
