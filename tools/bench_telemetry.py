@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import io
+import os
 import platform
 import sys
 import tempfile
@@ -214,6 +215,7 @@ def main() -> int:
     ap.add_argument("--paced", type=float, default=5.0, help="s of 1 kHz pushes")
     ap.add_argument("--no-write", action="store_true", help="do not edit docs/benchmarks.md")
     args = ap.parse_args()
+    load = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         push = bench_push(200_000, args.paced, tmp)
@@ -223,8 +225,9 @@ def main() -> int:
     text = "\n".join([
         "## telemetry", "",
         f"`{cmd}` ({platform.node()}, {platform.python_version()}, "
-        f"{time.strftime('%Y-%m-%d %H:%M')}; shared 2-core VM: figures vary run to run, "
-        "throughputs are the best of 3)", "",
+        f"{time.strftime('%Y-%m-%d %H:%M')}, load average {load:.1f} before the run, "
+        f"{os.cpu_count()} CPUs; a shared VM: figures vary with the load, throughputs are the "
+        "best of 3)", "",
         "| push (µs per call, timer included) | p50 | p99 | max | reference | p99 ratio |",
         "|---|---|---|---|---|---|", *push, "",
         "| writer | figure | reference | ratio |", "|---|---|---|---|", *writer, "",
