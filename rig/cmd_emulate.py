@@ -23,9 +23,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--watchdog", type=float, default=None,
                    help="rig default watchdog period (s); the host's HELLO may change it")
     p.add_argument("--duration", type=float, default=None, help="stop after this many s")
-    p.add_argument("--priority", type=int, default=70,
-                   help="SCHED_FIFO priority of the emulator, as a rig's firmware is real time "
-                        "(0 = leave the scheduler; ignored where not permitted)")
+    p.add_argument("--priority", type=int, default=85,
+                   help="SCHED_FIFO priority (default above the loop's 80: the rig never waits "
+                        "for the host; 0 = leave the scheduler; ignored where not permitted)")
     p.add_argument("--uncalibrated", action="store_true",
                    help="report scales of 0 in INFO (the host uses its [driver] scales)")
     c = p.add_argument_group("CAN")
