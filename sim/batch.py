@@ -14,14 +14,13 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from scipy.linalg import expm
 
 from ecp210.errors import ConfigError
-from ecp210.sim.exact import BOUNDARY, ExactStepper, mode_coef, mode_matrix
+from ecp210.sim.exact import BOUNDARY, MODES, ExactStepper, mode_coef, mode_matrix
+from ecp210.sim.expm import expm
 from ecp210.sim.params import PlantSettings
 
 _KINDS = {"none": 0, "constant": 1, "step": 2, "sine": 3}
-_MODES = [(c1, c2, pc) for c1 in (-1, 0, 1) for c2 in (-1, 0, 1) for pc in (-1, 0, 1)]
 
 
 class Waves:
@@ -257,7 +256,7 @@ class BatchPlant:
         have = self._have[T]
         need = np.unique(idx)
         for m in need[~have[need]]:
-            coef = mode_coef(_MODES[m], self.m1, self.m2, self.s1, self.s2, self.fc1,
+            coef = mode_coef(MODES[m], self.m1, self.m2, self.s1, self.s2, self.fc1,
                              self.fc2, self.k, self.hc, (self.c > 0.0) & (self.k > 0.0))
             M = mode_matrix(coef, np.where(self.w1.sine, self.w1.amp, 0.0), self.w1.omega,
                             np.where(self.w2.sine, self.w2.amp, 0.0), self.w2.omega)

@@ -23,8 +23,8 @@ import math
 from typing import Any
 
 import numpy as np
-from scipy.linalg import expm
 
+from ecp210.sim.expm import expm
 from ecp210.sim.moreau import substep
 from ecp210.sim.params import Perturbation, PlantSettings
 
@@ -43,6 +43,8 @@ BOUNDARY = 1e-13
 Mode = tuple[int, int, int]
 """``(cart 1, cart 2, piece)``: cart ``+1``/``−1`` slips that way, ``0`` sticks; piece ``+1``
 ``d >= c/2``, ``−1`` ``d <= −c/2``, ``0`` the gap."""
+MODES: list[Mode] = [(c1, c2, pc) for c1 in (-1, 0, 1) for c2 in (-1, 0, 1) for pc in (-1, 0, 1)]
+"""All modes; index ``(c1 + 1) * 9 + (c2 + 1) * 3 + (piece + 1)``."""
 
 
 def _sine(w: Perturbation) -> bool:
@@ -116,17 +118,36 @@ class ExactStepper:
             self._coef[mode] = c
         return c
 
+    def matrix(self, mode: Mode) -> np.ndarray:
+        """:func:`mode_matrix` of the mode with this plant's sine perturbations."""
+        p = self.p
+        return mode_matrix(self.coef(mode), p.w1.amplitude if self.sine1 else 0.0, p.w1.omega,
+                           p.w2.amplitude if self.sine2 else 0.0, p.w2.omega)
+
     def flow(self, mode: Mode, T: float) -> tuple[tuple[float, ...], ...]:
-        """Rows of :func:`mode_matrix` exponentiated over ``T`` (cached)."""
+        """Rows of :meth:`matrix` exponentiated over ``T`` (cached)."""
         key = (mode, T)
         rows = self._flow.get(key)
         if rows is None:
-            p = self.p
-            M = mode_matrix(self.coef(mode), p.w1.amplitude if self.sine1 else 0.0, p.w1.omega,
-                            p.w2.amplitude if self.sine2 else 0.0, p.w2.omega)
-            rows = tuple(tuple(float(v) for v in r) for r in expm(M * T)[:4])
-            self._flow[key] = rows
+            rows = self._flow[key] = tuple(map(tuple, expm(self.matrix(mode) * T)[:4].tolist()))
         return rows
+
+    def chunks(self, dt: float) -> tuple[int, float]:
+        """``(n, T)``: a period ``dt`` is propagated in ``n`` chunks of ``T`` (``ρ T <= 0.1``)."""
+        n = 1 if dt <= self.max_chunk else math.ceil(dt / self.max_chunk - 1e-9)
+        return n, dt / n
+
+    def prepare(self, dt: float) -> None:
+        """Compute the flow of every mode over the chunks of a period ``dt`` now (one stacked
+        exponential), so that no step with that period computes one later."""
+        _, T = self.chunks(dt)
+        todo = [m for m in MODES if (self.pieces or m[2] == 1) and (m, T) not in self._fast]
+        if not todo:
+            return
+        flows = expm(np.stack([self.matrix(m) for m in todo]) * T)[:, :4].tolist()
+        for mode, rows in zip(todo, flows, strict=True):
+            self._flow[(mode, T)] = rows = tuple(map(tuple, rows))
+            self._fast[(mode, T)] = self.coef(mode) + rows
 
     # ---------------------------------------------------------------- forces
     def forces(self, t: float, u: float) -> tuple[float, float]:
@@ -163,8 +184,7 @@ class ExactStepper:
     def advance(self, y: tuple[float, float, float, float], t: float, u: float,
                 dt: float) -> tuple[float, float, float, float]:
         """State after ``dt`` with the command ``u`` held, starting at time ``t``."""
-        n = 1 if dt <= self.max_chunk else math.ceil(dt / self.max_chunk - 1e-9)
-        T = dt / n
+        n, T = self.chunks(dt)
         for i in range(n):
             t0 = t + i * T
             t1 = t + (i + 1) * T

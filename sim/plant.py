@@ -43,6 +43,7 @@ class Plant:
         self.settings = settings
         self.state = PlantState()
         self._exact = ExactStepper(settings) if settings.integrator == "exact" else None
+        self._prepared = False
         self.reset()
 
     def reset(self) -> None:
@@ -50,12 +51,24 @@ class Plant:
         s = self.settings
         self.state = PlantState(0.0, s.x1_0, s.v1_0, s.x2_0, s.v2_0)
 
+    def prepare(self, dt: float) -> None:
+        """Do the one-time work of steps of ``dt`` (s) now: the flow of every mode of the exact
+        path (about 1 ms). The first :meth:`step` does it for its own ``dt`` (a driver's first
+        step is at open, at rest), so the first step that moves the carts costs no more than
+        any other and cannot trip a real-time watchdog; call it for other periods."""
+        check_step(0.0, dt)
+        self._prepared = True
+        if self._exact is not None:
+            self._exact.prepare(dt)
+
     def step(self, u: float, dt: float) -> None:
         """Advance by ``dt`` (s) with the force ``u`` (N) held, in substeps of ``substep``."""
         if not (math.isfinite(u) and math.isfinite(dt) and dt > 0.0):
             check_step(u, dt)
         st = self.state
         if self._exact is not None:
+            if not self._prepared:
+                self.prepare(dt)
             st.x1, st.v1, st.x2, st.v2 = self._exact.advance((st.x1, st.v1, st.x2, st.v2), st.t,
                                                              u, dt)
             st.t += dt
