@@ -154,6 +154,8 @@ class Executive:
         self.telemetry = telemetry
         self.clock = clock
         self.live = live
+        self.zero_note = "0 N written"
+        """How the run left the rig, for the closing messages."""
         self.handle_signals = handle_signals
         self.apply_knobs = apply_knobs
         self.fields = TICK_BASE_FIELDS + tuple(controller.fields)
@@ -294,24 +296,29 @@ class Executive:
         self._last_push_us = push_us
 
     def _shutdown(self, rt: RtState) -> str:
-        """0 N, undo the knobs, close driver and telemetry. Returns what failed ('' if none)."""
+        """0 N and close the driver at once (a slow clean-up must not trip the rig's
+        watchdog first), then undo the knobs and close telemetry. Returns what failed."""
         problems = []
         driver = self.driver
         try:
             driver.write(0.0)
+            zero = True
         except Exception as exc:  # close() below tries 0 N once more
+            zero = False
             problems.append(f"writing 0 N failed: {exc}")
+        try:
+            driver.close()
+            zero = True  # close() raises when it cannot command 0 N
+        except Exception as exc:  # reported in the result
+            problems.append(f"closing {driver.url} failed: {exc}")
+        self.zero_note = "0 N written" if zero else "0 N could NOT be written"
         rt.restore()
         self._restore_signals()
         if self.live is not None:
             self.live.stop()
-        try:
-            driver.close()
-        except Exception as exc:  # reported in the result
-            problems.append(f"closing {driver.url} failed: {exc}")
         if self.telemetry is not None:
             status, code = self._status()
-            self.telemetry.event(self.t, "stop", f"{status} (exit {code}); 0 N written"
+            self.telemetry.event(self.t, "stop", f"{status} (exit {code}); {self.zero_note}"
                                  + "".join(f"; {p}" for p in problems))
             self._stats = self.telemetry.close()
         return "; ".join(problems)
@@ -329,11 +336,11 @@ class Executive:
         status, code = self._status()
         s = self.safety
         if status == "fault":
-            message = f"fault {s.reason} at t = {self.t:.3f} s: {s.detail}; 0 N written"
+            message = f"fault {s.reason} at t = {self.t:.3f} s: {s.detail}; {self.zero_note}"
         elif status == "completed":
             message = f"{self.i} ticks, {self.i * self.period:.3f} s"
         else:
-            message = f"stopped by {status.upper()} at t = {self.t:.3f} s; 0 N written"
+            message = f"stopped by {status.upper()} at t = {self.t:.3f} s; {self.zero_note}"
         if error:
             message += f"; {error}"
             code = code or EXIT_FAULT

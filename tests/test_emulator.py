@@ -207,6 +207,7 @@ def test_ecp210_run_over_a_vanishing_port_faults_and_says_so(tmp_path) -> None:
     assert run.returncode != 0
     last = run.stderr.strip().splitlines()[-1]
     assert em.port in last and "disconnected" in last
+    assert "0 N could NOT be written" in last  # the port is gone: say so, never claim 0 N
     log = read_log(out)
     assert len(log.ticks["seq"]) > 0
 
