@@ -15,6 +15,11 @@ polynomials in time: the first root is bracketed on a grid and refined by regula
 mode switches there (a cart that stops gets ``v == 0.0`` exactly, and sticks iff its applied
 force is within ``Fc``, the Filippov/Moreau choice) and propagation continues. After
 ``MAX_EVENTS`` events in one chunk the Moreau–Jean substep scheme finishes the chunk.
+
+Before all that, a period in which the spring is slack and provably stays slack (the carts
+inside the backlash gap, or ``k = 0``) is taken by the 1-DOF closed forms of
+:mod:`ecp210.sim.gap` (stop times analytic): a few float operations per period, events
+included — the common case of a chattering sliding mode, whose cart 1 reverses in the gap.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from ecp210.sim.expm import expm
+from ecp210.sim.gap import Slider
 from ecp210.sim.moreau import substep
 from ecp210.sim.params import Perturbation, PlantSettings
 
@@ -106,6 +112,12 @@ class ExactStepper:
         self._coef: dict[Mode, tuple[float, ...]] = {}
         self._flow: dict[tuple[Mode, float], tuple[tuple[float, ...], ...]] = {}
         self._fast: dict[tuple[Mode, float], tuple[Any, ...]] = {}
+        self.decouples = self.pieces or p.k == 0.0
+        """The spring can be slack (a gap, or no spring): closed forms of :mod:`.gap` apply."""
+        self.slide1 = Slider(p.m1, p.sigma01, p.fc1, p.w1.amplitude if self.sine1 else 0.0,
+                             p.w1.omega)
+        self.slide2 = Slider(p.m2, p.sigma02, p.fc2, p.w2.amplitude if self.sine2 else 0.0,
+                             p.w2.omega)
 
     # ---------------------------------------------------------------- mode data
     def coef(self, mode: Mode) -> tuple[float, ...]:
@@ -184,6 +196,10 @@ class ExactStepper:
     def advance(self, y: tuple[float, float, float, float], t: float, u: float,
                 dt: float) -> tuple[float, float, float, float]:
         """State after ``dt`` with the command ``u`` held, starting at time ``t``."""
+        if self.decouples:
+            out = self.decoupled(y, t, u, dt)
+            if out is not None:
+                return out
         n, T = self.chunks(dt)
         for i in range(n):
             t0 = t + i * T
@@ -195,6 +211,39 @@ class ExactStepper:
             for a, b in zip([t0, *cuts], [*cuts, t1], strict=True):
                 y = self.chunk(y, a, u, b - a, False)
         return y
+
+    def decoupled(self, y: tuple[float, float, float, float], t: float, u: float,
+                  dt: float) -> tuple[float, float, float, float] | None:
+        """The period in closed form (:mod:`ecp210.sim.gap`) if the spring is slack at the start
+        and provably stays slack (both carts' ranges keep ``x1 − x2`` within ``±c/2``), each
+        cart's motion is provable in closed form and no perturbation switches on inside;
+        else ``None``."""
+        x1, v1, x2, v2 = y
+        if self.pieces and self.piece(x1 - x2, v1 - v2) != 0:
+            return None
+        f1, f2, a1, a2, sp1, cp1, sp2, cp2 = u, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0
+        if self.perturbed:
+            te = t + dt
+            if any(t < s < te for s in self.switches):
+                return None
+            w1, w2 = self.p.w1, self.p.w2
+            f1 += _const(w1, t)
+            f2 = _const(w2, t)
+            if self.sine1 and t >= w1.t0:
+                a1, th = w1.amplitude, w1.omega * t + w1.phase
+                sp1, cp1 = math.sin(th), math.cos(th)
+            if self.sine2 and t >= w2.t0:
+                a2, th = w2.amplitude, w2.omega * t + w2.phase
+                sp2, cp2 = math.sin(th), math.cos(th)
+        r1 = self.slide1.advance(x1, v1, f1, a1, sp1, cp1, dt)
+        if r1 is None:
+            return None
+        r2 = self.slide2.advance(x2, v2, f2, a2, sp2, cp2, dt)
+        if r2 is None:
+            return None
+        if self.pieces and (r1[2] - r2[3] < -self.hc or r1[3] - r2[2] > self.hc):
+            return None
+        return r1[0], r1[1], r2[0], r2[1]
 
     def chunk(self, y: tuple[float, float, float, float], t: float, u: float, T: float,
               cached: bool) -> tuple[float, float, float, float]:

@@ -73,3 +73,89 @@ def test_mode_flows_match_scipy() -> None:
     for mode in exact.MODES:
         m = s.matrix(mode) * DT
         assert np.abs(expm(m) - scipy.linalg.expm(m)).max() <= 1e-15
+
+
+# ---------------------------------------------------------------- closed forms in the gap
+def count_closed(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """[periods taken in closed form, periods offered]."""
+    seen = [0, 0]
+    orig = exact.ExactStepper.decoupled
+
+    def counted(self: exact.ExactStepper, *a: object) -> object:
+        out = orig(self, *a)
+        seen[0] += out is not None
+        seen[1] += 1
+        return out
+
+    monkeypatch.setattr(exact.ExactStepper, "decoupled", counted)
+    return seen
+
+
+def general(p: PlantSettings, us: list[float], monkeypatch: pytest.MonkeyPatch) -> np.ndarray:
+    """The same input through the general event-driven path (closed forms disabled)."""
+    with monkeypatch.context() as m:
+        m.setattr(exact.ExactStepper, "decoupled", lambda *a: None)
+        return run(p, us)
+
+
+def run(p: PlantSettings, us: list[float]) -> np.ndarray:
+    plant = Plant(p)
+    out = np.empty((len(us), 4))
+    for i, u in enumerate(us):
+        plant.step(u, DT)
+        s = plant.state
+        out[i] = s.x1, s.v1, s.x2, s.v2
+    return out
+
+
+CHATTER = [0.0] * 20 + [0.35 if (i // 2) % 2 else -0.33 for i in range(400)] + [0.0] * 380
+"""A sliding-mode-like command flipping every 2 ms, then release: cart 1 reverses inside
+most periods and finally stops inside one."""
+
+
+@pytest.mark.parametrize("p", [
+    PlantSettings(c=0.05, v2_0=-0.03),
+    PlantSettings(c=0.05, v2_0=0.02, sigma01=0.0, sigma02=0.0),
+    PlantSettings(c=0.05, v2_0=-0.03, w1=Perturbation(kind="sine", amplitude=0.05, omega=30.0),
+                  w2=Perturbation(kind="sine", amplitude=0.04, omega=20.0, phase=1.0)),
+    PlantSettings(c=0.05, v2_0=0.03, w2=Perturbation(kind="constant", amplitude=0.02),
+                  w1=Perturbation(kind="step", amplitude=-0.05, t0=0.2005)),
+    PlantSettings(k=0.0, v2_0=0.03),
+])
+def test_gap_closed_forms_match_reference_and_general_path(
+        p: PlantSettings, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Both carts free in the gap (cart 1 reversing, cart 2 coasting to a stop): the closed
+    forms take almost every period and agree with the 10 µs Moreau–Jean reference (1e-6 m) and
+    with the general matrix-exponential/Taylor path (1e-12 m), stops included."""
+    seen = count_closed(monkeypatch)
+    ours = run(p, CHATTER)
+    assert seen[0] >= 0.95 * len(CHATTER)
+    ref = run(p.replace(integrator="substep"), CHATTER)
+    gen = general(p, CHATTER, monkeypatch)
+    assert np.abs(ours[:, [0, 2]] - ref[:, [0, 2]]).max() < 1e-6
+    assert np.abs(ours - gen).max() < 1e-12
+    v1 = ours[:, 1]
+    assert (np.diff(np.sign(v1[20:420])) != 0).sum() > 100  # reversals
+    assert v1[-1] == 0.0 and ours[-1, 3] == 0.0  # both stopped exactly, in the gap
+    assert abs(ours[-1, 0] - ours[-1, 2]) < 0.5 * p.c or p.k == 0.0
+
+
+@pytest.mark.parametrize("sigma", [10.0, 0.0])
+def test_coasting_cart_stops_where_the_analytic_solution_says(
+        sigma: float, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``m v' = −σ v − Fc`` from ``v0``: stop at ``x0 + v0 m/σ − Fc τ/σ``,
+    ``τ = (m/σ) ln(1 + σ v0/Fc)`` (``m v0²/(2 Fc)`` at ``σ = 0``), then exactly at rest."""
+    m, fc, v0 = 1.0, 0.1, 0.05
+    p = PlantSettings(c=0.2, m1=m, sigma01=sigma, fc1=fc, v1_0=v0)
+    seen = count_closed(monkeypatch)
+    plant = Plant(p)
+    for _ in range(600):
+        plant.step(0.0, DT)
+    if sigma:
+        tau = m / sigma * np.log1p(sigma * v0 / fc)
+        x_stop = v0 * m / sigma - fc * tau / sigma
+    else:
+        x_stop = m * v0 ** 2 / (2 * fc)
+    assert plant.state.v1 == 0.0
+    assert abs(plant.state.x1 - x_stop) < 1e-13
+    assert seen[0] == seen[1] == 600

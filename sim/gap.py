@@ -1,0 +1,158 @@
+"""Closed forms for a cart that moves alone: inside the backlash gap (or with ``k = 0``) the
+spring (2)/(3) exerts no force, so model (1) splits into two 1-DOF systems
+
+    ``m v' = F(t) − σ v − Fc Sign(v)``,  ``F(t) = f + A sin(ω t + φ)``
+
+(``f`` the held command plus a constant perturbation, ``A sin`` the sine perturbation (48)).
+With ``λ = σ/m``, ``a = (f − Fc s)/m`` for a slip direction ``s`` and ``A' = A/m``, from ``(x, v)``:
+
+    ``v(τ) = v e^{−λτ} + a Φ(τ) + A' Im[e^{iφ} (e^{iωτ} − e^{−λτ}) / (λ + iω)]``
+    ``x(τ) = x + v Φ(τ) + a Ψ(τ) + A' Im[e^{iφ} ((e^{iωτ} − 1)/(iω) − Φ(τ)) / (λ + iω)]``
+
+with ``Φ(τ) = (1 − e^{−λτ})/λ`` and ``Ψ(τ) = (τ − Φ(τ))/λ`` (``τ`` and ``τ²/2`` at ``σ = 0``).
+A slipping cart whose net force opposes its motion over the whole period
+(``s F(t) < Fc``) slows strictly monotonically, so it stops at most once, at
+
+    ``t* = (m/σ) ln(1 − λ v / a)``  (``−v/a`` at ``σ = 0``; refined by Newton with a sine),
+
+where ``v == 0.0`` exactly; it then sticks iff ``|F(t*)| <= Fc`` (Filippov/Moreau), or slips
+the other way, now pushed along its motion for the rest of the period (no second stop).
+A cart pushed along its motion over the whole period never stops. When neither can be proved
+from the bound ``|F(t) − F(0)| <= |A| ω t`` (the force crosses ``±Fc`` inside the period), or
+``λ² + ω² < 1e-6`` with a sine, :meth:`Slider.advance` returns ``None`` and the general
+event-driven path of :mod:`ecp210.sim.exact` takes the period. Positions are monotone between
+the stop and the ends, so the extremes of ``x`` over the period are among those three points:
+the caller checks with them that ``x1 − x2`` stays in the gap.
+"""
+
+from __future__ import annotations
+
+import math
+
+SERIES = 1e-3
+"""Below this ``λ τ``, ``Ψ`` is summed as a series (the closed form would cancel)."""
+NEWTON = 12
+"""Newton iterations at most for a stop time with a sine perturbation."""
+
+
+def phi(lam: float, s: float) -> tuple[float, float, float]:
+    """``(e^{−λs}, Φ(s), Ψ(s))``."""
+    z = lam * s
+    if z == 0.0:
+        return 1.0, s, 0.5 * s * s
+    em = math.expm1(-z)
+    p2 = (z + em) / (z * z) if z > SERIES else 0.5 - z * (1 / 6 - z * (1 / 24 - z / 120))
+    return 1.0 + em, -em / z * s, p2 * s * s
+
+
+class Slider:
+    """One cart on its own (see the module docstring); ``amp``/``om`` of its sine (``amp = 0``:
+    none)."""
+
+    def __init__(self, m: float, sigma: float, fc: float, amp: float, om: float) -> None:
+        self.m, self.lam, self.fc, self.om = m, sigma / m, fc, om
+        self.amp = amp
+        self.spread = abs(amp) * om
+        """Bound of ``|dF/dt|``."""
+        self.sine = amp != 0.0
+        self.usable = not self.sine or self.lam ** 2 + om ** 2 >= 1e-6
+        self.den = self.lam ** 2 + om ** 2
+        self._period: dict[float, tuple[float, ...]] = {}
+
+    def consts(self, s: float) -> tuple[float, ...]:
+        """``(E, Φ, Ψ, C1, C2, cos ωs, sin ωs)`` of an interval ``s``, ``C1 = sin(ωs)/ω``,
+        ``C2 = (1 − cos ωs)/ω``."""
+        om = self.om
+        if not om:
+            return (*phi(self.lam, s), s, 0.0, 1.0, 0.0)
+        w = om * s
+        return (*phi(self.lam, s), math.sin(w) / om, 2.0 * math.sin(0.5 * w) ** 2 / om,
+                math.cos(w), math.sin(w))
+
+    def period(self, T: float) -> tuple[float, ...]:
+        """:meth:`consts` of a whole period (cached)."""
+        k = self._period.get(T)
+        if k is None:
+            k = self._period[T] = self.consts(T)
+        return k
+
+    def flow(self, x: float, v: float, a: float, amp: float, sp: float, cp: float,
+             k: tuple[float, ...]) -> tuple[float, float]:
+        """State after an interval with constants ``k``, slipping with acceleration ``a``
+        (friction included), sine ``amp`` with phase ``(sin, cos) = (sp, cp)`` at its start."""
+        e, ph, ps, c1, c2, cw, sw = k
+        xe, ve = x + v * ph + a * ps, v * e + a * ph
+        if amp:
+            lam, om, g = self.lam, self.om, amp / (self.m * self.den)
+            snw, csw = sp * cw + cp * sw, cp * cw - sp * sw
+            ve += g * (lam * (snw - e * sp) - om * (csw - e * cp))
+            d = c1 - ph
+            xe += g * (lam * (sp * d + cp * c2) - om * (cp * d - sp * c2))
+        return xe, ve
+
+    def advance(self, x: float, v: float, f: float, amp: float, sp: float, cp: float,
+                T: float) -> tuple[float, float, float, float] | None:
+        """``(x, v, min x, max x)`` after ``T`` under ``F = f + amp sin(θ)``, ``θ`` starting at
+        ``(sin, cos) = (sp, cp)``; ``None`` if the period cannot be taken in closed form."""
+        fc = self.fc
+        f0 = f + amp * sp
+        spread = self.spread * T if amp else 0.0
+        if v == 0.0:
+            if -fc <= f0 <= fc:
+                if abs(f0) + spread <= fc:
+                    return x, 0.0, x, x
+                return None
+            c = 1.0 if f0 > 0.0 else -1.0
+        else:
+            c = 1.0 if v > 0.0 else -1.0
+        if amp and not self.usable:
+            return None
+        b = c * f0 - fc
+        a = (f - fc * c) / self.m
+        k = self.period(T)
+        if b >= spread:  # pushed along the motion throughout: no stop
+            xe, ve = self.flow(x, v, a, amp, sp, cp, k)
+            return (xe, ve, x, xe) if xe >= x else (xe, ve, xe, x)
+        if b + spread >= 0.0:
+            return None
+        xe, ve = self.flow(x, v, a, amp, sp, cp, k)
+        if c * ve > 0.0:  # slowing down, still moving at the end
+            return (xe, ve, x, xe) if xe >= x else (xe, ve, xe, x)
+        tau = self.stop(v, a, amp, sp, cp, T)
+        kt = self.consts(tau)
+        xs, _ = self.flow(x, v, a, amp, sp, cp, kt)
+        rest = T - tau
+        if amp:
+            sp, cp = sp * kt[5] + cp * kt[6], cp * kt[5] - sp * kt[6]
+        fs = f + amp * sp
+        spread = self.spread * rest if amp else 0.0
+        lo, hi = (x, xs) if xs >= x else (xs, x)
+        if -fc <= fs <= fc:  # sticks
+            if abs(fs) + spread > fc:
+                return None
+            return xs, 0.0, lo, hi
+        c = -c  # reverses (c fs < Fc, so fs < −Fc c)
+        if c * fs - fc < spread:
+            return None
+        xe, ve = self.flow(xs, 0.0, (f - fc * c) / self.m, amp, sp, cp, self.consts(rest))
+        return xe, ve, min(lo, xe), max(hi, xe)
+
+    def stop(self, v: float, a: float, amp: float, sp: float, cp: float, T: float) -> float:
+        """Stop time in ``(0, T]`` of a cart slowing down (``a`` opposes ``v``)."""
+        lam = self.lam
+        a0 = a + amp * sp / self.m
+        z = -lam * v / a0
+        tau = -v / a0 * (math.log1p(z) / z if z > 0.0 else 1.0)
+        tau = min(max(tau, 0.0), T)
+        if not amp:
+            return tau
+        for _ in range(NEWTON):
+            kt = self.consts(tau)
+            _, vt = self.flow(0.0, v, a, amp, sp, cp, kt)
+            snt = sp * kt[5] + cp * kt[6]
+            dv = -lam * vt + a + amp * snt / self.m
+            step = vt / dv
+            tau = min(max(tau - step, 0.0), T)
+            if abs(step) <= 1e-15 * T:
+                break
+        return tau
