@@ -7,7 +7,8 @@ per run in DIR, figures per experiment in DIR/<experiment>/, the table in DIR/me
 
 ``sweep``: every controller over a grid of plants (spring k, Coulomb levels, w1 amplitude,
 m2) with the model fixed at Table 1, batched; heat maps DIR/sweep-<controller>.png, metrics
-DIR/sweep-<controller>.npz, summary DIR/sweep.md.
+DIR/sweep-<controller>.npz, summary DIR/sweep.md. The summary lists every controller swept
+into DIR over the same grid and duration (so controllers can be swept one at a time).
 
 ``--docs FILE`` also rewrites the generated tables of FILE (between ``<!-- begin NAME -->``
 and ``<!-- end NAME -->`` markers) and copies the figures next to it (``figures/``).
@@ -109,22 +110,33 @@ def _sweep(args: argparse.Namespace) -> int:
     import shutil
 
     from ecp210.rig.experiment import EXPERIMENTS, experiment_config, update_generated
-    from ecp210.rig.sweep import DEFAULT_N, Grid, plot_heatmaps, summary_table, sweep
+    from ecp210.rig.sweep import (
+        DEFAULT_N,
+        Grid,
+        load_results,
+        plot_heatmaps,
+        summary_table,
+        sweep,
+    )
 
     variants = _variants(args.config or list(DEFAULT_SWEEP))
     grid = Grid.make(args.n or DEFAULT_N)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    results, maps = [], []
+    names = []
     for v in variants:
         cfg = experiment_config(EXPERIMENTS[0], v, args.duration)
         res = sweep(cfg, grid, name=v.name, backend=args.backend, jobs=args.jobs,
                     block=args.block)
         res.save(out / f"sweep-{v.name}.npz")
-        maps.append(plot_heatmaps(res, out / f"sweep-{v.name}.png", dpi=args.dpi))
-        results.append(res)
+        plot_heatmaps(res, out / f"sweep-{v.name}.png", dpi=args.dpi)
+        names.append(v.name)
         print(f"{v.name}: {grid.size} scenarios × {args.duration:g} s in {res.wall:.1f} s "
               f"({res.backend}, {args.jobs} jobs)")
+    results = load_results(out, grid, args.duration)
+    results.sort(key=lambda r: (r.name not in names, names.index(r.name) if r.name in names
+                                else 0, r.name))
+    maps = [out / f"sweep-{r.name}.png" for r in results]
     table = summary_table(results)
     (out / "sweep.md").write_text(table + "\n", encoding="utf-8")
     print(table)

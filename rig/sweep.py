@@ -257,11 +257,41 @@ class SweepResult:
         with np.errstate(invalid="ignore"):
             return (st <= settle) & (err <= band) & (self.metric("faults") == 0)
 
+    duration: float = 0.0
+    """Length of each scenario (s)."""
+
     def save(self, path: str | Path) -> Path:
+        """Write the metrics, the grid and how they were made (``.npz``)."""
         path = Path(path)
         np.savez_compressed(path, values=self.values, metrics=np.array(METRICS),
+                            name=self.name, wall=self.wall, backend=self.backend,
+                            duration=self.duration,
                             **{a: np.array(self.grid.axis(a)) for a in AXES})
         return path
+
+
+def load_result(path: str | Path) -> SweepResult:
+    """A :meth:`SweepResult.save` file read back; other layouts raise ConfigError."""
+    try:
+        with np.load(path) as d:
+            if tuple(str(m) for m in d["metrics"]) != METRICS:
+                raise ConfigError(f"sweep file {str(path)!r}: metrics {list(d['metrics'])} "
+                                  f"are not {list(METRICS)}")
+            grid = Grid(*(tuple(float(v) for v in d[a]) for a in AXES))
+            return SweepResult(str(d["name"]), grid, d["values"], float(d["wall"]),
+                               str(d["backend"]), float(d["duration"]))
+    except (OSError, KeyError, ValueError) as exc:
+        raise ConfigError(f"sweep file {str(path)!r}: cannot read: {exc}") from None
+
+
+def load_results(folder: str | Path, grid: Grid, duration: float) -> list[SweepResult]:
+    """Every sweep saved in ``folder`` over this grid and scenario length, by name."""
+    out = []
+    for f in sorted(Path(folder).glob("sweep-*.npz")):
+        r = load_result(f)
+        if r.grid == grid and r.duration == duration:
+            out.append(r)
+    return out
 
 
 def sweep(cfg: Config, grid: Grid, *, name: str = "", backend: str = "", jobs: int = 2,
@@ -303,7 +333,8 @@ def sweep(cfg: Config, grid: Grid, *, name: str = "", backend: str = "", jobs: i
     wall = time.perf_counter() - w0
     if tty:
         stream.write("\n")
-    return SweepResult(name, grid, values.reshape(*grid.shape, len(METRICS)), wall, backend)
+    return SweepResult(name, grid, values.reshape(*grid.shape, len(METRICS)), wall, backend,
+                       cfg.loop.duration)
 
 
 def _worst(a: np.ndarray, keep: tuple[int, int]) -> np.ndarray:

@@ -81,3 +81,21 @@ def test_pass_counts_and_heat_map(tmp_path: Path) -> None:
         "1/4", 1, 1, "0/2")
     png = plot_heatmaps(res, tmp_path / "h.png")
     assert png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_saved_sweeps_are_read_back_and_matched_by_grid(tmp_path: Path) -> None:
+    from ecp210.rig.sweep import load_result, load_results
+
+    grid = Grid(k=(105.0, 375.0), fc=(1.0,), w1=(0.0,), m2=(1.0,))
+    res = synthetic({"settle_time": np.array([1.0, np.nan]).reshape(grid.shape)}, grid)
+    res.duration = 10.0
+    res.save(tmp_path / "sweep-a.npz")
+    back = load_result(tmp_path / "sweep-a.npz")
+    assert (back.name, back.grid, back.duration) == ("synthetic", grid, 10.0)
+    np.testing.assert_array_equal(back.values, res.values)
+    assert len(load_results(tmp_path, grid, 10.0)) == 1
+    assert load_results(tmp_path, grid, 5.0) == []
+    assert load_results(tmp_path, Grid.make((3, 1, 1, 1)), 10.0) == []
+    (tmp_path / "sweep-bad.npz").write_bytes(b"junk")
+    with pytest.raises(ConfigError, match="sweep-bad"):
+        load_result(tmp_path / "sweep-bad.npz")
