@@ -13,7 +13,8 @@ converges (§5: "the controller will be activated after the settling-time of the
 the surface integrals start at the activation tick (the first tick at or after ``warmup``).
 u∞ uses the measured q1, q3 and the observed q̂2, q̂4 (§6.1: the observed velocities "were used
 as feedback in the controller"). Beyond the paper, ``controller.ki3 > 0`` adds integral action on
-q3 to u∞ (``−ki3 ∫ q3 dt`` while ``|q3| < i3_zone``; configs/robust.toml); 0 is the paper's (42).
+q3 to u∞ (``−ki3 ∫ q3 dt`` while ``|q3| < i3_zone`` and ``|q̂4| < i3_vmax``;
+configs/robust.toml); 0 is the paper's (42).
 """
 
 from __future__ import annotations
@@ -118,7 +119,7 @@ class SlidingModeController(_Base):
         hd = hinf_from_settings(model, hinf)
         self.gain = (0.0, 0.0, 0.0, 0.0) if name == "smc" else hd.K
         self.ki3 = c.ki3 if name != "smc" and hinf.enabled else 0.0
-        self.i3_zone = c.i3_zone
+        self.i3_zone, self.i3_vmax = c.i3_zone, c.i3_vmax
         self.i3 = 0.0
         self.design = Design(self.observer.conditions, hd, sliding_condition(
             beta=c.beta, delta0=c.delta0, fc1=model.fc1, m1=model.m1, w1_bound=c.w1_bound))
@@ -132,7 +133,7 @@ class SlidingModeController(_Base):
         surface = self.surface
         if self.active:
             surface.advance(self.q1_prev, self.uinf_prev, h)
-            if -self.i3_zone < q3 < self.i3_zone:
+            if -self.i3_zone < q3 < self.i3_zone and -self.i3_vmax < q4 < self.i3_vmax:
                 self.i3 += h * q3
         elif t < self.t_on:
             self.u = 0.0

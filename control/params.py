@@ -46,10 +46,15 @@ class ControllerSettings(Settings):
     ki3: float = param(
         0.0, nonneg(),
         "integral action on q3, beyond the paper (configs/robust.toml): u∞ of (42) gets "
-        "−ki3 ∫ q3 dt, the integral running only while |q3| < i3_zone; it removes the stall "
+        "−ki3 ∫ q3 dt, the integral running only while |q3| < i3_zone and |q̂4| < i3_vmax; it "
+        "removes the stall "
         "of cart 2 in the backlash/stiction equilibrium set (DESIGN.md #7). 0 = the paper",
         "1/s³")
     i3_zone: float = param(0.003, positive(), "|q3| below which the ki3 integral runs", "m")
+    i3_vmax: float = param(1.0, positive(),
+                           "the ki3 integral runs only while |q̂4| < i3_vmax (cart 2 at rest: "
+                           "it then pushes only against stiction, no wind-up while cart 2 "
+                           "moves); 1 m/s = no condition", "m/s")
     warmup: float = param(
         0.3, nonneg(),
         "hold 0 N this long while the observer converges, then start the surface integrals (§5: "
