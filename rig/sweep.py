@@ -389,7 +389,8 @@ def plot_heatmaps(res: SweepResult, path: str | Path, dpi: int = 90) -> Path:
 
 
 def summary_rows(results: Sequence[SweepResult]) -> list[dict[str, Any]]:
-    """Per variant: pass counts over the whole grid and over the k axis at nominal fc, w1, m2."""
+    """Per variant: pass counts over the whole grid and over the k axis at nominal fc, w1, m2;
+    steady errors of the runs without a fault, settle times of those that settled."""
     rows = []
     for r in results:
         p = r.passed()
@@ -398,15 +399,18 @@ def summary_rows(results: Sequence[SweepResult]) -> list[dict[str, Any]]:
                         for a, v in (("fc", 1.0), ("w1", 0.0), ("m2", 1.0)))
         kline = (f"{int(p[(slice(None), *nominal)].sum())}/{len(g.k)}"
                  if None not in nominal else "—")
-        err = r.metric("steady_error")
+        faulted = r.metric("faults") > 0
+        err = r.metric("steady_error")[~faulted] * 1e3
         st = r.metric("settle_time")
+        fin = st[np.isfinite(st)]
         rows.append({
             "variant": r.name, "scenarios": g.size, "pass": f"{int(p.sum())}/{g.size}",
-            "k line": kline, "faults": int((r.metric("faults") > 0).sum()),
+            "k line": kline, "faults": int(faulted.sum()),
             "never settled": int(np.isnan(st).sum()),
-            "median err (mm)": float(np.nanmedian(err)) * 1e3,
-            "worst err (mm)": float(np.nanmax(err)) * 1e3,
-            "median settle (s)": float(np.nanmedian(st)) if np.isfinite(st).any() else math.nan,
+            "median err (mm)": float(np.median(err)) if len(err) else math.nan,
+            "worst err (mm)": float(np.max(err)) if len(err) else math.nan,
+            "median settle (s)": float(np.median(fin)) if len(fin) else math.nan,
+            "worst settle (s)": float(np.max(fin)) if len(fin) else math.nan,
             "wall (s)": r.wall, "backend": r.backend})
     return rows
 
