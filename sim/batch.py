@@ -4,8 +4,11 @@ Each scenario is a full :class:`PlantSettings` (its own masses, friction, backla
 perturbations — validated, so bad values raise :class:`ConfigError`); all share the
 integrator and the substep. ``integrator = "substep"`` runs the Moreau–Jean scheme of
 :mod:`ecp210.sim.moreau` elementwise (the same floating-point operations as the scalar path);
-``"exact"`` propagates every scenario's mode by its matrix exponential at once and hands the
-few scenarios with an event inside the period to the scalar event-driven stepper.
+``"exact"`` takes the scenarios whose carts are decoupled in the backlash gap by the closed
+forms of :mod:`ecp210.sim.gap` (elementwise, stops and reversals included), propagates the
+others' modes by their matrix exponentials at once, and runs the chunks with an event through
+the vectorised event rounds of :mod:`ecp210.sim.events` — the same operations as the scalar
+path, scenario by scenario.
 """
 
 from __future__ import annotations
@@ -16,8 +19,10 @@ from typing import Any
 import numpy as np
 
 from ecp210.errors import ConfigError
-from ecp210.sim.exact import BOUNDARY, MODES, ExactStepper, mode_coef, mode_matrix
+from ecp210.sim.events import Events, cart_mode
+from ecp210.sim.exact import BOUNDARY, DEGREE, MODES, ExactStepper, mode_coef, mode_matrix
 from ecp210.sim.expm import expm
+from ecp210.sim.gap import Sliders
 from ecp210.sim.params import PlantSettings
 
 _KINDS = {"none": 0, "constant": 1, "step": 2, "sine": 3}
@@ -43,6 +48,30 @@ class Waves:
     def const(self, t: float) -> np.ndarray:
         """Constant part (constant / step kinds)."""
         return np.where(((self.kind == 1) | (self.kind == 2)) & (t >= self.t0), self.amp, 0.0)
+
+    def at(self, k: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """``w(t)`` of scenarios ``k`` at their own times ``t``."""
+        kind = self.kind[k]
+        on = (kind != 0) & (t >= self.t0[k])
+        return np.where(on, self.amp[k] * np.where(kind == 3, np.sin(
+            self.omega[k] * t + self.phase[k]), 1.0), 0.0)
+
+    def series(self, k: np.ndarray, t: np.ndarray, base: np.ndarray) -> np.ndarray:
+        """Taylor coefficients ``(n, DEGREE + 1)`` of ``base + w(t + s)`` in ``s`` (scenarios
+        ``k``), as :func:`ecp210.sim.exact._series`."""
+        out = np.zeros((len(k), DEGREE + 1))
+        out[:, 0] = base + self.at(k, t)
+        on = self.sine[k] & (t >= self.t0[k])
+        if on.any():
+            om = self.omega[k]
+            th = om * t + self.phase[k]
+            sn, cs = np.sin(th), np.cos(th)
+            cyc = (sn, cs, -sn, -cs)
+            c = self.amp[k]
+            for n in range(1, DEGREE + 1):
+                c = c * (om / n)
+                out[:, n] = np.where(on, c * cyc[n % 4], 0.0)
+        return out
 
     def rate(self, t: float) -> np.ndarray:
         """dw/dt."""
@@ -95,8 +124,16 @@ class BatchPlant:
         self.w1 = Waves([s.w1 for s in scenarios])
         self.w2 = Waves([s.w2 for s in scenarios])
         self.exact = first.integrator == "exact"
+        self.pieces = (self.c > 0.0) & (self.k > 0.0)
+        self.decouples = self.pieces | (self.k == 0.0)
+        """Scenarios whose spring can be slack (closed forms of :mod:`ecp210.sim.gap`)."""
+        self.slide1 = Sliders(self.m1, self.s1, self.fc1, np.where(self.w1.sine, self.w1.amp, 0.0),
+                              self.w1.omega)
+        self.slide2 = Sliders(self.m2, self.s2, self.fc2, np.where(self.w2.sine, self.w2.amp, 0.0),
+                              self.w2.omega)
         self.substep = first.substep
         self._steppers: dict[int, ExactStepper] = {}
+        self.events = Events(self)
         self._rows: dict[float, np.ndarray] = {}
         self._have: dict[float, np.ndarray] = {}
         self.reset()
@@ -265,11 +302,51 @@ class BatchPlant:
         return rows
 
     def _step_exact(self, u: np.ndarray, dt: float) -> None:
+        gap = self._gap(u, dt) if self.decouples.any() else None
+        if gap is not None and gap[0].all():
+            _, self.x1, self.v1, self.x2, self.v2 = gap
+            return
+        todo = None if gap is None else ~gap[0]
         chunk = min(self.stepper_chunk(), dt)
         n = max(1, int(np.ceil(dt / chunk - 1e-9)))
         T = dt / n
         for i in range(n):
-            self._chunk(u, self.t + i * T, T)
+            self._chunk(u, self.t + i * T, T, todo)
+        if gap is not None:
+            ok, x1, v1, x2, v2 = gap
+            self.x1, self.v1 = np.where(ok, x1, self.x1), np.where(ok, v1, self.v1)
+            self.x2, self.v2 = np.where(ok, x2, self.x2), np.where(ok, v2, self.v2)
+
+    def _piece(self, d: np.ndarray, dv: np.ndarray) -> np.ndarray:
+        """Elementwise :meth:`ExactStepper.piece`."""
+        hc = self.hc
+        piece = np.where(np.abs(d - hc) <= BOUNDARY, np.where(dv > 0.0, 1, 0),
+                         np.where(np.abs(d + hc) <= BOUNDARY, np.where(dv < 0.0, -1, 0),
+                                  np.where(d > hc, 1, np.where(d < -hc, -1, 0))))
+        return np.where(self.pieces, piece, 1)
+
+    def _switching(self, t: float, te: float) -> np.ndarray:
+        """Scenarios whose perturbation switches on inside ``(t, te)``."""
+        w1, w2 = self.w1, self.w2
+        return ((w1.kind != 0) & (t < w1.t0) & (w1.t0 < te)
+                | (w2.kind != 0) & (t < w2.t0) & (w2.t0 < te))
+
+    def _gap(self, u: np.ndarray, dt: float) -> tuple[np.ndarray, ...]:
+        """Vectorised :meth:`ExactStepper.decoupled`: ``(ok, x1, v1, x2, v2)`` after ``dt``,
+        valid where ``ok``."""
+        t = self.t
+        x1, v1, x2, v2 = self.x1, self.v1, self.x2, self.v2
+        w1, w2 = self.w1, self.w2
+        on1, on2 = w1.sine & (t >= w1.t0), w2.sine & (t >= w2.t0)
+        th1, th2 = w1.omega * t + w1.phase, w2.omega * t + w2.phase
+        a1, b1, lo1, hi1, ok1 = self.slide1.advance(x1, v1, u + w1.const(t), on1, np.sin(th1),
+                                                    np.cos(th1), dt)
+        a2, b2, lo2, hi2, ok2 = self.slide2.advance(x2, v2, w2.const(t), on2, np.sin(th2),
+                                                    np.cos(th2), dt)
+        slack = ~self.pieces | ((self._piece(x1 - x2, v1 - v2) == 0) & (lo1 - hi2 >= -self.hc)
+                                & (hi1 - lo2 <= self.hc))
+        ok = self.decouples & slack & ok1 & ok2 & ~self._switching(t, t + dt)
+        return ok, a1, b1, a2, b2
 
     def stepper_chunk(self) -> float:
         """Longest chunk every scenario allows (see :data:`ecp210.sim.exact.RHO_CHUNK`)."""
@@ -278,24 +355,22 @@ class BatchPlant:
             c = self._chunk_len = min(self.stepper(i).max_chunk for i in range(self.n))
         return c
 
-    def _chunk(self, u: np.ndarray, t: float, T: float) -> None:
-        """Vectorised :meth:`ExactStepper.chunk`; event scenarios go to the scalar stepper."""
+    def _chunk(self, u: np.ndarray, t: float, T: float, todo: np.ndarray | None) -> None:
+        """Vectorised :meth:`ExactStepper.chunk`; event scenarios go to the scalar stepper
+        (only those in ``todo``, if given: the others are taken elsewhere)."""
         x1, v1, x2, v2 = self.x1, self.v1, self.x2, self.v2
         te = t + T
         w1, w2 = self.w1, self.w2
         fa1, fa2, fb1, fb2 = u + w1(t), w2(t), u + w1(te), w2(te)
         d, dv = x1 - x2, v1 - v2
         hc, k = self.hc, self.k
-        pieces = (self.c > 0.0) & (k > 0.0)
-        piece = np.where(np.abs(d - hc) <= BOUNDARY, np.where(dv > 0.0, 1, 0),
-                         np.where(np.abs(d + hc) <= BOUNDARY, np.where(dv < 0.0, -1, 0),
-                                  np.where(d > hc, 1, np.where(d < -hc, -1, 0))))
-        piece = np.where(pieces, piece, 1)
+        pieces = self.pieces
+        piece = self._piece(d, dv)
         kap = np.where(piece != 0, k, 0.0)
         e = np.where(pieces, piece * hc, 0.0)
         f = kap * (d - e)
-        c1 = _cart(v1, fa1 - f, self.fc1)
-        c2 = _cart(v2, fa2 + f, self.fc2)
+        c1 = cart_mode(v1, fa1 - f, self.fc1)
+        c2 = cart_mode(v2, fa2 + f, self.fc2)
         idx = (c1 + 1) * 9 + (c2 + 1) * 3 + (piece + 1)
         R = self._flows(T, idx)[idx, np.arange(self.n)]
         sn1, cs1 = np.sin(w1.omega * t + w1.phase), np.cos(w1.omega * t + w1.phase)
@@ -338,21 +413,14 @@ class BatchPlant:
                      hc - np.maximum(np.abs(d), np.abs(de)) - sep)))
         still = st1 & st2 & ~w1.sine & ~w2.sine
         ok = still | ((ok1 > 0.0) & (ok2 > 0.0) & (ok3 > 0.0))
-        sw = (w1.kind != 0) & (t < w1.t0) & (w1.t0 < te) | (w2.kind != 0) & (t < w2.t0) & (
-            w2.t0 < te)
+        sw = self._switching(t, te)
         self.x1, self.v1, self.x2, self.v2 = x1e, v1e, x2e, v2e
-        for i in np.flatnonzero(~ok | sw):
-            s = self.stepper(int(i))
-            yi = (float(x1[i]), float(v1[i]), float(x2[i]), float(v2[i]))
-            ui = float(u[i])
-            if sw[i]:
-                out = s.advance(yi, t, ui, T)
-            else:
-                out = s.events_path((int(c1[i]), int(c2[i]), int(piece[i])), yi, t, ui, T)
+        redo = (~ok | sw) if todo is None else (~ok | sw) & todo
+        for i in np.flatnonzero(redo & sw):
+            out = self.stepper(int(i)).advance((float(x1[i]), float(v1[i]), float(x2[i]),
+                                                float(v2[i])), t, float(u[i]), T)
             self.x1[i], self.v1[i], self.x2[i], self.v2[i] = out
-
-
-def _cart(v: np.ndarray, g: np.ndarray, fc: np.ndarray) -> np.ndarray:
-    """Elementwise :func:`ecp210.sim.exact._cart`."""
-    return np.where(v > 0.0, 1, np.where(v < 0.0, -1, np.where(
-        (-fc <= g) & (g <= fc), 0, np.where(g > 0.0, 1, -1))))
+        j = np.flatnonzero(redo & ~sw)
+        if j.size:
+            self.x1[j], self.v1[j], self.x2[j], self.v2[j] = self.events.run(
+                j, c1[j], c2[j], piece[j], (x1[j], v1[j], x2[j], v2[j]), t, u[j], T)

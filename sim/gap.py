@@ -28,6 +28,9 @@ the caller checks with them that ``x1 − x2`` stays in the gap.
 from __future__ import annotations
 
 import math
+from typing import Any
+
+import numpy as np
 
 SERIES = 1e-3
 """Below this ``λ τ``, ``Ψ`` is summed as a series (the closed form would cancel)."""
@@ -156,3 +159,111 @@ class Slider:
             if abs(step) <= 1e-15 * T:
                 break
         return tau
+
+
+# ---------------------------------------------------------------- N scenarios at once
+class Sliders:
+    """:class:`Slider` of N scenarios (parameter arrays); :meth:`advance` works elementwise
+    like :meth:`Slider.advance`, with a mask of the scenarios it could take."""
+
+    def __init__(self, m: np.ndarray, sigma: np.ndarray, fc: np.ndarray, amp: np.ndarray,
+                 om: np.ndarray) -> None:
+        self.m, self.lam, self.fc, self.om, self.amp = m, sigma / m, fc, om, amp
+        self.spread = np.abs(amp) * om
+        self.den = self.lam ** 2 + om ** 2
+        self.usable = (amp == 0.0) | (self.den >= 1e-6)
+        self._om = np.where(om != 0.0, om, 1.0)
+        self._gain = np.where(amp != 0.0, amp, 0.0) / (m * np.where(self.den > 0, self.den, 1.0))
+        self._period: dict[float, tuple[np.ndarray, ...]] = {}
+
+    def consts(self, s: np.ndarray | float, j: Any = slice(None)) -> tuple[np.ndarray, ...]:
+        """:meth:`Slider.consts` of the scenarios ``j`` over intervals ``s``."""
+        lam, om, omd = self.lam[j], self.om[j], self._om[j]
+        z = lam * s
+        em = np.expm1(-z)
+        zs = np.where(z > 0.0, z, 1.0)
+        p1 = np.where(z > 0.0, -em / zs, 1.0)
+        p2 = np.where(z > SERIES, (z + em) / (zs * zs), 0.5 - z * (1 / 6 - z * (1 / 24 - z / 120)))
+        w = om * s
+        c1 = np.where(om != 0.0, np.sin(w) / omd, s)
+        c2 = np.where(om != 0.0, 2.0 * np.sin(0.5 * w) ** 2 / omd, 0.0)
+        return 1.0 + em, p1 * s, p2 * s * s, c1, c2, np.cos(w), np.sin(w)
+
+    def period(self, T: float) -> tuple[np.ndarray, ...]:
+        """:meth:`consts` of a whole period, all scenarios (cached)."""
+        k = self._period.get(T)
+        if k is None:
+            k = self._period[T] = self.consts(T)
+        return k
+
+    def flow(self, x: np.ndarray, v: np.ndarray, a: np.ndarray, on: np.ndarray,
+             sp: np.ndarray, cp: np.ndarray, k: tuple[np.ndarray, ...],
+             j: Any = slice(None)) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`Slider.flow` (``on``: the sine acts) of the scenarios ``j``."""
+        e, ph, ps, c1, c2, cw, sw = k
+        lam, om, g = self.lam[j], self.om[j], np.where(on, self._gain[j], 0.0)
+        snw, csw = sp * cw + cp * sw, cp * cw - sp * sw
+        d = c1 - ph
+        ve = v * e + a * ph + g * (lam * (snw - e * sp) - om * (csw - e * cp))
+        xe = x + v * ph + a * ps + g * (lam * (sp * d + cp * c2) - om * (cp * d - sp * c2))
+        return xe, ve
+
+    def advance(self, x: np.ndarray, v: np.ndarray, f: np.ndarray, on: np.ndarray,
+                sp: np.ndarray, cp: np.ndarray, T: float) -> tuple[np.ndarray, ...]:
+        """``(x, v, min x, max x, ok)`` after ``T`` (see :meth:`Slider.advance`); ``on``: the
+        sine acts in this period."""
+        fc, m = self.fc, self.m
+        amp = np.where(on, self.amp, 0.0)
+        f0 = f + amp * sp
+        spread = np.where(on, self.spread * T, 0.0)
+        stuck = (v == 0.0) & (-fc <= f0) & (f0 <= fc)
+        c = np.where(v > 0.0, 1.0, np.where(v < 0.0, -1.0, np.where(f0 > 0.0, 1.0, -1.0)))
+        b = c * f0 - fc
+        a = (f - fc * c) / m
+        xe, ve = self.flow(x, v, a, on, sp, cp, self.period(T))
+        decel = b + spread < 0.0
+        ok = np.where(stuck, np.abs(f0) + spread <= fc,
+                      (b >= spread) | decel) & (self.usable | ~on)
+        xe = np.where(stuck, x, xe)
+        ve = np.where(stuck, 0.0, ve)
+        lo, hi = np.minimum(x, xe), np.maximum(x, xe)
+        j = np.flatnonzero(ok & ~stuck & decel & (c * ve <= 0.0))
+        if j.size:
+            xs, xe[j], ve[j], ok[j] = self.stopped(j, x[j], v[j], f[j], on[j], sp[j], cp[j],
+                                                   c[j], a[j], T)
+            lo[j] = np.minimum(np.minimum(x[j], xs), xe[j])
+            hi[j] = np.maximum(np.maximum(x[j], xs), xe[j])
+        return xe, ve, lo, hi, ok
+
+    def stopped(self, j: np.ndarray, x: np.ndarray, v: np.ndarray, f: np.ndarray,
+                on: np.ndarray, sp: np.ndarray, cp: np.ndarray, c: np.ndarray, a: np.ndarray,
+                T: float) -> tuple[np.ndarray, ...]:
+        """``(x at the stop, x, v, ok)`` at the end for scenarios ``j`` that stop inside the
+        period, then stick or reverse (pushed along, no second stop)."""
+        lam, fc, m = self.lam[j], self.fc[j], self.m[j]
+        amp = np.where(on, self.amp[j], 0.0)
+        a0 = a + amp * sp / m
+        z = -lam * v / a0
+        zs = np.where(z > 0.0, z, 1.0)
+        tau = np.clip(-v / a0 * np.where(z > 0.0, np.log1p(z) / zs, 1.0), 0.0, T)
+        if on.any():
+            for _ in range(NEWTON):
+                kt = self.consts(tau, j)
+                _, vt = self.flow(0.0, v, a, on, sp, cp, kt, j)
+                dv = -lam * vt + a + amp * (sp * kt[5] + cp * kt[6]) / m
+                step = np.where(on, vt / dv, 0.0)
+                tau = np.clip(tau - step, 0.0, T)
+                if np.abs(step).max() <= 1e-15 * T:
+                    break
+        kt = self.consts(tau, j)
+        xs, _ = self.flow(x, v, a, on, sp, cp, kt, j)
+        rest = T - tau
+        sp, cp = (np.where(on, sp * kt[5] + cp * kt[6], sp),
+                  np.where(on, cp * kt[5] - sp * kt[6], cp))
+        fs = f + amp * sp
+        spread = np.where(on, self.spread[j] * rest, 0.0)
+        sticks = (-fc <= fs) & (fs <= fc)
+        c = -c
+        xe, ve = self.flow(xs, 0.0, (f - fc * c) / m, on, sp, cp, self.consts(rest, j), j)
+        ok = np.where(sticks, np.abs(fs) + spread <= fc, c * fs - fc >= spread)
+        return xs, np.where(sticks, xs, xe), np.where(sticks, 0.0, ve), ok

@@ -117,3 +117,36 @@ def test_extreme_but_valid_parameters_run_without_numpy_warnings() -> None:
         for _ in range(200):
             p.step(0.0, 1e-3)
         assert math.isfinite(p.state.x2)
+
+
+def test_batched_equals_scalar_on_a_chattering_command() -> None:
+    """A sliding-mode-like command (sign flips every period, cart 1 reversing inside most of
+    them, in the gap and against the spring) over scenarios with sine perturbations, zero
+    viscous friction and no spring: the vectorised closed forms and event rounds agree with
+    the scalar path to 1e-12 m, stick patterns included."""
+    n = 12
+    rng = np.random.default_rng(7)
+    bp = BatchPlant.from_arrays(
+        PlantSettings(), k=np.where(np.arange(n) == 0, 0.0, rng.uniform(105.0, 375.0, n)),
+        c=rng.uniform(0.004, 0.02, n), sigma01=np.where(np.arange(n) % 4 == 1, 0.0, 10.0),
+        fc2=rng.uniform(0.05, 0.3, n),
+        w1_kind=np.array(["sine", "none", "sine", "step"] * (n // 4)),
+        w1_amplitude=rng.uniform(-0.1, 0.1, n), w1_omega=rng.uniform(0.5, 40.0, n),
+        w1_t0=rng.uniform(0.0, 0.3, n))
+    plants = [Plant(s) for s in bp.scenarios]
+    bias = rng.uniform(-0.2, 0.2, n)
+    worst, stops = 0.0, 0
+    for i in range(1200):
+        u = bias * (i > 300) + np.where(i % 2, 0.35, -0.33) * (i < 1000)
+        bp.step(u, 1e-3)
+        for j, p in enumerate(plants):
+            p.step(float(u[j]), 1e-3)
+        x1 = np.array([p.state.x1 for p in plants])
+        x2 = np.array([p.state.x2 for p in plants])
+        worst = max(worst, np.abs(bp.x1 - x1).max(), np.abs(bp.x2 - x2).max())
+        v1 = np.array([p.state.v1 for p in plants])
+        assert np.array_equal(bp.v1 == 0.0, v1 == 0.0)
+        stops += int((v1 == 0.0).sum())
+    assert worst < 1e-12
+    assert stops > 0
+    assert (np.abs(bp.x1 - bp.x2) > 0.5 * bp.c).any()  # some reached the spring
