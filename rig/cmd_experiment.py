@@ -59,6 +59,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     sp.add_argument("--backend", choices=("batch", "runs"), default="",
                     help="batch: one BatchPlant per block (default when sim.batch exists); "
                          "runs: one single lockstep run per scenario")
+    sp.add_argument("--replot", action="store_true",
+                    help="do not run: redraw the heat maps and the summary from the sweeps "
+                         "saved in DIR (same grid and duration)")
     _common(sp)
     sp.set_defaults(func=_sweep)
 
@@ -109,7 +112,7 @@ def _paper(args: argparse.Namespace) -> int:
 def _sweep(args: argparse.Namespace) -> int:
     import shutil
 
-    from ecp210.rig.experiment import EXPERIMENTS, experiment_config, update_generated
+    from ecp210.rig.experiment import EXPERIMENTS, VARIANTS, experiment_config, update_generated
     from ecp210.rig.sweep import (
         DEFAULT_N,
         Grid,
@@ -123,19 +126,23 @@ def _sweep(args: argparse.Namespace) -> int:
     grid = Grid.make(args.n or DEFAULT_N)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    names = []
-    for v in variants:
+    for v in [] if args.replot else variants:
         cfg = experiment_config(EXPERIMENTS[0], v, args.duration)
         res = sweep(cfg, grid, name=v.name, backend=args.backend, jobs=args.jobs,
                     block=args.block)
         res.save(out / f"sweep-{v.name}.npz")
         plot_heatmaps(res, out / f"sweep-{v.name}.png", dpi=args.dpi)
-        names.append(v.name)
         print(f"{v.name}: {grid.size} scenarios × {args.duration:g} s in {res.wall:.1f} s "
               f"({res.backend}, {args.jobs} jobs)")
     results = load_results(out, grid, args.duration)
-    results.sort(key=lambda r: (r.name not in names, names.index(r.name) if r.name in names
-                                else 0, r.name))
+    if args.replot:
+        wanted = {v.name for v in variants} if args.config else None
+        results = [r for r in results if wanted is None or r.name in wanted]
+        for r in results:
+            plot_heatmaps(r, out / f"sweep-{r.name}.png", dpi=args.dpi)
+    order = list(VARIANTS)
+    results.sort(key=lambda r: (order.index(r.name) if r.name in order else len(order),
+                                r.name))
     maps = [out / f"sweep-{r.name}.png" for r in results]
     table = summary_table(results)
     (out / "sweep.md").write_text(table + "\n", encoding="utf-8")

@@ -366,24 +366,25 @@ def plot_heatmaps(res: SweepResult, path: str | Path, dpi: int = 90) -> Path:
                 (_worst(err, (0, j)), "worst steady error (mm)",
                  colors.LogNorm(vmin=1e-3, vmax=20.0)),
                 (_worst(settle, (0, j)), "worst settle time (s)",
-                 colors.Normalize(vmin=0.0, vmax=10.0)))):
+                 colors.Normalize(vmin=0.0, vmax=4.0)))):
             a = ax[row, col]
-            cmap = colormaps["viridis"].with_extremes(bad="0.35")
+            cmap = colormaps["viridis"].with_extremes(bad="0.35", over="orangered")
             im = a.imshow(np.ma.masked_invalid(data).T, origin="lower", aspect="auto",
                           cmap=cmap, norm=norm)
             a.set_xticks(range(len(g.k)), [f"{v:.0f}" for v in g.k], fontsize=7)
             a.set_yticks(range(len(g.axis(other))), [f"{v:.3g}" for v in g.axis(other)],
                          fontsize=7)
+            a.set_title(f"cell: passing of {per}", fontsize=8)
             a.set_xlabel(AXIS_DOC["k"])
             a.set_ylabel(AXIS_DOC[other])
             for xi in range(len(g.k)):
                 for yi in range(len(g.axis(other))):
-                    a.text(xi, yi, f"{cnt[xi, yi]}/{per}", ha="center", va="center",
+                    a.text(xi, yi, str(cnt[xi, yi]), ha="center", va="center",
                            fontsize=6, color="w", path_effects=outline)
-            fig.colorbar(im, ax=a, label=label, shrink=0.9)
-    fig.suptitle(f"{res.name}: worst case over the other axes (grey: never settled or "
-                 f"fault); cell text: scenarios passing (settle ≤ {SETTLE_LIMIT:g} s, "
-                 f"error ≤ 0.5 mm)", fontsize=10)
+            fig.colorbar(im, ax=a, label=label, shrink=0.9, extend="max")
+    fig.suptitle(f"{res.name}: worst case over the other two axes (grey: never settled or "
+                 f"fault; red: beyond the scale); cell text: scenarios passing (settle ≤ "
+                 f"{SETTLE_LIMIT:g} s, error ≤ 0.5 mm)", fontsize=10)
     fig.savefig(path, dpi=dpi)
     return Path(path)
 

@@ -1,0 +1,86 @@
+"""Benchmark of the robustness sweep back ends (``ecp210 experiment sweep``).
+
+Runs the same scenarios three ways in one process, one after the other: ``runs`` (one lockstep
+``run_sil`` per scenario, the reference), ``batch`` (one BatchPlant for all, scalar controllers)
+and ``batch`` split over ``--jobs`` processes; reports wall time per simulated scenario-second and
+the ratio to the reference, and checks that the metrics agree. Figures vary with the machine's
+load; only the ratios mean something.
+
+    python tools/bench_experiments.py [--scenarios 40] [--duration 2] [--write]
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ecp210.rig.experiment import EXPERIMENTS, VARIANTS, experiment_config
+from ecp210.rig.sweep import Grid, run_batch, run_single, sweep
+
+SECTION = "## experiments"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenarios", type=int, default=40, help="scenarios (k axis), default 40")
+    ap.add_argument("--duration", type=float, default=2.0, help="scenario length (s)")
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--controller", default="robust", choices=sorted(VARIANTS))
+    ap.add_argument("--write", action="store_true", help="update docs/benchmarks.md")
+    args = ap.parse_args()
+    cfg = experiment_config(EXPERIMENTS[0], VARIANTS[args.controller], args.duration)
+    grid = Grid.make((args.scenarios, 1, 1, 1))
+    plants = grid.plants(cfg.plant)
+    sim_s = args.scenarios * args.duration
+    load = os.getloadavg()[0]
+    rows, results = [], {}
+    for name, fn in (("runs: one run_sil per scenario (reference)",
+                      lambda: run_single(cfg, plants)),
+                     ("batch: one BatchPlant, 1 process", lambda: run_batch(cfg, plants)),
+                     (f"batch: {args.jobs} processes", lambda: sweep(
+                         cfg, grid, jobs=args.jobs, block=-(-args.scenarios // args.jobs),
+                         stream=io.StringIO()).values.reshape(args.scenarios, -1))):
+        w0 = time.perf_counter()
+        results[name] = fn()
+        rows.append((name, time.perf_counter() - w0))
+    ref_name, ref = rows[0]
+    agree = all(np.array_equal(v, results[ref_name], equal_nan=True) for v in results.values())
+    lines = [
+        SECTION, "",
+        f"`python tools/bench_experiments.py --scenarios {args.scenarios} --duration "
+        f"{args.duration:g} --jobs {args.jobs} --controller {args.controller}` "
+        f"({platform.node()}, Python {platform.python_version()}, "
+        f"{time.strftime('%Y-%m-%d %H:%M')}, load average {load:.1f} before the run, "
+        f"{os.cpu_count()} CPUs). {args.scenarios} plants (k from 105 to 375 N/m) × "
+        f"{args.duration:g} s of lockstep SIL at 1 kHz; metrics identical in all three: "
+        f"{'yes' if agree else 'NO'}.", "",
+        "| back end | wall (s) | wall per scenario-second (ms) | speed-up vs runs |",
+        "|---|---:|---:|---:|",
+    ]
+    for name, wall in rows:
+        lines.append(f"| {name} | {wall:.2f} | {1e3 * wall / sim_s:.1f} | {ref / wall:.2f}× |")
+    lines.append("")
+    text = "\n".join(lines)
+    print(text)
+    if args.write:
+        doc = Path(__file__).resolve().parent.parent / "docs" / "benchmarks.md"
+        old = doc.read_text(encoding="utf-8")
+        if SECTION in old:
+            head, rest = old.split(SECTION, 1)
+            nxt = rest.find("\n## ")
+            new = head + text + (rest[nxt + 1:] if nxt >= 0 else "")
+        else:
+            new = old.rstrip("\n") + "\n\n" + text
+        doc.write_text(new, encoding="utf-8")
+    return 0 if agree else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
