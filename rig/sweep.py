@@ -348,10 +348,9 @@ def _worst(a: np.ndarray, keep: tuple[int, int]) -> np.ndarray:
 def plot_heatmaps(res: SweepResult, path: str | Path, dpi: int = 90) -> Path:
     """Worst-case steady error and settle time over k × (fc, w1, m2), one figure per variant;
     each cell also shows how many of its scenarios pass (settle ≤ 2 s, error ≤ 0.5 mm)."""
-    from matplotlib import colormaps, colors, patheffects
+    from matplotlib import colormaps, colors
     from matplotlib.figure import Figure
 
-    outline = [patheffects.withStroke(linewidth=1.5, foreground="k")]
     g = res.grid
     fig = Figure(figsize=(12, 6.5), layout="constrained")
     ax = fig.subplots(2, 3, squeeze=False)
@@ -377,10 +376,11 @@ def plot_heatmaps(res: SweepResult, path: str | Path, dpi: int = 90) -> Path:
             a.set_title(f"cell: passing of {per}", fontsize=8)
             a.set_xlabel(AXIS_DOC["k"])
             a.set_ylabel(AXIS_DOC[other])
+            shade = np.ma.filled(norm(np.ma.masked_invalid(data)), 0.0)
             for xi in range(len(g.k)):
                 for yi in range(len(g.axis(other))):
-                    a.text(xi, yi, str(cnt[xi, yi]), ha="center", va="center",
-                           fontsize=6, color="w", path_effects=outline)
+                    a.text(xi, yi, str(cnt[xi, yi]), ha="center", va="center", fontsize=6,
+                           color="k" if shade[xi, yi] > 0.6 else "w")
             fig.colorbar(im, ax=a, label=label, shrink=0.9, extend="max")
     fig.suptitle(f"{res.name}: worst case over the other two axes (grey: never settled or "
                  f"fault; red: beyond the scale); cell text: scenarios passing (settle ≤ "
