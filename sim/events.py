@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ecp210.sim.exact import DEGREE, MAX_EVENTS, SAMPLES
+from ecp210.sim.exact import DEGREE, MAX_EVENTS, SAMPLES, mode_coef
 
 if TYPE_CHECKING:
     from ecp210.sim.batch import BatchPlant
@@ -36,25 +36,28 @@ def horner(c: np.ndarray, s: np.ndarray) -> np.ndarray:
 
 
 def roots(g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Elementwise :func:`ecp210.sim.exact._root` (Illinois) of polynomials ``g`` (rows)."""
+    """Elementwise :func:`ecp210.sim.exact._root` of polynomials ``g`` (rows); the iterates'
+    values and slopes are power sums (fewer numpy calls than Horner, same to rounding)."""
     glo, ghi = horner(g, lo), horner(g, hi)
-    side = np.zeros(len(lo), dtype=int)
+    same = ghi == glo
+    s = np.where(same, 0.5 * (lo + hi), hi - ghi * (hi - lo) / np.where(same, 1.0, ghi - glo))
+    n = np.arange(g.shape[1])
+    dg = g[:, 1:] * n[1:]
     live = np.ones(len(lo), dtype=bool)
     for _ in range(60):
-        live &= ~(hi - lo <= 1e-15 + 1e-13 * hi)
+        tol = 1e-15 + 1e-13 * hi
+        live &= ~(hi - lo <= tol)
         if not live.any():
             break
-        same = ghi == glo
-        s = np.where(same, 0.5 * (lo + hi),
-                     hi - ghi * (hi - lo) / np.where(same, 1.0, ghi - glo))
         s = np.where((lo < s) & (s < hi), s, 0.5 * (lo + hi))
-        gs = horner(g, s)
-        neg, pos = live & (gs < 0.0), live & ~(gs < 0.0)
-        hi, ghi = np.where(neg, s, hi), np.where(neg, gs, ghi)
-        lo, glo = np.where(pos, s, lo), np.where(pos, gs, glo)
-        glo = np.where(neg & (side == -1), glo * 0.5, glo)
-        ghi = np.where(pos & (side == 1), ghi * 0.5, ghi)
-        side = np.where(neg, -1, np.where(pos, 1, side))
+        p = s[:, None] ** n
+        gs, ds = (g * p).sum(axis=1), (dg * p[:, :-1]).sum(axis=1)
+        neg = gs < 0.0
+        hi = np.where(live & neg, s, hi)
+        lo = np.where(live & ~neg, s, lo)
+        step = np.where(ds != 0.0, gs / np.where(ds != 0.0, ds, 1.0), 0.0)
+        s = np.where(live, s - np.where(np.abs(step) >= 0.5 * tol, step,
+                                        np.where(neg, 0.5 * tol, -0.5 * tol)), s)
     return hi
 
 
@@ -102,37 +105,29 @@ class Events:
 
     def coef(self, k: np.ndarray, c1: np.ndarray, c2: np.ndarray,
              piece: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Elementwise :func:`ecp210.sim.exact.mode_coef` of scenarios ``k``."""
+        """:func:`ecp210.sim.exact.mode_coef` of scenarios ``k`` in modes ``(c1, c2, piece)``."""
         bp = self.bp
-        pcs = bp.pieces[k]
-        m1, m2, s1, s2, fc1, fc2 = bp.m1[k], bp.m2[k], bp.s1[k], bp.s2[k], bp.fc1[k], bp.fc2[k]
-        kk, hc = bp.k[k], bp.hc[k]
-        flat = 1.0 - pcs * 1.0
-        kap = np.where(piece != 0, kk, kk * flat)
-        e = piece * hc * pcs
-        a1, a2 = (c1 != 0) * 1.0, (c2 != 0) * 1.0
-        return (a1, -a1 * s1 / m1, -a1 * kap / m1, a1 * (kap * e - fc1 * c1) / m1, a1 / m1,
-                a2, -a2 * s2 / m2, a2 * kap / m2, a2 * (-kap * e - fc2 * c2) / m2, a2 / m2, kap, e)
+        return mode_coef((c1, c2, piece), bp.m1[k], bp.m2[k], bp.s1[k], bp.s2[k], bp.fc1[k],
+                         bp.fc2[k], bp.k[k], bp.hc[k], bp.pieces[k])
 
     def taylor(self, k: np.ndarray, coef: tuple[np.ndarray, ...], y: tuple[np.ndarray, ...],
                t: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, ...]:
         """Elementwise :meth:`ExactStepper.taylor`: arrays ``(n, DEGREE + 1)``."""
-        a1, al1, be1, ga1, im1, a2, al2, be2, ga2, im2, _, _ = coef
-        F1 = self.bp.w1.series(k, t, u)
-        F2 = self.bp.w2.series(k, t, np.zeros(len(k)))
-        n = len(k)
-        X1, V1, X2, V2 = (np.zeros((n, DEGREE + 1)) for _ in range(4))
-        X1[:, 0], V1[:, 0], X2[:, 0], V2[:, 0] = y
-        ga1n, ga2n = ga1, ga2
+        _, al1, be1, ga1, im1, _, al2, be2, ga2, im2, _, _ = coef
+        F = np.stack([self.bp.w1.series(k, t, u).T,
+                      self.bp.w2.series(k, t, np.zeros(len(k))).T])  # (2, DEGREE + 1, n)
+        al, be, ga, im = (np.stack(p) for p in ((al1, al2), (be1, be2), (ga1, ga2), (im1, im2)))
+        X = np.zeros((2, DEGREE + 1, len(k)))
+        V = np.zeros((2, DEGREE + 1, len(k)))
+        X[0, 0], V[0, 0], X[1, 0], V[1, 0] = y
+        gan = ga  # a stuck cart has all-zero coefficients, hence an all-zero series
         for i in range(DEGREE):
-            d = X1[:, i] - X2[:, i]
+            d = X[0, i] - X[1, i]
             r = 1.0 / (i + 1)
-            X1[:, i + 1] = V1[:, i] * r * a1
-            V1[:, i + 1] = (al1 * V1[:, i] + be1 * d + ga1n + im1 * F1[:, i]) * r * a1
-            X2[:, i + 1] = V2[:, i] * r * a2
-            V2[:, i + 1] = (al2 * V2[:, i] + be2 * d + ga2n + im2 * F2[:, i]) * r * a2
-            ga1n = ga2n = 0.0
-        return X1, V1, X2, V2, F1, F2
+            X[:, i + 1] = V[:, i] * r
+            V[:, i + 1] = (al * V[:, i] + be * d + gan + im * F[:, i]) * r
+            gan = 0.0
+        return X[0].T, V[0].T, X[1].T, V[1].T, F[0].T, F[1].T
 
     def first_event(self, k: np.ndarray, c1: np.ndarray, c2: np.ndarray, piece: np.ndarray,
                     coef: tuple[np.ndarray, ...], ser: tuple[np.ndarray, ...],
@@ -177,17 +172,21 @@ class Events:
         kind[4] = kind[5] = 2
         which[4] = np.where(gap, 1, 0)
         which[5] = -1
-        grid = T[None, :] * np.arange(1, SAMPLES + 1)[:, None] / SAMPLES  # (SAMPLES, n)
-        vals = horner(G[:, :, None, :], grid.T[None, :, :])  # (slots, n, SAMPLES)
-        neg = vals < 0.0
-        has = neg.any(axis=2)
-        first = np.argmax(neg, axis=2)
         tau = np.full((_SLOTS, n), _INF)
-        sl, sc = np.nonzero(has)
+        # no root possible where g0 > Σ |g_n| T^n (the scalar path's exclusion, a bit wider)
+        reach = (np.abs(G[:, :, 1:]) * (T[:, None] ** np.arange(1, DEGREE + 1))).sum(axis=2)
+        sl, sc = np.nonzero(G[:, :, 0] <= reach * (1.0 + 1e-12))
         if sl.size:
-            f = first[sl, sc]
-            lo = np.where(f > 0, grid[np.maximum(f - 1, 0), sc], 0.0)
-            tau[sl, sc] = roots(G[sl, sc], lo, grid[f, sc])
+            grid = T[:, None] * np.arange(1, SAMPLES + 1) / SAMPLES  # (n, SAMPLES)
+            g = G[sl, sc]
+            gm = grid[sc]
+            neg = horner(g[:, None, :], gm) < 0.0
+            has = neg.any(axis=1)
+            if has.any():
+                f = np.argmax(neg, axis=1)[has]
+                r = np.arange(len(sl))[has]
+                lo = np.where(f > 0, gm[r, np.maximum(f - 1, 0)], 0.0)
+                tau[sl[has], sc[has]] = roots(g[has], lo, gm[r, f])
         best = np.argmin(tau, axis=0)
         cols = np.arange(n)
         return tau[best, cols], kind[best, cols], which[best, cols]

@@ -66,12 +66,13 @@ def mode_coef(mode: Mode, m1: Any, m2: Any, s1: Any, s2: Any, fc1: Any, fc2: Any
               hc: Any, pieces: Any) -> tuple[Any, ...]:
     """``(a1, al1, be1, ga1, im1, a2, al2, be2, ga2, im2, κ, e)`` of a mode:
     ``ẋ1 = a1 v1``, ``v̇1 = al1 v1 + be1 d + ga1 + im1 F1`` (all zero for a stuck cart),
-    likewise cart 2, spring ``κ (d − e)``. Floats or numpy arrays (parameters per scenario)."""
+    likewise cart 2, spring ``κ (d − e)``. Floats or numpy arrays (parameters and modes per
+    scenario)."""
     c1, c2, piece = mode
     flat = 1.0 - pieces * 1.0  # no piece structure (c = 0 or k = 0): one linear spring
-    kap = k if piece else k * flat
+    kap = np.where(piece != 0, k, k * flat)
     e = piece * hc * pieces
-    a1, a2 = float(c1 != 0), float(c2 != 0)
+    a1, a2 = (c1 != 0) * 1.0, (c2 != 0) * 1.0
     return (a1, -a1 * s1 / m1, -a1 * kap / m1, a1 * (kap * e - fc1 * c1) / m1, a1 / m1,
             a2, -a2 * s2 / m2, a2 * kap / m2, a2 * (-kap * e - fc2 * c2) / m2, a2 / m2, kap, e)
 
@@ -125,9 +126,8 @@ class ExactStepper:
         c = self._coef.get(mode)
         if c is None:
             p = self.p
-            c = mode_coef(mode, p.m1, p.m2, p.sigma01, p.sigma02, p.fc1, p.fc2, p.k, self.hc,
-                          self.pieces)
-            self._coef[mode] = c
+            c = self._coef[mode] = tuple(float(x) for x in mode_coef(
+                mode, p.m1, p.m2, p.sigma01, p.sigma02, p.fc1, p.fc2, p.k, self.hc, self.pieces))
         return c
 
     def matrix(self, mode: Mode) -> np.ndarray:
@@ -513,24 +513,31 @@ def _horner4(tc: tuple[list[float], ...], s: float) -> tuple[float, float, float
 
 
 def _root(g: list[float], lo: float, hi: float) -> float:
-    """Smallest ``s`` found in ``(lo, hi]`` with ``g(s) < 0`` next to the root (Illinois)."""
+    """Smallest ``s`` found in ``(lo, hi]`` with ``g(s) < 0`` next to the root (``g(lo) >= 0``):
+    Newton from the secant point, bisection when a step leaves the bracket; once the step is
+    below the tolerance the far side of the root is probed, which closes the bracket."""
     glo, ghi = _horner(g, lo), _horner(g, hi)
-    side = 0
+    s = hi - ghi * (hi - lo) / (ghi - glo) if ghi != glo else 0.5 * (lo + hi)
     for _ in range(60):
-        if hi - lo <= 1e-15 + 1e-13 * hi:
+        tol = 1e-15 + 1e-13 * hi
+        if hi - lo <= tol:
             break
-        s = hi - ghi * (hi - lo) / (ghi - glo) if ghi != glo else 0.5 * (lo + hi)
         if not lo < s < hi:
             s = 0.5 * (lo + hi)
-        gs = _horner(g, s)
+        gs, ds = _horner_d(g, s)
         if gs < 0.0:
-            hi, ghi = s, gs
-            if side == -1:
-                glo *= 0.5
-            side = -1
+            hi = s
         else:
-            lo, glo = s, gs
-            if side == 1:
-                ghi *= 0.5
-            side = 1
+            lo = s
+        step = gs / ds if ds != 0.0 else 0.0
+        s -= step if abs(step) >= 0.5 * tol else (-0.5 * tol if gs >= 0.0 else 0.5 * tol)
     return hi
+
+
+def _horner_d(c: list[float], s: float) -> tuple[float, float]:
+    """Polynomial and derivative at ``s``."""
+    p = dp = 0.0
+    for a in reversed(c):
+        dp = dp * s + p
+        p = p * s + a
+    return p, dp
