@@ -39,18 +39,26 @@ class Waves:
         self.t0 = np.array([w.t0 for w in ws])
         self.sine = (self.kind == 3) & (self.amp != 0.0)
         self.any = bool((self.kind != 0).any())
+        self._none = np.zeros(len(ws))
+        self._none.flags.writeable = False  # shared: "no perturbation" for every t
 
     def __call__(self, t: float) -> np.ndarray:
+        if not self.any:
+            return self._none
         on = (self.kind != 0) & (t >= self.t0)
         return np.where(on, self.amp * np.where(self.kind == 3,
                                                 np.sin(self.omega * t + self.phase), 1.0), 0.0)
 
     def const(self, t: float) -> np.ndarray:
         """Constant part (constant / step kinds)."""
+        if not self.any:
+            return self._none
         return np.where(((self.kind == 1) | (self.kind == 2)) & (t >= self.t0), self.amp, 0.0)
 
     def at(self, k: np.ndarray, t: np.ndarray) -> np.ndarray:
         """``w(t)`` of scenarios ``k`` at their own times ``t``."""
+        if not self.any:
+            return np.zeros(len(k))
         kind = self.kind[k]
         on = (kind != 0) & (t >= self.t0[k])
         return np.where(on, self.amp[k] * np.where(kind == 3, np.sin(
@@ -75,6 +83,8 @@ class Waves:
 
     def rate(self, t: float) -> np.ndarray:
         """dw/dt."""
+        if not self.any:
+            return self._none
         return np.where(self.sine & (t >= self.t0),
                         self.amp * self.omega * np.cos(self.omega * t + self.phase), 0.0)
 

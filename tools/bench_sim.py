@@ -111,16 +111,16 @@ def batch_scenarios(n: int, integrator: str, substep: float = 1e-5) -> BatchPlan
 
 
 def batch_run(bp: BatchPlant, us: list[float], watch: np.ndarray
-              ) -> tuple[float, np.ndarray, np.ndarray]:
-    """Wall s of the batch driven by per-scenario scaled copies of ``us``, the forces, and the
-    positions ``(periods, len(watch), 2)`` of the scenarios ``watch``."""
+              ) -> tuple[float, float, np.ndarray, np.ndarray]:
+    """(wall s, CPU s) of the batch driven by per-scenario scaled copies of ``us``, the scales,
+    and the positions ``(periods, len(watch), 2)`` of the scenarios ``watch``."""
     scale = np.random.default_rng(1).uniform(0.8, 1.2, bp.n)
     track = np.empty((len(us), len(watch), 2))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for i, u in enumerate(us):
         bp.step(u * scale, DT)
         track[i, :, 0], track[i, :, 1] = bp.x1[watch], bp.x2[watch]
-    return time.perf_counter() - t0, scale, track
+    return time.perf_counter() - t0, time.process_time() - c0, scale, track
 
 
 def batch_error(bp: BatchPlant, us: list[float], scale: np.ndarray, watch: np.ndarray,
@@ -181,24 +181,25 @@ def main() -> None:
     n = 1000
     watch = np.arange(0, n, n // 10)
     bp = batch_scenarios(n, "exact")
-    wall_b, scale, track = batch_run(bp, paper, watch)
-    print(f"batch exact N={n}: {wall_b:.1f} s wall", flush=True)
+    wall_b, cpu_b, scale, track = batch_run(bp, paper, watch)
+    print(f"batch exact N={n}: {wall_b:.1f} s wall, {cpu_b:.1f} s CPU", flush=True)
     err_bs = batch_error(bp, paper, scale, watch, track)
     err_br = batch_error(bp, paper, scale, watch[:3], track[:, :3], 1e-5)
     print(f"batch exact vs scalar {err_bs:.1e} m, vs 10 us reference {err_br:.1e} m", flush=True)
-    wall_s, _, _ = batch_run(batch_scenarios(n, "substep"), paper[:20], watch)
+    wall_s, _, _, _ = batch_run(batch_scenarios(n, "substep"), paper[:20], watch)
     cut = paper[: round(min(secs, 2.0) / DT)]
     bc = batch_scenarios(n, "substep", 1e-4)
-    wall_c, scale_c, track_c = batch_run(bc, cut, watch)
+    wall_c, _, scale_c, track_c = batch_run(bc, cut, watch)
     err_c = batch_error(bc, cut, scale_c, watch[:3], track_c[:, :3], 1e-5)
     print(f"batch substep 0.1 ms: {wall_c:.1f} s for {len(cut) * DT:g} s, {err_c:.1e} m",
           flush=True)
     load1 = load()
     per10 = 10.0 / secs
-    full_b = wall_b * per10
+    full_b, full_cpu = wall_b * per10, cpu_b * per10
     full_s = wall_s * 10.0 / (len(paper[:20]) * DT)
     full_c = wall_c * 10.0 / (len(cut) * DT)
-    verdict_b = "meets" if full_b <= 30.0 else "MISSES"
+    verdict = {True: "meets", False: "MISSES"}
+    verdict_b = f"{verdict[full_b <= 30.0]} in wall time, {verdict[full_cpu <= 30.0]} in CPU time"
     text = f"""
 Command: `python tools/bench_sim.py` (one run, {platform.python_implementation()}
 {platform.python_version()}, shared 2-core VM; best of {reps} repeats; {secs:g} s inputs at 1 kHz;
@@ -226,8 +227,9 @@ no matrix exponential runs after that — SciPy's threaded `expm` stalled 4-12 m
 load, which was the 12-32 ms worst case seen before).
 
 Batched, N = {n} scenarios (own k, masses, friction, w1 sine), closed-loop force sequence
-scaled per scenario, {secs:g} s: exact path {full_b:.1f} s for 1000 scenarios x 10 s (target
-<= 30 s: {verdict_b}), max |Δx| {err_bs:.1e} m against the scalar exact path ({len(watch)}
+scaled per scenario, {secs:g} s: exact path {full_b:.1f} s wall ({full_cpu:.1f} s of CPU time,
+i.e. without the time other processes took from it) for 1000 scenarios x 10 s (target <= 30 s:
+{verdict_b}), max |Δx| {err_bs:.1e} m against the scalar exact path ({len(watch)}
 scenarios) and {err_br:.1e} m against the 10 µs reference (3 scenarios). Gap periods go through
 the closed forms elementwise, spring periods through the stacked exponentials, and chunks with
 an event through vectorised event rounds (Taylor series, bracketing and Illinois refinement
