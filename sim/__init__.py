@@ -1,7 +1,9 @@
 """Software-in-the-loop plant: model (1)-(5) with nonsmooth integrators, perturbations,
 encoder and actuator models.
 
-``plant.Plant`` (scalar; ``integrator = "exact"`` event-driven per-mode propagation, or
+``plant.Plant`` (scalar; ``integrator = "exact"`` event-driven per-mode propagation of
+``exact`` with the closed forms of ``gap`` for carts decoupled in the backlash gap, or
 ``"substep"`` the Moreau–Jean reference of ``moreau``), ``batch.BatchPlant`` (N scenarios over
-numpy arrays), ``sensors.Encoder`` / ``sensors.Actuator``, settings in ``params``.
+numpy arrays; its event chunks in ``events``), ``expm`` (the mode exponentials),
+``sensors.Encoder`` / ``sensors.Actuator``, settings in ``params``.
 """
