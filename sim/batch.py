@@ -137,10 +137,12 @@ class BatchPlant:
         self.pieces = (self.c > 0.0) & (self.k > 0.0)
         self.decouples = self.pieces | (self.k == 0.0)
         """Scenarios whose spring can be slack (closed forms of :mod:`ecp210.sim.gap`)."""
-        self.slide1 = Sliders(self.m1, self.s1, self.fc1, np.where(self.w1.sine, self.w1.amp, 0.0),
-                              self.w1.omega)
-        self.slide2 = Sliders(self.m2, self.s2, self.fc2, np.where(self.w2.sine, self.w2.amp, 0.0),
-                              self.w2.omega)
+        cat = np.concatenate
+        self.sliders = Sliders(cat([self.m1, self.m2]), cat([self.s1, self.s2]),
+                               cat([self.fc1, self.fc2]),
+                               cat([np.where(w.sine, w.amp, 0.0) for w in (self.w1, self.w2)]),
+                               cat([self.w1.omega, self.w2.omega]))
+        """Both carts' :class:`Sliders` in one: cart 1 of every scenario, then cart 2."""
         self.substep = first.substep
         self._steppers: dict[int, ExactStepper] = {}
         self.events = Events(self)
@@ -348,15 +350,16 @@ class BatchPlant:
         x1, v1, x2, v2 = self.x1, self.v1, self.x2, self.v2
         w1, w2 = self.w1, self.w2
         on1, on2 = w1.sine & (t >= w1.t0), w2.sine & (t >= w2.t0)
-        th1, th2 = w1.omega * t + w1.phase, w2.omega * t + w2.phase
-        a1, b1, lo1, hi1, ok1 = self.slide1.advance(x1, v1, u + w1.const(t), on1, np.sin(th1),
-                                                    np.cos(th1), dt)
-        a2, b2, lo2, hi2, ok2 = self.slide2.advance(x2, v2, w2.const(t), on2, np.sin(th2),
-                                                    np.cos(th2), dt)
-        slack = ~self.pieces | ((self._piece(x1 - x2, v1 - v2) == 0) & (lo1 - hi2 >= -self.hc)
-                                & (hi1 - lo2 <= self.hc))
-        ok = self.decouples & slack & ok1 & ok2 & ~self._switching(t, t + dt)
-        return ok, a1, b1, a2, b2
+        th = np.concatenate([w1.omega * t + w1.phase, w2.omega * t + w2.phase])
+        cat = np.concatenate
+        a, b, lo, hi, good = self.sliders.advance(
+            cat([x1, x2]), cat([v1, v2]), cat([u + w1.const(t), w2.const(t)]), cat([on1, on2]),
+            np.sin(th), np.cos(th), dt)
+        n = self.n
+        slack = ~self.pieces | ((self._piece(x1 - x2, v1 - v2) == 0)
+                                & (lo[:n] - hi[n:] >= -self.hc) & (hi[:n] - lo[n:] <= self.hc))
+        ok = self.decouples & slack & good[:n] & good[n:] & ~self._switching(t, t + dt)
+        return ok, a[:n], b[:n], a[n:], b[n:]
 
     def stepper_chunk(self) -> float:
         """Longest chunk every scenario allows (see :data:`ecp210.sim.exact.RHO_CHUNK`)."""

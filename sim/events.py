@@ -35,10 +35,11 @@ def horner(c: np.ndarray, s: np.ndarray) -> np.ndarray:
     return acc
 
 
-def roots(g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Elementwise :func:`ecp210.sim.exact._root` of polynomials ``g`` (rows); the iterates'
-    values and slopes are power sums (fewer numpy calls than Horner, same to rounding)."""
-    glo, ghi = horner(g, lo), horner(g, hi)
+def roots(g: np.ndarray, lo: np.ndarray, hi: np.ndarray, glo: np.ndarray,
+          ghi: np.ndarray) -> np.ndarray:
+    """Elementwise :func:`ecp210.sim.exact._root` of polynomials ``g`` (rows) bracketed by
+    ``[lo, hi]`` (values ``glo >= 0 > ghi`` there); the iterates' values and slopes are power
+    sums (fewer numpy calls than Horner, same to rounding)."""
     same = ghi == glo
     s = np.where(same, 0.5 * (lo + hi), hi - ghi * (hi - lo) / np.where(same, 1.0, ghi - glo))
     n = np.arange(g.shape[1])
@@ -180,13 +181,16 @@ class Events:
             grid = T[:, None] * np.arange(1, SAMPLES + 1) / SAMPLES  # (n, SAMPLES)
             g = G[sl, sc]
             gm = grid[sc]
-            neg = horner(g[:, None, :], gm) < 0.0
+            vals = horner(g[:, None, :], gm)
+            neg = vals < 0.0
             has = neg.any(axis=1)
             if has.any():
                 f = np.argmax(neg, axis=1)[has]
                 r = np.arange(len(sl))[has]
-                lo = np.where(f > 0, gm[r, np.maximum(f - 1, 0)], 0.0)
-                tau[sl[has], sc[has]] = roots(g[has], lo, gm[r, f])
+                before = np.maximum(f - 1, 0)
+                lo = np.where(f > 0, gm[r, before], 0.0)
+                glo = np.where(f > 0, vals[r, before], g[r, 0])
+                tau[sl[has], sc[has]] = roots(g[has], lo, gm[r, f], glo, vals[r, f])
         best = np.argmin(tau, axis=0)
         cols = np.arange(n)
         return tau[best, cols], kind[best, cols], which[best, cols]
