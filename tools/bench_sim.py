@@ -160,7 +160,7 @@ def main() -> None:
     secs = 1.0 if a.quick else 10.0
     reps = 1 if a.quick else 3
     load0 = load()
-    rows = []
+    rows, speed = [], []
     paper = closed_loop_forces(secs)
     for name, cfg, us in (("closed loop (paper controller)", "paper", paper),
                           ("closed loop, w1 = 0.03 sin t (w1.toml)", "w1",
@@ -173,6 +173,7 @@ def main() -> None:
         err = float(np.abs(xe - xr).max())
         r_sub = best_ratio(ref, us[: round(2.0 / DT)], reps)
         r_ex = best_ratio(exact, us, reps)
+        speed.append(r_ex)
         rows.append(f"| {name} | {r_sub:.1f}x | {r_ex:.0f}x | {err:.1e} m |")
         print(rows[-1], flush=True)
     rt = [realtime_cost(PlantSettings(integrator=i), paper[: round(3.0 / DT)], reps)
@@ -182,6 +183,9 @@ def main() -> None:
     watch = np.arange(0, n, n // 10)
     bp = batch_scenarios(n, "exact")
     wall_b, cpu_b, scale, track = batch_run(bp, paper, watch)
+    for _ in range(min(reps, 2) - 1):
+        w, c, _, _ = batch_run(batch_scenarios(n, "exact"), paper, watch)
+        wall_b, cpu_b = min(wall_b, w), min(cpu_b, c)
     print(f"batch exact N={n}: {wall_b:.1f} s wall, {cpu_b:.1f} s CPU", flush=True)
     err_bs = batch_error(bp, paper, scale, watch, track)
     err_br = batch_error(bp, paper, scale, watch[:3], track[:, :3], 1e-5)
@@ -196,6 +200,7 @@ def main() -> None:
     load1 = load()
     per10 = 10.0 / secs
     full_b, full_cpu = wall_b * per10, cpu_b * per10
+    vs_scalar = n * secs / wall_b / speed[0]
     full_s = wall_s * 10.0 / (len(paper[:20]) * DT)
     full_c = wall_c * 10.0 / (len(cut) * DT)
     verdict = {True: "meets", False: "MISSES"}
@@ -227,15 +232,17 @@ no matrix exponential runs after that — SciPy's threaded `expm` stalled 4-12 m
 load, which was the 12-32 ms worst case seen before).
 
 Batched, N = {n} scenarios (own k, masses, friction, w1 sine), closed-loop force sequence
-scaled per scenario, {secs:g} s: exact path {full_b:.1f} s wall ({full_cpu:.1f} s of CPU time,
-i.e. without the time other processes took from it) for 1000 scenarios x 10 s (target <= 30 s:
-{verdict_b}), max |Δx| {err_bs:.1e} m against the scalar exact path ({len(watch)}
-scenarios) and {err_br:.1e} m against the 10 µs reference (3 scenarios). Gap periods go through
-the closed forms elementwise, spring periods through the stacked exponentials, and chunks with
-an event through vectorised event rounds (Taylor series, bracketing and Illinois refinement
-over all such scenarios at once). Substep path: 10 µs {full_s:.0f} s for the same sweep
-(extrapolated from 20 periods); 0.1 ms substeps {full_c:.0f} s (extrapolated from
-{len(cut) * DT:g} s), {err_c:.1e} m from the 10 µs reference (3 scenarios, {len(cut) * DT:g} s).
+scaled per scenario, {secs:g} s (best of {min(reps, 2)}): exact path {full_b:.1f} s wall
+({full_cpu:.1f} s CPU) for 1000 scenarios x 10 s — target <= 30 s: {verdict_b}; that is
+{vs_scalar:.1f}x the throughput of 1000 scalar exact plants stepped one after the other (the
+first row's rate, same run). Max |Δx| {err_bs:.1e} m against the scalar exact path
+({len(watch)} scenarios) and {err_br:.1e} m against the 10 µs reference (3 scenarios). Gap
+periods go through the closed forms elementwise, spring periods through the stacked
+exponentials, and chunks with an event through vectorised event rounds (Taylor series,
+bracketing and Newton-secant refinement over all such scenarios at once). Substep path: 10 µs
+{full_s:.0f} s for the same sweep (extrapolated from 20 periods); 0.1 ms substeps {full_c:.0f} s
+(extrapolated from {len(cut) * DT:g} s), {err_c:.1e} m from the 10 µs reference (3 scenarios,
+{len(cut) * DT:g} s).
 """
     print(text)
     if not a.no_write:
