@@ -208,7 +208,8 @@ def main() -> None:
     text = f"""
 Command: `python tools/bench_sim.py` (one run, {platform.python_implementation()}
 {platform.python_version()}, shared 2-core VM; best of {reps} repeats; {secs:g} s inputs at 1 kHz;
-load average {load0} at the start, {load1} at the end — other sessions' tests were running).
+load average {load0} at the start, {load1} at the end — other sessions' tests were running;
+runs minutes apart under such load spread by up to 2x, so read the ratios, not the digits).
 
 Scalar plant, simulated seconds per wall second (plant steps only) and accuracy of the exact
 path against the 10 µs Moreau–Jean reference on the same input (max |Δx1|, |Δx2|):
