@@ -57,9 +57,9 @@ class Slider:
         self.amp = amp
         self.spread = abs(amp) * om
         """Bound of ``|dF/dt|``."""
-        self.sine = amp != 0.0
-        self.usable = not self.sine or self.lam ** 2 + om ** 2 >= 1e-6
         self.den = self.lam ** 2 + om ** 2
+        self.usable = amp == 0.0 or self.den >= 1e-6
+        """The sine formulas divide by ``λ² + ω²``: not used when it is tiny."""
         self._period: dict[float, tuple[float, ...]] = {}
 
     def consts(self, s: float) -> tuple[float, ...]:
