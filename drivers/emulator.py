@@ -20,7 +20,7 @@ import tty
 from dataclasses import dataclass
 from typing import Any
 
-from ecp210.drivers.firmware import Firmware, realtime_plant
+from ecp210.drivers.firmware import Firmware
 from ecp210.drivers.protocol import (
     DELIMITER,
     PROTOCOL_VERSION,
@@ -124,7 +124,7 @@ class EmulatorBase:
     def __init__(self, plant: PlantSettings, *, watchdog: float = 0.010,
                  faults: Faults | None = None, name: str = "emulator",
                  calibrated: bool = True, trace: list[tuple[float, int]] | None = None) -> None:
-        self.firmware = Firmware(realtime_plant(plant), watchdog=watchdog,
+        self.firmware = Firmware(plant, watchdog=watchdog,
                                  protocol=PROTOCOL_VERSION, name=name, calibrated=calibrated,
                                  trace=trace)
         self.faults = faults if faults is not None else Faults()

@@ -18,14 +18,6 @@ DAC_FULL_SCALE = 32767
 """Largest magnitude of a force command in DAC counts (int16)."""
 
 
-def realtime_plant(plant: PlantSettings) -> PlantSettings:
-    """The plant settings for serving in real time: the ``substep`` integrator, whose cost per
-    step is bounded (measured ≤ 0.7 ms of CPU per ms of plant time). The ``exact`` one is
-    cheaper on average but took up to 32 ms for one millisecond with an event (spring contact,
-    stick/slip) -- longer than the watchdog, so the emulated rig would miss its deadlines."""
-    return plant.replace(integrator="substep")
-
-
 class Firmware:
     """Rig-side state machine: disabled -> enabled by a CMD with ``enable = 1``; no valid CMD for
     the watchdog period -> 0 N and :attr:`Status.WATCHDOG`, latched until a CMD with

@@ -13,7 +13,7 @@ from typing import Any, ClassVar
 
 from ecp210.drivers import URL_FORMS, parse_option
 from ecp210.drivers.base import DriverBase, RawSample, RigInfo
-from ecp210.drivers.firmware import Firmware, realtime_plant
+from ecp210.drivers.firmware import Firmware
 from ecp210.drivers.settings import DriverSettings
 from ecp210.errors import DriverInitializationError
 from ecp210.sim.params import PlantSettings
@@ -61,12 +61,8 @@ class SimDriver(DriverBase):
         return self._t if self.lockstep else time.monotonic() - self._t0
 
     def _open_internal(self) -> RigInfo:
-        if self.lockstep:
-            fw = Firmware(self.plant_settings, watchdog=self.settings.watchdog,
-                          quantum=self.period)
-        else:
-            fw = Firmware(realtime_plant(self.plant_settings), watchdog=self.settings.watchdog,
-                          quantum=REALTIME_QUANTUM)
+        fw = Firmware(self.plant_settings, watchdog=self.settings.watchdog,
+                      quantum=self.period if self.lockstep else REALTIME_QUANTUM)
         self.firmware = fw
         self._t0 = time.monotonic() - fw.plant.state.t
         self._t = fw.plant.state.t
