@@ -60,7 +60,10 @@ def main() -> int:
         f"{time.strftime('%Y-%m-%d %H:%M')}, load average {load:.1f} before the run, "
         f"{os.cpu_count()} CPUs). {args.scenarios} plants (k from 105 to 375 N/m) × "
         f"{args.duration:g} s of lockstep SIL at 1 kHz; metrics identical in all three: "
-        f"{'yes' if agree else 'NO'}.", "",
+        f"{'yes' if agree else 'NO'}. The per-scenario Python of the loop (driver, controller, "
+        f"safety filter: the code of a single run) is the floor of the batch; the 2-process "
+        f"figure varies most from run to run on a shared VM (measured 1.3× to 2.6×, and below "
+        f"1× under a load average of 2.4).", "",
         "| back end | wall (s) | wall per scenario-second (ms) | speed-up vs runs |",
         "|---|---:|---:|---:|",
     ]
