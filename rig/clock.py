@@ -28,23 +28,29 @@ from ecp210.errors import ConfigError
 OVERRUN_POLICIES = ("skip", "catch-up")
 
 
-class LockstepClock:
-    """Virtual time for software-in-the-loop runs: never sleeps, never late."""
-
-    realtime = False
+class _Clock:
+    """The grid and the counters both clocks keep (see the module docstring)."""
 
     def __init__(self, period: float) -> None:
         if not period > 0.0:
             raise ConfigError(f"period = {period!r}: must be > 0 s")
         self.period = period
         self.measured_period = period
+        """Start-to-start interval of the last two ticks (s), beside the nominal ``period``."""
         self.k = -1
         self.late_ns = 0
         self.missed = 0
         self.behind = 0
         self.overruns = 0
         self.overrun_ns = 0
+        """At the last overrun: how far past its deadline the loop came to wait for the tick."""
         self.missed_total = 0
+
+
+class LockstepClock(_Clock):
+    """Virtual time for software-in-the-loop runs: never sleeps, never late."""
+
+    realtime = False
 
     def start(self) -> None:
         """Back to before tick 0."""
@@ -75,7 +81,7 @@ class _HeldSleep:
         self._call(1, 1, self._ref, None)  # CLOCK_MONOTONIC, TIMER_ABSTIME
 
 
-class RealTimeClock:
+class RealTimeClock(_Clock):
     """Absolute deadlines on ``CLOCK_MONOTONIC``: sleep, GIL-holding sleep, short spin.
 
     Up to ``hold`` before the deadline the thread sleeps with the GIL released (``time.sleep``,
@@ -95,8 +101,7 @@ class RealTimeClock:
                  overrun: str = "skip", now: Callable[[], int] = time.monotonic_ns,
                  sleep: Callable[[float], None] = time.sleep,
                  held_sleep: Callable[[int], None] | None = None) -> None:
-        if not period > 0.0:
-            raise ConfigError(f"period = {period!r}: must be > 0 s")
+        super().__init__(period)
         if overrun not in OVERRUN_POLICIES:
             raise ConfigError(f"overrun = {overrun!r}: must be one of "
                               f"{', '.join(map(repr, OVERRUN_POLICIES))}")
@@ -105,7 +110,6 @@ class RealTimeClock:
         if not (hold == 0.0 or spin <= hold < period):
             raise ConfigError(f"hold = {hold!r}: must be 0 or in [spin = {spin:g}, period = "
                               f"{period:g}) s")
-        self.period = period
         self.period_ns = period * 1e9
         self.spin_ns = int(spin * 1e9)
         self.hold_ns = int(hold * 1e9) if hold > spin else 0
@@ -116,16 +120,6 @@ class RealTimeClock:
         self._sleep = sleep
         self.t0_ns = 0
         self.start_ns = 0
-        self.measured_period = period
-        """Start-to-start interval of the last two ticks (s), beside the nominal ``period``."""
-        self.k = -1
-        self.late_ns = 0
-        self.missed = 0
-        self.behind = 0
-        self.overruns = 0
-        self.overrun_ns = 0
-        """At the last overrun: how far past its deadline the loop came to wait for the tick."""
-        self.missed_total = 0
 
     def start(self, t0_ns: int | None = None) -> None:
         """Put tick 0 at ``t0_ns`` (default: one period from now, time to settle)."""
