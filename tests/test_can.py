@@ -7,7 +7,6 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
 
 import pytest
 from hypothesis import given
@@ -95,33 +94,13 @@ def test_info_round_trip() -> None:
 
 
 @pytest.fixture
-def virtual_rig() -> Iterator[callable]:
-    ems: list[tuple[CanEmulator, threading.Thread]] = []
+def virtual_rig(serve: callable) -> callable:
+    """A CAN emulator on python-can's virtual bus, served by a thread."""
 
     def start(channel: str, **kwargs: object) -> CanEmulator:
-        em = CanEmulator(PlantSettings(), interface="virtual", channel=channel, **kwargs)
-        th = threading.Thread(target=em.serve, daemon=True)
-        th.start()
-        ems.append((em, th))
-        return em
+        return serve(CanEmulator(PlantSettings(), interface="virtual", channel=channel, **kwargs))
 
-    yield start
-    for em, th in ems:
-        em.stop()
-        th.join(5)
-
-
-def run_loop(d: DriverBase, duration: float, law: callable, period: float = 1e-3) -> list:
-    out = []
-    t0 = time.monotonic()
-    k = 0
-    while (now := time.monotonic() - t0) < duration:
-        s = d.read()
-        d.write(law(k * period, s))
-        out.append(s)
-        k = max(k + 1, int(now / period) + 1)
-        time.sleep(max(0.0, t0 + k * period - time.monotonic()))
-    return out
+    return start
 
 
 def paper_law(d: DriverBase, period: float = 1e-3) -> callable:
@@ -132,19 +111,19 @@ def paper_law(d: DriverBase, period: float = 1e-3) -> callable:
     return lambda t, s: max(-lim, min(lim, ctl.step(t, s).u))
 
 
-def test_virtual_bus_closed_loop_converges(virtual_rig: callable) -> None:
+def test_virtual_bus_closed_loop_converges(virtual_rig: callable, host_loop: callable) -> None:
     em = virtual_rig("cl")
     with open_driver(with_opts(em.url)) as d:
         assert d.info.protocol == 1 and d.info.force_limit == 20.0
-        samples = run_loop(d, 3.0, paper_law(d))
+        samples = host_loop(d, 3.0, paper_law(d))
     assert abs(samples[-1].x2 - 0.02) < 0.005
     assert em.stats.polls > 0 and em.firmware.trips == 0
 
 
-def test_virtual_bus_watchdog_trips_and_rearms(virtual_rig: callable) -> None:
+def test_virtual_bus_watchdog_trips_and_rearms(virtual_rig: callable, host_loop: callable) -> None:
     em = virtual_rig("wd")
     with open_driver(with_opts(em.url, WD_OPTS)) as d:
-        run_loop(d, 0.1, lambda t, s: 1.0)
+        host_loop(d, 0.1, lambda t, s: 1.0)
         time.sleep(0.8)
         s = d.read()
         assert s.status & Status.WATCHDOG and em.firmware.force == 0.0
@@ -165,7 +144,7 @@ def test_silent_bus_fails_the_handshake_naming_the_channel() -> None:
         open_driver("can://virtual/nobody").open()
 
 
-def test_slcan_corruption_is_counted_not_obeyed() -> None:
+def test_slcan_corruption_is_counted_not_obeyed(host_loop: callable) -> None:
     trace: list[tuple[float, int]] = []
     em = CanEmulator(PlantSettings(), interface="slcan", watchdog=0.1, trace=trace,
                      faults=Faults(corrupt=0.002, seed=5))
@@ -174,7 +153,7 @@ def test_slcan_corruption_is_counted_not_obeyed() -> None:
     forces = (1.5, -1.5)
     try:
         with open_driver(with_opts(em.url, "watchdog=1&timeout=0.01&max_errors=50")) as d:
-            samples = run_loop(d, 1.5, lambda t, s: forces[int(t * 50) % 2])
+            samples = host_loop(d, 1.5, lambda t, s: forces[int(t * 50) % 2])
             sent = {round(f / d.info.newtons_per_count) for f in forces}
             host_bad = d.stats.crc_errors + d.stats.protocol_errors + d.stats.timeouts
     finally:
@@ -186,14 +165,14 @@ def test_slcan_corruption_is_counted_not_obeyed() -> None:
     assert fresh and all(abs(s.x1) < 0.1 and abs(s.x2) < 0.1 for s in fresh)
 
 
-def test_slcan_pty_emulator_subprocess_end_to_end() -> None:
+def test_slcan_pty_emulator_subprocess_end_to_end(host_loop: callable) -> None:
     proc = subprocess.Popen([sys.executable, "-m", "ecp210.rig.cli", "emulate", "can"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         url = proc.stdout.readline().strip()
         assert url.startswith("can://slcan//dev/"), proc.stderr.read()
         with open_driver(with_opts(url)) as d:
-            samples = run_loop(d, 3.0, paper_law(d))
+            samples = host_loop(d, 3.0, paper_law(d))
         assert abs(samples[-1].x2 - 0.02) < 0.005
     finally:
         proc.terminate()

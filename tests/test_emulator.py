@@ -11,7 +11,6 @@ import os
 import re
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Iterator
 
@@ -19,7 +18,7 @@ import pytest
 
 from ecp210.control.controllers import make_controller
 from ecp210.drivers import open_driver
-from ecp210.drivers.base import DriverBase, Status
+from ecp210.drivers.base import Status
 from ecp210.drivers.emulator import Faults, SerialEmulator
 from ecp210.errors import DriverError, DriverInitializationError, DriverTimeoutError
 from ecp210.rig.config import load_config
@@ -58,38 +57,17 @@ def emulator() -> Iterator[Emulator]:
 
 
 @pytest.fixture
-def threaded() -> Iterator[callable]:
+def threaded(serve: callable) -> callable:
     """An in-process emulator on a pty, served by a thread (for looking inside the firmware)."""
-    started: list[tuple[SerialEmulator, threading.Thread]] = []
 
     def start(**kwargs: object) -> SerialEmulator:
-        em = SerialEmulator(kwargs.pop("plant", PlantSettings()), **kwargs)
-        th = threading.Thread(target=em.serve, daemon=True)
-        th.start()
-        started.append((em, th))
-        return em
+        return serve(SerialEmulator(kwargs.pop("plant", PlantSettings()), **kwargs))
 
-    yield start
-    for em, th in started:
-        em.stop()
-        th.join(5)
+    return start
 
 
-def host_loop(d: DriverBase, duration: float, law: callable, period: float = 1e-3) -> list:
-    """A plain real-time loop: read, compute, write at absolute deadlines (late ticks skipped)."""
-    out = []
-    t0 = time.monotonic()
-    k = 0
-    while (now := time.monotonic() - t0) < duration:
-        s = d.read()
-        d.write(law(k * period, s))
-        out.append(s)
-        k = max(k + 1, int(now / period) + 1)
-        time.sleep(max(0.0, t0 + k * period - time.monotonic()))
-    return out
-
-
-def test_paper_controller_converges_over_the_serial_wire(emulator: Emulator) -> None:
+def test_paper_controller_converges_over_the_serial_wire(
+        emulator: Emulator, host_loop: callable) -> None:
     cfg = load_config("paper")
     ctl = make_controller(cfg.controller, cfg.model, cfg.observer, cfg.hinf, 1e-3)
     limit = cfg.safety.force_limit
@@ -106,7 +84,7 @@ def test_paper_controller_converges_over_the_serial_wire(emulator: Emulator) -> 
     assert int(counters["watchdog_trips"]) == 0
 
 
-def test_disconnect_mid_run_raises_a_driver_error_naming_the_port() -> None:
+def test_disconnect_mid_run_raises_a_driver_error_naming_the_port(host_loop: callable) -> None:
     em = Emulator("--disconnect-after", "0.7")
     with pytest.raises(DriverError) as exc, open_driver(em.url + OPTS) as d:
         host_loop(d, 10.0, lambda t, s: 0.5)
@@ -115,7 +93,8 @@ def test_disconnect_mid_run_raises_a_driver_error_naming_the_port() -> None:
     assert em.stop()["disconnected"] == "True"
 
 
-def test_host_stall_longer_than_the_watchdog_zeroes_the_force(emulator: Emulator) -> None:
+def test_host_stall_longer_than_the_watchdog_zeroes_the_force(
+        emulator: Emulator, host_loop: callable) -> None:
     with open_driver(emulator.url + WD_OPTS) as d:
         host_loop(d, 0.2, lambda t, s: 1.0)
         assert d.read().status & Status.ENABLED
@@ -130,7 +109,8 @@ def test_host_stall_longer_than_the_watchdog_zeroes_the_force(emulator: Emulator
     assert int(emulator.stop()["watchdog_trips"]) >= 1
 
 
-def test_host_stall_applies_zero_force_inside_the_rig(threaded: callable) -> None:
+def test_host_stall_applies_zero_force_inside_the_rig(
+        threaded: callable, host_loop: callable) -> None:
     em = threaded(watchdog=0.1)
     with open_driver(em.url + WD_OPTS) as d:
         host_loop(d, 0.1, lambda t, s: 2.0)
@@ -140,7 +120,7 @@ def test_host_stall_applies_zero_force_inside_the_rig(threaded: callable) -> Non
         assert em.firmware.force == 0.0 and em.firmware.trips == 1
 
 
-def test_corrupted_bytes_are_counted_not_obeyed(threaded: callable) -> None:
+def test_corrupted_bytes_are_counted_not_obeyed(threaded: callable, host_loop: callable) -> None:
     trace: list[tuple[float, int]] = []
     em = threaded(watchdog=0.1, faults=Faults(corrupt=0.004, seed=3), trace=trace)
     forces = (1.5, -1.5)
@@ -155,7 +135,8 @@ def test_corrupted_bytes_are_counted_not_obeyed(threaded: callable) -> None:
     assert [s.seq for s in fresh] == sorted({s.seq for s in fresh})
 
 
-def test_dropped_frames_give_stale_samples_then_recover(threaded: callable) -> None:
+def test_dropped_frames_give_stale_samples_then_recover(
+        threaded: callable, host_loop: callable) -> None:
     em = threaded(watchdog=0.1, faults=Faults(drop=0.05, seed=1))
     with open_driver(em.url + "?watchdog=1&timeout=0.01&max_errors=50") as d:
         samples = host_loop(d, 1.0, lambda t, s: 0.0)
@@ -164,7 +145,8 @@ def test_dropped_frames_give_stale_samples_then_recover(threaded: callable) -> N
         assert d.stats.reads - stale > 0.8 * d.stats.reads
 
 
-def test_rig_stall_faults_the_driver_after_max_errors(threaded: callable) -> None:
+def test_rig_stall_faults_the_driver_after_max_errors(
+        threaded: callable, host_loop: callable) -> None:
     emu = threaded(watchdog=0.5, faults=Faults(stall=0.5, stall_at=0.3))
     with pytest.raises(DriverTimeoutError, match="no valid sample in 5 reads in a row"), \
             open_driver(emu.url + "?watchdog=0.5&timeout=0.01&max_errors=5") as d:
