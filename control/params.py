@@ -107,13 +107,14 @@ class HinfSettings(Settings):
     P: str | tuple[tuple[float, ...], ...] = param(
         "paper", either(choice("paper", "synthesized"), matrix(4, 4)),
         "P of (42): 'paper' = the printed P_ε (does NOT solve (41): residual ‖·‖_F = 898 "
-        "for g2 = e1, 3.7 for e2, DESIGN.md #1; x2 settles in 1.28 s to 0.26 mm), "
+        "for g2 = e1, 3.7 for e2, DESIGN.md #1; x2 settles 1.28 s after activation to 0.28 mm), "
         "'synthesized' = the stabilising solution of (41) (residual ~1e-11; its q3 gain is "
-        "5e-3, x2 stalls ~4 mm short, DESIGN.md #3), or an explicit symmetric 4x4 matrix")
+        "5e-3; measured: cart 1 overshoots and leaves x2 ~4 mm PAST x2d, where DESIGN.md #3 "
+        "expected short), or an explicit symmetric 4x4 matrix (docs/report.md)")
     g2: str = param("e1", choice("e1", "e2"),
                     "input direction of u∞: 'e1' = g2 = [1 0 0 0]ᵀ as printed in (37) "
                     "(u∞ uses row 1 of P), 'e2' = [0 1 0 0]ᵀ as (15) injects it (DESIGN.md #2; "
-                    "with the printed P: settles in 3.1 s to 0.07 mm)")
+                    "with the printed P: settles in ~3.4 s to ~0.03 mm, docs/report.md)")
     enabled: bool = param(True, boolean(), "false forces u∞ ≡ 0")
 
     def validate(self) -> None:

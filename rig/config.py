@@ -75,7 +75,7 @@ def config_from_dict(data: dict[str, Any], where: str = "config") -> Config:
 def resolve_path(path: str | Path) -> Path:
     """A config path as given, or the name of a shipped config (``paper``, ``w1.toml``...)."""
     p = Path(path)
-    if p.exists():
+    if p.is_file():
         return p
     for cand in (CONFIG_DIR / p.name, CONFIG_DIR / f"{p.name}.toml"):
         if cand.exists():

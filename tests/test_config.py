@@ -98,3 +98,11 @@ def test_override_is_validated() -> None:
 def test_missing_file_names_it() -> None:
     with pytest.raises(ConfigError, match=r"nope\.toml"):
         load_config("nope.toml")
+
+
+def test_a_folder_named_like_a_shipped_config_does_not_shadow_it(tmp_path: Path,
+                                                                monkeypatch: pytest.MonkeyPatch
+                                                                ) -> None:
+    (tmp_path / "k105").mkdir()  # e.g. an output folder of an experiment
+    monkeypatch.chdir(tmp_path)
+    assert load_config("k105").plant.k == 105.0
