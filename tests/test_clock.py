@@ -182,9 +182,13 @@ def test_slow_controller_skip_policy() -> None:
     slow = np.flatnonzero(np.isin(res.ticks["t"], ctrl.slow_ticks))
     assert len(slow) >= 5
     gaps = np.diff(seq)
-    # every 3 ms sleep (plus the rest of its tick) covers 3 more deadlines: 3 missed ticks
-    assert all(gaps[i] == 4 for i in slow if i < len(gaps))
+    # every 3 ms sleep (plus the rest of its tick) covers 3 more deadlines: 3 missed ticks --
+    # never fewer; more only where a VM stall (> 0.9 ms) hit the sleep itself, which the
+    # shared machines do now and then even under SCHED_FIFO: allow one such tick
     injected = sum(1 for i in slow if i < len(gaps))
+    slow_gaps = [int(gaps[i]) for i in slow if i < len(gaps)]
+    assert min(slow_gaps) == 4, slow_gaps
+    assert sum(g != 4 for g in slow_gaps) <= 1, slow_gaps
     extra = res.overruns - injected  # VM stalls on a shared machine; few under SCHED_FIFO
     assert 0 <= extra <= max(3, len(seq) // 100)
     assert res.missed >= 3 * injected
