@@ -77,8 +77,8 @@ class FakeDriver:
 
 
 class FakeController:
-    """u = 1 N; optional NaN output or velocity spike from tick ``at``; optional 3 ms sleeps
-    every ``slow_every`` ticks; records each tick's start on the monotonic clock."""
+    """u = 1 N; optional NaN output or velocity spike from tick ``at``; optional 3 ms of busy
+    computation every ``slow_every`` ticks; records each tick's start on the monotonic clock."""
 
     name = "fake"
     fields = FAKE_FIELDS
@@ -103,7 +103,11 @@ class FakeController:
             raise ZeroDivisionError("fake controller bug")
         if self.slow_every and k % self.slow_every == self.slow_every - 1:
             self.slow_ticks.append(t)
-            time.sleep(self.slow)
+            # a slow computation, not a sleep: a sleeping thread may wake a millisecond late
+            # on these VMs, which would inject more than asked
+            end = time.monotonic_ns() + round(self.slow * 1e9)
+            while time.monotonic_ns() < end:
+                pass
         u = math.nan if k == self.nan_at else 1.0
         v = 5.0 if k == self.spike_at else 0.0
         return Output(u, (0.02, v, 0.0))
