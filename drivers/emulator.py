@@ -35,7 +35,8 @@ from ecp210.drivers.protocol import (
     decode,
     encode,
 )
-from ecp210.errors import ConfigError, ProtocolError
+from ecp210.errors import ProtocolError
+from ecp210.settings import Settings, integer, nonneg, param, real
 from ecp210.sim.params import PlantSettings
 
 TICK = 1e-3
@@ -43,32 +44,20 @@ TICK = 1e-3
 
 
 @dataclass(frozen=True)
-class Faults:
+class Faults(Settings):
     """Faults injected by the emulator (all off by default)."""
 
-    drop: float = 0.0
-    """Probability that a frame (either direction) is lost."""
-    corrupt: float = 0.0
-    """Probability that a byte (either direction) is replaced by another."""
-    latency: float = 0.0
-    """Extra delay before each reply (s)."""
-    disconnect_after: float = 0.0
-    """Close the line this long after the start (s); 0 = never."""
-    stall: float = 0.0
-    """Freeze (read nothing, answer nothing) for this long (s) ..."""
-    stall_at: float = 1.0
-    """... this long after the start (s)."""
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        for name in ("drop", "corrupt"):
-            v = getattr(self, name)
-            if not 0.0 <= v < 1.0:
-                raise ConfigError(f"fault {name} = {v!r}: must be a probability in [0, 1)")
-        for name in ("latency", "disconnect_after", "stall", "stall_at"):
-            v = getattr(self, name)
-            if not v >= 0.0:
-                raise ConfigError(f"fault {name} = {v!r}: must be >= 0 (s)")
+    drop: float = param(0.0, real(0.0, 1.0, hi_open=True),
+                        "probability that a frame (either direction) is lost")
+    corrupt: float = param(0.0, real(0.0, 1.0, hi_open=True),
+                           "probability that a byte (either direction) is replaced by another")
+    latency: float = param(0.0, nonneg(), "extra delay before each reply", "s")
+    disconnect_after: float = param(0.0, nonneg(), "close the line this long after the start "
+                                    "(0 = never)", "s")
+    stall: float = param(0.0, nonneg(), "freeze (read nothing, answer nothing) for this long "
+                         "...", "s")
+    stall_at: float = param(1.0, nonneg(), "... this long after the start", "s")
+    seed: int = param(0, integer(0), "seed of the fault generator")
 
 
 @dataclass
