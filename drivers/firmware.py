@@ -17,6 +17,10 @@ from ecp210.sim.sensors import Actuator, Encoder
 DAC_FULL_SCALE = 32767
 """Largest magnitude of a force command in DAC counts (int16)."""
 
+_ENABLED, _WATCHDOG, _LIMIT, _SATURATED = (int(Status.ENABLED), int(Status.WATCHDOG),
+                                           int(Status.LIMIT), int(Status.SATURATED))
+"""The status bits as plain ints: IntFlag operators cost ~1 µs a tick on the hot path."""
+
 
 class Firmware:
     """Rig-side state machine: disabled -> enabled by a CMD with ``enable = 1``; no valid CMD for
@@ -88,7 +92,7 @@ class Firmware:
             self._trip()
 
     def _trip(self) -> None:
-        self.latched = Status.WATCHDOG
+        self.latched = _WATCHDOG
         self.force = 0.0
         self.trips += 1
 
@@ -114,11 +118,12 @@ class Firmware:
         self.advance(t)
         st = self.plant.state
         enc1, enc2 = self.encoder.counts(st.x1, st.x2)
+        x1, x2 = st.x1, st.x2
         status = self.latched
-        if self.enabled and not self.latched:
-            status |= Status.ENABLED
+        if self.enabled and not status:
+            status |= _ENABLED
         if self.saturated:
-            status |= Status.SATURATED
-        if max(abs(st.x1), abs(st.x2)) > self.travel or not math.isfinite(st.x1 + st.x2):
-            status |= Status.LIMIT
-        return enc1, enc2, int(status)
+            status |= _SATURATED
+        if max(abs(x1), abs(x2)) > self.travel or not math.isfinite(x1 + x2):
+            status |= _LIMIT
+        return enc1, enc2, status
