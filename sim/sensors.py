@@ -38,7 +38,8 @@ class Encoder:
 def _nearest(c: float, name: str) -> int:
     if not math.isfinite(c):
         raise ValueError(f"encoder: position {name} is not finite ({c!r} counts)")
-    return int(math.copysign(math.floor(abs(c) + 0.5), c))
+    n = math.floor(abs(c) + 0.5)
+    return n if c >= 0.0 else -n
 
 
 class Actuator:
