@@ -107,25 +107,24 @@ class Observer:
     def advance(self, q1: float, q3: float, u: float, h: float) -> None:
         """(44) over ``h`` seconds (one period, more after a skipped tick), from the previous
         tick to this one: ``q1``, ``q3`` are measured now, ``u`` was held over the interval."""
-        p1, v2, p3, v4 = self.q1, self.q2, self.q3, self.q4
-        f = contact_force(p1 + self.x1d, p3 + self.x2d, self.k, self.c)
-        d2 = self.b1 * (u - f) - self.a1 * v2
-        d4 = self.b2 * f - self.a2 * v4
+        f = contact_force(self.q1 + self.x1d, self.q3 + self.x2d, self.k, self.c)
+        d2 = self.b1 * (u - f) - self.a1 * self.q2
+        d4 = self.b2 * f - self.a2 * self.q4
         if self.implicit:
-            self.q1, self.q2 = self._implicit(h, q1, p1, v2, d2, self.k1, self.k2, self.k3,
-                                              self.k4)
-            self.q3, self.q4 = self._implicit(h, q3, p3, v4, d4, self.k5, self.k6, self.k7,
-                                              self.k8)
+            self.q1, self.q2 = self._implicit(h, q1, self.q1, self.q2, d2, self.k1, self.k2,
+                                              self.k3, self.k4)
+            self.q3, self.q4 = self._implicit(h, q3, self.q3, self.q4, d4, self.k5, self.k6,
+                                              self.k7, self.k8)
         else:
-            e1 = self.y1 - p1
-            e3 = self.y3 - p3
+            dt = h
+            e1 = self.y1 - self.q1
+            e3 = self.y3 - self.q3
             s1 = sign(e1)
             s3 = sign(e3)
-            sqrt = math.sqrt
-            self.q1 = p1 + h * (v2 + self.k1 * sqrt(abs(e1)) * s1 + self.k2 * e1)
-            self.q2 = v2 + h * (d2 + self.k3 * s1 + self.k4 * e1)
-            self.q3 = p3 + h * (v4 + self.k5 * sqrt(abs(e3)) * s3 + self.k6 * e3)
-            self.q4 = v4 + h * (d4 + self.k7 * s3 + self.k8 * e3)
+            self.q1 += dt * (self.q2 + self.k1 * math.sqrt(abs(e1)) * s1 + self.k2 * e1)
+            self.q2 += dt * (d2 + self.k3 * s1 + self.k4 * e1)
+            self.q3 += dt * (self.q4 + self.k5 * math.sqrt(abs(e3)) * s3 + self.k6 * e3)
+            self.q4 += dt * (d4 + self.k7 * s3 + self.k8 * e3)
         self.y1, self.y3 = q1, q3
 
     @staticmethod

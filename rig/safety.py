@@ -72,9 +72,8 @@ class SafetySupervisor:
         if self.code:
             return 0.0
         s = self.settings
-        isfinite = math.isfinite
         x1, x2 = sample.x1, sample.x2
-        if not (isfinite(x1) and isfinite(x2) and isfinite(sample.t)):
+        if not (math.isfinite(x1) and math.isfinite(x2) and math.isfinite(sample.t)):
             return self.trip("nan-input", f"sample seq {sample.seq}: x1 = {x1}, x2 = {x2}, "
                              f"t = {sample.t}")
         if sample.status & TRIPPED:
@@ -93,12 +92,11 @@ class SafetySupervisor:
         if not s.x2_min <= x2 <= s.x2_max:
             return self.trip("travel-x2", f"x2 = {x2:.6f} m outside "
                              f"[{s.x2_min:g}, {s.x2_max:g}] m")
-        dx = abs(x1 - x2)
-        if dx > s.dx_limit:
-            return self.trip("travel-dx", f"|x1 - x2| = {dx:.6f} m > "
+        if abs(x1 - x2) > s.dx_limit:
+            return self.trip("travel-dx", f"|x1 - x2| = {abs(x1 - x2):.6f} m > "
                              f"{s.dx_limit:g} m (backlash stud)")
-        if not (isfinite(u) and isfinite(sum(signals))):
-            bad = [i for i, v in enumerate(signals) if not isfinite(v)]
+        if not (math.isfinite(u) and math.isfinite(sum(signals))):
+            bad = [i for i, v in enumerate(signals) if not math.isfinite(v)]
             return self.trip("nan-output", f"u = {u}, non-finite signal indices {bad}")
         iv = self._iv
         if iv is not None:
