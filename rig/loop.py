@@ -171,6 +171,7 @@ class Executive:
         self.t = 0.0
         self.signal = 0
         self._last_push_us = math.nan
+        self.overruns = self.missed = 0
         self._stats: TelemetryStats | None = None
         self._old_handlers: dict[int, Any] = {}
 
@@ -286,7 +287,10 @@ class Executive:
             self.i = i
             self.t = t
             if clock.overruns != overruns:
-                overruns = clock.overruns
+                # the executive's counters are of the ticks that ran: the wait for tick n
+                # (past the end) may find its deadline passed too, but no tick follows it
+                overruns = self.overruns = clock.overruns
+                self.missed = clock.missed_total
                 event(t, "overrun", f"tick {k}: the previous tick ended "
                       f"{clock.overrun_ns * 1e-3:.0f} µs past the next deadline; "
                       f"{clock.missed} ticks missed, started {clock.late_ns * 1e-3:.0f} µs late")
@@ -348,7 +352,7 @@ class Executive:
             exit_code=code, status=status, message=message, fields=self.fields,
             data=self.data[:self.i], period=self.period, x2d=self.config.controller.x2d,
             realtime=self.clock.realtime, fault_reason=s.reason, fault_detail=s.detail,
-            overruns=self.clock.overruns, missed=self.clock.missed_total, clamped=s.clamped,
+            overruns=self.overruns, missed=self.missed, clamped=s.clamped,
             last_push_us=self._last_push_us, wall=wall, rt=[str(k) for k in rt.knobs],
             telemetry=self._stats)
 

@@ -176,13 +176,19 @@ def test_silent_port_and_missing_port_fail_the_handshake_naming_the_port() -> No
 def test_ecp210_run_over_a_vanishing_port_faults_and_says_so(tmp_path) -> None:
     """The whole CLI: the host faults, closes the log, exits non-zero with one line naming
     the port."""
+    from ecp210.rig.config import dump_config, load_config
     from ecp210.rig.logread import read_log
 
+    # a VM stall of tens of ms would end the run as an overrun before the port goes; this
+    # test is about the port
+    cfg = tmp_path / "patient.toml"
+    cfg.write_text(dump_config(load_config("paper").with_overrides(loop={"max_missed": 1000})))
     em = Emulator("--disconnect-after", "1.5")
     out = tmp_path / "run.mcap"
     try:
         run = subprocess.run([sys.executable, "-m", "ecp210.rig.cli", "run", "--driver",
-                              em.url + OPTS, "--duration", "10", "--out", str(out)],
+                              em.url + OPTS, "--config", str(cfg), "--duration", "10",
+                              "--out", str(out)],
                              capture_output=True, text=True, timeout=60)
     finally:
         em.stop()
