@@ -18,7 +18,8 @@ The record is ``TICK_BASE_FIELDS + controller.fields``: ``seq`` is the tick numb
 clock grid (gaps are missed ticks), ``t`` the scheduled time, ``u_cmd`` the controller's force,
 ``u`` the force written, ``fault`` the code of :data:`ecp210.rig.safety.FAULT_REASONS` (0 = ok),
 ``late_us`` the start lateness. Every record is also kept in a preallocated float64 array
-(``8 * len(fields)`` bytes per tick of the run's duration) for the end-of-run summary.
+(``8 * len(fields)`` bytes per tick of the run's duration, packed into with ``struct``: a
+third of the cost of a numpy row assignment) for the end-of-run summary.
 
 0 N: written before the first tick (real drivers; a lockstep plant starts at rest with no
 command, and a write would advance its virtual time), in the tick of any fault, and on every
@@ -31,6 +32,7 @@ from __future__ import annotations
 
 import math
 import signal
+import struct
 import threading
 import time
 from dataclasses import dataclass, field
@@ -166,7 +168,9 @@ class Executive:
         self.n_ticks = max(1, round(config.loop.duration / self.period))
         self.safety = SafetySupervisor(config.safety, tuple(controller.fields),
                                        config.loop.max_missed)
-        self.data = np.zeros((self.n_ticks, len(self.fields)))
+        self._row = struct.Struct(f"<{len(self.fields)}d")
+        self._buf = bytearray(self.n_ticks * self._row.size)
+        self.data = np.frombuffer(self._buf, dtype="<f8").reshape(self.n_ticks, len(self.fields))
         self.i = 0
         self.t = 0.0
         self.signal = 0
@@ -247,7 +251,8 @@ class Executive:
 
     def _ticks(self) -> None:
         """The hot path; locals only, no I/O, no allocation beyond the record tuple."""
-        clock, safety, data = self.clock, self.safety, self.data
+        clock, safety = self.clock, self.safety
+        store, buf, row_size = self._row.pack_into, self._buf, self._row.size
         read, write, step = self.driver.read, self.driver.write, self.controller.step
         reset, filt, wait = self.controller.reset, safety.filter, clock.wait_next
         tel = self.telemetry
@@ -282,7 +287,7 @@ class Executive:
                    push_us, *out.signals)
             push(rec)
             push_us = (mono() - d) * 1e-3
-            data[i] = rec
+            store(buf, i * row_size, *rec)
             i += 1
             self.i = i
             self.t = t
