@@ -154,7 +154,7 @@ def test_lockstep_clock_never_waits() -> None:
 
 
 def _slow_run(policy: str):
-    cfg = config(1.0, loop={"overrun": policy})
+    cfg = config(1.0, loop={"overrun": policy, "max_missed": 1000})  # no fault on a VM stall
     ctrl = FakeController(slow_every=100)
     tel = FakeTelemetry()
     clock = RealTimeClock(cfg.loop.period, spin=cfg.loop.spin, hold=cfg.loop.hold,

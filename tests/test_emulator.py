@@ -179,10 +179,11 @@ def test_ecp210_run_over_a_vanishing_port_faults_and_says_so(tmp_path) -> None:
     from ecp210.rig.config import dump_config, load_config
     from ecp210.rig.logread import read_log
 
-    # a VM stall of tens of ms would end the run as an overrun before the port goes; this
-    # test is about the port
+    # a VM stall of tens of ms (of this process or of the emulator's) would end the run as an
+    # overrun or a stale sample before the port goes; this test is about the port
     cfg = tmp_path / "patient.toml"
-    cfg.write_text(dump_config(load_config("paper").with_overrides(loop={"max_missed": 1000})))
+    cfg.write_text(dump_config(load_config("paper").with_overrides(
+        loop={"max_missed": 1000}, safety={"stale_ticks": 1000})))
     em = Emulator("--disconnect-after", "1.5")
     out = tmp_path / "run.mcap"
     try:

@@ -85,7 +85,7 @@ def test_real_driver_gets_zero_before_the_first_tick() -> None:
     from ecp210.rig.clock import RealTimeClock
 
     drv = FakeDriver(lockstep=False)
-    cfg = config(0.01)
+    cfg = config(0.01, loop={"max_missed": 1000})  # a VM stall must not end it as an overrun
     res = run(cfg, drv, FakeController(), None, RealTimeClock(cfg.loop.period),
               apply_knobs=False)
     first_tick_read = drv.reads - len(res.data)  # reads before the ticks check the link
