@@ -13,9 +13,14 @@ so relative time is ``log_time - epoch_ns``. ``publish_time`` is when the record
 ``log_time`` + ``late_us + read_us + compute_us + write_us`` (those present). Events use the
 wall clock at which they were raised.
 
-Crash safety: chunks are zstd-compressed; the sink closes the current chunk (``Writer.flush``)
-every ``0.8 * flush`` s, so with the telemetry thread's 10 ms poll at most ``flush`` seconds of
-ticks are lost on SIGKILL. ``close`` (also ``__exit__``) writes the summary and footer.
+Crash safety: chunks are zstd-compressed; the sink closes the current chunk (``flush``) every
+``0.8 * flush`` s, so with the telemetry thread's 10 ms poll at most ``flush`` seconds of ticks
+are lost on SIGKILL. ``close`` (also ``__exit__``) writes the summary and footer.
+
+Cost: a batch of ticks is encoded by :class:`~ecp210.rig.proto.TickCodec` and written by
+:class:`~ecp210.rig.mcap_writer.BulkWriter` in a few numpy operations (``mcap``'s
+``Writer.add_message`` costs ~9 µs a tick in Python), and zstd (which releases the GIL) runs at
+:data:`ZSTD_LEVEL`: about 1.5 µs a tick in all on the telemetry thread (``docs/benchmarks.md``).
 """
 
 from __future__ import annotations
@@ -27,10 +32,11 @@ from typing import IO, Any
 
 import numpy as np
 from mcap.well_known import MessageEncoding, SchemaEncoding
-from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
+from mcap.writer import LIBRARY_IDENTIFIER
 
 from ecp210 import __version__
 from ecp210.errors import ConfigError
+from ecp210.rig.mcap_writer import BulkWriter
 from ecp210.rig.proto import (
     CONFIG_TYPE,
     EVENT_TYPE,
@@ -46,6 +52,10 @@ TICK_TOPIC = "/ecp210/tick"
 EVENT_TOPIC = "/ecp210/event"
 CONFIG_TOPIC = "/ecp210/config"
 _PRODUCED = ("late_us", "read_us", "compute_us", "write_us")
+ZSTD_LEVEL = -1
+"""zstd level of the chunks. Measured on the ticks of a paper run: level 3 (mcap's default)
+2.4 µs a tick for a compression ratio of 2.57, level 1 1.4 µs for 2.35, level -1 0.84 µs for
+2.32."""
 
 
 def _json(value: Any) -> str:
@@ -66,13 +76,13 @@ class McapSink:
         self.meta["epoch_ns"] = self.epoch_ns
         self.meta.setdefault("version", __version__)
         self.interval = 0.8 * flush
-        self._compression = CompressionType.ZSTD if zstd else CompressionType.NONE
+        self._zstd = zstd
         self._chunk_size = chunk_size
         try:
             self._file: IO[bytes] | None = open(self.path, "wb")  # noqa: SIM115 - kept open
         except OSError as exc:
             raise ConfigError(f"log file {str(path)!r}: cannot create: {exc.strerror}") from None
-        self._writer: Writer | None = None
+        self._writer: BulkWriter | None = None
         self._codec: TickCodec | None = None
         self._produced: list[int] = []
         self._event_cls: Any = None
@@ -92,7 +102,8 @@ class McapSink:
             return
         self._codec = TickCodec(fields)
         self._produced = [fields.index(f) for f in _PRODUCED if f in fields]
-        w = Writer(self._file, chunk_size=self._chunk_size, compression=self._compression)
+        w = BulkWriter(self._file, chunk_size=self._chunk_size, zstd=self._zstd,
+                       level=ZSTD_LEVEL)
         w.start(profile="", library=f"ecp210/{__version__} {LIBRARY_IDENTIFIER}")
         channels = {}
         for topic, name, schema in ((CONFIG_TOPIC, CONFIG_TYPE, config_schema()),
@@ -117,18 +128,19 @@ class McapSink:
         """Encode and write a batch of ticks (one message each)."""
         if self._writer is None or self._codec is None or not len(rows):
             return
-        datas = self._codec.encode(rows)
         t = np.nan_to_num(rows[:, 1], nan=0.0, posinf=0.0, neginf=0.0)
         log_ns = np.maximum(np.rint(t * 1e9).astype(np.int64) + self.epoch_ns, 0)
-        pub_ns = log_ns.copy()
+        pub_ns = log_ns
         if self._produced:
             spent = np.nan_to_num(rows[:, self._produced], nan=0.0, posinf=0.0, neginf=0.0)
             pub_ns = np.maximum(log_ns + np.rint(spent.sum(axis=1) * 1e3).astype(np.int64), 0)
-        seq32 = (rows[:, 0].astype(np.uint64) & np.uint64(0xFFFFFFFF)).tolist()
-        add, ch = self._writer.add_message, self._tick_ch
-        for data, lt, pt, sq in zip(datas, log_ns.tolist(), pub_ns.tolist(), seq32, strict=True):
-            add(ch, lt, data, pt, sq)
-        self.ticks += len(datas)
+        seq32 = rows[:, 0].astype(np.uint64) & np.uint64(0xFFFFFFFF)
+        a = 0
+        for block in self._codec.encode_blocks(rows):
+            b = a + len(block)
+            self._writer.add_block(self._tick_ch, log_ns[a:b], pub_ns[a:b], seq32[a:b], block)
+            a = b
+        self.ticks += len(rows)
         self.flush()
 
     def write_event(self, t: float, kind: str, text: str, wall_ns: int) -> None:

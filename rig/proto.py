@@ -145,17 +145,23 @@ class TickCodec:
 
     def encode(self, rows: np.ndarray) -> list[bytes]:
         """One serialized message per row of ``rows`` (float64, shape (n, len(fields)))."""
+        out: list[bytes] = []
+        for block in self.encode_blocks(rows):
+            buf, size = block.tobytes(), block.shape[1]
+            out += [buf[k:k + size] for k in range(0, len(buf), size)]
+        return out
+
+    def encode_blocks(self, rows: np.ndarray) -> list[np.ndarray]:
+        """The messages of ``rows`` as uint8 blocks (n_k, size_k), one row per message, in row
+        order: consecutive messages of equal length (same seq varint width) share a block."""
         rows = np.ascontiguousarray(rows, dtype="<f8")
         seq = rows[:, 0].astype(np.uint64)
         nseq = _varint_len(seq)
         bounds = [0, *(np.flatnonzero(np.diff(nseq)) + 1).tolist(), len(rows)]
-        out: list[bytes] = []
-        for a, b in itertools.pairwise(bounds):
-            if b > a:
-                out += self._encode_same(rows[a:b], seq[a:b], int(nseq[a]))
-        return out
+        return [self._encode_same(rows[a:b], seq[a:b], int(nseq[a]))
+                for a, b in itertools.pairwise(bounds) if b > a]
 
-    def _encode_same(self, rows: np.ndarray, seq: np.ndarray, nseq: int) -> list[bytes]:
+    def _encode_same(self, rows: np.ndarray, seq: np.ndarray, nseq: int) -> np.ndarray:
         n, size = len(rows), self.size(nseq)
         rec = np.empty((n, size), dtype=np.uint8)
         rec[:, 0] = self._seq_tag
@@ -170,8 +176,7 @@ class TickCodec:
             block[:, :, :w] = tags
             block[:, :, w:] = values[:, a:b]
             off += (b - a) * (w + 8)
-        buf = rec.tobytes()
-        return [buf[k:k + size] for k in range(0, len(buf), size)]
+        return rec
 
     def decode(self, messages: Sequence[bytes]) -> np.ndarray:
         """Rows (float64, shape (n, len(fields))) of serialized ticks, in the given order."""
