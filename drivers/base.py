@@ -247,7 +247,8 @@ class DriverBase(ABC):
         if raw is None:
             return self._miss()
         st.consecutive = 0
-        s = Sample(raw.seq, raw.t, raw.enc1 * self._m1, raw.enc2 * self._m2, int(raw.status))
+        seq, t, enc1, enc2, status = raw
+        s = Sample(seq, t, enc1 * self._m1, enc2 * self._m2, int(status))
         self._last = s
         return s
 

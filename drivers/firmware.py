@@ -39,6 +39,7 @@ class Firmware:
         self.actuator = Actuator(plant.actuator)
         act = plant.actuator
         self.newtons_per_count = act.newtons_per_count or act.force_limit / DAC_FULL_SCALE
+        self._force_limit = act.force_limit
         self.default_watchdog = watchdog
         self.watchdog = watchdog
         self.protocol = protocol
@@ -109,7 +110,7 @@ class Firmware:
         self.enabled = True
         u = counts * self.newtons_per_count
         self.force = self.actuator.force(u)
-        self.saturated = abs(u) > self.settings.actuator.force_limit
+        self.saturated = abs(u) > self._force_limit
         if self.trace is not None:
             self.trace.append((t, counts))
 
@@ -117,13 +118,14 @@ class Firmware:
         """Encoder counts and status flags at rig time ``t``."""
         self.advance(t)
         st = self.plant.state
-        enc1, enc2 = self.encoder.counts(st.x1, st.x2)
         x1, x2 = st.x1, st.x2
+        enc1, enc2 = self.encoder.counts(x1, x2)
         status = self.latched
         if self.enabled and not status:
             status |= _ENABLED
         if self.saturated:
             status |= _SATURATED
-        if max(abs(x1), abs(x2)) > self.travel or not math.isfinite(x1 + x2):
+        travel = self.travel
+        if abs(x1) > travel or abs(x2) > travel or not math.isfinite(x1 + x2):
             status |= _LIMIT
         return enc1, enc2, status

@@ -70,20 +70,24 @@ class SimDriver(DriverBase):
         return fw.hello(self._now(), self.settings.watchdog)
 
     def _read_internal(self, timeout: float) -> RawSample:
-        fw = self.firmware
-        t = self._now()
-        enc1, enc2, status = fw.sample(t)
-        if not self.lockstep:
+        if self.lockstep:
+            t = self._t
+            enc1, enc2, status = self.firmware.sample(t)
+        else:
+            t = self._now()
+            enc1, enc2, status = self.firmware.sample(t)
             self._seq += 1
         return RawSample(self._seq, t, enc1, enc2, status)
 
     def _write_internal(self, counts: int, enable: bool) -> None:
         fw = self.firmware
-        fw.command(self._now(), self._seq, counts, enable)
         if self.lockstep:
+            fw.command(self._t, self._seq, counts, enable)
             self._t += self.period
             self._seq += 1
             fw.advance(self._t)
+        else:
+            fw.command(self._now(), self._seq, counts, enable)
 
     def _close_internal(self) -> None:
         self.firmware = None

@@ -307,27 +307,34 @@ class ExactStepper:
                         v2e += r3[j] * sn + r3[j + 1] * cs
         de, dve = x1e - x2e, v1e - v2e
         b = 4.0 / 27.0 * T
+        # min(a, z) / max(a, z) spelled out as `z if z < a else a` / `z if z > a else a` (the
+        # same value, NaN included): the builtins cost ~0.1 µs each, and this runs every tick
         if c1:
-            ok = (min(c1 * v1, c1 * v1e) - b * (abs(al1 * v1 + be1 * d + ga1 + im1 * fa1)
-                                               + abs(al1 * v1e + be1 * de + ga1 + im1 * fb1)))
+            a, z = c1 * v1, c1 * v1e
+            ok = ((z if z < a else a) - b * (abs(al1 * v1 + be1 * d + ga1 + im1 * fa1)
+                                             + abs(al1 * v1e + be1 * de + ga1 + im1 * fb1)))
         else:
-            ok = (p.fc1 - max(abs(fa1 - kap * (d - e)), abs(fb1 - kap * (de - e)))
+            a, z = abs(fa1 - kap * (d - e)), abs(fb1 - kap * (de - e))
+            ok = (p.fc1 - (z if z > a else a)
                   - b * (abs(_rate(w1, t) - kap * dv) + abs(_rate(w1, te) - kap * dve)))
         if ok > 0.0:
             if c2:
-                ok = (min(c2 * v2, c2 * v2e) - b * (abs(al2 * v2 + be2 * d + ga2 + im2 * fa2)
-                                                   + abs(al2 * v2e + be2 * de + ga2 + im2 * fb2)))
+                a, z = c2 * v2, c2 * v2e
+                ok = ((z if z < a else a) - b * (abs(al2 * v2 + be2 * d + ga2 + im2 * fa2)
+                                                 + abs(al2 * v2e + be2 * de + ga2 + im2 * fb2)))
             else:
-                ok = (p.fc2 - max(abs(fa2 + kap * (d - e)), abs(fb2 + kap * (de - e)))
+                a, z = abs(fa2 + kap * (d - e)), abs(fb2 + kap * (de - e))
+                ok = (p.fc2 - (z if z > a else a)
                       - b * (abs(_rate(w2, t) + kap * dv) + abs(_rate(w2, te) + kap * dve)))
         if ok > 0.0 and self.pieces:
             hc = self.hc
             if piece == 1:
-                ok = min(d, de) - hc - b * (abs(dv) + abs(dve))
+                ok = (de if de < d else d) - hc - b * (abs(dv) + abs(dve))
             elif piece == -1:
-                ok = -hc - max(d, de) - b * (abs(dv) + abs(dve))
+                ok = -hc - (de if de > d else d) - b * (abs(dv) + abs(dve))
             else:
-                ok = hc - max(abs(d), abs(de)) - b * (abs(dv) + abs(dve))
+                a, z = abs(d), abs(de)
+                ok = hc - (z if z > a else a) - b * (abs(dv) + abs(dve))
         if ok > 0.0:
             return x1e, v1e, x2e, v2e
         return self.events_path(mode, y, t, u, T)

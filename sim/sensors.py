@@ -65,7 +65,8 @@ class Actuator:
             return 0.0
         lim = self._limit
         u = lim if u > lim else (-lim if u < -lim else float(u))
-        if self._q > 0.0:
-            n = min(_nearest(u / self._q, "u"), self._max_counts)
-            return max(n, -self._max_counts) * self._q
+        q = self._q
+        if q > 0.0:
+            n, top = _nearest(u / q, "u"), self._max_counts
+            return (top if n > top else (-top if n < -top else n)) * q
         return u
