@@ -126,6 +126,9 @@ class Driver(Protocol):
     lockstep: bool
     """True: each ``write`` advances virtual time by one period and ``read`` never blocks."""
     info: RigInfo | None
+    rig_fault: str
+    """Why the rig last said it latched a fault (its FAULT frame), e.g. ``"estop: emergency
+    stop pressed"``; ``""`` if it never did."""
 
     def open(self) -> RigInfo:
         """Connect and handshake; returns the rig's description."""
@@ -168,6 +171,7 @@ class DriverBase(ABC):
         self.settings = settings if settings is not None else DriverSettings()
         self.period = period
         self.info: RigInfo | None = None
+        self.rig_fault = ""
         self.stats = DriverStats()
         self._last: Sample | None = None
         self._m1 = self._m2 = 1.0

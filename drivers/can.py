@@ -46,7 +46,6 @@ class CanDriver(DriverBase):
         self.channel = channel
         self.bus_kwargs = bus_kwargs or {}
         self.codec = CanCodec()
-        self.fault: tuple[str, int] | None = None
         """The last FAULT: (code name, info)."""
         self._bus: can.BusABC | None = None
         self._poll_seq = 0
@@ -154,8 +153,7 @@ class CanDriver(DriverBase):
             while len(got) < 4 and (m := self._recv(deadline)) is not None:
                 name, sig, _ = m
                 if name == "FAULT":
-                    self.fault = (FAULT_CODES.get(sig["Code"], "other"), sig["Info"])
-                    if self.fault[0] == "version":
+                    if self._note_fault(sig) == "version":
                         raise DriverInitializationError(
                             f"{self.url}: rig rejected protocol version {PROTOCOL_VERSION} "
                             f"(it speaks {sig['Info']})")
@@ -205,9 +203,15 @@ class CanDriver(DriverBase):
                 return RawSample(self._poll_seq, self._time(sig["RigTime"]) * 1e-6,
                                  s["Enc1"], s["Enc2"], status)
             elif name == "FAULT":
-                self.fault = (FAULT_CODES.get(sig["Code"], "other"), sig["Info"])
+                self._note_fault(sig)
         self.note_error("timeout")
         return None
+
+    def _note_fault(self, sig: dict[str, Any]) -> str:
+        """Keep a FAULT message's reason; returns its name."""
+        name = FAULT_CODES.get(sig["Code"], "other")
+        self.rig_fault = f"{name} (info {sig['Info']})"
+        return name
 
     def _write_internal(self, counts: int, enable: bool) -> None:
         self._cmd_seq += 1

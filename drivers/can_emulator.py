@@ -165,9 +165,9 @@ class CanEmulator(EmulatorBase):
                 self.stats.commands += 1
                 fw.command(now, sig["Seq"], sig["Force"], bool(sig["Enable"]))
         elif name == "HELLO":
-            self._session = sig["Version"] == fw.protocol
+            self._session = self.open_session(sig["Version"], now)
             if not self._session:
-                self.reply(self.codec.encode("FAULT", {"Code": 1, "Info": fw.protocol}))
+                self.send_fault(1, "unsupported protocol version", fw.protocol)
             info = fw.hello(now, sig["Watchdog"] / 1e6)
             for frame in self.codec.info(info.protocol, info.counts_per_m1, info.counts_per_m2,
                                          info.newtons_per_count, info.force_limit,
@@ -175,6 +175,9 @@ class CanEmulator(EmulatorBase):
                 self.reply(frame)
         else:
             self.stats.protocol_errors += 1  # a rig-to-host message sent to the rig
+
+    def send_fault(self, code: int, detail: str, info: int = 0) -> None:
+        self.reply(self.codec.encode("FAULT", {"Code": code, "Info": info}))
 
     def transmit(self, item: Any) -> None:
         if not self.inject.drop():

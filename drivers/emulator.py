@@ -57,6 +57,9 @@ class Faults(Settings):
     stall: float = param(0.0, nonneg(), "freeze (read nothing, answer nothing) for this long "
                          "...", "s")
     stall_at: float = param(1.0, nonneg(), "... this long after the start", "s")
+    estop_at: float = param(0.0, nonneg(), "press the emergency stop this long after the "
+                            "host's first handshake (0 = never): 0 N, ESTOP|FAULT latched, a "
+                            "FAULT frame", "s")
     seed: int = param(0, integer(0), "seed of the fault generator")
 
 
@@ -74,6 +77,8 @@ class EmulatorStats:
     ignored: int = 0
     """Commands ignored because no HELLO with a supported version opened a session."""
     watchdog_trips: int = 0
+    rig_faults: int = 0
+    """Faults the rig raised itself (the injected emergency stop)."""
     disconnected: bool = False
 
     def to_dict(self) -> dict[str, Any]:
@@ -123,6 +128,8 @@ class EmulatorBase:
         self._outbox: list[tuple[float, int, Any]] = []
         self._n_out = 0
         self._t0 = time.monotonic()
+        self.session_start: float | None = None
+        """Rig time of the first HELLO that opened a session."""
 
     def now(self) -> float:
         """Rig time (s) since the emulator started."""
@@ -141,6 +148,7 @@ class EmulatorBase:
         """Run until :meth:`stop`, ``duration`` s, or the injected disconnect."""
         f = self.faults
         stalled = f.stall == 0.0
+        estop = f.estop_at > 0.0
         try:
             while not self._stop.is_set():
                 now = self.now()
@@ -153,6 +161,11 @@ class EmulatorBase:
                     time.sleep(f.stall)
                     stalled = True
                     continue
+                if estop and self.session_start is not None \
+                        and now >= self.session_start + f.estop_at:
+                    estop = False
+                    self.firmware.rig_fault(now, 2)
+                    self.send_fault(2, "emergency stop pressed")
                 while self._outbox and self._outbox[0][0] <= now:
                     self.transmit(heapq.heappop(self._outbox)[2])
                 wait = TICK if not self._outbox else min(TICK, self._outbox[0][0] - now)
@@ -160,8 +173,16 @@ class EmulatorBase:
                 self.firmware.advance(self.now())
         finally:
             self.stats.watchdog_trips = self.firmware.trips
+            self.stats.rig_faults = self.firmware.rig_faults
             self.close()
         return self.stats
+
+    def open_session(self, version: int, now: float) -> bool:
+        """A HELLO at rig time ``now``: whether its protocol version opens a session."""
+        ok = version == self.firmware.protocol
+        if ok and self.session_start is None:
+            self.session_start = now
+        return ok
 
     def receive(self, timeout: float) -> None:
         """Wait up to ``timeout`` s for incoming data and handle it."""
@@ -169,6 +190,11 @@ class EmulatorBase:
 
     def transmit(self, item: Any) -> None:
         """Put one queued reply on the wire."""
+        raise NotImplementedError
+
+    def send_fault(self, code: int, detail: str, info: int = 0) -> None:
+        """Queue one FAULT frame (``docs/protocol.md``): ``detail`` text on serial, ``info``
+        on CAN."""
         raise NotImplementedError
 
     def close(self) -> None:
@@ -232,16 +258,19 @@ class SerialEmulator(EmulatorBase):
             self.stats.commands += 1
             fw.command(now, frame.seq, frame.counts, frame.enable)
         elif isinstance(frame, Hello):
-            self._session = frame.version == fw.protocol
+            self._session = self.open_session(frame.version, now)
             if not self._session:
-                self.reply(Fault(1, f"unsupported protocol version {frame.version}; "
-                                    f"this rig speaks {fw.protocol}"))
+                self.send_fault(1, f"unsupported protocol version {frame.version}; "
+                                   f"this rig speaks {fw.protocol}")
             info = fw.hello(now, frame.watchdog_us / 1e6)
             self.reply(Info(info.protocol, info.counts_per_m1, info.counts_per_m2,
                             info.newtons_per_count, info.force_limit,
                             round(info.watchdog * 1e6), info.name))
         else:
             self.stats.protocol_errors += 1  # a rig-to-host frame sent to the rig
+
+    def send_fault(self, code: int, detail: str, info: int = 0) -> None:
+        self.reply(Fault(code, detail))
 
     def transmit(self, item: Any) -> None:
         if self.inject.drop():

@@ -19,12 +19,14 @@ DAC_FULL_SCALE = 32767
 
 _ENABLED, _WATCHDOG, _LIMIT, _SATURATED = (int(Status.ENABLED), int(Status.WATCHDOG),
                                            int(Status.LIMIT), int(Status.SATURATED))
+_ESTOP, _FAULT = int(Status.ESTOP), int(Status.FAULT)
 """The status bits as plain ints: IntFlag operators cost ~1 µs a tick on the hot path."""
 
 
 class Firmware:
     """Rig-side state machine: disabled -> enabled by a CMD with ``enable = 1``; no valid CMD for
-    the watchdog period -> 0 N and :attr:`Status.WATCHDOG`, latched until a CMD with
+    the watchdog period -> 0 N and :attr:`Status.WATCHDOG`, and a fault of the rig's own
+    (:meth:`rig_fault`) -> 0 N and :attr:`Status.FAULT`, each latched until a CMD with
     ``enable = 0``."""
 
     def __init__(self, plant: PlantSettings, *, watchdog: float = 0.010,
@@ -56,6 +58,9 @@ class Firmware:
         self.last_cmd = 0.0
         self.cmd_seq = 0
         self.trips = 0
+        self.rig_faults = 0
+        self.fault_time = math.nan
+        """Rig time of the last :meth:`rig_fault` (s)."""
 
     def info(self) -> RigInfo:
         """What INFO reports."""
@@ -96,6 +101,16 @@ class Firmware:
         self.latched = _WATCHDOG
         self.force = 0.0
         self.trips += 1
+
+    def rig_fault(self, t: float, code: int) -> None:
+        """A fault the rig detects itself at rig time ``t`` (``docs/protocol.md``, Faults; code
+        2 = emergency stop, pressed and released): 0 N at once, FAULT (and ESTOP) latched until
+        re-armed. The caller sends the FAULT frame."""
+        self.advance(t)
+        self.latched = _FAULT | (_ESTOP if code == 2 else 0)
+        self.force = 0.0
+        self.rig_faults += 1
+        self.fault_time = t
 
     def command(self, t: float, seq: int, counts: int, enable: bool) -> None:
         """A valid CMD arrived at rig time ``t``."""

@@ -57,8 +57,6 @@ class SerialDriver(DriverBase):
         super().__init__(url, settings, period)
         self.port = port
         self.baud = baud
-        self.fault: Fault | None = None
-        """The last FAULT frame the rig sent."""
         self._ser: serial.Serial | None = None
         self._fd = -1
         self._deframer = Deframer()
@@ -145,7 +143,7 @@ class SerialDriver(DriverBase):
             deadline = time.monotonic() + HANDSHAKE_TIMEOUT
             while (frame := self._frames(deadline)) is not None:
                 if isinstance(frame, Fault):
-                    self.fault = frame
+                    self._note_fault(frame)
                     if FAULT_CODES.get(frame.code) == "version":
                         raise DriverInitializationError(
                             f"{self.url}: rig rejected protocol version {PROTOCOL_VERSION}: "
@@ -178,11 +176,14 @@ class SerialDriver(DriverBase):
                 return RawSample(self._poll_seq, self._time(frame.t_us) * 1e-6,
                                  frame.enc1, frame.enc2, status)
             if isinstance(frame, Fault):
-                self.fault = frame
+                self._note_fault(frame)
             elif not isinstance(frame, Info):
                 self.note_error("protocol")  # a host-to-rig frame echoed back
         self.note_error("timeout")
         return None
+
+    def _note_fault(self, frame: Fault) -> None:
+        self.rig_fault = f"{FAULT_CODES.get(frame.code, 'other')}: {frame.detail}"
 
     def _write_internal(self, counts: int, enable: bool) -> None:
         self._cmd_seq += 1

@@ -43,6 +43,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="close the line after this many s (0 = never)")
     f.add_argument("--stall", type=float, default=0.0, help="freeze for this many ms ...")
     f.add_argument("--stall-at", type=float, default=1.0, help="... this many s after start")
+    f.add_argument("--estop-at", type=float, default=0.0,
+                   help="press the emergency stop this many s after the host's handshake "
+                   "(0 = never)")
     f.add_argument("--seed", type=int, default=0, help="seed of the fault generator")
     p.set_defaults(func=_run)
 
@@ -62,7 +65,7 @@ def _run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     faults = Faults(drop=args.drop, corrupt=args.corrupt, latency=args.latency * 1e-3,
                     disconnect_after=args.disconnect_after, stall=args.stall * 1e-3,
-                    stall_at=args.stall_at, seed=args.seed)
+                    stall_at=args.stall_at, estop_at=args.estop_at, seed=args.seed)
     watchdog = cfg.driver.watchdog if args.watchdog is None else args.watchdog
     if args.wire == "serial":
         from ecp210.drivers.emulator import SerialEmulator

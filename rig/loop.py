@@ -345,7 +345,10 @@ class Executive:
         status, code = self._status()
         s = self.safety
         if status == "fault":
-            message = f"fault {s.reason} at t = {self.t:.3f} s: {s.detail}; {self.zero_note}"
+            rig = getattr(self.driver, "rig_fault", "") if s.reason == "rig-tripped" else ""
+            why = f" (the rig says: {rig})" if rig else ""
+            message = (f"fault {s.reason} at t = {self.t:.3f} s: {s.detail}{why}; "
+                       f"{self.zero_note}")
         elif status == "completed":
             message = f"{self.i} ticks, {self.i * self.period:.3f} s"
         else:

@@ -48,3 +48,33 @@ def _host_loop(d: Any, duration: float, law: Callable[[float, Any], float],
 def host_loop() -> Callable[..., list]:
     """The plain host loop of :func:`_host_loop`."""
     return _host_loop
+
+
+def _estop_check(d: Any, em: Any, says: str) -> None:
+    """An emergency stop pressed ``em.faults.estop_at`` after the handshake of ``d`` (just
+    opened) while the host commands 1 N: the rig
+    obeys no command from the press on and applies 0 N, every later sample says ESTOP|FAULT
+    (never ENABLED), the host keeps the rig's reason (``says``), and a re-arm brings it back."""
+    from ecp210.drivers.base import Status
+
+    tripped = Status.ESTOP | Status.FAULT
+    fw = em.firmware
+    samples = _host_loop(d, em.faults.estop_at + 0.3, lambda t, s: 1.0)
+    first = next(i for i, s in enumerate(samples) if s.status & Status.ESTOP)
+    assert first > 0 and samples[first - 1].status & Status.ENABLED
+    assert all(s.status & tripped == tripped and not s.status & Status.ENABLED
+               for s in samples[first:])
+    assert fw.force == 0.0 and fw.rig_faults == 1
+    assert fw.trace and all(t <= fw.fault_time for t, _ in fw.trace)  # no CMD obeyed after it
+    assert d.rig_fault == says
+    d.rearm()
+    d.write(1.0)
+    s = d.read()
+    assert s.status & Status.ENABLED and not s.status & tripped
+    assert fw.force == pytest.approx(1.0, abs=d.info.newtons_per_count)
+
+
+@pytest.fixture
+def estop_check() -> Callable[[Any, Any, str], None]:
+    """The emergency-stop behaviour of :func:`_estop_check`, for either wire."""
+    return _estop_check

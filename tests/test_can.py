@@ -132,6 +132,12 @@ def test_virtual_bus_watchdog_trips_and_rearms(virtual_rig: callable, host_loop:
         assert d.read().status & Status.ENABLED
 
 
+def test_virtual_bus_emergency_stop(virtual_rig: callable, estop_check: callable) -> None:
+    em = virtual_rig("estop", faults=Faults(estop_at=0.4), trace=[])
+    with open_driver(with_opts(em.url)) as d:
+        estop_check(d, em, "estop (info 0)")
+
+
 def test_virtual_bus_version_mismatch_rejected(virtual_rig: callable) -> None:
     em = virtual_rig("ver")
     em.firmware.protocol = 7

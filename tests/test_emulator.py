@@ -120,6 +120,39 @@ def test_host_stall_applies_zero_force_inside_the_rig(
         assert em.firmware.force == 0.0 and em.firmware.trips == 1
 
 
+def test_emergency_stop_latches_zero_force_says_why_and_rearms(
+        threaded: callable, estop_check: callable) -> None:
+    em = threaded(faults=Faults(estop_at=0.4), trace=[])
+    with open_driver(em.url + OPTS) as d:
+        estop_check(d, em, "estop: emergency stop pressed")
+
+
+def test_ecp210_run_stops_on_the_rigs_emergency_stop(tmp_path) -> None:
+    """The whole CLI: the rig's FAULT ends the run at once, exit 1, one line with the rig's
+    reason; the log holds the fault event."""
+    from ecp210.rig.config import dump_config
+    from ecp210.rig.logread import read_log
+
+    cfg = tmp_path / "patient.toml"  # no VM stall may end the run first
+    cfg.write_text(dump_config(load_config("paper").with_overrides(
+        loop={"max_missed": 1000}, safety={"stale_ticks": 1000})))
+    em = Emulator("--estop-at", "1.0")
+    out = tmp_path / "run.mcap"
+    try:
+        run = subprocess.run([sys.executable, "-m", "ecp210.rig.cli", "run", "--driver",
+                              em.url + OPTS, "--config", str(cfg), "--duration", "10",
+                              "--out", str(out)], capture_output=True, text=True, timeout=60)
+    finally:
+        counters = em.stop()
+    assert run.returncode == 1 and int(counters["rig_faults"]) == 1
+    last = run.stderr.strip().splitlines()[-1]
+    assert "rig-tripped" in last and "estop: emergency stop pressed" in last
+    assert "0 N written" in last
+    log = read_log(out)
+    assert [e.kind for e in log.events].count("fault") == 1
+    assert log.ticks["fault"][-1] != 0 and log.ticks["u"][-1] == 0.0
+
+
 def test_corrupted_bytes_are_counted_not_obeyed(threaded: callable, host_loop: callable) -> None:
     trace: list[tuple[float, int]] = []
     em = threaded(watchdog=0.1, faults=Faults(corrupt=0.004, seed=3), trace=trace)
