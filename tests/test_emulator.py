@@ -13,6 +13,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 
@@ -120,23 +121,18 @@ def test_host_stall_applies_zero_force_inside_the_rig(
         assert em.firmware.force == 0.0 and em.firmware.trips == 1
 
 
-def test_emergency_stop_latches_zero_force_says_why_and_rearms(
-        threaded: callable, estop_check: callable) -> None:
-    em = threaded(faults=Faults(estop_at=0.4), trace=[])
-    with open_driver(em.url + OPTS) as d:
-        estop_check(d, em, "estop: emergency stop pressed")
-
-
-def test_ecp210_run_stops_on_the_rigs_emergency_stop(tmp_path) -> None:
-    """The whole CLI: the rig's FAULT ends the run at once, exit 1, one line with the rig's
-    reason; the log holds the fault event."""
+def _cli_run(tmp_path: Path, *emulator_args: str) -> tuple[subprocess.CompletedProcess,
+                                                           dict[str, str], Emulator, Path]:
+    """``ecp210 run`` for 10 s against ``ecp210 emulate serial *emulator_args``, with a config
+    that no VM stall (of this process or of the emulator's) ends as an overrun or a stale
+    sample: these tests are about what the rig or the port does. Returns the run, the
+    emulator's counters, the emulator and the log's path."""
     from ecp210.rig.config import dump_config
-    from ecp210.rig.logread import read_log
 
-    cfg = tmp_path / "patient.toml"  # no VM stall may end the run first
+    cfg = tmp_path / "patient.toml"
     cfg.write_text(dump_config(load_config("paper").with_overrides(
         loop={"max_missed": 1000}, safety={"stale_ticks": 1000})))
-    em = Emulator("--estop-at", "1.0")
+    em = Emulator(*emulator_args)
     out = tmp_path / "run.mcap"
     try:
         run = subprocess.run([sys.executable, "-m", "ecp210.rig.cli", "run", "--driver",
@@ -144,6 +140,22 @@ def test_ecp210_run_stops_on_the_rigs_emergency_stop(tmp_path) -> None:
                               "--out", str(out)], capture_output=True, text=True, timeout=60)
     finally:
         counters = em.stop()
+    return run, counters, em, out
+
+
+def test_emergency_stop_latches_zero_force_says_why_and_rearms(
+        threaded: callable, estop_check: callable) -> None:
+    em = threaded(faults=Faults(estop_at=0.4), trace=[])
+    with open_driver(em.url + OPTS) as d:
+        estop_check(d, em, "estop: emergency stop pressed")
+
+
+def test_ecp210_run_stops_on_the_rigs_emergency_stop(tmp_path: Path) -> None:
+    """The whole CLI: the rig's FAULT ends the run at once, exit 1, one line with the rig's
+    reason; the log holds the fault event."""
+    from ecp210.rig.logread import read_log
+
+    run, counters, _, out = _cli_run(tmp_path, "--estop-at", "1.0")
     assert run.returncode == 1 and int(counters["rig_faults"]) == 1
     last = run.stderr.strip().splitlines()[-1]
     assert "rig-tripped" in last and "estop: emergency stop pressed" in last
@@ -206,26 +218,12 @@ def test_silent_port_and_missing_port_fail_the_handshake_naming_the_port() -> No
         open_driver("serial:///dev/nonexistent-tty").open()
 
 
-def test_ecp210_run_over_a_vanishing_port_faults_and_says_so(tmp_path) -> None:
+def test_ecp210_run_over_a_vanishing_port_faults_and_says_so(tmp_path: Path) -> None:
     """The whole CLI: the host faults, closes the log, exits non-zero with one line naming
     the port."""
-    from ecp210.rig.config import dump_config, load_config
     from ecp210.rig.logread import read_log
 
-    # a VM stall of tens of ms (of this process or of the emulator's) would end the run as an
-    # overrun or a stale sample before the port goes; this test is about the port
-    cfg = tmp_path / "patient.toml"
-    cfg.write_text(dump_config(load_config("paper").with_overrides(
-        loop={"max_missed": 1000}, safety={"stale_ticks": 1000})))
-    em = Emulator("--disconnect-after", "1.5")
-    out = tmp_path / "run.mcap"
-    try:
-        run = subprocess.run([sys.executable, "-m", "ecp210.rig.cli", "run", "--driver",
-                              em.url + OPTS, "--config", str(cfg), "--duration", "10",
-                              "--out", str(out)],
-                             capture_output=True, text=True, timeout=60)
-    finally:
-        em.stop()
+    run, _, em, out = _cli_run(tmp_path, "--disconnect-after", "1.5")
     assert run.returncode != 0
     last = run.stderr.strip().splitlines()[-1]
     assert em.port in last and "disconnected" in last
