@@ -146,14 +146,14 @@ class SlidingModeController(_Base):
         k1, k2, k3, k4 = self.gain
         uinf = -(k1 * q1 + k2 * q2 + k3 * q3 + k4 * q4) - self.ki3 * self.i3
         s = surface.value(q1, q2)
-        tm = self.law.terms(sample.x1, sample.x2, q1, q2, s, uinf)
-        u = tm.u_visc + tm.u_spring + tm.u_lin + tm.u_hinf + tm.u_lam + tm.u_disc
+        u_visc, u_spring, u_lin, u_hinf, u_lam, u_disc, n_s = self.law.terms(
+            sample.x1, sample.x2, q1, q2, s, uinf)
+        u = u_visc + u_spring + u_lin + u_hinf + u_lam + u_disc
         self.u = u
         self.q1_prev = q1
         self.uinf_prev = uinf
-        return Output(u, (self.x1d, self.x2d, q1, q2, q3, q4, ob.q1, q2, ob.q3, q4, s, tm.n_s,
-                          uinf, tm.u_visc, tm.u_spring, tm.u_lin, tm.u_hinf, tm.u_lam,
-                          tm.u_disc, 0.0))
+        return Output(u, (self.x1d, self.x2d, q1, q2, q3, q4, ob.q1, q2, ob.q3, q4, s, n_s,
+                          uinf, u_visc, u_spring, u_lin, u_hinf, u_lam, u_disc, 0.0))
 
 
 class PIController(_Base):

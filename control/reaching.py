@@ -10,6 +10,9 @@ from ecp210.settings import nonneg, positive, real
 
 _EXP_CUTOFF = 746.0
 """``exp(-x) == 0.0`` in double precision for every ``x >= 746``: beyond it N(s) is exactly δ0."""
+_EXP_FLAT = 2.0 ** -60
+"""``exp(-x) == 1.0`` in double precision for every ``0 <= x <= 2**-60`` (``1 - x`` is far closer
+to 1 than to the next double below, ``1 - 2**-53``): below it N(s) is exactly 1."""
 
 
 class ReachingLaw:
@@ -18,9 +21,12 @@ class ReachingLaw:
     Safe for every float ``s``: ``α |s|^p`` is never formed once ``|s|`` passes the point where the
     exponential underflows to 0 (``|s| >= (746/α)^(1/p)``), so ``|s|`` up to ``inf`` gives δ0
     instead of an ``OverflowError``. ``δ0 = 1`` is the conventional reaching law (§3.2).
+    Near the surface, ``|s| <= s_flat`` with ``α s_flat^p <= 2⁻⁶⁰``, the exponential is exactly
+    1.0 in double precision, so N(s) is evaluated as ``δ0 + (1 - δ0) * 1.0`` -- the same value,
+    without the power and the exponential (for the paper's α = p = 10: every ``|s| < 0.012``).
     """
 
-    __slots__ = ("alpha", "delta0", "p", "s_cut")
+    __slots__ = ("alpha", "delta0", "p", "s_cut", "s_flat")
 
     def __init__(self, *, delta0: float, alpha: float, p: float) -> None:
         require("delta0", delta0, real(0.0, 1.0, lo_open=True), "reaching law (16)")
@@ -30,10 +36,16 @@ class ReachingLaw:
         self.alpha = float(alpha)
         self.p = float(p)
         self.s_cut = (_EXP_CUTOFF / self.alpha) ** (1.0 / self.p)
+        flat = (_EXP_FLAT / self.alpha) ** (1.0 / self.p)
+        while flat > 0.0 and self.alpha * flat ** self.p > _EXP_FLAT:  # pow rounding
+            flat *= 1.0 - 1e-12
+        self.s_flat = flat
 
     def __call__(self, s: float) -> float:
         """N(s) of (16), in ``[δ0, 1]``."""
         a = abs(s)
+        if a <= self.s_flat:
+            return self.delta0 + (1.0 - self.delta0) * 1.0
         if a >= self.s_cut:
             return self.delta0
         return self.delta0 + (1.0 - self.delta0) * math.exp(-self.alpha * a ** self.p)

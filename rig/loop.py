@@ -277,14 +277,14 @@ class Executive:
             if pending_reset:
                 reset(sample)
                 pending_reset = False
-            out = step(t, sample)
-            u = filt(sample, out.u, out.signals, clock.behind)
+            u_cmd, signals = step(t, sample)
+            u = filt(sample, u_cmd, signals, clock.behind)
             c = mono()
             write(u)
             d = mono()
-            rec = (k, t, sample.x1, sample.x2, out.u, u, float(safety.code),
+            rec = (k, t, sample.x1, sample.x2, u_cmd, u, float(safety.code),
                    clock.late_ns * 1e-3, (b - a) * 1e-3, (c - b) * 1e-3, (d - c) * 1e-3,
-                   push_us, *out.signals)
+                   push_us, *signals)
             push(rec)
             push_us = (mono() - d) * 1e-3
             store(buf, i * row_size, *rec)

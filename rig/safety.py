@@ -72,20 +72,18 @@ class SafetySupervisor:
         if self.code:
             return 0.0
         s = self.settings
-        x1, x2 = sample.x1, sample.x2
-        if not (math.isfinite(x1) and math.isfinite(x2) and math.isfinite(sample.t)):
-            return self.trip("nan-input", f"sample seq {sample.seq}: x1 = {x1}, x2 = {x2}, "
-                             f"t = {sample.t}")
-        if sample.status & TRIPPED:
-            return self.trip("rig-tripped", f"sample seq {sample.seq}: rig status "
-                             f"{Status(sample.status)!r}")
-        if sample.seq == self._seq:
+        seq, t, x1, x2, status = sample
+        if not (math.isfinite(x1) and math.isfinite(x2) and math.isfinite(t)):
+            return self.trip("nan-input", f"sample seq {seq}: x1 = {x1}, x2 = {x2}, t = {t}")
+        if status & TRIPPED:
+            return self.trip("rig-tripped", f"sample seq {seq}: rig status {Status(status)!r}")
+        if seq == self._seq:
             self._same += 1
             if self._same >= s.stale_ticks:
-                return self.trip("stale", f"sample seq {sample.seq} unchanged for "
+                return self.trip("stale", f"sample seq {seq} unchanged for "
                                  f"{self._same} ticks (limit {s.stale_ticks})")
         else:
-            self._seq, self._same = sample.seq, 0
+            self._seq, self._same = seq, 0
         if not s.x1_min <= x1 <= s.x1_max:
             return self.trip("travel-x1", f"x1 = {x1:.6f} m outside "
                              f"[{s.x1_min:g}, {s.x1_max:g}] m")
