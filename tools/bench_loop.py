@@ -1,7 +1,8 @@
 """Benchmark of the loop executive (issue 4): real-time lateness against the OS floor, compute
 share of the period, lockstep speed.
 
-    python tools/bench_loop.py [--duration 30] [--lockstep-duration 10]
+    python tools/bench_loop.py [--duration 30] [--lockstep-duration 10] [--repeat 3]
+                               [--lockstep-only]
 
 1. OS floor, measured first in the same run: ``cyclictest`` (rt-tests) if installed, else a bare
    ``clock_nanosleep(TIMER_ABSTIME)`` loop at the same period, SCHED_FIFO priority and timer
@@ -9,8 +10,11 @@ share of the period, lockstep speed.
 2. ``sim://`` at 1 kHz in real time for ``--duration`` s, MCAP log on, the paper's controller.
    The SIL watchdog and the overrun limit are relaxed (``[driver] watchdog = 0.5``,
    ``[loop] max_missed = 100000``) so that a slow plant step is counted, not a fault.
-3. The paper experiment (10 s) in lockstep with the MCAP log: × real time, tick loop alone and
-   end to end (telemetry start, drain and close included).
+3. The paper experiment (10 s) in lockstep, ``--repeat`` times, alternately with the MCAP log
+   (what ``ecp210 run --config paper --duration 10 --out run.mcap`` does) and without a log (the
+   reference, same run): × real time of the tick loop (``RunResult.speed``) and end to end
+   (controller and driver set up, telemetry start, drain and close included), and the per-tick
+   p50 of read / compute / write / push. ``--lockstep-only`` skips 1 and 2.
 
 Prints the ratios next to their goals: p99 lateness loop / floor <= 1.5, compute p99 <= 5 % of
 the period, lockstep >= 50× real time.
@@ -87,9 +91,10 @@ def floor_cyclictest(cfg: Config, seconds: float) -> tuple[str, np.ndarray] | No
         if samples else None
 
 
-def sil_run(cfg: Config, lockstep: bool, log: Path) -> tuple[RunResult, float]:
-    """One sim:// run with the MCAP log; returns the result and the end-to-end wall time."""
-    cfg = cfg.with_overrides(log={"out": str(log)})
+def sil_run(cfg: Config, lockstep: bool, log: Path | None) -> tuple[RunResult, float]:
+    """One sim:// run with the MCAP log (none: ``log`` None); returns the result and the
+    end-to-end wall time."""
+    cfg = cfg.with_overrides(log={"out": str(log) if log else ""})
     lp = cfg.loop
     w0 = time.perf_counter()
     ctrl = make_controller(cfg.controller, cfg.model, cfg.observer, cfg.hinf, lp.period)
@@ -108,30 +113,59 @@ def p99(x: np.ndarray) -> float:
     return float(np.percentile(x, 99)) if len(x) else float("nan")
 
 
+def lockstep(cfg: Config, repeat: int) -> None:
+    """Part 3: the lockstep paper experiment with and without the MCAP log, alternately."""
+    runs: dict[str, list[tuple[float, float, RunResult]]] = {"with MCAP": [], "no log": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(repeat):
+            for name in runs:
+                res, wall = sil_run(cfg, True, Path(tmp) / "ls.mcap" if name == "with MCAP"
+                                    else None)
+                runs[name].append((res.speed, res.duration / wall, res))
+    print(f"\nlockstep paper experiment, {cfg.loop.duration:g} s of ticks, {repeat} runs each "
+          "(goal >= 50× with MCAP):")
+    for name, rs in runs.items():
+        loop = ", ".join(f"{s:.1f}" for s, _, _ in rs)
+        e2e = ", ".join(f"{e:.1f}" for _, e, _ in rs)
+        best = max(rs, key=lambda r: r[0])[2].timing()
+        print(f"  {name:<9}: tick loop {loop} × real time (best {max(s for s, _, _ in rs):.1f}); "
+              f"end to end {e2e}; per tick p50 (best run): read {best['read_us']['p50']:.1f}, "
+              f"compute {best['compute_us']['p50']:.1f}, write (plant) "
+              f"{best['write_us']['p50']:.1f}, push {best['push_us']['p50']:.1f} µs")
+    ratio = [a[0] / b[0] for a, b in zip(runs["with MCAP"], runs["no log"], strict=True)]
+    print("  with MCAP / no log, tick loop: " + ", ".join(f"{r:.2f}" for r in ratio))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=30.0, help="real-time run length (s)")
     ap.add_argument("--lockstep-duration", type=float, default=10.0,
                     help="lockstep run length (s of tick time)")
+    ap.add_argument("--repeat", type=int, default=3, help="lockstep runs of each kind")
+    ap.add_argument("--lockstep-only", action="store_true", help="skip the real-time part")
     args = ap.parse_args()
     cfg = load_config("paper").with_overrides(
         driver={"watchdog": 0.5}, loop={"duration": args.duration, "max_missed": 100000})
     period_us = cfg.loop.period * 1e6
     print(f"machine: {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}, "
           f"python {sys.version.split()[0]}")
+    if not args.lockstep_only:
+        realtime(cfg, args.duration, period_us)
+    lockstep(load_config("paper").with_overrides(loop={"duration": args.lockstep_duration}),
+             args.repeat)
+    return 0
 
-    floor = floor_cyclictest(cfg, args.duration) or floor_python(cfg, args.duration)
-    name, late_floor = floor
+
+def realtime(cfg: Config, duration: float, period_us: float) -> None:
+    """Parts 1 and 2: the OS floor, then the real-time run with MCAP."""
+    name, late_floor = floor_cyclictest(cfg, duration) or floor_python(cfg, duration)
     with tempfile.TemporaryDirectory() as tmp:
         rt_res, _ = sil_run(cfg, False, Path(tmp) / "rt.mcap")
-        ls_cfg = cfg.with_overrides(loop={"duration": args.lockstep_duration})
-        ls_res, ls_wall = sil_run(ls_cfg, True, Path(tmp) / "ls.mcap")
-
     tm = rt_res.timing()
     late_loop = rt_res.ticks["late_us"]
     ratio = p99(late_loop) / max(p99(late_floor), 1e-3)
     compute = tm["compute_us"]["p99"] / period_us
-    print(f"\nOS floor ({name}), {args.duration:g} s at {1e6 / period_us:g} Hz: lateness p50 "
+    print(f"\nOS floor ({name}), {duration:g} s at {1e6 / period_us:g} Hz: lateness p50 "
           f"{np.median(late_floor):.1f} µs, p99 {p99(late_floor):.1f} µs, p99.9 "
           f"{np.percentile(late_floor, 99.9):.1f} µs, max {late_floor.max():.1f} µs")
     print(f"loop, sim:// real time with MCAP, {len(rt_res.data)} ticks: {rt_res.message}")
@@ -145,13 +179,6 @@ def main() -> int:
     busy = np.sum([rt_res.ticks[f] for f in ("read_us", "compute_us", "write_us")], axis=0)
     print(f"read+compute+write p99 / period: {p99(busy):.1f} µs = {100 * p99(busy) / period_us:.1f}"
           f" %; overruns {rt_res.overruns}, missed ticks {rt_res.missed}")
-    print(f"\nlockstep paper experiment, {args.lockstep_duration:g} s with MCAP: tick loop "
-          f"{ls_res.speed:.1f}× real time, end to end {ls_res.duration / ls_wall:.1f}× "
-          f"(goal >= 50×); per tick p50: read {ls_res.timing()['read_us']['p50']:.1f}, compute "
-          f"{ls_res.timing()['compute_us']['p50']:.1f}, write (plant) "
-          f"{ls_res.timing()['write_us']['p50']:.1f}, push "
-          f"{ls_res.timing()['push_us']['p50']:.1f} µs")
-    return 0
 
 
 if __name__ == "__main__":
