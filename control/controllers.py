@@ -59,8 +59,10 @@ class _Base:
     """Observer, setpoints, elapsed time and warm-up shared by every controller.
 
     Integrators (observer, surface, PI) advance at each tick by the time elapsed since the
-    previous tick, ``t − t_prev``: the period in lockstep, more after a skipped tick. A time that
-    does not advance or jumps by more than ``MAX_GAP`` periods counts as one period.
+    previous tick, ``t − t_prev``: the period in lockstep, more after a skipped tick; with
+    ``controller.timebase = "rig"`` by the measured sampling period instead, the difference of
+    the samples' time stamps ``sample.t``. A time that does not advance or jumps by more than
+    ``MAX_GAP`` periods counts as one period. The warm-up runs on tick time.
     """
 
     MAX_GAP = 10
@@ -76,6 +78,7 @@ class _Base:
         self.period = float(period)
         self.max_gap = self.MAX_GAP * self.period
         self.warmup = controller.warmup
+        self.rig_time = controller.timebase == "rig"
         self.t_prev = self.t_on = 0.0
         self.u = 0.0
         self.started = self.active = False
@@ -87,12 +90,14 @@ class _Base:
         self.started = self.active = False
 
     def _observe(self, t: float, sample: Sample) -> tuple[float, float, float]:
-        """q1, q3 of this sample and the time since the previous tick; advances the observer
-        over that interval (the first step after reset starts the warm-up clock instead)."""
+        """q1, q3 of this sample and the time since the previous tick (on the timebase);
+        advances the observer over that interval (the first step after reset starts the
+        warm-up clock instead)."""
         q1 = sample.x1 - self.x1d
         q3 = sample.x2 - self.x2d
+        now = sample.t if self.rig_time else t
         if self.started:
-            h = t - self.t_prev
+            h = now - self.t_prev
             if not 0.0 < h <= self.max_gap:
                 h = self.period
             self.observer.advance(q1, q3, self.u, h)
@@ -100,7 +105,7 @@ class _Base:
             self.started = True
             self.t_on = t + self.warmup - 0.5 * self.period
             h = self.period
-        self.t_prev = t
+        self.t_prev = now
         return q1, q3, h
 
 

@@ -55,6 +55,12 @@ class ControllerSettings(Settings):
                            "the ki3 integral runs only while |q̂4| < i3_vmax (cart 2 at rest: "
                            "it then pushes only against stiction, no wind-up while cart 2 "
                            "moves); 1 m/s = no condition", "m/s")
+    timebase: str = param(
+        "tick", choice("tick", "rig"),
+        "interval the observer (44), the surface (14) and the PI integrate over: 'tick' = "
+        "t − t_prev of the scheduled tick times (the nominal period, more after a skipped "
+        "tick; a fixed-step Simulink model); 'rig' = the measured sampling period, the "
+        "difference of the samples' own time stamps (the rig's clock; sim:// plant time)")
     warmup: float = param(
         0.3, nonneg(),
         "hold 0 N this long while the observer converges, then start the surface integrals (§5: "

@@ -167,6 +167,33 @@ def test_integrators_advance_by_the_elapsed_time_of_skipped_ticks() -> None:
     assert u_i == pytest.approx([100.0 * e * t for t in expected_time])
 
 
+def _observed(c, ticks: list[float], stamps: list[float], v: float = 0.01) -> list[tuple]:
+    """q̂ of a controller fed both carts moving at v (m/s) on the rig's clock ``stamps``."""
+    c.reset(Sample(0, stamps[0], v * stamps[0], v * stamps[0]))
+    out = []
+    for i, (t, rt) in enumerate(zip(ticks, stamps, strict=True)):
+        sig = dict(zip(c.fields, c.step(t, Sample(i, rt, v * rt, v * rt)).signals, strict=True))
+        out.append((sig["qhat1"], sig["qhat2"], sig["qhat3"], sig["qhat4"]))
+    return out
+
+
+def test_rig_timebase_integrates_over_the_measured_sampling_period() -> None:
+    """Ticks scheduled every 1 ms while the rig stamps its samples 1.25 ms apart: with
+    ``timebase = "rig"`` the observer (44) runs exactly as a controller whose ticks really are
+    1.25 ms apart; with ``"tick"`` it integrates over the scheduled 1 ms."""
+    n, slow = 2000, 1.25 * T
+    ticks = [i * T for i in range(n)]
+    stamps = [i * slow for i in range(n)]
+    truth = _observed(make_controller(ControllerSettings(type="pi", pi_kp=0.0, pi_ki=0.0),
+                                      Mechanics(), ObserverSettings(), HinfSettings(), slow),
+                      stamps, stamps)
+    rig = _observed(build(type="pi", pi_kp=0.0, pi_ki=0.0, timebase="rig"), ticks, stamps)
+    tick = _observed(build(type="pi", pi_kp=0.0, pi_ki=0.0, timebase="tick"), ticks, stamps)
+    flat = [x for row in truth for x in row]
+    assert [x for row in rig for x in row] == pytest.approx(flat, rel=1e-12, abs=1e-15)
+    assert abs(tick[-1][1] - truth[-1][1]) > 0.1 * abs(truth[-1][1])  # q̂2 off by > 10 %
+
+
 def test_make_controller_rejects_a_bad_period_and_reports_its_design() -> None:
     with pytest.raises(DesignError, match=re.escape("period = 0.0")):
         make_controller(ControllerSettings(), Mechanics(), ObserverSettings(), HinfSettings(), 0.0)
