@@ -9,9 +9,10 @@ DESIGN.md, Telemetry); the phase portraits are 2D points; events are a text log.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
-import rerun.blueprint as rrb
+if TYPE_CHECKING:
+    import rerun.blueprint as rrb
 
 EVENTS = "events"
 """Entity of the text log (faults, overruns, start/stop, dropped records)."""
@@ -77,7 +78,10 @@ def layout(fields: Sequence[str]) -> tuple[list[Group], list[Phase]]:
 
 
 def blueprint(fields: Sequence[str]) -> rrb.Blueprint:
-    """Time series in a grid, phase portraits and the event log beside them."""
+    """Time series in a grid, phase portraits and the event log beside them (Rerun is imported
+    here, not with the module: the loop's process never loads it)."""
+    import rerun.blueprint as rrb
+
     groups, phases = layout(fields)
     series = [rrb.TimeSeriesView(origin=g.entity, name=g.title) for g in groups]
     history = rrb.VisibleTimeRange("tick", start=rrb.TimeRangeBoundary.infinite(),

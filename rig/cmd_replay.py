@@ -1,8 +1,8 @@
 """``ecp210 replay RUN.mcap [--save out.rrd | --connect ADDR]``: a log into Rerun.
 
 The log is read with :func:`~ecp210.rig.logread.read_log` (truncated logs too) and sent
-through the same :class:`~ecp210.rig.rerun_sink.RerunSink` as a live run, so the entities and
-the blueprint are the same; by default a viewer is spawned.
+through the same :class:`~ecp210.rig.rerun_sink.RerunWriter` as a live run (which runs it in a
+writer process), so the entities and the blueprint are the same; by default a viewer is spawned.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _replay(args: argparse.Namespace) -> int:
     from ecp210.rig.logread import read_log
-    from ecp210.rig.rerun_sink import RerunSink
+    from ecp210.rig.rerun_sink import RerunWriter
 
     started = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
@@ -44,7 +44,7 @@ def _replay(args: argparse.Namespace) -> int:
         mode, addr, where = "connect", args.connect, args.connect or "the local viewer"
     else:
         mode, addr, where = "spawn", "", "a new viewer"
-    sink = RerunSink(mode, addr, batch=_BLOCK, name=log.path.name)
+    sink = RerunWriter(mode, addr, batch=_BLOCK, name=log.path.name)
     sink.open(log.fields)
     if not sink.enabled:
         print(f"ecp210: error: nothing replayed (Rerun {mode} failed, see above); "
