@@ -5,6 +5,7 @@ writer that outlives a crash of the loop's process."""
 from __future__ import annotations
 
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -27,8 +28,13 @@ def _threads() -> set[int]:
     return {int(t) for t in os.listdir("/proc/self/task")}
 
 
-def _state(pid: int) -> str:
-    return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+def _wait_reader_gone(fd: int) -> None:
+    """Until the pipe ``fd`` writes to has no reader (POLLERR; a killed process closes its
+    files only when its last thread is gone)."""
+    poll = select.poll()
+    poll.register(fd, select.POLLOUT)
+    while not any(ev & select.POLLERR for _, ev in poll.poll(10)):
+        time.sleep(0.01)
 
 
 def _feed(sink: RerunSink | RerunWriter, rows: np.ndarray, batch: int) -> float:
@@ -95,8 +101,7 @@ def test_a_dead_writer_disables_the_sink_and_the_run_goes_on(tmp_path: Path) -> 
             tel.push(tuple(r))
         time.sleep(0.2)  # let the telemetry thread hand those over
         os.kill(sink.pid, signal.SIGKILL)
-        while _state(sink.pid) != "Z":  # dead (not yet reaped): its end of the pipe is closed
-            time.sleep(0.01)
+        _wait_reader_gone(sink._fd)
         for r in rows[1000:].tolist():
             tel.push(tuple(r))
     stats = tel.close()
