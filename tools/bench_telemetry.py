@@ -9,8 +9,9 @@ reading and replay speed -- each against a reference measured in the same run.
    (switch interval of ``[loop] switch_interval``, as a real-time run sets it; plain sleeps,
    none of the loop's other knobs). Goal: push p99 <= 2 µs.
 2. MCAP writer: ``McapSink.write_ticks`` with the paper controller's fields, ticks/s of the
-   writer thread, vs mcap's ``Writer.add_message`` alone on pre-encoded bytes (the floor) and vs
-   encoding with the protobuf runtime. Goal: >= 50 000 ticks/s.
+   writer thread, vs mcap's ``Writer.add_message`` alone on pre-encoded bytes (the floor of a
+   message-at-a-time writer; the sink's ``BulkWriter`` adds a batch at once) and vs encoding
+   with the protobuf runtime. Goal: >= 50 000 ticks/s.
 3. ``read_log`` of a ``--ticks`` log vs mcap's ``NonSeekingReader`` just iterating the messages.
 4. ``ecp210 replay --save`` of that log (read + Rerun + .rrd written). Goal: 600 000 ticks <= 10 s.
 
@@ -159,7 +160,7 @@ def bench_writer(n: int, tmp: Path) -> tuple[list[str], float]:
     upb = 1e6 * best(upb_encode) / len(some)
     numpy_us = 1e6 * best(numpy_encode) / n
     lines = [f"| McapSink.write_ticks ({len(FIELDS)} fields, zstd, file) | {ours:,.0f} ticks/s | "
-             f"mcap add_message alone (constant data, memory) {floor:,.0f} msg/s | "
+             f"mcap Writer.add_message alone (constant data, memory) {floor:,.0f} msg/s | "
              f"{ours / floor:.2f}× |",
              f"| telemetry thread: drain {n} queued records into McapSink | {thread:,.0f} "
              f"ticks/s | same floor | {thread / floor:.2f}× |",
