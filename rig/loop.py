@@ -12,7 +12,7 @@ One tick ``k`` (scheduled time ``t = k * period``)::
     out = controller.step()    compute_us (controller + safety filter)
     u = safety.filter()
     driver.write(u)            write_us
-    telemetry.push(record)     push_us, measured after the push: stored with tick k+1
+    telemetry.push(record)     push_us (the hand-off alone), stored with tick k+1
 
 The record is ``TICK_BASE_FIELDS + controller.fields``: ``seq`` is the tick number ``k`` on the
 clock grid (gaps are missed ticks), ``t`` the scheduled time, ``u_cmd`` the controller's force,
@@ -285,9 +285,10 @@ class Executive:
             rec = (k, t, sample.x1, sample.x2, u_cmd, u, float(safety.code),
                    clock.late_ns * 1e-3, (b - a) * 1e-3, (c - b) * 1e-3, (d - c) * 1e-3,
                    push_us, *signals)
+            store(buf, i * row_size, *rec)  # first: the push then packs a warm record
+            e = mono()
             push(rec)
-            push_us = (mono() - d) * 1e-3
-            store(buf, i * row_size, *rec)
+            push_us = (mono() - e) * 1e-3
             i += 1
             self.i = i
             self.t = t

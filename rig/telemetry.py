@@ -1,24 +1,30 @@
 """Telemetry hand-off: the tick pushes a tuple, one background thread feeds the sinks.
 
 DESIGN.md, One tick: ``telemetry.push(record)`` is the last step of a tick and must never block
-it. :class:`Telemetry` keeps a bounded ``collections.deque`` (append and popleft are atomic
-under the GIL, so there is no lock the tick could wait on); when it holds ``capacity`` records
-the push counts the record as dropped instead (exactly: only the tick thread increments the
-counter). The telemetry thread wakes every ``poll`` seconds, takes everything queued in batches
-of at most ``batch`` records, turns each batch into one float64 array (shape (n, len(fields)))
-with ``struct`` (0.4 µs a record; ``numpy.array`` of the tuples takes 1 µs) and hands it to
-every sink; new drops are reported to the sinks as a ``dropped`` event. A sink that raises is
-disabled (the run goes on) and the failure is reported as a ``sink_error`` event and in
-:class:`TelemetryStats`.
+it. :class:`Telemetry` keeps a bounded ring of ``capacity`` float64 rows: ``push`` packs the
+record into the next free row (``struct.pack_into``, no object outlives the tick) and advances
+the head; the telemetry thread copies the rows between tail and head out and advances the tail.
+One producer (the tick) and one consumer (the thread), each writing only its own index, so
+there is no lock the tick could wait on (int attribute stores are atomic under the GIL). When
+the ring is full the push counts the record as dropped instead (exactly: only the tick thread
+increments the counter); a record that is not ``len(fields)`` numbers is left out and counted
+as malformed. The telemetry thread wakes every ``poll`` seconds, takes everything queued in
+batches of at most ``batch`` rows (one float64 array, shape (n, len(fields))) and hands each to
+every sink; new drops and malformed records are reported to the sinks as events. A sink that
+raises is disabled (the run goes on) and the failure is reported as a ``sink_error`` event and
+in :class:`TelemetryStats`.
 
-Why a deque of tuples and not a preallocated ring the push packs into: packing 32 floats costs
-~1 µs hot but ~16 µs on a cache left cold by the real-time loop's sleep (measured here), an
-append ~5 µs; the packing belongs on the telemetry thread.
+Why a ring and not a deque of the tuples (measured on the lockstep paper run, ``docs/
+benchmarks.md``, ``## loop``): queued tuples keep ~1 KB of float objects per record alive until
+the thread drains them, so every allocation of the tick lands on cold memory -- a telemetry with
+a sink that does nothing slowed the whole tick by ~20 %; packed at once, the record dies in the
+tick and its memory is reused hot. Packing costs ~0.4 µs on a warm cache (the loop stores the
+record in its own array first, which warms it) and replaces the thread's conversion of scattered
+tuples.
 
 GIL note: the telemetry thread competes with the tick for the interpreter lock; how the loop
 keeps it off the tick (switch interval, taking the GIL back before each deadline, helper-thread
-priority) is in :mod:`ecp210.rig.rt`. At 1 kHz a drain cycle handles ~10 records, a few tens
-of µs of work every ``poll``.
+priority) is in :mod:`ecp210.rig.rt`. A drain cycle is one copy per batch plus the sinks' work.
 """
 
 from __future__ import annotations
@@ -31,7 +37,6 @@ import time
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
-from itertools import starmap
 from typing import Protocol
 
 import numpy as np
@@ -113,14 +118,22 @@ class Telemetry:
         self.poll = poll
         self.dropped = 0
         """Tick records refused because the buffer was full (incremented by ``push`` only)."""
-        self._buf: deque[tuple] = deque()
-        self._pack = struct.Struct(f"<{len(self.fields)}d").pack
+        self.malformed = 0
+        """Tick records left out because they are not ``len(fields)`` numbers (``push`` only)."""
+        row = struct.Struct(f"<{len(self.fields)}d")
+        self._pack_into, self._row_size = row.pack_into, row.size
+        self._ring = bytearray(capacity * row.size)
+        self._rows = np.frombuffer(self._ring, dtype="<f8").reshape(capacity, len(self.fields))
+        self._head = 0
+        """Records accepted so far (written by ``push`` only)."""
+        self._tail = 0
+        """Records taken by the telemetry thread so far (written by the drain only)."""
         self._events: deque[tuple[float, str, str, int]] = deque()
         self._events_dropped = 0
         self._sinks = list(sinks)
         self._errors: list[str] = []
         self._written = self._nevents = self._batches = self._high = 0
-        self._reported = 0
+        self._reported = self._bad_reported = 0
         self._last_t = 0.0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -144,9 +157,16 @@ class Telemetry:
         return self
 
     def push(self, record: tuple) -> None:
-        """Queue one tick record (``fields`` order); never blocks, counts a drop when full."""
-        if len(self._buf) < self.capacity:
-            self._buf.append(record)
+        """Queue one tick record (``fields`` order); never blocks, counts a drop when full.
+        Only one thread (the tick) may push."""
+        head = self._head
+        if head - self._tail < self.capacity:
+            try:
+                self._pack_into(self._ring, head % self.capacity * self._row_size, *record)
+            except (struct.error, TypeError, OverflowError):
+                self.malformed += 1
+                return
+            self._head = head + 1
         else:
             self.dropped += 1
 
@@ -196,12 +216,11 @@ class Telemetry:
 
     def _cycle(self) -> None:
         """One drain: ticks in batches, then events, then drops, then a flush hint."""
-        buf, pop = self._buf, self._buf.popleft
-        self._high = max(self._high, len(buf))
-        while buf:
-            records = [pop() for _ in range(min(len(buf), self.batch))]
-            rows = self._rows(records)
-            self._last_t = float(rows[-1, 1]) if len(rows) and len(self.fields) > 1 else 0.0
+        self._high = max(self._high, self._head - self._tail)
+        while self._tail < self._head:
+            rows = self._take(self._tail, min(self._head, self._tail + self.batch))
+            self._tail += len(rows)
+            self._last_t = float(rows[-1, 1]) if len(self.fields) > 1 else 0.0
             for sink in list(self._sinks):
                 self._call(sink, "write_ticks", rows)
             self._written += len(rows)
@@ -216,27 +235,20 @@ class Telemetry:
             self._emit("dropped", f"{dropped - self._reported} tick records dropped (buffer of "
                        f"{self.capacity} full); {dropped} in total")
             self._reported = dropped
+        bad = self.malformed
+        if bad > self._bad_reported:
+            self._emit("malformed", f"{bad - self._bad_reported} tick records without "
+                       f"{len(self.fields)} numbers left out")
+            self._bad_reported = bad
         for sink in list(self._sinks):
             self._call(sink, "flush")
 
-    def _rows(self, records: list[tuple]) -> np.ndarray:
-        """The batch as float64 rows; records that are not ``len(fields)`` numbers are left
-        out and reported."""
-        try:
-            data = b"".join(starmap(self._pack, records))
-        except (struct.error, TypeError, OverflowError):
-            good = [r for r in records if self._well_formed(r)]
-            self._emit("malformed", f"{len(records) - len(good)} tick records without "
-                       f"{len(self.fields)} numbers left out")
-            data = b"".join(starmap(self._pack, good))
-        return np.frombuffer(data, dtype="<f8").reshape(-1, len(self.fields)).copy()
-
-    def _well_formed(self, record: object) -> bool:
-        try:
-            self._pack(*record)  # type: ignore[misc]
-        except (struct.error, TypeError, OverflowError):
-            return False
-        return True
+    def _take(self, a: int, b: int) -> np.ndarray:
+        """A copy of the queued rows ``a`` to ``b`` (record counts; ``b - a <= capacity``)."""
+        i, n = a % self.capacity, b - a
+        if i + n <= self.capacity:
+            return self._rows[i:i + n].copy()
+        return np.concatenate((self._rows[i:], self._rows[:i + n - self.capacity]))
 
     def _emit(self, kind: str, text: str) -> None:
         log.warning("%s", text)
