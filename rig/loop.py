@@ -31,6 +31,7 @@ stop as ``start``/``stop`` events.
 from __future__ import annotations
 
 import math
+import mmap
 import signal
 import struct
 import threading
@@ -169,7 +170,7 @@ class Executive:
         self.safety = SafetySupervisor(config.safety, tuple(controller.fields),
                                        config.loop.max_missed)
         self._row = struct.Struct(f"<{len(self.fields)}d")
-        self._buf = bytearray(self.n_ticks * self._row.size)
+        self._buf = mmap.mmap(-1, self.n_ticks * self._row.size)  # zero pages, mapped on use
         self.data = np.frombuffer(self._buf, dtype="<f8").reshape(self.n_ticks, len(self.fields))
         self.i = 0
         self.t = 0.0
