@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import atexit
 import logging
-import mmap
 import struct
 import threading
 import time
@@ -123,7 +122,7 @@ class Telemetry:
         """Tick records left out because they are not ``len(fields)`` numbers (``push`` only)."""
         row = struct.Struct(f"<{len(self.fields)}d")
         self._pack_into, self._row_size = row.pack_into, row.size
-        self._ring = mmap.mmap(-1, capacity * row.size)  # zero pages, mapped on first use
+        self._ring = bytearray(capacity * row.size)  # zero-filled now: no page fault in push
         self._rows = np.frombuffer(self._ring, dtype="<f8").reshape(capacity, len(self.fields))
         self._head = 0
         """Records accepted so far (written by ``push`` only)."""
