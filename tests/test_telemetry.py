@@ -133,3 +133,21 @@ def test_events_reach_the_sink_and_close_is_idempotent() -> None:
 def test_bad_field_lists_are_refused(fields: tuple[str, ...]) -> None:
     with pytest.raises(ConfigError):
         Telemetry(fields, [])
+
+
+def test_rows_handed_to_a_sink_are_not_overwritten_when_the_ring_wraps() -> None:
+    """The ring is reused slot by slot; a sink may keep the arrays it was given."""
+
+    class KeepingSink(RecordingSink):
+        def write_ticks(self, rows: np.ndarray) -> None:
+            self.rows.append(rows)  # no copy
+
+    sink = KeepingSink()
+    tel = Telemetry(FIELDS, [sink], capacity=4)
+    for lap in range(5):
+        for i in range(4):
+            tel.push(record(4 * lap + i))
+        tel._cycle()  # drain on this thread (never started), one lap at a time
+    tel.close()
+    assert tel.dropped == 0
+    assert np.array_equal(sink.all_rows, np.array([record(i) for i in range(20)]))
