@@ -119,7 +119,8 @@ def _telemetry(cfg: Any, controller: Any, meta: dict[str, Any]) -> Any:
     if log.rerun != "off":
         from ecp210.rig.rerun_sink import RerunSink
 
-        sinks.append(RerunSink(log.rerun, log.rerun_addr, batch=log.batch))
+        sinks.append(RerunSink(log.rerun, log.rerun_addr, batch=log.batch,
+                               avoid_cpu=cfg.loop.cpu))
     if not sinks:
         return None
     return Telemetry(TICK_BASE_FIELDS + tuple(controller.fields), sinks, capacity=log.queue)

@@ -225,10 +225,14 @@ class RerunSink:
     dropped from the live view."""
 
     def __init__(self, mode: str, addr: str = "", *, batch: int = 100, max_delay: float = 0.1,
-                 name: str = "ecp210", backlog: int = 16 << 20) -> None:
+                 name: str = "ecp210", backlog: int = 16 << 20, avoid_cpu: int = -1) -> None:
         _check(mode, addr, batch, max_delay)
         self.mode, self.addr, self.name, self.backlog = mode, addr, name, backlog
         self.batch, self.max_delay = batch, max_delay
+        self.avoid_cpu = avoid_cpu
+        """The loop's CPU (``[loop] cpu``; -1 = none): the writer process and the threads of
+        Rerun's SDK run on the other CPUs (measured: Rerun's gRPC work beside the tick on its
+        CPU costs overruns with ``--rerun-connect``)."""
         self._opts = {"mode": mode, "addr": addr, "batch": batch, "max_delay": max_delay,
                       "name": name}
         self.enabled = True
@@ -252,6 +256,11 @@ class RerunSink:
             return
         proc = subprocess.Popen([sys.executable, "-c", _CHILD], stdin=subprocess.PIPE,
                                 stdout=subprocess.PIPE)
+        cpus = os.sched_getaffinity(0) - {self.avoid_cpu}
+        if self.avoid_cpu >= 0 and cpus:
+            # before the configuration goes out: the SDK's threads, started then, inherit it
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(proc.pid, cpus)
         assert proc.stdin is not None
         cfg = json.dumps({**self._opts, "fields": list(fields)}).encode()
         try:

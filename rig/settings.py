@@ -36,7 +36,8 @@ class LoopSettings(Settings):
     helper_priority: int = param(1, integer(0, 98), "SCHED_FIFO priority of the other Python "
                                  "threads (telemetry) while the loop runs, below `priority` "
                                  "(0 = leave them)")
-    cpu: int = param(-1, integer(-1), "pin the loop thread to this CPU (-1 = no affinity)")
+    cpu: int = param(-1, integer(-1), "pin the loop thread to this CPU (-1 = no affinity); "
+                     "the Rerun writer process then keeps to the other CPUs")
     mlock: bool = param(True, boolean(), "mlockall(MCL_CURRENT | MCL_FUTURE) when permitted")
     gc: str = param("freeze", choice("freeze", "disable", "keep"), "garbage collector in the run")
     timer_slack: int = param(1, integer(0), "prctl timer slack (ns); 0 leaves it", "ns")

@@ -142,3 +142,25 @@ def test_the_writer_finishes_the_recording_when_the_loop_process_dies(tmp_path: 
         time.sleep(0.05)
     tick, _ = scalar_rows(out, "position")
     assert np.array_equal(tick, np.arange(1500))
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs")
+def test_the_writer_keeps_off_the_loops_cpu(tmp_path: Path) -> None:
+    """With ``[loop] cpu`` set, the writer process and every thread Rerun starts in it run on
+    the other CPUs."""
+    loop_cpu = min(os.sched_getaffinity(0))
+    sink = RerunSink("save", str(tmp_path / "pinned.rrd"), avoid_cpu=loop_cpu)
+    sink.open(FIELDS)
+    try:
+        tids = os.listdir(f"/proc/{sink.pid}/task")
+        assert len(tids) > 1  # the SDK's threads are up
+        for tid in tids:
+            assert loop_cpu not in os.sched_getaffinity(int(tid))
+    finally:
+        sink.close()
+    free = RerunSink("save", str(tmp_path / "free.rrd"))
+    free.open(FIELDS)
+    try:
+        assert loop_cpu in os.sched_getaffinity(free.pid)
+    finally:
+        free.close()
