@@ -32,6 +32,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -91,8 +92,10 @@ def floor_cyclictest(cfg: Config, seconds: float) -> tuple[str, np.ndarray] | No
         if samples else None
 
 
-def sil_run(cfg: Config, lockstep: bool, log: Path | None) -> tuple[RunResult, float]:
-    """One sim:// run with the MCAP log (none: ``log`` None); returns the result and the
+def sil_run(cfg: Config, lockstep: bool, log: Path | None,
+            sleep: Callable[[float], None] | None = None) -> tuple[RunResult, float]:
+    """One sim:// run as ``ecp210 run`` builds it, with the MCAP log (none: ``log`` None) and,
+    in real time, the clock's sleep replaced by ``sleep``; returns the result and the
     end-to-end wall time."""
     cfg = cfg.with_overrides(log={"out": str(log) if log else ""})
     lp = cfg.loop
@@ -104,7 +107,8 @@ def sil_run(cfg: Config, lockstep: bool, log: Path | None) -> tuple[RunResult, f
     tel = _telemetry(cfg, ctrl, {"driver_url": "sim://", "rig_info": info.to_dict(),
                                  "controller": ctrl.name, "clock": "bench"})
     clock = LockstepClock(lp.period) if lockstep else RealTimeClock(
-        lp.period, spin=lp.spin, hold=lp.hold, overrun=lp.overrun)
+        lp.period, spin=lp.spin, hold=lp.hold, overrun=lp.overrun,
+        **({"sleep": sleep} if sleep else {}))
     res = run(cfg, drv, ctrl, tel, clock, handle_signals=False)
     return res, time.perf_counter() - w0
 

@@ -48,14 +48,10 @@ from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 import numpy as np
+from bench_loop import sil_run  # tools/ is on the path of a script in it
 
-from ecp210.control.controllers import make_controller
-from ecp210.drivers import open_driver
 from ecp210.rig import rerun_sink
-from ecp210.rig.clock import RealTimeClock
-from ecp210.rig.cmd_run import _telemetry
 from ecp210.rig.config import Config, load_config
-from ecp210.rig.loop import RunResult, run
 from ecp210.rig.telemetry import Telemetry
 
 _WAKE_C = """
@@ -90,24 +86,6 @@ def gil_sleep(tmp: Path, box: list[int]) -> Callable[[float], None] | None:
 
     return sleep
 
-
-def rt_run(cfg: Config, log: Path, sleep: Callable[[float], None] | None) -> tuple[RunResult,
-                                                                                   float]:
-    """One ``sim://`` real-time run as ``ecp210 run`` builds it (``tools/bench_loop.py``), the
-    clock's sleep replaced by ``sleep``; the result and the wall time."""
-    cfg = cfg.with_overrides(log={"out": str(log)})
-    lp = cfg.loop
-    w0 = time.perf_counter()
-    ctrl = make_controller(cfg.controller, cfg.model, cfg.observer, cfg.hinf, lp.period)
-    drv = open_driver("sim://", settings=cfg.driver, plant=cfg.plant, period=lp.period,
-                      lockstep=False)
-    info = drv.open()
-    tel = _telemetry(cfg, ctrl, {"driver_url": "sim://", "rig_info": info.to_dict(),
-                                 "controller": ctrl.name, "clock": "bench"})
-    clock = RealTimeClock(lp.period, spin=lp.spin, hold=lp.hold, overrun=lp.overrun,
-                          **({"sleep": sleep} if sleep else {}))
-    res = run(cfg, drv, ctrl, tel, clock, handle_signals=False)
-    return res, time.perf_counter() - w0
 
 SERVER: list[int] = []
 """Process id of the headless server, once started."""
@@ -169,7 +147,11 @@ def burner() -> Iterator[None]:
 def in_process() -> Iterator[None]:
     """``ecp210 run`` builds the Rerun sink by name: make it the in-process writer."""
     sink = rerun_sink.RerunSink
-    rerun_sink.RerunSink = rerun_sink.RerunWriter  # type: ignore[misc, assignment]
+
+    def writer(*args: object, avoid_cpu: int = -1, **kwargs: object) -> rerun_sink.RerunWriter:
+        return rerun_sink.RerunWriter(*args, **kwargs)  # type: ignore[arg-type]
+
+    rerun_sink.RerunSink = writer  # type: ignore[misc, assignment]
     try:
         yield
     finally:
@@ -249,7 +231,7 @@ def one(cfg: Config, tmp: Path, log: dict, inproc: bool | None) -> dict[str, flo
     sink = rerun_sink.RerunWriter if inproc else rerun_sink.RerunSink
     around = in_process() if inproc else burner() if inproc is None else nullcontext()
     with telemetry_cpu(cpu), call_cpu(sink, calls), around:
-        res, wall = rt_run(cfg, tmp / "run.mcap", gil_sleep(tmp, gil))
+        res, wall = sil_run(cfg, False, tmp / "run.mcap", gil_sleep(tmp, gil))
     server = _server() - server0
     others = (_busy() - busy0) - (_own() - own0) - server
     child1 = resource.getrusage(resource.RUSAGE_CHILDREN)
