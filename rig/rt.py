@@ -142,9 +142,13 @@ def _slack(st: RtState, libc: ctypes.CDLL, ns: int) -> None:
     st._undo.append(lambda: libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(before), 0, 0, 0))
 
 
-def _gc(st: RtState, mode: str) -> None:
+def _gc(st: RtState, mode: str, collect: bool) -> None:
+    """Freeze or disable the collector; ``collect`` first (real time: the frozen heap then
+    holds no garbage; a lockstep run skips the 25-60 ms it takes, the garbage waits until the
+    collector is given back)."""
     was_enabled = gc.isenabled()
-    gc.collect()
+    if collect:
+        gc.collect()
     if mode == "freeze":
         gc.freeze()
         st._undo.append(gc.unfreeze)
@@ -185,7 +189,7 @@ def apply_rt(loop: LoopSettings, *, realtime: bool = True) -> RtState:
         if loop.switch_interval > 0:
             _switch(st, loop.switch_interval)
     if loop.gc != "keep":
-        _gc(st, loop.gc)
+        _gc(st, loop.gc, collect=realtime)
     if realtime and loop.require_rt and st.missing:
         st.restore()
         raise RealTimeError("real time required (--require-rt) but not permitted: "
