@@ -17,7 +17,8 @@ import pytest
 from test_rerun import rows_of, scalar_rows
 
 from ecp210.control.controllers import SLIDING_FIELDS
-from ecp210.rig.rerun_sink import RerunSink, RerunWriter
+from ecp210.rig.rerun_sink import RerunSink
+from ecp210.rig.rerun_writer import RerunWriter
 from ecp210.rig.telemetry import TICK_BASE_FIELDS, Telemetry
 
 FIELDS = TICK_BASE_FIELDS + SLIDING_FIELDS

@@ -50,7 +50,7 @@ from pathlib import Path
 import numpy as np
 from bench_loop import sil_run  # tools/ is on the path of a script in it
 
-from ecp210.rig import rerun_sink
+from ecp210.rig import rerun_sink, rerun_writer
 from ecp210.rig.config import Config, load_config
 from ecp210.rig.telemetry import Telemetry
 
@@ -148,8 +148,8 @@ def in_process() -> Iterator[None]:
     """``ecp210 run`` builds the Rerun sink by name: make it the in-process writer."""
     sink = rerun_sink.RerunSink
 
-    def writer(*args: object, avoid_cpu: int = -1, **kwargs: object) -> rerun_sink.RerunWriter:
-        return rerun_sink.RerunWriter(*args, **kwargs)  # type: ignore[arg-type]
+    def writer(*args: object, avoid_cpu: int = -1, **kwargs: object) -> rerun_writer.RerunWriter:
+        return rerun_writer.RerunWriter(*args, **kwargs)  # type: ignore[arg-type]
 
     rerun_sink.RerunSink = writer  # type: ignore[misc, assignment]
     try:
@@ -228,7 +228,7 @@ def one(cfg: Config, tmp: Path, log: dict, inproc: bool | None) -> dict[str, flo
     gil: list[int] = []
     child0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     busy0, own0, server0 = _busy(), _own(), _server()
-    sink = rerun_sink.RerunWriter if inproc else rerun_sink.RerunSink
+    sink = rerun_writer.RerunWriter if inproc else rerun_sink.RerunSink
     around = in_process() if inproc else burner() if inproc is None else nullcontext()
     with telemetry_cpu(cpu), call_cpu(sink, calls), around:
         res, wall = sil_run(cfg, False, tmp / "run.mcap", gil_sleep(tmp, gil))
