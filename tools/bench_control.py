@@ -22,6 +22,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+from benchdoc import write_section  # tools/ is on the path of a script in it
 
 from ecp210.control.controllers import make_controller
 from ecp210.control.sample import Sample
@@ -30,7 +31,6 @@ from ecp210.sim.plant import Plant
 from ecp210.sim.sensors import Encoder
 
 ROOT = Path(__file__).resolve().parent.parent
-DOC = ROOT / "docs" / "benchmarks.md"
 GOAL_US = 20.0
 VARIANTS = {
     "smc-hinf (paper)": {},
@@ -123,18 +123,6 @@ def report(ticks: int, repeat: int) -> str:
         lines.append(f"| {name} | {p50:.2f} | {p99:.2f} | {p50 / r50:.1f} | {p99 / r99:.1f} "
                      f"| {ok} |")
     return "\n".join(lines) + "\n"
-
-
-def write_section(section: str) -> None:
-    """Replace (or append) the ``## control`` section of docs/benchmarks.md, re-read just now."""
-    text = DOC.read_text(encoding="utf-8") if DOC.exists() else "# Benchmarks\n"
-    start = text.find("\n## control\n")
-    if start < 0:
-        text = text.rstrip("\n") + "\n\n" + section
-    else:
-        end = text.find("\n## ", start + 1)
-        text = text[:start + 1] + section + (text[end:] if end >= 0 else "")
-    DOC.write_text(text, encoding="utf-8")
 
 
 def main(argv: list[str] | None = None) -> int:

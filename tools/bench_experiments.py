@@ -17,9 +17,9 @@ import os
 import platform
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
+from benchdoc import write_section  # tools/ is on the path of a script in it
 
 from ecp210.rig.experiment import EXPERIMENTS, VARIANTS, experiment_config
 from ecp210.rig.sweep import Grid, run_batch, run_single, sweep
@@ -73,15 +73,7 @@ def main() -> int:
     text = "\n".join(lines)
     print(text)
     if args.write:
-        doc = Path(__file__).resolve().parent.parent / "docs" / "benchmarks.md"
-        old = doc.read_text(encoding="utf-8")
-        if SECTION in old:
-            head, rest = old.split(SECTION, 1)
-            nxt = rest.find("\n## ")
-            new = head + text + (rest[nxt + 1:] if nxt >= 0 else "")
-        else:
-            new = old.rstrip("\n") + "\n\n" + text
-        doc.write_text(new, encoding="utf-8")
+        write_section(text)
     return 0 if agree else 1
 
 

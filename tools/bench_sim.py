@@ -20,11 +20,10 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import re
 import time
-from pathlib import Path
 
 import numpy as np
+from benchdoc import write_section  # tools/ is on the path of a script in it
 
 from ecp210.control.controllers import make_controller
 from ecp210.control.sample import Sample
@@ -34,7 +33,6 @@ from ecp210.sim.params import PlantSettings
 from ecp210.sim.plant import Plant
 
 DT = 1e-3
-DOC = Path(__file__).resolve().parent.parent / "docs" / "benchmarks.md"
 
 
 def closed_loop_forces(seconds: float, name: str = "paper") -> list[float]:
@@ -134,17 +132,6 @@ def batch_error(bp: BatchPlant, us: list[float], scale: np.ndarray, watch: np.nd
         x, _ = replay(p, [u * scale[i] for u in us])
         worst = max(worst, float(np.abs(x - track[:, col]).max()))
     return worst
-
-
-def write_section(text: str) -> None:
-    """Replace (or append) the ``## sim`` section of docs/benchmarks.md."""
-    doc = DOC.read_text() if DOC.exists() else "# Benchmarks\n"
-    section = "## sim\n\n" + text.strip() + "\n"
-    pat = re.compile(r"^## sim\n.*?(?=^## |\Z)", re.S | re.M)
-    doc = pat.sub(lambda _: section + "\n", doc) if pat.search(doc) else (
-        doc.rstrip() + "\n\n" + section)
-    DOC.parent.mkdir(parents=True, exist_ok=True)
-    DOC.write_text(doc.rstrip() + "\n")
 
 
 def load() -> str:
@@ -247,7 +234,7 @@ bracketing and Newton-secant refinement over all such scenarios at once). Subste
 """
     print(text)
     if not a.no_write:
-        write_section(text)
+        write_section("## sim\n\n" + text.strip())
 
 
 if __name__ == "__main__":

@@ -31,6 +31,7 @@ from collections import deque
 from pathlib import Path
 
 import numpy as np
+from benchdoc import write_section  # tools/ is on the path of a script in it
 from mcap.reader import NonSeekingReader
 from mcap.writer import Writer
 
@@ -44,7 +45,6 @@ from ecp210.rig.settings import LoopSettings
 from ecp210.rig.telemetry import TICK_BASE_FIELDS, Telemetry
 
 FIELDS = TICK_BASE_FIELDS + SLIDING_FIELDS
-DOC = Path(__file__).resolve().parents[1] / "docs" / "benchmarks.md"
 
 
 def rows_of(n: int) -> np.ndarray:
@@ -195,19 +195,6 @@ def bench_read_replay(n: int, tmp: Path) -> tuple[list[str], float, float]:
              f"| replay --save, {n} ticks (.rrd {size:.0f} MB) | {replay_s:.2f} s | "
              f"read_log {ours:.2f} s | {replay_s / ours:.1f}× |"]
     return lines, ours, replay_s
-
-
-def write_section(text: str) -> None:
-    """Replace (or append) the ``## telemetry`` section of docs/benchmarks.md."""
-    DOC.parent.mkdir(exist_ok=True)
-    doc = DOC.read_text(encoding="utf-8") if DOC.exists() else "# Benchmarks\n"
-    start = doc.find("\n## telemetry\n")
-    if start < 0:
-        doc = doc.rstrip("\n") + "\n\n" + text
-    else:
-        end = doc.find("\n## ", start + 1)
-        doc = doc[:start + 1] + text + (doc[end + 1:] if end >= 0 else "")
-    DOC.write_text(doc, encoding="utf-8")
 
 
 def main() -> int:
