@@ -37,6 +37,18 @@ def forces(n_steps: int, n: int) -> np.ndarray:
     return np.repeat(levels, 50, axis=0)[:n_steps]
 
 
+def step_both(bp: BatchPlant, plants: list[Plant], u: np.ndarray) -> tuple[float, np.ndarray]:
+    """One 1 ms period of the batch and of each scalar plant: the largest difference of their
+    positions (m) and the scalar plants' v1 (m/s)."""
+    bp.step(u, 1e-3)
+    for j, p in enumerate(plants):
+        p.step(float(u[j]), 1e-3)
+    x1 = np.array([p.state.x1 for p in plants])
+    x2 = np.array([p.state.x2 for p in plants])
+    v1 = np.array([p.state.v1 for p in plants])
+    return max(np.abs(bp.x1 - x1).max(), np.abs(bp.x2 - x2).max()), v1
+
+
 @pytest.mark.parametrize(("integrator", "steps", "tol"), [("substep", 150, 1e-12),
                                                           ("exact", 1500, 1e-12)])
 def test_batched_equals_scalar(integrator: str, steps: int, tol: float) -> None:
@@ -45,13 +57,9 @@ def test_batched_equals_scalar(integrator: str, steps: int, tol: float) -> None:
     us = forces(steps, bp.n)
     worst = 0.0
     for u in us:
-        bp.step(u, 1e-3)
-        for j, p in enumerate(plants):
-            p.step(float(u[j]), 1e-3)
-        x1 = np.array([p.state.x1 for p in plants])
-        x2 = np.array([p.state.x2 for p in plants])
-        worst = max(worst, np.abs(bp.x1 - x1).max(), np.abs(bp.x2 - x2).max())
-        assert np.array_equal(bp.v1 == 0.0, np.array([p.state.v1 == 0.0 for p in plants]))
+        dev, v1 = step_both(bp, plants, u)
+        worst = max(worst, dev)
+        assert np.array_equal(bp.v1 == 0.0, v1 == 0.0)
     assert worst < tol
     assert np.ptp(bp.x1) > 1e-3  # the scenarios really differ
 
@@ -138,13 +146,8 @@ def test_batched_equals_scalar_on_a_chattering_command() -> None:
     worst, stops = 0.0, 0
     for i in range(1200):
         u = bias * (i > 300) + np.where(i % 2, 0.35, -0.33) * (i < 1000)
-        bp.step(u, 1e-3)
-        for j, p in enumerate(plants):
-            p.step(float(u[j]), 1e-3)
-        x1 = np.array([p.state.x1 for p in plants])
-        x2 = np.array([p.state.x2 for p in plants])
-        worst = max(worst, np.abs(bp.x1 - x1).max(), np.abs(bp.x2 - x2).max())
-        v1 = np.array([p.state.v1 for p in plants])
+        dev, v1 = step_both(bp, plants, u)
+        worst = max(worst, dev)
         assert np.array_equal(bp.v1 == 0.0, v1 == 0.0)
         stops += int((v1 == 0.0).sum())
     assert worst < 1e-12
