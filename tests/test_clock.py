@@ -189,7 +189,7 @@ def _check_skip(res, ctrl, tel, clock) -> None:
     assert res.missed == int(np.sum(gaps - 1))
     assert res.overruns == int(np.count_nonzero(gaps > 1)) >= len(slow)
     assert tel.kinds().count("overrun") == res.overruns
-    assert _off_grid_us(res, ctrl, clock) < 100.0
+    assert _off_grid_us(res, ctrl, clock) < 0.1 * res.period * 1e6  # a tenth of a period
 
 
 def _check_catch_up(res, ctrl, tel, clock) -> None:
@@ -203,7 +203,7 @@ def _check_catch_up(res, ctrl, tel, clock) -> None:
         if i + 3 < len(seq):
             assert late[i + 1] > 1000.0  # the next tick starts more than a period late
     assert tel.kinds().count("overrun") == res.overruns >= len(slow)
-    assert _off_grid_us(res, ctrl, clock) < 100.0
+    assert _off_grid_us(res, ctrl, clock) < 0.1 * res.period * 1e6  # a tenth of a period
 
 
 def _holds_in_one_of_three(policy: str, check) -> None:
