@@ -38,12 +38,12 @@ COMMON_FIELDS = ("x1d", "x2d", "q1", "q2", "q3", "q4", "qhat1", "qhat2", "qhat3"
 """Signals every controller reports first: setpoints (m), q of (8) as used by the law (q1, q3
 measured, q2, q4 observed), the observer state q̂, s (14), N(s) (16) and u∞ (42)."""
 
-SLIDING_FIELDS = (*COMMON_FIELDS, "u_visc", "u_spring", "u_lin", "u_hinf", "u_lam", "u_disc",
-                  "warmup")
+SLIDING_FIELDS: tuple[str, ...] = (*COMMON_FIELDS, "u_visc", "u_spring", "u_lin", "u_hinf",
+                                   "u_lam", "u_disc", "warmup")
 """Common signals, then the terms of (15) (they sum to u) and the warm-up flag (1.0 while 0 N
 is held)."""
 
-PI_FIELDS = (*COMMON_FIELDS, "u_p", "u_i", "warmup")
+PI_FIELDS: tuple[str, ...] = (*COMMON_FIELDS, "u_p", "u_i", "warmup")
 """Common signals (s = N(s) = u∞ = 0), then the PI terms and the warm-up flag."""
 
 

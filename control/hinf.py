@@ -166,7 +166,8 @@ def hinf_design(model: Mechanics, *, gamma: float = 1.0, rho: float = 1.0, eps: 
     gain = (plant.B2.T @ Pm).ravel() if enabled else np.zeros(4)
     sliding = E_SLIDING @ gain[None, :]
     return HinfDesign(
-        source=source, g2=g2, P=Pm, K=tuple(float(v) for v in gain),
+        source=source, g2=g2, P=Pm,
+        K=(float(gain[0]), float(gain[1]), float(gain[2]), float(gain[3])),
         residual=float(np.linalg.norm(res)), residual_max=float(np.abs(res).max()),
         residual_rel=rel, eig_P=eig_P,
         eig_design=np.linalg.eigvals(plant.A - plant.B2 @ plant.B2.T @ Pm),

@@ -43,12 +43,14 @@ class ObserverConditions(NamedTuple):
 
     def describe(self) -> str:
         """One line for reports."""
-        def part(j: int, psi: float, bound: float) -> str:
-            if psi <= 0.0:
-                return f"Psi{j} < {bound:.4g} (Psi{j} not configured)"
-            return f"Psi{j} = {psi:.4g} < {bound:.4g}: holds"
-        return ("observer conditions (47): " + part(1, self.psi1, self.bound1) + "; "
-                + part(2, self.psi2, self.bound2))
+        return ("observer conditions (47): " + _condition(1, self.psi1, self.bound1) + "; "
+                + _condition(2, self.psi2, self.bound2))
+
+
+def _condition(j: int, psi: float, bound: float) -> str:
+    if psi <= 0.0:
+        return f"Psi{j} < {bound:.4g} (Psi{j} not configured)"
+    return f"Psi{j} = {psi:.4g} < {bound:.4g}: holds"
 
 
 def observer_conditions(settings: ObserverSettings) -> ObserverConditions:

@@ -11,7 +11,7 @@ import math
 
 from ecp210.drivers.base import RigInfo, Status
 from ecp210.sim.params import PlantSettings
-from ecp210.sim.plant import Plant
+from ecp210.sim.plant import Plant, Steppable
 from ecp210.sim.sensors import Actuator, Encoder
 
 DAC_FULL_SCALE = 32767
@@ -36,7 +36,7 @@ class Firmware:
         self.settings = plant
         self.quantum = quantum
         """The plant advances in steps of this length (s): the rig's internal sample period."""
-        self.plant = Plant(plant)
+        self.plant: Steppable = Plant(plant)
         self.encoder = Encoder(plant.encoder)
         self.actuator = Actuator(plant.actuator)
         act = plant.actuator

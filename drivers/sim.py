@@ -70,17 +70,20 @@ class SimDriver(DriverBase):
         return fw.hello(self._now(), self.settings.watchdog)
 
     def _read_internal(self, timeout: float) -> RawSample:
+        fw = self.firmware
+        assert fw is not None  # DriverBase.read: open
         if self.lockstep:
             t = self._t
-            enc1, enc2, status = self.firmware.sample(t)
+            enc1, enc2, status = fw.sample(t)
         else:
             t = self._now()
-            enc1, enc2, status = self.firmware.sample(t)
+            enc1, enc2, status = fw.sample(t)
             self._seq += 1
         return RawSample(self._seq, t, enc1, enc2, status)
 
     def _write_internal(self, counts: int, enable: bool) -> None:
         fw = self.firmware
+        assert fw is not None  # DriverBase.write: open
         if self.lockstep:
             fw.command(self._t, self._seq, counts, enable)
             self._t += self.period

@@ -147,7 +147,7 @@ class RealTimeClock(_Clock):
                 k += missed
                 deadline = self.t0_ns + round(k * self.period_ns)
                 self.missed_total += missed
-        if self.hold_ns:
+        if self._held_sleep is not None and self.hold_ns:
             rest = deadline - t - self.hold_ns
             if rest > 0:
                 self._sleep(rest * 1e-9)

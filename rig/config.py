@@ -66,9 +66,10 @@ def config_from_dict(data: dict[str, Any], where: str = "config") -> Config:
     if unknown:
         raise ConfigError(f"{where}: unknown section [{unknown[0]}]; allowed sections: "
                           f"{', '.join('[' + n + ']' for n in fields)}")
-    sections = {}
+    sections: dict[str, Any] = {}
     for name, f in fields.items():
-        sections[name] = from_mapping(type(f.default), data.get(name, {}), f"{where}: [{name}]")
+        kind: Any = type(f.default)
+        sections[name] = from_mapping(kind, data.get(name, {}), f"{where}: [{name}]")
     return Config(**sections)
 
 

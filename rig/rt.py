@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import ctypes.util
+import functools
 import gc
 import os
 import sys
@@ -107,8 +108,7 @@ def _helpers(st: RtState, priority: int) -> None:
             st.knobs.append(Knob("helper threads", False, f"{th.name}: {exc}"))
             continue
         done.append(th.name)
-        st._undo.append(lambda tid=tid, policy=policy, param=param:
-                        os.sched_setscheduler(tid, policy, param))
+        st._undo.append(functools.partial(os.sched_setscheduler, tid, policy, param))
     if done:
         st.knobs.append(Knob("helper threads", True, f"SCHED_FIFO {priority}: "
                              f"{', '.join(done)}"))

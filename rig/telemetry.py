@@ -73,6 +73,18 @@ class Sink(Protocol):
         """Write out everything and release the resource; safe to call twice."""
 
 
+class TelemetryPort(Protocol):
+    """What the loop executive uses of a :class:`Telemetry` (a test may hand in its own)."""
+
+    def start(self) -> object: ...
+
+    def push(self, record: tuple) -> None: ...
+
+    def event(self, t: float, kind: str, text: str) -> None: ...
+
+    def close(self) -> TelemetryStats | None: ...
+
+
 @dataclass(frozen=True)
 class TelemetryStats:
     """What the telemetry did over a run."""
@@ -136,7 +148,7 @@ class Telemetry:
         self._reported = self._bad_reported = 0
         self._last_t = 0.0
         self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._worker: threading.Thread | None = None
         self._opened = False
         self._stats: TelemetryStats | None = None
 
@@ -148,12 +160,12 @@ class Telemetry:
 
     def start(self) -> Telemetry:
         """Open the sinks and start the telemetry thread (records pushed before are kept)."""
-        if self._thread is None and self._stats is None:
+        if self._worker is None and self._stats is None:
             self._open_sinks()
-            self._thread = threading.Thread(target=self._run, name="ecp210-telemetry",
+            self._worker = threading.Thread(target=self._run, name="ecp210-telemetry",
                                             daemon=True)
             atexit.register(self.close)
-            self._thread.start()
+            self._worker.start()
         return self
 
     def push(self, record: tuple) -> None:
@@ -181,9 +193,9 @@ class Telemetry:
         """Drain everything, close the sinks and return the statistics; safe twice."""
         if self._stats is not None:
             return self._stats
-        if self._thread is not None:
+        if self._worker is not None:
             self._stop.set()
-            self._thread.join()
+            self._worker.join()
             atexit.unregister(self.close)
         else:
             self._open_sinks()

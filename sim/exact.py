@@ -62,7 +62,7 @@ def _const(w: Perturbation, t: float) -> float:
     return w.amplitude if w.kind in ("constant", "step") and t >= w.t0 else 0.0
 
 
-def mode_coef(mode: Mode, m1: Any, m2: Any, s1: Any, s2: Any, fc1: Any, fc2: Any, k: Any,
+def mode_coef(mode: Any, m1: Any, m2: Any, s1: Any, s2: Any, fc1: Any, fc2: Any, k: Any,
               hc: Any, pieces: Any) -> tuple[Any, ...]:
     """``(a1, al1, be1, ga1, im1, a2, al2, be2, ga2, im2, κ, e)`` of a mode:
     ``ẋ1 = a1 v1``, ``v̇1 = al1 v1 + be1 d + ga1 + im1 F1`` (all zero for a stuck cart),

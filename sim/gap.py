@@ -196,7 +196,7 @@ class Sliders:
             k = self._period[T] = self.consts(T)
         return k
 
-    def flow(self, x: np.ndarray, v: np.ndarray, a: np.ndarray, on: np.ndarray,
+    def flow(self, x: np.ndarray | float, v: np.ndarray | float, a: np.ndarray, on: np.ndarray,
              sp: np.ndarray, cp: np.ndarray, k: tuple[np.ndarray, ...],
              j: Any = slice(None)) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`Slider.flow` (``on``: the sine acts) of the scenarios ``j``."""

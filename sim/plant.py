@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 from ecp210.control.model import spring_energy
 from ecp210.sim.exact import ExactStepper
@@ -26,6 +27,15 @@ class PlantState:
     v1: float = 0.0
     x2: float = 0.0
     v2: float = 0.0
+
+
+class Steppable(Protocol):
+    """What the rig firmware needs of a plant: its state and a step with the force held (the
+    batched sweep stands in its own, ``ecp210.rig.sweep.BatchSlot``)."""
+
+    state: PlantState
+
+    def step(self, u: float, dt: float) -> None: ...
 
 
 def check_step(u: float, dt: float) -> None:

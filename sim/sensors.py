@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import random
+from typing import Any
 
 from ecp210.sim.params import ActuatorSettings, EncoderSettings
 
@@ -56,7 +57,7 @@ class Actuator:
         self._max_counts = (math.floor(settings.force_limit / self._q * (1.0 + 1e-12))
                             if self._q > 0.0 else 0)
 
-    def force(self, u: float) -> float:
+    def force(self, u: Any) -> float:
         """Force (N) actually applied for the command ``u`` (N)."""
         try:
             if not math.isfinite(u):
