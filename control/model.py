@@ -10,12 +10,14 @@ from dataclasses import dataclass
 from typing import TypeVar
 
 import numpy as np
+from mypy_extensions import mypyc_attr
 
 from ecp210.settings import Settings, nonneg, param, positive
 
 T = TypeVar("T", float, np.ndarray)
 
 
+@mypyc_attr(native_class=False)  # a Settings dataclass, like the other sections
 @dataclass(frozen=True)
 class Mechanics(Settings):
     """Mechanical parameters of model (1)-(5); defaults are Table 1 of the paper."""
@@ -33,19 +35,20 @@ class Mechanics(Settings):
 def dead_zone(dx: T, c: float) -> T:
     """Dead-zone deflection of (2): ``dx - c/2`` above the gap, ``dx + c/2`` below, else 0."""
     h = 0.5 * c
-    return np.where(dx >= h, dx - h, np.where(dx <= -h, dx + h, 0.0)) if isinstance(
-        dx, np.ndarray) else (dx - h if dx >= h else (dx + h if dx <= -h else 0.0))
+    if isinstance(dx, np.ndarray):
+        return np.where(dx >= h, dx - h, np.where(dx <= -h, dx + h, 0.0))  # type: ignore[return-value]
+    return dx - h if dx >= h else (dx + h if dx <= -h else 0.0)  # type: ignore[return-value]
 
 
 def contact_force(x1: T, x2: T, k: float, c: float) -> T:
     """Contact force of the spring with backlash, (2)/(3): ``f = k * deadzone(x1 - x2)``."""
-    return k * dead_zone(x1 - x2, c)
+    return k * dead_zone(x1 - x2, c)  # type: ignore[return-value]
 
 
 def spring_energy(x1: T, x2: T, k: float, c: float) -> T:
     """Potential energy of the dead-zone spring, ``k/2 * deadzone(x1 - x2)**2`` (cf. (28))."""
     d = dead_zone(x1 - x2, c)
-    return 0.5 * k * d * d
+    return 0.5 * k * d * d  # type: ignore[return-value]
 
 
 def sign(v: float) -> float:

@@ -41,6 +41,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from ecp210 import native
 from ecp210.control.sample import Controller
 from ecp210.errors import DriverError, Ecp210Error
 from ecp210.rig.clock import Clock
@@ -48,7 +49,7 @@ from ecp210.rig.config import Config
 from ecp210.rig.metrics import RunMetrics, percentiles, run_metrics
 from ecp210.rig.rt import RtState, apply_rt
 from ecp210.rig.safety import SafetySupervisor
-from ecp210.rig.telemetry import TICK_BASE_FIELDS, Telemetry, TelemetryStats
+from ecp210.rig.telemetry import TICK_BASE_FIELDS, TelemetryPort, TelemetryStats
 
 TIMING_FIELDS = ("late_us", "read_us", "compute_us", "write_us", "push_us")
 """Timing columns of the tick record (µs)."""
@@ -149,7 +150,7 @@ class Executive:
     may be read from another thread while it runs."""
 
     def __init__(self, config: Config, driver: Any, controller: Controller,
-                 telemetry: Telemetry | None, clock: Clock, *, live: Live | None = None,
+                 telemetry: TelemetryPort | None, clock: Clock, *, live: Live | None = None,
                  handle_signals: bool = True, apply_knobs: bool = True) -> None:
         self.config = config
         self.driver = driver
@@ -214,7 +215,7 @@ class Executive:
                 rt = apply_rt(self.config.loop, realtime=self.clock.realtime)
             mode = "real time" if self.clock.realtime else "lockstep"
             start = (f"{self.driver.url} {self.controller.name} {mode} {1 / self.period:g} Hz; "
-                     f"{rt.summary()}")
+                     f"{rt.summary()}; tick {native.describe()}")
             if tel is not None:
                 tel.event(0.0, "start", start)
             if self.live is not None:
@@ -371,7 +372,7 @@ def _discard(*args: object) -> None:
     """Stands in for the telemetry when a run has none."""
 
 
-def run(config: Config, driver: Any, controller: Controller, telemetry: Telemetry | None,
+def run(config: Config, driver: Any, controller: Controller, telemetry: TelemetryPort | None,
         clock: Clock, *, live: Live | None = None, handle_signals: bool = True,
         apply_knobs: bool = True) -> RunResult:
     """Run the loop once (see :class:`Executive`); the driver (opened or not -- it is opened

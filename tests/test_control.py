@@ -62,7 +62,7 @@ def test_bad_gains_rejected_by_settings_and_by_the_law() -> None:
     with pytest.raises(DesignError, match="beta = -1"):
         sliding_condition(beta=-1, delta0=0.1, fc1=0.1, m1=1.0, w1_bound=0.0)
     with pytest.raises(TypeError, match="betta"):
-        SlidingLaw(Mechanics(), betta=0.35, lam=0.05, **PAPER)  # type: ignore[call-arg]
+        SlidingLaw(Mechanics(), beta=0.35, betta=0.35, lam=0.05, **PAPER)  # type: ignore[call-arg]
 
 
 def test_sliding_condition_18() -> None:
