@@ -89,7 +89,7 @@ def main(args: argparse.Namespace) -> int:
         telemetry = _telemetry(cfg, controller, {
             "driver_url": url, "rig_info": info.to_dict(), "controller": controller.name,
             "clock": "lockstep" if lockstep else "realtime", "argv": sys.argv[1:],
-            "epoch_ns": time.time_ns()})
+            "epoch_ns": time.time_ns()}, realtime=not lockstep)
     except BaseException:
         driver.close()
         raise
@@ -104,9 +104,9 @@ def main(args: argparse.Namespace) -> int:
     return result.exit_code
 
 
-def _telemetry(cfg: Any, controller: Any, meta: dict[str, Any]) -> Any:
+def _telemetry(cfg: Any, controller: Any, meta: dict[str, Any], *, realtime: bool) -> Any:
     """The telemetry with the sinks of ``[log]`` (MCAP file, Rerun), or None when there are
-    none."""
+    none; its buffer is prefaulted for a real-time run only."""
     from ecp210.rig.telemetry import TICK_BASE_FIELDS, Telemetry
 
     log = cfg.log
@@ -123,4 +123,5 @@ def _telemetry(cfg: Any, controller: Any, meta: dict[str, Any]) -> Any:
                                avoid_cpu=cfg.loop.cpu))
     if not sinks:
         return None
-    return Telemetry(TICK_BASE_FIELDS + tuple(controller.fields), sinks, capacity=log.queue)
+    return Telemetry(TICK_BASE_FIELDS + tuple(controller.fields), sinks, capacity=log.queue,
+                     prefault=realtime)

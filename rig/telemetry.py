@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import atexit
 import logging
+import mmap
 import struct
 import threading
 import time
@@ -120,7 +121,7 @@ class Telemetry:
     """Bounded, non-blocking hand-off from the tick to the sinks (see the module docstring)."""
 
     def __init__(self, fields: Sequence[str], sinks: Sequence[Sink], capacity: int = 65536,
-                 *, batch: int = 2048, poll: float = 0.01) -> None:
+                 *, batch: int = 2048, poll: float = 0.01, prefault: bool = True) -> None:
         if capacity < 1 or batch < 1 or not 0 < poll <= 0.05:
             raise ValueError(f"Telemetry(capacity={capacity}, batch={batch}, poll={poll}): "
                              "need capacity >= 1, batch >= 1, 0 < poll <= 0.05 s")
@@ -134,7 +135,10 @@ class Telemetry:
         """Tick records left out because they are not ``len(fields)`` numbers (``push`` only)."""
         row = struct.Struct(f"<{len(self.fields)}d")
         self._pack_into, self._row_size = row.pack_into, row.size
-        self._ring = bytearray(capacity * row.size)  # zero-filled now: no page fault in push
+        # prefault: zero-filled now, no page fault in a real-time push (~10 ms for the default
+        # 16 MB); else pages are mapped as the pushes reach them (a lockstep run uses few)
+        self._ring: bytearray | mmap.mmap = (bytearray(capacity * row.size) if prefault
+                                             else mmap.mmap(-1, capacity * row.size))
         self._rows = np.frombuffer(self._ring, dtype="<f8").reshape(capacity, len(self.fields))
         self._head = 0
         """Records accepted so far (written by ``push`` only)."""
