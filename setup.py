@@ -45,14 +45,12 @@ def say(text: str) -> None:
 
 
 def remove_inplace() -> None:
-    """Delete the compiled files and the record an earlier in-place build left in the tree."""
+    """Delete the compiled files and the record an earlier in-place build left in the tree:
+    every extension module in the package folders (ecp210 has no others), so that a module
+    dropped from ``COMPILED`` cannot shadow its source either."""
     RECORD.unlink(missing_ok=True)
-    leaf = GROUP.rpartition(".")[2]
-    for path in (ROOT / "ecp210").glob(f"{leaf}__mypyc.*"):
-        path.unlink()
-    for module in COMPILED:
-        src = source(module)
-        for path in src.parent.glob(f"{src.stem}.*"):
+    for folder in set(PACKAGE_DIR.values()):
+        for path in (ROOT / folder).iterdir():
             if path.suffix in (".so", ".pyd"):
                 path.unlink()
 
@@ -89,6 +87,9 @@ class BuildExt(build_ext):
     in-place build."""
 
     def run(self) -> None:
+        inplace = self.inplace or getattr(self, "editable_mode", False)  # run() resets inplace
+        if inplace:
+            remove_inplace()
         try:
             super().run()
         except Exception as exc:
@@ -96,10 +97,10 @@ class BuildExt(build_ext):
                 raise
             say(f"compiling the tick failed ({type(exc).__name__}: {exc}); pure Python")
             self.extensions = []
-            if self.inplace or getattr(self, "editable_mode", False):
+            if inplace:
                 remove_inplace()
             return
-        if self.extensions and (self.inplace or getattr(self, "editable_mode", False)):
+        if self.extensions and inplace:
             sources = {str(source(m)): NATIVE["digest"](source(m)) for m in COMPILED}
             RECORD.write_text(json.dumps({"sources": sources}, indent=1) + "\n")
             say(f"compiled {len(COMPILED)} modules with mypyc (in place)")
