@@ -22,7 +22,9 @@ import warnings
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from enum import IntFlag
-from typing import Any, ClassVar, NamedTuple, Protocol, runtime_checkable
+from typing import Any, ClassVar, NamedTuple, Protocol
+
+from mypy_extensions import mypyc_attr
 
 from ecp210.control.sample import Sample
 from ecp210.drivers.settings import DriverSettings
@@ -30,6 +32,7 @@ from ecp210.errors import (
     DriverError,
     DriverInitializationError,
     DriverTimeoutError,
+    InvalidForceError,
 )
 
 
@@ -55,8 +58,9 @@ class Status(IntFlag):
     CMD_LOST = 0x200
     """Host side: the rig's last obeyed command is not the last one sent."""
 
-    TRIPPED = WATCHDOG | ESTOP | FAULT
-    """Any of these means the rig is applying 0 N whatever is commanded."""
+    TRIPPED = 0x02 | 0x10 | 0x20
+    """WATCHDOG | ESTOP | FAULT (spelt in numbers: mypyc cannot compile a member made of
+    members): any of these means the rig is applying 0 N whatever is commanded."""
 
 
 @dataclass(frozen=True)
@@ -118,7 +122,6 @@ class DriverStats:
         return dataclasses.asdict(self)
 
 
-@runtime_checkable
 class Driver(Protocol):
     """What the loop needs of a rig connection."""
 
@@ -147,10 +150,7 @@ class Driver(Protocol):
     def __exit__(self, *exc: object) -> None: ...
 
 
-class InvalidForceError(DriverError, ValueError):
-    """A non-finite force was commanded; 0 N was written instead."""
-
-
+@mypyc_attr(allow_interpreted_subclasses=True)  # the serial and CAN backends, tests' fakes
 class DriverBase(ABC):
     """Base of every backend: checking, error counting, timing and units around the internals."""
 

@@ -29,6 +29,10 @@ class DriverTimeoutError(DriverError, TimeoutError):
     """No valid sample arrived in time."""
 
 
+class InvalidForceError(DriverError, ValueError):
+    """A non-finite force was commanded; 0 N was written instead."""
+
+
 class ProtocolError(DriverError):
     """A frame on the wire is malformed: bad COBS, CRC, length, type or version."""
 

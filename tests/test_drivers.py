@@ -54,7 +54,11 @@ def test_url_options_override_settings() -> None:
 def test_sim_is_a_driver_and_reports_info() -> None:
     plant = PlantSettings(actuator=ActuatorSettings(force_limit=7.0))
     with open_driver("sim://", plant=plant) as d:
-        assert isinstance(d, Driver)
+        # the members of the Driver protocol (a compiled Protocol cannot be runtime-checkable)
+        for name in ("url", "lockstep", "info", "rig_fault", "open", "read", "write", "close",
+                     "__enter__", "__exit__"):
+            assert hasattr(d, name), name
+        assert all(callable(getattr(Driver, n)) for n in ("open", "read", "write", "close"))
         info = d.info
         assert info.force_limit == 7.0
         assert info.counts_per_m1 == plant.encoder.counts_per_m1
