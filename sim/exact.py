@@ -25,7 +25,7 @@ included — the common case of a chattering sliding mode, whose cart 1 reverses
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -49,6 +49,12 @@ BOUNDARY = 1e-13
 Mode = tuple[int, int, int]
 """``(cart 1, cart 2, piece)``: cart ``+1``/``−1`` slips that way, ``0`` sticks; piece ``+1``
 ``d >= c/2``, ``−1`` ``d <= −c/2``, ``0`` the gap."""
+Row = tuple[float, ...]
+"""One row of a mode's exponentiated matrix (:meth:`ExactStepper.flow`)."""
+Fast = tuple[float, float, float, float, float, float, float, float, float, float, float, float,
+             Row, Row, Row, Row]
+"""A mode's :func:`mode_coef` then its four flow rows, as a chunk reads them (typed, so that
+compiled code unpacks it into plain doubles)."""
 MODES: list[Mode] = [(c1, c2, pc) for c1 in (-1, 0, 1) for c2 in (-1, 0, 1) for pc in (-1, 0, 1)]
 """All modes; index ``(c1 + 1) * 9 + (c2 + 1) * 3 + (piece + 1)``."""
 
@@ -112,7 +118,7 @@ class ExactStepper:
         self.switches = sorted({w.t0 for w in (p.w1, p.w2) if w.kind != "none" and w.t0 > 0.0})
         self._coef: dict[Mode, tuple[float, ...]] = {}
         self._flow: dict[tuple[Mode, float], tuple[tuple[float, ...], ...]] = {}
-        self._fast: dict[tuple[Mode, float], tuple[Any, ...]] = {}
+        self._fast: dict[tuple[Mode, float], Fast] = {}
         self.decouples = self.pieces or p.k == 0.0
         """The spring can be slack (a gap, or no spring): closed forms of :mod:`.gap` apply."""
         self.slide1 = Slider(p.m1, p.sigma01, p.fc1, p.w1.amplitude if self.sine1 else 0.0,
@@ -159,7 +165,7 @@ class ExactStepper:
         flows = expm(np.stack([self.matrix(m) for m in todo]) * T)[:, :4].tolist()
         for mode, rows in zip(todo, flows, strict=True):
             self._flow[(mode, T)] = rows = tuple(map(tuple, rows))
-            self._fast[(mode, T)] = self.coef(mode) + rows
+            self._fast[(mode, T)] = cast(Fast, self.coef(mode) + rows)
 
     # ---------------------------------------------------------------- forces
     def forces(self, t: float, u: float) -> tuple[float, float]:
@@ -274,7 +280,7 @@ class ExactStepper:
         key = (mode, T)
         fd = self._fast.get(key)
         if fd is None:
-            fd = self._fast[key] = self.coef(mode) + self.flow(mode, T)
+            fd = self._fast[key] = cast(Fast, self.coef(mode) + self.flow(mode, T))
         _, al1, be1, ga1, im1, _, al2, be2, ga2, im2, _, _, r0, r1, r2, r3 = fd
         if self.perturbed:
             g1, g2 = u + _const(w1, t), _const(w2, t)
