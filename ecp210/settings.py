@@ -9,7 +9,9 @@ check in its metadata (see :func:`param`). Construction validates every field an
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
+import typing
 from collections.abc import Callable, Mapping
 from typing import Any, TypeVar
 
@@ -209,7 +211,11 @@ def from_mapping(cls: type[S], data: Mapping[str, Any], where: str) -> S:
         raise ConfigError(f"{where} {exc}") from None
 
 
-def _resolve(cls: type, name: str) -> Any:
-    import typing
+@functools.cache
+def _hints(cls: type) -> dict[str, Any]:
+    """The resolved annotations of a settings class (evaluating them costs ~0.1 ms a class)."""
+    return typing.get_type_hints(cls)
 
-    return typing.get_type_hints(cls).get(name)
+
+def _resolve(cls: type, name: str) -> Any:
+    return _hints(cls).get(name)
