@@ -106,7 +106,7 @@ def main(args: argparse.Namespace) -> int:
 
 def _telemetry(cfg: Any, controller: Any, meta: dict[str, Any], *, realtime: bool) -> Any:
     """The telemetry with the sinks of ``[log]`` (MCAP file, Rerun), or None when there are
-    none; its buffer is prefaulted for a real-time run only."""
+    none (``realtime``: drop records rather than wait when its buffer is full)."""
     from ecp210.rig.telemetry import TICK_BASE_FIELDS, Telemetry
 
     log = cfg.log
@@ -124,4 +124,4 @@ def _telemetry(cfg: Any, controller: Any, meta: dict[str, Any], *, realtime: boo
     if not sinks:
         return None
     return Telemetry(TICK_BASE_FIELDS + tuple(controller.fields), sinks, capacity=log.queue,
-                     prefault=realtime)
+                     realtime=realtime)

@@ -147,7 +147,7 @@ def run_sil(cfg: Config, out: str | Path | None = None, meta: Mapping[str, Any] 
             driver.close()
             raise
         telemetry = Telemetry(TICK_BASE_FIELDS + tuple(controller.fields), [sink],
-                              capacity=cfg.log.queue, prefault=False)  # lockstep
+                              capacity=cfg.log.queue, realtime=False)
     return run(cfg, driver, controller, telemetry, LockstepClock(period), live=live,
                handle_signals=handle_signals)
 

@@ -6,10 +6,13 @@ record into the next free row (``struct.pack_into``, no object outlives the tick
 the head; the telemetry thread copies the rows between tail and head out and advances the tail.
 One producer (the tick) and one consumer (the thread), each writing only its own index, so
 there is no lock the tick could wait on (int attribute stores are atomic under the GIL). When
-the ring is full the push counts the record as dropped instead (exactly: only the tick thread
-increments the counter); a record that is not ``len(fields)`` numbers is left out and counted
-as malformed. The telemetry thread wakes every ``poll`` seconds, takes everything queued in
-batches of at most ``batch`` rows (one float64 array, shape (n, len(fields))) and hands each to
+the ring is full the push of a real-time run counts the record as dropped instead (exactly: only
+the tick thread increments the counter). A lockstep run (``realtime=False``) has no deadline
+to keep, so its push waits for room instead (sleeping, which hands the GIL to the telemetry
+thread): no record of a lockstep run is lost, however far the log falls behind a fast tick.
+A record that is not ``len(fields)`` numbers is left out and counted as malformed. The
+telemetry thread wakes every ``poll`` seconds, takes everything queued in batches of at most
+``batch`` rows (one float64 array, shape (n, len(fields))) and hands each to
 every sink; new drops and malformed records are reported to the sinks as events. A sink that
 raises is disabled (the run goes on) and the failure is reported as a ``sink_error`` event and
 in :class:`TelemetryStats`.
@@ -49,6 +52,9 @@ TICK_BASE_FIELDS: tuple[str, ...] = (
     "late_us", "read_us", "compute_us", "write_us", "push_us",
 )
 """Leading fields of every tick record; the controller's ``fields`` follow (brief, contracts)."""
+
+ROOM_WAIT = 2e-4
+"""Sleep (s) of a lockstep push waiting for room in a full ring."""
 
 log = logging.getLogger("ecp210.telemetry")
 
@@ -101,7 +107,7 @@ class TelemetryStats:
     batches: int
     """Batches handed to the sinks."""
     high_water: int
-    """Most records found queued at the start of a drain cycle."""
+    """Most records found queued before a batch was taken."""
     sink_errors: tuple[str, ...]
     """One line per sink disabled after an exception."""
 
@@ -121,7 +127,7 @@ class Telemetry:
     """Bounded, non-blocking hand-off from the tick to the sinks (see the module docstring)."""
 
     def __init__(self, fields: Sequence[str], sinks: Sequence[Sink], capacity: int = 65536,
-                 *, batch: int = 2048, poll: float = 0.01, prefault: bool = True) -> None:
+                 *, batch: int = 2048, poll: float = 0.01, realtime: bool = True) -> None:
         if capacity < 1 or batch < 1 or not 0 < poll <= 0.05:
             raise ValueError(f"Telemetry(capacity={capacity}, batch={batch}, poll={poll}): "
                              "need capacity >= 1, batch >= 1, 0 < poll <= 0.05 s")
@@ -135,9 +141,11 @@ class Telemetry:
         """Tick records left out because they are not ``len(fields)`` numbers (``push`` only)."""
         row = struct.Struct(f"<{len(self.fields)}d")
         self._pack_into, self._row_size = row.pack_into, row.size
-        # prefault: zero-filled now, no page fault in a real-time push (~10 ms for the default
-        # 16 MB); else pages are mapped as the pushes reach them (a lockstep run uses few)
-        self._ring: bytearray | mmap.mmap = (bytearray(capacity * row.size) if prefault
+        self.realtime = realtime
+        """True: a full ring drops the record; False (lockstep): ``push`` waits for room."""
+        # real time: zero-filled now, no page fault in a push (~10 ms for the default 16 MB);
+        # lockstep: pages are mapped as the pushes reach them (a short run uses few)
+        self._ring: bytearray | mmap.mmap = (bytearray(capacity * row.size) if realtime
                                              else mmap.mmap(-1, capacity * row.size))
         self._rows = np.frombuffer(self._ring, dtype="<f8").reshape(capacity, len(self.fields))
         self._head = 0
@@ -173,9 +181,12 @@ class Telemetry:
         return self
 
     def push(self, record: tuple) -> None:
-        """Queue one tick record (``fields`` order); never blocks, counts a drop when full.
-        Only one thread (the tick) may push."""
+        """Queue one tick record (``fields`` order). When the ring is full: counts a drop in a
+        real-time run (never blocks), waits for room in a lockstep run. Only one thread (the
+        tick) may push."""
         head = self._head
+        if head - self._tail >= self.capacity and not self.realtime:
+            self._wait_for_room()
         if head - self._tail < self.capacity:
             try:
                 self._pack_into(self._ring, head % self.capacity * self._row_size, *record)
@@ -185,6 +196,15 @@ class Telemetry:
             self._head = head + 1
         else:
             self.dropped += 1
+
+    def _wait_for_room(self) -> None:
+        """Lockstep: sleep until the telemetry thread has taken a row (it gets the GIL while
+        this thread sleeps); gives up -- the push then drops -- if the thread is not running."""
+        while self._head - self._tail >= self.capacity:
+            worker = self._worker
+            if worker is None or not worker.is_alive():
+                return
+            time.sleep(ROOM_WAIT)
 
     def event(self, t: float, kind: str, text: str) -> None:
         """Queue an event (fault, mode change, overrun...) at tick time ``t`` (s)."""
@@ -232,8 +252,8 @@ class Telemetry:
 
     def _cycle(self) -> None:
         """One drain: ticks in batches, then events, then drops, then a flush hint."""
-        self._high = max(self._high, self._head - self._tail)
         while self._tail < self._head:
+            self._high = max(self._high, self._head - self._tail)  # before each batch
             rows = self._take(self._tail, min(self._head, self._tail + self.batch))
             self._tail += len(rows)
             self._last_t = float(rows[-1, 1]) if len(self.fields) > 1 else 0.0

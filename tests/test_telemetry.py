@@ -1,4 +1,5 @@
-"""Telemetry hand-off: order, exact drop counting, a push that never blocks, failing sinks."""
+"""Telemetry hand-off: order, exact drop counting, a real-time push that never blocks, a
+lockstep push that loses nothing, failing sinks."""
 
 from __future__ import annotations
 
@@ -94,6 +95,41 @@ def test_full_buffer_drops_exactly_and_push_does_not_wait_for_a_stuck_sink() -> 
     drops = [text for _, kind, text in sink.events if kind == "dropped"]
     assert drops and f"{stats.dropped} in total" in drops[-1]
     assert f"{stats.dropped} dropped" in stats.summary()
+
+
+def test_a_lockstep_push_waits_for_room_and_loses_nothing() -> None:
+    """Lockstep (``realtime=False``): with the sink stuck and the ring full, the push waits
+    until the sink is released instead of dropping; every record arrives, in order."""
+    gate = threading.Event()
+    released = threading.Event()
+    sink = RecordingSink(gate)
+    capacity, n = 100, 5_000
+    tel = Telemetry(FIELDS, [sink], capacity=capacity, poll=0.001, realtime=False).start()
+    tel.push(record(0))
+    assert sink.entered.wait(10)  # the telemetry thread is now stuck inside the sink
+
+    def release() -> None:
+        released.set()
+        gate.set()
+
+    timer = threading.Timer(0.2, release)
+    timer.start()
+    for i in range(1, n):
+        tel.push(record(i))
+    assert released.is_set()  # the pushes beyond the ring's room waited for the sink
+    stats = tel.close()
+    timer.join()
+    assert stats.dropped == 0 and stats.written == n
+    assert np.array_equal(sink.all_rows, np.array([record(i) for i in range(n)]))
+    assert stats.high_water >= capacity
+
+
+def test_a_lockstep_push_without_a_running_thread_drops_instead_of_hanging() -> None:
+    tel = Telemetry(FIELDS, [RecordingSink()], capacity=10, realtime=False)  # never started
+    for i in range(25):
+        tel.push(record(i))
+    assert tel.dropped == 15
+    assert tel.close().written == 10
 
 
 def test_a_failing_sink_is_disabled_and_the_others_go_on() -> None:
