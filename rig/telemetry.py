@@ -124,7 +124,8 @@ class TelemetryStats:
 
 
 class Telemetry:
-    """Bounded, non-blocking hand-off from the tick to the sinks (see the module docstring)."""
+    """Bounded hand-off from the tick to the sinks, non-blocking in real time (see the module
+    docstring)."""
 
     def __init__(self, fields: Sequence[str], sinks: Sequence[Sink], capacity: int = 65536,
                  *, batch: int = 2048, poll: float = 0.01, realtime: bool = True) -> None:
@@ -185,26 +186,25 @@ class Telemetry:
         real-time run (never blocks), waits for room in a lockstep run. Only one thread (the
         tick) may push."""
         head = self._head
-        if head - self._tail >= self.capacity and not self.realtime:
-            self._wait_for_room()
-        if head - self._tail < self.capacity:
-            try:
-                self._pack_into(self._ring, head % self.capacity * self._row_size, *record)
-            except (struct.error, TypeError, OverflowError):
-                self.malformed += 1
-                return
-            self._head = head + 1
-        else:
+        if head - self._tail >= self.capacity and (self.realtime or not self._wait_for_room()):
             self.dropped += 1
+            return
+        try:
+            self._pack_into(self._ring, head % self.capacity * self._row_size, *record)
+        except (struct.error, TypeError, OverflowError):
+            self.malformed += 1
+            return
+        self._head = head + 1
 
-    def _wait_for_room(self) -> None:
+    def _wait_for_room(self) -> bool:
         """Lockstep: sleep until the telemetry thread has taken a row (it gets the GIL while
-        this thread sleeps); gives up -- the push then drops -- if the thread is not running."""
+        this thread sleeps); False -- the push then drops -- if the thread is not running."""
         while self._head - self._tail >= self.capacity:
             worker = self._worker
             if worker is None or not worker.is_alive():
-                return
+                return False
             time.sleep(ROOM_WAIT)
+        return True
 
     def event(self, t: float, kind: str, text: str) -> None:
         """Queue an event (fault, mode change, overrun...) at tick time ``t`` (s)."""
