@@ -28,6 +28,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ecp210.control import kernel
 from ecp210.control.checks import require
 from ecp210.control.hinf import HinfDesign, hinf_from_settings
 from ecp210.control.model import Mechanics, x1d_from_x2d
@@ -128,7 +129,9 @@ class _Base:
 
 
 class SlidingModeController(_Base):
-    """``smc-hinf``, ``hinf`` and ``smc``: observer (44), surface (14), law (15), u∞ (42)."""
+    """``smc-hinf``, ``hinf`` and ``smc``: observer (44), surface (14), law (15), u∞ (42), one
+    call a tick of the kernel :func:`ecp210.control.kernel.sliding_step` (the sweep's compiled
+    loop runs the same on :attr:`params` and a copy of the initial :attr:`state`)."""
 
     fields = SLIDING_FIELDS
 
@@ -138,45 +141,36 @@ class SlidingModeController(_Base):
         c = controller
         self.law = SlidingLaw(model, beta=c.beta, lam=c.lam, delta0=c.delta0, alpha=c.alpha,
                               p=c.p, sliding=name != "hinf")
-        self.surface = SlidingSurface(s0=c.s0)
+        surface = SlidingSurface(s0=c.s0)
         hd = hinf_from_settings(model, hinf)
-        self.gain = (0.0, 0.0, 0.0, 0.0) if name == "smc" else hd.K
-        self.ki3 = c.ki3 if name != "smc" and hinf.enabled else 0.0
-        self.i3_zone, self.i3_vmax = c.i3_zone, c.i3_vmax
-        self.i3 = 0.0
+        gain = (0.0, 0.0, 0.0, 0.0) if name == "smc" else hd.K
+        ki3 = c.ki3 if name != "smc" and hinf.enabled else 0.0
         self.design = Design(self.observer.conditions, hd, sliding_condition(
             beta=c.beta, delta0=c.delta0, fc1=model.fc1, m1=model.m1, w1_bound=c.w1_bound))
-        self.q1_prev = self.uinf_prev = 0.0
+        prm = self.law.fill(np.zeros(kernel.PARAMS))
+        prm[:kernel.OBS_PARAMS] = self.observer.op
+        prm[kernel.G1:kernel.G1 + 4] = gain
+        prm[[kernel.KI3, kernel.I3_ZONE, kernel.I3_VMAX, kernel.PERIOD, kernel.MAX_GAP,
+             kernel.WARMUP, kernel.RIG_TIME, kernel.S0_LITERAL]] = (
+            ki3, c.i3_zone, c.i3_vmax, self.period, self.max_gap, self.warmup, self.rig_time,
+            surface.s0 == "paper-literal")
+        self.params = prm
+        """The kernel's parameters (:mod:`ecp210.control.kernel` layout)."""
+        self.state = np.zeros(kernel.STATE)
+        """The kernel's state; the observer's estimate is a view of its first entries."""
+        self.observer.ob = self.state[:kernel.OBS_STATE]
+        self._sig = np.zeros(kernel.SIGNALS)
+
+    def reset(self, sample: Sample) -> None:
+        """Observer start from this sample; integrators and warm-up restart at the next step."""
+        kernel.sliding_reset(self.state, self.params, sample.x1, sample.x2)
 
     def step(self, t: float, sample: Sample) -> Output:
         """One tick of (44), (14), (42), (16) and (15)."""
-        q1, q3, h = self._observe(t, sample)
-        ob = self.observer
-        q2, q4 = ob.q2, ob.q4
-        surface = self.surface
-        if self.active:
-            surface.advance(self.q1_prev, self.uinf_prev, h)
-            if -self.i3_zone < q3 < self.i3_zone and -self.i3_vmax < q4 < self.i3_vmax:
-                self.i3 += h * q3
-        elif t < self.t_on:
-            self.u = 0.0
-            return Output(0.0, (self.x1d, self.x2d, q1, q2, q3, q4, ob.q1, q2, ob.q3, q4,
-                                0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0), q2, q4)
-        else:
-            self.active = True
-            surface.reset(q1, q2)
-            self.i3 = 0.0
-        k1, k2, k3, k4 = self.gain
-        uinf = -(k1 * q1 + k2 * q2 + k3 * q3 + k4 * q4) - self.ki3 * self.i3
-        s = surface.value(q1, q2)
-        u_visc, u_spring, u_lin, u_hinf, u_lam, u_disc, n_s = self.law.terms(
-            sample.x1, sample.x2, q1, q2, s, uinf)
-        u = u_visc + u_spring + u_lin + u_hinf + u_lam + u_disc
-        self.u = u
-        self.q1_prev = q1
-        self.uinf_prev = uinf
-        return Output(u, (self.x1d, self.x2d, q1, q2, q3, q4, ob.q1, q2, ob.q3, q4, s, n_s,
-                          uinf, u_visc, u_spring, u_lin, u_hinf, u_lam, u_disc, 0.0), q2, q4)
+        sig = self._sig
+        u = kernel.sliding_step(self.state, self.params, t, sample.x1, sample.x2, sample.t, sig)
+        signals = tuple(sig.tolist())
+        return Output(u, signals, signals[3], signals[5])
 
 
 class PIDController(_Base):

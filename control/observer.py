@@ -17,11 +17,13 @@ numerical chattering vanishes (the error is exactly 0 at rest).
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
+import numpy as np
+
+from ecp210.control import kernel
 from ecp210.control.checks import require
-from ecp210.control.model import Mechanics, contact_force, sign
+from ecp210.control.model import Mechanics
 from ecp210.control.settings import ObserverSettings
 from ecp210.errors import DesignError
 from ecp210.settings import choice, real
@@ -68,15 +70,15 @@ def observer_conditions(settings: ObserverSettings) -> ObserverConditions:
 
 
 class Observer:
-    """Observer (44) in the error coordinates (8), driven by the measured q1, q3 and the command.
+    """Observer (44) in the error coordinates (8), driven by the measured q1, q3 and the command
+    (the kernel :func:`ecp210.control.kernel.observe` on this object's state ``ob`` and
+    parameters ``op``).
 
     ``start = "zero"``: q̂(0) = 0 as §6 states (the model then believes the carts sit at the
     setpoint); ``"measured"``: q̂1, q̂3 start at the measured positions, q̂2 = q̂4 = 0.
     """
 
-    __slots__ = ("a1", "a2", "b1", "b2", "c", "conditions", "implicit", "k", "k1", "k2",
-                 "k3", "k4", "k5", "k6", "k7", "k8", "q1", "q2", "q3", "q4", "start", "x1d",
-                 "x2d", "y1", "y3")
+    __slots__ = ("conditions", "implicit", "ob", "op", "start", "x1d", "x2d")
 
     def __init__(self, model: Mechanics, settings: ObserverSettings, *, x1d: float,
                  x2d: float) -> None:
@@ -87,61 +89,27 @@ class Observer:
                 "observer (44)")
         self.conditions = observer_conditions(settings)
         o = settings
-        self.k1, self.k2, self.k3, self.k4 = o.k1, o.k2, o.k3, o.k4
-        self.k5, self.k6, self.k7, self.k8 = o.k5, o.k6, o.k7, o.k8
         self.start = o.start
         self.implicit = o.discretisation == "implicit"
         self.x1d, self.x2d = float(x1d), float(x2d)
-        self.k, self.c = model.k, model.c
-        self.a1, self.b1 = model.sigma01 / model.m1, 1.0 / model.m1
-        self.a2, self.b2 = model.sigma02 / model.m2, 1.0 / model.m2
-        self.q1 = self.q2 = self.q3 = self.q4 = 0.0
-        self.y1 = self.y3 = 0.0
+        self.op = np.array([o.k1, o.k2, o.k3, o.k4, o.k5, o.k6, o.k7, o.k8, self.implicit,
+                            self.start == "measured", self.x1d, self.x2d, model.k, model.c,
+                            model.sigma01 / model.m1, 1.0 / model.m1, model.sigma02 / model.m2,
+                            1.0 / model.m2])
+        """Parameters (:data:`ecp210.control.kernel.OBS_PARAMS` layout)."""
+        self.ob = np.zeros(kernel.OBS_STATE)
+        """State: q̂1..q̂4 and the previous measurement (a controller may hand its own view)."""
+
+    q1 = property(lambda self: float(self.ob[kernel.Q1]), doc="q̂1 (m)")
+    q2 = property(lambda self: float(self.ob[kernel.Q2]), doc="q̂2 (m/s)")
+    q3 = property(lambda self: float(self.ob[kernel.Q3]), doc="q̂3 (m)")
+    q4 = property(lambda self: float(self.ob[kernel.Q4]), doc="q̂4 (m/s)")
 
     def reset(self, q1: float, q3: float) -> None:
         """Initial estimate per ``start`` for the first measured q1, q3."""
-        measured = self.start == "measured"
-        self.q1 = q1 if measured else 0.0
-        self.q3 = q3 if measured else 0.0
-        self.q2 = self.q4 = 0.0
-        self.y1, self.y3 = q1, q3
+        kernel.observer_reset(self.ob, self.op, q1, q3)
 
     def advance(self, q1: float, q3: float, u: float, h: float) -> None:
         """(44) over ``h`` seconds (one period, more after a skipped tick), from the previous
         tick to this one: ``q1``, ``q3`` are measured now, ``u`` was held over the interval."""
-        f = contact_force(self.q1 + self.x1d, self.q3 + self.x2d, self.k, self.c)
-        d2 = self.b1 * (u - f) - self.a1 * self.q2
-        d4 = self.b2 * f - self.a2 * self.q4
-        if self.implicit:
-            self.q1, self.q2 = self._implicit(h, q1, self.q1, self.q2, d2, self.k1, self.k2,
-                                              self.k3, self.k4)
-            self.q3, self.q4 = self._implicit(h, q3, self.q3, self.q4, d4, self.k5, self.k6,
-                                              self.k7, self.k8)
-        else:
-            dt = h
-            e1 = self.y1 - self.q1
-            e3 = self.y3 - self.q3
-            s1 = sign(e1)
-            s3 = sign(e3)
-            self.q1 += dt * (self.q2 + self.k1 * math.sqrt(abs(e1)) * s1 + self.k2 * e1)
-            self.q2 += dt * (d2 + self.k3 * s1 + self.k4 * e1)
-            self.q3 += dt * (self.q4 + self.k5 * math.sqrt(abs(e3)) * s3 + self.k6 * e3)
-            self.q4 += dt * (d4 + self.k7 * s3 + self.k8 * e3)
-        self.y1, self.y3 = q1, q3
-
-    @staticmethod
-    def _implicit(h: float, y: float, p: float, v: float, drift: float, ka: float, kb: float,
-                  kc: float, kd: float) -> tuple[float, float]:
-        """Backward-Euler step of one pair of (44) (position p, velocity v) with the error
-        ``z = y − p⁺`` implicit: ``r = z (1 + T kb + T² kd) + T ka √|z| sign z + T² kc σ``,
-        ``σ ∈ Sign(z)``, ``r = y − p − T v − T² drift``; ``z = 0`` when ``|r| <= T² kc``
-        (T = ``h``)."""
-        r = y - p - h * (v + h * drift)
-        thr = h * h * kc
-        if -thr <= r <= thr:
-            return y, v + h * drift + r / h
-        a = 1.0 + h * kb + h * h * kd
-        b = h * ka
-        w = (math.sqrt(b * b + 4.0 * a * (abs(r) - thr)) - b) / (2.0 * a)
-        z, sg = (w * w, 1.0) if r > 0.0 else (-w * w, -1.0)
-        return y - z, v + h * (drift + kc * sg + kd * z)
+        kernel.observe(self.ob, self.op, q1, q3, u, h)

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
+from ecp210.control import kernel
 from ecp210.control.checks import require
 from ecp210.settings import nonneg, positive, real
 
@@ -43,12 +43,7 @@ class ReachingLaw:
 
     def __call__(self, s: float) -> float:
         """N(s) of (16), in ``[δ0, 1]``."""
-        a = abs(s)
-        if a <= self.s_flat:
-            return self.delta0 + (1.0 - self.delta0) * 1.0
-        if a >= self.s_cut:
-            return self.delta0
-        return self.delta0 + (1.0 - self.delta0) * math.exp(-self.alpha * a ** self.p)
+        return kernel.reaching(s, self.delta0, self.alpha, self.p, self.s_flat, self.s_cut)
 
 
 class SlidingCondition(NamedTuple):

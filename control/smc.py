@@ -7,8 +7,11 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import numpy as np
+
+from ecp210.control import kernel
 from ecp210.control.checks import require
-from ecp210.control.model import Mechanics, contact_force, sign
+from ecp210.control.model import Mechanics
 from ecp210.control.reaching import ReachingLaw
 from ecp210.settings import nonneg, positive, real
 
@@ -33,9 +36,10 @@ class LawTerms(NamedTuple):
 
 
 class SlidingLaw:
-    """Law (15); ``sliding=False`` drops the λ and discontinuous terms (the ``hinf`` baseline)."""
+    """Law (15); ``sliding=False`` drops the λ and discontinuous terms (the ``hinf`` baseline).
+    The kernel :func:`ecp210.control.kernel.law_terms` on the parameters :meth:`fill` writes."""
 
-    __slots__ = ("beta", "c", "k", "lam", "m1", "reach", "sigma01", "sliding")
+    __slots__ = ("beta", "c", "k", "lam", "m1", "prm", "reach", "sigma01", "sliding")
 
     def __init__(self, model: Mechanics, *, beta: float, lam: float, delta0: float,
                  alpha: float, p: float, sliding: bool = True) -> None:
@@ -45,16 +49,19 @@ class SlidingLaw:
         self.reach = ReachingLaw(delta0=delta0, alpha=alpha, p=p)
         self.beta, self.lam, self.sliding = float(beta), float(lam), bool(sliding)
         self.m1, self.sigma01, self.k, self.c = model.m1, model.sigma01, model.k, model.c
+        self.prm = self.fill(np.zeros(kernel.PARAMS))
+
+    def fill(self, prm: np.ndarray) -> np.ndarray:
+        """Write the law's entries of a controller parameter vector
+        (:mod:`ecp210.control.kernel` layout) and return it."""
+        r = self.reach
+        prm[[kernel.LM1, kernel.SIGMA01, kernel.BETA, kernel.LAM, kernel.SLIDING, kernel.MK,
+             kernel.MC]] = self.m1, self.sigma01, self.beta, self.lam, self.sliding, self.k, self.c
+        prm[[kernel.DELTA0, kernel.ALPHA, kernel.POW, kernel.S_CUT, kernel.S_FLAT]] = (
+            r.delta0, r.alpha, r.p, r.s_cut, r.s_flat)
+        return prm
 
     def terms(self, x1: float, x2: float, q1: float, q2: float, s: float,
               uinf: float) -> LawTerms:
         """Each term of (15) for measured positions x1, x2 (m), q1, q2 of (8), s and u∞."""
-        m1 = self.m1
-        n_s = self.reach(s)
-        if self.sliding:
-            u_lam = -m1 * self.lam * s
-            u_disc = -m1 * self.beta / n_s * sign(s)
-        else:
-            u_lam = u_disc = 0.0
-        return LawTerms(self.sigma01 * q2, contact_force(x1, x2, self.k, self.c),
-                        -m1 * (q1 + q2), m1 * uinf, u_lam, u_disc, n_s)
+        return LawTerms(*kernel.law_terms(self.prm, x1, x2, q1, q2, s, uinf))

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import numpy as np
+
+from ecp210.control import kernel
 from ecp210.control.checks import require
 from ecp210.settings import choice
 
@@ -18,24 +21,25 @@ class SlidingSurface:
     (16)/(22) comes first. The sliding dynamics (23) are the same; only the transient differs.
     """
 
-    __slots__ = ("i_q1", "i_uinf", "s0")
+    __slots__ = ("s0", "st")
 
     def __init__(self, *, s0: str = "paper-literal") -> None:
         require("s0", s0, choice(*S0_MODES), "surface (14)")
         self.s0 = s0
-        self.i_q1 = 0.0
-        self.i_uinf = 0.0
+        self.st = np.zeros(kernel.STATE)
+        """State (its integrals at :data:`ecp210.control.kernel.IQ1`, ``IUINF``)."""
+
+    i_q1 = property(lambda self: float(self.st[kernel.IQ1]), doc="∫q1 dt")
+    i_uinf = property(lambda self: float(self.st[kernel.IUINF]), doc="∫u∞ dt")
 
     def reset(self, q1: float, q2: float) -> None:
         """Start the integrals at the activation instant, per ``s0``."""
-        self.i_q1 = -(q1 + q2) if self.s0 == "paper-literal" else 0.0
-        self.i_uinf = 0.0
+        kernel.surface_reset(self.st, self.s0 == "paper-literal", q1, q2)
 
     def value(self, q1: float, q2: float) -> float:
         """s of (14) for the current q1, q2 and integrals."""
-        return q1 + q2 + self.i_q1 - self.i_uinf
+        return kernel.surface_value(self.st, q1, q2)
 
     def advance(self, q1: float, uinf: float, h: float) -> None:
         """Both integrals over ``h`` seconds (explicit Euler: this tick's values held)."""
-        self.i_q1 += h * q1
-        self.i_uinf += h * uinf
+        kernel.surface_advance(self.st, q1, uinf, h)

@@ -31,6 +31,8 @@ from dataclasses import dataclass
 from enum import IntFlag
 from typing import Any, ClassVar, NamedTuple, Protocol
 
+import numpy as np
+
 from ecp210.drivers.settings import DriverSettings
 from ecp210.errors import (
     DriverConfigError,
@@ -40,6 +42,7 @@ from ecp210.errors import (
     Ecp210Error,
     InvalidForceError,
 )
+from ecp210.jit import kernel
 from ecp210.sample import Sample
 
 
@@ -228,6 +231,16 @@ class Driver(Protocol):
     def __exit__(self, *exc: object) -> None: ...
 
 
+@kernel
+def dac_counts(force_n: float, npc: float, lim: float) -> float:
+    """The command of a finite force (N) in DAC counts of ``npc`` N: the nearest count (ties
+    to even), clipped to ``±lim`` (``lim <= COUNTS_MAX``: an int16 on the wire)."""
+    x = force_n / npc  # may be inf for a huge finite force
+    if -lim - 0.5 < x < lim + 0.5:
+        return np.rint(x)  # within [-lim, lim]
+    return lim if x > 0 else -lim
+
+
 class DriverBase(ABC):
     """Base of every backend: checking, error counting, timing and units around the internals."""
 
@@ -392,14 +405,10 @@ class DriverBase(ABC):
             self._write_internal(0, True)
             raise InvalidForceError(f"{self.url}: commanded force {force_n!r} is not finite; "
                                     "wrote 0 N")
-        lim = self._max_counts  # <= COUNTS_MAX: an int16 on the wire
-        x = force_n / self._npc  # may be inf for a huge finite force
-        if -lim - 0.5 < x < lim + 0.5:
-            counts = round(x)  # within [-lim, lim]
-        else:
+        counts = dac_counts(force_n, self._npc, self._max_counts)
+        if not abs(force_n / self._npc) < self._max_counts + 0.5:
             self.stats.clipped += 1
-            counts = lim if x > 0 else -lim
-        self._write_internal(counts, True)
+        self._write_internal(int(counts), True)
 
     def rearm(self) -> None:
         """Clear a latched watchdog/fault: send 0 N with ``enable = 0``; the next write enables."""

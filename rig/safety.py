@@ -14,7 +14,10 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from ecp210.drivers.base import Status
+from ecp210.jit import kernel
 from ecp210.rig.settings import SafetySettings
 from ecp210.sample import Sample
 
@@ -39,6 +42,8 @@ class SafetySupervisor:
     def __init__(self, settings: SafetySettings, max_missed: int = 20) -> None:
         self.settings = settings
         self.max_missed = max_missed
+        self.limits = limits(settings)
+        """``[safety]`` as the kernel :func:`check` takes it."""
         self.reset()
 
     def reset(self) -> None:
@@ -70,40 +75,75 @@ class SafetySupervisor:
             return 0.0
         s = self.settings
         seq, t, x1, x2, status = sample
-        if not (math.isfinite(x1) and math.isfinite(x2) and math.isfinite(t)):
-            return self.trip("nan-input", f"sample seq {seq}: x1 = {x1}, x2 = {x2}, t = {t}")
-        if status & TRIPPED:
-            return self.trip("rig-tripped", f"sample seq {seq}: rig status {Status(status)!r}")
+        stale = False
         if seq == self._seq:
             self._same += 1
-            if self._same >= s.stale_ticks:
-                return self.trip("stale", f"sample seq {seq} unchanged for "
-                                 f"{self._same} ticks (limit {s.stale_ticks})")
+            stale = self._same >= s.stale_ticks
         else:
             self._seq, self._same = seq, 0
-        if not s.x1_min <= x1 <= s.x1_max:
-            return self.trip("travel-x1", f"x1 = {x1:.6f} m outside "
-                             f"[{s.x1_min:g}, {s.x1_max:g}] m")
-        if not s.x2_min <= x2 <= s.x2_max:
-            return self.trip("travel-x2", f"x2 = {x2:.6f} m outside "
-                             f"[{s.x2_min:g}, {s.x2_max:g}] m")
-        if abs(x1 - x2) > s.dx_limit:
-            return self.trip("travel-dx", f"|x1 - x2| = {abs(x1 - x2):.6f} m > "
-                             f"{s.dx_limit:g} m (backlash stud)")
-        if not (math.isfinite(u) and math.isfinite(sum(signals))):
-            bad = [i for i, v in enumerate(signals) if not math.isfinite(v)]
-            return self.trip("nan-output", f"u = {u}, non-finite signal indices {bad}")
-        if abs(v1) > s.v_limit or abs(v2) > s.v_limit:  # False for NaN: not estimated
-            return self.trip("velocity", f"estimated velocities v1 = {v1:.4f}, "
-                             f"v2 = {v2:.4f} m/s, limit {s.v_limit:g} m/s")
-        if behind >= self.max_missed:
-            return self.trip("overrun", f"{behind} ticks behind schedule "
-                             f"(limit {self.max_missed})")
-        lim = s.force_limit
-        if u > lim:
+        code, out = check(self.limits, x1, x2, t, bool(status & TRIPPED), stale, u,
+                          float(sum(signals)), v1, v2,
+                          behind >= self.max_missed)
+        if code:
+            return self.trip(FAULT_REASONS[code - 1], self._detail(code, sample, u, signals,
+                                                                   v1, v2, behind))
+        if out != u:
             self.clamped += 1
-            return lim
-        if u < -lim:
-            self.clamped += 1
-            return -lim
-        return u
+        return out
+
+    def _detail(self, code: int, sample: Sample, u: float, signals: tuple[float, ...],
+                v1: float, v2: float, behind: int) -> str:
+        """What tripped, in one line."""
+        s = self.settings
+        seq, t, x1, x2, status = sample
+        return {
+            "nan-input": f"sample seq {seq}: x1 = {x1}, x2 = {x2}, t = {t}",
+            "rig-tripped": f"sample seq {seq}: rig status {Status(status)!r}",
+            "stale": f"sample seq {seq} unchanged for {self._same} ticks (limit "
+                     f"{s.stale_ticks})",
+            "travel-x1": f"x1 = {x1:.6f} m outside [{s.x1_min:g}, {s.x1_max:g}] m",
+            "travel-x2": f"x2 = {x2:.6f} m outside [{s.x2_min:g}, {s.x2_max:g}] m",
+            "travel-dx": f"|x1 - x2| = {abs(x1 - x2):.6f} m > {s.dx_limit:g} m (backlash stud)",
+            "nan-output": f"u = {u}, non-finite signal indices "
+                          f"{[i for i, v in enumerate(signals) if not math.isfinite(v)]}",
+            "velocity": f"estimated velocities v1 = {v1:.4f}, v2 = {v2:.4f} m/s, limit "
+                        f"{s.v_limit:g} m/s",
+            "overrun": f"{behind} ticks behind schedule (limit {self.max_missed})",
+        }[FAULT_REASONS[code - 1]]
+
+
+X1_MIN, X1_MAX, X2_MIN, X2_MAX, DX_LIMIT, V_LIMIT, FORCE_LIMIT = range(7)
+"""The limits vector of :func:`check` (``[safety]``)."""
+
+
+def limits(s: SafetySettings) -> np.ndarray:
+    """The limits vector of ``[safety]``."""
+    return np.array([s.x1_min, s.x1_max, s.x2_min, s.x2_max, s.dx_limit, s.v_limit,
+                     s.force_limit])
+
+
+@kernel
+def check(lim: np.ndarray, x1: float, x2: float, t: float, tripped: bool, stale: bool,
+          u: float, signal_sum: float, v1: float, v2: float, overrun: bool) -> tuple[int, float]:
+    """``(code, force)``: the first fault of a tick in the order of the module docstring
+    (``FAULT_CODE``; 0 none) and the force to write, ``u`` clamped to ``±force_limit``."""
+    if not (math.isfinite(x1) and math.isfinite(x2) and math.isfinite(t)):
+        return 1, 0.0
+    if tripped:
+        return 2, 0.0
+    if stale:
+        return 3, 0.0
+    if not lim[X1_MIN] <= x1 <= lim[X1_MAX]:
+        return 4, 0.0
+    if not lim[X2_MIN] <= x2 <= lim[X2_MAX]:
+        return 5, 0.0
+    if abs(x1 - x2) > lim[DX_LIMIT]:
+        return 6, 0.0
+    if not (math.isfinite(u) and math.isfinite(signal_sum)):
+        return 8, 0.0
+    if abs(v1) > lim[V_LIMIT] or abs(v2) > lim[V_LIMIT]:  # False for NaN: not estimated
+        return 7, 0.0
+    if overrun:
+        return 9, 0.0
+    f = lim[FORCE_LIMIT]
+    return 0, (f if u > f else (-f if u < -f else u))

@@ -1,214 +1,201 @@
-"""Event-driven propagation of many scenarios at once: :meth:`ExactStepper.events_path` over
-numpy arrays (the batched plant's chunks with an event).
+"""Events inside a chunk of the exact path (:mod:`ecp210.sim.exact`), as kernels: the Taylor
+series of a mode's flow and the first root of its event functions.
 
-Every scenario keeps its own mode, time and remaining length; each round computes the
-degree-``DEGREE`` Taylor series of all the scenarios' mode flows together, brackets the first
-root of every event function (cart stopping, stuck cart's applied force leaving ``[−Fc, Fc]``,
-``x1 − x2`` crossing ``±c/2``) on the same grid and refines it by the same Illinois iteration
-as the scalar path (elementwise, same operations in the same order), switches the modes of the
-scenarios with an event and goes on with those that have time left. Scenarios still busy after
-``MAX_EVENTS`` rounds are finished by the scalar stepper's substep fallback.
+Event functions are polynomials in the time ``s`` since the chunk's start: a slipping cart's
+velocity (it stops), a stuck cart's applied force against ``±Fc`` (it breaks loose), and
+``x1 − x2`` against ``±c/2`` (the spring piece changes). Each is skipped when its value cannot
+reach zero within the chunk (``g0 > Σ |g_n| T^n``), else bracketed on a grid of ``SAMPLES``
+points and refined (Newton inside the bracket, bisection when a step leaves it).
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+import math
 
 import numpy as np
 
-from ecp210.sim.exact import (
-    DEGREE,
-    FORCE,
-    MAX_EVENTS,
-    PIECE,
-    SAMPLES,
-    STOP,
-    flow_series,
-    mode_coef,
-    switch_mode,
-)
+from ecp210.jit import kernel
+from ecp210.sim.params import AMP, FC1, FC2, HC, OM, PH, PIECES, SINE1, SINE2, T0, W1, W2
+from ecp210.sim.wave import wave
 
-if TYPE_CHECKING:
-    from ecp210.sim.batch import BatchPlant
+DEGREE = 9
+"""Degree of the Taylor series used inside chunks that contain an event (remainder
+``<= (ρT)^10 / 10! < 3e-17`` relative for ``ρ T <= 0.1``)."""
+SAMPLES = 8
+"""Grid on which event functions are bracketed."""
+MAX_EVENTS = 32
+"""Events per chunk before the substep scheme takes over."""
 
-_INF = float("inf")
-_SLOTS = 6
-"""Event functions per scenario: two per cart (slip: its velocity; stuck: both force limits),
-two for the spring piece (one in contact, the two gap edges in the gap)."""
+STOP, FORCE, PIECE = 0, 1, 2
+"""Kinds of event: a slipping cart stops (``which`` the cart), a stuck cart's applied force
+reaches a limit (``which = 2 cart + (1 upwards, 0 downwards)``), ``x1 − x2`` reaches ``±c/2``
+(``which`` the piece entered from the gap, ``0`` leaving a contact piece)."""
 
 
-def horner(c: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """Polynomials ``c[..., n]`` (last axis: coefficients) at ``s`` (broadcast on the rest)."""
-    acc = np.zeros(np.broadcast_shapes(c.shape[:-1], np.shape(s)))
-    for n in range(c.shape[-1] - 1, -1, -1):
-        acc = acc * s + c[..., n]
+@kernel
+def force_series(out: np.ndarray, f: float, on: bool, amp: float, om: float,
+                 th: float) -> None:
+    """Taylor coefficients in ``s`` (``DEGREE + 1``, into ``out``) of a force
+    ``f + A (sin(θ + ω s) − sin θ)``: ``f`` its value now, the sine perturbation ``A sin(θ)``
+    (48) acting where ``on``."""
+    out[0] = f
+    if not on:
+        out[1:] = f - f
+        return
+    sn, cs = math.sin(th), math.cos(th)
+    cyc = (sn, cs, -sn, -cs)
+    c = amp
+    for n in range(1, DEGREE + 1):
+        c = c * (om / n)
+        out[n] = c * cyc[n % 4]
+
+
+@kernel
+def taylor(co: tuple[float, ...], x1: float, v1: float, x2: float, v2: float, t: float,
+           u: float, p: np.ndarray) -> np.ndarray:
+    """Rows ``X1, V1, X2, V2, F1, F2``: Taylor coefficients in time of the flow of a mode
+    (:func:`~ecp210.sim.exact.mode_coef` ``co``) from ``(x1, v1, x2, v2)`` at ``t`` and of
+    both forces; the recurrence ``x_{n+1} = v_n / (n + 1)``,
+    ``v_{n+1} = (al v_n + be d_n + ga [n = 0] + im F_n) / (n + 1)`` of each cart (a stuck
+    cart's coefficients are all zero, hence its series: its position and zeros)."""
+    tc = np.empty((6, DEGREE + 1))
+    X1, V1, X2, V2, F1, F2 = tc[0], tc[1], tc[2], tc[3], tc[4], tc[5]
+    force_series(F1, u + wave(p, W1, t), p[SINE1] != 0.0 and t >= p[W1 + T0], p[W1 + AMP],
+                 p[W1 + OM], p[W1 + OM] * t + p[W1 + PH])
+    force_series(F2, wave(p, W2, t), p[SINE2] != 0.0 and t >= p[W2 + T0], p[W2 + AMP],
+                 p[W2 + OM], p[W2 + OM] * t + p[W2 + PH])
+    al1, be1, ga1, im1 = co[1], co[2], co[3], co[4]
+    al2, be2, ga2, im2 = co[6], co[7], co[8], co[9]
+    X1[0], V1[0], X2[0], V2[0] = x1, v1, x2, v2
+    for n in range(DEGREE):
+        d = X1[n] - X2[n]
+        k = 1.0 / (n + 1)
+        X1[n + 1] = V1[n] * k
+        V1[n + 1] = (al1 * V1[n] + be1 * d + ga1 + im1 * F1[n]) * k
+        X2[n + 1] = V2[n] * k
+        V2[n + 1] = (al2 * V2[n] + be2 * d + ga2 + im2 * F2[n]) * k
+        ga1 = ga2 = 0.0
+    return tc
+
+
+@kernel
+def horner(c: np.ndarray, s: float) -> float:
+    """The polynomial ``Σ c_n s^n`` at ``s``."""
+    acc = 0.0
+    for i in range(len(c) - 1, -1, -1):
+        acc = acc * s + c[i]
     return acc
 
 
-def roots(g: np.ndarray, lo: np.ndarray, hi: np.ndarray, glo: np.ndarray,
-          ghi: np.ndarray) -> np.ndarray:
-    """Elementwise :func:`ecp210.sim.exact._root` of polynomials ``g`` (rows) bracketed by
-    ``[lo, hi]`` (values ``glo >= 0 > ghi`` there); the iterates' values and slopes are power
-    sums (fewer numpy calls than Horner, same to rounding)."""
-    same = ghi == glo
-    s = np.where(same, 0.5 * (lo + hi), hi - ghi * (hi - lo) / np.where(same, 1.0, ghi - glo))
-    n = np.arange(g.shape[1])
-    dg = g[:, 1:] * n[1:]
-    live = np.ones(len(lo), dtype=bool)
+@kernel
+def reach(c: np.ndarray, s: float) -> float:
+    """``Σ_{n>=1} |c_n| s^n``: bounds ``|p(σ) − p(0)|`` on ``[0, s]``."""
+    acc = 0.0
+    for i in range(len(c) - 1, 0, -1):
+        acc = (acc + abs(c[i])) * s
+    return acc
+
+
+@kernel
+def _horner_d(c: np.ndarray, s: float) -> tuple[float, float]:
+    """Polynomial and derivative at ``s``."""
+    p = dp = 0.0
+    for i in range(len(c) - 1, -1, -1):
+        dp = dp * s + p
+        p = p * s + c[i]
+    return p, dp
+
+
+@kernel
+def root(g: np.ndarray, lo: float, hi: float) -> float:
+    """Smallest ``s`` found in ``(lo, hi]`` with ``g(s) < 0`` next to the root (``g(lo) >= 0``):
+    Newton from the secant point, bisection when a step leaves the bracket; once the step is
+    below the tolerance the far side of the root is probed, which closes the bracket."""
+    glo, ghi = horner(g, lo), horner(g, hi)
+    s = hi - ghi * (hi - lo) / (ghi - glo) if ghi != glo else 0.5 * (lo + hi)
     for _ in range(60):
         tol = 1e-15 + 1e-13 * hi
-        live &= ~(hi - lo <= tol)
-        if not live.any():
+        if hi - lo <= tol:
             break
-        s = np.where((lo < s) & (s < hi), s, 0.5 * (lo + hi))
-        p = s[:, None] ** n
-        gs, ds = (g * p).sum(axis=1), (dg * p[:, :-1]).sum(axis=1)
-        neg = gs < 0.0
-        hi = np.where(live & neg, s, hi)
-        lo = np.where(live & ~neg, s, lo)
-        step = np.where(ds != 0.0, gs / np.where(ds != 0.0, ds, 1.0), 0.0)
-        s = np.where(live, s - np.where(np.abs(step) >= 0.5 * tol, step,
-                                        np.where(neg, 0.5 * tol, -0.5 * tol)), s)
+        if not lo < s < hi:
+            s = 0.5 * (lo + hi)
+        gs, ds = _horner_d(g, s)
+        if gs < 0.0:
+            hi = s
+        else:
+            lo = s
+        step = gs / ds if ds != 0.0 else 0.0
+        s -= step if abs(step) >= 0.5 * tol else (-0.5 * tol if gs >= 0.0 else 0.5 * tol)
     return hi
 
 
-class Events:
-    """Event propagation for the scenarios of one :class:`BatchPlant`."""
+@kernel
+def first_event(c1: int, c2: int, piece: int, kap: float, e: float, tc: np.ndarray, T: float,
+                p: np.ndarray) -> tuple[float, int, int]:
+    """Earliest ``(τ, kind, which)`` in ``(0, T]`` with an event function below zero
+    (``τ = inf`` without one), for the mode ``(c1, c2, piece)`` (spring ``κ (d − e)``) and its
+    :func:`taylor` rows ``tc``.
 
-    def __init__(self, bp: BatchPlant) -> None:
-        self.bp = bp
-
-    def run(self, j: np.ndarray, c1: np.ndarray, c2: np.ndarray, piece: np.ndarray,
-            y: tuple[np.ndarray, ...], t: float, u: np.ndarray,
-            T: float) -> tuple[np.ndarray, ...]:
-        """States of scenarios ``j`` after ``[t, t + T]`` from modes ``(c1, c2, piece)``."""
-        bp = self.bp
-        x1, v1, x2, v2 = (np.array(a, dtype=float) for a in y)
-        tt = np.full(len(j), t)
-        rem = np.full(len(j), T)
-        c1, c2, piece = c1.copy(), c2.copy(), piece.copy()
-        still = ~(bp.w1.sine[j] | bp.w2.sine[j])
-        live = np.arange(len(j))
-        for _ in range(MAX_EVENTS):
-            if not live.size:
+    Each event function is ``g(s) = g0 + sgn Σ_{n>=1} tail_n s^n``; it is skipped when
+    ``g0 > Σ |tail_n| T^n`` (no root possible), else bracketed on a grid and refined.
+    """
+    G = np.empty((6, DEGREE + 1))  # candidate event functions, in the order they are tried
+    kinds = np.empty(6, np.int64)
+    whichs = np.empty(6, np.int64)
+    n = 0
+    D = tc[0] - tc[2]
+    for i in range(2):
+        c = c1 if i == 0 else c2
+        V, F = tc[1 + 2 * i], tc[4 + i]
+        if c:
+            if c * V[0] <= reach(V, T):
+                G[n, 0] = c * V[0]
+                G[n, 1:] = float(c) * V[1:]
+                kinds[n], whichs[n] = STOP, i
+                n += 1
+        else:
+            sgn = -1.0 if i == 0 else 1.0
+            fc = p[FC1] if i == 0 else p[FC2]
+            tail = F + sgn * kap * D  # its first entry is not used
+            phi = F[0] + sgn * kap * (D[0] - e)
+            if fc - abs(phi) <= reach(tail, T):
+                G[n, 0], G[n, 1:] = fc - phi, -tail[1:]
+                kinds[n], whichs[n] = FORCE, 2 * i + 1
+                G[n + 1, 0], G[n + 1, 1:] = fc + phi, tail[1:]
+                kinds[n + 1], whichs[n + 1] = FORCE, 2 * i
+                n += 2
+    if p[PIECES]:
+        hc = p[HC]
+        first = n
+        if piece == 1:
+            G[n, 0], G[n, 1:] = D[0] - hc, D[1:]
+            whichs[n] = 0
+            n += 1
+        elif piece == -1:
+            G[n, 0], G[n, 1:] = -hc - D[0], -D[1:]
+            whichs[n] = 0
+            n += 1
+        else:
+            G[n, 0], G[n, 1:] = hc - D[0], -D[1:]
+            G[n + 1, 0], G[n + 1, 1:] = D[0] + hc, D[1:]
+            whichs[n], whichs[n + 1] = 1, -1
+            n += 2
+        kinds[first:n] = PIECE
+        if G[first:n, 0].min() > reach(D, T):
+            n = first
+    best, bkind, bwhich = math.inf, 0, 0
+    step = T / SAMPLES
+    for j in range(n):
+        g = G[j]
+        lo = 0.0
+        for q in range(1, SAMPLES + 1):
+            s = T * q / SAMPLES
+            if best < math.inf and s > best + step:
                 break
-            k = j[live]
-            coef = self.coef(k, c1[live], c2[live], piece[live])
-            ser = self.taylor(k, coef, (x1[live], v1[live], x2[live], v2[live]), tt[live],
-                              u[live])
-            tau, kind, which = self.first_event(k, c1[live], c2[live], piece[live], coef, ser,
-                                                rem[live])
-            hit = np.isfinite(tau)
-            s = np.where(hit, tau, rem[live])
-            x1[live], v1[live], x2[live], v2[live] = (horner(a, s) for a in ser[:4])
-            tt[live] += np.where(hit, tau, 0.0)
-            rem[live] -= np.where(hit, tau, 0.0)
-            h, kh, wh = live[hit], kind[hit], which[hit]
-            self.switch(j, h, kh, wh, c1, c2, piece, (x1, v1, x2, v2), tt, u, coef, hit)
-            done = ~hit | (rem[live] <= 0.0)
-            done |= (c1[live] == 0) & (c2[live] == 0) & still[live]
-            live = live[~done]
-        for i in live:  # too many events: the substep scheme finishes
-            s = bp.stepper(int(j[i]))
-            x1[i], v1[i], x2[i], v2[i] = s.substeps((x1[i], v1[i], x2[i], v2[i]), float(tt[i]),
-                                                    float(u[i]), float(rem[i]))
-        return x1, v1, x2, v2
-
-    def coef(self, k: np.ndarray, c1: np.ndarray, c2: np.ndarray,
-             piece: np.ndarray) -> tuple[np.ndarray, ...]:
-        """:func:`ecp210.sim.exact.mode_coef` of scenarios ``k`` in modes ``(c1, c2, piece)``."""
-        bp = self.bp
-        return mode_coef((c1, c2, piece), bp.m1[k], bp.m2[k], bp.s1[k], bp.s2[k], bp.fc1[k],
-                         bp.fc2[k], bp.k[k], bp.hc[k], bp.pieces[k])
-
-    def taylor(self, k: np.ndarray, coef: tuple[np.ndarray, ...], y: tuple[np.ndarray, ...],
-               t: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, ...]:
-        """:meth:`ExactStepper.taylor` of scenarios ``k``: arrays ``(n, DEGREE + 1)``."""
-        F1 = self.bp.w1.series(k, t, u)
-        F2 = self.bp.w2.series(k, t, np.zeros(len(k)))
-        return tuple(np.stack(c, axis=1) for c in (*flow_series(coef, *y, F1, F2), F1, F2))
-
-    def first_event(self, k: np.ndarray, c1: np.ndarray, c2: np.ndarray, piece: np.ndarray,
-                    coef: tuple[np.ndarray, ...], ser: tuple[np.ndarray, ...],
-                    T: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Elementwise :meth:`ExactStepper.first_event`: ``(τ, kind, which)``, ``τ = inf``
-        without an event; ``kind`` and ``which`` as :data:`ecp210.sim.exact.STOP`."""
-        bp = self.bp
-        X1, V1, X2, V2, F1, F2 = ser
-        kap, e = coef[10], coef[11]
-        n = len(k)
-        D = X1 - X2
-        G = np.zeros((_SLOTS, n, DEGREE + 1))
-        G[:, :, 0] = 1.0  # inactive: no root
-        kind = np.zeros((_SLOTS, n), dtype=int)
-        which = np.zeros((_SLOTS, n), dtype=int)
-        for i, (c, V, F, fc, sgn) in enumerate(((c1, V1, F1, bp.fc1[k], -1.0),
-                                                (c2, V2, F2, bp.fc2[k], 1.0))):
-            lo, hi = 2 * i, 2 * i + 1
-            slip = c != 0
-            tail = F[:, 1:] + (sgn * kap)[:, None] * D[:, 1:]
-            phi = F[:, 0] + sgn * kap * (D[:, 0] - e)
-            cf = c * 1.0
-            G[lo] = np.where(slip[:, None], cf[:, None] * V,
-                             np.concatenate([(fc - phi)[:, None], -tail], axis=1))
-            G[hi] = np.where(slip[:, None], G[hi],
-                             np.concatenate([(fc + phi)[:, None], tail], axis=1))
-            kind[lo] = kind[hi] = np.where(slip, STOP, FORCE)
-            which[lo] = np.where(slip, i, 2 * i + 1)
-            which[hi] = 2 * i
-        pcs = bp.pieces[k]
-        hc = bp.hc[k][:, None]
-        gap = piece == 0
-        up = np.where((piece == -1)[:, None], -1.0, 1.0)
-        g4 = np.where(gap[:, None], -D, up * D)
-        g4[:, 0] = np.where(gap, hc[:, 0] - D[:, 0],
-                            np.where(piece == 1, D[:, 0] - hc[:, 0], -hc[:, 0] - D[:, 0]))
-        g5 = D.copy()
-        g5[:, 0] = D[:, 0] + hc[:, 0]
-        G[4] = np.where(pcs[:, None], g4, G[4])
-        G[5] = np.where((pcs & gap)[:, None], g5, G[5])
-        kind[4] = kind[5] = PIECE
-        which[4] = np.where(gap, 1, 0)
-        which[5] = -1
-        tau = np.full((_SLOTS, n), _INF)
-        # no root possible where g0 > Σ |g_n| T^n (the scalar path's exclusion, a bit wider)
-        reach = (np.abs(G[:, :, 1:]) * (T[:, None] ** np.arange(1, DEGREE + 1))).sum(axis=2)
-        sl, sc = np.nonzero(G[:, :, 0] <= reach * (1.0 + 1e-12))
-        if sl.size:
-            grid = T[:, None] * np.arange(1, SAMPLES + 1) / SAMPLES  # (n, SAMPLES)
-            g = G[sl, sc]
-            gm = grid[sc]
-            vals = horner(g[:, None, :], gm)
-            neg = vals < 0.0
-            has = neg.any(axis=1)
-            if has.any():
-                f = np.argmax(neg, axis=1)[has]
-                r = np.arange(len(sl))[has]
-                before = np.maximum(f - 1, 0)
-                lo = np.where(f > 0, gm[r, before], 0.0)
-                glo = np.where(f > 0, vals[r, before], g[r, 0])
-                tau[sl[has], sc[has]] = roots(g[has], lo, gm[r, f], glo, vals[r, f])
-        best = np.argmin(tau, axis=0)
-        cols = np.arange(n)
-        return tau[best, cols], kind[best, cols], which[best, cols]
-
-    def switch(self, j: np.ndarray, h: np.ndarray, kind: np.ndarray, which: np.ndarray,
-               c1: np.ndarray, c2: np.ndarray, piece: np.ndarray, y: tuple[np.ndarray, ...],
-               t: np.ndarray, u: np.ndarray, coef: tuple[np.ndarray, ...],
-               hit: np.ndarray) -> None:
-        """Elementwise :meth:`ExactStepper.switch` of the scenarios ``h`` (in place), and a
-        stopping cart's velocity set to exactly 0."""
-        if not h.size:
-            return
-        bp = self.bp
-        x1, v1, x2, v2 = y
-        k = j[h]
-        kap, e = coef[10][hit], coef[11][hit]
-        f = kap * (x1[h] - x2[h] - e)
-        g1 = u[h] + bp.w1.at(k, t[h]) - f
-        g2 = bp.w2.at(k, t[h]) + f
-        c1[h], c2[h], piece[h] = switch_mode(c1[h], c2[h], piece[h], kind, which, g1, g2,
-                                             bp.fc1[k], bp.fc2[k])
-        stop = kind == STOP
-        v1[h] = np.where(stop & (which == 0), 0.0, v1[h])
-        v2[h] = np.where(stop & (which == 1), 0.0, v2[h])
+            if horner(g, s) < 0.0:
+                tau = root(g, lo, s)
+                if tau < best:
+                    best, bkind, bwhich = tau, kinds[j], whichs[j]
+                break
+            lo = s
+    return best, bkind, bwhich

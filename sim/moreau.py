@@ -17,9 +17,8 @@ Both are the optimality conditions of a strongly convex problem in ``(a, b)``
 (``½ aᵀMa − rᵀa + h Fc1 |a| + h Fc2 |b|``, ``M`` symmetric positive definite), so the solution
 exists and is unique; :func:`solve_friction` computes it exactly in closed form.
 
-Every function here takes numpy arrays of N scenarios (the batched plant) or floats, and
-:data:`scalar` holds their twins for floats (the scalar plant; :mod:`ecp210.sim.arith`);
-:func:`substeps` is the one substep loop of both, and of the exact path's fallback.
+Every function is a compiled kernel on floats (:mod:`ecp210.jit`); :func:`substeps` is the
+one substep loop of the ``substep`` integrator and of the exact path's fallback.
 
 **Energy.** Without input (``u = w1 = w2 = 0``) the energy ``E = ½ m1 v1² + ½ m2 v2² + V(d)``
 never increases. Per cart, ``½ m (v⁺² − v²) = m Δv v_θ − (θ − ½) m Δv²`` with
@@ -32,21 +31,24 @@ implicit Euler), and ``d⁺ − d = h (v_θ1 − v_θ2)``, so the spring work ca
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import Any
+import numpy as np
 
-from ecp210.sim.arith import every, maximum, scalar_twins, where
+from ecp210.jit import kernel, larger
+from ecp210.sim.params import FC1, FC2, HC, M1, M2, S1, S2, SUBSTEP, W1, W2, K
+from ecp210.sim.wave import wave
 
 _INF = float("inf")
 
 
-def shrink(z: Any, tau: Any) -> Any:
+@kernel
+def shrink(z: float, tau: float) -> float:
     """Soft threshold ``sign(z) max(|z| − τ, 0)``: the set-valued Coulomb law solved for ``z``."""
-    return where(z > tau, z - tau, where(z < -tau, z + tau, 0.0))
+    return z - tau if z > tau else (z + tau if z < -tau else 0.0)
 
 
-def solve_friction(r1: Any, r2: Any, a1: Any, a2: Any, g: Any, tau1: Any,
-                   tau2: Any) -> tuple[Any, Any, Any, Any]:
+@kernel
+def solve_friction(r1: float, r2: float, a1: float, a2: float, g: float, tau1: float,
+                   tau2: float) -> tuple[float, float, float, float]:
     """Exact solution of ``a1 a − g b + τ1 s1 = r1``, ``−g a + a2 b + τ2 s2 = r2``, s ∈ Sign(v⁺).
 
     Returns ``(a, b, z1, z2)`` where ``z_i`` is the force-like term the friction of cart ``i``
@@ -57,21 +59,22 @@ def solve_friction(r1: Any, r2: Any, a1: Any, a2: Any, g: Any, tau1: Any,
     """
     b0 = shrink(r2, tau2) / a2
     z1 = r1 + g * b0
-    stick = (-tau1 <= z1) & (z1 <= tau1)
-    if stick is True:  # a scalar that sticks: the slip branch is not needed
+    if -tau1 <= z1 <= tau1:
         return 0.0, b0, z1, r2
-    t1 = where(z1 > 0.0, tau1, -tau1)
+    t1 = tau1 if z1 > 0.0 else -tau1
     q = g / a1
     z2 = r2 + q * (r1 - t1)
     b = shrink(z2, tau2) / (a2 - g * q)
     a = (r1 - t1 + g * b) / a1
-    a = where(a * t1 < 0.0, 0.0, a)  # rounding at the stick boundary
-    return where(stick, 0.0, a), where(stick, b0, b), z1, where(stick, r2, z2)
+    if a * t1 < 0.0:  # rounding at the stick boundary
+        a = 0.0
+    return a, b, z1, z2
 
 
-def substep(x1: Any, v1: Any, x2: Any, v2: Any, f1: Any, f2: Any, f1e: Any, f2e: Any,
-            h: float, m1: Any, m2: Any, s1: Any, s2: Any, tau1: Any, tau2: Any, k: Any,
-            hc: Any) -> tuple[Any, Any, Any, Any]:
+@kernel
+def substep(x1: float, v1: float, x2: float, v2: float, f1: float, f2: float, f1e: float,
+            f2e: float, h: float, m1: float, m2: float, s1: float, s2: float, tau1: float,
+            tau2: float, k: float, hc: float) -> tuple[float, float, float, float]:
     """Advance ``(x1, v1, x2, v2)`` by ``h``.
 
     ``f1 = u + w1``, ``f2 = w2`` at mid-step (trapezoid), ``f1e``/``f2e`` at the end (implicit
@@ -81,8 +84,8 @@ def substep(x1: Any, v1: Any, x2: Any, v2: Any, f1: Any, f2: Any, f1e: Any, f2e:
     dv = v1 - v2
     # --- trapezoid on the quadratic piece of d
     up, low = d > hc, d < -hc
-    kk = where(up | low, k, 0.0)
-    e = where(up, hc, where(low, -hc, 0.0))
+    kk = k if up or low else 0.0
+    e = hc if up else (-hc if low else 0.0)
     f0 = kk * (d - e + 0.25 * h * dv)
     g = 0.25 * kk * h * h
     r1 = m1 * v1 + h * (f1 - f0 - 0.5 * s1 * v1)
@@ -90,19 +93,39 @@ def substep(x1: Any, v1: Any, x2: Any, v2: Any, f1: Any, f2: Any, f1e: Any, f2e:
     a, b, z1, z2 = solve_friction(r1, r2, m1 + 0.5 * h * s1 + g, m2 + 0.5 * h * s2 + g, g,
                                   tau1, tau2)
     dn = d + 0.5 * h * (dv + a - b)
-    same = where(up, dn >= hc, where(low, dn <= -hc, (-hc <= dn) & (dn <= hc)))
-    ok = (z1 * v1 >= 0.0) & (z2 * v2 >= 0.0) & ((hc == 0.0) | same)
-    nx1, nx2 = x1 + 0.5 * h * (v1 + a), x2 + 0.5 * h * (v2 + b)
-    if every(ok):
-        return nx1, a, nx2, b
+    same = (dn >= hc) if up else ((dn <= -hc) if low else (-hc <= dn <= hc))
+    if z1 * v1 >= 0.0 and z2 * v2 >= 0.0 and (hc == 0.0 or same):
+        return x1 + 0.5 * h * (v1 + a), a, x2 + 0.5 * h * (v2 + b), b
     # --- implicit Euler where the trapezoid is not accepted
     ea, eb = _euler(d, dv, v1, v2, f1e, f2e, h, m1, m2, s1, s2, tau1, tau2, k, hc)
-    return (where(ok, nx1, x1 + h * ea), where(ok, a, ea), where(ok, nx2, x2 + h * eb),
-            where(ok, b, eb))
+    return x1 + h * ea, ea, x2 + h * eb, eb
 
 
-def _euler(d: Any, dv: Any, v1: Any, v2: Any, f1: Any, f2: Any, h: float, m1: Any, m2: Any,
-           s1: Any, s2: Any, tau1: Any, tau2: Any, k: Any, hc: Any) -> tuple[Any, Any]:
+@kernel
+def _candidate(d: float, v1: float, v2: float, f1: float, f2: float, h: float, m1: float,
+               m2: float, s1: float, s2: float, tau1: float, tau2: float, kk: float, e: float,
+               lo: float, hi: float) -> tuple[float, float, float]:
+    """End velocities on one quadratic piece ``(κ, e, lo, hi)`` of V and how far ``d⁺`` misses
+    the piece (0 when it lies on it)."""
+    f0 = kk * (d - e)
+    g = kk * h * h
+    a, b, _, _ = solve_friction(m1 * v1 + h * (f1 - f0), m2 * v2 + h * (f2 + f0),
+                                m1 + h * s1 + g, m2 + h * s2 + g, g, tau1, tau2)
+    dn = d + h * (a - b)
+    return a, b, larger(larger(lo - dn, dn - hi), 0.0)
+
+
+@kernel
+def _pick(c: bool, p: tuple[float, float, float],
+          q: tuple[float, float, float]) -> tuple[float, float, float]:
+    """The candidate ``p`` where ``c`` holds, else ``q``."""
+    return p if c else q
+
+
+@kernel
+def _euler(d: float, dv: float, v1: float, v2: float, f1: float, f2: float, h: float,
+           m1: float, m2: float, s1: float, s2: float, tau1: float, tau2: float, k: float,
+           hc: float) -> tuple[float, float]:
     """End velocities of the implicit-Euler substep: the solution on each quadratic piece
     ``(k, e, lo, hi)`` of V, taken from the piece whose ``d⁺`` lies on it (the unique
     solution; one piece is consistent). Pieces are tried in the order of the predicted
@@ -110,50 +133,35 @@ def _euler(d: Any, dv: Any, v1: Any, v2: Any, f1: Any, f2: Any, h: float, m1: An
     through, to surface it). Without backlash (``c = 0``) all three are the one linear spring.
     """
     flat = hc == 0.0
-    lo_up = where(flat, -_INF, hc)
-    hi_low = where(flat, _INF, -hc)
-    cands = []
-    for kk, e, lo, hi in ((k, hc, lo_up, _INF), (where(flat, k, 0.0), 0.0, where(flat, -_INF, -hc),
-                                                 where(flat, _INF, hc)),
-                          (k, -hc, -_INF, hi_low)):
-        f0 = kk * (d - e)
-        g = kk * h * h
-        a, b, _, _ = solve_friction(m1 * v1 + h * (f1 - f0), m2 * v2 + h * (f2 + f0),
-                                    m1 + h * s1 + g, m2 + h * s2 + g, g, tau1, tau2)
-        dn = d + h * (a - b)
-        cands.append((a, b, maximum(maximum(lo - dn, dn - hi), 0.0)))
-    up, gap, low = cands
+    up = _candidate(d, v1, v2, f1, f2, h, m1, m2, s1, s2, tau1, tau2, k, hc,
+                    -_INF if flat else hc, _INF)
+    gap = _candidate(d, v1, v2, f1, f2, h, m1, m2, s1, s2, tau1, tau2, k if flat else 0.0,
+                     0.0, -_INF if flat else -hc, _INF if flat else hc)
+    low = _candidate(d, v1, v2, f1, f2, h, m1, m2, s1, s2, tau1, tau2, k, -hc, -_INF,
+                     _INF if flat else -hc)
     dp = d + h * dv
     fu, fl, pos = dp > hc, dp < -hc, dp >= 0.0
     best = _pick(fu, up, _pick(fl, low, gap))
-    for cand in (_pick(fu | fl, gap, _pick(pos, up, low)),
-                 _pick(fu, low, _pick(fl, up, _pick(pos, low, up)))):
-        best = _pick(cand[2] >= best[2], best, cand)
+    cand = _pick(fu or fl, gap, _pick(pos, up, low))
+    best = _pick(cand[2] >= best[2], best, cand)
+    cand = _pick(fu, low, _pick(fl, up, _pick(pos, low, up)))
+    best = _pick(cand[2] >= best[2], best, cand)
     return best[0], best[1]
 
 
-def _pick(c: Any, p: tuple[Any, ...], q: tuple[Any, ...]) -> tuple[Any, ...]:
-    """The candidate ``p`` where ``c`` holds, else ``q``."""
-    return where(c, p[0], q[0]), where(c, p[1], q[1]), where(c, p[2], q[2])
-
-
-def substeps(y: tuple[Any, Any, Any, Any], t: float, u: Any, T: float, step: float,
-             w1: Callable[[float], Any], w2: Callable[[float], Any], m1: Any, m2: Any, s1: Any,
-             s2: Any, fc1: Any, fc2: Any, k: Any, hc: Any) -> tuple[Any, Any, Any, Any]:
-    """State ``y = (x1, v1, x2, v2)`` after ``[t, t + T]`` with the force ``u`` held, in
-    substeps of about ``step``; ``w1``/``w2`` the perturbations as functions of time,
-    ``s_i = σ_i``, ``hc = c/2``."""
-    n = max(1, round(T / step))
+@kernel
+def substeps(x1: float, v1: float, x2: float, v2: float, t: float, u: float, T: float,
+             p: np.ndarray) -> tuple[float, float, float, float]:
+    """State after ``[t, t + T]`` with the force ``u`` held, in substeps of about
+    ``p[SUBSTEP]`` (``p`` a plant's parameters, :mod:`ecp210.sim.params`)."""
+    n = max(1, round(T / p[SUBSTEP]))
     h = T / n
-    tau1, tau2 = h * fc1, h * fc2
-    x1, v1, x2, v2 = y
+    tau1, tau2 = h * p[FC1], h * p[FC2]
+    m1, m2, s1, s2, k, hc = p[M1], p[M2], p[S1], p[S2], p[K], p[HC]
     for i in range(n):
         tm = t + (i + 0.5) * h
         te = t + (i + 1) * h
-        x1, v1, x2, v2 = substep(x1, v1, x2, v2, u + w1(tm), w2(tm), u + w1(te), w2(te), h,
-                                 m1, m2, s1, s2, tau1, tau2, k, hc)
+        x1, v1, x2, v2 = substep(x1, v1, x2, v2, u + wave(p, W1, tm), wave(p, W2, tm),
+                                 u + wave(p, W1, te), wave(p, W2, te), h, m1, m2, s1, s2,
+                                 tau1, tau2, k, hc)
     return x1, v1, x2, v2
-
-
-scalar = scalar_twins(shrink, solve_friction, substep, _euler, _pick, substeps)
-"""This module's functions for floats (:func:`ecp210.sim.arith.scalar_twins`)."""

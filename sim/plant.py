@@ -1,9 +1,10 @@
-"""Plant (1)-(5) integrated by Moreau–Jean time stepping (:mod:`ecp210.sim.moreau`).
+"""Plant (1)-(5) of a single run: its state, and one compiled kernel step a period.
 
-Each control period ``dt`` is split into substeps of ``settings.substep`` with the command held
-(zero-order hold); the Coulomb friction (4) is set-valued, so sticking is exact
-(``v == 0.0`` while the applied force is within ``Fc``) and the plant never chatters by itself.
-Without input the discrete energy (kinetic + spring) never increases (proof in ``moreau``).
+The step is :func:`ecp210.sim.exact.advance`, the very kernel the sweep's compiled loop runs
+for every scenario: the event-driven exact path (default) or Moreau–Jean substeps of
+``settings.substep`` (:mod:`ecp210.sim.moreau`), the command held (zero-order hold). The
+Coulomb friction (4) is set-valued, so sticking is exact (``v == 0.0`` while the applied force
+is within ``Fc``) and the plant never chatters by itself.
 """
 
 from __future__ import annotations
@@ -12,10 +13,15 @@ import math
 from dataclasses import dataclass
 from typing import Protocol
 
+import numpy as np
+
 from ecp210.control.model import spring_energy
-from ecp210.sim.exact import ExactStepper
-from ecp210.sim.moreau import scalar
+from ecp210.sim.exact import advance
+from ecp210.sim.params import flows, pack
 from ecp210.sim.settings import PlantSettings
+
+_NO_FLOWS = np.zeros((27, 4, 11))
+"""The flow table of the substep integrator (which has none)."""
 
 
 @dataclass
@@ -51,9 +57,12 @@ class Plant:
 
     def __init__(self, settings: PlantSettings) -> None:
         self.settings = settings
+        self.params = pack(settings)
+        """The parameter vector the kernel takes (:mod:`ecp210.sim.params`)."""
         self.state = PlantState()
-        self._exact = ExactStepper(settings) if settings.integrator == "exact" else None
-        self._prepared = False
+        self.closed = 0
+        """Periods the closed forms of the backlash gap took (:mod:`ecp210.sim.gap`)."""
+        self._flows: dict[float, np.ndarray] = {}
         self.reset()
 
     def reset(self) -> None:
@@ -61,32 +70,29 @@ class Plant:
         s = self.settings
         self.state = PlantState(0.0, s.x1_0, s.v1_0, s.x2_0, s.v2_0)
 
-    def prepare(self, dt: float) -> None:
+    def prepare(self, dt: float) -> np.ndarray:
         """Do the one-time work of steps of ``dt`` (s) now: the flow of every mode of the exact
         path (about 1 ms). The first :meth:`step` does it for its own ``dt`` (a driver's first
         step is at open, at rest), so the first step that moves the carts costs no more than
         any other and cannot trip a real-time watchdog; call it for other periods."""
         check_step(0.0, dt)
-        self._prepared = True
-        if self._exact is not None:
-            self._exact.prepare(dt)
+        fl = self._flows.get(dt)
+        if fl is None:
+            exact = self.settings.integrator == "exact"
+            fl = self._flows[dt] = flows(self.params, dt) if exact else _NO_FLOWS
+        return fl
 
     def step(self, u: float, dt: float) -> None:
-        """Advance by ``dt`` (s) with the force ``u`` (N) held, in substeps of ``substep``."""
+        """Advance by ``dt`` (s) with the force ``u`` (N) held."""
         if not (math.isfinite(u) and math.isfinite(dt) and dt > 0.0):
             check_step(u, dt)
+        fl = self._flows.get(dt)
+        if fl is None:
+            fl = self.prepare(dt)
         st = self.state
-        if self._exact is not None:
-            if not self._prepared:
-                self.prepare(dt)
-            st.x1, st.v1, st.x2, st.v2 = self._exact.advance((st.x1, st.v1, st.x2, st.v2), st.t,
-                                                             u, dt)
-            st.t += dt
-            return
-        p = self.settings
-        st.x1, st.v1, st.x2, st.v2 = scalar.substeps(
-            (st.x1, st.v1, st.x2, st.v2), st.t, u, dt, p.substep, p.w1, p.w2, p.m1, p.m2,
-            p.sigma01, p.sigma02, p.fc1, p.fc2, p.k, 0.5 * p.c)
+        st.x1, st.v1, st.x2, st.v2, closed = advance(st.x1, st.v1, st.x2, st.v2, st.t, u, dt,
+                                                     self.params, fl)
+        self.closed += closed
         st.t += dt
 
     def energy(self) -> float:

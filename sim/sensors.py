@@ -6,6 +6,7 @@ import math
 import random
 from typing import Any
 
+from ecp210.jit import kernel
 from ecp210.sim.settings import ActuatorSettings, EncoderSettings
 
 
@@ -33,14 +34,30 @@ class Encoder:
             g = self._rng.gauss
             x1 += g(0.0, self._noise)
             x2 += g(0.0, self._noise)
-        return _nearest(x1 * self.counts_per_m1, "x1"), _nearest(x2 * self.counts_per_m2, "x2")
+        c1, c2 = x1 * self.counts_per_m1, x2 * self.counts_per_m2
+        if not (math.isfinite(c1) and math.isfinite(c2)):
+            raise ValueError(f"encoder: position x1 = {x1!r} or x2 = {x2!r} m is not finite")
+        return int(nearest(c1)), int(nearest(c2))
 
 
-def _nearest(c: float, name: str) -> int:
-    if not math.isfinite(c):
-        raise ValueError(f"encoder: position {name} is not finite ({c!r} counts)")
+@kernel
+def nearest(c: float) -> float:
+    """``c`` rounded to the nearest integer, ties away from zero (a finite ``c``)."""
     n = math.floor(abs(c) + 0.5)
     return n if c >= 0.0 else -n
+
+
+@kernel
+def actuate(u: float, lim: float, q: float, top: float) -> float:
+    """Force (N) applied for the command ``u`` (N): 0 N if not finite, saturation at ``±lim``,
+    then the nearest of the DAC levels ``n q``, ``|n| <= top`` (none when ``q = 0``)."""
+    if not math.isfinite(u):
+        return 0.0
+    u = lim if u > lim else (-lim if u < -lim else u)
+    if q > 0.0:
+        n = nearest(u / q)
+        return (top if n > top else (-top if n < -top else n)) * q
+    return u
 
 
 class Actuator:
@@ -64,10 +81,4 @@ class Actuator:
                 return 0.0
         except TypeError:
             return 0.0
-        lim = self._limit
-        u = lim if u > lim else (-lim if u < -lim else float(u))
-        q = self._q
-        if q > 0.0:
-            n, top = _nearest(u / q, "u"), self._max_counts
-            return (top if n > top else (-top if n < -top else n)) * q
-        return u
+        return actuate(float(u), self._limit, self._q, float(self._max_counts))

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+
+import numpy as np
 
 from ecp210.control.model import Mechanics
 from ecp210.settings import (
@@ -32,11 +33,12 @@ class Perturbation(Settings):
         return 0.0 if self.kind == "none" else abs(self.amplitude)
 
     def __call__(self, t: float) -> float:
-        if self.kind == "none" or t < self.t0:
-            return 0.0
-        if self.kind == "sine":
-            return self.amplitude * math.sin(self.omega * t + self.phase)
-        return self.amplitude
+        """w(t) (N), by the plant's own kernel (:func:`ecp210.sim.wave.wave`)."""
+        from ecp210.sim.params import KINDS
+        from ecp210.sim.wave import wave
+
+        return wave(np.array([KINDS[self.kind], self.amplitude, self.omega, self.phase,
+                              self.t0]), 0, t)
 
 
 @dataclass(frozen=True)

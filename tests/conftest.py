@@ -8,8 +8,14 @@ from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
 
 import pytest
+from hypothesis import settings
 
 E = TypeVar("E")
+
+settings.register_profile("ecp210", deadline=None)
+settings.load_profile("ecp210")
+"""No per-example deadline: the first call of a compiled kernel loads (or, after a change of
+its source, compiles) it, which takes seconds once; timing is never a test's verdict here."""
 
 
 @pytest.fixture

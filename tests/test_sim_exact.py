@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-import ecp210.sim.exact as exact
+import ecp210.sim.expm
 from ecp210.sim.expm import expm
+from ecp210.sim.params import DECOUPLES, MODES, flows, mode_matrix, pack
 from ecp210.sim.plant import Plant
 from ecp210.sim.settings import Perturbation, PlantSettings
 
@@ -23,7 +24,7 @@ def count_expm(monkeypatch: pytest.MonkeyPatch) -> list[int]:
         calls[0] += 1
         return expm(a)
 
-    monkeypatch.setattr(exact, "expm", counted)
+    monkeypatch.setattr(ecp210.sim.expm, "expm", counted)
     return calls
 
 
@@ -69,43 +70,30 @@ def test_matrix_exponential_matches_scipy(scale: float) -> None:
 
 
 def test_mode_flows_match_scipy() -> None:
-    s = exact.ExactStepper(PlantSettings(w1=Perturbation(kind="sine", amplitude=0.3, omega=2.0)))
-    for mode in exact.MODES:
-        m = s.matrix(mode) * DT
-        assert np.abs(expm(m) - scipy.linalg.expm(m)).max() <= 1e-15
+    from ecp210.sim.exact import mode_coef
+
+    p = pack(PlantSettings(w1=Perturbation(kind="sine", amplitude=0.3, omega=2.0)))
+    table = flows(p, DT)
+    for i, mode in enumerate(MODES):
+        m = mode_matrix(mode_coef(*mode, p), 0.3, 2.0, 0.0, 1.0) * DT
+        assert np.abs(table[i] - scipy.linalg.expm(m)[:4]).max() <= 1e-15
 
 
 # ---------------------------------------------------------------- closed forms in the gap
-def count_closed(monkeypatch: pytest.MonkeyPatch) -> list[int]:
-    """[periods taken in closed form, periods offered]. Patching a method reaches the pure-Python
-    plant only (compiled code calls its methods directly): the tests using it are ``pure``."""
-    seen = [0, 0]
-    orig = exact.ExactStepper.decoupled
-
-    def counted(self: exact.ExactStepper, *a: object) -> object:
-        out = orig(self, *a)
-        seen[0] += out is not None
-        seen[1] += 1
-        return out
-
-    monkeypatch.setattr(exact.ExactStepper, "decoupled", counted)
-    return seen
-
-
-def general(p: PlantSettings, us: list[float], monkeypatch: pytest.MonkeyPatch) -> np.ndarray:
-    """The same input through the general event-driven path (closed forms disabled)."""
-    with monkeypatch.context() as m:
-        m.setattr(exact.ExactStepper, "decoupled", lambda *a: None)
-        return run(p, us)
-
-
-def run(p: PlantSettings, us: list[float]) -> np.ndarray:
+def run(p: PlantSettings, us: list[float], seen: list[int] | None = None,
+        closed_forms: bool = True) -> np.ndarray:
+    """States after each period; ``seen`` gets [periods taken in closed form, periods];
+    ``closed_forms=False``: the general event-driven path takes every period."""
     plant = Plant(p)
+    if not closed_forms:
+        plant.params[DECOUPLES] = 0.0
     out = np.empty((len(us), 4))
     for i, u in enumerate(us):
         plant.step(u, DT)
         s = plant.state
         out[i] = s.x1, s.v1, s.x2, s.v2
+    if seen is not None:
+        seen[:] = [plant.closed, len(us)]
     return out
 
 
@@ -123,16 +111,15 @@ most periods and finally stops inside one."""
                   w1=Perturbation(kind="step", amplitude=-0.05, t0=0.2005)),
     PlantSettings(k=0.0, v2_0=0.03),
 ])
-def test_gap_closed_forms_match_reference_and_general_path(
-        p: PlantSettings, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_gap_closed_forms_match_reference_and_general_path(p: PlantSettings) -> None:
     """Both carts free in the gap (cart 1 reversing, cart 2 coasting to a stop): the closed
     forms take almost every period and agree with the 10 µs Moreau–Jean reference (1e-6 m) and
     with the general matrix-exponential/Taylor path (1e-12 m), stops included."""
-    seen = count_closed(monkeypatch)
-    ours = run(p, CHATTER)
+    seen: list[int] = []
+    ours = run(p, CHATTER, seen)
     assert seen[0] >= 0.95 * len(CHATTER)
     ref = run(p.replace(integrator="substep"), CHATTER)
-    gen = general(p, CHATTER, monkeypatch)
+    gen = run(p, CHATTER, closed_forms=False)
     assert np.abs(ours[:, [0, 2]] - ref[:, [0, 2]]).max() < 1e-6
     assert np.abs(ours - gen).max() < 1e-12
     v1 = ours[:, 1]
@@ -142,13 +129,11 @@ def test_gap_closed_forms_match_reference_and_general_path(
 
 
 @pytest.mark.parametrize("sigma", [10.0, 0.0])
-def test_coasting_cart_stops_where_the_analytic_solution_says(
-        sigma: float, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_coasting_cart_stops_where_the_analytic_solution_says(sigma: float) -> None:
     """``m v' = −σ v − Fc`` from ``v0``: stop at ``x0 + v0 m/σ − Fc τ/σ``,
     ``τ = (m/σ) ln(1 + σ v0/Fc)`` (``m v0²/(2 Fc)`` at ``σ = 0``), then exactly at rest."""
     m, fc, v0 = 1.0, 0.1, 0.05
     p = PlantSettings(c=0.2, m1=m, sigma01=sigma, fc1=fc, v1_0=v0)
-    seen = count_closed(monkeypatch)
     plant = Plant(p)
     for _ in range(600):
         plant.step(0.0, DT)
@@ -159,4 +144,4 @@ def test_coasting_cart_stops_where_the_analytic_solution_says(
         x_stop = m * v0 ** 2 / (2 * fc)
     assert plant.state.v1 == 0.0
     assert abs(plant.state.x1 - x_stop) < 1e-13
-    assert seen[0] == seen[1] == 600
+    assert plant.closed == 600

@@ -46,10 +46,10 @@ def test_scenario_plant_changes_only_its_axes() -> None:
 
 
 @pytest.mark.parametrize("variant", ["smc-hinf-printed", "pi"])
-def test_batched_sweep_of_three_scenarios_agrees_with_three_single_runs(variant: str) -> None:
+def test_compiled_sweep_of_three_scenarios_agrees_with_three_single_runs(variant: str) -> None:
     cfg = experiment_config(EXPERIMENTS[0], VARIANTS[variant], 2.0)
     grid = Grid(k=(105.0, 240.0, 375.0), fc=(1.0,), w1=(0.0,), m2=(1.0,))
-    res = sweep(cfg, grid, name=variant, backend="batch", jobs=2, block=2,
+    res = sweep(cfg, grid, name=variant, backend="", jobs=2, block=2,
                 stream=io.StringIO())
     assert res.values.shape == (3, 1, 1, 1, len(METRICS))
     for i, k in enumerate(grid.k):
@@ -65,7 +65,7 @@ def synthetic(values: dict[str, np.ndarray], grid: Grid) -> SweepResult:
     v = np.zeros((*grid.shape, len(METRICS)))
     for name, a in values.items():
         v[..., METRICS.index(name)] = a
-    return SweepResult("synthetic", grid, v, 0.0, "batch")
+    return SweepResult("synthetic", grid, v, 0.0, "kernel")
 
 
 def test_pass_counts_and_heat_map(tmp_path: Path) -> None:

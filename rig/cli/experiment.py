@@ -44,7 +44,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                                              "lqr, lqr-observer")
     cp.set_defaults(func=_compare)
 
-    sp = esub.add_parser("sweep", help="robustness map over a grid of plants (batched SIL)")
+    sp = esub.add_parser("sweep", help="robustness map over a grid of plants (compiled SIL)")
     sp.add_argument("--config", action="append", default=[], metavar="FILE",
                     help="controller to sweep: a variant name (smc-hinf-printed, "
                          "smc-hinf-synth, hinf, pi, robust) or a TOML file whose [controller] "
@@ -57,12 +57,13 @@ def register(sub: argparse._SubParsersAction) -> None:
                     help="length of each scenario (default 10 s)")
     sp.add_argument("--out", default="runs/sweep", metavar="DIR",
                     help="heat maps, metrics and summary (default: runs/sweep)")
-    sp.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    sp.add_argument("--jobs", type=int, default=2, help="threads (kernel) or worker processes (runs), default 2")
     sp.add_argument("--block", type=int, default=125,
-                    help="scenarios per batched plant (default 125)")
-    sp.add_argument("--backend", choices=("batch", "runs"), default="",
-                    help="batch: one BatchPlant per block (default when sim.batch exists); "
-                         "runs: one single lockstep run per scenario")
+                    help="scenarios per block (default 125)")
+    sp.add_argument("--backend", choices=("kernel", "runs"), default="",
+                    help="kernel: the compiled loop, parallel over scenarios (default for "
+                         "smc-hinf, hinf, smc); runs: one single lockstep run per scenario "
+                         "(the only one for the other controllers)")
     sp.add_argument("--replot", action="store_true",
                     help="do not run: redraw the heat maps and the summary from the sweeps "
                          "saved in DIR (same grid and duration)")
@@ -167,7 +168,7 @@ def _sweep(args: argparse.Namespace) -> int:
         res.save(out / f"sweep-{v.name}.npz")
         plot_heatmaps(res, out / f"sweep-{v.name}.png", dpi=args.dpi)
         print(f"{v.name}: {grid.size} scenarios × {args.duration:g} s in {res.wall:.1f} s "
-              f"({res.backend}, {args.jobs} jobs)")
+              f"({res.backend}, {args.jobs} {'threads' if res.backend == 'kernel' else 'jobs'})")
     results = load_results(out, grid, args.duration)
     if args.replot:
         wanted = {v.name for v in variants} if args.config else None

@@ -8,16 +8,16 @@ a factor ``m2`` ∈ [0.8, 1.2] on the cart-2 mass. Scenario ``i`` is the C-order
 
 Back ends:
 
-- ``batch``: the scenarios of a block share one :class:`ecp210.sim.batch.BatchPlant`; each
-  scenario is a session of the one builder (:func:`ecp210.rig.session.build`: its controller,
-  safety supervisor and ``sim://`` driver), so the law, the sensor/actuator path and the safety
-  filter are the very code of a single run (no second copy of the law). Each ``sim://`` driver
-  is given a :class:`BatchSlot` as its plant's stepper (backend option ``stepper``): the
-  firmware's lockstep step records the held force, the batch then advances every scenario at
-  once.
-- ``runs``: one :func:`ecp210.rig.lab.experiment.run_sil` per scenario (the single-run path).
+- ``kernel`` (default for the controllers written as kernels, :data:`KERNEL_TYPES`): a block
+  of scenarios runs in the compiled loop of :mod:`ecp210.rig.lab.kernel`, the very kernels
+  of a single run's tick (controller, safety filter, sensors, actuator, plant step), parallel
+  over scenarios on ``jobs`` threads, in this process;
+- ``runs``: one :func:`ecp210.rig.lab.experiment.run_sil` per scenario (the single-run path;
+  the only one for PI, PD, state feedback and ``python:`` controllers), blocks in ``jobs``
+  worker processes.
 
-Blocks run in ``jobs`` worker processes; a progress bar counts scenario-ticks.
+A progress bar counts scenario-ticks. :func:`_block` (``(backend, cfg, plants)`` -> metrics
+rows) is the unit of work a block is.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ import numpy as np
 
 from ecp210.errors import ConfigError
 from ecp210.rig.config import Config
-from ecp210.rig.lab.metrics import run_metrics
+from ecp210.rig.lab.kernel import KERNEL_TYPES, METRICS, compiled, evaluate
 from ecp210.sim.settings import Perturbation, PlantSettings
 
 AXES = ("k", "fc", "w1", "m2")
@@ -44,8 +44,6 @@ AXIS_DOC = {"k": "plant spring k (N/m)", "fc": "Fc1, Fc2 factor", "w1": "w1 ampl
             "m2": "m2 factor"}
 DEFAULT_N = (10, 5, 4, 5)
 """Points per axis: 1000 scenarios; every axis but k contains its nominal value."""
-METRICS = ("settle_time", "steady_error", "overshoot", "u_rms", "u_max", "chattering",
-           "time_stuck", "faults")
 SETTLE_LIMIT = 2.0
 """A scenario passes when x2 stays within ±0.5 mm of x2d from at most this time on (s)."""
 
@@ -104,103 +102,10 @@ def scenario_plant(base: PlantSettings, k: float, fc: float, w1: float, m2: floa
                         w1=wave)
 
 
-class BatchSlot:
-    """Stands in for one scenario's scalar :class:`~ecp210.sim.plant.Plant` inside its
-    firmware: ``step`` records the held force (the batch advances later), ``state`` shows the
-    batch's positions of this scenario."""
-
-    def __init__(self, forces: np.ndarray, i: int, period: float) -> None:
-        from ecp210.sim.plant import PlantState
-
-        self.forces, self.i, self.period = forces, i, period
-        self.state = PlantState()
-
-    def step(self, u: float, dt: float) -> None:
-        if not math.isclose(dt, self.period, rel_tol=1e-9, abs_tol=1e-12):
-            raise ConfigError(f"batch sweep: scenario {self.i} stepped by {dt!r} s, not one "
-                              f"period ({self.period!r} s); the batch runs lockstep only")
-        self.forces[self.i] = u
-        self.state.t += dt
-
-
-def run_batch(cfg: Config, plants: Sequence[PlantSettings], progress: Any = None
-              ) -> np.ndarray:
-    """Metrics (rows: scenarios, columns: :data:`METRICS`) of ``cfg``'s controller on each plant,
-    all plants stepped together by one BatchPlant (see the module docstring)."""
-    from ecp210.drivers import open_driver
-    from ecp210.rig.session import build
-    from ecp210.sim.batch import BatchPlant
-
-    period, n_ticks = cfg.loop.period, max(1, round(cfg.loop.duration / cfg.loop.period))
-    nb = len(plants)
-    batch = BatchPlant(plants)
-    forces = np.zeros(nb)
-    cfg = cfg.with_overrides(driver={"url": "sim://"}, loop={"clock": "lockstep"})
-    slots, drivers, ctrls, safeties = [], [], [], []
-    try:
-        for i, p in enumerate(plants):
-            slot = BatchSlot(forces, i, period)
-            slot.state.x1, slot.state.x2 = float(batch.x1[i]), float(batch.x2[i])
-            driver = open_driver("sim://", settings=cfg.driver, period=period, plant=p,
-                                 lockstep=True, stepper=slot)
-            session = build(cfg, driver=driver, telemetry=None)
-            slots.append(slot)
-            drivers.append(session.driver)
-            ctrls.append(session.controller)
-            safeties.append(session.safety)
-    except BaseException:
-        for drv in drivers:
-            drv.close()
-        raise
-    rec = np.zeros((4, nb, n_ticks))
-    ends = np.full(nb, n_ticks)
-    live = list(range(nb))
-    timeout = cfg.driver.read_timeout
-    try:
-        for k in range(n_ticks):
-            t = k * period
-            for i in live:
-                drv = drivers[i]
-                sample = drv.read(timeout)
-                if k == 0:
-                    ctrls[i].reset(sample)
-                out = ctrls[i].step(t, sample)
-                saf = safeties[i]
-                u = saf.filter(sample, out.u, out.signals, out.v1, out.v2)
-                drv.write(u)
-                rec[0, i, k], rec[1, i, k], rec[2, i, k] = sample.x1, sample.x2, u
-                rec[3, i, k] = saf.code
-                if saf.code:
-                    ends[i] = k + 1
-                    forces[i] = 0.0
-            live = [i for i in live if ends[i] == n_ticks]
-            batch.step(forces, period)
-            x1, x2 = batch.x1, batch.x2
-            for i in live:
-                st = slots[i].state
-                st.x1, st.x2 = float(x1[i]), float(x2[i])
-            if progress is not None and k % 100 == 99:
-                progress(100 * nb)
-    finally:
-        for drv in drivers:
-            drv.close()
-    if progress is not None:
-        progress((n_ticks % 100) * nb)
-    t = np.arange(n_ticks) * period
-    seq = np.arange(n_ticks)
-    out = np.empty((nb, len(METRICS)))
-    for i in range(nb):
-        e = ends[i]
-        m = run_metrics({"t": t[:e], "x1": rec[0, i, :e], "x2": rec[1, i, :e],
-                         "u": rec[2, i, :e], "fault": rec[3, i, :e], "seq": seq[:e]},
-                        cfg.controller.x2d)
-        out[i] = [getattr(m, f) for f in METRICS]
-    return out
-
-
 def run_single(cfg: Config, plants: Sequence[PlantSettings], progress: Any = None
                ) -> np.ndarray:
-    """Like :func:`run_batch`, one :func:`~ecp210.rig.lab.experiment.run_sil` per plant."""
+    """Metrics (rows: scenarios, columns: :data:`METRICS`) of ``cfg``'s controller on each plant,
+    one :func:`~ecp210.rig.lab.experiment.run_sil` per plant (the per-run path)."""
     from ecp210.rig.lab.experiment import run_sil
 
     out = np.empty((len(plants), len(METRICS)))
@@ -212,7 +117,7 @@ def run_single(cfg: Config, plants: Sequence[PlantSettings], progress: Any = Non
     return out
 
 
-BACKENDS = {"batch": run_batch, "runs": run_single}
+BACKENDS = {"kernel": evaluate, "runs": run_single}
 
 _counter: Any = None
 
@@ -232,13 +137,9 @@ def _block(args: tuple[str, Config, list[PlantSettings]]) -> np.ndarray:
     return BACKENDS[backend](cfg, plants, _count)
 
 
-def default_backend() -> str:
-    """``batch`` when :mod:`ecp210.sim.batch` is importable, else ``runs``."""
-    try:
-        from ecp210.sim.batch import BatchPlant  # noqa: F401
-    except ImportError:
-        return "runs"
-    return "batch"
+def default_backend(cfg: Config) -> str:
+    """``kernel`` when ``cfg``'s controller has one (:data:`KERNEL_TYPES`), else ``runs``."""
+    return "kernel" if compiled(cfg) else "runs"
 
 
 @dataclass
@@ -305,9 +206,13 @@ def sweep(cfg: Config, grid: Grid, *, name: str = "", backend: str = "", jobs: i
     ``jobs`` processes, blocks of ``block`` scenarios; a progress bar on ``stream``."""
     from ecp210.rig.lab.progress import bar
 
-    backend = backend or default_backend()
+    backend = backend or default_backend(cfg)
     if backend not in BACKENDS:
         raise ConfigError(f"sweep backend {backend!r}: allowed {', '.join(BACKENDS)}")
+    if backend == "kernel" and not compiled(cfg):
+        raise ConfigError(f"sweep backend 'kernel': [controller] type {cfg.controller.type!r} "
+                          f"has no kernel (those with one: {', '.join(KERNEL_TYPES)}); use "
+                          f"--backend runs")
     if jobs < 1 or block < 1:
         raise ConfigError(f"sweep: jobs = {jobs}, block = {block}: must be >= 1")
     stream = stream if stream is not None else sys.stderr
@@ -317,24 +222,42 @@ def sweep(cfg: Config, grid: Grid, *, name: str = "", backend: str = "", jobs: i
     w0 = time.perf_counter()
     tty = stream.isatty()
     shown = -1
-    counter = mp.get_context("fork").Value("q", 0)
-    with ProcessPoolExecutor(jobs, mp_context=mp.get_context("fork"), initializer=_init,
-                             initargs=(counter,)) as ex:
-        futures = [ex.submit(_block, (backend, cfg, b)) for b in blocks]
-        pending = set(futures)
-        while pending:
-            _, pending = wait(pending, timeout=0.5)
-            done = counter.value
-            if not tty and (10 * done) // total == shown and pending:
-                continue
-            shown = (10 * done) // total
-            el = time.perf_counter() - w0
-            eta = el * (total - done) / done if done else math.nan
-            line = (f"{bar(done / total)} {100 * done / total:3.0f}%  {name} {len(plants)} "
-                    f"scenarios ({backend}, {jobs} jobs)  {el:6.1f} s  eta {eta:6.1f} s ")
-            stream.write("\r" + line if tty else line + "\n")
-            stream.flush()
-        values = np.concatenate([f.result() for f in futures])
+
+    def show(done: int, more: bool) -> None:
+        nonlocal shown
+        if not tty and (10 * done) // total == shown and more:
+            return
+        shown = (10 * done) // total
+        el = time.perf_counter() - w0
+        eta = el * (total - done) / done if done else math.nan
+        line = (f"{bar(done / total)} {100 * done / total:3.0f}%  {name} {len(plants)} "
+                f"scenarios ({backend}, {jobs} {'threads' if backend == 'kernel' else 'jobs'})"
+                f"  {el:6.1f} s  eta {eta:6.1f} s ")
+        stream.write("\r" + line if tty else line + "\n")
+        stream.flush()
+
+    if backend == "kernel":  # in this process, parallel over scenarios on `jobs` threads
+        import numba
+
+        numba.set_num_threads(min(jobs, numba.config.NUMBA_NUM_THREADS))
+        done = 0
+
+        def count(n: int) -> None:
+            nonlocal done
+            done += n
+            show(done, done < total)
+
+        values = np.concatenate([evaluate(cfg, b, count) for b in blocks])
+    else:
+        counter = mp.get_context("fork").Value("q", 0)
+        with ProcessPoolExecutor(jobs, mp_context=mp.get_context("fork"), initializer=_init,
+                                 initargs=(counter,)) as ex:
+            futures = [ex.submit(_block, (backend, cfg, b)) for b in blocks]
+            pending = set(futures)
+            while pending:
+                _, pending = wait(pending, timeout=0.5)
+                show(counter.value, bool(pending))
+            values = np.concatenate([f.result() for f in futures])
     wall = time.perf_counter() - w0
     if tty:
         stream.write("\n")

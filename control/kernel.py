@@ -1,0 +1,222 @@
+"""The paper's controller as kernels: observer (44), surface (14), reaching law (16), law (15)
+and u∞ (42), over a state vector and a parameter vector (the layouts below).
+
+:func:`sliding_step` is one tick of ``smc-hinf`` / ``hinf`` / ``smc``: the single run's
+:class:`~ecp210.control.controllers.SlidingModeController` calls it once a tick, the sweep's
+compiled loop once a tick and scenario; :class:`~ecp210.control.observer.Observer`,
+:class:`~ecp210.control.surface.SlidingSurface`, :class:`~ecp210.control.smc.SlidingLaw` and
+:class:`~ecp210.control.reaching.ReachingLaw` are thin objects around the same functions.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ecp210.jit import kernel
+
+# ---------------------------------------------------------------- observer (44)
+Q1, Q2, Q3, Q4, Y1, Y3 = range(6)
+"""Observer state: the estimate q̂ and the measured q1, q3 of the previous tick."""
+OBS_STATE = 6
+K1 = 0
+"""Observer parameters: gains k1..k8 at ``K1 + j - 1``, then the flags and the model."""
+IMPLICIT, MEASURED, X1D, X2D, MK, MC, A1, B1, A2, B2 = range(8, 18)
+"""Backward-Euler injection (1/0), start at the measured positions (1/0), setpoints, model
+spring ``k`` and backlash ``c``, ``σ01/m1``, ``1/m1``, ``σ02/m2``, ``1/m2``."""
+OBS_PARAMS = 18
+
+# ---------------------------------------------------------------- the sliding controller
+IQ1, IUINF, I3, Q1_PREV, UINF_PREV, T_PREV, T_ON, U, STARTED, ACTIVE = range(6, 16)
+"""Controller state after the observer's: the surface's integrals ∫q1, ∫u∞, the integral on
+q3, last tick's q1 and u∞, the time base, the activation time, the last command, flags."""
+STATE = 16
+(LM1, SIGMA01, BETA, LAM, SLIDING, DELTA0, ALPHA, POW, S_CUT, S_FLAT, G1, KI3, I3_ZONE,
+ I3_VMAX, PERIOD, MAX_GAP, WARMUP, RIG_TIME, S0_LITERAL) = (18, 19, 20, 21, 22, 23, 24, 25, 26,
+                                                            27, 28, 32, 33, 34, 35, 36, 37, 38,
+                                                            39)
+"""Controller parameters after the observer's: law (15) (m1, σ01, β, λ, sliding terms on),
+reaching law (16) (δ0, α, p and its two thresholds), the u∞ gains at ``G1 .. G1 + 3``, the
+integral on q3, the period and longest accepted tick interval, the warm-up, the rig time base
+flag and the surface's start."""
+PARAMS = 40
+SIGNALS = 20
+"""Signals of one tick (``SLIDING_FIELDS``)."""
+
+
+@kernel
+def sign(v: float) -> float:
+    """Signum (5): 1, 0 or -1."""
+    return 1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)
+
+
+@kernel
+def contact_force(x1: float, x2: float, k: float, c: float) -> float:
+    """Contact force of the spring with backlash, (2)/(3): ``k * deadzone(x1 - x2)``."""
+    dx, h = x1 - x2, 0.5 * c
+    return k * (dx - h if dx >= h else (dx + h if dx <= -h else 0.0))
+
+
+@kernel
+def observer_reset(ob: np.ndarray, op: np.ndarray, q1: float, q3: float) -> None:
+    """Initial estimate for the first measured q1, q3 (``start``: measured or zero)."""
+    ob[Q1] = q1 if op[MEASURED] else 0.0
+    ob[Q3] = q3 if op[MEASURED] else 0.0
+    ob[Q2] = ob[Q4] = 0.0
+    ob[Y1], ob[Y3] = q1, q3
+
+
+@kernel
+def _implicit(h: float, y: float, p: float, v: float, drift: float, ka: float, kb: float,
+              kc: float, kd: float) -> tuple[float, float]:
+    """Backward-Euler step of one pair of (44) (position p, velocity v) with the error
+    ``z = y − p⁺`` implicit: ``r = z (1 + T kb + T² kd) + T ka √|z| sign z + T² kc σ``,
+    ``σ ∈ Sign(z)``, ``r = y − p − T v − T² drift``; ``z = 0`` when ``|r| <= T² kc``
+    (T = ``h``)."""
+    r = y - p - h * (v + h * drift)
+    thr = h * h * kc
+    if -thr <= r <= thr:
+        return y, v + h * drift + r / h
+    a = 1.0 + h * kb + h * h * kd
+    b = h * ka
+    w = (math.sqrt(b * b + 4.0 * a * (abs(r) - thr)) - b) / (2.0 * a)
+    z, sg = (w * w, 1.0) if r > 0.0 else (-w * w, -1.0)
+    return y - z, v + h * (drift + kc * sg + kd * z)
+
+
+@kernel
+def observe(ob: np.ndarray, op: np.ndarray, q1: float, q3: float, u: float, h: float) -> None:
+    """(44) over ``h`` seconds from the previous tick to this one (in place): ``q1``, ``q3``
+    measured now, ``u`` held over the interval; explicit Euler (the paper's) or the implicit
+    injection (module docstring of :mod:`ecp210.control.observer`)."""
+    f = contact_force(ob[Q1] + op[X1D], ob[Q3] + op[X2D], op[MK], op[MC])
+    d2 = op[B1] * (u - f) - op[A1] * ob[Q2]
+    d4 = op[B2] * f - op[A2] * ob[Q4]
+    k = op[K1:K1 + 8]
+    if op[IMPLICIT]:
+        ob[Q1], ob[Q2] = _implicit(h, q1, ob[Q1], ob[Q2], d2, k[0], k[1], k[2], k[3])
+        ob[Q3], ob[Q4] = _implicit(h, q3, ob[Q3], ob[Q4], d4, k[4], k[5], k[6], k[7])
+    else:
+        e1 = ob[Y1] - ob[Q1]
+        e3 = ob[Y3] - ob[Q3]
+        s1 = sign(e1)
+        s3 = sign(e3)
+        ob[Q1] += h * (ob[Q2] + k[0] * math.sqrt(abs(e1)) * s1 + k[1] * e1)
+        ob[Q2] += h * (d2 + k[2] * s1 + k[3] * e1)
+        ob[Q3] += h * (ob[Q4] + k[4] * math.sqrt(abs(e3)) * s3 + k[5] * e3)
+        ob[Q4] += h * (d4 + k[6] * s3 + k[7] * e3)
+    ob[Y1], ob[Y3] = q1, q3
+
+
+# ---------------------------------------------------------------- (16), (14), (15)
+@kernel
+def reaching(s: float, delta0: float, alpha: float, p: float, s_flat: float,
+             s_cut: float) -> float:
+    """N(s) of (16), ``δ0 + (1 − δ0) exp(−α |s|^p)``, in ``[δ0, 1]``: exactly 1 below
+    ``s_flat`` and δ0 beyond ``s_cut`` (:class:`~ecp210.control.reaching.ReachingLaw`)."""
+    a = abs(s)
+    if a <= s_flat:
+        return delta0 + (1.0 - delta0) * 1.0
+    if a >= s_cut:
+        return delta0
+    return delta0 + (1.0 - delta0) * math.exp(-alpha * a ** p)
+
+
+@kernel
+def surface_reset(st: np.ndarray, literal: float, q1: float, q2: float) -> None:
+    """Surface (14): its integrals at the activation instant (``s0``: paper-literal, so that
+    s = 0, or zero)."""
+    st[IQ1] = -(q1 + q2) if literal else 0.0
+    st[IUINF] = 0.0
+
+
+@kernel
+def surface_value(st: np.ndarray, q1: float, q2: float) -> float:
+    """s of (14), ``q1 + q2 + ∫q1 − ∫u∞``, for the current q1, q2 and integrals."""
+    return q1 + q2 + st[IQ1] - st[IUINF]
+
+
+@kernel
+def surface_advance(st: np.ndarray, q1: float, uinf: float, h: float) -> None:
+    """Both integrals of (14) over ``h`` seconds (explicit Euler: this tick's values held)."""
+    st[IQ1] += h * q1
+    st[IUINF] += h * uinf
+
+
+@kernel
+def law_terms(prm: np.ndarray, x1: float, x2: float, q1: float, q2: float, s: float,
+              uinf: float) -> tuple[float, float, float, float, float, float, float]:
+    """The terms of (15) ``(σ01 q2, f(x1, x2), m1 (−q1 − q2), m1 u∞, −m1 λ s,
+    −m1 β/N(s) sign(s), N(s))`` for measured positions x1, x2, q1, q2 of (8), s and u∞."""
+    m1 = prm[LM1]
+    n_s = reaching(s, prm[DELTA0], prm[ALPHA], prm[POW], prm[S_FLAT], prm[S_CUT])
+    if prm[SLIDING]:
+        u_lam = -m1 * prm[LAM] * s
+        u_disc = -m1 * prm[BETA] / n_s * sign(s)
+    else:
+        u_lam = u_disc = 0.0
+    return (prm[SIGMA01] * q2, contact_force(x1, x2, prm[MK], prm[MC]), -m1 * (q1 + q2),
+            m1 * uinf, u_lam, u_disc, n_s)
+
+
+@kernel
+def sliding_reset(st: np.ndarray, prm: np.ndarray, x1: float, x2: float) -> None:
+    """A new run from this sample: the observer starts, integrators and warm-up restart at the
+    next step."""
+    observer_reset(st, prm, x1 - prm[X1D], x2 - prm[X2D])
+    st[U] = 0.0
+    st[STARTED] = st[ACTIVE] = 0.0
+
+
+@kernel
+def sliding_step(st: np.ndarray, prm: np.ndarray, t: float, x1: float, x2: float, ts: float,
+                 sig: np.ndarray) -> float:
+    """One tick of (44), (14), (42), (16) and (15) at tick time ``t`` on the sample
+    ``(x1, x2)`` taken at rig time ``ts``: the command (N); the signals into ``sig``.
+
+    The observer advances by the time since the previous tick (on the tick or the rig time
+    base; a time that does not advance or jumps by more than ``MAX_GAP`` counts as one
+    period); 0 N is held until the activation time, where the surface's integrals start."""
+    q1 = x1 - prm[X1D]
+    q3 = x2 - prm[X2D]
+    now = ts if prm[RIG_TIME] else t
+    if st[STARTED]:
+        h = now - st[T_PREV]
+        if not 0.0 < h <= prm[MAX_GAP]:
+            h = prm[PERIOD]
+        observe(st, prm, q1, q3, st[U], h)
+    else:
+        st[STARTED] = 1.0
+        st[T_ON] = t + prm[WARMUP] - 0.5 * prm[PERIOD]
+        h = prm[PERIOD]
+    st[T_PREV] = now
+    q2, q4 = st[Q2], st[Q4]
+    sig[:SIGNALS] = 0.0
+    sig[0], sig[1], sig[2], sig[3], sig[4], sig[5] = prm[X1D], prm[X2D], q1, q2, q3, q4
+    sig[6], sig[7], sig[8], sig[9] = st[Q1], q2, st[Q3], q4
+    if st[ACTIVE]:
+        surface_advance(st, st[Q1_PREV], st[UINF_PREV], h)
+        if -prm[I3_ZONE] < q3 < prm[I3_ZONE] and -prm[I3_VMAX] < q4 < prm[I3_VMAX]:
+            st[I3] += h * q3
+    elif t < st[T_ON]:
+        st[U] = 0.0
+        sig[11] = sig[19] = 1.0
+        return 0.0
+    else:
+        st[ACTIVE] = 1.0
+        surface_reset(st, prm[S0_LITERAL], q1, q2)
+        st[I3] = 0.0
+    g = prm[G1:G1 + 4]
+    uinf = -(g[0] * q1 + g[1] * q2 + g[2] * q3 + g[3] * q4) - prm[KI3] * st[I3]
+    s = surface_value(st, q1, q2)
+    u_visc, u_spring, u_lin, u_hinf, u_lam, u_disc, n_s = law_terms(prm, x1, x2, q1, q2, s,
+                                                                    uinf)
+    u = u_visc + u_spring + u_lin + u_hinf + u_lam + u_disc
+    st[U] = u
+    st[Q1_PREV] = q1
+    st[UINF_PREV] = uinf
+    sig[10], sig[11], sig[12] = s, n_s, uinf
+    sig[13], sig[14], sig[15], sig[16], sig[17], sig[18] = (u_visc, u_spring, u_lin, u_hinf,
+                                                            u_lam, u_disc)
+    return u

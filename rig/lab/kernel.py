@@ -1,0 +1,207 @@
+"""The sweep's compiled loop: N scenarios × T ticks of the single run's lockstep tick.
+
+Each tick of each scenario is what ``ecp210 run --lockstep`` does on ``sim://``, by the same
+kernels: the encoder counts of the plant's positions (:func:`ecp210.sim.sensors.nearest`,
+with the noise the scenario's seeded generator draws), the controller
+(:func:`ecp210.control.kernel.sliding_step`), the safety filter
+(:func:`ecp210.rig.safety.check`; a fault ends the scenario at that tick, 0 N), the DAC command
+(:func:`ecp210.drivers.base.dac_counts`), the actuator
+(:func:`ecp210.sim.sensors.actuate`) and one plant period
+(:func:`ecp210.sim.exact.advance`). Scenarios run in parallel (``prange``), in chunks between
+which the progress callback is told how many scenario-ticks are done.
+
+The controllers written as kernels are :data:`KERNEL_TYPES`; the others (PI, PD, state
+feedback, ``python:`` classes) have only their Python step and go through the per-run path.
+:func:`evaluate` is the narrow entry point (a block of scenarios in, metrics out) for the
+sweep, the tuner and a cluster's workers.
+"""
+
+from __future__ import annotations
+
+import random
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from ecp210.control import kernel as ck
+from ecp210.drivers.base import dac_counts
+from ecp210.errors import ConfigError
+from ecp210.jit import kernel, parallel_kernel, prange
+from ecp210.rig.config import Config
+from ecp210.rig.lab.metrics import run_metrics
+from ecp210.rig.safety import check
+from ecp210.sim.exact import advance
+from ecp210.sim.params import flows, pack
+from ecp210.sim.sensors import actuate, nearest
+from ecp210.sim.settings import PlantSettings
+
+KERNEL_TYPES = ("smc-hinf", "hinf", "smc")
+"""``[controller] type`` values the compiled loop runs."""
+METRICS = ("settle_time", "steady_error", "overshoot", "u_rms", "u_max", "chattering",
+           "time_stuck", "faults")
+"""The columns :func:`evaluate` returns, in order."""
+CHUNK = 16
+"""Scenarios per compiled call (the progress callback runs between calls)."""
+
+(CPM1, CPM2, M1_INV, M2_INV, NPC, COUNTS, ACT_LIMIT, ACT_Q, ACT_TOP, X1_0, V1_0, X2_0, V2_0,
+ NOISY) = range(14)
+"""Per-scenario sensor, command and start vector: the encoders' counts per metre, the
+driver's metres per count, newtons per DAC count and largest count, the actuator's limit,
+quantum and largest level, the initial state, whether encoder noise is drawn."""
+IO_SIZE = 14
+
+
+def compiled(cfg: Config) -> bool:
+    """Whether ``cfg``'s controller runs in the compiled loop."""
+    return cfg.controller.type in KERNEL_TYPES
+
+
+def _io(cfg: Config, plant: PlantSettings) -> np.ndarray:
+    """The sensor/command vector of a scenario, read off its opened ``sim://`` driver (the
+    very scales a single run uses)."""
+    from ecp210.drivers import open_driver
+
+    drv = open_driver("sim://", settings=cfg.driver, period=cfg.loop.period, plant=plant,
+                      lockstep=True)
+    drv.open()
+    try:
+        fw = drv.firmware  # type: ignore[attr-defined]
+        act, enc = fw.actuator, fw.encoder
+        return np.array([enc.counts_per_m1, enc.counts_per_m2, drv._m1, drv._m2, drv._npc,
+                         drv._max_counts, act._limit, act._q, act._max_counts, plant.x1_0,
+                         plant.v1_0, plant.x2_0, plant.v2_0, plant.encoder.noise > 0.0])
+    finally:
+        drv.close()
+
+
+def _noise(plant: PlantSettings, n_ticks: int) -> np.ndarray:
+    """The encoder noise of a run, ``(n_ticks, 2)`` m: the draws of the scenario's seeded
+    generator, in the order the firmware makes them (x1 then x2, one sample a tick)."""
+    e = plant.encoder
+    g = random.Random(e.seed).gauss
+    return np.array([g(0.0, e.noise) for _ in range(2 * n_ticks)]).reshape(n_ticks, 2)
+
+
+@kernel
+def _scenario(p: np.ndarray, fl: np.ndarray, io: np.ndarray, st: np.ndarray, prm: np.ndarray,
+              lim: np.ndarray, noise: np.ndarray, period: float, x1r: np.ndarray,
+              x2r: np.ndarray, ur: np.ndarray) -> tuple[int, int]:
+    """One scenario, tick by tick as the lockstep single run; records the measured positions
+    and the force written. Returns ``(ticks run, fault code)``."""
+    x1, v1, x2, v2 = io[X1_0], io[V1_0], io[X2_0], io[V2_0]
+    plant_t = 0.0
+    rig_t = 0.0
+    sig = np.zeros(ck.SIGNALS)
+    n = len(x1r)
+    for k in range(n):
+        t = k * period
+        y1, y2 = x1, x2
+        if io[NOISY]:
+            y1 += noise[k, 0]
+            y2 += noise[k, 1]
+        m1 = nearest(y1 * io[CPM1]) * io[M1_INV]
+        m2 = nearest(y2 * io[CPM2]) * io[M2_INV]
+        if k == 0:
+            ck.sliding_reset(st, prm, m1, m2)
+        u_cmd = ck.sliding_step(st, prm, t, m1, m2, rig_t, sig)
+        code, u = check(lim, m1, m2, rig_t, False, False, u_cmd, sig.sum(), sig[3], sig[5],
+                        False)
+        x1r[k], x2r[k], ur[k] = m1, m2, u
+        if code:
+            return k + 1, code
+        npc = io[NPC]
+        force = actuate(dac_counts(u, npc, io[COUNTS]) * npc, io[ACT_LIMIT], io[ACT_Q],
+                        io[ACT_TOP])
+        rig_t += period
+        end = rig_t + 1e-6 * period
+        while plant_t + period <= end:
+            x1, v1, x2, v2, _ = advance(x1, v1, x2, v2, plant_t, force, period, p, fl)
+            plant_t += period
+    return n, 0
+
+
+@parallel_kernel
+def _run(P: np.ndarray, FL: np.ndarray, IO: np.ndarray, ST: np.ndarray, prm: np.ndarray,
+         lim: np.ndarray, noise: np.ndarray, period: float, X1: np.ndarray, X2: np.ndarray,
+         U: np.ndarray, ends: np.ndarray, codes: np.ndarray) -> None:
+    """:func:`_scenario` of every row, in parallel (rows: scenarios)."""
+    for i in prange(P.shape[0]):
+        ends[i], codes[i] = _scenario(P[i], FL[i], IO[i], ST[i], prm, lim, noise[i], period,
+                                      X1[i], X2[i], U[i])
+
+
+class _Setup:
+    """What every scenario of a configuration shares: the controller's parameters (built once
+    by the session builder, as a single run builds them), the safety limits, the ticks."""
+
+    def __init__(self, cfg: Config, first: PlantSettings) -> None:
+        from ecp210.drivers import open_driver
+        from ecp210.rig.session import build
+
+        if not compiled(cfg):
+            raise ConfigError(f"compiled sweep: [controller] type {cfg.controller.type!r} has "
+                              f"no kernel (those with one: {', '.join(KERNEL_TYPES)}); use the "
+                              f"per-run path")
+        self.period = cfg.loop.period
+        self.n_ticks = max(1, round(cfg.loop.duration / self.period))
+        self.cfg = cfg = cfg.with_overrides(driver={"url": "sim://"}, loop={"clock": "lockstep"})
+        drv = open_driver("sim://", settings=cfg.driver, period=self.period, plant=first,
+                          lockstep=True)
+        try:
+            session = build(cfg, driver=drv, telemetry=None)
+            self.prm = session.controller.params  # type: ignore[attr-defined]
+            self.lim = session.safety.limits
+        finally:
+            drv.close()
+
+    def run(self, plants: Sequence[PlantSettings]) -> tuple[np.ndarray, ...]:
+        """``(x1, x2, u, ends, codes)`` of the plants: measured positions and force written per
+        tick (rows: scenarios; valid up to ``ends``), the fault code of each (0 none)."""
+        m, n_ticks, period = len(plants), self.n_ticks, self.period
+        P = np.stack([pack(p) for p in plants])
+        FL = np.stack([flows(P[j], period) if p.integrator == "exact" else np.zeros((27, 4, 11))
+                       for j, p in enumerate(plants)])
+        IO = np.stack([_io(self.cfg, p) for p in plants])
+        noise = (np.stack([_noise(p, n_ticks) for p in plants]) if (IO[:, NOISY] > 0.0).any()
+                 else np.zeros((m, 1, 2)))
+        X1, X2, U = (np.zeros((m, n_ticks)) for _ in range(3))
+        ends, codes = np.zeros(m, np.int64), np.zeros(m, np.int64)
+        _run(P, FL, IO, np.zeros((m, ck.STATE)), self.prm, self.lim, noise, period, X1, X2, U,
+             ends, codes)
+        return X1, X2, U, ends, codes
+
+
+def trajectories(cfg: Config, plants: Sequence[PlantSettings]) -> tuple[np.ndarray, ...]:
+    """``(x1, x2, u, ends, codes)`` of ``cfg``'s controller on each plant in the compiled loop:
+    per tick the measured positions (m) and the force written (N), valid up to ``ends``
+    ticks, and the fault code of each scenario (``ecp210.rig.safety.FAULT_CODE``, 0 none)."""
+    if not plants:
+        raise ConfigError("compiled sweep: no scenarios")
+    return _Setup(cfg, plants[0]).run(plants)
+
+
+def evaluate(cfg: Config, plants: Sequence[PlantSettings],
+             progress: Callable[[int], Any] | None = None) -> np.ndarray:
+    """Metrics (rows: the plants, columns: :data:`METRICS`) of ``cfg``'s controller, one
+    lockstep run of ``[loop] duration`` on each plant, in the compiled loop. ``progress`` is
+    called with the scenario-ticks done since its last call. Raises ConfigError for a
+    controller that is not in :data:`KERNEL_TYPES`."""
+    out = np.empty((len(plants), len(METRICS)))
+    if not plants:
+        return out
+    setup = _Setup(cfg, plants[0])
+    t = np.arange(setup.n_ticks) * setup.period
+    seq = np.arange(setup.n_ticks)
+    x2d = cfg.controller.x2d
+    for a in range(0, len(plants), CHUNK):
+        X1, X2, U, ends, codes = setup.run(plants[a:a + CHUNK])
+        for j, e in enumerate(ends):
+            fault = np.zeros(e)
+            fault[-1] = codes[j]
+            r = run_metrics({"t": t[:e], "x1": X1[j, :e], "x2": X2[j, :e], "u": U[j, :e],
+                             "fault": fault, "seq": seq[:e]}, x2d)
+            out[a + j] = [getattr(r, f) for f in METRICS]
+        if progress is not None:
+            progress(len(ends) * setup.n_ticks)
+    return out

@@ -1,0 +1,97 @@
+"""The compiled loop against the single run: every logged state of every tick, and the
+kernels run uncompiled (``NUMBA_DISABLE_JIT=1``)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from ecp210.errors import ConfigError
+from ecp210.rig.lab.experiment import EXPERIMENTS, VARIANTS, experiment_config, run_sil
+from ecp210.rig.lab.kernel import evaluate, trajectories
+from ecp210.rig.lab.sweep import METRICS, Grid, scenario_plant, sweep
+from ecp210.sim.settings import EncoderSettings, PlantSettings
+
+SAMPLE = [(105.0, 1.0, 0.0, 1.0), (375.0, 2.0, 0.3, 0.8), (240.0, 0.5, 0.1, 1.2),
+          (150.0, 1.41, 0.2, 1.0)]
+"""(k, Fc factor, w1 amplitude, m2 factor): corners and inner points of the default grid."""
+
+
+def plants(base: PlantSettings) -> list[PlantSettings]:
+    out = [scenario_plant(base, *p) for p in SAMPLE]
+    out.append(out[1].replace(encoder=EncoderSettings(noise=2e-6, seed=7)))
+    out.append(out[0].replace(integrator="substep", substep=1e-4))
+    return out
+
+
+@pytest.mark.parametrize("variant", ["smc-hinf-printed", "smc-hinf-synth", "hinf", "robust"])
+@pytest.mark.parametrize("experiment", [0, 2])
+def test_every_logged_state_equals_the_single_run(variant: str, experiment: int) -> None:
+    """x1, x2 (as measured) and u (as written) of each tick within 1e-9 m / N of the lockstep
+    single run, the run ending at the same tick with the same fault; the scenarios differ."""
+    cfg = experiment_config(EXPERIMENTS[experiment], VARIANTS[variant], 1.5)
+    ps = plants(cfg.plant)
+    x1, x2, u, ends, codes = trajectories(cfg, ps)
+    for i, p in enumerate(ps):
+        run = run_sil(cfg.with_overrides(plant=p.to_dict()))
+        ticks = run.ticks
+        n = len(ticks["x1"])
+        assert ends[i] == n, f"scenario {i}: {ends[i]} ticks, the single run {n}"
+        assert codes[i] == int(ticks["fault"][-1])
+        for name, got in (("x1", x1), ("x2", x2), ("u", u)):
+            err = np.abs(got[i, :n] - ticks[name]).max()
+            assert err <= 1e-9, f"scenario {i}: {name} differs by {err:g}"
+    grid_points = len(SAMPLE) + 1  # the substep twin of scenario 0 may round to its counts
+    assert len({x2[i, :ends[i]].tobytes() for i in range(grid_points)}) == grid_points
+
+
+def test_metrics_equal_the_per_run_path() -> None:
+    cfg = experiment_config(EXPERIMENTS[1], VARIANTS["robust"], 2.0)
+    grid = Grid(k=(105.0, 375.0), fc=(0.5, 2.0), w1=(0.0, 0.3), m2=(1.0,))
+    got = sweep(cfg, grid, backend="kernel", jobs=2, block=5).values.reshape(grid.size, -1)
+    want = sweep(cfg, grid, backend="runs", jobs=2, block=5).values.reshape(grid.size, -1)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12, equal_nan=True)
+    assert got.shape == (grid.size, len(METRICS))
+
+
+def test_controllers_without_a_kernel_take_the_per_run_path() -> None:
+    cfg = experiment_config(EXPERIMENTS[0], VARIANTS["pi"], 0.2)
+    with pytest.raises(ConfigError, match="no kernel"):
+        evaluate(cfg, [cfg.plant])
+    with pytest.raises(ConfigError, match="--backend runs"):
+        sweep(cfg, Grid.make((1, 1, 1, 1)), backend="kernel")
+    assert sweep(cfg, Grid.make((2, 1, 1, 1))).backend == "runs"
+
+
+_UNCOMPILED = """
+import json, sys
+from ecp210.rig.lab.experiment import EXPERIMENTS, VARIANTS, experiment_config
+from ecp210.rig.lab.kernel import trajectories
+import numba
+cfg = experiment_config(EXPERIMENTS[1], VARIANTS["smc-hinf-printed"], 0.3).with_overrides(
+    controller={"warmup": 0.0})
+x1, x2, u, ends, codes = trajectories(cfg, [cfg.plant, cfg.plant.replace(k=105.0)])
+print(json.dumps({"jit": numba.config.DISABLE_JIT, "x2": x2.tolist(), "u": u.tolist()}))
+"""
+
+
+def test_the_kernels_run_uncompiled_with_the_same_result() -> None:
+    """NUMBA_DISABLE_JIT=1 (debugging, coverage): the same functions as plain Python give the
+    compiled loop's trajectories."""
+    outs = []
+    for flag in ("1", "0"):
+        env = {**os.environ, "NUMBA_DISABLE_JIT": flag}
+        run = subprocess.run([sys.executable, "-c", _UNCOMPILED], capture_output=True,
+                             text=True, env=env, timeout=600)
+        assert run.returncode == 0, run.stderr
+        outs.append(json.loads(run.stdout.splitlines()[-1]))
+    assert outs[0]["jit"] and not outs[1]["jit"]
+    for name in ("x2", "u"):
+        a, b = np.array(outs[0][name]), np.array(outs[1][name])
+        assert np.abs(a - b).max() <= 1e-12
+        assert np.ptp(b[1]) > 0.0  # it moved

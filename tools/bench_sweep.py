@@ -1,0 +1,96 @@
+"""Benchmark of the robustness sweep (``ecp210 experiment sweep``): the compiled loop against
+the per-run path, side by side in one run.
+
+The same scenarios (the default grid's, or a sample of it) run two ways, one after the other:
+``kernel`` (the compiled loop of ``rig/lab/kernel.py``, parallel over scenarios on ``--jobs``
+threads, warm cache) and ``runs`` (one lockstep ``run_sil`` per scenario in ``--jobs``
+processes, the reference). Prints scenarios/s and ticks/s of both, the ratio, and whether the
+metrics agree; then the full grid on the kernel alone (``--full``). Figures vary with the
+machine's load; the ratio is what means something.
+
+    python tools/bench_sweep.py [--scenarios 40] [--duration 10] [--full] [--write]
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import os
+import platform
+import time
+
+import numpy as np
+from benchdoc import write_section  # tools/ is on the path of a script in it
+
+from ecp210.rig.lab.experiment import EXPERIMENTS, VARIANTS, experiment_config
+from ecp210.rig.lab.kernel import evaluate
+from ecp210.rig.lab.sweep import DEFAULT_N, Grid, sweep
+
+SECTION = "## sweep"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenarios", type=int, default=40,
+                    help="scenarios of the side-by-side run (k axis), default 40")
+    ap.add_argument("--duration", type=float, default=10.0, help="scenario length (s)")
+    ap.add_argument("--jobs", type=int, default=2, help="threads / processes (default 2)")
+    ap.add_argument("--controller", default="robust",
+                    choices=sorted(v for v in VARIANTS if v != "pi"))
+    ap.add_argument("--full", action="store_true",
+                    help="also the default 1000-scenario grid on the kernel")
+    ap.add_argument("--write", action="store_true", help="update docs/benchmarks.md")
+    args = ap.parse_args()
+    cfg = experiment_config(EXPERIMENTS[0], VARIANTS[args.controller], args.duration)
+    grid = Grid.make((args.scenarios, 1, 1, 1))
+    ticks = round(args.duration / cfg.loop.period)
+    evaluate(cfg, [cfg.plant])  # the compile (or the cache load) is not what is measured
+    load = os.getloadavg()[0]
+    rows, results = [], {}
+    for backend in ("kernel", "runs"):
+        w0 = time.perf_counter()
+        res = sweep(cfg, grid, backend=backend, jobs=args.jobs, block=args.scenarios,
+                    stream=io.StringIO())
+        wall = time.perf_counter() - w0
+        results[backend] = res.values
+        rows.append((backend, wall))
+    agree = np.allclose(results["kernel"], results["runs"], rtol=1e-12, atol=1e-12,
+                        equal_nan=True)
+    ref = rows[1][1]
+    lines = [
+        SECTION, "",
+        f"`python tools/bench_sweep.py --scenarios {args.scenarios} --duration "
+        f"{args.duration:g} --jobs {args.jobs} --controller {args.controller}"
+        f"{' --full' if args.full else ''}` ({platform.node()}, Python "
+        f"{platform.python_version()}, {time.strftime('%Y-%m-%d %H:%M')}, load average "
+        f"{load:.1f} before the run, {os.cpu_count()} CPUs, warm kernel cache). "
+        f"{args.scenarios} plants (k from 105 to 375 N/m) × {args.duration:g} s of lockstep SIL "
+        f"at 1 kHz, both paths in this run; metrics equal (1e-12): {'yes' if agree else 'NO'}.",
+        "",
+        "| path | wall (s) | scenarios/s | ticks/s | speed-up vs runs |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    names = {"kernel": f"kernel: compiled loop, {args.jobs} threads",
+             "runs": f"runs: one run_sil per scenario, {args.jobs} processes (reference)"}
+    for backend, wall in rows:
+        lines.append(f"| {names[backend]} | {wall:.2f} | {args.scenarios / wall:.1f} | "
+                     f"{args.scenarios * ticks / wall:,.0f} | {ref / wall:.1f}× |")
+    if args.full:
+        full = Grid.make(DEFAULT_N)
+        w0 = time.perf_counter()
+        sweep(cfg, full, backend="kernel", jobs=args.jobs, stream=io.StringIO())
+        wall = time.perf_counter() - w0
+        lines += ["", f"Default grid, {full.size} scenarios × {args.duration:g} s on the kernel "
+                      f"({args.jobs} threads): {wall:.1f} s wall, {full.size / wall:.0f} "
+                      f"scenarios/s, {full.size * ticks / wall:,.0f} ticks/s "
+                      f"(`ecp210 experiment sweep --config {args.controller}` does this and "
+                      f"draws the heat maps)."]
+    text = "\n".join(lines)
+    print(text)
+    if args.write:
+        write_section(text)
+    return 0 if agree else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
