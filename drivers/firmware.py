@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 
 from ecp210.drivers.base import RigInfo, Status
-from ecp210.sim.plant import Plant, Steppable
+from ecp210.sim.plant import Plant
 from ecp210.sim.sensors import Actuator, Encoder
 from ecp210.sim.settings import PlantSettings
 
@@ -34,15 +34,12 @@ class Firmware:
     def __init__(self, plant: PlantSettings, *, watchdog: float = 0.010,
                  protocol: int = 0, name: str = "ecp210-sil", travel: float = 0.06,
                  quantum: float = 1e-4, calibrated: bool = True,
-                 trace: list[tuple[float, int]] | None = None,
-                 stepper: Steppable | None = None) -> None:
+                 trace: list[tuple[float, int]] | None = None) -> None:
         self.settings = plant
         self.quantum = quantum
         """The plant advances in steps of this length (s): the rig's internal sample period."""
-        self.plant: Steppable = stepper if stepper is not None else Plant(plant)
-        """The mechanics behind the box: the scalar plant of ``plant``, or ``stepper`` standing
-        in for it (one scenario of a batch advanced elsewhere; its settings still give the
-        sensors, the actuator and the scales)."""
+        self.plant = Plant(plant)
+        """The mechanics behind the box."""
         self.encoder = Encoder(plant.encoder)
         self.actuator = Actuator(plant.actuator)
         act = plant.actuator

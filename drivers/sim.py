@@ -16,7 +16,6 @@ from ecp210.drivers.base import DriverBase, RawSample, RigInfo
 from ecp210.drivers.firmware import Firmware
 from ecp210.drivers.settings import DriverSettings
 from ecp210.errors import DriverConfigError
-from ecp210.sim.plant import Steppable
 from ecp210.sim.settings import PlantSettings
 
 REALTIME_QUANTUM = 1e-4
@@ -30,19 +29,15 @@ class SimDriver(DriverBase):
     url_form = URL_FORMS["sim"]
     options: ClassVar[dict[str, str]] = {
         "lockstep": "1 = virtual clock advanced by each write, 0 = wall clock"}
-    backend_options = ("plant", "lockstep", "stepper")
+    backend_options = ("plant", "lockstep")
 
     def __init__(self, url: str = "sim://", settings: DriverSettings | None = None,
                  period: float = 1e-3, plant: PlantSettings | None = None,
-                 lockstep: bool = True, stepper: Steppable | None = None) -> None:
-        """``plant``: the simulated plant's settings; ``stepper``: a
-        :class:`~ecp210.sim.plant.Steppable` that stands in for the scalar plant behind the
-        firmware (the batched sweep's scenario slot), the sensors and actuator still those of
-        ``plant``."""
+                 lockstep: bool = True) -> None:
+        """``plant``: the simulated plant's settings."""
         super().__init__(url, settings, period)
         self.plant_settings = plant if plant is not None else PlantSettings()
         self.lockstep = lockstep
-        self.stepper = stepper
         self.firmware: Firmware | None = None
         self._t = 0.0
         self._t0 = 0.0
@@ -51,10 +46,9 @@ class SimDriver(DriverBase):
     @classmethod
     def from_url(cls, url: str, location: str, options: dict[str, str], *,
                  settings: DriverSettings, period: float, plant: PlantSettings | None = None,
-                 lockstep: bool | None = None, stepper: Steppable | None = None) -> SimDriver:
+                 lockstep: bool | None = None) -> SimDriver:
         """``plant``: the simulated plant (default :class:`PlantSettings`); ``lockstep``:
-        force the virtual clock on or off (it must agree with the URL's ``lockstep``);
-        ``stepper``: see :meth:`__init__`."""
+        force the virtual clock on or off (it must agree with the URL's ``lockstep``)."""
         if location:
             raise DriverConfigError(
                 f"driver URL {url!r}: sim:// takes no host or path; expected {cls.url_form}")
@@ -65,16 +59,14 @@ class SimDriver(DriverBase):
                     f"driver URL {url!r}: lockstep={options['lockstep']} contradicts the "
                     f"requested clock (lockstep={lockstep})")
             lockstep = bool(opt)
-        return cls(url, settings, period, plant, True if lockstep is None else lockstep,
-                   stepper)
+        return cls(url, settings, period, plant, True if lockstep is None else lockstep)
 
     def _now(self) -> float:
         return self._t if self.lockstep else time.monotonic() - self._t0
 
     def _open_internal(self) -> RigInfo:
         fw = Firmware(self.plant_settings, watchdog=self.settings.watchdog,
-                      quantum=self.period if self.lockstep else REALTIME_QUANTUM,
-                      stepper=self.stepper)
+                      quantum=self.period if self.lockstep else REALTIME_QUANTUM)
         self.firmware = fw
         self._t0 = time.monotonic() - fw.plant.state.t
         self._t = fw.plant.state.t

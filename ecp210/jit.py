@@ -1,26 +1,110 @@
 """The compiler of the kernels: numba's ``njit`` in nopython mode, cached on disk.
 
-Every kernel of :mod:`ecp210.sim` and :mod:`ecp210.control` (plant step, observer, surface,
-reaching law, law, safety clip, the sweep's loop) is a plain typed function decorated with
-:data:`kernel`. The first call compiles it (seconds) and writes the machine code to numba's
-cache (``__pycache__`` next to the source, or ``NUMBA_CACHE_DIR`` when set, e.g. for a
-read-only install); later processes load it from there. ``NUMBA_DISABLE_JIT=1`` runs the very
-same functions as Python (debugging, coverage).
+Every kernel of :mod:`ecp210.sim`, :mod:`ecp210.control` and the sweep's loop (plant step,
+observer, surface, reaching law, law, safety clip, sensors, the loop over scenarios) is a
+plain typed function decorated with :data:`kernel`. The first call compiles it and writes the
+machine code to numba's cache (``__pycache__`` next to the source, or ``NUMBA_CACHE_DIR``
+when set, e.g. for a read-only install); later processes load it from there in well under a
+second. Compiling all of them takes about half a minute of CPU.
+
+``ECP210_JIT`` chooses how a process gets its kernels:
+
+- ``compile`` (default): compiled (from the cache once it is there);
+- ``auto`` (``ecp210 run``'s default): compiled if the cache holds this version's kernels,
+  else the same functions run as Python for this process -- a single run's tick costs no
+  more that way -- while ``python -m ecp210.jit`` compiles them in the background, so the
+  next process finds them cached;
+- ``python``: uncompiled, as ``NUMBA_DISABLE_JIT=1`` (debugging, coverage).
 """
 
 from __future__ import annotations
 
+import hashlib
+import importlib.util
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
-from numba import njit, prange
+import numba
 
-kernel: Any = njit(cache=True, nogil=True)
+MODULES = ("ecp210.jit", "ecp210.sim.wave", "ecp210.sim.moreau", "ecp210.sim.gap",
+           "ecp210.sim.events", "ecp210.sim.exact", "ecp210.sim.sensors", "ecp210.control.kernel",
+           "ecp210.drivers.base", "ecp210.rig.safety", "ecp210.rig.lab.kernel")
+"""The modules that hold kernels (their sources stamp the cache marker)."""
+
+
+def _stamp() -> str:
+    """A hash of the kernels' sources and of the numba and Python versions."""
+    h = hashlib.sha256(f"{numba.__version__} {sys.version}".encode())
+    for name in MODULES:
+        spec = importlib.util.find_spec(name)
+        if spec is not None and spec.origin:
+            h.update(Path(spec.origin).read_bytes())
+    return h.hexdigest()[:16]
+
+
+def marker() -> Path:
+    """The file that says this version's kernels are in the cache (written by :func:`warm`)."""
+    base = os.environ.get("NUMBA_CACHE_DIR")
+    folder = Path(base) if base else Path(__file__).resolve().parent / "__pycache__"
+    if not base and not os.access(folder.parent, os.W_OK):
+        folder = Path.home() / ".cache" / "ecp210"
+    return folder / f"ecp210-kernels-{_stamp()}.ok"
+
+
+def _choose() -> bool:
+    """Whether this process compiles its kernels (see the module docstring)."""
+    mode = os.environ.get("ECP210_JIT", "compile")
+    if mode == "python":
+        return False
+    if mode != "auto":
+        return True
+    try:
+        done = marker()
+    except OSError:
+        return True
+    if done.exists():
+        return True
+    _compile_in_background(done)
+    return False
+
+
+def _compile_in_background(done: Path) -> None:
+    """Start ``python -m ecp210.jit`` detached, unless one started in the last 10 minutes."""
+    lock = done.with_suffix(".lock")
+    try:
+        lock.parent.mkdir(parents=True, exist_ok=True)
+        if lock.exists() and time.time() - lock.stat().st_mtime < 600.0:
+            return
+        lock.write_text(str(os.getpid()), encoding="utf-8")
+        subprocess.Popen([sys.executable, "-m", "ecp210.jit"], stdin=subprocess.DEVNULL,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                         start_new_session=True, env={**os.environ, "ECP210_JIT": "compile"})
+    except OSError:  # no place to write: the next process compiles in the foreground
+        return
+
+
+COMPILED = _choose() and not numba.config.DISABLE_JIT
+"""Whether the kernels of this process are compiled."""
+
+
+def _plain(fn: Callable[..., Any]) -> Callable[..., Any]:
+    return fn
+
+
+kernel: Any = numba.njit(cache=True, nogil=True) if COMPILED else _plain
 """Compile a function once (nopython, cached, releases the GIL)."""
 
-parallel_kernel: Any = njit(cache=True, nogil=True, parallel=True)
+parallel_kernel: Any = numba.njit(cache=True, nogil=True, parallel=True) if COMPILED else _plain
 """Compile a loop with :data:`prange` over independent scenarios (one thread a core)."""
 
-__all__ = ["kernel", "larger", "parallel_kernel", "prange", "smaller"]
+prange: Any = numba.prange if COMPILED else range
+
+__all__ = ["COMPILED", "kernel", "larger", "parallel_kernel", "prange", "smaller", "warm"]
 
 
 @kernel
@@ -33,3 +117,30 @@ def smaller(a: float, b: float) -> float:
 def larger(a: float, b: float) -> float:
     """``max(a, b)`` as Python's: ``a`` on ties and when either is NaN but ``b > a``."""
     return b if b > a else a
+
+
+def warm() -> Path:
+    """Compile (or load) every kernel by running a short sweep of the paper's configuration
+    (exact and substep plants, noise, each sliding controller) and a single run; then write
+    the :func:`marker`. Returns it."""
+    from ecp210.rig.config import load_config
+    from ecp210.rig.lab.experiment import run_sil
+    from ecp210.rig.lab.kernel import trajectories
+    from ecp210.sim.settings import EncoderSettings
+
+    cfg = load_config("paper").with_overrides(loop={"duration": 0.05}, log={"out": ""},
+                                              controller={"warmup": 0.0})
+    p = cfg.plant
+    trajectories(cfg, [p, p.replace(integrator="substep"),
+                       p.replace(encoder=EncoderSettings(noise=1e-6))])
+    run_sil(cfg)
+    done = marker()
+    done.parent.mkdir(parents=True, exist_ok=True)
+    done.write_text(f"compiled {time.strftime('%Y-%m-%d %H:%M:%S')}\n", encoding="utf-8")
+    done.with_suffix(".lock").unlink(missing_ok=True)
+    return done
+
+
+if __name__ == "__main__":
+    if COMPILED:
+        print(f"kernels compiled and cached: {warm()}")

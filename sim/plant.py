@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Protocol
 
 import numpy as np
 
@@ -33,15 +32,6 @@ class PlantState:
     v1: float = 0.0
     x2: float = 0.0
     v2: float = 0.0
-
-
-class Steppable(Protocol):
-    """What the rig firmware needs of a plant: its state and a step with the force held (the
-    batched sweep stands in its own, ``ecp210.rig.lab.sweep.BatchSlot``)."""
-
-    state: PlantState
-
-    def step(self, u: float, dt: float) -> None: ...
 
 
 def check_step(u: float, dt: float) -> None:

@@ -32,7 +32,7 @@ from ecp210.rig.config import Config
 from ecp210.rig.lab.metrics import run_metrics
 from ecp210.rig.safety import check
 from ecp210.sim.exact import advance
-from ecp210.sim.params import flows, pack
+from ecp210.sim.params import pack
 from ecp210.sim.sensors import actuate, nearest
 from ecp210.sim.settings import PlantSettings
 
@@ -57,9 +57,9 @@ def compiled(cfg: Config) -> bool:
     return cfg.controller.type in KERNEL_TYPES
 
 
-def _io(cfg: Config, plant: PlantSettings) -> np.ndarray:
+def _io(cfg: Config, plant: PlantSettings) -> tuple[np.ndarray, np.ndarray]:
     """The sensor/command vector of a scenario, read off its opened ``sim://`` driver (the
-    very scales a single run uses)."""
+    very scales a single run uses), and its plant's flow table for the period."""
     from ecp210.drivers import open_driver
 
     drv = open_driver("sim://", settings=cfg.driver, period=cfg.loop.period, plant=plant,
@@ -70,7 +70,8 @@ def _io(cfg: Config, plant: PlantSettings) -> np.ndarray:
         act, enc = fw.actuator, fw.encoder
         return np.array([enc.counts_per_m1, enc.counts_per_m2, drv._m1, drv._m2, drv._npc,
                          drv._max_counts, act._limit, act._q, act._max_counts, plant.x1_0,
-                         plant.v1_0, plant.x2_0, plant.v2_0, plant.encoder.noise > 0.0])
+                         plant.v1_0, plant.x2_0, plant.v2_0, plant.encoder.noise > 0.0]
+                        ), fw.plant.prepare(cfg.loop.period)
     finally:
         drv.close()
 
@@ -160,9 +161,9 @@ class _Setup:
         tick (rows: scenarios; valid up to ``ends``), the fault code of each (0 none)."""
         m, n_ticks, period = len(plants), self.n_ticks, self.period
         P = np.stack([pack(p) for p in plants])
-        FL = np.stack([flows(P[j], period) if p.integrator == "exact" else np.zeros((27, 4, 11))
-                       for j, p in enumerate(plants)])
-        IO = np.stack([_io(self.cfg, p) for p in plants])
+        io = [_io(self.cfg, p) for p in plants]
+        IO = np.stack([v for v, _ in io])
+        FL = np.stack([f for _, f in io])
         noise = (np.stack([_noise(p, n_ticks) for p in plants]) if (IO[:, NOISY] > 0.0).any()
                  else np.zeros((m, 1, 2)))
         X1, X2, U = (np.zeros((m, n_ticks)) for _ in range(3))
