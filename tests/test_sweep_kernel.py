@@ -14,7 +14,7 @@ import pytest
 from ecp210.errors import ConfigError
 from ecp210.rig.lab.experiment import EXPERIMENTS, VARIANTS, experiment_config, run_sil
 from ecp210.rig.lab.kernel import evaluate, trajectories
-from ecp210.rig.lab.sweep import METRICS, Grid, scenario_plant, sweep
+from ecp210.rig.lab.sweep import METRICS, Grid, block_metrics, scenario_plant, sweep
 from ecp210.sim.settings import EncoderSettings, PlantSettings
 
 SAMPLE = [(105.0, 1.0, 0.0, 1.0), (375.0, 2.0, 0.3, 0.8), (240.0, 0.5, 0.1, 1.2),
@@ -57,6 +57,15 @@ def test_metrics_equal_the_per_run_path() -> None:
     want = sweep(cfg, grid, backend="runs", jobs=2, block=5).values.reshape(grid.size, -1)
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12, equal_nan=True)
     assert got.shape == (grid.size, len(METRICS))
+
+
+def test_a_block_of_the_grid_is_the_same_rows_as_the_sweep() -> None:
+    cfg = experiment_config(EXPERIMENTS[0], VARIANTS["smc-hinf-printed"], 1.0)
+    grid = Grid(k=(105.0, 375.0), fc=(1.0, 2.0), w1=(0.0, 0.3), m2=(1.0,))
+    whole = sweep(cfg, grid, block=3).values.reshape(grid.size, -1)
+    np.testing.assert_array_equal(block_metrics(cfg, grid, 2, 7), whole[2:7])
+    with pytest.raises(ConfigError, match="within the grid"):
+        block_metrics(cfg, grid, 5, 9)
 
 
 def test_controllers_without_a_kernel_take_the_per_run_path() -> None:

@@ -17,6 +17,7 @@ import argparse
 import io
 import os
 import platform
+import resource
 import time
 
 import numpy as np
@@ -27,6 +28,13 @@ from ecp210.rig.lab.kernel import evaluate
 from ecp210.rig.lab.sweep import DEFAULT_N, Grid, sweep
 
 SECTION = "## sweep"
+
+
+def cpu() -> float:
+    """CPU seconds of this process (all its threads) and of its finished children."""
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(
+        resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def main() -> int:
@@ -48,15 +56,16 @@ def main() -> int:
     load = os.getloadavg()[0]
     rows, results = [], {}
     for backend in ("kernel", "runs"):
-        w0 = time.perf_counter()
-        res = sweep(cfg, grid, backend=backend, jobs=args.jobs, block=args.scenarios,
-                    stream=io.StringIO())
+        w0, c0 = time.perf_counter(), cpu()
+        res = sweep(cfg, grid, backend=backend, jobs=args.jobs,
+                    block=-(-args.scenarios // args.jobs), stream=io.StringIO())
         wall = time.perf_counter() - w0
         results[backend] = res.values
-        rows.append((backend, wall))
+        rows.append((backend, wall, cpu() - c0))
     agree = np.allclose(results["kernel"], results["runs"], rtol=1e-12, atol=1e-12,
                         equal_nan=True)
     ref = rows[1][1]
+    ref_cpu = rows[1][2]
     lines = [
         SECTION, "",
         f"`python tools/bench_sweep.py --scenarios {args.scenarios} --duration "
@@ -67,21 +76,23 @@ def main() -> int:
         f"{args.scenarios} plants (k from 105 to 375 N/m) × {args.duration:g} s of lockstep SIL "
         f"at 1 kHz, both paths in this run; metrics equal (1e-12): {'yes' if agree else 'NO'}.",
         "",
-        "| path | wall (s) | scenarios/s | ticks/s | speed-up vs runs |",
-        "|---|---:|---:|---:|---:|",
+        "| path | wall (s) | CPU (s) | scenarios/s | ticks/s | speed-up vs runs (wall, CPU) |",
+        "|---|---:|---:|---:|---:|---:|",
     ]
     names = {"kernel": f"kernel: compiled loop, {args.jobs} threads",
              "runs": f"runs: one run_sil per scenario, {args.jobs} processes (reference)"}
-    for backend, wall in rows:
-        lines.append(f"| {names[backend]} | {wall:.2f} | {args.scenarios / wall:.1f} | "
-                     f"{args.scenarios * ticks / wall:,.0f} | {ref / wall:.1f}× |")
+    for backend, wall, used in rows:
+        lines.append(f"| {names[backend]} | {wall:.2f} | {used:.2f} | "
+                     f"{args.scenarios / wall:.1f} | {args.scenarios * ticks / wall:,.0f} | "
+                     f"{ref / wall:.1f}×, {ref_cpu / used:.1f}× |")
     if args.full:
         full = Grid.make(DEFAULT_N)
-        w0 = time.perf_counter()
+        w0, c0 = time.perf_counter(), cpu()
         sweep(cfg, full, backend="kernel", jobs=args.jobs, stream=io.StringIO())
-        wall = time.perf_counter() - w0
+        wall, used = time.perf_counter() - w0, cpu() - c0
         lines += ["", f"Default grid, {full.size} scenarios × {args.duration:g} s on the kernel "
-                      f"({args.jobs} threads): {wall:.1f} s wall, {full.size / wall:.0f} "
+                      f"({args.jobs} threads): {wall:.1f} s wall ({used:.1f} s CPU, load "
+                      f"average {os.getloadavg()[0]:.1f} after), {full.size / wall:.0f} "
                       f"scenarios/s, {full.size * ticks / wall:,.0f} ticks/s "
                       f"(`ecp210 experiment sweep --config {args.controller}` does this and "
                       f"draws the heat maps)."]

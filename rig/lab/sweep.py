@@ -137,6 +137,21 @@ def _block(args: tuple[str, Config, list[PlantSettings]]) -> np.ndarray:
     return BACKENDS[backend](cfg, plants, _count)
 
 
+def block_metrics(cfg: Config, grid: Grid, start: int, stop: int, *, backend: str = "",
+                  progress: Any = None) -> np.ndarray:
+    """Metrics (rows: scenarios ``start .. stop - 1`` of ``grid`` in C order, columns:
+    :data:`METRICS`) of ``cfg``'s controller, on ``backend`` (default: :func:`default_backend`)
+    in this process. The unit of work a tuner or a cluster's worker runs: its result is the
+    same rows :func:`sweep` computes for those scenarios, bit for bit."""
+    if not 0 <= start <= stop <= grid.size:
+        raise ConfigError(f"sweep block [{start}, {stop}): must lie within the grid's "
+                          f"{grid.size} scenarios")
+    backend = backend or default_backend(cfg)
+    if backend not in BACKENDS:
+        raise ConfigError(f"sweep backend {backend!r}: allowed {', '.join(BACKENDS)}")
+    return BACKENDS[backend](cfg, grid.plants(cfg.plant)[start:stop], progress)
+
+
 def default_backend(cfg: Config) -> str:
     """``kernel`` when ``cfg``'s controller has one (:data:`KERNEL_TYPES`), else ``runs``."""
     return "kernel" if compiled(cfg) else "runs"
