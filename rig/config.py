@@ -1,5 +1,5 @@
 """The one configuration file: TOML with sections ``[plant] [model] [controller] [observer]
-[hinf] [loop] [safety] [driver] [log]``.
+[hinf] [loop] [safety] [driver] [log] [sweep]``.
 
 Defaults are Table 1 and the gains of §6 of the paper. Unknown keys, wrong types and
 out-of-range values are rejected with one line naming the file, the key, the value and what is
@@ -20,7 +20,7 @@ from ecp210.control.reaching import sliding_condition
 from ecp210.control.settings import ControllerSettings, HinfSettings, ObserverSettings
 from ecp210.drivers.settings import DriverSettings
 from ecp210.errors import ConfigError
-from ecp210.rig.settings import LogSettings, LoopSettings, SafetySettings
+from ecp210.rig.settings import LogSettings, LoopSettings, SafetySettings, SweepSettings
 from ecp210.settings import Settings, from_mapping
 from ecp210.sim.settings import PlantSettings
 
@@ -44,6 +44,7 @@ class Config(Settings):
     safety: SafetySettings = SafetySettings()
     driver: DriverSettings = DriverSettings()
     log: LogSettings = LogSettings()
+    sweep: SweepSettings = SweepSettings()
 
     def validate(self) -> None:
         """Checks across sections: the setpoint inside the travel window, and (18) for the

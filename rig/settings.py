@@ -1,11 +1,14 @@
-"""Sections ``[loop]``, ``[safety]`` and ``[log]`` of the configuration."""
+"""Sections ``[loop]``, ``[safety]``, ``[log]`` and ``[sweep]`` of the configuration."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import Any
 
 from ecp210.errors import ConfigError
 from ecp210.settings import (
+    Check,
     Settings,
     boolean,
     choice,
@@ -101,3 +104,47 @@ class LogSettings(Settings):
     zstd: bool = param(True, boolean(), "zstd chunk compression")
     chunk_size: int = param(1 << 20, integer(1024), "MCAP chunk size", "bytes")
 
+
+
+def axis(lo_min: float, hi_max: float = math.inf) -> Check:
+    """``[]`` (not swept) or ``[lo, hi, points]``: ``lo_min <= lo <= hi <= hi_max``, points a
+    whole number >= 1 (one point: the nominal value)."""
+    allowed = (f"[] (not swept) or [lo, hi, points] with {lo_min:g} <= lo <= hi <= {hi_max:g} "
+               f"and points a whole number >= 1")
+
+    def number(x: Any) -> bool:
+        return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+
+    def check(v: Any) -> str | None:
+        if isinstance(v, list | tuple) and not v:
+            return None
+        if not isinstance(v, list | tuple) or len(v) != 3 or not all(map(number, v)):
+            return allowed
+        lo, hi, n = v
+        ok = lo_min <= lo <= hi <= hi_max and n == int(n) and n >= 1
+        return None if ok else allowed
+
+    return check
+
+
+@dataclass(frozen=True)
+class SweepSettings(Settings):
+    """Section ``[sweep]``: the scenario grid of ``ecp210 experiment sweep``, one axis per key
+    (``[lo, hi, points]``, ``[]`` = not swept); factors multiply the configuration's plant
+    value; the Coulomb factors are log-spaced, the others linear. Scenario ``i`` is the
+    C-order index over the swept axes in the order below. The controller's ``[model]``
+    never changes."""
+
+    k: tuple = param((105.0, 375.0, 10), axis(0.0), "plant spring k", "N/m")
+    fc: tuple = param((0.5, 2.0, 5), axis(1e-6), "factor on Fc1 and Fc2 (log-spaced)")
+    fc1: tuple = param((), axis(1e-6), "factor on Fc1 (log-spaced)")
+    fc2: tuple = param((), axis(1e-6), "factor on Fc2 (log-spaced)")
+    w1: tuple = param((0.0, 0.3, 4), axis(-math.inf), "amplitude of the sine w1 (48)", "N")
+    w1_omega: tuple = param((), axis(0.0), "angular frequency of the sine w1", "rad/s")
+    m1: tuple = param((), axis(1e-3), "factor on the cart-1 mass")
+    m2: tuple = param((0.8, 1.2, 5), axis(1e-3), "factor on the cart-2 mass")
+    noise: tuple = param((), axis(0.0), "standard deviation of the encoder noise", "m")
+
+    def validate(self) -> None:
+        if not any(getattr(self, f) for f in self.__dataclass_fields__):
+            raise ConfigError("[sweep]: no axis is swept; give at least one [lo, hi, points]")

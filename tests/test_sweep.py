@@ -99,3 +99,40 @@ def test_saved_sweeps_are_read_back_and_matched_by_grid(tmp_path: Path) -> None:
     (tmp_path / "sweep-bad.npz").write_bytes(b"junk")
     with pytest.raises(ConfigError, match="sweep-bad"):
         load_result(tmp_path / "sweep-bad.npz")
+
+
+def test_a_sweep_section_gives_any_subset_of_axes(tmp_path: Path) -> None:
+    """[sweep] with two axes (k and the encoder noise) and an --axis override: the scenarios
+    are their product, each plant carries its values, the map and the summary are written."""
+    from ecp210.rig.cli.main import main
+    from ecp210.rig.lab.sweep import load_results
+
+    toml = tmp_path / "grid.toml"
+    toml.write_text("[sweep]\nk = [105.0, 375.0, 3]\nfc = []\nw1 = []\nm2 = []\n"
+                    "noise = [0.0, 4e-6, 2]\n", encoding="utf-8")
+    out = tmp_path / "sw"
+    code = main(["experiment", "sweep", "--config", "robust", "--grid", str(toml), "--axis",
+                 "k=105:375:2", "--duration", "0.5", "--out", str(out)])
+    assert code == 0
+    grid = Grid(k=(105.0, 375.0), noise=(0.0, 4e-6))
+    (res,) = load_results(out, grid, 0.5)
+    assert res.values.shape == (2, 2, len(METRICS)) and res.backend == "kernel"
+    assert [p.encoder.noise for p in grid.plants(PlantSettings())] == [0.0, 4e-6, 0.0, 4e-6]
+    assert (out / "sweep-robust.png").stat().st_size > 0
+    assert "| robust | 4 |" in (out / "sweep.md").read_text(encoding="utf-8")
+
+
+@pytest.mark.parametrize("body, needle", [
+    ("[sweep]\nk = [375.0, 105.0, 3]\n", "[sweep] k = [375.0, 105.0, 3]: must be"),
+    ("[sweep]\ndelay = [0.0, 1.0, 2]\n", "delay"),
+    ("[sweep]\nk = []\nfc = []\nw1 = []\nm2 = []\n", "no axis is swept"),
+])
+def test_a_bad_sweep_section_is_one_line_and_exit_2(tmp_path: Path, body: str, needle: str,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    from ecp210.rig.cli.main import main
+
+    toml = tmp_path / "grid.toml"
+    toml.write_text(body, encoding="utf-8")
+    assert main(["experiment", "sweep", "--grid", str(toml), "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and needle in err

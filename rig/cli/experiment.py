@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Any
 
 DEFAULT_SWEEP = ("smc-hinf-printed", "pi", "robust")
 
@@ -53,11 +54,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     sp.add_argument("--n", type=int, nargs=4, default=None, metavar=("NK", "NFC", "NW", "NM"),
                     help="points on the k, Fc factor, w1 amplitude and m2 factor axes "
                          "(default 10 5 4 5 = 1000 scenarios)")
+    sp.add_argument("--grid", default="", metavar="FILE",
+                    help="a TOML file whose [sweep] section gives the grid (default: 10 k x 5 "
+                         "Fc factors x 4 w1 amplitudes x 5 m2 factors)")
+    sp.add_argument("--axis", action="append", default=[], metavar="NAME=LO:HI:N",
+                    help="set one axis of the grid (k, fc, fc1, fc2, w1, w1_omega, m1, m2, "
+                         "noise: N points over [LO, HI]), or NAME=off to drop it; repeatable")
     sp.add_argument("--duration", type=float, default=10.0, metavar="S",
                     help="length of each scenario (default 10 s)")
     sp.add_argument("--out", default="runs/sweep", metavar="DIR",
                     help="heat maps, metrics and summary (default: runs/sweep)")
-    sp.add_argument("--jobs", type=int, default=2, help="threads (kernel) or worker processes (runs), default 2")
+    sp.add_argument("--jobs", type=int, default=2,
+                    help="threads (kernel) or worker processes (runs), default 2")
     sp.add_argument("--block", type=int, default=125,
                     help="scenarios per block (default 125)")
     sp.add_argument("--backend", choices=("kernel", "runs"), default="",
@@ -69,6 +77,36 @@ def register(sub: argparse._SubParsersAction) -> None:
                          "saved in DIR (same grid and duration)")
     _common(sp)
     sp.set_defaults(func=_sweep)
+
+
+def _grid(args: argparse.Namespace) -> Any:
+    """The grid of ``--grid`` FILE's ``[sweep]`` (or the default one), then ``--n`` (points
+    of k, fc, w1, m2) and each ``--axis``; validated like a ``[sweep]`` section."""
+    from ecp210.errors import ConfigError
+    from ecp210.rig.config import Config, load_config
+    from ecp210.rig.lab.sweep import AXES, Grid
+
+    spec = load_config(args.grid).sweep if args.grid else Config().sweep
+    changes: dict[str, Any] = {}
+    if args.n:
+        changes = {a: (*getattr(spec, a)[:2], n) if getattr(spec, a) else ()
+                   for a, n in zip(AXES, args.n, strict=True)}
+    for item in args.axis:
+        name, _, value = item.partition("=")
+        try:
+            changes[name] = () if value == "off" else tuple(
+                float(x) if i < 2 else int(x) for i, x in enumerate(value.split(":", 2)))
+        except ValueError:
+            raise ConfigError(f"--axis {item!r}: expected NAME=LO:HI:N (N a whole number) or "
+                              f"NAME=off") from None
+        if name not in spec.__dataclass_fields__:
+            raise ConfigError(f"--axis {item!r}: unknown axis {name!r}; allowed: "
+                              f"{', '.join(spec.__dataclass_fields__)}")
+    try:
+        spec = spec.replace(**changes)
+    except ConfigError as exc:
+        raise ConfigError(f"[sweep]: {exc}") from None
+    return Grid.from_settings(spec)
 
 
 def _experiment_set_args(p: argparse.ArgumentParser, out: str, variants: str) -> None:
@@ -149,8 +187,6 @@ def _sweep(args: argparse.Namespace) -> int:
 
     from ecp210.rig.lab.experiment import EXPERIMENTS, VARIANTS, experiment_config, update_generated
     from ecp210.rig.lab.sweep import (
-        DEFAULT_N,
-        Grid,
         load_results,
         plot_heatmaps,
         summary_table,
@@ -158,7 +194,7 @@ def _sweep(args: argparse.Namespace) -> int:
     )
 
     variants = _variants(args.config or list(DEFAULT_SWEEP))
-    grid = Grid.make(args.n or DEFAULT_N)
+    grid = _grid(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     for v in [] if args.replot else variants:

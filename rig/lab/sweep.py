@@ -1,10 +1,10 @@
-"""Robustness map: batched SIL over a grid of plants, the model fixed (``ecp210 experiment sweep``).
+"""Robustness map: SIL over a grid of plants, the model fixed (``ecp210 experiment sweep``).
 
-Grid axes (plant side only; the controller's ``[model]`` stays that of its configuration,
-Table 1): spring ``k`` ∈ [105, 375] N/m, a common factor ``fc`` ∈ [0.5, 2] on Fc1 and Fc2
-(log-spaced), the amplitude ``w1`` ∈ [0, 0.3] N of the sine perturbation (48) (ω = 1 rad/s) and
-a factor ``m2`` ∈ [0.8, 1.2] on the cart-2 mass. Scenario ``i`` is the C-order index over
-``(k, fc, w1, m2)``.
+Grid axes (plant side only; the controller's ``[model]`` stays that of its configuration):
+any of :data:`ALL_AXES` (``[sweep]`` section, ``--axis``). The default grid is the spring
+``k`` ∈ [105, 375] N/m, a common factor ``fc`` ∈ [0.5, 2] on Fc1 and Fc2 (log-spaced), the
+amplitude ``w1`` ∈ [0, 0.3] N of the sine perturbation (48) (ω = 1 rad/s) and a factor ``m2``
+∈ [0.8, 1.2] on the cart-2 mass. Scenario ``i`` is the C-order index over the axes.
 
 Back ends:
 
@@ -22,6 +22,7 @@ rows) is the unit of work a block is.
 
 from __future__ import annotations
 
+import itertools
 import math
 import multiprocessing as mp
 import sys
@@ -40,22 +41,56 @@ from ecp210.rig.lab.kernel import KERNEL_TYPES, METRICS, compiled, evaluate
 from ecp210.sim.settings import Perturbation, PlantSettings
 
 AXES = ("k", "fc", "w1", "m2")
-AXIS_DOC = {"k": "plant spring k (N/m)", "fc": "Fc1, Fc2 factor", "w1": "w1 amplitude (N)",
-            "m2": "m2 factor"}
+"""The axes of the default grid."""
+ALL_AXES = ("k", "fc", "fc1", "fc2", "w1", "w1_omega", "m1", "m2", "noise")
+"""Every axis a grid may have (``[sweep]`` keys), in their C order."""
+AXIS_DOC = {"k": "plant spring k (N/m)", "fc": "Fc1, Fc2 factor", "fc1": "Fc1 factor",
+            "fc2": "Fc2 factor", "m1": "m1 factor", "m2": "m2 factor",
+            "w1": "w1 amplitude (N)", "w1_omega": "w1 frequency (rad/s)",
+            "noise": "encoder noise (m)"}
+LOG_AXES = ("fc", "fc1", "fc2")
+"""Axes whose points are log-spaced (the others: linear)."""
+NOMINAL = {"fc": 1.0, "fc1": 1.0, "fc2": 1.0, "m1": 1.0, "m2": 1.0, "w1": 0.0}
+"""The value of an axis given one point (the others: its lower bound)."""
 DEFAULT_N = (10, 5, 4, 5)
 """Points per axis: 1000 scenarios; every axis but k contains its nominal value."""
 SETTLE_LIMIT = 2.0
 """A scenario passes when x2 stays within ±0.5 mm of x2d from at most this time on (s)."""
 
 
-@dataclass(frozen=True)
-class Grid:
-    """The scenario grid (see the module docstring)."""
+def axis_points(name: str, lo: float, hi: float, n: int) -> tuple[float, ...]:
+    """The ``n`` points of an axis over ``[lo, hi]`` (one point: its nominal value)."""
+    if n == 1:
+        return (NOMINAL.get(name, lo),)
+    space = np.geomspace if name in LOG_AXES else np.linspace
+    return tuple(float(x) for x in space(lo, hi, n))
 
-    k: tuple[float, ...]
-    fc: tuple[float, ...]
-    w1: tuple[float, ...]
-    m2: tuple[float, ...]
+
+class Grid:
+    """The scenario grid: named axes (:data:`ALL_AXES`) and their points; scenario ``i`` is
+    the C-order index over the axes in the order given."""
+
+    def __init__(self, **axes: Sequence[float]) -> None:
+        bad = [a for a in axes if a not in ALL_AXES]
+        if bad or not axes or any(len(v) == 0 for v in axes.values()):
+            raise ConfigError(f"sweep grid {sorted(axes)}: give points on one or more of "
+                              f"{', '.join(ALL_AXES)}")
+        self.axes = tuple((a, tuple(float(x) for x in v)) for a, v in axes.items())
+
+    def __getattr__(self, name: str) -> tuple[float, ...]:
+        for a, v in self.__dict__.get("axes", ()):
+            if a == name:
+                return v
+        raise AttributeError(name)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Grid) and other.axes == self.axes
+
+    def __hash__(self) -> int:
+        return hash(self.axes)
+
+    def __repr__(self) -> str:
+        return f"Grid({', '.join(f'{a}={v}' for a, v in self.axes)})"
 
     @classmethod
     def make(cls, n: Sequence[int] = DEFAULT_N, *, k: tuple[float, float] = (105.0, 375.0),
@@ -66,17 +101,23 @@ class Grid:
         if len(n) != 4 or any(int(v) != v or v < 1 for v in n):
             raise ConfigError(f"sweep --n {list(n)}: give 4 positive integers (points of "
                               f"{', '.join(AXES)})")
-        nk, nf, nw, nm = (int(v) for v in n)
+        ranges = {"k": k, "fc": fc, "w1": w1, "m2": m2}
+        return cls(**{a: axis_points(a, *ranges[a], int(m)) for a, m in zip(AXES, n,
+                                                                            strict=True)})
 
-        def lin(lo: float, hi: float, m: int, nominal: float) -> tuple[float, ...]:
-            return (nominal,) if m == 1 else tuple(float(x) for x in np.linspace(lo, hi, m))
-
-        fcs = (1.0,) if nf == 1 else tuple(float(x) for x in np.geomspace(fc[0], fc[1], nf))
-        return cls(lin(*k, nk, k[0]), fcs, lin(*w1, nw, 0.0), lin(*m2, nm, 1.0))
+    @classmethod
+    def from_settings(cls, s: Any) -> Grid:
+        """The grid of a ``[sweep]`` section (:class:`~ecp210.rig.settings.SweepSettings`)."""
+        return cls(**{a: axis_points(a, spec[0], spec[1], int(spec[2])) for a in ALL_AXES
+                      if (spec := getattr(s, a))})
 
     @property
-    def shape(self) -> tuple[int, int, int, int]:
-        return (len(self.k), len(self.fc), len(self.w1), len(self.m2))
+    def names(self) -> tuple[str, ...]:
+        return tuple(a for a, _ in self.axes)
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return tuple(len(v) for _, v in self.axes)
 
     @property
     def size(self) -> int:
@@ -85,21 +126,40 @@ class Grid:
     def axis(self, name: str) -> tuple[float, ...]:
         return getattr(self, name)
 
-    def points(self) -> list[tuple[float, float, float, float]]:
-        """(k, fc, w1, m2) of every scenario, C order."""
-        return [(k, f, w, m) for k in self.k for f in self.fc for w in self.w1 for m in self.m2]
+    def points(self) -> list[tuple[float, ...]]:
+        """The axis values of every scenario, C order."""
+        return list(itertools.product(*(v for _, v in self.axes)))
 
     def plants(self, base: PlantSettings) -> list[PlantSettings]:
         """The plant of every scenario, from ``base`` (its other keys kept)."""
-        return [scenario_plant(base, *p) for p in self.points()]
+        return [apply_axes(base, dict(zip(self.names, p, strict=True))) for p in self.points()]
+
+
+def apply_axes(base: PlantSettings, values: dict[str, float]) -> PlantSettings:
+    """``base`` at one grid point: ``k`` the spring, ``fc`` / ``fc1`` / ``fc2`` / ``m1`` /
+    ``m2`` factors, ``w1`` the amplitude of w1 = ``w1`` sin(ω t) N (ω = ``w1_omega``, 1 rad/s
+    by default; 0 N: no perturbation), ``noise`` the encoder noise (m)."""
+    v = values.get
+    change: dict[str, Any] = {
+        "k": float(v("k", base.k)),
+        "fc1": base.fc1 * v("fc", 1.0) * v("fc1", 1.0) if ("fc" in values or "fc1" in values)
+        else base.fc1,
+        "fc2": base.fc2 * v("fc", 1.0) * v("fc2", 1.0) if ("fc" in values or "fc2" in values)
+        else base.fc2,
+        "m1": base.m1 * v("m1", 1.0), "m2": base.m2 * v("m2", 1.0)}
+    if "w1" in values or "w1_omega" in values:
+        amp = v("w1", base.w1.amplitude if base.w1.kind == "sine" else 0.0)
+        om = v("w1_omega", 1.0 if "w1" in values else base.w1.omega)
+        change["w1"] = Perturbation(kind="sine", amplitude=amp, omega=om) if amp else Perturbation()
+    if "noise" in values:
+        change["encoder"] = base.encoder.replace(noise=float(values["noise"]))
+    return base.replace(**change)
 
 
 def scenario_plant(base: PlantSettings, k: float, fc: float, w1: float, m2: float
                    ) -> PlantSettings:
     """``base`` with spring ``k``, Fc1/Fc2 × ``fc``, w1 = ``w1`` sin(t) N, m2 × ``m2``."""
-    wave = (Perturbation(kind="sine", amplitude=w1, omega=1.0) if w1 else Perturbation())
-    return base.replace(k=float(k), fc1=base.fc1 * fc, fc2=base.fc2 * fc, m2=base.m2 * m2,
-                        w1=wave)
+    return apply_axes(base, {"k": k, "fc": fc, "w1": w1, "m2": m2})
 
 
 def run_single(cfg: Config, plants: Sequence[PlantSettings], progress: Any = None
@@ -186,8 +246,8 @@ class SweepResult:
         path = Path(path)
         np.savez_compressed(path, values=self.values, metrics=np.array(METRICS),
                             name=self.name, wall=self.wall, backend=self.backend,
-                            duration=self.duration,
-                            **{a: np.array(self.grid.axis(a)) for a in AXES})
+                            duration=self.duration, axes=np.array(self.grid.names),
+                            **{f"axis_{a}": np.array(v) for a, v in self.grid.axes})
         return path
 
 
@@ -198,7 +258,7 @@ def load_result(path: str | Path) -> SweepResult:
             if tuple(str(m) for m in d["metrics"]) != METRICS:
                 raise ConfigError(f"sweep file {str(path)!r}: metrics {list(d['metrics'])} "
                                   f"are not {list(METRICS)}")
-            grid = Grid(*(tuple(float(v) for v in d[a]) for a in AXES))
+            grid = Grid(**{str(a): d[f"axis_{a}"] for a in d["axes"]})
             return SweepResult(str(d["name"]), grid, d["values"], float(d["wall"]),
                                str(d["backend"]), float(d["duration"]))
     except (OSError, KeyError, ValueError) as exc:
@@ -289,43 +349,50 @@ def _worst(a: np.ndarray, keep: tuple[int, int]) -> np.ndarray:
 
 
 def plot_heatmaps(res: SweepResult, path: str | Path, dpi: int = 90) -> Path:
-    """Worst-case steady error and settle time over k × (fc, w1, m2), one figure per variant;
-    each cell also shows how many of its scenarios pass (settle ≤ 2 s, error ≤ 0.5 mm)."""
+    """Worst-case steady error and settle time over the first axis × each other axis (k ×
+    (fc, w1, m2) on the default grid), one figure per variant; each cell also shows how many
+    of its scenarios pass (settle ≤ 2 s, error ≤ 0.5 mm)."""
     from matplotlib import colormaps, colors
     from matplotlib.figure import Figure
 
     g = res.grid
-    fig = Figure(figsize=(12, 6.5), layout="constrained")
-    ax = fig.subplots(2, 3, squeeze=False)
+    x = g.names[0]
+    others = g.names[1:] or (None,)
+    fig = Figure(figsize=(4 * len(others) + 0.5, 6.5), layout="constrained")
+    ax = fig.subplots(2, len(others), squeeze=False)
     passed = res.passed()
     err = np.where(res.metric("faults") > 0, np.nan, res.metric("steady_error") * 1e3)
     settle = np.where(res.metric("faults") > 0, np.nan, res.metric("settle_time"))
-    for col, other in enumerate(("fc", "w1", "m2")):
-        j = AXES.index(other)
-        cnt = passed.sum(axis=tuple(i for i in range(4) if i not in (0, j)))
-        per = math.prod(s for i, s in enumerate(g.shape) if i not in (0, j))
+    nd = len(g.shape)
+    for col, other in enumerate(others):
+        keep = (0,) if other is None else (0, g.names.index(other))
+        ys = (0.0,) if other is None else g.axis(other)
+        cnt = passed.sum(axis=tuple(i for i in range(nd) if i not in keep)).reshape(
+            len(g.axis(x)), len(ys))
+        per = math.prod(s for i, s in enumerate(g.shape) if i not in keep)
         for row, (data, label, norm) in enumerate((
-                (_worst(err, (0, j)), "worst steady error (mm)",
+                (_worst(err, keep), "worst steady error (mm)",
                  colors.LogNorm(vmin=1e-3, vmax=20.0)),
-                (_worst(settle, (0, j)), "worst settle time (s)",
+                (_worst(settle, keep), "worst settle time (s)",
                  colors.Normalize(vmin=0.0, vmax=4.0)))):
+            data = data.reshape(len(g.axis(x)), len(ys))
             a = ax[row, col]
             cmap = colormaps["viridis"].with_extremes(bad="0.35", over="orangered")
             im = a.imshow(np.ma.masked_invalid(data).T, origin="lower", aspect="auto",
                           cmap=cmap, norm=norm)
-            a.set_xticks(range(len(g.k)), [f"{v:.0f}" for v in g.k], fontsize=7)
-            a.set_yticks(range(len(g.axis(other))), [f"{v:.3g}" for v in g.axis(other)],
+            a.set_xticks(range(len(g.axis(x))), [f"{v:.3g}" for v in g.axis(x)], fontsize=7)
+            a.set_yticks(range(len(ys)), [f"{v:.3g}" for v in ys] if other else [""],
                          fontsize=7)
             a.set_title(f"cell: passing of {per}", fontsize=8)
-            a.set_xlabel(AXIS_DOC["k"])
-            a.set_ylabel(AXIS_DOC[other])
+            a.set_xlabel(AXIS_DOC[x])
+            a.set_ylabel(AXIS_DOC[other] if other else "")
             shade = np.ma.filled(norm(np.ma.masked_invalid(data)), 0.0)
-            for xi in range(len(g.k)):
-                for yi in range(len(g.axis(other))):
+            for xi in range(len(g.axis(x))):
+                for yi in range(len(ys)):
                     a.text(xi, yi, str(cnt[xi, yi]), ha="center", va="center", fontsize=6,
                            color="k" if shade[xi, yi] > 0.6 else "w")
             fig.colorbar(im, ax=a, label=label, shrink=0.9, extend="max")
-    fig.suptitle(f"{res.name}: worst case over the other two axes (grey: never settled or "
+    fig.suptitle(f"{res.name}: worst case over the other axes (grey: never settled or "
                  f"fault; red: beyond the scale); cell text: scenarios passing (settle ≤ "
                  f"{SETTLE_LIMIT:g} s, error ≤ 0.5 mm)", fontsize=10)
     fig.savefig(path, dpi=dpi)
@@ -333,15 +400,17 @@ def plot_heatmaps(res: SweepResult, path: str | Path, dpi: int = 90) -> Path:
 
 
 def summary_rows(results: Sequence[SweepResult]) -> list[dict[str, Any]]:
-    """Per variant: pass counts over the whole grid and over the k axis at nominal fc, w1, m2;
-    steady errors of the runs without a fault, settle times of those that settled."""
+    """Per variant: pass counts over the whole grid and over the first axis (k on the default
+    grid) at the nominal values of the others (:data:`NOMINAL`); steady errors of the runs
+    without a fault, settle times of those that settled."""
     rows = []
     for r in results:
         p = r.passed()
         g = r.grid
-        nominal = tuple(g.axis(a).index(v) if v in g.axis(a) else None
-                        for a, v in (("fc", 1.0), ("w1", 0.0), ("m2", 1.0)))
-        kline = (f"{int(p[(slice(None), *nominal)].sum())}/{len(g.k)}"
+        first = g.names[0]
+        nominal = tuple(g.axis(a).index(NOMINAL[a]) if NOMINAL.get(a) in g.axis(a) else None
+                        for a in g.names[1:])
+        kline = (f"{int(p[(slice(None), *nominal)].sum())}/{len(g.axis(first))}"
                  if None not in nominal else "—")
         faulted = r.metric("faults") > 0
         err = r.metric("steady_error")[~faulted] * 1e3
@@ -349,7 +418,7 @@ def summary_rows(results: Sequence[SweepResult]) -> list[dict[str, Any]]:
         fin = st[np.isfinite(st)]
         rows.append({
             "variant": r.name, "scenarios": g.size, "pass": f"{int(p.sum())}/{g.size}",
-            "k line": kline, "faults": int(faulted.sum()),
+            f"{first} line": kline, "faults": int(faulted.sum()),
             "never settled": int(np.isnan(st).sum()),
             "median err (mm)": float(np.median(err)) if len(err) else math.nan,
             "worst err (mm)": float(np.max(err)) if len(err) else math.nan,
