@@ -49,7 +49,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the process exit code."""
     args_list = list(sys.argv[1:] if argv is None else argv)
     command = next((a for a in args_list if not a.startswith("-")), None)
-    if command == "run":  # a single run never waits for the kernels to compile (ecp210.jit)
+    if command == "run" and not any(a == "--realtime" or "lockstep=0" in a for a in args_list):
+        # a single run never waits for the kernels to compile (ecp210.jit); a real-time SIL
+        # plant needs them compiled (uncompiled, its 0.1 ms steps take most of the period)
         os.environ.setdefault("ECP210_JIT", "auto")
     parser = build_parser(command if command in COMMANDS else None)
     args = parser.parse_args(args_list)

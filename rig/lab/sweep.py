@@ -258,7 +258,10 @@ def load_result(path: str | Path) -> SweepResult:
             if tuple(str(m) for m in d["metrics"]) != METRICS:
                 raise ConfigError(f"sweep file {str(path)!r}: metrics {list(d['metrics'])} "
                                   f"are not {list(METRICS)}")
-            grid = Grid(**{str(a): d[f"axis_{a}"] for a in d["axes"]})
+            if "axes" in d:
+                grid = Grid(**{str(a): d[f"axis_{a}"] for a in d["axes"]})
+            else:  # saved before grids had other axes: the default four, by name
+                grid = Grid(**{a: d[a] for a in AXES})
             return SweepResult(str(d["name"]), grid, d["values"], float(d["wall"]),
                                str(d["backend"]), float(d["duration"]))
     except (OSError, KeyError, ValueError) as exc:
