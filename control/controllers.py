@@ -163,7 +163,7 @@ class SlidingModeController(_Base):
 
     def reset(self, sample: Sample) -> None:
         """Observer start from this sample; integrators and warm-up restart at the next step."""
-        kernel.sliding_reset(self.state, self.params, sample.x1, sample.x2)
+        kernel.controller_reset(self.state, self.params, sample.x1, sample.x2)
 
     def step(self, t: float, sample: Sample) -> Output:
         """One tick of (44), (14), (42), (16) and (15)."""
@@ -177,45 +177,46 @@ class PIDController(_Base):
     """``pi`` (PI on the cart-2 error), ``pd1`` / ``pid1`` (collocated, cart 1 to x1d) and
     ``pd2`` (non-collocated, cart 2 to x2d): ``u = kp e + ki ∫ e dt − kd v̂`` with v̂ the
     observed velocity of that cart (q̂2 or q̂4 of (44)), limited with the PI's anti-windup.
-    The observer runs for that derivative and the logged q̂ only."""
+    The observer runs for that derivative and the logged q̂ only. One call a tick of the
+    kernel :func:`ecp210.control.kernel.pid_step` (the sweep's compiled loop runs the same)."""
 
     def __init__(self, name: str, controller: ControllerSettings, model: Mechanics,
                  observer: ObserverSettings, period: float) -> None:
         super().__init__(name, controller, model, observer, period)
         c = controller
-        kp, ki, self.kd, umax = {
+        kp, ki, kd, umax = {
             "pi": (c.pi_kp, c.pi_ki, 0.0, c.pi_umax),
             "pd1": (c.pd1_kp, 0.0, c.pd1_kd, c.pd_umax),
             "pid1": (c.pd1_kp, c.pid1_ki, c.pd1_kd, c.pd_umax),
             "pd2": (c.pd2_kp, 0.0, c.pd2_kd, c.pd_umax),
         }[name]
-        self.cart1 = name in ("pd1", "pid1")
-        self.with_d = name != "pi"
-        self.fields = PD_FIELDS if self.with_d else PI_FIELDS
-        self.pi = PI(kp=kp, ki=ki, umax=umax)
+        with_d = name != "pi"
+        self.fields = PD_FIELDS if with_d else PI_FIELDS
         self.design = Design(self.observer.conditions, None, None)
+        prm = PI(kp=kp, ki=ki, umax=umax).fill(np.zeros(kernel.PARAMS))
+        prm[:kernel.OBS_PARAMS] = self.observer.op
+        prm[[kernel.KD, kernel.CART1, kernel.WITH_D, kernel.PERIOD, kernel.MAX_GAP,
+             kernel.WARMUP, kernel.RIG_TIME, kernel.LAW]] = (
+            kd, name in ("pd1", "pid1"), with_d, self.period, self.max_gap, self.warmup,
+            self.rig_time, kernel.PID_LAW)
+        self.params = prm
+        """The kernel's parameters (:mod:`ecp210.control.kernel` layout)."""
+        self.state = np.zeros(kernel.STATE)
+        """The kernel's state; the observer's estimate is a view of its first entries."""
+        self.observer.ob = self.state[:kernel.OBS_STATE]
+        self._sig = np.zeros(kernel.SIGNALS)
+        self._n = len(self.fields)
 
     def reset(self, sample: Sample) -> None:
-        super().reset(sample)
-        self.pi.reset()
+        """Observer start from this sample; integrators and warm-up restart at the next step."""
+        kernel.controller_reset(self.state, self.params, sample.x1, sample.x2)
 
     def step(self, t: float, sample: Sample) -> Output:
         """One PI / PD / PID tick."""
-        q1, q3, h = self._observe(t, sample)
-        ob = self.observer
-        if self.active or t >= self.t_on:
-            self.active = True
-            error, v = (-q1, ob.q2) if self.cart1 else (-q3, ob.q4)
-            u_d = -self.kd * v
-            u, u_p, u_i = self.pi.step(error, h, u_d)
-            warm = 0.0
-        else:
-            u = u_p = u_i = u_d = 0.0
-            warm = 1.0
-        self.u = u
-        terms = (u_p, u_i, u_d, warm) if self.with_d else (u_p, u_i, warm)
-        return Output(u, (self.x1d, self.x2d, q1, ob.q2, q3, ob.q4, ob.q1, ob.q2, ob.q3, ob.q4,
-                          0.0, 0.0, 0.0, *terms), ob.q2, ob.q4)
+        sig = self._sig
+        u = kernel.pid_step(self.state, self.params, t, sample.x1, sample.x2, sample.t, sig)
+        signals = tuple(sig[:self._n].tolist())
+        return Output(u, signals, signals[3], signals[5])
 
 
 class StateFeedbackController(_Base):

@@ -1,9 +1,10 @@
 """The paper's controller as kernels: observer (44), surface (14), reaching law (16), law (15)
 and u∞ (42), over a state vector and a parameter vector (the layouts below).
 
-:func:`sliding_step` is one tick of ``smc-hinf`` / ``hinf`` / ``smc``: the single run's
-:class:`~ecp210.control.controllers.SlidingModeController` calls it once a tick, the sweep's
-compiled loop once a tick and scenario; :class:`~ecp210.control.observer.Observer`,
+:func:`sliding_step` is one tick of ``smc-hinf`` / ``hinf`` / ``smc``, :func:`pid_step` one of
+``pi`` / ``pd1`` / ``pid1`` / ``pd2``: the single run's controllers
+(:mod:`ecp210.control.controllers`) call them once a tick, the sweep's compiled loop once a
+tick and scenario (:func:`controller_step`); :class:`~ecp210.control.observer.Observer`,
 :class:`~ecp210.control.surface.SlidingSurface`, :class:`~ecp210.control.smc.SlidingLaw` and
 :class:`~ecp210.control.reaching.ReachingLaw` are thin objects around the same functions.
 """
@@ -40,9 +41,18 @@ STATE = 16
 reaching law (16) (δ0, α, p and its two thresholds), the u∞ gains at ``G1 .. G1 + 3``, the
 integral on q3, the period and longest accepted tick interval, the warm-up, the rig time base
 flag and the surface's start."""
-PARAMS = 40
+LAW = 40
+"""Which controller the vector is of: :data:`SLIDING_LAW` or :data:`PID_LAW`."""
+SLIDING_LAW, PID_LAW = 0.0, 1.0
+KP, KI, KD, UMAX, I_MAX, CART1, WITH_D = range(18, 25)
+"""PI / PD / PID parameters (in place of the sliding law's): gains, output limit, bound of
+the integral (``umax / ki``), the controlled cart (1/0: cart 1 to x1d, else cart 2 to x2d),
+a derivative term (1/0)."""
+INTEGRAL, E_PREV, WINDING = 6, 7, 8
+"""PI state (in place of the surface's)."""
+PARAMS = 41
 SIGNALS = 20
-"""Signals of one tick (``SLIDING_FIELDS``)."""
+"""Signals of one tick at most (``SLIDING_FIELDS``; the PI has 16, the PD / PID 17)."""
 
 
 @kernel
@@ -161,23 +171,24 @@ def law_terms(prm: np.ndarray, x1: float, x2: float, q1: float, q2: float, s: fl
 
 
 @kernel
-def sliding_reset(st: np.ndarray, prm: np.ndarray, x1: float, x2: float) -> None:
+def controller_reset(st: np.ndarray, prm: np.ndarray, x1: float, x2: float) -> None:
     """A new run from this sample: the observer starts, integrators and warm-up restart at the
     next step."""
     observer_reset(st, prm, x1 - prm[X1D], x2 - prm[X2D])
     st[U] = 0.0
     st[STARTED] = st[ACTIVE] = 0.0
+    if prm[LAW] == PID_LAW:
+        st[INTEGRAL] = st[E_PREV] = st[WINDING] = 0.0
 
 
 @kernel
-def sliding_step(st: np.ndarray, prm: np.ndarray, t: float, x1: float, x2: float, ts: float,
-                 sig: np.ndarray) -> float:
-    """One tick of (44), (14), (42), (16) and (15) at tick time ``t`` on the sample
-    ``(x1, x2)`` taken at rig time ``ts``: the command (N); the signals into ``sig``.
-
-    The observer advances by the time since the previous tick (on the tick or the rig time
-    base; a time that does not advance or jumps by more than ``MAX_GAP`` counts as one
-    period); 0 N is held until the activation time, where the surface's integrals start."""
+def tick(st: np.ndarray, prm: np.ndarray, t: float, x1: float, x2: float,
+         ts: float) -> tuple[float, float, float]:
+    """``(q1, q3, h)`` of a tick at time ``t`` on the sample ``(x1, x2)`` taken at rig time
+    ``ts``: the measured errors (8) and the time since the previous tick (on the tick or the
+    rig time base; one that does not advance or jumps by more than ``MAX_GAP`` counts as one
+    period), over which the observer (44) advances (the first tick starts the warm-up clock
+    instead)."""
     q1 = x1 - prm[X1D]
     q3 = x2 - prm[X2D]
     now = ts if prm[RIG_TIME] else t
@@ -191,6 +202,19 @@ def sliding_step(st: np.ndarray, prm: np.ndarray, t: float, x1: float, x2: float
         st[T_ON] = t + prm[WARMUP] - 0.5 * prm[PERIOD]
         h = prm[PERIOD]
     st[T_PREV] = now
+    return q1, q3, h
+
+
+@kernel
+def sliding_step(st: np.ndarray, prm: np.ndarray, t: float, x1: float, x2: float, ts: float,
+                 sig: np.ndarray) -> float:
+    """One tick of (44), (14), (42), (16) and (15) at tick time ``t`` on the sample
+    ``(x1, x2)`` taken at rig time ``ts``: the command (N); the signals into ``sig``.
+
+    The observer advances by the time since the previous tick (on the tick or the rig time
+    base; a time that does not advance or jumps by more than ``MAX_GAP`` counts as one
+    period); 0 N is held until the activation time, where the surface's integrals start."""
+    q1, q3, h = tick(st, prm, t, x1, x2, ts)
     q2, q4 = st[Q2], st[Q4]
     sig[:SIGNALS] = 0.0
     sig[0], sig[1], sig[2], sig[3], sig[4], sig[5] = prm[X1D], prm[X2D], q1, q2, q3, q4
@@ -220,3 +244,60 @@ def sliding_step(st: np.ndarray, prm: np.ndarray, t: float, x1: float, x2: float
     sig[13], sig[14], sig[15], sig[16], sig[17], sig[18] = (u_visc, u_spring, u_lin, u_hinf,
                                                             u_lam, u_disc)
     return u
+
+
+@kernel
+def pi_update(st: np.ndarray, prm: np.ndarray, error: float, h: float,
+              extra: float) -> tuple[float, float, float]:
+    """The limited PI core (:class:`~ecp210.control.pi.PI`): integrate the previous error over
+    ``h`` (unless the output was saturated in its direction), then ``(u, u_p, u_i)`` for
+    ``error``; ``extra`` (N, a derivative term) is added before the limit."""
+    if not st[WINDING]:
+        i = st[INTEGRAL] + h * st[E_PREV]
+        lim = prm[I_MAX]
+        st[INTEGRAL] = lim if i > lim else (-lim if i < -lim else i)
+    u_p = prm[KP] * error
+    u_i = prm[KI] * st[INTEGRAL]
+    raw = u_p + u_i + extra
+    umax = prm[UMAX]
+    u = umax if raw > umax else (-umax if raw < -umax else raw)
+    st[E_PREV] = error
+    st[WINDING] = 1.0 if u != raw and (raw > 0.0) == (error > 0.0) else 0.0
+    return u, u_p, u_i
+
+
+@kernel
+def pid_step(st: np.ndarray, prm: np.ndarray, t: float, x1: float, x2: float, ts: float,
+             sig: np.ndarray) -> float:
+    """One tick of ``pi`` / ``pd1`` / ``pid1`` / ``pd2``: ``u = kp e + ki ∫ e dt − kd v̂``
+    (v̂ the observed velocity of the controlled cart), limited, after the warm-up; the signals
+    (``PI_FIELDS`` / ``PD_FIELDS``) into ``sig``."""
+    q1, q3, h = tick(st, prm, t, x1, x2, ts)
+    if st[ACTIVE] or t >= st[T_ON]:
+        st[ACTIVE] = 1.0
+        error, v = (-q1, st[Q2]) if prm[CART1] else (-q3, st[Q4])
+        u_d = -prm[KD] * v
+        u, u_p, u_i = pi_update(st, prm, error, h, u_d)
+        warm = 0.0
+    else:
+        u = u_p = u_i = u_d = 0.0
+        warm = 1.0
+    st[U] = u
+    sig[:SIGNALS] = 0.0
+    sig[0], sig[1], sig[2], sig[3], sig[4], sig[5] = prm[X1D], prm[X2D], q1, st[Q2], q3, st[Q4]
+    sig[6], sig[7], sig[8], sig[9] = st[Q1], st[Q2], st[Q3], st[Q4]
+    sig[13], sig[14] = u_p, u_i
+    if prm[WITH_D]:
+        sig[15], sig[16] = u_d, warm
+    else:
+        sig[15] = warm
+    return u
+
+
+@kernel
+def controller_step(st: np.ndarray, prm: np.ndarray, t: float, x1: float, x2: float,
+                    ts: float, sig: np.ndarray) -> float:
+    """One tick of the controller the parameters are of (:data:`LAW`)."""
+    if prm[LAW] == PID_LAW:
+        return pid_step(st, prm, t, x1, x2, ts, sig)
+    return sliding_step(st, prm, t, x1, x2, ts, sig)

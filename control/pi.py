@@ -6,15 +6,19 @@ and the integral's own contribution bounded by ``umax``."""
 
 from __future__ import annotations
 
+import numpy as np
+
+from ecp210.control import kernel
 from ecp210.control.checks import require
 from ecp210.settings import nonneg, positive
 
 
 class PI:
     """Discrete PI with output limit and anti-windup; the integral advances at each tick by the
-    elapsed time times the previous tick's error (forward Euler)."""
+    elapsed time times the previous tick's error (forward Euler). The kernel
+    :func:`ecp210.control.kernel.pi_update` on this object's state and parameters."""
 
-    __slots__ = ("e_prev", "i_max", "integral", "ki", "kp", "umax", "winding")
+    __slots__ = ("i_max", "ki", "kp", "prm", "st", "umax")
 
     def __init__(self, *, kp: float, ki: float, umax: float) -> None:
         require("pi_kp", kp, nonneg(), "PI baseline")
@@ -22,27 +26,23 @@ class PI:
         require("pi_umax", umax, positive(), "PI baseline")
         self.kp, self.ki, self.umax = float(kp), float(ki), float(umax)
         self.i_max = umax / ki if ki > 0.0 else 0.0
-        self.integral = self.e_prev = 0.0
-        self.winding = False
+        self.prm = self.fill(np.zeros(kernel.PARAMS))
+        self.st = np.zeros(kernel.STATE)
+
+    def fill(self, prm: np.ndarray) -> np.ndarray:
+        """Write the PI's entries of a controller parameter vector and return it."""
+        prm[[kernel.KP, kernel.KI, kernel.UMAX, kernel.I_MAX]] = (self.kp, self.ki, self.umax,
+                                                                  self.i_max)
+        return prm
+
+    integral = property(lambda self: float(self.st[kernel.INTEGRAL]), doc="∫ e dt")
 
     def reset(self) -> None:
         """Integral back to 0."""
-        self.integral = self.e_prev = 0.0
-        self.winding = False
+        self.st[[kernel.INTEGRAL, kernel.E_PREV, kernel.WINDING]] = 0.0
 
     def step(self, error: float, h: float, extra: float = 0.0) -> tuple[float, float, float]:
         """Integrate the previous error over the ``h`` seconds since the last tick (unless the
         output was saturated in its direction), then output ``(u, u_p, u_i)`` for ``error``;
         ``extra`` (N, e.g. a PID's derivative term) is added before the limit."""
-        if not self.winding:
-            i = self.integral + h * self.e_prev
-            lim = self.i_max
-            self.integral = lim if i > lim else (-lim if i < -lim else i)
-        u_p = self.kp * error
-        u_i = self.ki * self.integral
-        raw = u_p + u_i + extra
-        umax = self.umax
-        u = umax if raw > umax else (-umax if raw < -umax else raw)
-        self.e_prev = error
-        self.winding = u != raw and (raw > 0.0) == (error > 0.0)
-        return u, u_p, u_i
+        return kernel.pi_update(self.st, self.prm, error, h, extra)

@@ -12,7 +12,13 @@ import numpy as np
 import pytest
 
 from ecp210.errors import ConfigError
-from ecp210.rig.lab.experiment import EXPERIMENTS, VARIANTS, experiment_config, run_sil
+from ecp210.rig.lab.experiment import (
+    CLASSICAL,
+    EXPERIMENTS,
+    VARIANTS,
+    experiment_config,
+    run_sil,
+)
 from ecp210.rig.lab.kernel import evaluate, trajectories
 from ecp210.rig.lab.sweep import METRICS, Grid, block_metrics, scenario_plant, sweep
 from ecp210.sim.settings import EncoderSettings, PlantSettings
@@ -29,12 +35,13 @@ def plants(base: PlantSettings) -> list[PlantSettings]:
     return out
 
 
-@pytest.mark.parametrize("variant", ["smc-hinf-printed", "smc-hinf-synth", "hinf", "robust"])
+@pytest.mark.parametrize("variant", ["smc-hinf-printed", "smc-hinf-synth", "hinf", "robust",
+                                     "pi", "pd1", "pid1", "pd2"])
 @pytest.mark.parametrize("experiment", [0, 2])
 def test_every_logged_state_equals_the_single_run(variant: str, experiment: int) -> None:
     """x1, x2 (as measured) and u (as written) of each tick within 1e-9 m / N of the lockstep
     single run, the run ending at the same tick with the same fault; the scenarios differ."""
-    cfg = experiment_config(EXPERIMENTS[experiment], VARIANTS[variant], 1.5)
+    cfg = experiment_config(EXPERIMENTS[experiment], {**VARIANTS, **CLASSICAL}[variant], 1.5)
     ps = plants(cfg.plant)
     x1, x2, u, ends, codes = trajectories(cfg, ps)
     for i, p in enumerate(ps):
@@ -69,7 +76,7 @@ def test_a_block_of_the_grid_is_the_same_rows_as_the_sweep() -> None:
 
 
 def test_controllers_without_a_kernel_take_the_per_run_path() -> None:
-    cfg = experiment_config(EXPERIMENTS[0], VARIANTS["pi"], 0.2)
+    cfg = experiment_config(EXPERIMENTS[0], CLASSICAL["lqr"], 0.2)
     with pytest.raises(ConfigError, match="no kernel"):
         evaluate(cfg, [cfg.plant])
     with pytest.raises(ConfigError, match="--backend runs"):

@@ -70,8 +70,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                     help="scenarios per block (default 125)")
     sp.add_argument("--backend", choices=("kernel", "runs"), default="",
                     help="kernel: the compiled loop, parallel over scenarios (default for "
-                         "smc-hinf, hinf, smc); runs: one single lockstep run per scenario "
-                         "(the only one for the other controllers)")
+                         "smc-hinf, hinf, smc, pi, pd1, pid1, pd2); runs: one single lockstep "
+                         "run per scenario (the only one for the other controllers)")
     sp.add_argument("--replot", action="store_true",
                     help="do not run: redraw the heat maps and the summary from the sweeps "
                          "saved in DIR (same grid and duration)")

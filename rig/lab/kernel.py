@@ -3,15 +3,15 @@
 Each tick of each scenario is what ``ecp210 run --lockstep`` does on ``sim://``, by the same
 kernels: the encoder counts of the plant's positions (:func:`ecp210.sim.sensors.nearest`,
 with the noise the scenario's seeded generator draws), the controller
-(:func:`ecp210.control.kernel.sliding_step`), the safety filter
+(:func:`ecp210.control.kernel.controller_step`), the safety filter
 (:func:`ecp210.rig.safety.check`; a fault ends the scenario at that tick, 0 N), the DAC command
 (:func:`ecp210.drivers.base.dac_counts`), the actuator
 (:func:`ecp210.sim.sensors.actuate`) and one plant period
 (:func:`ecp210.sim.exact.advance`). Scenarios run in parallel (``prange``), in chunks between
 which the progress callback is told how many scenario-ticks are done.
 
-The controllers written as kernels are :data:`KERNEL_TYPES`; the others (PI, PD, state
-feedback, ``python:`` classes) have only their Python step and go through the per-run path.
+The controllers written as kernels are :data:`KERNEL_TYPES`; the others (state feedback,
+``python:`` classes) have only their Python step and go through the per-run path.
 :func:`evaluate` is the narrow entry point (a block of scenarios in, metrics out) for the
 sweep, the tuner and a cluster's workers.
 """
@@ -36,7 +36,7 @@ from ecp210.sim.params import pack
 from ecp210.sim.sensors import actuate, nearest
 from ecp210.sim.settings import PlantSettings
 
-KERNEL_TYPES = ("smc-hinf", "hinf", "smc")
+KERNEL_TYPES = ("smc-hinf", "hinf", "smc", "pi", "pd1", "pid1", "pd2")
 """``[controller] type`` values the compiled loop runs."""
 METRICS = ("settle_time", "steady_error", "overshoot", "u_rms", "u_max", "chattering",
            "time_stuck", "faults")
@@ -104,8 +104,8 @@ def _scenario(p: np.ndarray, fl: np.ndarray, io: np.ndarray, st: np.ndarray, prm
         m1 = nearest(y1 * io[CPM1]) * io[M1_INV]
         m2 = nearest(y2 * io[CPM2]) * io[M2_INV]
         if k == 0:
-            ck.sliding_reset(st, prm, m1, m2)
-        u_cmd = ck.sliding_step(st, prm, t, m1, m2, rig_t, sig)
+            ck.controller_reset(st, prm, m1, m2)
+        u_cmd = ck.controller_step(st, prm, t, m1, m2, rig_t, sig)
         code, u = check(lim, m1, m2, rig_t, False, False, u_cmd, sig.sum(), sig[3], sig[5],
                         False)
         x1r[k], x2r[k], ur[k] = m1, m2, u
