@@ -98,34 +98,26 @@ class _Base:
         self.max_gap = self.MAX_GAP * self.period
         self.warmup = controller.warmup
         self.rig_time = controller.timebase == "rig"
-        self.t_prev = self.t_on = 0.0
-        self.u = 0.0
-        self.started = self.active = False
+        self.params = np.zeros(kernel.PARAMS)
+        """The kernel's parameters (:mod:`ecp210.control.kernel` layout): the observer's and
+        the time base here, the law's filled in by each controller."""
+        self.params[:kernel.OBS_PARAMS] = self.observer.op
+        self.params[[kernel.PERIOD, kernel.MAX_GAP, kernel.WARMUP, kernel.RIG_TIME]] = (
+            self.period, self.max_gap, self.warmup, self.rig_time)
+        self.state = np.zeros(kernel.STATE)
+        """The kernel's state; the observer's estimate is a view of its first entries."""
+        self.observer.ob = self.state[:kernel.OBS_STATE]
+        self._sig = np.zeros(kernel.SIGNALS)
 
     def reset(self, sample: Sample) -> None:
         """Observer start from this sample; integrators and warm-up restart at the next step."""
-        self.observer.reset(sample.x1 - self.x1d, sample.x2 - self.x2d)
-        self.u = 0.0
-        self.started = self.active = False
+        kernel.controller_reset(self.state, self.params, sample.x1, sample.x2)
 
     def _observe(self, t: float, sample: Sample) -> tuple[float, float, float]:
         """q1, q3 of this sample and the time since the previous tick (on the timebase);
         advances the observer over that interval (the first step after reset starts the
-        warm-up clock instead)."""
-        q1 = sample.x1 - self.x1d
-        q3 = sample.x2 - self.x2d
-        now = sample.t if self.rig_time else t
-        if self.started:
-            h = now - self.t_prev
-            if not 0.0 < h <= self.max_gap:
-                h = self.period
-            self.observer.advance(q1, q3, self.u, h)
-        else:
-            self.started = True
-            self.t_on = t + self.warmup - 0.5 * self.period
-            h = self.period
-        self.t_prev = now
-        return q1, q3, h
+        warm-up clock instead): :func:`ecp210.control.kernel.tick`."""
+        return kernel.tick(self.state, self.params, t, sample.x1, sample.x2, sample.t)
 
 
 class SlidingModeController(_Base):
@@ -147,23 +139,10 @@ class SlidingModeController(_Base):
         ki3 = c.ki3 if name != "smc" and hinf.enabled else 0.0
         self.design = Design(self.observer.conditions, hd, sliding_condition(
             beta=c.beta, delta0=c.delta0, fc1=model.fc1, m1=model.m1, w1_bound=c.w1_bound))
-        prm = self.law.fill(np.zeros(kernel.PARAMS))
-        prm[:kernel.OBS_PARAMS] = self.observer.op
+        prm = self.law.fill(self.params)
         prm[kernel.G1:kernel.G1 + 4] = gain
-        prm[[kernel.KI3, kernel.I3_ZONE, kernel.I3_VMAX, kernel.PERIOD, kernel.MAX_GAP,
-             kernel.WARMUP, kernel.RIG_TIME, kernel.S0_LITERAL]] = (
-            ki3, c.i3_zone, c.i3_vmax, self.period, self.max_gap, self.warmup, self.rig_time,
-            surface.s0 == "paper-literal")
-        self.params = prm
-        """The kernel's parameters (:mod:`ecp210.control.kernel` layout)."""
-        self.state = np.zeros(kernel.STATE)
-        """The kernel's state; the observer's estimate is a view of its first entries."""
-        self.observer.ob = self.state[:kernel.OBS_STATE]
-        self._sig = np.zeros(kernel.SIGNALS)
-
-    def reset(self, sample: Sample) -> None:
-        """Observer start from this sample; integrators and warm-up restart at the next step."""
-        kernel.controller_reset(self.state, self.params, sample.x1, sample.x2)
+        prm[[kernel.KI3, kernel.I3_ZONE, kernel.I3_VMAX, kernel.S0_LITERAL, kernel.LAW]] = (
+            ki3, c.i3_zone, c.i3_vmax, surface.s0 == "paper-literal", kernel.SLIDING_LAW)
 
     def step(self, t: float, sample: Sample) -> Output:
         """One tick of (44), (14), (42), (16) and (15)."""
@@ -193,23 +172,10 @@ class PIDController(_Base):
         with_d = name != "pi"
         self.fields = PD_FIELDS if with_d else PI_FIELDS
         self.design = Design(self.observer.conditions, None, None)
-        prm = PI(kp=kp, ki=ki, umax=umax).fill(np.zeros(kernel.PARAMS))
-        prm[:kernel.OBS_PARAMS] = self.observer.op
-        prm[[kernel.KD, kernel.CART1, kernel.WITH_D, kernel.PERIOD, kernel.MAX_GAP,
-             kernel.WARMUP, kernel.RIG_TIME, kernel.LAW]] = (
-            kd, name in ("pd1", "pid1"), with_d, self.period, self.max_gap, self.warmup,
-            self.rig_time, kernel.PID_LAW)
-        self.params = prm
-        """The kernel's parameters (:mod:`ecp210.control.kernel` layout)."""
-        self.state = np.zeros(kernel.STATE)
-        """The kernel's state; the observer's estimate is a view of its first entries."""
-        self.observer.ob = self.state[:kernel.OBS_STATE]
-        self._sig = np.zeros(kernel.SIGNALS)
+        prm = PI(kp=kp, ki=ki, umax=umax).fill(self.params)
+        prm[[kernel.KD, kernel.CART1, kernel.WITH_D, kernel.LAW]] = (
+            kd, name in ("pd1", "pid1"), with_d, kernel.PID_LAW)
         self._n = len(self.fields)
-
-    def reset(self, sample: Sample) -> None:
-        """Observer start from this sample; integrators and warm-up restart at the next step."""
-        kernel.controller_reset(self.state, self.params, sample.x1, sample.x2)
 
     def step(self, t: float, sample: Sample) -> Output:
         """One PI / PD / PID tick."""
@@ -256,10 +222,12 @@ class StateFeedbackController(_Base):
         ob = self.observer
         est = self.estimator
         e1, e2, e3, e4 = est.correct(q1, q3)
-        if self.active or t >= self.t_on:
-            if self.active and not self.winding:
+        st = self.state
+        active = bool(st[kernel.ACTIVE])
+        if active or t >= st[kernel.T_ON]:
+            if active and not self.winding:
                 self.z += h * self.q3_prev
-            self.active = True
+            st[kernel.ACTIVE] = 1.0
             k = self.K
             u_fb = -(k[0] * e1 + k[1] * e2 + k[2] * e3 + k[3] * e4 + k[4] * self.z)
             umax = self.umax
@@ -270,7 +238,7 @@ class StateFeedbackController(_Base):
             u = u_fb = 0.0
             warm = 1.0
         est.predict(u)
-        self.u = u
+        st[kernel.U] = u
         self.q3_prev = q3
         return Output(u, (self.x1d, self.x2d, q1, ob.q2, q3, ob.q4, ob.q1, ob.q2, ob.q3, ob.q4,
                           0.0, 0.0, 0.0, e1, e2, e3, e4, self.z, u_fb, warm), e2, e4)
