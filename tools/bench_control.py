@@ -1,14 +1,14 @@
 """Per-tick cost of ``Controller.step`` (issue 3): p50/p99 per controller, as a ratio to a
 reference measured in the same run.
 
-    python tools/bench_control.py [--ticks 20000] [--repeat 5] [--write]
+    python tools/bench_control.py [--ticks 20000] [--repeat 5] [--no-write]
 
 The samples are recorded once from a closed-loop run of ``configs/paper.toml`` (plant, encoder,
 the paper's controller), then replayed into a fresh controller of each kind, timing every
 ``step`` with ``perf_counter_ns`` and the garbage collector off (as the loop runs it). The
 reference is a trivial Python call ``ref(t, sample)`` timed the same way, so the ratio carries
 the timer and call overhead on both sides and is comparable across machines. Goal: step p99
-<= 20 µs here. ``--write`` replaces the ``## control`` section of docs/benchmarks.md.
+<= 20 µs here. The ``## control`` section of docs/benchmarks.md is replaced (``--no-write``: not).
 """
 
 from __future__ import annotations
@@ -112,7 +112,7 @@ def report(ticks: int, repeat: int) -> str:
     lines = [
         "## control",
         "",
-        f"`python tools/bench_control.py --ticks {ticks} --repeat {repeat} --write` "
+        f"`python tools/bench_control.py --ticks {ticks} --repeat {repeat}` "
         f"(Python {platform.python_version()}, {platform.machine()}, "
         f"{time.strftime('%Y-%m-%d')}). Per-tick cost of `Controller.step` on samples "
         "recorded from the paper's closed loop; reference = a trivial Python call "
@@ -134,11 +134,11 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ticks", type=int, default=20000, help="samples per pass")
     ap.add_argument("--repeat", type=int, default=5, help="passes")
-    ap.add_argument("--write", action="store_true", help="update docs/benchmarks.md")
+    ap.add_argument("--no-write", action="store_true", help="do not edit docs/benchmarks.md")
     args = ap.parse_args(argv)
     section = report(args.ticks, args.repeat)
     print(section, end="")
-    if args.write:
+    if not args.no_write:
         write_section(section)
     return 0
 

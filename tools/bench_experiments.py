@@ -6,7 +6,7 @@ and ``batch`` split over ``--jobs`` processes; reports wall time per simulated s
 the ratio to the reference, and checks that the metrics agree. Figures vary with the machine's
 load; only the ratios mean something.
 
-    python tools/bench_experiments.py [--scenarios 40] [--duration 2] [--write]
+    python tools/bench_experiments.py [--scenarios 40] [--duration 2] [--no-write]
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=2.0, help="scenario length (s)")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--controller", default="robust", choices=sorted(VARIANTS))
-    ap.add_argument("--write", action="store_true", help="update docs/benchmarks.md")
+    ap.add_argument("--no-write", action="store_true", help="do not edit docs/benchmarks.md")
     args = ap.parse_args()
     cfg = experiment_config(EXPERIMENTS[0], VARIANTS[args.controller], args.duration)
     grid = Grid.make((args.scenarios, 1, 1, 1))
@@ -72,7 +72,7 @@ def main() -> int:
     lines.append("")
     text = "\n".join(lines)
     print(text)
-    if args.write:
+    if not args.no_write:
         write_section(text)
     return 0 if agree else 1
 

@@ -2,9 +2,9 @@
 boxes the conformance suite checks (Python emulator, C core on the host, ARM binary under QEMU)
 as ratios to the Python emulator's, and each box's clock against the wall clock.
 
-    python tools/bench_firmware.py [--seconds 5] [--polls 2000] [--write]
+    python tools/bench_firmware.py [--seconds 5] [--polls 2000] [--no-write]
 
-``--write`` puts the table into docs/benchmarks.md (section "firmware"). Needs ``make -C
+The table goes into docs/benchmarks.md (section "firmware"; ``--no-write``: not). Needs ``make -C
 firmware host qemu`` and qemu-system-arm.
 """
 
@@ -92,7 +92,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=5.0, help="clock comparison span (s)")
     ap.add_argument("--polls", type=int, default=2000, help="round trips per box")
-    ap.add_argument("--write", action="store_true", help="update docs/benchmarks.md")
+    ap.add_argument("--no-write", action="store_true", help="do not edit docs/benchmarks.md")
     args = ap.parse_args()
     results = {}
     for name, argv in BOXES.items():
@@ -113,7 +113,7 @@ def main() -> None:
         "| box | median µs | p99 µs | median / Python | box clock / wall |",
         "|---|---|---|---|---|", *rows])
     print(text)
-    if args.write:
+    if not args.no_write:
         write_section(text)
 
 
