@@ -51,7 +51,10 @@ class _State(ctypes.Structure):
                 ("trips", ctypes.c_uint32), ("commands", ctypes.c_uint32),
                 ("ignored", ctypes.c_uint32), ("samples", ctypes.c_uint32),
                 ("frames", ctypes.c_uint32), ("crc_errors", ctypes.c_uint32),
-                ("bad_frames", ctypes.c_uint32), ("enc", ctypes.c_int32 * 2)]
+                ("bad_frames", ctypes.c_uint32), ("enc", ctypes.c_int32 * 2),
+                ("version", ctypes.c_uint16), ("tick_seq", ctypes.c_uint16),
+                ("stream_us", ctypes.c_uint32), ("next_us", ctypes.c_uint32),
+                ("ticks", ctypes.c_uint32)]
 
 
 @dataclass(frozen=True)
@@ -71,7 +74,7 @@ class BoxState:
     commands: int
     """Valid CMDs within a session."""
     ignored: int
-    """Valid CMDs outside a session."""
+    """Valid CMDs outside a session and STREAMs outside a version 2 session."""
     samples: int
     """POLLs answered."""
     frames: int
@@ -81,6 +84,16 @@ class BoxState:
     """Serial frames dropped for anything but the CRC, and rig -> host frames sent to it."""
     enc: tuple[int, int]
     """Extended 32-bit positions (counts)."""
+    version: int
+    """The session's protocol version (1 without a session)."""
+    tick_seq: int
+    """Seq of the next TICK (v2)."""
+    stream_us: int
+    """Stream period in force (µs; 0: not streaming)."""
+    next_us: int
+    """Latch instant of the next TICK (rig clock, µs, wraps at 2^32)."""
+    ticks: int
+    """TICKs sent since power-up."""
 
 
 _lib: ctypes.CDLL | None = None
@@ -192,4 +205,5 @@ class CBox:
         self._lib.host_state(ctypes.byref(s))
         return BoxState(bool(s.session), bool(s.enabled), bool(s.saturated), s.latched, s.dac,
                         s.cmd_seq, s.watchdog_us, s.trips, s.commands, s.ignored, s.samples,
-                        s.frames, s.crc_errors, s.bad_frames, (s.enc[0], s.enc[1]))
+                        s.frames, s.crc_errors, s.bad_frames, (s.enc[0], s.enc[1]), s.version,
+                        s.tick_seq, s.stream_us, s.next_us, s.ticks)

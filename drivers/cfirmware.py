@@ -5,7 +5,8 @@
 protocol logic replaced by the C core: it keeps the model's plant, encoders and actuator, hands
 the C box the plant's encoder counts through the HAL (as 16-bit counters, so the core's wrap
 handling runs on every negative position) and applies the DAC counts the box writes.
-:class:`CSerialEmulator` passes the line's bytes to the C core unparsed.
+:class:`CSerialEmulator` passes the line's bytes to the C core unparsed; the core's own stream
+timer (protocol v2) sends its TICKs from the service passes the emulator runs.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from typing import Any
 from ecp210.drivers.cbox import CBox
 from ecp210.drivers.emulator import SerialEmulator
 from ecp210.drivers.firmware import DAC_FULL_SCALE, Firmware
-from ecp210.drivers.protocol import PROTOCOL_VERSION
+from ecp210.drivers.protocol import PROTOCOL_STREAM, PROTOCOL_VERSION
 from ecp210.errors import ConfigError
 from ecp210.sim.settings import PlantSettings
 
@@ -37,7 +38,8 @@ class CFirmware(Firmware):
                         max_counts=min(DAC_FULL_SCALE,
                                        math.floor(limit / self.newtons_per_count * (1 + 1e-12))),
                         watchdog_us=round(self.watchdog * 1e6), name=self.name)
-        self._now_us = 0
+        self.now_us = 0
+        """The box's clock (µs since the emulator started, not wrapped)."""
 
     def _inputs(self, t: float, estop: bool = False) -> None:
         """The plant's state on the HAL, at rig time ``t`` or the latest time given so far
@@ -45,8 +47,8 @@ class CFirmware(Firmware):
         clock, like a real one, never runs backwards)."""
         st = self.plant.state
         enc1, enc2 = self.encoder.counts(st.x1, st.x2)
-        self._now_us = max(self._now_us, round(t * 1e6))
-        self.box.inputs(self._now_us, enc1, enc2, estop=estop,
+        self.now_us = max(self.now_us, round(t * 1e6))
+        self.box.inputs(self.now_us, enc1, enc2, estop=estop,
                         limit=self.at_limit(st.x1, st.x2))
 
     def advance(self, t: float) -> None:
@@ -94,15 +96,16 @@ class CSerialEmulator(SerialEmulator):
     unparsed, so no single incoming frame can be dropped), the others act as in Python."""
 
     firmware: CFirmware
-    versions = (PROTOCOL_VERSION,)
-    """The C core speaks version 1 only so far (no STREAM/TICK)."""
+    versions = (PROTOCOL_VERSION, PROTOCOL_STREAM)
+    """The versions the C core serves on the serial wire."""
 
     def __init__(self, plant: PlantSettings, **kwargs: Any) -> None:
         super().__init__(plant, model=CFirmware, **kwargs)
 
-    def feed(self, data: bytes, now: float) -> None:
+    def _collect(self, out: bytes, now: float) -> None:
+        """After a call into the C box at rig time ``now``: its counters and stream timer
+        mirrored here, what it sent queued."""
         fw = self.firmware
-        out = fw.serial(now, data)
         state = fw.box.state()
         if state.session and self.session_start is None:
             self.session_start = now
@@ -112,14 +115,28 @@ class CSerialEmulator(SerialEmulator):
         st.commands, st.ignored, st.polls = state.commands, state.ignored, state.samples
         st.frames, st.crc_errors, st.protocol_errors = (state.frames, state.crc_errors,
                                                         state.bad_frames)
+        st.ticks = state.ticks
+        self.stream_us = state.stream_us
+        ahead = (state.next_us - fw.now_us) & 0xFFFFFFFF  # the box's 32-bit clock, unwrapped
+        self._next_us = fw.now_us + (ahead - (1 << 32) if ahead >= 1 << 31 else ahead)
         if out:
             self.reply(out)
 
+    def feed(self, data: bytes, now: float) -> None:
+        self._collect(self.firmware.serial(now, data), now)
+
+    def advance(self, now: float) -> None:
+        """The C box serviced up to rig time ``now``: its stream timer may have sent a TICK."""
+        self.firmware.advance(now)
+        self._collect(self.firmware.sent(), now)
+
+    def stream_tick(self) -> None:
+        """Service the C box at the latch instant due: its timer sends the TICK."""
+        self.advance(self._next_us * 1e-6)
+
     def send_fault(self, code: int, detail: str, info: int = 0) -> None:
         """The C box sends its own FAULT frame (its text, not ``detail``)."""
-        out = self.firmware.sent()
-        if out:
-            self.reply(out)
+        self._collect(self.firmware.sent(), self.firmware.now_us * 1e-6)
 
     def transmit(self, item: Any) -> None:
         self.write(item)

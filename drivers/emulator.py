@@ -185,15 +185,14 @@ class EmulatorBase:
                     estop = False
                     self.firmware.rig_fault(now, 2)
                     self.send_fault(2, "emergency stop pressed")
-                while self.stream_us and self._next_us <= now * 1e6:
-                    self.stream_tick()
+                self.run_stream(now)
                 while self._outbox and self._outbox[0][0] <= now:
                     self.transmit(heapq.heappop(self._outbox)[2])
                 wait = TICK if not self._outbox else min(TICK, self._outbox[0][0] - now)
                 if self.stream_us:
                     wait = min(wait, self._next_us * 1e-6 - now)
                 self.receive(max(wait, 0.0))
-                self.firmware.advance(self.now())
+                self.advance(self.now())
         finally:
             self.stats.watchdog_trips = self.firmware.trips
             self.stats.rig_faults = self.firmware.rig_faults
@@ -208,6 +207,16 @@ class EmulatorBase:
         self.firmware.protocol = version if ok else PROTOCOL_VERSION
         self.stream_us = 0  # every HELLO stops a stream
         return ok
+
+    def advance(self, now: float) -> None:
+        """The box's own work between frames up to rig time ``now`` (plant, watchdog)."""
+        self.firmware.advance(now)
+
+    def run_stream(self, now: float) -> None:
+        """Every TICK whose latch instant is due by rig time ``now``, oldest first: none is
+        skipped (``docs/protocol.md`` section 7, rule 8)."""
+        while self.stream_us and self._next_us <= round(now * 1e6):
+            self.stream_tick()
 
     def start_stream(self, period_us: int, now: float) -> None:
         """A STREAM of a v2 session: the first latch one period from now (0 stops)."""

@@ -86,6 +86,9 @@ class RunResult:
     period: float
     x2d: float
     realtime: bool
+    clock: str = ""
+    """The clock that ran (``lockstep``, ``realtime`` or ``hardware``, :data:`CLOCK_WORDS`);
+    empty: named by ``realtime``."""
     fault_reason: str = ""
     fault_detail: str = ""
     overruns: int = 0
@@ -151,7 +154,7 @@ class RunResult:
                          f"{m.steady_error * 1e3:.3f} mm, overshoot {m.overshoot * 1e3:.3f} mm, "
                          f"max |u| {m.u_max:.3f} N, u rms {m.u_rms:.3f} N, "
                          f"chattering {m.chattering:.1f} N/s, stuck {m.time_stuck:.2f} s")
-        mode = "real time" if self.realtime else "lockstep"
+        mode = CLOCK_WORDS[self.clock or ("realtime" if self.realtime else "lockstep")]
         lines.append(f"{self.n_ticks} ticks in {self.wall:.2f} s ({mode}, "
                      f"{self.speed:.1f}× real time); overruns {self.overruns}, missed ticks "
                      f"{self.missed}, clamped {self.clamped}")
@@ -431,8 +434,8 @@ class Executive:
         return RunResult(
             exit_code=code, status=status, message=message, fields=self.fields,
             data=self.recent(), period=self.period, x2d=self.config.controller.x2d,
-            realtime=self.clock.realtime, fault_reason=s.reason, fault_detail=s.detail,
-            overruns=self.overruns, missed=self.missed, clamped=s.clamped,
+            realtime=self.clock.realtime, clock=clock_name(self.clock), fault_reason=s.reason,
+            fault_detail=s.detail, overruns=self.overruns, missed=self.missed, clamped=s.clamped,
             last_push_us=self._last_push_us, wall=wall, rt=[str(k) for k in rt.knobs],
             telemetry=self._stats, n_ticks=self.i)
 

@@ -1,7 +1,7 @@
 """The C core (``firmware/``, host port) against the Python box model (``drivers/firmware.py`` +
 ``drivers/emulator.py``): the same seeded random streams of frames, garbage, time steps, cart
 positions and E-stop pulses go into both, and every output byte and the state after every event
-must be equal.
+must be equal -- versions 1 and 2 of the serial wire, the stream timer's TICKs included.
 
 Times advance in even microseconds and every watchdog period is odd, so no event falls exactly
 on a watchdog deadline (the model compares float seconds, the box integer µs).
@@ -31,6 +31,8 @@ from ecp210.drivers.protocol import (
     Info,
     Poll,
     SampleFrame,
+    Stream,
+    Tick,
     encode,
 )
 from ecp210.sim.settings import PlantSettings
@@ -89,6 +91,12 @@ def command_counts(rng: random.Random) -> int:
                        -32767, rng.randint(32000, 32767)))
 
 
+def stream_period(rng: random.Random) -> int:
+    """Stop, a period in range (its ends included), or one outside it."""
+    return rng.choice((0, 100, 1_000_000, rng.randint(100, 6_000), rng.randint(100, 6_000),
+                       rng.randint(0, 99), 1_000_001, rng.randint(1_000_001, 2**32 - 1)))
+
+
 def serial_event(rng: random.Random) -> bytes:
     """One burst of line bytes: a frame, several, part of one, or garbage."""
     r = rng.random()
@@ -98,10 +106,14 @@ def serial_event(rng: random.Random) -> bytes:
     elif r < 0.62:
         frame = Cmd(seq, command_counts(rng), rng.random() < 0.8)
     elif r < 0.68:
-        frame = Hello(1 if rng.random() < 0.85 else rng.randrange(65536), odd_watchdog(rng))
+        frame = Hello(rng.choice((1, 2)) if rng.random() < 0.85 else rng.randrange(65536),
+                      odd_watchdog(rng))
     elif r < 0.71:
         frame = rng.choice((Info(1, 1.0, 2.0, 3.0, 4.0, 5, "x"),
-                            SampleFrame(seq, 1, 2, 3, 4, 5), Fault(2, "e")))
+                            SampleFrame(seq, 1, 2, 3, 4, 5), Fault(2, "e"),
+                            Tick(seq, 1, 2, 3, 4, 5)))
+    elif r < 0.74:
+        frame = Stream(stream_period(rng))
     else:
         return garbage(rng)
     wire = DELIMITER + encode(frame)  # type: ignore[arg-type]
@@ -162,17 +174,23 @@ def same_state(py: Firmware, c: CFirmware) -> None:
 
 def test_the_c_core_matches_the_python_model_on_random_serial_streams() -> None:
     py, c, track = pair((SerialEmulator, CSerialEmulator), watchdog=DEFAULT_WATCHDOG, name=NAME)
-    py.versions = c.versions  # the C core speaks version 1 only so far
     lines: dict[object, bytearray] = {py: bytearray(), c: bytearray()}
     for em in (py, c):
         em.write = lines[em].extend  # type: ignore[method-assign]
     rng = random.Random(2010)
     cpm = py.firmware.encoder.counts_per_m1
     t_us = 0
-    frames = wraps = trips = 0
+    frames = wraps = trips = ticks = streamed = 0
+
+    def until(t: float) -> None:
+        """Both boxes' stream timers run up to rig time ``t`` (as the serve loop does)."""
+        for em in (py, c):
+            em.run_stream(t)
+
     for n in range(12_000):
         t_us += step_world(rng, track, cpm)
         now = t_us * 1e-6
+        until(now)
         if rng.random() < 0.01:
             for em in (py, c):
                 em.firmware.rig_fault(now, 2)
@@ -184,14 +202,19 @@ def test_the_c_core_matches_the_python_model_on_random_serial_streams() -> None:
             t_us += 2  # the rest of a cut burst arrives later
             for em in (py, c):
                 em.feed(data[:cut], now)
+            until(t_us * 1e-6)
+            for em in (py, c):
                 em.feed(data[cut:], t_us * 1e-6)
-                em.firmware.advance(t_us * 1e-6)  # as the serve loop does between reads
+                em.advance(t_us * 1e-6)  # as the serve loop does between reads
         assert lines[c] == lines[py], f"event {n} at {t_us} µs"
         same_state(py.firmware, c.firmware)
         assert c.stats == py.stats, f"event {n} at {t_us} µs"
         wraps += round(track.x1 * cpm) < 0
-        trips = c.firmware.box.state().trips
+        state = c.firmware.box.state()
+        trips, ticks = state.trips, state.ticks
+        streamed += bool(state.stream_us)
     assert frames >= 10_000 and wraps > 1000 and trips > 50
+    assert ticks > 5000 and streamed > 1000 and Tick.TYPE in lines[c]
 
 
 def test_the_c_core_matches_the_python_model_on_random_can_streams() -> None:

@@ -14,7 +14,7 @@ from firmware_build import build
 
 from ecp210.drivers.base import Status
 from ecp210.drivers.cbox import CBox
-from ecp210.drivers.protocol import DELIMITER, FRAMES, Hello, decode, encode
+from ecp210.drivers.protocol import DELIMITER, FRAMES, Cmd, Deframer, Hello, decode, encode
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "protocol.md"
 EXAMPLE = re.compile(r"^(\w+) (.*)\n\s+type\|payload\|crc\s*: ([0-9a-f ]+)\n"
@@ -65,18 +65,43 @@ def test_the_host_reads_and_writes_each_example(version: int, name: str) -> None
     assert encode(frame) == wire  # type: ignore[arg-type]
 
 
-def test_the_c_box_answers_the_examples_with_the_example_bytes() -> None:
+def example_box(info: dict[str, object]) -> CBox:
+    """The C box configured with an INFO example's scales and name."""
     build("host")
-    info = EXAMPLES["INFO"][0]
-    box = CBox(counts_per_m1=float(info["counts_per_m1"]),  # type: ignore[arg-type]
-               counts_per_m2=float(info["counts_per_m2"]),  # type: ignore[arg-type]
-               newtons_per_count=float(info["newtons_per_count"]),  # type: ignore[arg-type]
-               force_limit=float(info["force_limit"]),  # type: ignore[arg-type]
-               max_counts=12_500, watchdog_us=20_000, name=str(info["name"]))
+    return CBox(counts_per_m1=float(info["counts_per_m1"]),  # type: ignore[arg-type]
+                counts_per_m2=float(info["counts_per_m2"]),  # type: ignore[arg-type]
+                newtons_per_count=float(info["newtons_per_count"]),  # type: ignore[arg-type]
+                force_limit=float(info["force_limit"]),  # type: ignore[arg-type]
+                max_counts=12_500, watchdog_us=20_000, name=str(info["name"]))
+
+
+def test_the_c_box_answers_the_examples_with_the_example_bytes() -> None:
+    box = example_box(EXAMPLES["INFO"][0])
     box.inputs(123_456, -1000, 2000)
     box.service()
     for name in ("HELLO", "CMD", "POLL"):
         box.serial(DELIMITER + EXAMPLES[name][2])
     assert box.sent() == b"".join(DELIMITER + EXAMPLES[n][2] for n in ("INFO", "SAMPLE"))
-    box.serial(DELIMITER + encode(Hello(2, 0)))  # the FAULT example's version
+    box.serial(DELIMITER + encode(Hello(3, 0)))  # the FAULT example's version
     assert box.sent().startswith(DELIMITER + EXAMPLES["FAULT"][2] + DELIMITER)
+
+
+def test_the_c_box_streams_the_version_2_examples() -> None:
+    """HELLO v2 and STREAM 1 ms at 116456 µs: T_7 = 116456 + 8 ms = 124456 µs, after a CMD seq 6
+    (the TICK example's cmd_seq)."""
+    box = example_box(EXAMPLES_V2["INFO"][0])
+    box.inputs(116_456, -1000, 2000)
+    box.service()
+    box.serial(DELIMITER + EXAMPLES_V2["HELLO"][2])
+    assert box.sent() == DELIMITER + EXAMPLES_V2["INFO"][2]
+    box.serial(DELIMITER + EXAMPLES_V2["STREAM"][2])
+    sent = b""
+    for t_us in range(116_456, 124_457, 100):  # service passes at 10 kHz
+        box.inputs(t_us, -1000, 2000)
+        if t_us == 123_056:
+            box.serial(DELIMITER + encode(Cmd(6, -2, True)))
+        box.service()
+        sent += box.sent()
+    ticks = [decode(c) for c in Deframer().feed(sent)]
+    assert [t.seq for t in ticks] == list(range(8))  # type: ignore[union-attr]
+    assert sent.endswith(DELIMITER + EXAMPLES_V2["TICK"][2])

@@ -19,6 +19,7 @@ from ecp210.drivers import open_driver
 from ecp210.drivers.base import RawSample, Status
 from ecp210.drivers.cfirmware import CSerialEmulator
 from ecp210.drivers.emulator import Faults, SerialEmulator
+from ecp210.drivers.protocol import PROTOCOL_VERSION
 from ecp210.errors import ConfigError, DriverConfigError, DriverInitializationError
 from ecp210.rig.clock import HardwareClock, RealTimeClock
 from ecp210.rig.config import dump_config, load_config
@@ -135,8 +136,12 @@ def test_a_bad_overrun_policy_is_a_config_error() -> None:
 # -- the serial driver with stream=1 --------------------------------------------------------
 
 
-def test_lost_ticks_are_counted_as_gaps_in_the_box_count(serve: Callable) -> None:
-    em = serve(SerialEmulator(PlantSettings(), faults=Faults(drop=0.05, seed=3)))
+@pytest.mark.parametrize("box", ["python", "c"])
+def test_lost_ticks_are_counted_as_gaps_in_the_box_count(serve: Callable, box: str) -> None:
+    if box == "c":
+        build("host")
+    kind = CSerialEmulator if box == "c" else SerialEmulator
+    em = serve(kind(PlantSettings(), faults=Faults(drop=0.05, seed=3)))
     drv = open_driver(em.url + "?stream=1&watchdog=1&max_errors=50", period=PERIOD)
     seqs = []
     with drv:
@@ -153,8 +158,9 @@ def test_lost_ticks_are_counted_as_gaps_in_the_box_count(serve: Callable) -> Non
 
 
 def test_stream_1_is_refused_by_a_version_1_box_with_a_hint_to_poll(serve: Callable) -> None:
-    build("host")
-    em = serve(CSerialEmulator(PlantSettings()))
+    v1 = SerialEmulator(PlantSettings())
+    v1.versions = (PROTOCOL_VERSION,)  # a box that knows no STREAM
+    em = serve(v1)
     drv = open_driver(em.url + "?stream=1", period=PERIOD)
     with pytest.raises(DriverInitializationError, match="stream=0"):
         drv.open()
@@ -198,11 +204,12 @@ def test_a_hardware_clock_the_driver_cannot_pace_is_a_config_error(serve: Callab
 # -- a streamed run beside a polled one -----------------------------------------------------
 
 
-def run_through(tmp_path: Path, query: str) -> tuple[Any, str]:
+def run_through(tmp_path: Path, query: str, box: str) -> tuple[Any, str]:
     cfg = tmp_path / "patient.toml"
     cfg.write_text(dump_config(load_config("paper").with_overrides(
         loop={"max_missed": 1000}, safety={"stale_ticks": 1000})))
-    em = subprocess.Popen([sys.executable, "-m", "ecp210", "emulate", "serial"],
+    em = subprocess.Popen([sys.executable, "-m", "ecp210", "emulate", "serial",
+                           *(["--firmware", "c"] if box == "c" else [])],
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     url = em.stdout.readline().strip()  # type: ignore[union-attr]
     out = tmp_path / f"run{len(query)}.mcap"
@@ -220,12 +227,17 @@ def run_through(tmp_path: Path, query: str) -> tuple[Any, str]:
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("box", ["python", "c"])
 def test_a_streamed_run_logs_the_box_clock_one_period_apart_and_reaches_the_setpoint(
-        tmp_path: Path) -> None:
+        tmp_path: Path, box: str) -> None:
+    """Against the Python box and the C firmware's host build (``--firmware c``)."""
+    if box == "c":
+        build("host")
     x2d = load_config("paper").controller.x2d
-    polled, polled_err = run_through(tmp_path, "")
-    streamed, err = run_through(tmp_path, "&stream=1")
+    polled, polled_err = run_through(tmp_path, "", box)
+    streamed, err = run_through(tmp_path, "&stream=1", box)
     assert "hardware clock" in err.splitlines()[0] and "real time" in polled_err.splitlines()[0]
+    assert "(hardware clock," in err and "(real time," in polled_err  # the end summary too
     t = streamed.ticks
     # How many ticks each path holds depends on this machine's stalls (after a stall the box's
     # queued samples arrive in a burst and the skip policy runs the newest: under injected

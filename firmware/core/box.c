@@ -30,6 +30,11 @@ void box_init(box_t *b, const box_config_t *cfg)
 {
     b->cfg = *cfg;
     b->session = false;
+    b->version = BOX_PROTOCOL_VERSION;
+    b->stream_us = 0;
+    b->next_us = 0;
+    b->tick_seq = 0;
+    b->ticks = 0;
     b->estop_was_open = false;
     b->watchdog_us = cfg->watchdog_us;
     b->cmd_seq = 0;
@@ -70,9 +75,11 @@ uint8_t box_service(box_t *b)
     return fault;
 }
 
-bool box_hello(box_t *b, uint16_t version, uint32_t watchdog_us)
+bool box_open(box_t *b, uint16_t version, uint16_t max_version, uint32_t watchdog_us)
 {
-    b->session = version == BOX_PROTOCOL_VERSION;
+    b->session = version >= BOX_PROTOCOL_VERSION && version <= max_version;
+    b->version = b->session ? version : (uint16_t)BOX_PROTOCOL_VERSION;
+    b->stream_us = 0; /* every HELLO stops the stream (section 7, rule 9) */
     b->watchdog_us = !watchdog_us ? b->cfg.watchdog_us
                      : (watchdog_us > BOX_WATCHDOG_MAX_US ? BOX_WATCHDOG_MAX_US : watchdog_us);
     b->cmd_seq = 0;
@@ -80,6 +87,26 @@ bool box_hello(box_t *b, uint16_t version, uint32_t watchdog_us)
     disable(b);
     apply(b);
     return b->session;
+}
+
+bool box_hello(box_t *b, uint16_t version, uint32_t watchdog_us)
+{
+    return box_open(b, version, BOX_PROTOCOL_VERSION, watchdog_us);
+}
+
+box_stream_t box_stream(box_t *b, uint32_t period_us)
+{
+    if (!b->session || b->version < BOX_PROTOCOL_STREAM) {
+        b->ignored++;
+        return BOX_STREAM_IGNORED;
+    }
+    if (period_us && (period_us < BOX_STREAM_MIN_US || period_us > BOX_STREAM_MAX_US)) {
+        return BOX_STREAM_BAD_PERIOD;
+    }
+    b->stream_us = period_us;
+    b->next_us = hal_now_us() + period_us;
+    b->tick_seq = 0;
+    return BOX_STREAM_OK;
 }
 
 void box_command(box_t *b, uint16_t seq, int16_t counts, bool enable)
@@ -102,10 +129,9 @@ void box_command(box_t *b, uint16_t seq, int16_t counts, bool enable)
     apply(b);
 }
 
-void box_sample(box_t *b, box_sample_t *s)
+/* Encoders, cmd_seq and status now, into `s` (its t_us is the caller's). */
+static void latch(box_t *b, box_sample_t *s)
 {
-    b->samples++;
-    s->t_us = hal_now_us();
     for (unsigned ch = 0; ch < 2; ch++) {
         s->enc[ch] = encoder_update(&b->enc[ch], hal_encoder_raw(ch));
     }
@@ -120,4 +146,26 @@ void box_sample(box_t *b, box_sample_t *s)
     if (hal_limit_active()) {
         s->status |= ST_LIMIT;
     }
+}
+
+void box_sample(box_t *b, box_sample_t *s)
+{
+    b->samples++;
+    s->t_us = hal_now_us();
+    latch(b, s);
+}
+
+bool box_tick(box_t *b, uint16_t *seq, box_sample_t *s)
+{
+    /* signed: due once the clock has reached T_n (wrap-safe for periods below 2^31 us) */
+    if (!b->stream_us || (int32_t)(hal_now_us() - b->next_us) < 0) {
+        return false;
+    }
+    b->ticks++;
+    latch(b, s);
+    s->t_us = b->next_us;
+    *seq = b->tick_seq;
+    b->next_us += b->stream_us;
+    b->tick_seq++;
+    return true;
 }

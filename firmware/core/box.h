@@ -1,6 +1,6 @@
-/* The box's state machine (docs/protocol.md, section 2): session, enable, latch, watchdog,
- * faults, command clipping, encoder latching. Wire-independent: serial_link.c and can_link.c
- * turn frames into these calls. */
+/* The box's state machine (docs/protocol.md, sections 2 and 7): session and its version,
+ * enable, latch, watchdog, faults, command clipping, encoder latching, the stream timer of
+ * version 2. Wire-independent: serial_link.c and can_link.c turn frames into these calls. */
 #ifndef ECP210_BOX_H
 #define ECP210_BOX_H
 
@@ -9,7 +9,10 @@
 
 #include "encoder.h"
 
-#define BOX_PROTOCOL_VERSION 1u
+#define BOX_PROTOCOL_VERSION 1u /* polled (v1): every wire */
+#define BOX_PROTOCOL_STREAM 2u  /* v1 + box-timed streaming (v2): the serial wire */
+#define BOX_STREAM_MIN_US 100u
+#define BOX_STREAM_MAX_US 1000000u
 #define BOX_NAME_LEN 16u
 #define BOX_WATCHDOG_MAX_US 60000000u /* a HELLO asking for more gets this (reported in INFO) */
 
@@ -39,7 +42,7 @@ typedef struct {
     char name[BOX_NAME_LEN]; /* UTF-8, NUL padded */
 } box_config_t;
 
-/* One latched sample: what SAMPLE carries. */
+/* One latched sample: what SAMPLE (and TICK) carries. */
 typedef struct {
     uint16_t cmd_seq;
     uint32_t t_us;
@@ -50,6 +53,7 @@ typedef struct {
 typedef struct {
     box_config_t cfg;
     bool session;         /* a HELLO with a supported version was received */
+    uint16_t version;     /* the session's protocol version (1 without a session) */
     bool enabled;         /* a CMD with enable = 1 was obeyed since the last disable */
     bool saturated;       /* the last obeyed command was clipped */
     bool estop_was_open;  /* E-stop input at the previous service call (edge detection) */
@@ -60,8 +64,12 @@ typedef struct {
     uint32_t watchdog_us; /* period in force */
     uint32_t trips;       /* watchdog trips since power-up */
     uint32_t commands;    /* valid CMDs within a session since power-up */
-    uint32_t ignored;     /* valid CMDs outside a session */
+    uint32_t ignored;     /* valid CMDs outside a session, STREAMs outside a v2 session */
     uint32_t samples;     /* samples latched (POLLs answered) */
+    uint32_t stream_us;   /* stream period in force (v2); 0 = not streaming */
+    uint32_t next_us;     /* latch instant T_n of the next TICK (rig clock) */
+    uint16_t tick_seq;    /* n of the next TICK, modulo 2^16 */
+    uint32_t ticks;       /* TICKs latched since power-up */
     encoder_t enc[2];
 } box_t;
 
@@ -72,10 +80,28 @@ void box_init(box_t *b, const box_config_t *cfg);
  * received frame. Returns the FAULT code of a fault latched by this call (0 = none). */
 uint8_t box_service(box_t *b);
 
-/* A HELLO: disable, adopt `watchdog_us` (0 = the default, capped at BOX_WATCHDOG_MAX_US),
- * clear the latch. Returns whether
- * `version` is supported (it opens the session; otherwise the session ends). */
+/* A HELLO on a wire that serves versions 1 to `max_version`: stop the stream, disable, adopt
+ * `watchdog_us` (0 = the default, capped at BOX_WATCHDOG_MAX_US), clear the latch. Returns
+ * whether `version` is supported (it opens a session of that version; otherwise the session
+ * ends). */
+bool box_open(box_t *b, uint16_t version, uint16_t max_version, uint32_t watchdog_us);
+
+/* A HELLO on a version 1 wire (CAN): box_open up to BOX_PROTOCOL_VERSION. */
 bool box_hello(box_t *b, uint16_t version, uint32_t watchdog_us);
+
+/* Result of a STREAM frame. */
+typedef enum { BOX_STREAM_OK, BOX_STREAM_IGNORED, BOX_STREAM_BAD_PERIOD } box_stream_t;
+
+/* A valid STREAM(period_us) (protocol section 7, rule 8): outside a version 2 session ignored;
+ * 0 stops the stream; a period from BOX_STREAM_MIN_US to BOX_STREAM_MAX_US (re)starts it, the
+ * first latch one period from now, n = 0; any other period changes nothing. */
+box_stream_t box_stream(box_t *b, uint32_t period_us);
+
+/* The stream timer, called in every service pass after box_service: when the latch instant
+ * T_n is due, latch encoders, status and cmd_seq into `s` with t_us = T_n, set `*seq` = n,
+ * move the timer one period on and return true (one TICK per pass: a loop that fell behind
+ * sends the overdue ones in the next passes, none skipped). Otherwise false. */
+bool box_tick(box_t *b, uint16_t *seq, box_sample_t *s);
 
 /* A valid CMD (ignored outside a session). */
 void box_command(box_t *b, uint16_t seq, int16_t counts, bool enable);

@@ -25,6 +25,11 @@ void fw_service(void)
             can_link_send_fault(FAULT_ESTOP, 0);
         }
     }
+    uint16_t seq;
+    box_sample_t smp;
+    if ((wires & FW_WIRE_SERIAL) && box_tick(&box, &seq, &smp)) { /* the v2 stream timer */
+        serial_link_send_tick(seq, &smp);
+    }
 }
 
 void fw_serial_rx(const uint8_t *data, size_t len)

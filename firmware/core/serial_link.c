@@ -8,8 +8,8 @@
 #include "hal.h"
 #include "wire.h"
 
-enum { T_HELLO = 0x01, T_CMD = 0x02, T_POLL = 0x03, T_INFO = 0x81, T_SAMPLE = 0x82,
-       T_FAULT = 0x83 };
+enum { T_HELLO = 0x01, T_CMD = 0x02, T_POLL = 0x03, T_STREAM = 0x04, T_INFO = 0x81,
+       T_SAMPLE = 0x82, T_FAULT = 0x83, T_TICK = 0x84 };
 #define DETAIL_LEN 32u
 #define BODY_MAX (1u + 38u + 2u) /* the longest frame: INFO */
 
@@ -29,7 +29,7 @@ static void send_info(const box_t *b)
 {
     uint8_t f[BODY_MAX];
     f[0] = T_INFO;
-    put_u16(f + 1, BOX_PROTOCOL_VERSION);
+    put_u16(f + 1, b->version);
     put_f32(f + 3, b->cfg.counts_per_m1);
     put_f32(f + 7, b->cfg.counts_per_m2);
     put_f32(f + 11, b->cfg.newtons_per_count);
@@ -39,10 +39,11 @@ static void send_info(const box_t *b)
     send(f, 39);
 }
 
-void serial_link_send_sample(uint16_t seq, const box_sample_t *smp)
+/* SAMPLE or TICK: the same layout. */
+static void send_latched(uint8_t type, uint16_t seq, const box_sample_t *smp)
 {
     uint8_t f[1u + 17u + 2u];
-    f[0] = T_SAMPLE;
+    f[0] = type;
     put_u16(f + 1, seq);
     put_u16(f + 3, smp->cmd_seq);
     put_u32(f + 5, smp->t_us);
@@ -50,6 +51,16 @@ void serial_link_send_sample(uint16_t seq, const box_sample_t *smp)
     put_u32(f + 13, (uint32_t)smp->enc[1]);
     f[17] = smp->status;
     send(f, 18);
+}
+
+void serial_link_send_sample(uint16_t seq, const box_sample_t *smp)
+{
+    send_latched(T_SAMPLE, seq, smp);
+}
+
+void serial_link_send_tick(uint16_t seq, const box_sample_t *smp)
+{
+    send_latched(T_TICK, seq, smp);
 }
 
 void serial_link_send_fault(uint8_t code, const char *detail)
@@ -63,24 +74,27 @@ void serial_link_send_fault(uint8_t code, const char *detail)
     send(f, 2u + n);
 }
 
-/* "version V unsupported; rig 1": at most 32 bytes for any V, so never cut. */
-static void send_version_fault(uint16_t version)
+/* FAULT(code) with the text `head` `value` `tail` (cut at 32 bytes like every detail). */
+static void send_number_fault(uint8_t code, const char *head, uint32_t value, const char *tail)
 {
-    static const char head[] = "version ";
-    static const char tail[] = " unsupported; rig 1";
-    char text[sizeof head + 5u + sizeof tail];
-    char digits[5];
-    size_t n = sizeof head - 1u, k = 0;
-    memcpy(text, head, n);
+    char text[DETAIL_LEN + 1u];
+    char digits[10];
+    size_t n = 0, k = 0;
+    while (*head && n < DETAIL_LEN) {
+        text[n++] = *head++;
+    }
     do {
-        digits[k++] = (char)('0' + version % 10u);
-        version = (uint16_t)(version / 10u);
-    } while (version);
-    while (k) {
+        digits[k++] = (char)('0' + value % 10u);
+        value /= 10u;
+    } while (value);
+    while (k && n < DETAIL_LEN) {
         text[n++] = digits[--k];
     }
-    memcpy(text + n, tail, sizeof tail); /* with its NUL */
-    serial_link_send_fault(FAULT_VERSION, text);
+    while (*tail && n < DETAIL_LEN) {
+        text[n++] = *tail++;
+    }
+    text[n] = 0;
+    serial_link_send_fault(code, text);
 }
 
 /* A frame with a valid CRC; returns whether its type and layout were valid for the rig. */
@@ -94,8 +108,8 @@ static bool serve(box_t *b, const uint8_t *f, size_t len)
             return false;
         }
         uint16_t version = get_u16(p);
-        if (!box_hello(b, version, get_u32(p + 2))) {
-            send_version_fault(version);
+        if (!box_open(b, version, BOX_PROTOCOL_STREAM, get_u32(p + 2))) {
+            send_number_fault(FAULT_VERSION, "version ", version, " unsupported; rig 1/2");
         }
         send_info(b);
         return true;
@@ -112,6 +126,15 @@ static bool serve(box_t *b, const uint8_t *f, size_t len)
         box_sample_t smp;
         box_sample(b, &smp);
         serial_link_send_sample(get_u16(p), &smp);
+        return true;
+    case T_STREAM:
+        if (n != 4u) {
+            return false;
+        }
+        uint32_t period = get_u32(p);
+        if (box_stream(b, period) == BOX_STREAM_BAD_PERIOD) {
+            send_number_fault(FAULT_OTHER, "stream period ", period, " us unsupported");
+        }
         return true;
     default:
         return port_serial_frame(f[0], p, n);
@@ -130,7 +153,7 @@ __attribute__((weak)) bool port_serial_frame(uint8_t type, const uint8_t *payloa
 static bool to_host(const uint8_t *f, size_t len)
 {
     size_t n = len - 1u;
-    return (f[0] == T_INFO && n == 38u) || (f[0] == T_SAMPLE && n == 17u)
+    return (f[0] == T_INFO && n == 38u) || ((f[0] == T_SAMPLE || f[0] == T_TICK) && n == 17u)
            || (f[0] == T_FAULT && n >= 1u && n <= 1u + DETAIL_LEN);
 }
 

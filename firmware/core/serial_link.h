@@ -1,4 +1,5 @@
-/* The serial wire (docs/protocol.md, section 3): COBS + CRC-16 frames to box calls and back. */
+/* The serial wire (docs/protocol.md, sections 3 and 7): COBS + CRC-16 frames to box calls and
+ * back; versions 1 and 2 (STREAM in, TICK out). */
 #ifndef ECP210_SERIAL_LINK_H
 #define ECP210_SERIAL_LINK_H
 
@@ -25,8 +26,11 @@ void serial_link_init(serial_link_t *s);
 /* Received bytes: every complete frame is served (box_service first, then the frame). */
 void serial_link_rx(serial_link_t *s, box_t *b, const uint8_t *data, size_t len);
 
-/* Send SAMPLE (seq = the POLL's; protocol v2 will call it from a timer too). */
+/* Send SAMPLE (seq = the POLL's). */
 void serial_link_send_sample(uint16_t seq, const box_sample_t *smp);
+
+/* Send TICK (v2; seq = the box's sample counter, smp->t_us = the latch instant T_n). */
+void serial_link_send_tick(uint16_t seq, const box_sample_t *smp);
 
 /* A valid frame of a type the protocol does not define, offered to the port (a test build's
  * debug frames, firmware/README.md); returns whether the port took it. The core's weak

@@ -40,6 +40,8 @@ typedef struct {
     uint32_t watchdog_us, last_cmd_us, trips, commands, ignored, samples;
     uint32_t frames, crc_errors, bad_frames;
     int32_t enc[2];
+    uint16_t version, tick_seq;
+    uint32_t stream_us, next_us, ticks;
 } host_state_t;
 
 uint32_t hal_now_us(void) { return host_io.now_us; }
@@ -97,4 +99,9 @@ void host_state(host_state_t *out)
     out->bad_frames = fw_serial()->bad_frames;
     out->enc[0] = b->enc[0].count;
     out->enc[1] = b->enc[1].count;
+    out->version = b->version;
+    out->tick_seq = b->tick_seq;
+    out->stream_us = b->stream_us;
+    out->next_us = b->next_us;
+    out->ticks = b->ticks;
 }
