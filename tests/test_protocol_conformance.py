@@ -9,9 +9,8 @@ pytest tests/test_protocol_conformance.py`` -- every command sent is 0 N, so the
 move (the cases that need moving carts or an E-stop press are skipped there; ``ecp210 rig check``
 covers them).
 
-The version 2 cases (box-timed streaming, ``docs/protocol.md`` section 7) run against the Python
-emulator only (or the real box), through their own fixture: the C firmware and its QEMU build
-speak version 1 so far.
+The version 2 cases (box-timed streaming, ``docs/protocol.md`` section 7) run against the same
+three boxes (or the real box, which must then speak version 2).
 """
 
 from __future__ import annotations
@@ -96,16 +95,17 @@ class RawLink:
     def expect(self, kind: type, timeout: float = PATIENCE) -> object:
         """The next frame of ``kind``; frames of other kinds and bad frames are skipped."""
         deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            self.chunks += self.deframer.feed(self.ser.read(256))
-            while self.chunks:
+        while True:
+            while self.chunks:  # what came already first: a stream's TICKs queue up
                 try:
                     frame = decode(self.chunks.pop(0))
                 except ProtocolError:
                     continue
                 if isinstance(frame, kind):
                     return frame
-        pytest.fail(f"no {kind.__name__} frame within {timeout} s")
+            if time.monotonic() >= deadline:
+                pytest.fail(f"no {kind.__name__} frame within {timeout} s")
+            self.chunks += self.deframer.feed(self.ser.read(max(1, self.ser.in_waiting)))
 
     def hello(self, version: int = PROTOCOL_VERSION, watchdog_us: int = WATCHDOG_US) -> Info:
         self.send(Hello(version, watchdog_us))
@@ -149,8 +149,11 @@ def rig_port() -> tuple[str, int]:
     return os.environ["ECP210_RIG_PORT"], int(os.environ.get("ECP210_RIG_BAUD", "1000000"))
 
 
-def boxes() -> list[str]:
-    return ["rig"] if os.environ.get("ECP210_RIG_PORT") else ["python", "c", "qemu"]
+def boxes() -> list[object]:
+    """The boxes to check; the ARM binary under QEMU is slow to start and real-time."""
+    if os.environ.get("ECP210_RIG_PORT"):
+        return ["rig"]
+    return ["python", "c", pytest.param("qemu", marks=pytest.mark.slow)]
 
 
 def start_emulator(*extra: str) -> tuple[subprocess.Popen[str], str]:
@@ -452,29 +455,14 @@ def estop_on_its_own_emulator(kind: str) -> None:
 STREAM_US = 1000
 
 
-@pytest.fixture(scope="module", params=["rig"] if os.environ.get("ECP210_RIG_PORT")
-                else ["python"])
-def v2link(request: pytest.FixtureRequest) -> Iterator[RawLink]:
-    """A link to a version 2 box; each case starts drained and ends with the stream off."""
-    proc = None
-    if request.param == "rig":
-        port, baud = rig_port()
-    else:
-        (proc, port), baud = start_emulator(), 1_000_000
-    link = RawLink(port, baud)
+@pytest.fixture
+def stream(link: RawLink) -> Iterator[RawLink]:
+    """A version 2 session, drained; the stream off at the end."""
+    link.send(Stream(0))
+    link.drain()
+    assert link.hello(PROTOCOL_STREAM).version == PROTOCOL_STREAM
     yield link
     link.send(Stream(0))
-    release(link, proc)
-
-
-@pytest.fixture
-def stream(v2link: RawLink) -> Iterator[RawLink]:
-    v2link.send(Stream(0))
-    v2link.drain()
-    assert v2link.hello(PROTOCOL_STREAM).version == PROTOCOL_STREAM
-    yield v2link
-    v2link.send(Stream(0))
-    v2link.send(Cmd(0xFFFF, 0, False))
 
 
 def ticks(link: RawLink, n: int) -> list[Tick]:
@@ -491,24 +479,53 @@ def no_tick(link: RawLink) -> bool:
     return False
 
 
-def test_v2_box_negotiates_version_2_and_still_serves_version_1(v2link: RawLink) -> None:
-    v2link.drain()
-    assert v2link.hello(PROTOCOL_STREAM).version == PROTOCOL_STREAM
-    assert v2link.hello(PROTOCOL_VERSION).version == PROTOCOL_VERSION
-    v2link.send(Stream(STREAM_US))  # ignored in a version 1 session
-    assert no_tick(v2link)
-    v2link.send(Cmd(3, 0, True))
-    s = v2link.poll(77)
+def test_v2_box_negotiates_version_2_and_still_serves_version_1(link: RawLink) -> None:
+    link.send(Stream(0))
+    assert link.hello(PROTOCOL_STREAM).version == PROTOCOL_STREAM
+    assert link.hello(PROTOCOL_VERSION).version == PROTOCOL_VERSION
+    link.send(Stream(STREAM_US))  # ignored in a version 1 session
+    assert no_tick(link)
+    link.send(Cmd(3, 0, True))
+    s = link.poll(77)
     assert s.seq == 77 and s.cmd_seq == 3 and s.status & Status.ENABLED
 
 
-def test_ticks_count_by_one_and_their_clock_steps_by_exactly_one_period(stream: RawLink) -> None:
-    stream.send(Stream(STREAM_US))
-    got = ticks(stream, 300)
-    assert got[0].seq == 0
+def consecutive(got: list[Tick], period_us: int) -> None:
+    """Each TICK one more in the box's count, its latch instant exactly one period later."""
     for a, b in itertools.pairwise(got):
         assert (b.seq - a.seq) & 0xFFFF == 1
-        assert (b.t_us - a.t_us) & 0xFFFFFFFF == STREAM_US
+        assert (b.t_us - a.t_us) & 0xFFFFFFFF == period_us
+
+
+@pytest.mark.parametrize("period_us", [STREAM_US, 2_501])
+def test_ticks_count_by_one_and_their_clock_steps_by_exactly_one_period(
+        stream: RawLink, period_us: int) -> None:
+    sent = time.monotonic()
+    stream.send(Stream(period_us))
+    got = ticks(stream, 300 if period_us == STREAM_US else 60)
+    came = time.monotonic()
+    assert got[0].seq == 0
+    consecutive(got, period_us)
+    # the box's clock runs at wall rate: the last latch lies within the time it took to come
+    assert (got[-1].t_us - got[0].t_us) / 1e6 <= 1.01 * (came - sent)
+
+
+def test_a_stream_restarted_counts_from_0_again(stream: RawLink) -> None:
+    stream.send(Stream(STREAM_US))
+    assert ticks(stream, 20)[-1].seq == 19
+    stream.send(Stream(2 * STREAM_US))
+    got = [t for t in ticks(stream, 40) if t.seq < 10]
+    restart = next(i for i, t in enumerate(got) if t.seq == 0)
+    consecutive(got[restart:restart + 5], 2 * STREAM_US)
+
+
+def test_an_unsupported_period_leaves_a_running_stream_as_it_was(stream: RawLink) -> None:
+    stream.send(Stream(STREAM_US))
+    ticks(stream, 5)
+    stream.send(Stream(99))
+    fault = stream.expect(Fault)
+    assert FAULT_CODES[fault.code] == "other"  # type: ignore[attr-defined]
+    consecutive(ticks(stream, 50), STREAM_US)
 
 
 def test_a_command_answering_tick_n_is_reported_by_a_later_tick(stream: RawLink) -> None:
@@ -518,6 +535,23 @@ def test_a_command_answering_tick_n_is_reported_by_a_later_tick(stream: RawLink)
     later = [t for t in ticks(stream, 200) if t.cmd_seq == n]
     assert later and later[0].status & Status.ENABLED
     assert all(t.cmd_seq == n for t in ticks(stream, 5))  # held: no newer CMD was sent
+
+
+def test_a_late_command_is_obeyed_when_it_arrives(stream: RawLink) -> None:
+    """CMD n sent after TICKs n+1.. were latched: those report the older cmd_seq, the ones
+    latched after its arrival report n, and the box obeys it (zero-order hold)."""
+    stream.hello(PROTOCOL_STREAM, 3 * WATCHDOG_US)  # a VM's stall must not trip it here
+    stream.send(Stream(STREAM_US))
+    stream.send(Cmd(1, 0, False))
+    n = ticks(stream, 5)[-1].seq
+    time.sleep(0.02)  # 20 periods late
+    stream.send(Cmd(n, 0, True))
+    got = ticks(stream, 80)
+    assert got[0].seq == (n + 1) & 0xFFFF  # latched before CMD n was sent:
+    assert got[0].cmd_seq == 1 and not got[0].status & Status.ENABLED  # the old command held
+    first = next(i for i, t in enumerate(got) if t.cmd_seq == n)
+    assert first >= 15  # about 20 periods late (a few of them in flight)
+    assert all(t.cmd_seq == n and t.status & Status.ENABLED for t in got[first:])
 
 
 def test_polls_are_answered_while_streaming(stream: RawLink) -> None:
