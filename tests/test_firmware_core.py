@@ -1,5 +1,6 @@
 """Unit tests of the C core (``firmware/core``) through its host port: encoder extension over
-16-bit counter wrap, the µs clock wrap, a held E-stop, clipping, the CAN link."""
+16-bit counter wrap, the µs clock wrap, a held E-stop, clipping, the CAN link, the stream timer
+of version 2 (late service passes, the clock wrap, CAN HELLOs)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ from firmware_build import build
 
 from ecp210.drivers.base import Status
 from ecp210.drivers.canmsg import CanCodec
-from ecp210.drivers.cbox import WIRE_CAN, CBox
+from ecp210.drivers.cbox import WIRE_CAN, WIRE_SERIAL, CBox
 from ecp210.drivers.protocol import (
     DELIMITER,
     Cmd,
@@ -17,6 +18,8 @@ from ecp210.drivers.protocol import (
     Hello,
     Poll,
     SampleFrame,
+    Stream,
+    Tick,
     decode,
     encode,
 )
@@ -139,3 +142,54 @@ def test_the_can_link_answers_in_the_dbc_layout() -> None:
     box.can(*codec.encode("HELLO", {"Version": 3, "Watchdog": 0}))
     first = box.sent_can()[0]
     assert codec.decode(*first) == ("FAULT", {"Code": 1, "Info": 1})
+
+
+def stream_from(box: CBox, t_us: int, period_us: int) -> None:
+    """A version 2 session and a stream started at ``t_us``."""
+    box.inputs(t_us, 0, 0)
+    box.service()
+    send(box, Hello(2, 100_000))
+    assert send(box, Stream(period_us)) == []
+
+
+def serviced(box: CBox, t_us: int, enc1: int = 0) -> list[Tick]:
+    box.inputs(t_us, enc1, 0)
+    box.service()
+    out = frames(box)
+    assert all(isinstance(f, Tick) for f in out)
+    return out  # type: ignore[return-value]
+
+
+def test_a_late_service_pass_sends_each_overdue_tick_on_its_own_grid_instant() -> None:
+    """Rule 8 and the catch-up of docs/protocol.md section 7: a loop 3.5 periods late sends the
+    overdue TICKs one per pass, oldest first, each stamped with its latch instant and carrying
+    the inputs of the pass that sent it; none is skipped."""
+    box = make_box()
+    stream_from(box, 10_000, 1000)
+    assert serviced(box, 10_999) == []  # T_0 = 11000
+    (t0,) = serviced(box, 11_040, 5)  # the first pass at or after T_0 latches it
+    assert (t0.seq, t0.t_us, t0.enc1) == (0, 11_000, 5)
+    late = [serviced(box, 15_500 + i, 40 + i) for i in range(6)]
+    assert [[(t.seq, t.t_us, t.enc1) for t in got] for got in late] == [
+        [(1, 12_000, 40)], [(2, 13_000, 41)], [(3, 14_000, 42)], [(4, 15_000, 43)], [], []]
+    (t5,) = serviced(box, 16_000, 9)
+    assert (t5.seq, t5.t_us, t5.enc1) == (5, 16_000, 9)  # back on the grid
+
+
+def test_the_stream_timer_runs_across_the_32_bit_clock_wrap() -> None:
+    start = 2**32 - 2_500
+    box = make_box(now_us=start)
+    stream_from(box, start, 1000)
+    got = [t for k in range(1, 8) for t in serviced(box, (start + k * 1000) & 0xFFFFFFFF)]
+    assert [t.seq for t in got] == list(range(7))
+    assert [t.t_us for t in got] == [(start + (k + 1) * 1000) & 0xFFFFFFFF for k in range(7)]
+
+
+def test_a_can_hello_stops_the_serial_stream_and_cannot_open_version_2() -> None:
+    box = make_box(wires=WIRE_SERIAL | WIRE_CAN)
+    stream_from(box, 1_000, 1000)
+    assert len(serviced(box, 2_000)) == 1
+    codec = CanCodec()
+    box.can(*codec.encode("HELLO", {"Version": 2, "Watchdog": 100_000}))
+    assert codec.decode(*box.sent_can()[0]) == ("FAULT", {"Code": 1, "Info": 1})  # CAN: v1
+    assert serviced(box, 5_000) == [] and box.state().stream_us == 0
