@@ -149,9 +149,11 @@ def test_lost_ticks_are_counted_as_gaps_in_the_box_count(serve: Callable, box: s
         for _ in range(400):
             s = drv.read(0.05)
             if not s.status & Status.STALE:
+                if not seqs:  # TICKs queued since the handshake and skipped for this one
+                    before = drv.stats.lost
                 seqs.append(s.seq)
             drv.write(0.0)
-        lost = drv.stats.lost
+        lost = drv.stats.lost - before
     steps = np.diff(seqs)
     assert np.all(steps >= 1)
     assert lost == int((steps - 1).sum()) > 0

@@ -6,8 +6,10 @@ paced at 1 kHz for ``--ticks`` ticks; the emulator runs in its own process (seri
 thread (python-can virtual, which is in-process only).
 
 Then polled and streamed serial side by side (protocol v1 POLL/SAMPLE against v2 box-timed
-TICKs, ``docs/protocol.md`` section 7): the same emulator process, the paper's loop run by the
-executive for ``--ticks`` ticks on each path in turn (real-time clock vs hardware clock).
+TICKs, ``docs/protocol.md`` section 7) for each box -- the Python emulator and the C firmware's
+host build (``ecp210 emulate serial --firmware c``, built here with ``make -C firmware host``):
+one emulator process per box, the paper's loop run by the executive for ``--ticks`` ticks on
+each path in turn (real-time clock vs hardware clock).
 
     python tools/bench_drivers.py [--ticks 3000] [--no-write] [--stream-only]
 
@@ -24,6 +26,7 @@ import sys
 import threading
 import time
 import tty
+from pathlib import Path
 
 import numpy as np
 from benchdoc import printed_section  # tools/ is on the path of a script in it
@@ -34,6 +37,9 @@ from ecp210.rig.config import load_config
 from ecp210.rig.session import build
 from ecp210.sim.settings import PlantSettings
 
+FIRMWARE = Path(__file__).resolve().parents[1] / "firmware"
+BOXES = {"Python box": (), "C firmware": ("--firmware", "c")}
+"""The boxes the polled and the streamed path are compared on: ``ecp210 emulate serial`` options."""
 ECHO = ("import os, sys, tty\nfd = os.open(sys.argv[1], os.O_RDWR)\ntty.setraw(fd)\n"
         "print('ok', flush=True)\nwhile True:\n    d = os.read(fd, 64)\n    if not d: break\n"
         "    os.write(fd, d)\n")
@@ -83,10 +89,16 @@ def paced(url: str, n: int) -> tuple[list[float], dict]:
         return out, d.stats.to_dict()
 
 
-def subprocess_emulator(wire: str) -> tuple[subprocess.Popen, str]:
-    proc = subprocess.Popen([sys.executable, "-m", "ecp210.rig.cli.main", "emulate", wire],
-                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    return proc, proc.stdout.readline().strip()
+def subprocess_emulator(wire: str, *options: str) -> tuple[subprocess.Popen, str]:
+    proc = subprocess.Popen([sys.executable, "-m", "ecp210.rig.cli.main", "emulate", wire,
+                             *options], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                            text=True)
+    url = proc.stdout.readline().strip()
+    if not url.startswith(wire):
+        proc.kill()
+        raise SystemExit(f"bench_drivers: `ecp210 emulate {wire} {' '.join(options)}` gave no "
+                         "URL")
+    return proc, url
 
 
 def main() -> int:
@@ -107,27 +119,30 @@ def main() -> int:
 
 def polled_vs_streamed(n: int) -> None:
     """The paper's loop for ``n`` ticks through ``serial://`` polled and streamed, one
-    emulator process; prints the table."""
+    emulator process per box; prints the table."""
     cfg = load_config("paper").with_overrides(
         loop={"max_missed": 1000, "duration": n * 1e-3}, safety={"stale_ticks": 1000})
     opts = "watchdog=1&timeout=0.02&max_errors=50"
-    proc, url = subprocess_emulator("serial")
+    subprocess.run(["make", "-s", "-C", str(FIRMWARE), "host"], check=True)
     rows = []
-    try:
-        for name, query in (("polled (v1, real-time clock)", ""),
-                            ("streamed (v2, hardware clock)", "&stream=1")):
-            session = build(cfg.with_overrides(driver={"url": f"{url}?{opts}{query}"}),
-                            telemetry=None)
-            stats = session.driver.stats  # type: ignore[attr-defined]
-            res = session.run(handle_signals=False)
-            seq = res.ticks["seq"]
-            held = int(np.sum(np.diff(res.ticks["rig_t"]) == 0))
-            timing = res.timing()
-            rows.append((name, res.n_ticks, int(np.sum(np.diff(seq) - 1)), held,
-                         timing["late_us"], timing["read_us"], stats.seq_gaps, stats.lost))
-    finally:
-        proc.terminate()
-        proc.communicate(timeout=10)
+    for box, options in BOXES.items():
+        proc, url = subprocess_emulator("serial", *options)
+        try:
+            for name, query in (("polled (v1, real-time clock)", ""),
+                                ("streamed (v2, hardware clock)", "&stream=1")):
+                session = build(cfg.with_overrides(driver={"url": f"{url}?{opts}{query}"}),
+                                telemetry=None)
+                stats = session.driver.stats  # type: ignore[attr-defined]
+                res = session.run(handle_signals=False)
+                seq = res.ticks["seq"]
+                held = int(np.sum(np.diff(res.ticks["rig_t"]) == 0))
+                timing = res.timing()
+                rows.append((f"{box}, {name}", res.n_ticks, int(np.sum(np.diff(seq) - 1)),
+                             held, timing["late_us"], timing["read_us"], stats.seq_gaps,
+                             stats.lost))
+        finally:
+            proc.terminate()
+            proc.communicate(timeout=10)
     print(f"\n| serial:// path ({n} ticks of the paper loop at 1 kHz) | ticks run | missed | "
           "held (same sample) | late p50 / p99 µs | read p50 / p99 µs | CMD late or lost | "
           "samples lost |\n|---|---|---|---|---|---|---|---|")
