@@ -225,8 +225,9 @@ class EmulatorBase:
         self._tick_seq = 0
 
     def stream_tick(self) -> None:
-        """The stream timer fired: latch encoders, status and clock at the grid instant, queue
-        a TICK, and set the timer one period on."""
+        """The stream timer fired: latch encoders and status (at the grid instant, or now if
+        the emulator runs it late), queue a TICK stamped with the grid instant, and set the timer
+        one period on."""
         t_us = self._next_us
         self._next_us += self.stream_us
         fw = self.firmware
