@@ -193,3 +193,16 @@ def test_a_can_hello_stops_the_serial_stream_and_cannot_open_version_2() -> None
     box.can(*codec.encode("HELLO", {"Version": 2, "Watchdog": 100_000}))
     assert codec.decode(*box.sent_can()[0]) == ("FAULT", {"Code": 1, "Info": 1})  # CAN: v1
     assert serviced(box, 5_000) == [] and box.state().stream_us == 0
+
+
+def test_an_estop_press_is_reported_before_the_tick_carrying_it_and_the_stream_goes_on() -> None:
+    box = make_box()
+    stream_from(box, 0, 1000)
+    box.inputs(1_000, 0, 0, estop=True)
+    box.service()
+    fault, tick = frames(box)
+    assert isinstance(fault, Fault) and fault.code == 2
+    assert isinstance(tick, Tick) and tick.seq == 0
+    assert tick.status & (Status.FAULT | Status.ESTOP) == Status.FAULT | Status.ESTOP
+    (later,) = serviced(box, 2_000)  # released, still latched: the stream goes on
+    assert later.seq == 1 and later.status & Status.FAULT
