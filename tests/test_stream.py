@@ -196,6 +196,17 @@ def test_the_session_runs_the_hardware_clock_when_the_driver_offers_it(
         assert session.meta["clock"] == kind.name
 
 
+def test_the_run_summary_names_the_clock_that_ran(serve: Callable) -> None:
+    em = serve(SerialEmulator(PlantSettings()))
+    cfg = load_config("paper").with_overrides(
+        driver={"url": em.url + "?stream=1&watchdog=1&max_errors=50"},
+        loop={"duration": 0.2, "max_missed": 1000}, safety={"stale_ticks": 1000})
+    with build_session(cfg, telemetry=None) as session:
+        res = session.run(handle_signals=False)
+    line = next(ln for ln in res.summary() if " ticks in " in ln)
+    assert res.exit_code == 0 and "(hardware clock, " in line and "(real time, " not in line
+
+
 def test_a_hardware_clock_the_driver_cannot_pace_is_a_config_error(serve: Callable) -> None:
     em = serve(SerialEmulator(PlantSettings()))
     cfg = load_config("paper").with_overrides(driver={"url": em.url}, loop={"clock": "hardware"})
