@@ -11,7 +11,7 @@ host build (``ecp210 emulate serial --firmware c``, built here with ``make -C fi
 one emulator process per box, the paper's loop run by the executive for ``--ticks`` ticks on
 each path in turn (real-time clock vs hardware clock).
 
-    python tools/bench_drivers.py [--ticks 3000] [--no-write] [--stream-only]
+    python tools/bench_drivers.py [--ticks 3000] [--rounds 3] [--no-write] [--stream-only]
 
 Writes the ``## drivers`` section of docs/benchmarks.md (unless ``--no-write``).
 """
@@ -19,6 +19,7 @@ Writes the ``## drivers`` section of docs/benchmarks.md (unless ``--no-write``).
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import statistics
 import subprocess
@@ -107,25 +108,29 @@ def main() -> int:
     ap.add_argument("--no-write", action="store_true", help="do not edit docs/benchmarks.md")
     ap.add_argument("--stream-only", action="store_true",
                     help="only the polled / streamed comparison (implies --no-write)")
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="rounds of the polled / streamed comparison (a shared machine's stalls "
+                         "vary from run to run)")
     args = ap.parse_args()
     if args.stream_only:
-        polled_vs_streamed(args.ticks)
+        polled_vs_streamed(args.ticks, args.rounds)
         return 0
     with printed_section("drivers", not args.no_write):
         measure(args.ticks)
-        polled_vs_streamed(args.ticks)
+        polled_vs_streamed(args.ticks, args.rounds)
     return 0
 
 
-def polled_vs_streamed(n: int) -> None:
+def polled_vs_streamed(n: int, rounds: int) -> None:
     """The paper's loop for ``n`` ticks through ``serial://`` polled and streamed, one
-    emulator process per box; prints the table."""
+    emulator process per box and round; prints the table."""
     cfg = load_config("paper").with_overrides(
         loop={"max_missed": 1000, "duration": n * 1e-3}, safety={"stale_ticks": 1000})
     opts = "watchdog=1&timeout=0.02&max_errors=50"
     subprocess.run(["make", "-s", "-C", str(FIRMWARE), "host"], check=True)
+    load = os.getloadavg()[0]
     rows = []
-    for box, options in BOXES.items():
+    for (r, (box, options)) in itertools.product(range(1, rounds + 1), BOXES.items()):
         proc, url = subprocess_emulator("serial", *options)
         try:
             for name, query in (("polled (v1, real-time clock)", ""),
@@ -137,13 +142,14 @@ def polled_vs_streamed(n: int) -> None:
                 seq = res.ticks["seq"]
                 held = int(np.sum(np.diff(res.ticks["rig_t"]) == 0))
                 timing = res.timing()
-                rows.append((f"{box}, {name}", res.n_ticks, int(np.sum(np.diff(seq) - 1)),
+                rows.append((f"{r}: {box}, {name}", res.n_ticks, int(np.sum(np.diff(seq) - 1)),
                              held, timing["late_us"], timing["read_us"], stats.seq_gaps,
                              stats.lost))
         finally:
             proc.terminate()
             proc.communicate(timeout=10)
-    print(f"\n| serial:// path ({n} ticks of the paper loop at 1 kHz) | ticks run | missed | "
+    print(f"\n| round: serial:// path ({n} ticks of the paper loop at 1 kHz) | ticks run | "
+          "missed | "
           "held (same sample) | late p50 / p99 µs | read p50 / p99 µs | CMD late or lost | "
           "samples lost |\n|---|---|---|---|---|---|---|---|")
     for name, ticks, missed, held, late, read, gaps, lost in rows:
@@ -152,7 +158,12 @@ def polled_vs_streamed(n: int) -> None:
     print("\nLateness: polled, the tick's start against the host's deadline; streamed, the "
           "TICK's arrival against the box's time stamp (least offset = 0). read: polled, one "
           "POLL/SAMPLE round trip; streamed, taking the TICK the clock waited for. CMD late or "
-          "lost: samples whose cmd_seq was not the host's last command (+ late answers).")
+          "lost: samples whose cmd_seq was not the host's last command (+ late answers). "
+          "Samples lost: TICKs the driver never returned (gaps in the box's count, and older "
+          "queued ones skipped for the newest, those before the first tick included). The C "
+          "firmware's emulator is Python driving the C core through ctypes: its own loop is "
+          f"slower than the Python box's. Load average {load:.1f} before these runs "
+          f"({os.cpu_count()} CPUs, shared).")
 
 
 def measure(n: int) -> None:
