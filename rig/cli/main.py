@@ -24,6 +24,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "experiment": ("ecp210.rig.cli.experiment", "the paper's experiments and robustness sweep"),
     "emulate": ("ecp210.rig.cli.emulate", "serve the SIL plant behind the serial/CAN protocol"),
     "rig": ("ecp210.rig.cli.rig", "bring-up checks of a real rig"),
+    "identify": ("ecp210.rig.cli.identify", "system identification: fit [model] from an "
+                 "experiment"),
 }
 
 
