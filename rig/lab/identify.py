@@ -335,7 +335,7 @@ class Fit:
         return out
 
 
-def fit(records: Sequence[Record], *, scale: float | None = 1.0, window: float = 0.04,
+def fit(records: Sequence[Record], *, scale: float | None = 1.0, window: float = 0.08,
         v_stick: float = 2e-3, c_max: float = 0.03, bootstrap: int = 200,
         confidence: float = 0.95, seed: int = 0,
         progress: Callable[[int, int], None] | None = None) -> Fit:
@@ -381,7 +381,8 @@ def fit(records: Sequence[Record], *, scale: float | None = 1.0, window: float =
         names = ", ".join(r.name or "record" for r in records)
         raise ConfigError(f"{names}: only {n1} (cart 1) and {n2} (cart 2) samples with the "
                           f"cart sliding; identification needs {50 * need} of each (an "
-                          "excitation that keeps both carts moving: ecp210 identify --driver)")
+                          "excitation that keeps both carts moving: ecp210 identify without "
+                          "--from)")
 
     b, eq = prob.b, prob.eq
 
