@@ -329,7 +329,7 @@ class Fit:
         out.append(f"rows used: cart 1 {self.rows[0]}, cart 2 {self.rows[1]} (sliding throughout "
                    "the kernel window)")
         out.append(f"residual RMS: cart 1 {self.rms[0]:.4g} N, cart 2 {self.rms[1]:.4g} N;  "
-                   f"R²: cart 1 {self.r2[0]:.5f}, cart 2 {self.r2[1]:.5f}")
+                   f"R²: cart 1 {self.r2[0]:.6f}, cart 2 {self.r2[1]:.6f}")
         out.append(f"intervals: moving-block bootstrap, {self.replicates} replicates of "
                    f"{BLOCK:g} s blocks (c re-fitted, offset held)")
         return out
