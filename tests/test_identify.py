@@ -227,3 +227,51 @@ def test_identify_on_sil_recovers_the_plant_and_the_model_settles(
     s_id = _settle(paper.with_overrides(model=model.to_dict()))[0]
     s_table1 = _settle(paper)[0]
     assert abs(s_id - s_true) < 0.02 and abs(s_table1 - s_true) > 0.2
+
+
+def test_cli_live_experiment_writes_a_config_run_takes(tmp_path: Path,
+                                                       capsys: pytest.CaptureFixture[str]) -> None:
+    out, log = tmp_path / "id.toml", tmp_path / "exp.mcap"
+    argv = ["identify", "--duration", "8", "--bootstrap", "20", "--save", str(log),
+            "--out", str(out), "--plant"]
+    assert main(argv) == 0
+    ident = ecp210.load_config(out)
+    table1 = ecp210.load_config("paper").plant  # the SIL plant of the default config
+    assert abs(ident.model.k / table1.k - 1) < 0.05 and abs(ident.model.m2 / table1.m2 - 1) < 0.05
+    assert ident.plant.mechanics() == ident.model  # --plant: the SIL twin
+    events = [e.kind for e in ecp210.read_log(log).events]
+    assert events[0] == "start" and "stop" in events and "fault" not in events
+    capsys.readouterr()
+    # the same log again: --out exists (no --force), then --added-mass for a second log
+    _one_line_exit_2(capsys, [*argv[:1], "--from", str(log), "--out", str(out)], "--force")
+    _one_line_exit_2(capsys, ["identify", "--from", str(log), "--added-mass", "0,0",
+                              "--added-mass", "0.5,0", "--out", str(tmp_path / "b.toml")],
+                     "once per log")
+    _one_line_exit_2(capsys, ["identify", "--from", str(log), "--dither", "1",
+                              "--out", str(tmp_path / "b.toml")], "not with --from")
+
+
+def test_a_fault_in_the_experiment_is_logged_and_exits_1(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    cfg = tmp_path / "slow.toml"
+    cfg.write_text("[safety]\nv_limit = 0.02\n")  # the excitation moves cart 1 faster
+    log, out = tmp_path / "exp.mcap", tmp_path / "id.toml"
+    assert main(["identify", "--config", str(cfg), "--duration", "4", "--save", str(log),
+                 "--out", str(out)]) == 1
+    assert "fault" in capsys.readouterr().err
+    kinds = [e.kind for e in ecp210.read_log(log).events]
+    assert "fault" in kinds and not out.exists()
+
+
+@pytest.mark.slow
+def test_identify_in_real_time_through_the_driver_url(tmp_path: Path) -> None:
+    cfg = tmp_path / "rt.toml"  # patient limits: a shared VM stalls (gaps become segments)
+    cfg.write_text("[plant]\nk = 250.0\nm1 = 1.3\n[driver]\nwatchdog = 0.5\n"
+                   "[loop]\nmax_missed = 1000\n[safety]\nstale_ticks = 1000\n")
+    out, log = tmp_path / "id.toml", tmp_path / "rt.mcap"
+    assert main(["identify", "--config", str(cfg), "--driver", "sim://?lockstep=0",
+                 "--duration", "10", "--bootstrap", "20", "--save", str(log),
+                 "--out", str(out)]) == 0
+    assert ecp210.read_log(log).meta["clock"] == "realtime"
+    model = ecp210.load_config(out).model
+    assert abs(model.k / 250.0 - 1) < 0.10 and abs(model.m1 / 1.3 - 1) < 0.10
