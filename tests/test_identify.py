@@ -17,7 +17,7 @@ from ecp210.errors import ConfigError
 from ecp210.rig.cli.main import main
 from ecp210.rig.config import Config, dump_config
 from ecp210.rig.lab.excitation import Excitation, ExcitationSettings
-from ecp210.rig.lab.identify import Fit, Record, fit
+from ecp210.rig.lab.identify import Fit, Kernel, Record, fit
 from ecp210.rig.lab.metrics import settle_time, steady_error
 from ecp210.sample import Sample
 from ecp210.sim.plant import Plant
@@ -53,6 +53,22 @@ def synthetic(duration: float = 12.0, *, scale: float = 1.0, dm1: float = 0.0,
         t[k], x1[k], x2[k], u[k] = s.t, s.x1, s.x2, out.u
         plant.step(scale * out.u, dt)
     return Record(t, x1, x2, u, dm1=dm1, name="synthetic")
+
+
+def test_kernel_moves_the_derivatives_onto_itself() -> None:
+    """w * x'' = w'' * x and w * x' = w' * x (integration by parts), for x = sin(5 t) + t²/2,
+    and w * u of a held u is the integral of w over each hold interval."""
+    dt = 1e-3
+    ker = Kernel.of(0.08, dt)
+    t = np.arange(2000) * dt
+    x, v, a = np.sin(5 * t) + t * t / 2, 5 * np.cos(5 * t) + t, 1 - 25 * np.sin(5 * t)
+    for order, deriv in ((1, v), (2, a)):
+        assert np.max(np.abs(ker.apply(x, order) - ker.apply(deriv, 0))) < 1e-4
+    assert abs(ker.apply(np.ones(200), 0)[0] - 1.0) < 1e-9  # unit area
+    u = np.where(np.arange(2000) % 50 < 25, 1.0, -1.0)  # a square wave held per tick
+    fine = np.repeat(u, 10)[:-9]  # the same held signal sampled 10 times finer
+    exact = np.convolve(fine, Kernel.of(0.08, dt / 10).w[0], "valid")[::10]
+    assert np.max(np.abs(ker.held(u)[: len(exact)] - exact[: len(ker.held(u))])) < 0.02
 
 
 @pytest.fixture(scope="module")

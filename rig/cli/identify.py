@@ -52,8 +52,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--force", action="store_true", help="replace existing --save / --out files")
     p.add_argument("--bootstrap", type=int, default=200, metavar="N",
                    help="bootstrap replicates for the intervals (default 200)")
-    p.add_argument("--window", type=float, default=0.08, metavar="S",
-                   help="length of the derivative kernel (default 0.08 s)")
+    p.add_argument("--window", type=float, default=0.1, metavar="S",
+                   help="length of the derivative kernel (default 0.1 s)")
     exp = p.add_argument_group("experiment (live only)")
     for f in ExcitationSettings.__dataclass_fields__.values():
         unit = f" ({f.metadata['unit']})" if f.metadata.get("unit") else ""

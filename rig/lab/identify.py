@@ -10,8 +10,9 @@ manual's brass weights; ``e`` the encoders' zero relative to the centre of the g
 in ``θ = (m1, σ01, Fc1, k, m2, σ02, Fc2[, g])`` for a given gap ``c`` and offset ``e``.
 
 Derivatives without differentiating noise (the modulating-function / state-variable-filter
-method): both sides are filtered by a smooth kernel ``w`` (``w(τ) = (2/T) sin²(πτ/T)`` on
-``[0, T]``, unit area, ``w = w' = 0`` at both ends), and integration by parts moves the
+method): both sides are filtered by a smooth kernel ``w`` (``w(τ) = 8/(3T) sin⁴(πτ/T)`` on
+``[0, T]``, unit area, ``w`` and its first three derivatives 0 at both ends, so the
+trapezoid sums below are accurate to high order), and integration by parts moves the
 derivatives onto the kernel, ``w * ẍ = w'' * x`` and ``w * ẋ = w' * x``, so the filtered
 equations hold exactly (to the quadrature) with the positions themselves; the held command
 (tick k's force acts over ``[t_k, t_{k+1}]``) is integrated interval by interval. Coulomb
@@ -106,14 +107,17 @@ class Kernel:
         span = m * dt
         tau = np.arange(m + 1) * dt
         om = math.pi / span
-        amp = 2.0 / span
-        w = np.vstack([amp * np.sin(om * tau) ** 2, amp * om * np.sin(2 * om * tau),
-                       amp * 2 * om * om * np.cos(2 * om * tau)])
+        amp = 8.0 / (3.0 * span)
+        sn, cs = np.sin(om * tau), np.cos(om * tau)
+        w = np.vstack([amp * sn ** 4, 4 * amp * om * sn ** 3 * cs,
+                       4 * amp * om * om * sn * sn * (3 * cs * cs - sn * sn)])
         trap = np.full(m + 1, dt)
         trap[[0, -1]] = 0.5 * dt
-        a, b = tau[:-1], tau[1:]  # exact integral of amp sin²(om τ) over [a, b]
-        hold = amp * (0.5 * (b - a) - (np.sin(2 * om * b) - np.sin(2 * om * a)) / (4 * om))
-        return cls(dt, w * trap, hold)
+
+        def area(z: np.ndarray) -> np.ndarray:  # ∫ amp sin⁴(om τ) dτ up to z = om τ
+            return amp * (3 * z / 8 - np.sin(2 * z) / 4 + np.sin(4 * z) / 32) / om
+
+        return cls(dt, w * trap, np.diff(area(om * tau)))
 
     @property
     def m(self) -> int:
@@ -335,7 +339,7 @@ class Fit:
         return out
 
 
-def fit(records: Sequence[Record], *, scale: float | None = 1.0, window: float = 0.08,
+def fit(records: Sequence[Record], *, scale: float | None = 1.0, window: float = 0.1,
         v_stick: float = 2e-3, c_max: float = 0.03, bootstrap: int = 200,
         confidence: float = 0.95, seed: int = 0,
         progress: Callable[[int, int], None] | None = None) -> Fit:
