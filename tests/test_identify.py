@@ -104,6 +104,16 @@ def test_the_gap_and_the_encoder_offset_are_found() -> None:
     assert rel(f, "k") < 0.01
 
 
+def test_missed_ticks_split_the_record_instead_of_bridging_it(clean: Record) -> None:
+    keep = np.r_[0:4000, 4150:8000, 8003:len(clean.t)]  # 150 ticks lost, then 3
+    gappy = Record(clean.t[keep], clean.x1[keep], clean.x2[keep], clean.u[keep])
+    f, ref = fit([gappy], bootstrap=0), fit([clean], bootstrap=0)
+    for name in ("m1", "m2", "k"):
+        assert rel(f, name) < 0.01, (name, f.params[name])
+    # a kernel window across a gap would be an outlier row: the residual would triple
+    assert f.rms[0] < 1.1 * ref.rms[0] and f.rms[1] < 1.1 * ref.rms[1]
+
+
 def test_intervals_widen_with_encoder_noise_and_measure_the_error() -> None:
     quiet = fit([synthetic(10.0, seed=3)], bootstrap=100)
     noisy = fit([synthetic(10.0, seed=3, noise=2e-5)], bootstrap=100)  # 4.5 counts rms

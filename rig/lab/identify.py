@@ -406,8 +406,8 @@ def fit(records: Sequence[Record], *, scale: float | None = 1.0, window: float =
     r = a @ theta - b
     rms = (float(np.sqrt(np.mean(r[eq == 1] ** 2))), float(np.sqrt(np.mean(r[eq == 2] ** 2))))
     inertial = [a[eq == i, col] * theta[col] for i, col in ((1, 0), (2, 4))]
-    r2 = tuple(1.0 - float(np.sum(r[eq == i] ** 2)) / float(np.sum((f - f.mean()) ** 2))
-               for i, f in zip((1, 2), inertial, strict=True))
+    r2a, r2b = (1.0 - float(np.sum(r[eq == i] ** 2)) / float(np.sum((f - f.mean()) ** 2))
+                for i, f in zip((1, 2), inertial, strict=True))
     boot = _bootstrap(prob, c, e, weights, bootstrap, seed, c_max, progress)
     q = (0.5 * (1 - confidence), 0.5 * (1 + confidence))
     values = [*theta.tolist()] + ([] if scale is None else [scale]) + [c]
@@ -420,8 +420,7 @@ def fit(records: Sequence[Record], *, scale: float | None = 1.0, window: float =
             lo, hi = np.quantile(boot[:, i if name != "c" else -1], q)
             params[name] = Estimate(v, float(lo), float(hi))
     params["offset"] = Estimate(e, e, e)
-    return Fit(params, scale is not None, (n1, n2), rms, r2,  # type: ignore[arg-type]
-               confidence, len(boot))
+    return Fit(params, scale is not None, (n1, n2), rms, (r2a, r2b), confidence, len(boot))
 
 
 def _bootstrap(prob: Problem, c: float, e: float, weights: np.ndarray, n: int, seed: int,
