@@ -225,6 +225,7 @@ def test_identify_on_sil_recovers_the_plant_and_the_model_settles(
                  "--out", str(out), "--bootstrap", "50"]) == 0
     printed = capsys.readouterr()
     assert "R²" in printed.out and "95% interval" in printed.out
+    assert "k 375 -> 225 (-40 %)" in printed.out  # against the config's [model]
     assert "identification experiment" in printed.err and "bootstrap 50/50" in printed.err
     ident = ecp210.load_config(out)  # what `ecp210 run --config` takes
     model = ident.model

@@ -163,6 +163,12 @@ def main(args: argparse.Namespace) -> int:
         if tmp is not None:
             tmp.cleanup()
     print("\n".join(result_fit.lines()))
+    mech = result_fit.mechanics()
+    before = cfg.model.to_dict()
+    print("against the --config [model]: " + ", ".join(
+        f"{k} {before[k]:g} -> {v:.4g}" + (f" ({100 * (v / before[k] - 1):+.0f} %)"
+                                           if before[k] else "")
+        for k, v in mech.to_dict().items()))
     text = model_toml(result_fit, cfg, args.plant, ", ".join(args.logs) or
                       (args.save or "a live experiment"))
     out.write_text(text, encoding="utf-8")

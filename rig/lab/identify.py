@@ -157,12 +157,12 @@ class Segment:
         return self.kernel.apply(dead_zone(self.dx - e, c), 0)
 
 
-def _stretches(t: np.ndarray) -> tuple[float, list[slice]]:
+def _stretches(t: np.ndarray, name: str) -> tuple[float, list[slice]]:
     """The median period and the evenly sampled stretches (split at missed ticks)."""
     d = np.diff(t)
     dt = float(np.median(d))
     if not (math.isfinite(dt) and dt > 0.0):
-        raise ConfigError("log: tick times do not increase")
+        raise ConfigError(f"{name or 'record'}: tick times do not increase")
     cuts = np.flatnonzero(np.abs(d - dt) > 0.01 * dt) + 1
     edges = [0, *cuts.tolist(), len(t)]
     return dt, [slice(a, b) for a, b in itertools.pairwise(edges)]
@@ -170,7 +170,7 @@ def _stretches(t: np.ndarray) -> tuple[float, list[slice]]:
 
 def segments(rec: Record, window: float, v_stick: float) -> list[Segment]:
     """Filter every evenly sampled stretch of ``rec`` long enough for the kernel."""
-    dt, parts = _stretches(rec.t)
+    dt, parts = _stretches(rec.t, rec.name)
     ker = Kernel.of(window, dt)
     out = []
     for sl in parts:
