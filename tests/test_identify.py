@@ -5,6 +5,7 @@ bad input, and ``ecp210 identify`` on a SIL plant the config's model does not kn
 from __future__ import annotations
 
 import json
+import re
 import tomllib
 from pathlib import Path
 
@@ -202,8 +203,10 @@ def test_cli_refuses_a_log_without_motion(tmp_path: Path,
                               str(tmp_path / "id.toml")], "samples with the cart sliding")
 
 
-DONE_PLANT = {"k": 225.0, "m1": 1.4, "m2": 0.84, "fc1": 0.15, "fc2": 0.13}
-"""The done-when plant: k −40 %, m1 +40 %, m2 +40 %, Fc1 +50 %, Fc2 +30 % against Table 1."""
+DONE_PLANT = {"k": 225.0, "m1": 1.4, "m2": 0.84, "fc1": 0.15, "fc2": 0.13,
+              "encoder": {"noise": 5e-6, "seed": 3}}
+"""The done-when plant: k −40 %, m1 +40 %, m2 +40 %, Fc1 +50 %, Fc2 +30 % against Table 1,
+encoders with 5 µm of noise (about a count) on top of their quantisation."""
 
 
 def _settle(cfg: Config) -> tuple[float, float]:
@@ -225,7 +228,7 @@ def test_identify_on_sil_recovers_the_plant_and_the_model_settles(
                  "--out", str(out), "--bootstrap", "50"]) == 0
     printed = capsys.readouterr()
     assert "R²" in printed.out and "95% interval" in printed.out
-    assert "k 375 -> 225 (-40 %)" in printed.out  # against the config's [model]
+    assert re.search(r"k 375 -> 22\d(\.\d+)? \(-40 %\)", printed.out)  # vs the config's [model]
     assert "identification experiment" in printed.err and "bootstrap 50/50" in printed.err
     ident = ecp210.load_config(out)  # what `ecp210 run --config` takes
     model = ident.model
