@@ -5,8 +5,9 @@
 
     sim://                                       in-process SIL plant (lockstep by default)
     sim://?lockstep=0                            the same plant advanced by the wall clock
-    serial:///dev/ttyUSB0?baud=1000000&timeout=0.005
+    serial:///dev/ttyUSB0?baudrate=1000000&timeout=0.005
     serial:///dev/ttyUSB0?stream=1               the box streams on its timer (protocol v2)
+    serial://socket://host:5000                  any pyserial URL (socket, rfc2217, loop...)
     can://socketcan/can0?bitrate=1000000         any python-can interface / channel
     can://virtual/rig   can://slcan//dev/ttyACM0
     quanser://0?board=q8_usb                     a Quanser HIL board (the Quanser SDK's Python API)
@@ -42,7 +43,9 @@ BACKENDS: dict[str, tuple[str, str]] = {
 
 URL_FORMS: dict[str, str] = {
     "sim": "sim://[?lockstep=1|0]",
-    "serial": "serial:///dev/ttyUSB0[?baud=1000000&timeout=0.005&stream=0|1]",
+    "serial": "serial://<device or pyserial URL>[?baudrate=1000000&timeout=0.005&stream=0|1] "
+              "(e.g. serial:///dev/ttyUSB0, serial://socket://host:5000, "
+              "serial://rfc2217://host:2217)",
     "can": "can://<interface>/<channel>[?bitrate=1000000] (e.g. can://socketcan/can0, "
            "can://virtual/rig, can://slcan//dev/ttyACM0)",
     "quanser": "quanser://<board id>[?board=q8_usb&enc1=0&enc2=1&ao=0&n_per_v=5.25&v_max=10]",

@@ -1,26 +1,24 @@
 """Rig emulator: the SIL plant behind the wire protocols, in real time.
 
 :class:`SerialEmulator` serves ``docs/protocol.md`` on the master side of a pseudo-terminal pair
-(the host opens :attr:`SerialEmulator.port`); :class:`ecp210.drivers.can_emulator.CanEmulator`
-serves the DBC over python-can or slcan. Both drive :class:`~ecp210.drivers.firmware.Firmware`
-on the wall clock, and apply the :class:`Faults` injected for testing the host. The serial box
-speaks versions 1 and 2: after a STREAM it sends TICK frames unasked on its own timer.
+or on a TCP listener (the host opens :attr:`SerialEmulator.port`);
+:class:`ecp210.drivers.can_emulator.CanEmulator` serves the DBC over python-can or slcan.
+Both drive :class:`~ecp210.drivers.firmware.Firmware` on the wall clock, and apply the
+:class:`Faults` injected for testing the host. The serial box speaks versions 1 and 2: after a
+STREAM it sends TICK frames unasked on its own timer.
 """
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import heapq
-import os
 import random
-import select
 import threading
 import time
-import tty
 from dataclasses import dataclass
 from typing import Any
 
+from ecp210.drivers.emulator_line import PtyLine, TcpLine
 from ecp210.drivers.firmware import Firmware
 from ecp210.drivers.protocol import (
     DELIMITER,
@@ -251,16 +249,18 @@ class EmulatorBase:
 
 
 class SerialEmulator(EmulatorBase):
-    """The serial protocol on a pseudo-terminal; the host opens ``serial://`` + :attr:`port`."""
+    """The serial protocol on a pseudo-terminal or a TCP listener
+    (:mod:`ecp210.drivers.emulator_line`); the host opens ``serial://`` + :attr:`port`."""
 
     versions = (PROTOCOL_VERSION, PROTOCOL_STREAM)
 
-    def __init__(self, plant: PlantSettings, **kwargs: Any) -> None:
+    def __init__(self, plant: PlantSettings, *, listen: str | None = None,
+                 **kwargs: Any) -> None:
         super().__init__(plant, **kwargs)
-        self._master, self._slave = os.openpty()
-        tty.setraw(self._slave)
-        os.set_blocking(self._master, False)
-        self.port = os.ttyname(self._slave)
+        self.line = PtyLine() if listen is None else TcpLine.from_url(listen)
+        """The wire: a pseudo-terminal, or with ``listen`` (``tcp://HOST:PORT``) a TCP
+        listener the host reaches as ``serial://socket://HOST:PORT``."""
+        self.port = self.line.port
         self._deframer = Deframer()
         self._session = False
 
@@ -270,13 +270,7 @@ class SerialEmulator(EmulatorBase):
         return f"serial://{self.port}"
 
     def receive(self, timeout: float) -> None:
-        try:
-            ready, _, _ = select.select((self._master,), (), (), timeout)
-            data = os.read(self._master, 4096) if ready else b""
-        except BlockingIOError:
-            return
-        except OSError:  # EIO: no host has the port open
-            return
+        data = self.line.recv(timeout)
         if data:
             self.feed(self.inject.corrupt(data), self.now())
 
@@ -342,11 +336,7 @@ class SerialEmulator(EmulatorBase):
         """Put bytes on the line, unless the injected faults drop or alter them."""
         if self.inject.drop():
             return
-        with contextlib.suppress(OSError):  # host not reading / not connected: lost
-            os.write(self._master, self.inject.corrupt(data))
+        self.line.send(self.inject.corrupt(data))
 
     def close(self) -> None:
-        for fd in (self._master, self._slave):
-            with contextlib.suppress(OSError):
-                os.close(fd)
-        self._master = self._slave = -1
+        self.line.close()

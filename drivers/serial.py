@@ -1,4 +1,13 @@
-"""``serial://PORT?baud=…&stream=0|1``: the interface box over a serial line (``docs/protocol.md``).
+"""``serial://PORT?baudrate=…&stream=0|1``: the interface box over a serial line
+(``docs/protocol.md``).
+
+``PORT`` is anything pyserial's ``serial_for_url`` opens: a device (``serial:///dev/ttyUSB0``)
+or one of its URL handlers (``serial://socket://HOST:PORT`` -- e.g. ``ecp210 emulate serial
+--listen tcp://HOST:PORT`` on another machine --, ``serial://rfc2217://HOST:PORT``,
+``serial://loop://``). The line options are pyserial's names (:data:`LINE_OPTIONS`:
+``baudrate``, ``bytesize``, ``parity``, ``stopbits``, ``rtscts``, ``dsrdtr``, ``exclusive``);
+``xonxoff`` is not offered, as software flow control would eat the 0x11/0x13 bytes of the
+binary frames. The query is ecp210's: a handler's own options (``?logging=``) cannot be given.
 
 Polled (``stream=0``, the default, protocol v1): :meth:`read` sends POLL and waits for the
 SAMPLE echoing its seq (the encoders are latched when the POLL arrives, so the sample is fresh,
@@ -14,20 +23,27 @@ time. The driver offers the hardware clock (:attr:`clocks`, :meth:`wait_sample`)
 Garbage, bad CRCs, late samples and timeouts are counted in ``stats``; the stream
 resynchronises at the next 0x00.
 
-pyserial opens and configures the port; the hot path uses the file descriptor directly
-(``select`` + ``os.read``/``os.write``), so POSIX ports only.
+pyserial opens and configures the port; on a device or a ``socket://`` the hot path uses the
+file descriptor directly (``select`` + ``os.read``/``os.write``, POSIX only); the other handlers
+(``loop://``, ``rfc2217://``, ``spy://``...) do more than move bytes, so their bytes go through
+pyserial's ``read``/``write`` (polled every :data:`POLL` s).
 """
 
 from __future__ import annotations
 
 import contextlib
+import importlib
+import importlib.util
 import os
+import pkgutil
 import select
+import socket
 import stat
 import time
 from typing import Any, ClassVar
 
 import serial
+from serial.urlhandler import protocol_socket
 
 from ecp210.drivers import URL_FORMS, parse_option
 from ecp210.drivers.base import DriverBase, RawSample, RigInfo, Status
@@ -57,6 +73,23 @@ from ecp210.errors import DriverConfigError, DriverError, DriverInitializationEr
 HANDSHAKE_TIMEOUT = 0.5
 """Seconds to wait for INFO after each HELLO."""
 HANDSHAKE_TRIES = 3
+POLL = 2e-4
+"""Read timeout (s) of the handlers without a usable file descriptor (``loop://``...)."""
+
+LINE_OPTIONS: dict[str, tuple[str, Any, str]] = {
+    "baudrate": ("1000000", int, "line rate in bit/s (default 1000000)"),
+    "bytesize": ("8", int, "data bits: 5, 6, 7 or 8 (default 8)"),
+    "parity": ("N", str, "N, E, O, M or S (default N)"),
+    "stopbits": ("1", float, "1, 1.5 or 2 (default 1)"),
+    "rtscts": ("0", bool, "1 = RTS/CTS hardware flow control (default 0)"),
+    "dsrdtr": ("0", bool, "1 = DSR/DTR hardware flow control (default 0)"),
+    "exclusive": ("1", bool, "1 = lock the device against other processes (default 1; "
+                  "devices only)"),
+}
+"""pyserial's ``Serial`` keywords a URL may set -> (default, type, help)."""
+LINE_CHOICES: dict[str, tuple[Any, ...]] = {
+    "bytesize": serial.Serial.BYTESIZES, "parity": serial.Serial.PARITIES,
+    "stopbits": serial.Serial.STOPBITS}
 
 
 def port_kind(port: str, *, probe: bool = False) -> str:
@@ -96,21 +129,54 @@ def check_port(url: str, port: str, *, probe: bool = False) -> None:
                                 "port such as /dev/ttyUSB0 or /dev/ttyACM0")
 
 
+def check_handler(url: str, port: str) -> None:
+    """A one-line DriverConfigError (exit 2) if no pyserial URL handler serves ``port``'s
+    scheme (``socket``, ``rfc2217``, ``loop``, ...: the modules ``protocol_NAME`` of
+    ``serial.protocol_handler_packages``)."""
+    name = port.split("://", 1)[0].lower()
+    for package in serial.protocol_handler_packages:
+        with contextlib.suppress(ImportError, ValueError):
+            if name.isidentifier() and importlib.util.find_spec(f"{package}.protocol_{name}"):
+                return
+    known = sorted(m.name.removeprefix("protocol_") for m in pkgutil.iter_modules(
+        importlib.import_module("serial.urlhandler").__path__) if m.name.startswith("protocol_"))
+    raise DriverConfigError(
+        f"driver URL {url!r}: pyserial has no {name + '://'!r} handler; expected a device "
+        f"(serial:///dev/ttyUSB0) or serial:// + one of {', '.join(k + '://' for k in known)}")
+
+
+def raw_fd(ser: serial.SerialBase) -> int:
+    """The file descriptor to move bytes on directly: a device's or a ``socket://``'s (with
+    Nagle's algorithm off: a CMD must not wait for the ACK of the POLL before it); -1 for the
+    handlers whose ``read``/``write`` do more (``loop://``, ``rfc2217://``, ``spy://``)."""
+    if type(ser) is serial.Serial:
+        return ser.fileno()
+    if type(ser) is protocol_socket.Serial:
+        fd = ser.fileno()
+        with socket.fromfd(fd, socket.AF_INET, socket.SOCK_STREAM) as dup:  # same socket
+            dup.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        return fd
+    return -1
+
+
 class SerialDriver(DriverBase):
     """Host side of the serial protocol; see the module docstring."""
 
     scheme = "serial"
     url_form = URL_FORMS["serial"]
     options: ClassVar[dict[str, str]] = {
-        "baud": "line rate in bit/s (default 1000000)",
+        **{key: text for key, (_, _, text) in LINE_OPTIONS.items()},
         "stream": "1 = the box streams samples on its timer (protocol v2, hardware clock); "
                   "0 = poll every tick (v1, the default: every box serves it)"}
 
     def __init__(self, url: str, settings: DriverSettings | None = None, period: float = 1e-3,
-                 port: str = "", baud: int = 1_000_000, stream: bool = False) -> None:
+                 port: str = "", line: dict[str, Any] | None = None,
+                 stream: bool = False) -> None:
         super().__init__(url, settings, period)
         self.port = port
-        self.baud = baud
+        self.line = {key: typ(default) if typ is not bool else default == "1"
+                     for key, (default, typ, _) in LINE_OPTIONS.items()} | (line or {})
+        """pyserial's keywords for the port (:data:`LINE_OPTIONS`)."""
         self.stream = stream
         self.version = PROTOCOL_STREAM if stream else PROTOCOL_VERSION
         """The protocol version asked for in HELLO."""
@@ -139,9 +205,20 @@ class SerialDriver(DriverBase):
         if not location:
             raise DriverConfigError(
                 f"driver URL {url!r}: no port; expected {cls.url_form}")
-        baud = parse_option(url, "baud", options.get("baud", "1000000"), int)
-        if baud <= 0:
-            raise DriverConfigError(f"driver URL {url!r}: baud={baud}: must be > 0")
+        if "://" in location:
+            check_handler(url, location)
+        line = {}
+        for key, (default, typ, text) in LINE_OPTIONS.items():
+            value = parse_option(url, key, options.get(key, default), typ)
+            if typ is str:
+                value = str(value).upper()
+            if key in LINE_CHOICES and value not in LINE_CHOICES[key]:
+                raise DriverConfigError(f"driver URL {url!r}: {key}={options[key]}: allowed: "
+                                        f"{text.split(' (default')[0]}")
+            line[key] = value
+        if line["baudrate"] <= 0:
+            raise DriverConfigError(
+                f"driver URL {url!r}: baudrate={line['baudrate']}: must be > 0")
         stream = bool(parse_option(url, "stream", options.get("stream", "0"), bool))
         lo, hi = STREAM_PERIOD_US
         if stream and not (lo <= period * 1e6 <= hi
@@ -149,7 +226,7 @@ class SerialDriver(DriverBase):
             raise DriverConfigError(
                 f"driver URL {url!r}: stream=1 at a period of {period:g} s; allowed: a whole "
                 f"number of µs from {lo} to {hi} ([loop] rate)")
-        return cls(url, settings, period, location, baud, stream)
+        return cls(url, settings, period, location, line, stream)
 
     # -- byte level --------------------------------------------------------------------------
 
@@ -157,10 +234,10 @@ class SerialDriver(DriverBase):
         """Write one frame (with a leading delimiter); False when the port buffer is full."""
         data = DELIMITER + encode(frame)
         try:
-            n = os.write(self._fd, data)
+            n = os.write(self._fd, data) if self._fd >= 0 else self._ser.write(data)
         except BlockingIOError:
             return False
-        except OSError as exc:
+        except (OSError, serial.SerialException) as exc:
             raise DriverError(f"{self.url}: port {self.port} disconnected ({exc})") from None
         return n == len(data)
 
@@ -178,6 +255,11 @@ class SerialDriver(DriverBase):
             left = deadline - time.monotonic()
             if left <= 0.0:
                 return None
+            if self._fd < 0:
+                data = self._read_handler()
+                if data:
+                    self._chunks.extend(self._deframer.feed(data))
+                continue
             try:
                 ready, _, _ = select.select((self._fd,), (), (), left)
                 if not ready:
@@ -190,17 +272,35 @@ class SerialDriver(DriverBase):
                 raise DriverError(f"{self.url}: port {self.port} disconnected (end of file)")
             self._chunks.extend(self._deframer.feed(data))
 
+    def _read_handler(self) -> bytes:
+        """What a handler without a file descriptor has (waiting up to :data:`POLL` s)."""
+        ser = self._ser
+        assert ser is not None
+        try:
+            data = ser.read(ser.in_waiting or 1)
+        except (OSError, serial.SerialException) as exc:
+            raise DriverError(f"{self.url}: port {self.port} disconnected ({exc})") from None
+        if data:
+            self._rx_ns = time.monotonic_ns()
+        return data
+
     # -- DriverBase --------------------------------------------------------------------------
 
     def _open_internal(self) -> RigInfo:
-        check_port(self.url, self.port)
+        device = "://" not in self.port
+        if device:
+            check_port(self.url, self.port)
+        line = self.line if device else {k: v for k, v in self.line.items() if k != "exclusive"}
         try:
-            self._ser = serial.Serial(self.port, self.baud, timeout=0, exclusive=True)
+            self._ser = serial.serial_for_url(self.port, timeout=0, **line)
         except (serial.SerialException, OSError, ValueError) as exc:
-            check_port(self.url, self.port, probe=True)
+            if device:
+                check_port(self.url, self.port, probe=True)
             raise DriverInitializationError(
                 f"{self.url}: cannot open port {self.port}: {exc}") from None
-        self._fd = self._ser.fileno()
+        self._fd = raw_fd(self._ser)
+        if self._fd < 0:
+            self._ser.timeout = POLL
         self._ser.reset_input_buffer()
         try:
             info = self._handshake()
@@ -216,6 +316,7 @@ class SerialDriver(DriverBase):
     def _handshake(self) -> Info:
         version = self.version
         hello = HelloFrame(version, round(self.settings.watchdog * 1e6))
+        echoes = 0
         for _ in range(HANDSHAKE_TRIES):
             self._send(hello)
             deadline = time.monotonic() + HANDSHAKE_TIMEOUT
@@ -234,9 +335,16 @@ class SerialDriver(DriverBase):
                             f"{self.url}: protocol version mismatch: rig speaks "
                             f"{frame.version}, host speaks {version}")
                     return frame
+                elif isinstance(frame, HelloFrame):
+                    echoes += 1
+        if echoes:
+            raise DriverInitializationError(
+                f"{self.url}: no box answering on {self.port}: only the host's own "
+                f"{echoes} HELLOs came back (a loopback such as loop://, not a rig)")
         raise DriverInitializationError(
             f"{self.url}: no INFO from the rig on {self.port} after {HANDSHAKE_TRIES} HELLOs "
-            f"({HANDSHAKE_TIMEOUT:g} s each); is the box powered and the baud rate {self.baud}?")
+            f"({HANDSHAKE_TIMEOUT:g} s each); is the box powered and the line at "
+            f"baudrate={self.line['baudrate']}?")
 
     def _read_internal(self, timeout: float) -> RawSample | None:
         if self.stream:

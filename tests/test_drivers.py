@@ -28,7 +28,7 @@ from ecp210.sim.settings import ActuatorSettings, PlantSettings
     ("not a url", "serial://"),
     ("sim://?speed=3", "'speed'"),
     ("sim://host", "no host"),
-    ("serial:///dev/ttyUSB0?baudrate=9600", "baud"),
+    ("serial:///dev/ttyUSB0?baud=9600", "baudrate"),  # pyserial's name
     ("serial:///dev/ttyUSB0?timeout=abc", "timeout"),
     ("can://socketcan/can0?bitrate=fast", "bitrate"),
     ("can://socketcan", "can://<interface>/<channel>"),

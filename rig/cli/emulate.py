@@ -2,7 +2,8 @@
 
 The first line on stdout is the driver URL for the host (``ecp210 run --driver URL``); the
 emulator then runs until interrupted, ``--duration`` or the injected disconnect, and prints its
-counters on stderr.
+counters on stderr. ``ecp210 emulate serial --listen tcp://HOST:PORT`` serves on TCP (the host
+opens ``serial://socket://HOST:PORT``).
 """
 
 from __future__ import annotations
@@ -13,34 +14,56 @@ import signal
 import sys
 import threading
 
+from ecp210.rig.config import shipped
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("emulate", help="serve the SIL plant behind the serial/CAN protocol",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("wire", choices=("serial", "can"), help="which protocol to serve")
-    p.add_argument("--config", default=None, help="TOML file or shipped name; its [plant] "
-                   "moves, its [driver] watchdog is the rig's default")
+    wires = p.add_subparsers(dest="wire", metavar="WIRE", required=True)
+    s = wires.add_parser("serial", help="the serial protocol (docs/protocol.md) on a "
+                         "pseudo-terminal or a TCP port",
+                         description="Serve the serial protocol of docs/protocol.md on a "
+                         "pseudo-terminal (default; prints serial:///dev/pts/N) or, with "
+                         "--listen, on TCP (prints serial://socket://HOST:PORT).")
+    s.add_argument("--listen", metavar="tcp://HOST:PORT", default=None,
+                   help="serve on TCP instead of a pseudo-terminal, one host at a time (port 0: "
+                        "any free port, the printed URL names it); e.g. tcp://0.0.0.0:5000 to "
+                        "reach the emulated rig from another machine")
+    s.add_argument("--firmware", choices=("python", "c"), default="python",
+                   help="the box's protocol logic: the Python model (default) or the C core of "
+                        "firmware/ (build it with: make -C firmware host)")
+    _common(s, "a byte is corrupted")
+    c = wires.add_parser("can", help="the CAN protocol (drivers/ecp210.dbc) over slcan or a "
+                         "python-can bus",
+                         description="Serve the CAN protocol of drivers/ecp210.dbc over a "
+                         "pseudo-terminal speaking slcan (default; prints "
+                         "can://slcan//dev/pts/N) or a python-can interface.")
+    c.add_argument("--interface", default="slcan",
+                   help="slcan (a pseudo-terminal speaking slcan, default) or a python-can "
+                        "interface name (e.g. socketcan, udp_multicast)")
+    c.add_argument("--channel", default=None, help="python-can channel (not for slcan)")
+    c.add_argument("--bitrate", type=int, default=1_000_000, help="CAN bit rate (bit/s)")
+    _common(c, "a frame's data is corrupted")
+    p.set_defaults(func=_run)
+
+
+def _common(p: argparse.ArgumentParser, corrupt: str) -> None:
+    """The options of both wires: configuration, real time, fault injection."""
+    p.add_argument("--config", default=None, help="TOML file or shipped name "
+                   f"({', '.join(shipped())}); its [plant] moves, its [driver] watchdog is the "
+                   "rig's default")
     p.add_argument("--watchdog", type=float, default=None,
                    help="rig default watchdog period (s); the host's HELLO may change it")
     p.add_argument("--duration", type=float, default=None, help="stop after this many s")
     p.add_argument("--priority", type=int, default=85,
                    help="SCHED_FIFO priority (default above the loop's 80: the rig never waits "
                         "for the host; 0 = leave the scheduler; ignored where not permitted)")
-    p.add_argument("--firmware", choices=("python", "c"), default="python",
-                   help="the box's protocol logic: the Python model (default) or the C core of "
-                        "firmware/ (serial only; build it with `make -C firmware host`)")
     p.add_argument("--uncalibrated", action="store_true",
                    help="report scales of 0 in INFO (the host uses its [driver] scales)")
-    c = p.add_argument_group("CAN")
-    c.add_argument("--interface", default="slcan",
-                   help="slcan (a pseudo-terminal speaking slcan, default) or a python-can "
-                        "interface name (e.g. socketcan, udp_multicast)")
-    c.add_argument("--channel", default=None, help="python-can channel (not for slcan)")
-    c.add_argument("--bitrate", type=int, default=1_000_000, help="CAN bit rate (bit/s)")
     f = p.add_argument_group("fault injection")
     f.add_argument("--drop", type=float, default=0.0, help="probability a frame is lost")
-    f.add_argument("--corrupt", type=float, default=0.0,
-                   help="probability a byte is corrupted (serial; CAN: a frame's data)")
+    f.add_argument("--corrupt", type=float, default=0.0, help=f"probability {corrupt}")
     f.add_argument("--latency", type=float, default=0.0, help="extra reply delay (ms)")
     f.add_argument("--disconnect-after", type=float, default=0.0,
                    help="close the line this many s after the host's first command "
@@ -51,7 +74,6 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="press the emergency stop this many s after the host's handshake "
                    "(0 = never)")
     f.add_argument("--seed", type=int, default=0, help="seed of the fault generator")
-    p.set_defaults(func=_run)
 
 
 def _realtime(priority: int) -> None:
@@ -64,7 +86,6 @@ def _realtime(priority: int) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     from ecp210.drivers.emulator import Faults
-    from ecp210.errors import ConfigError
     from ecp210.rig.config import load_config
 
     cfg = load_config(args.config)
@@ -78,10 +99,8 @@ def _run(args: argparse.Namespace) -> int:
         kind = SerialEmulator
         if args.firmware == "c":
             from ecp210.drivers.cfirmware import CSerialEmulator as kind
-        em = kind(cfg.plant, watchdog=watchdog, faults=faults, calibrated=not args.uncalibrated)
-    elif args.firmware == "c":
-        raise ConfigError("emulate can --firmware c: not available; allowed: --firmware python "
-                          "(the C core's CAN link is tested through its host library)")
+        em = kind(cfg.plant, watchdog=watchdog, faults=faults, calibrated=not args.uncalibrated,
+                  listen=args.listen)
     else:
         from ecp210.drivers.can_emulator import CanEmulator
 
