@@ -36,7 +36,7 @@ import struct
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -161,6 +161,25 @@ class RunResult:
         if self.telemetry is not None:
             lines.append(self.telemetry.summary())
         return lines
+
+    def summary_data(self) -> dict[str, Any]:
+        """The summary as data (``ecp210 run --json``), SI units (s, m, N), timing in µs; NaN
+        where a metric is undefined (a run that never settled)."""
+        return {
+            "status": self.status, "exit_code": self.exit_code, "message": self.message,
+            "fault": ({"reason": self.fault_reason, "detail": self.fault_detail}
+                      if self.fault_reason else None),
+            "x2d": self.x2d, "ticks": self.n_ticks, "duration": self.duration,
+            "clock": "real time" if self.realtime else "lockstep", "wall": self.wall,
+            "speed": self.speed, "overruns": self.overruns, "missed": self.missed,
+            "clamped": self.clamped, "window": len(self.data) if self.window else None,
+            "metrics": self.metrics().to_dict() if len(self.data) else None,
+            "timing_us": self.timing(), "rt": list(self.rt),
+            "telemetry": None if self.telemetry is None else {
+                "written": self.telemetry.written, "dropped": self.telemetry.dropped,
+                "events": self.telemetry.events, "sink_errors": list(self.telemetry.sink_errors),
+                "failed": self.telemetry.failed},
+        }
 
 
 class Executive:

@@ -23,8 +23,11 @@ and ``<!-- end NAME -->`` markers) and copies the figures next to it (``figures/
 from __future__ import annotations
 
 import argparse
+import io
 import sys
 from pathlib import Path
+
+from ecp210.rig.cli.output import quiet
 
 DEFAULT_SWEEP = ("smc-hinf-printed", "pi", "robust")
 
@@ -131,7 +134,7 @@ def _experiment_set(args: argparse.Namespace, default: list, marker: str, prefix
         raise ConfigError(f"--experiments {bad[0]!r}: allowed {', '.join(known)}")
     experiments = [known[n] for n in names] or list(EXPERIMENTS)
     runs = run_paper(args.out, duration=args.duration, experiments=experiments,
-                     variants=variants, live=sys.stderr.isatty())
+                     variants=variants, live=sys.stderr.isatty() and not quiet(args))
     table, figures = report_paper(runs, args.out, dpi=args.dpi, columns=columns)
     print(table)
     print(f"logs, figures and metrics.md in {args.out}/")
@@ -163,7 +166,7 @@ def _sweep(args: argparse.Namespace) -> int:
     for v in [] if args.replot else variants:
         cfg = experiment_config(EXPERIMENTS[0], v, args.duration)
         res = sweep(cfg, grid, name=v.name, backend=args.backend, jobs=args.jobs,
-                    block=args.block)
+                    block=args.block, stream=io.StringIO() if quiet(args) else None)
         res.save(out / f"sweep-{v.name}.npz")
         plot_heatmaps(res, out / f"sweep-{v.name}.png", dpi=args.dpi)
         print(f"{v.name}: {grid.size} scenarios × {args.duration:g} s in {res.wall:.1f} s "

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from ecp210.errors import ConfigError
+from ecp210.rig.cli.output import print_json, quiet
 
 _DROPPED = re.compile(r"(\d+) dropped")
 
@@ -27,6 +28,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     lsub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
     info = lsub.add_parser("info", help="duration, ticks, seq gaps, faults, overruns, config")
     info.add_argument("log", metavar="RUN.mcap", help="an ecp210 MCAP log (truncated is fine)")
+    info.add_argument("--json", action="store_true",
+                      help="one JSON object instead of the text (SI units, timing in µs, the "
+                           "whole config; null where the log has no answer)")
     info.set_defaults(func=_info)
     exp = lsub.add_parser("export", help="the ticks as CSV (header and units), Parquet or "
                           "MATLAB .mat (one variable per signal, the config)")
@@ -52,7 +56,11 @@ def _read(path: str) -> Any:
 
 
 def _info(args: argparse.Namespace) -> int:
-    print("\n".join(info_lines(_read(args.log))))
+    log = _read(args.log)
+    if args.json:
+        print_json(info_data(log))
+    else:
+        print("\n".join(info_lines(log)))
     return 0
 
 
@@ -70,59 +78,98 @@ def _export(args: argparse.Namespace) -> int:
         raise ConfigError(f"--out {str(out)!r}: folder {str(out.parent)!r} does not exist")
     log = _read(args.log)
     export(log, args.format, out)
-    print(f"exported {len(log)} ticks x {len(log.fields)} signals of {args.log} to {out}")
+    if not quiet(args):
+        print(f"exported {len(log)} ticks x {len(log.fields)} signals of {args.log} to {out}")
     return 0
 
 
-def info_lines(log: Any) -> list[str]:
-    """The report of ``ecp210 log info`` for a :class:`~ecp210.rig.telemetry.reader.Log`."""
+def info_data(log: Any) -> dict[str, Any]:
+    """What ``ecp210 log info`` reports about a :class:`~ecp210.rig.telemetry.reader.Log`, as
+    data (``--json``): SI units, times in s, timing in µs, None where the log has no answer."""
     meta, cfg, ticks, n = log.meta, log.config, log.ticks, len(log)
-    lines = [f"file:        {log.path} ({log.path.stat().st_size / 1e6:.1f} MB"
-             f"{', TRUNCATED' if log.truncated else ', complete'})",
-             f"written by:  ecp210 {meta.get('version', '?')}, driver "
-             f"{meta.get('driver_url', '?')}, controller {meta.get('controller', '?')}, "
-             f"clock {meta.get('clock', '?')}"]
-    if log.damaged:
-        ranges = ", ".join(f"t {d.t_start:.3f}..{d.t_end:.3f} s ({d.why})" for d in log.damaged)
-        lines.append(f"DAMAGED:     {len(log.damaged)} chunks left out: {ranges}")
     rate = float(cfg.get("loop", {}).get("rate", 0.0)) or _rate_from(ticks)
     period_us = 1e6 / rate if rate else float("nan")
+    kinds = Counter(ev.kind for ev in log.events)
+    out: dict[str, Any] = {
+        "file": str(log.path), "size_bytes": log.path.stat().st_size,
+        "truncated": bool(log.truncated), "version": meta.get("version"),
+        "driver_url": meta.get("driver_url"), "controller": meta.get("controller"),
+        "clock": meta.get("clock"),
+        "damaged": [{"t_start": d.t_start, "t_end": d.t_end, "why": d.why}
+                    for d in log.damaged],
+        "rate": rate or None, "ticks": n, "seq": None, "t": None, "duration": log.duration,
+        "seq_gaps": 0, "ticks_missing": 0, "out_of_order": 0,
+        "faults": None, "overruns": None, "timing_us": {},
+        "dropped": _dropped(log.events), "events": dict(sorted(kinds.items())),
+        "config": cfg or None}
     if n:
         seq, t = ticks["seq"], ticks["t"]
         step = np.diff(seq)
-        gaps = step != 1
-        missing = int(np.sum(step[step > 1] - 1))
-        lines += [f"ticks:       {n}, seq {seq[0]}..{seq[-1]}, t {t[0]:.3f}..{t[-1]:.3f} s "
-                  f"(duration {log.duration:.3f} s at {rate:g} Hz)",
-                  f"seq gaps:    {int(gaps.sum())} ({missing} ticks missing: skipped by the "
-                  "loop or dropped"
-                  f"{f', {int(np.sum(step <= 0))} out of order' if np.any(step <= 0) else ''})"]
-    else:
-        lines.append("ticks:       0")
-    kinds = Counter(ev.kind for ev in log.events)
+        out |= {"seq": [int(seq[0]), int(seq[-1])], "t": [float(t[0]), float(t[-1])],
+                "seq_gaps": int(np.sum(step != 1)),
+                "ticks_missing": int(np.sum(step[step > 1] - 1)),
+                "out_of_order": int(np.sum(step <= 0))}
     if n and "fault" in ticks:
         faulted = np.flatnonzero(ticks["fault"] != 0)
-        first = f", first at t = {ticks['t'][faulted[0]]:.3f} s" if len(faulted) else ""
-        lines.append(f"faults:      {len(faulted)} ticks with fault set{first}, "
-                     f"{kinds.get('fault', 0)} fault events")
-        lines += [f"             {ev.t:.3f} s  {ev.text}" for ev in log.events
-                  if ev.kind == "fault"][:5]
+        out["faults"] = {
+            "ticks": len(faulted), "events": kinds.get("fault", 0),
+            "first_t": float(ticks["t"][faulted[0]]) if len(faulted) else None,
+            "texts": [{"t": ev.t, "text": ev.text} for ev in log.events if ev.kind == "fault"]}
     if n and "late_us" in ticks:
         late = ticks["late_us"]
-        over = int(np.sum(late > period_us))
-        lines.append(f"overruns:    {over} ticks later than one period ({period_us:.0f} µs), "
-                     f"{kinds.get('overrun', 0)} overrun events; late_us p99 "
-                     f"{_pct(late, 99)}, max {_pct(late, 100)}")
+        out["overruns"] = {"ticks": int(np.sum(late > period_us)), "period_us": period_us,
+                           "events": kinds.get("overrun", 0),
+                           "late_us_p99": _pct(late, 99), "late_us_max": _pct(late, 100)}
     for name in ("compute_us", "read_us", "write_us"):
         if n and name in ticks:
             col = ticks[name]
-            lines.append(f"{name + ':':<12} p50 {_pct(col, 50)}, p99 {_pct(col, 99)}, "
-                         f"max {_pct(col, 100)}")
-    lines.append(f"dropped:     {_dropped(log.events)} tick records (telemetry buffer full)")
-    lines.append("events:      " + (", ".join(f"{k} {v}" for k, v in sorted(kinds.items()))
+            out["timing_us"][name] = {"p50": _pct(col, 50), "p99": _pct(col, 99),
+                                      "max": _pct(col, 100)}
+    return out
+
+
+def info_lines(log: Any) -> list[str]:
+    """The report of ``ecp210 log info`` for a :class:`~ecp210.rig.telemetry.reader.Log`
+    (:func:`info_data` as text)."""
+    d = info_data(log)
+    lines = [f"file:        {d['file']} ({d['size_bytes'] / 1e6:.1f} MB"
+             f"{', TRUNCATED' if d['truncated'] else ', complete'})",
+             f"written by:  ecp210 {d['version'] or '?'}, driver {d['driver_url'] or '?'}, "
+             f"controller {d['controller'] or '?'}, clock {d['clock'] or '?'}"]
+    if d["damaged"]:
+        ranges = ", ".join(f"t {x['t_start']:.3f}..{x['t_end']:.3f} s ({x['why']})"
+                           for x in d["damaged"])
+        lines.append(f"DAMAGED:     {len(d['damaged'])} chunks left out: {ranges}")
+    if d["ticks"]:
+        (s0, s1), (t0, t1) = d["seq"], d["t"]
+        disorder = f", {d['out_of_order']} out of order" if d["out_of_order"] else ""
+        lines += [f"ticks:       {d['ticks']}, seq {s0}..{s1}, t {t0:.3f}..{t1:.3f} s "
+                  f"(duration {d['duration']:.3f} s at {d['rate'] or 0:g} Hz)",
+                  f"seq gaps:    {d['seq_gaps']} ({d['ticks_missing']} ticks missing: skipped "
+                  f"by the loop or dropped{disorder})"]
+    else:
+        lines.append("ticks:       0")
+    if (f := d["faults"]) is not None:
+        first = f", first at t = {f['first_t']:.3f} s" if f["first_t"] is not None else ""
+        lines.append(f"faults:      {f['ticks']} ticks with fault set{first}, "
+                     f"{f['events']} fault events")
+        lines += [f"             {x['t']:.3f} s  {x['text']}" for x in f["texts"][:5]]
+    if (o := d["overruns"]) is not None:
+        lines.append(f"overruns:    {o['ticks']} ticks later than one period "
+                     f"({o['period_us']:.0f} µs), {o['events']} overrun events; late_us p99 "
+                     f"{_us(o['late_us_p99'])}, max {_us(o['late_us_max'])}")
+    for name, p in d["timing_us"].items():
+        lines.append(f"{name + ':':<12} p50 {_us(p['p50'])}, p99 {_us(p['p99'])}, "
+                     f"max {_us(p['max'])}")
+    lines.append(f"dropped:     {d['dropped']} tick records (telemetry buffer full)")
+    lines.append("events:      " + (", ".join(f"{k} {v}" for k, v in d["events"].items())
                                     or "none"))
-    lines += _config_lines(cfg)
+    lines += _config_lines(log.config)
     return lines
+
+
+def _us(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.1f} µs"
 
 
 def _rate_from(ticks: dict[str, np.ndarray]) -> float:
@@ -133,9 +180,9 @@ def _rate_from(ticks: dict[str, np.ndarray]) -> float:
     return 1.0 / dt if dt > 0 else 0.0
 
 
-def _pct(col: np.ndarray, q: float) -> str:
+def _pct(col: np.ndarray, q: float) -> float | None:
     col = col[np.isfinite(col)]
-    return f"{np.percentile(col, q):.1f} µs" if len(col) else "n/a"
+    return float(np.percentile(col, q)) if len(col) else None
 
 
 def _dropped(events: list[Any]) -> int:

@@ -1,18 +1,26 @@
+# PYTHON_ARGCOMPLETE_OK
 """The ``ecp210`` command line: one module per sub-command, imported on demand.
 
 Each command module defines ``register(subparsers)`` that adds its parser and sets
-``func(args) -> int``. Errors of the ecp210 family end the program with one line on stderr.
+``func(args) -> int``. Errors of the ecp210 family end the program with one line on stderr
+(``--verbose``: with the traceback). ``-q``/``-v``, plain-text help and shell completion
+(argcomplete, ``ecp210[completion]``) are added to every command by :mod:`.output`.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import logging
+import os
+import shlex
 import sys
+import traceback
 from collections.abc import Sequence
 
 from ecp210 import __version__
 from ecp210.errors import ConfigError, Ecp210Error
+from ecp210.rig.cli import output
 
 COMMANDS: dict[str, tuple[str, str]] = {
     "config": ("ecp210.rig.cli.config", "show the effective configuration"),
@@ -35,36 +43,68 @@ def build_parser(command: str | None) -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version",
                         version=f"ecp210 {__version__}")
+    output.add_verbosity(parser, False)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, (module, help_) in COMMANDS.items():
         if name == command:
             importlib.import_module(module).register(sub)
         else:
             sub.add_parser(name, help=help_, add_help=False)
+    output.finish(parser)
     return parser
+
+
+def _complete(parser: argparse.ArgumentParser) -> None:
+    """Answer the shell's completion request, if this is one (argcomplete; exits)."""
+    try:
+        import argcomplete
+    except ImportError:  # only its shell hook asks, and that comes with it
+        return
+    argcomplete.autocomplete(parser)
+
+
+def _command(words: list[str]) -> str | None:
+    """The command named in ``words`` (the first word not an option), if it is one."""
+    name = next((a for a in words if not a.startswith("-")), None)
+    return name if name in COMMANDS else None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the process exit code."""
     args_list = list(sys.argv[1:] if argv is None else argv)
-    command = next((a for a in args_list if not a.startswith("-")), None)
-    parser = build_parser(command if command in COMMANDS else None)
+    if "_ARGCOMPLETE" in os.environ:  # the shell completes a partial line: register its command
+        line = os.environ.get("COMP_LINE", "")[:int(os.environ.get("COMP_POINT", "0") or 0)]
+        skip = int(os.environ["_ARGCOMPLETE"] or 1)  # words before the arguments (the program)
+        try:
+            words = shlex.split(line)[skip:]
+        except ValueError:  # an open quote
+            words = line.split()[skip:]
+        _complete(build_parser(_command(words[:-1] if line[-1:] != " " else words)))
+    parser = build_parser(_command(args_list))
     args = parser.parse_args(args_list)
+    if output.verbose(args):
+        logging.basicConfig(level=logging.DEBUG, format="ecp210: %(name)s: %(message)s")
     try:
         return int(args.func(args) or 0)
     except ConfigError as exc:
+        _trace(args)
         print(f"ecp210: config error: {exc}", file=sys.stderr)
         return 2
     except Ecp210Error as exc:
+        _trace(args)
         print(f"ecp210: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         return 130
     except BrokenPipeError:  # e.g. `ecp210 synth | head`: the reader left, not an error of ours
-        import os
-
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
+
+
+def _trace(args: argparse.Namespace) -> None:
+    """The traceback of the error being handled, with ``--verbose``."""
+    if output.verbose(args):
+        traceback.print_exc(file=sys.stderr)
 
 
 if __name__ == "__main__":  # pragma: no cover

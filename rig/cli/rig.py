@@ -14,6 +14,8 @@ import argparse
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+from ecp210.rig.config import shipped
+
 if TYPE_CHECKING:
     from ecp210.drivers.base import DriverBase
     from ecp210.rig.config import Config
@@ -43,7 +45,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "watchdog", description=__doc__,
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     c.add_argument("--driver", required=True, help="driver URL (serial://, can://, sim://)")
-    c.add_argument("--config", default=None, help="TOML file or shipped name (model, safety)")
+    c.add_argument("--config", default=None, help="TOML file or shipped name "
+                   f"({', '.join(shipped())}): its model and safety sections")
     c.add_argument("--force", type=float, default=0.6, help="pulse force (N)")
     c.add_argument("--pulse", type=float, default=0.4, help="pulse length (s)")
     c.add_argument("--rate", type=float, default=500.0, help="check loop rate (Hz)")

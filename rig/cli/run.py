@@ -14,6 +14,7 @@ import sys
 from typing import Any
 
 from ecp210.control.settings import CONTROLLERS
+from ecp210.rig.cli.output import print_json, quiet
 from ecp210.rig.config import shipped
 
 
@@ -43,6 +44,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                       help="stream to a Rerun server (rerun+http://host:port/proxy)")
     p.add_argument("--require-rt", action="store_true",
                    help="fail unless every real-time knob is applied")
+    p.add_argument("--json", action="store_true",
+                   help="print the summary as one JSON object (SI units, timing in µs, null "
+                        "where undefined) instead of the text")
     p.set_defaults(func=main, clock=None)
 
 
@@ -79,12 +83,15 @@ def main(args: argparse.Namespace) -> int:
     from ecp210.rig.session import build
 
     cfg = load_config(args.config).with_overrides(**overrides(args))
-    result = build(cfg).run(live=LiveStatus())
+    result = build(cfg).run(live=None if quiet(args) else LiveStatus())
     for sig in (signal.SIGINT, signal.SIGTERM):  # the run is over: a late signal (the second
         signal.signal(sig, signal.SIG_IGN)       # of two) must not cut the summary short
-    print("\n".join(result.summary()))
-    if cfg.log.out:
-        print(f"log: {cfg.log.out}")
+    if args.json:
+        print_json({**result.summary_data(), "log": cfg.log.out or None})
+    elif not quiet(args):
+        print("\n".join(result.summary()))
+        if cfg.log.out:
+            print(f"log: {cfg.log.out}")
     if result.exit_code:
         print(f"ecp210: {result.message}", file=sys.stderr)
     return result.exit_code

@@ -9,6 +9,7 @@ inherit SCHED_FIFO.
 
 from __future__ import annotations
 
+import math
 import sys
 import threading
 import time
@@ -22,6 +23,16 @@ def bar(fraction: float, width: int = 24) -> str:
     """``[#####-------]`` for a fraction in [0, 1]."""
     n = max(0, min(width, round(fraction * width)))
     return "[" + "#" * n + "-" * (width - n) + "]"
+
+
+def eta(elapsed: float, done: float, total: float) -> str:
+    """``eta   12.3 s``: the time left at the rate so far; ``eta     -- s`` until there is a
+    rate (nothing done yet, or no time elapsed), never ``nan``."""
+    if done >= total:
+        return f"eta {0.0:6.1f} s"
+    if done <= 0 or not 0.0 < elapsed < math.inf:
+        return f"eta {'--':>6} s"
+    return f"eta {elapsed * (total - done) / done:6.1f} s"
 
 
 def status_line(ex: Executive, rate: float, speed: float) -> str:

@@ -303,7 +303,7 @@ def sweep(cfg: Config, grid: Grid, *, name: str = "", backend: str = "", jobs: i
           block: int = 125, stream: TextIO | None = None) -> SweepResult:
     """Run ``cfg``'s controller over every plant of ``grid`` (``cfg.plant`` is the base) in
     ``jobs`` processes, blocks of ``block`` scenarios; a progress bar on ``stream``."""
-    from ecp210.rig.lab.progress import bar
+    from ecp210.rig.lab.progress import bar, eta
 
     backend = backend or default_backend()
     if backend not in BACKENDS:
@@ -329,9 +329,8 @@ def sweep(cfg: Config, grid: Grid, *, name: str = "", backend: str = "", jobs: i
                 continue
             shown = (10 * done) // total
             el = time.perf_counter() - w0
-            eta = el * (total - done) / done if done else math.nan
             line = (f"{bar(done / total)} {100 * done / total:3.0f}%  {name} {len(plants)} "
-                    f"scenarios ({backend}, {jobs} jobs)  {el:6.1f} s  eta {eta:6.1f} s ")
+                    f"scenarios ({backend}, {jobs} jobs)  {el:6.1f} s  {eta(el, done, total)} ")
             stream.write("\r" + line if tty else line + "\n")
             stream.flush()
         values = np.concatenate([f.result() for f in futures])
