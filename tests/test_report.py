@@ -101,6 +101,69 @@ def test_report_writes_figures_and_a_table_matching_the_logs(logs: dict[str, Pat
     assert rows[2]["settle"] == "—" and rows[2]["faults"] == "1"
 
 
+def _legends(svg: Path) -> int:
+    """How many legends matplotlib drew in an SVG figure (one ``legend_N`` group each)."""
+    return len(re.findall(r'<g id="legend_\d+"', svg.read_text()))
+
+
+def test_report_as_svg_or_pdf_at_a_given_size(logs: dict[str, Path], tmp_path: Path) -> None:
+    paths = [str(logs[n]) for n in ("smc", "pi")]
+    svg, pdf = tmp_path / "svg", tmp_path / "pdf"
+    assert cli(["report", "-q", *paths, "--out", str(svg), "--format", "svg",
+                "--size", "6x4"]) == 0
+    assert cli(["report", "-q", *paths, "--out", str(pdf), "--format", "pdf",
+                "--size", "6x4"]) == 0
+    names = sorted(f.name for f in svg.iterdir())
+    assert names == ["control.svg", "error.svg", "metrics.json", "metrics.md",
+                     "positions.svg", "terms-pi.svg", "terms-smc-hinf_P_paper.svg"]
+    assert not any("=" in n for n in names)  # no shell- or URL-hostile file names
+    for f in svg.glob("*.svg"):  # 6 x 4 inches = 432 x 288 pt
+        assert re.search(r'<svg [^>]*width="432pt" height="288pt"', f.read_text()), f
+    for f in pdf.glob("*.pdf"):
+        data = f.read_bytes()
+        assert data.startswith(b"%PDF") and b"MediaBox [ 0 0 432 288 ]" in data, f
+    # a legend in every panel that overlays the two runs; none where one curve is named by
+    # its axis (each term of u has a panel of its own)
+    assert _legends(svg / "positions.svg") == 6 and _legends(svg / "control.svg") == 4
+    assert _legends(svg / "error.svg") == 1 and _legends(svg / "terms-pi.svg") == 0
+    positions = (svg / "positions.svg").read_text()
+    assert "x1d setpoint" in positions and "x2d setpoint" in positions
+
+
+def test_png_size_is_inches_times_dpi(logs: dict[str, Path], tmp_path: Path) -> None:
+    assert cli(["report", "-q", str(logs["pi"]), "--out", str(tmp_path), "--size", "8x5",
+                "--dpi", "50", "--no-terms"]) == 0
+    head = (tmp_path / "error.png").read_bytes()[:24]
+    assert head.startswith(PNG)
+    assert int.from_bytes(head[16:20], "big") == 400 and int.from_bytes(head[20:24], "big") \
+        == 250
+
+
+def test_terms_figure_has_a_panel_per_term_and_a_zoomed_window(logs: dict[str, Path],
+                                                              tmp_path: Path) -> None:
+    assert cli(["report", "-q", str(logs["smc"]), "--out", str(tmp_path), "--format",
+                "svg"]) == 0
+    text = (tmp_path / "terms-smc-hinf_P_paper.svg").read_text()
+    fields = [f for f in read_log(logs["smc"]).fields if f.startswith("u_") and f != "u_cmd"]
+    assert len(fields) >= 4
+    for f in fields:  # each term names its own panel
+        assert f"{f} (N)" in text, f
+    assert text.count('<g id="axes_') == 2 * (len(fields) + 1)  # whole run + zoom, and u
+    assert "sample by sample" in text
+
+
+@pytest.mark.parametrize(("args", "words"), [
+    (["--size", "8"], ("--size '8'", "WxH")),
+    (["--size", "0x5"], ("--size '0x5'", "WxH")),
+])
+def test_bad_figure_options_are_one_line_errors(logs: dict[str, Path], tmp_path: Path,
+                                                args: list[str], words: tuple[str, ...],
+                                                capsys: pytest.CaptureFixture) -> None:
+    assert cli(["report", str(logs["pi"]), "--out", str(tmp_path), *args]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and all(w in err for w in words)
+
+
 def test_labels_come_from_the_config_message() -> None:
     k105 = load_config("k105").to_dict()
     assert run_label(k105, {}) == "smc-hinf P=paper k=105/375"

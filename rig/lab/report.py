@@ -5,12 +5,9 @@ events, the configuration message), so a log of the real rig and one of SIL are 
 way. Several runs are overlaid in each figure, labelled from their configuration message
 (:func:`run_label`) unless a label is given.
 
-Figures (PNG, matplotlib's Agg canvas through :class:`matplotlib.figure.Figure`, no pyplot):
-
-- ``positions.png`` (Figs. 5, 6, 9): q1 and q3 of (8), observed q̂2 and q̂4 of (44);
-- ``control.png`` (Figs. 7, 8, 10): u, s of (14), phase portraits (q1, q̂2) and (q3, q̂4);
-- ``error.png``: |x2 − x2d| on a log scale with the ±0.5 mm band (what the table measures);
-- ``terms-<run>.png``: u and the terms of (15) (or the PI terms) of one run.
+Figures (:mod:`ecp210.rig.lab.figures`; PNG, PDF or SVG): ``positions`` (Figs. 5, 6, 9: x1, x2
+against their setpoints, q1, q3, q̂2, q̂4), ``control`` (Figs. 7, 8, 10), ``error`` and
+``terms-<run>`` (u and each term of (15), one panel each, whole run and a zoomed window).
 
 The metrics are :func:`ecp210.rig.lab.metrics.run_metrics` (settle time into ±0.5 mm, steady error
 over the last second, overshoot, u rms, max |u|, chattering, time stuck, faults, missed ticks)
@@ -30,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from ecp210.errors import ConfigError
-from ecp210.rig.lab.metrics import BAND, RunMetrics, run_metrics
+from ecp210.rig.lab.metrics import RunMetrics, run_metrics
 from ecp210.rig.safety import fault_reason
 from ecp210.rig.telemetry.reader import Log, read_log
 
@@ -81,6 +78,18 @@ class Run:
     @property
     def ticks(self) -> dict[str, np.ndarray]:
         return self.log.ticks
+
+    def q(self, name: str) -> np.ndarray:
+        """A q of (8) from the controller's fields, or from x1/x2 and the setpoints for q1,
+        q3 (NaN where the log has neither)."""
+        t = self.ticks
+        if name in t:
+            return t[name]
+        if name == "q3":
+            return t["x2"] - self.x2d
+        if name == "q1" and "x1d" in t:
+            return t["x1"] - t["x1d"]
+        return np.full(len(t["t"]), np.nan)
 
     def row(self) -> dict[str, Any]:
         """The table row: SI values converted to the table's units (mm for positions)."""
@@ -179,127 +188,34 @@ def markdown_table(rows: Sequence[dict[str, Any]], columns: Sequence[tuple[str, 
 
 
 def slug(label: str) -> str:
-    """A file-name-safe form of a label."""
-    return re.sub(r"[^A-Za-z0-9.=+-]+", "_", label).strip("_") or "run"
-
-
-def _q(run: Run, name: str) -> np.ndarray:
-    """A q of (8) from the controller's fields, or from x1/x2 and the setpoints for q1, q3."""
-    t = run.ticks
-    if name in t:
-        return t[name]
-    if name == "q3":
-        return t["x2"] - run.x2d
-    if name == "q1" and "x1d" in t:
-        return t["x1"] - t["x1d"]
-    return np.full(len(t["t"]), np.nan)
-
-
-def _figure(rows: int, cols: int, width: float = 10.0, height: float = 6.5) -> Any:
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(width, height), layout="constrained")
-    return fig, fig.subplots(rows, cols, squeeze=False)
-
-
-def _legend(ax: Any, runs: Sequence[Run]) -> None:
-    if len(runs) > 1 or runs[0].label:
-        ax.legend(fontsize=7, loc="best")
-
-
-def plot_positions(runs: Sequence[Run], path: Path, dpi: int = 90) -> Path:
-    """Figs. 5/6/9: q1, q3 (measured), q̂2, q̂4 (observed) against time, runs overlaid."""
-    fig, ax = _figure(2, 2)
-    panels = (("q1", 1e3, "q1 (mm)"), ("q3", 1e3, "q3 (mm)"),
-              ("qhat2", 1e3, "observed q̂2 (mm/s)"), ("qhat4", 1e3, "observed q̂4 (mm/s)"))
-    for a, (name, scale, ylabel) in zip(ax.flat, panels, strict=True):
-        for r in runs:
-            a.plot(r.ticks["t"], scale * _q(r, name), lw=0.8, label=r.label)
-        a.set_xlabel("t (s)")
-        a.set_ylabel(ylabel)
-        a.grid(alpha=0.3)
-    ax[0, 1].axhspan(-BAND * 1e3, BAND * 1e3, color="0.85", zorder=0)
-    _legend(ax[0, 0], runs)
-    fig.suptitle("Position errors (8) and observed velocities (44)")
-    fig.savefig(path, dpi=dpi)
-    return path
-
-
-def plot_control(runs: Sequence[Run], path: Path, dpi: int = 90) -> Path:
-    """Figs. 7/8/10: u, s (14) and the phase portraits of both carts, runs overlaid."""
-    fig, ax = _figure(2, 2)
-    for r in runs:
-        t = r.ticks
-        ax[0, 0].plot(t["t"], t["u"], lw=0.5, label=r.label)
-        ax[0, 1].plot(t["t"], t["s"] if "s" in t else np.zeros(len(t["t"])), lw=0.7,
-                      label=r.label)
-        ax[1, 0].plot(1e3 * _q(r, "q1"), 1e3 * _q(r, "q2"), lw=0.6, label=r.label)
-        ax[1, 1].plot(1e3 * _q(r, "q3"), 1e3 * _q(r, "q4"), lw=0.6, label=r.label)
-    labels = (("t (s)", "u (N)"), ("t (s)", "s (14)"), ("q1 (mm)", "q̂2 (mm/s)"),
-              ("q3 (mm)", "q̂4 (mm/s)"))
-    for a, (xl, yl) in zip(ax.flat, labels, strict=True):
-        a.set_xlabel(xl)
-        a.set_ylabel(yl)
-        a.grid(alpha=0.3)
-    ax[1, 0].set_title("cart 1", fontsize=9)
-    ax[1, 1].set_title("cart 2", fontsize=9)
-    _legend(ax[0, 0], runs)
-    fig.suptitle("Control signal, sliding variable and phase portraits")
-    fig.savefig(path, dpi=dpi)
-    return path
-
-
-def plot_error(runs: Sequence[Run], path: Path, dpi: int = 90) -> Path:
-    """|x2 − x2d| (mm, log scale) with the ±0.5 mm settling band, runs overlaid."""
-    fig, ax = _figure(1, 1, 10.0, 4.0)
-    a = ax[0, 0]
-    for r in runs:
-        e = np.abs(r.ticks["x2"] - r.x2d) * 1e3
-        a.semilogy(r.ticks["t"], np.maximum(e, 1e-3), lw=0.8, label=r.label)
-    a.axhline(BAND * 1e3, color="k", ls="--", lw=0.8, label="±0.5 mm band")
-    a.set_xlabel("t (s)")
-    a.set_ylabel("|x2 − x2d| (mm)")
-    a.grid(alpha=0.3, which="both")
-    a.legend(fontsize=7, loc="best")
-    fig.savefig(path, dpi=dpi)
-    return path
-
-
-def term_fields(run: Run) -> list[str]:
-    """The logged terms of u: the controller's ``u_*`` fields (those of (15), or PI's)."""
-    return [f for f in run.log.fields if f.startswith("u_") and f not in ("u_cmd",)]
-
-
-def plot_terms(run: Run, path: Path, dpi: int = 90) -> Path:
-    """u and each of its logged terms for one run."""
-    fig, ax = _figure(1, 1, 10.0, 4.5)
-    a = ax[0, 0]
-    t = run.ticks
-    for f in term_fields(run):
-        a.plot(t["t"], t[f], lw=0.6, label=f)
-    a.plot(t["t"], t["u"], "k", lw=0.5, label="u (written)")
-    a.set_xlabel("t (s)")
-    a.set_ylabel("force (N)")
-    a.set_title(f"u and its terms: {run.label}", fontsize=9)
-    a.grid(alpha=0.3)
-    a.legend(fontsize=7, loc="best", ncol=2)
-    fig.savefig(path, dpi=dpi)
-    return path
+    """A file-name-safe form of a label: letters, digits, ``.`` and ``-``, the rest ``_``
+    (``smc-hinf P=paper`` -> ``smc-hinf_P_paper``)."""
+    return re.sub(r"[^A-Za-z0-9.-]+", "_", label).strip("_") or "run"
 
 
 def write_report(runs: Sequence[Run], out: str | Path, *, dpi: int = 90,
-                 terms: bool = True, title: str = "") -> tuple[str, list[Path]]:
-    """All figures and ``metrics.md`` / ``metrics.json`` into ``out``; returns the markdown
-    table and the files written."""
+                 terms: bool = True, title: str = "", fmt: str = "png",
+                 size: tuple[float, float] | None = None) -> tuple[str, list[Path]]:
+    """All figures (:mod:`ecp210.rig.lab.figures`, as ``fmt``, ``size`` inches or their
+    defaults) and ``metrics.md`` / ``metrics.json`` into ``out``; returns the markdown table
+    and the files written."""
+    from ecp210.rig.lab.figures import FORMATS, plot_control, plot_error, plot_positions, plot_terms
+
     if not runs:
         raise ConfigError("report: no runs")
+    if fmt not in FORMATS:
+        raise ConfigError(f"report format {fmt!r}: allowed {', '.join(FORMATS)}")
+    if size is not None and not (len(size) == 2 and all(0 < v < 100 for v in size)):
+        raise ConfigError(f"report size {size!r}: expected (width, height) in inches, each "
+                          "in (0, 100)")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    files = [plot_positions(runs, out / "positions.png", dpi),
-             plot_control(runs, out / "control.png", dpi),
-             plot_error(runs, out / "error.png", dpi)]
+    files = [plot_positions(runs, out / f"positions.{fmt}", dpi, size),
+             plot_control(runs, out / f"control.{fmt}", dpi, size),
+             plot_error(runs, out / f"error.{fmt}", dpi, size)]
     if terms:
-        files += [plot_terms(r, out / f"terms-{slug(r.label)}.png", dpi) for r in runs]
+        files += [plot_terms(r, out / f"terms-{slug(r.label)}.{fmt}", dpi, size)
+                  for r in runs]
     rows = [r.row() for r in runs]
     table = markdown_table(rows)
     md = out / "metrics.md"
