@@ -175,3 +175,15 @@ def test_shell_completion_offers_commands_options_and_wires() -> None:
 def test_main_returns_the_exit_code_in_process(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["-q", "config", "show"]) == 0
     assert "[controller]" in capsys.readouterr().out  # -q keeps what was asked for
+
+
+def test_quiet_report_and_export_write_their_files_and_print_nothing(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "run.mcap"
+    assert cli("run", "-q", "--duration", "1", "--out", str(out)).returncode == 0
+    assert main(["-q", "report", str(out), "--out", str(tmp_path / "rep")]) == 0
+    assert main(["log", "export", str(out), "--format", "csv", "-q"]) == 0
+    assert capsys.readouterr() == ("", "")
+    assert (tmp_path / "rep" / "metrics.md").is_file() and out.with_suffix(".csv").is_file()
+    assert main(["report", str(out), "--out", str(tmp_path / "rep2")]) == 0  # not quiet: says
+    assert "wrote" in capsys.readouterr().out

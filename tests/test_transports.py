@@ -64,11 +64,12 @@ def test_ecp210_run_over_serial_socket_to_the_tcp_emulator_reaches_the_setpoint(
     assert run.returncode == 0, run.stderr
     log = read_log(out)
     kinds = [e.kind for e in log.events]
-    assert kinds[0] == "start" and "stop" in kinds and "fault" not in kinds
+    assert kinds[0] == "start" and "stop" in kinds and "fault" not in kinds, log.events
     assert log.meta["driver_url"].startswith("serial://socket://")
     x2, x2d = log.ticks["x2"], paper.controller.x2d
-    assert abs(x2[-1] - x2d) < 0.05 * x2d  # the paper's law through TCP: at the setpoint
-    assert int(counters["commands"]) > 0 and int(counters["watchdog_trips"]) == 0
+    # the paper's law through TCP: at the setpoint
+    assert abs(x2[-1] - x2d) < 0.05 * x2d, (x2[-1], run.stdout)
+    assert int(counters["commands"]) > 0 and int(counters["watchdog_trips"]) == 0, counters
 
 
 def test_the_tcp_emulator_serves_the_next_host_after_one_hangs_up() -> None:

@@ -27,7 +27,7 @@ import io
 import sys
 from pathlib import Path
 
-from ecp210.rig.cli.output import quiet
+from ecp210.rig.cli.output import quiet, say
 
 DEFAULT_SWEEP = ("smc-hinf-printed", "pi", "robust")
 
@@ -136,13 +136,13 @@ def _experiment_set(args: argparse.Namespace, default: list, marker: str, prefix
     runs = run_paper(args.out, duration=args.duration, experiments=experiments,
                      variants=variants, live=sys.stderr.isatty() and not quiet(args))
     table, figures = report_paper(runs, args.out, dpi=args.dpi, columns=columns)
-    print(table)
-    print(f"logs, figures and metrics.md in {args.out}/")
+    say(args, table)
+    say(args, f"logs, figures and metrics.md in {args.out}/")
     if args.docs:
         doc = Path(args.docs)
         update_generated(doc, {marker: table})
         copied = copy_figures(figures, doc.parent / "figures", prefix)
-        print(f"updated {doc} and {len(copied)} figures in {doc.parent / 'figures'}/")
+        say(args, f"updated {doc} and {len(copied)} figures in {doc.parent / 'figures'}/")
     return 0
 
 
@@ -169,8 +169,8 @@ def _sweep(args: argparse.Namespace) -> int:
                     block=args.block, stream=io.StringIO() if quiet(args) else None)
         res.save(out / f"sweep-{v.name}.npz")
         plot_heatmaps(res, out / f"sweep-{v.name}.png", dpi=args.dpi)
-        print(f"{v.name}: {grid.size} scenarios × {args.duration:g} s in {res.wall:.1f} s "
-              f"({res.backend}, {args.jobs} jobs)")
+        say(args, f"{v.name}: {grid.size} scenarios × {args.duration:g} s in {res.wall:.1f} s "
+                  f"({res.backend}, {args.jobs} jobs)")
     results = load_results(out, grid, args.duration)
     if args.replot:
         wanted = {v.name for v in variants} if args.config else None
@@ -183,7 +183,7 @@ def _sweep(args: argparse.Namespace) -> int:
     maps = [out / f"sweep-{r.name}.png" for r in results]
     table = summary_table(results)
     (out / "sweep.md").write_text(table + "\n", encoding="utf-8")
-    print(table)
+    say(args, table)
     if args.docs:
         doc = Path(args.docs)
         update_generated(doc, {"sweep-table": table})
@@ -191,5 +191,5 @@ def _sweep(args: argparse.Namespace) -> int:
         dest.mkdir(parents=True, exist_ok=True)
         for m in maps:
             shutil.copyfile(m, dest / m.name)
-        print(f"updated {doc} and {len(maps)} heat maps in {dest}/")
+        say(args, f"updated {doc} and {len(maps)} heat maps in {dest}/")
     return 0

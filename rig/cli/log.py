@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from ecp210.errors import ConfigError
-from ecp210.rig.cli.output import print_json, quiet
+from ecp210.rig.cli.output import print_json, say
 
 _DROPPED = re.compile(r"(\d+) dropped")
 
@@ -78,8 +78,7 @@ def _export(args: argparse.Namespace) -> int:
         raise ConfigError(f"--out {str(out)!r}: folder {str(out.parent)!r} does not exist")
     log = _read(args.log)
     export(log, args.format, out)
-    if not quiet(args):
-        print(f"exported {len(log)} ticks x {len(log.fields)} signals of {args.log} to {out}")
+    say(args, f"exported {len(log)} ticks x {len(log.fields)} signals of {args.log} to {out}")
     return 0
 
 

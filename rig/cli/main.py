@@ -82,8 +82,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         _complete(build_parser(_command(words[:-1] if line[-1:] != " " else words)))
     parser = build_parser(_command(args_list))
     args = parser.parse_args(args_list)
-    if output.verbose(args):
-        logging.basicConfig(level=logging.DEBUG, format="ecp210: %(name)s: %(message)s")
+    if output.verbose(args):  # ecp210's own messages (not every library's debug output)
+        handler = logging.StreamHandler()
+        handler.setFormatter(logging.Formatter("%(name)s: %(levelname)s: %(message)s"))
+        logging.getLogger("ecp210").addHandler(handler)
+        logging.getLogger("ecp210").setLevel(logging.DEBUG)
     try:
         return int(args.func(args) or 0)
     except ConfigError as exc:

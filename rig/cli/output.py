@@ -77,6 +77,12 @@ def verbose(args: argparse.Namespace) -> bool:
     return bool(getattr(args, "verbose", False))
 
 
+def say(args: argparse.Namespace, text: str) -> None:
+    """``text`` on stdout unless ``--quiet``: a command's report of what it did."""
+    if not quiet(args):
+        print(text)
+
+
 def jsonable(value: Any) -> Any:
     """``value`` as plain JSON types: numpy scalars and arrays as numbers and lists, non-finite
     floats as null (JSON has no NaN), tuples as lists, dataclass-like objects by ``to_dict``."""

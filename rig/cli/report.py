@@ -13,7 +13,7 @@ import argparse
 import math
 
 from ecp210.errors import ConfigError
-from ecp210.rig.cli.output import quiet
+from ecp210.rig.cli.output import say
 from ecp210.rig.lab.figures import FORMATS
 
 
@@ -44,9 +44,8 @@ def main(args: argparse.Namespace) -> int:
     runs = load_runs(args.logs, args.label)
     table, files = write_report(runs, args.out, dpi=args.dpi, terms=args.terms,
                                 title=args.title, fmt=args.format, size=size)
-    if not quiet(args):
-        print(table)
-        print(f"wrote {len(files)} files to {args.out}/")
+    say(args, table)
+    say(args, f"wrote {len(files)} files to {args.out}/")
     return 0
 
 
