@@ -57,11 +57,13 @@ class TcpLine:
     that hangs up is a line without a host: the next one may connect."""
 
     def __init__(self, host: str, port: int) -> None:
-        self._listener = socket.create_server((host, port), backlog=1)
+        v6 = ":" in host
+        self._listener = socket.create_server(
+            (host, port), family=socket.AF_INET6 if v6 else socket.AF_INET, backlog=1)
         self._listener.setblocking(False)
         self._client: socket.socket | None = None
         bound_host, bound_port = self._listener.getsockname()[:2]
-        self.port = f"socket://{bound_host}:{bound_port}"
+        self.port = f"socket://{f'[{bound_host}]' if v6 else bound_host}:{bound_port}"
         """What the host passes to pyserial (``serial://`` + this)."""
 
     @classmethod

@@ -84,6 +84,20 @@ def test_the_tcp_emulator_serves_the_next_host_after_one_hangs_up() -> None:
     assert int(counters["polls"]) >= 2
 
 
+def test_the_tcp_emulator_listens_on_ipv6_too() -> None:
+    try:
+        socket.create_server(("::1", 0), family=socket.AF_INET6).close()
+    except OSError:
+        pytest.skip("no IPv6 loopback here")
+    proc, url = listen("--listen", "tcp://[::1]:0")
+    try:
+        assert url.startswith("serial://socket://[::1]:"), url
+        with open_driver(url + OPTS) as d:
+            assert d.info.protocol >= 1
+    finally:
+        stop(proc)
+
+
 def test_loop_url_is_a_protocol_error_not_a_missing_file() -> None:
     with pytest.raises(DriverInitializationError) as exc:
         open_driver("serial://loop://" + OPTS).open()
