@@ -20,10 +20,17 @@ u∞ uses the measured q1, q3 and the observed q̂2, q̂4 (§6.1: the observed v
 as feedback in the controller"). Beyond the paper, ``controller.ki3 > 0`` adds integral action on
 q3 to u∞ (``−ki3 ∫ q3 dt`` while ``|q3| < i3_zone`` and ``|q̂4| < i3_vmax``;
 configs/robust.toml); 0 is the paper's (42).
+
+Live changes (docs/live.md): :meth:`prepare` builds, on the caller's thread, the change to new
+settings of the gains of :data:`LIVE_GAINS` and the setpoint; the loop calls what it returns at
+a tick boundary. A new setpoint moves the observer's (and estimator's) coordinates q = x − xd
+(8) with it, x1d by (9)/(10); the sliding laws then restart the surface integrals as at the
+activation (``s0``), a new step from where the carts are.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
@@ -65,6 +72,20 @@ state-feedback estimate ê = (x1 − x1d, ẋ1, x2 − x2d, ẋ2), z = ∫ q3 dt
 the limit and the warm-up flag."""
 
 
+LIVE_GAINS: dict[str, tuple[str, ...]] = {
+    "smc-hinf": ("beta", "lam", "delta0", "alpha", "p", "ki3", "i3_zone", "i3_vmax"),
+    "smc": ("beta", "lam", "delta0", "alpha", "p"),
+    "hinf": ("ki3", "i3_zone", "i3_vmax"),
+    "pi": ("pi_kp", "pi_ki", "pi_umax"),
+    "pd1": ("pd1_kp", "pd1_kd", "pd_umax"),
+    "pid1": ("pd1_kp", "pd1_kd", "pid1_ki", "pd_umax"),
+    "pd2": ("pd2_kp", "pd2_kd", "pd_umax"),
+    "place": ("place_poles", "sf_umax"),
+    "lqr": ("lqr_q", "lqr_r", "sf_umax"),
+}
+"""The ``[controller]`` gains each built-in law takes while it runs (beside ``x2d``)."""
+
+
 class Design(NamedTuple):
     """What was checked when the controller was built (printed by ``ecp210 synth``)."""
 
@@ -90,6 +111,7 @@ class _Base:
     def __init__(self, name: str, controller: ControllerSettings, model: Mechanics,
                  observer: ObserverSettings, period: float) -> None:
         self.name = name
+        self.model = model
         self.x2d = controller.x2d
         self.x1d = x1d_from_x2d(controller.x2d, model.c)
         self.observer = Observer(model, observer, x1d=self.x1d, x2d=self.x2d)
@@ -106,6 +128,26 @@ class _Base:
         self.observer.reset(sample.x1 - self.x1d, sample.x2 - self.x2d)
         self.u = 0.0
         self.started = self.active = False
+
+    def prepare(self, controller: ControllerSettings) -> Callable[[], None]:
+        """The change to ``controller``'s setpoint and :data:`LIVE_GAINS`, built now; the
+        loop applies it at a tick boundary by calling the result."""
+        return self._setpoint(controller)
+
+    def _setpoint(self, controller: ControllerSettings) -> Callable[[], None]:
+        x2d = controller.x2d
+        x1d = x1d_from_x2d(x2d, self.model.c)
+
+        def apply() -> None:
+            if x2d != self.x2d:
+                self._retarget(x1d, x2d)
+
+        return apply
+
+    def _retarget(self, x1d: float, x2d: float) -> None:
+        """Move to new setpoints (tick thread)."""
+        self.observer.retarget(x1d, x2d)
+        self.x1d, self.x2d = x1d, x2d
 
     def _observe(self, t: float, sample: Sample) -> tuple[float, float, float]:
         """q1, q3 of this sample and the time since the previous tick (on the timebase);
@@ -141,12 +183,31 @@ class SlidingModeController(_Base):
         self.surface = SlidingSurface(s0=c.s0)
         hd = hinf_from_settings(model, hinf)
         self.gain = (0.0, 0.0, 0.0, 0.0) if name == "smc" else hd.K
-        self.ki3 = c.ki3 if name != "smc" and hinf.enabled else 0.0
+        self.with_i3 = name != "smc" and hinf.enabled
+        self.ki3 = c.ki3 if self.with_i3 else 0.0
         self.i3_zone, self.i3_vmax = c.i3_zone, c.i3_vmax
         self.i3 = 0.0
         self.design = Design(self.observer.conditions, hd, sliding_condition(
             beta=c.beta, delta0=c.delta0, fc1=model.fc1, m1=model.m1, w1_bound=c.w1_bound))
         self.q1_prev = self.uinf_prev = 0.0
+
+    def prepare(self, controller: ControllerSettings) -> Callable[[], None]:
+        c = controller
+        law = SlidingLaw(self.model, beta=c.beta, lam=c.lam, delta0=c.delta0, alpha=c.alpha,
+                         p=c.p, sliding=self.name != "hinf")
+        ki3 = c.ki3 if self.with_i3 else 0.0
+        setpoint = self._setpoint(c)
+
+        def apply() -> None:
+            setpoint()
+            self.law = law
+            self.ki3, self.i3_zone, self.i3_vmax = ki3, c.i3_zone, c.i3_vmax
+
+        return apply
+
+    def _retarget(self, x1d: float, x2d: float) -> None:
+        super()._retarget(x1d, x2d)
+        self.active = False  # the next tick after the warm-up activates again: s0, i3 = 0
 
     def step(self, t: float, sample: Sample) -> Output:
         """One tick of (44), (14), (42), (16) and (15)."""
@@ -189,17 +250,34 @@ class PIDController(_Base):
                  observer: ObserverSettings, period: float) -> None:
         super().__init__(name, controller, model, observer, period)
         c = controller
-        kp, ki, self.kd, umax = {
-            "pi": (c.pi_kp, c.pi_ki, 0.0, c.pi_umax),
-            "pd1": (c.pd1_kp, 0.0, c.pd1_kd, c.pd_umax),
-            "pid1": (c.pd1_kp, c.pid1_ki, c.pd1_kd, c.pd_umax),
-            "pd2": (c.pd2_kp, 0.0, c.pd2_kd, c.pd_umax),
-        }[name]
+        kp, ki, self.kd, umax = self._gains(c)
         self.cart1 = name in ("pd1", "pid1")
         self.with_d = name != "pi"
         self.fields = PD_FIELDS if self.with_d else PI_FIELDS
         self.pi = PI(kp=kp, ki=ki, umax=umax)
         self.design = Design(self.observer.conditions, None, None)
+
+    def _gains(self, c: ControllerSettings) -> tuple[float, float, float, float]:
+        """kp, ki, kd, umax of this law."""
+        return {
+            "pi": (c.pi_kp, c.pi_ki, 0.0, c.pi_umax),
+            "pd1": (c.pd1_kp, 0.0, c.pd1_kd, c.pd_umax),
+            "pid1": (c.pd1_kp, c.pid1_ki, c.pd1_kd, c.pd_umax),
+            "pd2": (c.pd2_kp, 0.0, c.pd2_kd, c.pd_umax),
+        }[self.name]
+
+    def prepare(self, controller: ControllerSettings) -> Callable[[], None]:
+        kp, ki, kd, umax = self._gains(controller)
+        i_max = PI(kp=kp, ki=ki, umax=umax).i_max  # the integral state stays
+        setpoint = self._setpoint(controller)
+
+        def apply() -> None:
+            setpoint()
+            pi = self.pi
+            pi.kp, pi.ki, pi.umax, pi.i_max = kp, ki, umax, i_max
+            self.kd = kd
+
+        return apply
 
     def reset(self, sample: Sample) -> None:
         super().reset(sample)
@@ -237,17 +315,39 @@ class StateFeedbackController(_Base):
                  observer: ObserverSettings, period: float) -> None:
         super().__init__(name, controller, model, observer, period)
         c = controller
-        self.statefb: StateFeedbackDesign = state_feedback_design(
-            model, period, law=name, estimator=c.sf_estimator,
-            place_poles=np.array(c.place_poles), lqr_q=np.array(c.lqr_q), lqr_r=c.lqr_r,
-            observer_poles=np.array(c.observer_poles), kf_force=c.kf_force,
-            kf_position=c.kf_position)
+        self.statefb: StateFeedbackDesign = self._design(c)
         self.K = tuple(float(k) for k in self.statefb.K[0])
         self.estimator = Estimator(self.statefb)
         self.umax = c.sf_umax
         self.z = self.q3_prev = 0.0
         self.winding = False
         self.design = Design(self.observer.conditions, None, None)
+
+    def _design(self, c: ControllerSettings) -> StateFeedbackDesign:
+        return state_feedback_design(
+            self.model, self.period, law=self.name, estimator=c.sf_estimator,
+            place_poles=np.array(c.place_poles), lqr_q=np.array(c.lqr_q), lqr_r=c.lqr_r,
+            observer_poles=np.array(c.observer_poles), kf_force=c.kf_force,
+            kf_position=c.kf_position)
+
+    def prepare(self, controller: ControllerSettings) -> Callable[[], None]:
+        """The gain designed again (DesignError when it fails); the estimator, whose settings
+        are not live, keeps its gain and state."""
+        K = tuple(float(k) for k in self._design(controller).K[0])
+        umax = controller.sf_umax
+        setpoint = self._setpoint(controller)
+
+        def apply() -> None:
+            setpoint()
+            self.K, self.umax = K, umax
+
+        return apply
+
+    def _retarget(self, x1d: float, x2d: float) -> None:
+        e = self.estimator.e
+        e[0] -= x1d - self.x1d
+        e[2] -= x2d - self.x2d
+        super()._retarget(x1d, x2d)
 
     def reset(self, sample: Sample) -> None:
         super().reset(sample)

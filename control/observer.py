@@ -106,6 +106,16 @@ class Observer:
         self.q2 = self.q4 = 0.0
         self.y1, self.y3 = q1, q3
 
+    def retarget(self, x1d: float, x2d: float) -> None:
+        """New setpoints: the estimate, the last measurement and the contact force of (44)
+        move to the new coordinates q = x − xd (8), the carts' estimate itself unchanged."""
+        d1, d3 = x1d - self.x1d, x2d - self.x2d
+        self.q1 -= d1
+        self.y1 -= d1
+        self.q3 -= d3
+        self.y3 -= d3
+        self.x1d, self.x2d = x1d, x2d
+
     def advance(self, q1: float, q3: float, u: float, h: float) -> None:
         """(44) over ``h`` seconds (one period, more after a skipped tick), from the previous
         tick to this one: ``q1``, ``q3`` are measured now, ``u`` was held over the interval."""

@@ -7,6 +7,7 @@ The public Python API (the command line is ``ecp210`` or ``python -m ecp210``)::
     result = ecp210.run("paper", duration=5, out="run.mcap")       # the paper's SIL experiment
     result = ecp210.run("paper", controller=MyLaw(), out="my.mcap")  # any step(t, sample) -> N
     log = ecp210.read_log("my.mcap")                                # .ticks .events .config
+    ecp210.connect("/tmp/rig.sock").set({"controller.beta": 0.5})   # a running loop, live
     frame = log.to_pandas()                                         # or .to_polars(), .to_arrow()
 
 - :func:`run` -- build and run one session (:func:`ecp210.rig.session.run`);
@@ -14,6 +15,8 @@ The public Python API (the command line is ``ecp210`` or ``python -m ecp210``)::
 - :func:`read_log` -- an MCAP log read back, truncated ones too
   (:func:`ecp210.rig.telemetry.reader.read_log`);
 - :func:`load_config` -- a TOML file or shipped name (``"paper"``) as a validated ``Config``;
+- :func:`connect` -- the client of a running loop's control socket (``ecp210 run --control``:
+  ``.set(...)``, ``.get()``, docs/live.md);
 - :class:`Sample` -- what a controller's ``step(t, sample)`` receives (SI units).
 
 Layers (``docs/design.md``): ``ecp210.control`` (pure math), ``ecp210.sim`` (plant),
@@ -39,9 +42,10 @@ _LAZY = {
     "build": ("ecp210.rig.session", "build"),
     "read_log": ("ecp210.rig.telemetry.reader", "read_log"),
     "load_config": ("ecp210.rig.config", "load_config"),
+    "connect": ("ecp210.rig.remote.client", "connect"),
 }
 
-__all__ = ["Sample", "__version__", "build", "load_config", "read_log", "run"]
+__all__ = ["Sample", "__version__", "build", "connect", "load_config", "read_log", "run"]
 
 
 def __getattr__(name: str) -> Any:

@@ -50,3 +50,12 @@ class ProtocolError(DriverError):
 
 class ControllerError(Ecp210Error, TypeError):
     """A controller broke its contract (e.g. ``step`` returned something that is not a force)."""
+
+
+class ChangeRejected(ConfigError):
+    """A live change (``ecp210 set``, :meth:`ecp210.connect` ``.set``) was refused: the key is
+    not live-settable, the value out of range, a safety limit widened; the run is untouched."""
+
+
+class ControlError(Ecp210Error, ConnectionError):
+    """The control socket of a run (``ecp210 run --control``) cannot be reached or broke off."""

@@ -25,6 +25,11 @@ command, and a write would advance its virtual time), in the tick of any fault, 
 way out -- normal end, exception, SIGINT (exit 130), SIGTERM (exit 143). Overruns are recorded
 as ``overrun`` events, faults as ``fault`` events, the start (with the real-time knobs) and the
 stop as ``start``/``stop`` events.
+
+Live changes (``ecp210 run --control``, docs/live.md): a
+:class:`~ecp210.rig.remote.change.ChangeQueue` hands finished changes over without a lock; each
+tick tests it once, and a change waiting there is applied after the read and before the
+controller's step, the whole group at once, and logged as a ``set`` event of that tick.
 """
 
 from __future__ import annotations
@@ -36,7 +41,7 @@ import struct
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
@@ -49,6 +54,12 @@ from ecp210.rig.rt import RtState, apply_rt
 from ecp210.rig.safety import SafetySupervisor
 from ecp210.rig.telemetry.handoff import TICK_BASE_FIELDS, TelemetryPort, TelemetryStats, TickBase
 from ecp210.sample import Controller
+
+if TYPE_CHECKING:
+    from collections import deque
+    from collections.abc import Callable
+
+    from ecp210.rig.remote.change import Change, ChangeQueue
 
 TIMING_FIELDS = ("late_us", "read_us", "compute_us", "write_us", "push_us")
 """Timing columns of the tick record (µs)."""
@@ -170,8 +181,12 @@ class Executive:
     def __init__(self, config: Config, driver: Driver, controller: Controller,
                  safety: SafetySupervisor, telemetry: TelemetryPort | None, clock: Clock, *,
                  live: Live | None = None, handle_signals: bool = True,
-                 apply_knobs: bool = True) -> None:
+                 apply_knobs: bool = True, changes: ChangeQueue | None = None) -> None:
         self.config = config
+        """The configuration running now (a live change replaces it at a tick boundary)."""
+        self.changes = changes
+        if changes is not None:
+            changes.executive = self
         self.driver = driver
         self.controller = controller
         self.telemetry = telemetry
@@ -301,6 +316,7 @@ class Executive:
         read, write, step = self.driver.read, self.driver.write, self.controller.step
         reset, filt, wait = self.controller.reset, safety.filter, clock.wait_next
         tel = self.telemetry
+        inbox = self.changes.inbox if self.changes is not None else ()
         push = tel.push if tel is not None else _discard
         event = tel.event if tel is not None else _discard
         mono = time.monotonic_ns
@@ -324,6 +340,8 @@ class Executive:
             if pending_reset:
                 reset(sample)
                 pending_reset = False
+            if inbox:
+                self._apply(inbox, k, t, event)  # type: ignore[arg-type]
             u_cmd, signals, v1, v2 = step(t, sample)
             u = filt(sample, u_cmd, signals, v1, v2, clock.behind)
             c = mono()
@@ -365,11 +383,28 @@ class Executive:
                 break
         self._last_push_us = push_us
 
+    def _apply(self, inbox: deque[Change], k: int, t: float,
+               event: Callable[[float, str, str], None]) -> None:
+        """Apply every change waiting, in order, each as one group, at tick ``k``."""
+        changes = self.changes
+        assert changes is not None
+        while inbox:
+            change = inbox.popleft()
+            if change.controller is not None:
+                change.controller()
+            if change.safety is not None:
+                self.safety.settings = change.safety
+            self.config = changes.config = change.config
+            event(t, "set", f'{{"tick": {k}, "t": {t!r}, {change.text}')
+            changes.applied.append((change.id, k, t))
+
     def _shutdown(self, rt: RtState) -> str:
         """0 N and close the driver at once (a slow clean-up must not trip the rig's
         watchdog first), then undo the knobs and close telemetry; the signal handlers are put
         back last, so no signal interrupts any of it. Returns what failed."""
         self.stopping = True
+        if self.changes is not None:
+            self.changes.closed = True
         problems = []
         driver = self.driver
         try:
@@ -393,6 +428,9 @@ class Executive:
                 self.telemetry.event(self.t, "fault", f"{s.reason}: {s.detail}; "
                                      f"{self.zero_note}")
                 self.fault_logged = True
+            report = self.changes.report if self.changes is not None else None
+            if report is not None:
+                self.telemetry.event(self.t, "control", report())
             status, code = self._status()
             self.telemetry.event(self.t, "stop", f"{status} (exit {code}); {self.zero_note}"
                                  + "".join(f"; {p}" for p in problems))

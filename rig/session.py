@@ -24,7 +24,7 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ecp210.drivers.base import Driver, RigInfo
 from ecp210.errors import ConfigError, ControllerError
@@ -34,6 +34,9 @@ from ecp210.rig.loop import Executive, Live, RunResult
 from ecp210.rig.safety import SafetySupervisor
 from ecp210.rig.telemetry.handoff import TICK_BASE_FIELDS, Telemetry, TelemetryPort
 from ecp210.sample import Controller, Output, Sample
+
+if TYPE_CHECKING:
+    from ecp210.rig.remote.change import ChangeQueue
 
 
 def as_config(config: Config | str | Path) -> Config:
@@ -227,20 +230,22 @@ class Session:
     _done: bool = False
 
     def run(self, *, live: Live | None = None, handle_signals: bool = True,
-            apply_knobs: bool = True) -> RunResult:
+            apply_knobs: bool = True, changes: ChangeQueue | None = None) -> RunResult:
         """Run the loop once (:class:`~ecp210.rig.loop.Executive`): to the end of
         ``[loop] duration``, a fault or a signal; the driver gets 0 N and is closed, the
         telemetry closed, whatever happens.
 
         ``handle_signals``: turn SIGINT/SIGTERM into a clean stop (main thread only);
-        ``apply_knobs``: apply the real-time knobs of ``[loop]`` (lockstep runs: only the gc).
+        ``apply_knobs``: apply the real-time knobs of ``[loop]`` (lockstep runs: only the gc);
+        ``changes``: the hand-off of live changes (``ecp210.rig.remote.server``).
         """
         if self._done:
             raise ConfigError("this session has run already; build a new one")
         try:
             ex = Executive(self.config, self.driver, self.controller, self.safety,
                            self.telemetry, self.clock, live=live,
-                           handle_signals=handle_signals, apply_knobs=apply_knobs)
+                           handle_signals=handle_signals, apply_knobs=apply_knobs,
+                           changes=changes)
         except BaseException:
             self.close()
             raise
@@ -329,12 +334,23 @@ def build(config: Config | str | Path, *, controller: Any = None, driver: Driver
 def run(config: Config | str | Path, *, controller: Any = None, driver: Driver | None = None,
         out: str | Path | None = None, duration: float | None = None,
         overwrite: bool | None = None, meta: Mapping[str, Any] | None = None,
-        live: Live | None = None, handle_signals: bool = True) -> RunResult:
+        live: Live | None = None, handle_signals: bool = True,
+        control: str | None = None) -> RunResult:
     """Build one run (:func:`build`) and run it; the public :func:`ecp210.run`.
 
-    ``out``: the MCAP log (default ``[log] out``; ``""`` for none). Returns the
-    :class:`~ecp210.rig.loop.RunResult` (exit code, message, ticks, counters).
+    ``out``: the MCAP log (default ``[log] out``; ``""`` for none); ``control``: serve live
+    changes on this address while it runs (a Unix socket path or ``tcp://127.0.0.1:PORT``,
+    docs/live.md). Returns the :class:`~ecp210.rig.loop.RunResult` (exit code, message, ticks,
+    counters).
     """
-    session = build(config, controller=controller, driver=driver, out=out, duration=duration,
-                    overwrite=overwrite, meta=meta)
-    return session.run(live=live, handle_signals=handle_signals)
+    if control is None:
+        session = build(config, controller=controller, driver=driver, out=out,
+                        duration=duration, overwrite=overwrite, meta=meta)
+        return session.run(live=live, handle_signals=handle_signals)
+    from ecp210.rig.remote.server import ControlServer
+
+    with ControlServer(control) as server:  # listening before the driver opens
+        session = build(config, controller=controller, driver=driver, out=out,
+                        duration=duration, overwrite=overwrite, meta=meta)
+        return session.run(live=live, handle_signals=handle_signals,
+                           changes=server.serve(session))

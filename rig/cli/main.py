@@ -18,6 +18,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "config": ("ecp210.rig.cli.config", "show the effective configuration"),
     "synth": ("ecp210.rig.cli.synth", "H∞ synthesis (41), observer (47) and sliding conditions"),
     "run": ("ecp210.rig.cli.run", "run the 1 kHz loop against a driver (default sim://)"),
+    "set": ("ecp210.rig.cli.set", "change live keys of a running loop (run --control)"),
+    "get": ("ecp210.rig.cli.get", "read keys of a running loop (run --control)"),
     "replay": ("ecp210.rig.cli.replay", "send an MCAP log to Rerun"),
     "log": ("ecp210.rig.cli.log", "inspect an MCAP log"),
     "report": ("ecp210.rig.cli.report", "figures and metrics from MCAP logs"),

@@ -3,7 +3,9 @@
 Exit codes: 0 ok, 1 fault (or driver error), 2 config error, 130 SIGINT, 143 SIGTERM. Every
 option is a key of the configuration and goes through ``Config.with_overrides`` (validated like
 the file). ``--lockstep`` / ``--realtime`` override ``[loop] clock``; ``auto`` is lockstep for
-``sim://`` and real time for every other driver.
+``sim://`` and real time for every other driver. ``--control ADDR`` takes live changes while
+the loop runs (``ecp210 set``, ``ecp210 get``; docs/live.md); only loopback unless
+``--control-remote``.
 """
 
 from __future__ import annotations
@@ -41,6 +43,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     live.add_argument("--rerun-save", metavar="FILE.rrd", help="stream to a .rrd file")
     live.add_argument("--rerun-connect", metavar="ADDR",
                       help="stream to a Rerun server (rerun+http://host:port/proxy)")
+    p.add_argument("--control", metavar="ADDR",
+                   help="take live changes (ecp210 set/get, ecp210.connect) on this socket "
+                        "while the loop runs: a Unix socket path or tcp://127.0.0.1:PORT "
+                        "(docs/live.md)")
+    p.add_argument("--control-remote", action="store_true",
+                   help="let --control listen on a host that is not loopback (anyone who "
+                        "reaches it can change gains and the setpoint)")
     p.add_argument("--require-rt", action="store_true",
                    help="fail unless every real-time knob is applied")
     p.set_defaults(func=main, clock=None)
@@ -76,13 +85,24 @@ def overrides(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
 def main(args: argparse.Namespace) -> int:
     from ecp210.rig.config import load_config
     from ecp210.rig.lab.progress import LiveStatus
+    from ecp210.rig.remote.server import ControlServer
     from ecp210.rig.session import build
 
     cfg = load_config(args.config).with_overrides(**overrides(args))
-    result = build(cfg).run(live=LiveStatus())
+    server = (ControlServer(args.control, allow_remote=args.control_remote)
+              if args.control else None)  # listening (or refused) before the driver opens
+    try:
+        session = build(cfg)
+        changes = server.serve(session) if server is not None else None
+        result = session.run(live=LiveStatus(), changes=changes)
+    finally:
+        if server is not None:
+            server.close()
     for sig in (signal.SIGINT, signal.SIGTERM):  # the run is over: a late signal (the second
         signal.signal(sig, signal.SIG_IGN)       # of two) must not cut the summary short
     print("\n".join(result.summary()))
+    if server is not None:
+        print(server.summary())
     if cfg.log.out:
         print(f"log: {cfg.log.out}")
     if result.exit_code:

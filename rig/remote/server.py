@@ -1,0 +1,298 @@
+"""The control socket of a running loop (``ecp210 run --control ADDR``, docs/live.md).
+
+One thread of its own (never the tick's) serves every connection with ``selectors``: it reads
+lines, answers ``get`` from the configuration the loop runs with, and turns a ``set`` into a
+validated :class:`~ecp210.rig.remote.change.Change` (:func:`prepare_change`) that it appends to
+the loop's :class:`~ecp210.rig.remote.change.ChangeQueue`; it answers once the loop has
+applied it (the tick and time), or says it is still queued after ``ack_timeout``. The tick
+never waits on this thread: it only tests the queue.
+
+Hostile input costs the loop nothing but this thread's time: bytes that are not a JSON object
+are answered with the reason; a line past :data:`~ecp210.rig.remote.wire.MAX_LINE` bytes, a
+client that does not read its replies, or one idle for ``idle`` seconds is disconnected; past
+``max_clients`` connections a new one is closed at once. Rejected changes are ``set-rejected``
+events; the counts of requests and malformed lines are one ``control`` event before the
+loop's ``stop``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import selectors
+import socket
+import stat
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from ecp210.errors import ChangeRejected, ConfigError
+from ecp210.rig.remote.change import (
+    ChangeQueue,
+    config_keys,
+    live_keys,
+    prepare_change,
+    value_of,
+)
+from ecp210.rig.remote.wire import MAX_LINE, Address, decode, encode, parse_address
+
+
+@dataclass
+class _Client:
+    sock: socket.socket
+    buf: bytearray = field(default_factory=bytearray)
+    seen: float = field(default_factory=time.monotonic)
+
+
+class ControlServer:
+    """Listens on ``address`` from construction (so a bad or busy address is refused before the
+    driver opens); :meth:`serve` starts the thread for a built session, :meth:`close` ends it."""
+
+    def __init__(self, address: str, *, allow_remote: bool = False, ack_timeout: float = 2.0,
+                 max_clients: int = 16, idle: float = 30.0) -> None:
+        self.address: Address = parse_address(address, allow_remote=allow_remote)
+        self.ack_timeout, self.max_clients, self.idle = ack_timeout, max_clients, idle
+        self.requests = self.malformed = self.rejected = self.accepted = self.refused = 0
+        self.queue: ChangeQueue | None = None
+        self._controller: Any = None
+        self._telemetry: Any = None
+        self._view: Any = None
+        """The configuration after every change accepted so far (applied or queued)."""
+        self._next_id = 1
+        self._acks: dict[int, tuple[int, float]] = {}
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._sock = self._listen()
+
+    def _listen(self) -> socket.socket:
+        a = self.address
+        if a.family == "unix":
+            _clear_stale(a.path)
+        sock = socket.socket(a.socket_family, socket.SOCK_STREAM)
+        try:
+            if a.family == "tcp":
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            sock.bind(a.sockaddr)
+            if a.family == "unix":
+                os.chmod(a.path, 0o600)
+            sock.listen(64)
+            sock.setblocking(False)
+        except OSError as exc:
+            sock.close()
+            raise ConfigError(f"control address {a}: cannot listen: {exc.strerror or exc}"
+                              ) from None
+        return sock
+
+    # -- life ------------------------------------------------------------------------------
+
+    def serve(self, session: Any) -> ChangeQueue:
+        """Start serving changes to ``session`` (built, not run yet); returns the queue to hand
+        to ``session.run(changes=...)``."""
+        self.queue = ChangeQueue(session.config)
+        self.queue.report = self.counts
+        self._view = session.config
+        self._controller = session.controller
+        self._telemetry = session.telemetry
+        if self._telemetry is not None:
+            self._telemetry.event(0.0, "control", f"listening on {self.address}; live keys: "
+                                  f"{', '.join(live_keys(session.config))}")
+        self._thread = threading.Thread(target=self._run, name="ecp210-control", daemon=True)
+        self._thread.start()
+        return self.queue
+
+    def close(self) -> None:
+        """Stop the thread, close every connection and the socket (the Unix path removed)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(5.0)
+            self._thread = None
+        with contextlib.suppress(OSError):
+            self._sock.close()
+        if self.address.family == "unix":
+            with contextlib.suppress(OSError):
+                os.unlink(self.address.path)
+
+    def __enter__(self) -> ControlServer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def counts(self) -> str:
+        """What the socket has seen (the ``control`` event before the loop's ``stop``)."""
+        return (f"{self.address}: {self.requests} requests, {self.accepted} changes "
+                f"accepted, {self.rejected} rejected, {self.malformed} malformed, "
+                f"{self.refused} connections refused")
+
+    def summary(self) -> str:
+        return f"control {self.counts()}"
+
+    # -- the thread ------------------------------------------------------------------------
+
+    def _run(self) -> None:
+        sel = selectors.DefaultSelector()
+        sel.register(self._sock, selectors.EVENT_READ, None)
+        clients: dict[int, _Client] = {}
+        try:
+            while not self._stop.is_set():
+                for key, _ in sel.select(timeout=0.1):
+                    if key.data is None:
+                        self._accept(sel, clients)
+                    else:
+                        self._read(sel, clients, key.data)
+                self._expire(sel, clients)
+        finally:
+            for c in list(clients.values()):
+                self._drop(sel, clients, c)
+            sel.close()
+
+    def _accept(self, sel: selectors.BaseSelector, clients: dict[int, _Client]) -> None:
+        try:
+            sock, _ = self._sock.accept()
+        except (BlockingIOError, InterruptedError, ConnectionAbortedError):
+            return
+        if len(clients) >= self.max_clients:
+            self.refused += 1
+            sock.close()
+            return
+        sock.setblocking(False)
+        c = _Client(sock)
+        clients[sock.fileno()] = c
+        sel.register(sock, selectors.EVENT_READ, c)
+
+    def _drop(self, sel: selectors.BaseSelector, clients: dict[int, _Client], c: _Client) -> None:
+        with contextlib.suppress(KeyError, ValueError):
+            sel.unregister(c.sock)
+        clients.pop(c.sock.fileno(), None)
+        c.sock.close()
+
+    def _expire(self, sel: selectors.BaseSelector, clients: dict[int, _Client]) -> None:
+        old = time.monotonic() - self.idle
+        for c in [c for c in clients.values() if c.seen < old]:
+            self._drop(sel, clients, c)
+
+    def _read(self, sel: selectors.BaseSelector, clients: dict[int, _Client],
+              c: _Client) -> None:
+        try:
+            data = c.sock.recv(MAX_LINE)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            data = b""
+        if not data:
+            self._drop(sel, clients, c)
+            return
+        c.seen = time.monotonic()
+        c.buf += data
+        while (end := c.buf.find(b"\n")) >= 0:
+            line = bytes(c.buf[:end])
+            del c.buf[:end + 1]
+            if not self._send(c, self._answer(line.rstrip(b"\r"))):
+                self._drop(sel, clients, c)
+                return
+        if len(c.buf) >= MAX_LINE:
+            self.requests += 1
+            self.malformed += 1
+            self._send(c, {"ok": False, "error": f"request line longer than {MAX_LINE} bytes; "
+                           "disconnected"})
+            self._drop(sel, clients, c)
+
+    def _send(self, c: _Client, reply: dict[str, Any]) -> bool:
+        """Write one reply; False when the client does not take it whole (then dropped)."""
+        data = encode(reply)
+        try:
+            return c.sock.send(data) == len(data)
+        except OSError:
+            return False
+
+    # -- requests --------------------------------------------------------------------------
+
+    def _answer(self, line: bytes) -> dict[str, Any]:
+        self.requests += 1
+        try:
+            msg = decode(line)
+        except ChangeRejected as exc:
+            self.malformed += 1
+            return {"ok": False, "error": str(exc)}
+        op = msg.get("op")
+        if op == "get":
+            return self._get(msg.get("keys"))
+        if op == "set":
+            return self._set(msg.get("set"))
+        self.malformed += 1
+        return {"ok": False, "error": f"op {op!r}: must be 'set' or 'get'"}
+
+    def _get(self, keys: object) -> dict[str, Any]:
+        assert self.queue is not None
+        cfg = self.queue.config
+        live = list(live_keys(cfg))
+        if keys is None:
+            keys = live
+        if (not isinstance(keys, list) or not all(isinstance(k, str) for k in keys)
+                or len(keys) > len(config_keys(cfg))):
+            self.malformed += 1
+            return {"ok": False, "error": "'keys' must be a list of 'section.key' strings"}
+        try:
+            values = {k: value_of(cfg, k) for k in keys}
+        except ChangeRejected as exc:
+            return {"ok": False, "error": str(exc)}
+        ex = self.queue.executive
+        tick = round(ex.t / ex.period) if ex is not None and ex.i else -1  # -1: before tick 0
+        return {"ok": True, "tick": tick, "t": self.queue.t,
+                "values": values, "live": live}
+
+    def _set(self, request: object) -> dict[str, Any]:
+        queue = self.queue
+        assert queue is not None
+        try:
+            if queue.closed:
+                raise ChangeRejected("the run has ended; no change applied")
+            change = prepare_change(self._view, self._controller, request, self._next_id)
+        except ChangeRejected as exc:
+            self.rejected += 1
+            if self._telemetry is not None and isinstance(request, dict):
+                self._telemetry.event(queue.t, "set-rejected", str(exc))
+            return {"ok": False, "error": str(exc)}
+        self._next_id += 1
+        self._view = change.config
+        queue.inbox.append(change)
+        self.accepted += 1
+        values = dict(change.values)
+        until = time.monotonic() + self.ack_timeout
+        while True:
+            while queue.applied:
+                cid, k, t = queue.applied.popleft()
+                self._acks[cid] = (k, t)
+            if change.id in self._acks:
+                k, t = self._acks.pop(change.id)
+                return {"ok": True, "applied": True, "tick": k, "t": t, "values": values}
+            if queue.closed:
+                return {"ok": False, "error": "the run ended before the change was applied"}
+            if time.monotonic() > until:
+                return {"ok": True, "applied": False, "values": values,
+                        "note": f"queued, not applied within {self.ack_timeout:g} s (the loop "
+                                "has not reached a tick boundary yet)"}
+            time.sleep(0.0005)
+
+
+def _clear_stale(path: str) -> None:
+    """Remove a Unix socket left by a run that died; refuse any other file or a live socket."""
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        return
+    except OSError as exc:
+        raise ConfigError(f"control address unix:{path}: {exc.strerror}") from None
+    if not stat.S_ISSOCK(st.st_mode):
+        raise ConfigError(f"control address unix:{path}: exists and is not a socket")
+    probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        probe.settimeout(0.5)
+        probe.connect(path)
+    except OSError:
+        os.unlink(path)  # nobody listens: a stale socket file
+        return
+    finally:
+        probe.close()
+    raise ConfigError(f"control address unix:{path}: another run is listening on it")
