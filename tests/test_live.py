@@ -197,9 +197,8 @@ def test_set_with_a_malformed_value_exits_2(tmp_path: Path, capsys: pytest.Captu
 
 def test_the_socket_is_refused_when_busy_or_not_a_socket(tmp_path: Path) -> None:
     path = tmp_path / "c.sock"
-    with ControlServer(str(path)):
-        with pytest.raises(ConfigError, match="another run is listening"):
-            ControlServer(str(path))
+    with ControlServer(str(path)), pytest.raises(ConfigError, match="another run is listening"):
+        ControlServer(str(path))
     assert not path.exists()  # removed on close
     stale = socket.socket(socket.AF_UNIX)
     stale.bind(str(path))

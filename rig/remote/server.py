@@ -148,18 +148,22 @@ class ControlServer:
             sel.close()
 
     def _accept(self, sel: selectors.BaseSelector, clients: dict[int, _Client]) -> None:
-        try:
-            sock, _ = self._sock.accept()
-        except (BlockingIOError, InterruptedError, ConnectionAbortedError):
-            return
-        if len(clients) >= self.max_clients:
-            self.refused += 1
-            sock.close()
-            return
-        sock.setblocking(False)
-        c = _Client(sock)
-        clients[sock.fileno()] = c
-        sel.register(sock, selectors.EVENT_READ, c)
+        """Take every connection waiting (a burst of connects empties the backlog)."""
+        while True:
+            try:
+                sock, _ = self._sock.accept()
+            except (BlockingIOError, InterruptedError, ConnectionAbortedError):
+                return
+            except OSError:  # out of file descriptors: the next select tries again
+                return
+            if len(clients) >= self.max_clients:
+                self.refused += 1
+                sock.close()
+                continue
+            sock.setblocking(False)
+            c = _Client(sock)
+            clients[sock.fileno()] = c
+            sel.register(sock, selectors.EVENT_READ, c)
 
     def _drop(self, sel: selectors.BaseSelector, clients: dict[int, _Client], c: _Client) -> None:
         with contextlib.suppress(KeyError, ValueError):
