@@ -224,3 +224,26 @@ def test_max_line_is_documented() -> None:
     assert f"{MAX_LINE}" in doc
     for key in live_keys(paper()):
         assert f"`{key.split('.')[1]}`" in doc or f"`{key}`" in doc, key
+
+
+class _Law:
+    """A user's controller: no live gains, no live setpoint."""
+
+    name = "mine"
+
+    def step(self, t: float, sample: Sample) -> float:
+        return 0.0
+
+
+def test_a_user_controller_takes_the_safety_keys_only() -> None:
+    cfg = paper()
+    with pytest.raises(ChangeRejected, match=r"'reference\.x2d': not live-settable with "
+                                             r"controller 'mine'"):
+        prepare_change(cfg, _Law(), {"reference.x2d": 0.01}, 1)
+    assert prepare_change(cfg, _Law(), {"safety.v_limit": 0.5}, 1).safety.v_limit == 0.5
+
+
+def test_the_q3_integral_is_live_only_while_u_inf_runs() -> None:
+    assert "controller.ki3" in live_keys(paper())
+    off = ecp210.load_config("paper").with_overrides(hinf={"enabled": False})
+    assert "controller.ki3" not in live_keys(off) and "controller.beta" in live_keys(off)

@@ -40,13 +40,20 @@ MAX_KEYS = 64
 """Keys in one request at most."""
 
 
-def live_keys(cfg: Config) -> tuple[str, ...]:
-    """Every key a run of ``cfg`` takes while it runs (canonical names)."""
+I3_KEYS = ("ki3", "i3_zone", "i3_vmax")
+
+
+def live_keys(cfg: Config, controller: Any = None) -> tuple[str, ...]:
+    """Every key a run of ``cfg`` takes while it runs (canonical names): the safety limits,
+    and for a built-in law (``controller``, when given, must be one: a user's object has no
+    ``prepare``) the setpoint and its gains (the q3 integral's only while ``[hinf]`` is
+    enabled, as u∞ carries it)."""
     from ecp210.control.controllers import LIVE_GAINS
 
     kind = cfg.controller.type
-    own = ((SETPOINT,) if kind in LIVE_GAINS else ()) + tuple(
-        f"controller.{g}" for g in LIVE_GAINS.get(kind, ()))
+    builtin = kind in LIVE_GAINS and (controller is None or hasattr(controller, "prepare"))
+    gains = [g for g in LIVE_GAINS.get(kind, ()) if cfg.hinf.enabled or g not in I3_KEYS]
+    own = ((SETPOINT, *(f"controller.{g}" for g in gains)) if builtin else ())
     return own + tuple(f"safety.{k}" for k in SAFETY_TIGHTER)
 
 
@@ -116,7 +123,7 @@ def prepare_change(cfg: Config, controller: Any, request: object, change_id: int
         raise ChangeRejected("'set' needs a non-empty object {\"section.key\": value, ...}")
     if len(request) > MAX_KEYS:
         raise ChangeRejected(f"{len(request)} keys in one change; at most {MAX_KEYS}")
-    allowed = live_keys(cfg)
+    allowed = live_keys(cfg, controller)
     values: dict[str, Any] = {}
     for raw, value in request.items():
         key = canonical(raw)
@@ -124,8 +131,9 @@ def prepare_change(cfg: Config, controller: Any, request: object, change_id: int
             raise ChangeRejected(f"{raw!r}: given twice (controller.x2d is reference.x2d)")
         if key not in allowed:
             value_of(cfg, key)  # an unknown key says so
+            name = getattr(controller, "name", cfg.controller.type)
             raise ChangeRejected(f"{raw!r}: not live-settable with controller "
-                                 f"{cfg.controller.type!r}; live keys: {', '.join(allowed)}")
+                                 f"{name!r}; live keys: {', '.join(allowed)}")
         values[key] = value
     over: dict[str, dict[str, Any]] = {}
     for key, value in values.items():

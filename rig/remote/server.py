@@ -96,7 +96,7 @@ class ControlServer:
         self._telemetry = session.telemetry
         if self._telemetry is not None:
             self._telemetry.event(0.0, "control", f"listening on {self.address}; live keys: "
-                                  f"{', '.join(live_keys(session.config))}")
+                                  f"{', '.join(live_keys(session.config, self._controller))}")
         self._thread = threading.Thread(target=self._run, name="ecp210-control", daemon=True)
         self._thread.start()
         return self.queue
@@ -213,6 +213,14 @@ class ControlServer:
     # -- requests --------------------------------------------------------------------------
 
     def _answer(self, line: bytes) -> dict[str, Any]:
+        """The reply to one line; a failure of ours is answered too, never fatal to the
+        thread (the run goes on without changes rather than without its socket)."""
+        try:
+            return self._reply(line)
+        except Exception as exc:  # a bug here must not end the server thread
+            return {"ok": False, "error": f"internal error: {type(exc).__name__}: {exc}"}
+
+    def _reply(self, line: bytes) -> dict[str, Any]:
         self.requests += 1
         try:
             msg = decode(line)
@@ -230,7 +238,7 @@ class ControlServer:
     def _get(self, keys: object) -> dict[str, Any]:
         assert self.queue is not None
         cfg = self.queue.config
-        live = list(live_keys(cfg))
+        live = list(live_keys(cfg, self._controller))
         if keys is None:
             keys = live
         if (not isinstance(keys, list) or not all(isinstance(k, str) for k in keys)
