@@ -247,3 +247,35 @@ def test_the_q3_integral_is_live_only_while_u_inf_runs() -> None:
     assert "controller.ki3" in live_keys(paper())
     off = ecp210.load_config("paper").with_overrides(hinf={"enabled": False})
     assert "controller.ki3" not in live_keys(off) and "controller.beta" in live_keys(off)
+
+
+def test_a_tcp_socket_without_a_loop_answers_and_queues(tmp_path: Path) -> None:
+    """The server alone (no loop takes the queue): get reads the running values, a valid set
+    is queued and said to be so, garbage is answered with the reason; over loopback TCP."""
+    from types import SimpleNamespace
+
+    with socket.socket() as probe:  # a free port
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    cfg = paper()
+    session = SimpleNamespace(config=cfg, controller=controller_for(cfg), telemetry=None)
+    address = f"tcp://127.0.0.1:{port}"
+    with ControlServer(address, ack_timeout=0.2) as server:
+        queue = server.serve(session)
+        with ecp210.connect(address) as rig:
+            assert rig.get("reference.x2d", "loop.rate") == {"reference.x2d": 0.02,
+                                                             "loop.rate": 1000.0}
+            reply = rig.set(reference__x2d=0.03)
+            assert reply["applied"] is False and "queued" in reply["note"]
+            assert rig.request({"op": "jump"})["error"] == "op 'jump': must be 'set' or 'get'"
+            with pytest.raises(ChangeRejected, match="cannot be raised"):
+                rig.set({"safety.force_limit": 11.0})
+        (change,) = queue.inbox
+        assert dict(change.values) == {"reference.x2d": 0.03}
+        assert rig.address.port == port
+        with socket.create_connection(("127.0.0.1", port)) as raw:
+            raw.sendall(b"\x00\x01\x02\n")
+            assert json.loads(raw.recv(4096)) == {
+                "ok": False, "error": "request is not JSON (one JSON object per line)"}
+    assert server.summary() == (f"control {address}: 5 requests, 1 changes accepted, "
+                                "1 rejected, 2 malformed, 0 connections refused")
