@@ -39,8 +39,8 @@ def wait_for(address: str, tick: int, timeout: float = 60.0) -> ecp210.rig.remot
     deadline = time.monotonic() + timeout
     while True:
         try:
-            rig = ecp210.connect(address, timeout=timeout)  # a real-time run's setup can
-            break                                            # hold the GIL for seconds
+            rig = ecp210.connect(address, timeout=timeout)  # the socket listens from before
+            break                                            # the setup, answers after it
         except ControlError:
             if time.monotonic() > deadline:
                 raise
