@@ -20,6 +20,7 @@ import pytest
 
 import ecp210
 from ecp210.errors import ChangeRejected, ControlError
+from ecp210.rig.cli.main import main
 from ecp210.rig.config import dump_config
 
 BAND = 0.5e-3
@@ -72,7 +73,8 @@ def check_step(log: Any, tick: int, old: float, new: float) -> None:
 
 # -- lockstep, from the Python API -----------------------------------------------------------
 
-def test_a_change_lands_at_one_tick_and_the_cart_follows(tmp_path: Path) -> None:
+def test_a_change_lands_at_one_tick_and_the_cart_follows(tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture) -> None:
     sock, out = str(tmp_path / "c.sock"), tmp_path / "run.mcap"
     replies: dict[str, Any] = {}
 
@@ -106,6 +108,10 @@ def test_a_change_lands_at_one_tick_and_the_cart_follows(tmp_path: Path) -> None
     rejected = [e.text for e in log.events if e.kind == "set-rejected"]
     assert len(rejected) == 1 and "beta = -1.0" in rejected[0]
     assert result.x2d == 0.03
+    capsys.readouterr()
+    assert main(["log", "info", str(out)]) == 0
+    assert (f"live set:    tick {event['tick']} (t = {event['tick'] / 1000:.3f} s): "
+            "reference.x2d 0.02 -> 0.03, controller.beta 0.35 -> 0.5") in capsys.readouterr().out
 
 
 def test_a_tighter_force_limit_clamps_from_its_tick(tmp_path: Path) -> None:

@@ -5,6 +5,7 @@ for spreadsheets, data frames or MATLAB (:mod:`ecp210.rig.telemetry.export`)."""
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import re
 import sys
@@ -121,8 +122,26 @@ def info_lines(log: Any) -> list[str]:
     lines.append(f"dropped:     {_dropped(log.events)} tick records (telemetry buffer full)")
     lines.append("events:      " + (", ".join(f"{k} {v}" for k, v in sorted(kinds.items()))
                                     or "none"))
+    lines += _live_lines(log.events)
     lines += _config_lines(cfg)
     return lines
+
+
+def _live_lines(events: list[Any]) -> list[str]:
+    """One line per live change (``set`` events, docs/live.md): tick, key old -> new."""
+    out = []
+    for e in events:
+        if e.kind != "set":
+            continue
+        try:
+            ev = json.loads(e.text)
+            keys = ", ".join(f"{k} {json.dumps(ev['was'].get(k))} -> {json.dumps(v)}"
+                             for k, v in ev["set"].items())
+            text = f"tick {ev['tick']} (t = {ev['t']:.3f} s): {keys}"
+        except (ValueError, KeyError, TypeError, AttributeError):
+            text = e.text
+        out.append(("live set:    " if not out else "             ") + text)
+    return out
 
 
 def _rate_from(ticks: dict[str, np.ndarray]) -> float:
