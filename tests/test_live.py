@@ -279,3 +279,28 @@ def test_a_tcp_socket_without_a_loop_answers_and_queues(tmp_path: Path) -> None:
                 "ok": False, "error": "request is not JSON (one JSON object per line)"}
     assert server.summary() == (f"control {address}: 5 requests, 1 changes accepted, "
                                 "1 rejected, 2 malformed, 0 connections refused")
+
+
+def test_a_state_feedback_gain_is_designed_again_and_the_estimate_stays() -> None:
+    cfg = paper(type="lqr")
+    ctrl = controller_for(cfg)
+    ctrl.reset(Sample(0, 0.0, 0.01, 0.008, 0))
+    _settled(ctrl, 0.01, 0.008)
+    estimate = list(ctrl.estimator.e)
+    change = prepare_change(cfg, ctrl, {"controller.lqr_r": 10.0}, 1)
+    redesigned = controller_for(change.config).K  # the design of the new settings from scratch
+    assert redesigned != ctrl.K
+    change.controller()
+    assert redesigned == ctrl.K and ctrl.estimator.e == estimate
+
+
+def test_a_pi_gain_change_keeps_the_integral() -> None:
+    cfg = paper(type="pi")
+    ctrl = controller_for(cfg)
+    ctrl.reset(Sample(0, 0.0, 0.0, 0.0, 0))
+    _settled(ctrl, 0.0, 0.01)  # 10 mm short: the integral grows
+    integral = ctrl.pi.integral
+    assert integral > 0
+    prepare_change(cfg, ctrl, {"controller.pi_ki": 60.0, "controller.pi_umax": 4.0}, 1).controller()
+    assert ctrl.pi.integral == integral
+    assert (ctrl.pi.ki, ctrl.pi.umax, ctrl.pi.i_max) == (60.0, 4.0, 4.0 / 60.0)
