@@ -129,16 +129,16 @@ class _Base:
         self.u = 0.0
         self.started = self.active = False
 
-    def prepare(self, controller: ControllerSettings) -> Callable[[], None]:
+    def prepare(self, controller: ControllerSettings) -> Callable[[float], None]:
         """The change to ``controller``'s setpoint and :data:`LIVE_GAINS`, built now; the
-        loop applies it at a tick boundary by calling the result."""
+        loop applies it at a tick boundary by calling the result with the tick's time."""
         return self._setpoint(controller)
 
-    def _setpoint(self, controller: ControllerSettings) -> Callable[[], None]:
+    def _setpoint(self, controller: ControllerSettings) -> Callable[[float], None]:
         x2d = controller.x2d
         x1d = x1d_from_x2d(x2d, self.model.c)
 
-        def apply() -> None:
+        def apply(t: float) -> None:
             if x2d != self.x2d:
                 self._retarget(x1d, x2d)
 
@@ -191,15 +191,15 @@ class SlidingModeController(_Base):
             beta=c.beta, delta0=c.delta0, fc1=model.fc1, m1=model.m1, w1_bound=c.w1_bound))
         self.q1_prev = self.uinf_prev = 0.0
 
-    def prepare(self, controller: ControllerSettings) -> Callable[[], None]:
+    def prepare(self, controller: ControllerSettings) -> Callable[[float], None]:
         c = controller
         law = SlidingLaw(self.model, beta=c.beta, lam=c.lam, delta0=c.delta0, alpha=c.alpha,
                          p=c.p, sliding=self.name != "hinf")
         ki3 = c.ki3 if self.with_i3 else 0.0
         setpoint = self._setpoint(c)
 
-        def apply() -> None:
-            setpoint()
+        def apply(t: float) -> None:
+            setpoint(t)
             self.law = law
             self.ki3, self.i3_zone, self.i3_vmax = ki3, c.i3_zone, c.i3_vmax
 
@@ -266,13 +266,13 @@ class PIDController(_Base):
             "pd2": (c.pd2_kp, 0.0, c.pd2_kd, c.pd_umax),
         }[self.name]
 
-    def prepare(self, controller: ControllerSettings) -> Callable[[], None]:
+    def prepare(self, controller: ControllerSettings) -> Callable[[float], None]:
         kp, ki, kd, umax = self._gains(controller)
         i_max = PI(kp=kp, ki=ki, umax=umax).i_max  # the integral state stays
         setpoint = self._setpoint(controller)
 
-        def apply() -> None:
-            setpoint()
+        def apply(t: float) -> None:
+            setpoint(t)
             pi = self.pi
             pi.kp, pi.ki, pi.umax, pi.i_max = kp, ki, umax, i_max
             self.kd = kd
@@ -330,15 +330,15 @@ class StateFeedbackController(_Base):
             observer_poles=np.array(c.observer_poles), kf_force=c.kf_force,
             kf_position=c.kf_position)
 
-    def prepare(self, controller: ControllerSettings) -> Callable[[], None]:
+    def prepare(self, controller: ControllerSettings) -> Callable[[float], None]:
         """The gain designed again (DesignError when it fails); the estimator, whose settings
         are not live, keeps its gain and state."""
         K = tuple(float(k) for k in self._design(controller).K[0])
         umax = controller.sf_umax
         setpoint = self._setpoint(controller)
 
-        def apply() -> None:
-            setpoint()
+        def apply(t: float) -> None:
+            setpoint(t)
             self.K, self.umax = K, umax
 
         return apply

@@ -391,7 +391,7 @@ class Executive:
         while inbox:
             change = inbox.popleft()
             if change.controller is not None:
-                change.controller()
+                change.controller(t)
             if change.safety is not None:
                 self.safety.settings = change.safety
             self.config = changes.config = change.config

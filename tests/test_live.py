@@ -147,7 +147,7 @@ def test_a_setpoint_change_keeps_the_carts_where_they_are(kind: str) -> None:
     before = (ob.q1 + ob.x1d, ob.q3 + ob.x2d)
     apply = prepare_change(cfg, ctrl, {"reference.x2d": -0.01}, 1).controller
     assert ctrl.x2d == 0.02  # built, not applied
-    apply()
+    apply(1.0)
     c = cfg.model.c
     assert ctrl.x2d == -0.01 and ctrl.x1d == pytest.approx(-0.01 - c / 2)
     assert (ob.q1 + ob.x1d, ob.q3 + ob.x2d) == pytest.approx(before, abs=1e-15)
@@ -164,7 +164,7 @@ def test_a_gain_change_reaches_the_law() -> None:
     ctrl.step(0.0, Sample(0, 0.0, 0.0, 0.0, 0))  # the warm-up starts
     out = ctrl.step(0.5, Sample(1, 0.5, 0.0, 0.0, 0))  # past it: u_p = kp (x2d - x2)
     assert out.signals[ctrl.fields.index("u_p")] == pytest.approx(150.0 * 0.02)
-    prepare_change(cfg, ctrl, {"controller.pi_kp": 50.0}, 1).controller()
+    prepare_change(cfg, ctrl, {"controller.pi_kp": 50.0}, 1).controller(0.5)
     out = ctrl.step(0.501, Sample(2, 0.501, 0.0, 0.0, 0))
     assert out.signals[ctrl.fields.index("u_p")] == pytest.approx(50.0 * 0.02)
 
@@ -290,7 +290,7 @@ def test_a_state_feedback_gain_is_designed_again_and_the_estimate_stays() -> Non
     change = prepare_change(cfg, ctrl, {"controller.lqr_r": 10.0}, 1)
     redesigned = controller_for(change.config).K  # the design of the new settings from scratch
     assert redesigned != ctrl.K
-    change.controller()
+    change.controller(1.0)
     assert redesigned == ctrl.K and ctrl.estimator.e == estimate
 
 
@@ -301,6 +301,7 @@ def test_a_pi_gain_change_keeps_the_integral() -> None:
     _settled(ctrl, 0.0, 0.01)  # 10 mm short: the integral grows
     integral = ctrl.pi.integral
     assert integral > 0
-    prepare_change(cfg, ctrl, {"controller.pi_ki": 60.0, "controller.pi_umax": 4.0}, 1).controller()
+    change = prepare_change(cfg, ctrl, {"controller.pi_ki": 60.0, "controller.pi_umax": 4.0}, 1)
+    change.controller(1.0)
     assert ctrl.pi.integral == integral
     assert (ctrl.pi.ki, ctrl.pi.umax, ctrl.pi.i_max) == (60.0, 4.0, 4.0 / 60.0)

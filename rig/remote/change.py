@@ -108,8 +108,9 @@ class Change:
     """Canonical key -> new value, in request order."""
     was: tuple[tuple[str, Any], ...]
     """The same keys' values before."""
-    controller: Callable[[], None] | None
-    """Applies the controller's part in the tick thread (None: no controller key)."""
+    controller: Callable[[float], None] | None
+    """Applies the controller's part in the tick thread, given the tick's time (None: no
+    controller key)."""
     safety: Any
     """The new :class:`~ecp210.rig.settings.SafetySettings` (None: unchanged)."""
     text: str
