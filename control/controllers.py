@@ -30,10 +30,11 @@ import numpy as np
 
 from ecp210.control.checks import require
 from ecp210.control.hinf import HinfDesign, hinf_from_settings
-from ecp210.control.model import Mechanics, x1d_from_x2d
+from ecp210.control.model import Mechanics
 from ecp210.control.observer import Observer, ObserverConditions
 from ecp210.control.pi import PI
 from ecp210.control.reaching import SlidingCondition, sliding_condition
+from ecp210.control.reference import Reference, Setpoint
 from ecp210.control.settings import CONTROLLERS, ControllerSettings, HinfSettings, ObserverSettings
 from ecp210.control.smc import SlidingLaw
 from ecp210.control.statefb import Estimator, StateFeedbackDesign, state_feedback_design
@@ -76,6 +77,11 @@ class Design(NamedTuple):
 class _Base:
     """Observer, setpoints, elapsed time and warm-up shared by every controller.
 
+    The setpoint is ``reference.at(t)`` of each tick (control/reference.py; default the
+    constant ``controller.x2d``). When it changes, the estimators are re-expressed in the new
+    coordinates (8) (:meth:`Observer.retarget`: the carts' estimates do not jump), the laws
+    act on the new errors and, with a moving setpoint, on its velocity and acceleration.
+
     Integrators (observer, surface, PI) advance at each tick by the time elapsed since the
     previous tick, ``t − t_prev``: the period in lockstep, more after a skipped tick; with
     ``controller.timebase = "rig"`` by the measured sampling period instead, the difference of
@@ -88,11 +94,16 @@ class _Base:
     fields: tuple[str, ...]
 
     def __init__(self, name: str, controller: ControllerSettings, model: Mechanics,
-                 observer: ObserverSettings, period: float) -> None:
+                 observer: ObserverSettings, period: float,
+                 reference: Reference | None = None) -> None:
         self.name = name
-        self.x2d = controller.x2d
-        self.x1d = x1d_from_x2d(controller.x2d, model.c)
+        self.reference = (Reference.constant(controller.x2d, model) if reference is None
+                          else reference)
+        self.sp = self.reference.at(0.0)
+        self.x1d, self.x2d = self.sp.x1d, self.sp.x2d
+        self.v, self.a = self.sp.v, self.sp.a
         self.observer = Observer(model, observer, x1d=self.x1d, x2d=self.x2d)
+        self.observer.retarget(self.x1d, self.x2d, self.v, self.v)
         self.period = float(period)
         self.max_gap = self.MAX_GAP * self.period
         self.warmup = controller.warmup
@@ -103,6 +114,7 @@ class _Base:
 
     def reset(self, sample: Sample) -> None:
         """Observer start from this sample; integrators and warm-up restart at the next step."""
+        self.retarget(self.reference.at(0.0))
         self.observer.reset(sample.x1 - self.x1d, sample.x2 - self.x2d)
         self.u = 0.0
         self.started = self.active = False
@@ -111,6 +123,9 @@ class _Base:
         """q1, q3 of this sample and the time since the previous tick (on the timebase);
         advances the observer over that interval (the first step after reset starts the
         warm-up clock instead)."""
+        sp = self.reference.at(t)
+        if sp is not self.sp:
+            self.retarget(sp)
         q1 = sample.x1 - self.x1d
         q3 = sample.x2 - self.x2d
         now = sample.t if self.rig_time else t
@@ -126,6 +141,12 @@ class _Base:
         self.t_prev = now
         return q1, q3, h
 
+    def retarget(self, sp: Setpoint) -> None:
+        """Take the setpoint ``sp`` (the observer re-expressed in its coordinates)."""
+        self.sp = sp
+        self.x1d, self.x2d, self.v, self.a = sp
+        self.observer.retarget(sp.x1d, sp.x2d, sp.v, sp.v)
+
 
 class SlidingModeController(_Base):
     """``smc-hinf``, ``hinf`` and ``smc``: observer (44), surface (14), law (15), u∞ (42)."""
@@ -133,8 +154,9 @@ class SlidingModeController(_Base):
     fields = SLIDING_FIELDS
 
     def __init__(self, name: str, controller: ControllerSettings, model: Mechanics,
-                 observer: ObserverSettings, hinf: HinfSettings, period: float) -> None:
-        super().__init__(name, controller, model, observer, period)
+                 observer: ObserverSettings, hinf: HinfSettings, period: float,
+                 reference: Reference | None = None) -> None:
+        super().__init__(name, controller, model, observer, period, reference)
         c = controller
         self.law = SlidingLaw(model, beta=c.beta, lam=c.lam, delta0=c.delta0, alpha=c.alpha,
                               p=c.p, sliding=name != "hinf")
@@ -161,7 +183,8 @@ class SlidingModeController(_Base):
         elif t < self.t_on:
             self.u = 0.0
             return Output(0.0, (self.x1d, self.x2d, q1, q2, q3, q4, ob.q1, q2, ob.q3, q4,
-                                0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0), q2, q4)
+                                0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0),
+                          q2 + self.v, q4 + self.v)
         else:
             self.active = True
             surface.reset(q1, q2)
@@ -170,13 +193,14 @@ class SlidingModeController(_Base):
         uinf = -(k1 * q1 + k2 * q2 + k3 * q3 + k4 * q4) - self.ki3 * self.i3
         s = surface.value(q1, q2)
         u_visc, u_spring, u_lin, u_hinf, u_lam, u_disc, n_s = self.law.terms(
-            sample.x1, sample.x2, q1, q2, s, uinf)
+            sample.x1, sample.x2, q1, q2, s, uinf, self.v, self.a)
         u = u_visc + u_spring + u_lin + u_hinf + u_lam + u_disc
         self.u = u
         self.q1_prev = q1
         self.uinf_prev = uinf
         return Output(u, (self.x1d, self.x2d, q1, q2, q3, q4, ob.q1, q2, ob.q3, q4, s, n_s,
-                          uinf, u_visc, u_spring, u_lin, u_hinf, u_lam, u_disc, 0.0), q2, q4)
+                          uinf, u_visc, u_spring, u_lin, u_hinf, u_lam, u_disc, 0.0),
+                      q2 + self.v, q4 + self.v)
 
 
 class PIDController(_Base):
@@ -186,8 +210,9 @@ class PIDController(_Base):
     The observer runs for that derivative and the logged q̂ only."""
 
     def __init__(self, name: str, controller: ControllerSettings, model: Mechanics,
-                 observer: ObserverSettings, period: float) -> None:
-        super().__init__(name, controller, model, observer, period)
+                 observer: ObserverSettings, period: float,
+                 reference: Reference | None = None) -> None:
+        super().__init__(name, controller, model, observer, period, reference)
         c = controller
         kp, ki, self.kd, umax = {
             "pi": (c.pi_kp, c.pi_ki, 0.0, c.pi_umax),
@@ -221,11 +246,12 @@ class PIDController(_Base):
         self.u = u
         terms = (u_p, u_i, u_d, warm) if self.with_d else (u_p, u_i, warm)
         return Output(u, (self.x1d, self.x2d, q1, ob.q2, q3, ob.q4, ob.q1, ob.q2, ob.q3, ob.q4,
-                          0.0, 0.0, 0.0, *terms), ob.q2, ob.q4)
+                          0.0, 0.0, 0.0, *terms), ob.q2 + self.v, ob.q4 + self.v)
 
 
 class StateFeedbackController(_Base):
-    """``place`` / ``lqr``: u = −K [ê, z], limited to ``sf_umax``; z = ∫ q3 dt on the measured
+    """``place`` / ``lqr``: u = −K [ê, z], limited to ``sf_umax`` (with a moving setpoint the
+    velocities of ê less the setpoint's); z = ∫ q3 dt on the measured
     q3 (forward Euler over the tick interval, held while the output is saturated in its
     direction). The estimator (control/statefb.py) is corrected with this tick's positions and
     predicted with the force sent, one nominal period ahead. The paper's observer (44) runs
@@ -234,8 +260,9 @@ class StateFeedbackController(_Base):
     fields = STATE_FIELDS
 
     def __init__(self, name: str, controller: ControllerSettings, model: Mechanics,
-                 observer: ObserverSettings, period: float) -> None:
-        super().__init__(name, controller, model, observer, period)
+                 observer: ObserverSettings, period: float,
+                 reference: Reference | None = None) -> None:
+        super().__init__(name, controller, model, observer, period, reference)
         c = controller
         self.statefb: StateFeedbackDesign = state_feedback_design(
             model, period, law=name, estimator=c.sf_estimator,
@@ -248,6 +275,14 @@ class StateFeedbackController(_Base):
         self.z = self.q3_prev = 0.0
         self.winding = False
         self.design = Design(self.observer.conditions, None, None)
+
+    def retarget(self, sp: Setpoint) -> None:
+        """The estimate ê re-expressed in the new setpoint's coordinates, as the observer."""
+        d1, d3 = self.x1d - sp.x1d, self.x2d - sp.x2d
+        super().retarget(sp)
+        e = self.estimator.e
+        e[0] += d1
+        e[2] += d3
 
     def reset(self, sample: Sample) -> None:
         super().reset(sample)
@@ -266,7 +301,8 @@ class StateFeedbackController(_Base):
                 self.z += h * self.q3_prev
             self.active = True
             k = self.K
-            u_fb = -(k[0] * e1 + k[1] * e2 + k[2] * e3 + k[3] * e4 + k[4] * self.z)
+            u_fb = -(k[0] * e1 + k[1] * (e2 - self.v) + k[2] * e3 + k[3] * (e4 - self.v)
+                     + k[4] * self.z)
             umax = self.umax
             u = umax if u_fb > umax else (-umax if u_fb < -umax else u_fb)
             self.winding = u != u_fb and (u_fb > 0.0) == (-k[4] * q3 > 0.0)
@@ -286,8 +322,10 @@ BUILTIN = (SlidingModeController, PIDController, StateFeedbackController)
 
 
 def make_controller(controller: ControllerSettings, model: Mechanics, observer: ObserverSettings,
-                    hinf: HinfSettings, period: float) -> Controller:
-    """The controller named by ``controller.type`` for the model and the control period (s).
+                    hinf: HinfSettings, period: float,
+                    reference: Reference | None = None) -> Controller:
+    """The controller named by ``controller.type`` for the model and the control period (s),
+    following ``reference`` (default: the constant ``controller.x2d``).
 
     Raises :class:`~ecp210.errors.DesignError` when a design condition fails (observer (47) with
     configured Ψ, P not positive definite, no solution of (41), poles or weights that admit no
@@ -297,7 +335,8 @@ def make_controller(controller: ControllerSettings, model: Mechanics, observer: 
     require("type", controller.type, choice(*CONTROLLERS), "[controller]")
     kind = controller.type
     if kind in ("pi", "pd1", "pid1", "pd2"):
-        return PIDController(kind, controller, model, observer, period)
+        return PIDController(kind, controller, model, observer, period, reference)
     if kind in ("place", "lqr"):
-        return StateFeedbackController(kind, controller, model, observer, period)
-    return SlidingModeController(controller.type, controller, model, observer, hinf, period)
+        return StateFeedbackController(kind, controller, model, observer, period, reference)
+    return SlidingModeController(controller.type, controller, model, observer, hinf, period,
+                                 reference)

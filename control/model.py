@@ -79,3 +79,14 @@ def x1d_from_x2d(x2d: float, c: float) -> float:
 def delta_q(q1: float, q3: float, x1d: float, c: float) -> float:
     """``δq`` of (12): ``x1 - x2`` written in the error coordinates (8)."""
     return q1 - q3 - 0.5 * abs(x1d - 0.5 * c) + 0.5 * abs(x1d + 0.5 * c)
+
+
+def x1d_for_motion(x2d: float, v: float, a: float, m: Mechanics) -> float:
+    """The cart-1 setpoint that carries cart 2 along a moving setpoint (x2d, v, a) of (1):
+    the spring must supply ``f = m2 a + σ02 v + Fc2 sign(v)``, so cart 1 stands on the side
+    of that force's sign, ``x1d = x2d + f/k ± c/2`` (the inverse of the dead zone (2)); with
+    no force needed (at rest) the static map :func:`x1d_from_x2d` of (9)/(10)."""
+    f = m.m2 * a + m.sigma02 * v + m.fc2 * sign(v)
+    if f == 0.0:
+        return x1d_from_x2d(x2d, m.c)
+    return x2d + (f / m.k if m.k > 0.0 else 0.0) + (0.5 * m.c if f > 0.0 else -0.5 * m.c)

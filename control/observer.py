@@ -75,8 +75,8 @@ class Observer:
     """
 
     __slots__ = ("a1", "a2", "b1", "b2", "c", "conditions", "implicit", "k", "k1", "k2",
-                 "k3", "k4", "k5", "k6", "k7", "k8", "q1", "q2", "q3", "q4", "start", "x1d",
-                 "x2d", "y1", "y3")
+                 "k3", "k4", "k5", "k6", "k7", "k8", "q1", "q2", "q3", "q4", "start", "v1d",
+                 "v2d", "x1d", "x2d", "y1", "y3")
 
     def __init__(self, model: Mechanics, settings: ObserverSettings, *, x1d: float,
                  x2d: float) -> None:
@@ -92,6 +92,7 @@ class Observer:
         self.start = o.start
         self.implicit = o.discretisation == "implicit"
         self.x1d, self.x2d = float(x1d), float(x2d)
+        self.v1d = self.v2d = 0.0
         self.k, self.c = model.k, model.c
         self.a1, self.b1 = model.sigma01 / model.m1, 1.0 / model.m1
         self.a2, self.b2 = model.sigma02 / model.m2, 1.0 / model.m2
@@ -106,26 +107,47 @@ class Observer:
         self.q2 = self.q4 = 0.0
         self.y1, self.y3 = q1, q3
 
+    def retarget(self, x1d: float, x2d: float, v1d: float, v2d: float) -> None:
+        """A new setpoint (m) and its velocity (m/s) of the reference: the estimate and the
+        last measurement are re-expressed in the new coordinates (8) (the carts' estimated
+        positions and velocities do not change), so a step of the setpoint is no
+        measurement jump for (44)."""
+        d1, d3 = self.x1d - x1d, self.x2d - x2d
+        self.q1 += d1
+        self.y1 += d1
+        self.q3 += d3
+        self.y3 += d3
+        self.q2 += self.v1d - v1d
+        self.q4 += self.v2d - v2d
+        self.x1d, self.x2d, self.v1d, self.v2d = x1d, x2d, v1d, v2d
+
     def advance(self, q1: float, q3: float, u: float, h: float) -> None:
         """(44) over ``h`` seconds (one period, more after a skipped tick), from the previous
-        tick to this one: ``q1``, ``q3`` are measured now, ``u`` was held over the interval."""
+        tick to this one: ``q1``, ``q3`` are measured now, ``u`` was held over the interval.
+        With a moving setpoint (``v1d``, ``v2d`` of :meth:`retarget`) the carts' velocities
+        are q2 + v1d, q4 + v2d: (44) integrates the plant's velocities, not the errors'."""
+        v1d, v2d = self.v1d, self.v2d
         f = contact_force(self.q1 + self.x1d, self.q3 + self.x2d, self.k, self.c)
-        d2 = self.b1 * (u - f) - self.a1 * self.q2
-        d4 = self.b2 * f - self.a2 * self.q4
+        w2 = self.q2 + v1d
+        w4 = self.q4 + v2d
+        d2 = self.b1 * (u - f) - self.a1 * w2
+        d4 = self.b2 * f - self.a2 * w4
         if self.implicit:
-            self.q1, self.q2 = self._implicit(h, q1, self.q1, self.q2, d2, self.k1, self.k2,
-                                              self.k3, self.k4)
-            self.q3, self.q4 = self._implicit(h, q3, self.q3, self.q4, d4, self.k5, self.k6,
-                                              self.k7, self.k8)
+            self.q1, w2 = self._implicit(h, q1, self.q1, w2, d2, self.k1, self.k2, self.k3,
+                                         self.k4)
+            self.q3, w4 = self._implicit(h, q3, self.q3, w4, d4, self.k5, self.k6, self.k7,
+                                         self.k8)
+            self.q2 = w2 - v1d
+            self.q4 = w4 - v2d
         else:
             dt = h
             e1 = self.y1 - self.q1
             e3 = self.y3 - self.q3
             s1 = sign(e1)
             s3 = sign(e3)
-            self.q1 += dt * (self.q2 + self.k1 * math.sqrt(abs(e1)) * s1 + self.k2 * e1)
+            self.q1 += dt * (w2 + self.k1 * math.sqrt(abs(e1)) * s1 + self.k2 * e1)
             self.q2 += dt * (d2 + self.k3 * s1 + self.k4 * e1)
-            self.q3 += dt * (self.q4 + self.k5 * math.sqrt(abs(e3)) * s3 + self.k6 * e3)
+            self.q3 += dt * (w4 + self.k5 * math.sqrt(abs(e3)) * s3 + self.k6 * e3)
             self.q4 += dt * (d4 + self.k7 * s3 + self.k8 * e3)
         self.y1, self.y3 = q1, q3
 

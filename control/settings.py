@@ -1,4 +1,5 @@
-"""Controller settings: sections ``[controller]``, ``[observer]`` and ``[hinf]`` of the config.
+"""Controller settings: sections ``[controller]``, ``[reference]``, ``[observer]`` and ``[hinf]``
+of the config.
 
 Defaults are the gains of §6 of the paper. Each setting that resolves an inconsistency of the
 paper (docs/design.md, "The paper, exactly") says so in its description.
@@ -16,6 +17,7 @@ from ecp210.settings import (
     boolean,
     choice,
     either,
+    integer,
     matrix,
     nonneg,
     param,
@@ -203,3 +205,46 @@ class HinfSettings(Settings):
                     if abs(self.P[i][j] - self.P[j][i]) > 1e-9 * (1 + abs(self.P[i][j])):
                         raise ConfigError(f"P = {self.P!r}: must be symmetric (P[{i}][{j}] "
                                           f"!= P[{j}][{i}])")
+
+
+def profile_text() -> Check:
+    """A reference profile, ``KIND:ARGS@SECONDS, ...`` (control/reference.py); "" = none."""
+
+    def check(v: Any) -> str | None:
+        from ecp210.control.reference import parse_profile
+
+        if not isinstance(v, str):
+            return "a string"
+        try:
+            parse_profile(v)
+        except ConfigError as exc:
+            return f"a profile 'KIND:ARGS@SECONDS, ...' ({exc})"
+        return None
+
+    return check
+
+
+@dataclass(frozen=True)
+class ReferenceSettings(Settings):
+    """Section ``[reference]``: the cart-2 setpoint as a function of time (control/reference.py).
+
+    Without a profile the setpoint is ``[controller] x2d`` from t = 0 on, the paper's step."""
+
+    profile: str = param(
+        "", profile_text(),
+        "segments 'KIND:ARGS@SECONDS' separated by commas: 'X@T' or 'step:X@T' (jump to X m, "
+        "dwell T s), 'hold@T', 'ramp:X@T', 'cubic:X@T', 'minjerk:X@T' (moves to X in T), "
+        "'sine:A/F@T', 'chirp:A/F0/F1@T' (around the current value), 'csv:PATH' (time, x2d "
+        "waypoints joined by PCHIP); '' = the constant [controller] x2d (which a profile "
+        "replaces)")
+    start: float = param(0.0, real(-0.05, 0.05),
+                         "value the first segment starts from (the carts' rest position)", "m")
+    repeat: int = param(1, integer(1, 10_000), "times the profile runs, then its last value "
+                        "is held")
+    v_max: float = param(0.1, positive(),
+                         "largest setpoint speed a segment may ask for (a step's jump is not "
+                         "a speed: it is the controller's transient)", "m/s")
+    a_max: float = param(2.0, positive(),
+                         "largest setpoint acceleration a segment may ask for (a ramp's "
+                         "corners are not counted: use cubic or minjerk for bounded "
+                         "acceleration)", "m/s²")

@@ -1,4 +1,5 @@
-"""Control law (15) with the model parameters of ``[model]``:
+"""Control law (15) with the model parameters of ``[model]`` (and a moving setpoint's
+feed-forward, :meth:`SlidingLaw.terms`):
 
 ``u = σ01 q2 + f(q1 + x1d, q3 + x2d) + m1 [−q1 − q2 + u∞ − λ s − β/N(s) sign(s)]``.
 """
@@ -47,8 +48,13 @@ class SlidingLaw:
         self.m1, self.sigma01, self.k, self.c = model.m1, model.sigma01, model.k, model.c
 
     def terms(self, x1: float, x2: float, q1: float, q2: float, s: float,
-              uinf: float) -> LawTerms:
-        """Each term of (15) for measured positions x1, x2 (m), q1, q2 of (8), s and u∞."""
+              uinf: float, v1d: float = 0.0, a1d: float = 0.0) -> LawTerms:
+        """Each term of (15) for measured positions x1, x2 (m), q1, q2 of (8), s and u∞.
+
+        A moving setpoint (velocity ``v1d``, acceleration ``a1d`` of x1d) adds its
+        feed-forward: (15) cancels σ01 ẋ1 = σ01 (q2 + v1d) and imposes q̇2 = ẍ1 − a1d, so
+        ``u_visc = σ01 (q2 + v1d)`` and ``u_lin = m1 (a1d − q1 − q2)`` (both 0 extra for a
+        constant setpoint)."""
         m1 = self.m1
         n_s = self.reach(s)
         if self.sliding:
@@ -56,5 +62,5 @@ class SlidingLaw:
             u_disc = -m1 * self.beta / n_s * sign(s)
         else:
             u_lam = u_disc = 0.0
-        return LawTerms(self.sigma01 * q2, contact_force(x1, x2, self.k, self.c),
-                        -m1 * (q1 + q2), m1 * uinf, u_lam, u_disc, n_s)
+        return LawTerms(self.sigma01 * (q2 + v1d), contact_force(x1, x2, self.k, self.c),
+                        m1 * (a1d - (q1 + q2)), m1 * uinf, u_lam, u_disc, n_s)

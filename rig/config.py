@@ -1,5 +1,5 @@
-"""The one configuration file: TOML with sections ``[plant] [model] [controller] [observer]
-[hinf] [loop] [safety] [driver] [log]``.
+"""The one configuration file: TOML with sections ``[plant] [model] [controller] [reference]
+[observer] [hinf] [loop] [safety] [driver] [log]``.
 
 Defaults are Table 1 and the gains of §6 of the paper. Unknown keys, wrong types and
 out-of-range values are rejected with one line naming the file, the key, the value and what is
@@ -17,7 +17,13 @@ from typing import Any
 
 from ecp210.control.model import Mechanics, x1d_from_x2d
 from ecp210.control.reaching import sliding_condition
-from ecp210.control.settings import ControllerSettings, HinfSettings, ObserverSettings
+from ecp210.control.reference import Reference, check_reference, reference_from_settings
+from ecp210.control.settings import (
+    ControllerSettings,
+    HinfSettings,
+    ObserverSettings,
+    ReferenceSettings,
+)
 from ecp210.drivers.settings import DriverSettings
 from ecp210.errors import ConfigError
 from ecp210.rig.settings import LogSettings, LoopSettings, SafetySettings
@@ -38,6 +44,7 @@ class Config(Settings):
     plant: PlantSettings = PlantSettings()
     model: Mechanics = Mechanics()
     controller: ControllerSettings = ControllerSettings()
+    reference: ReferenceSettings = ReferenceSettings()
     observer: ObserverSettings = ObserverSettings()
     hinf: HinfSettings = HinfSettings()
     loop: LoopSettings = LoopSettings()
@@ -46,20 +53,34 @@ class Config(Settings):
     log: LogSettings = LogSettings()
 
     def validate(self) -> None:
-        """Checks across sections: the setpoint inside the travel window, and (18) for the
-        sliding laws unless ``[controller] sliding_check = "warn"``."""
+        """Checks across sections: the setpoint (or every segment of the reference profile,
+        its speed and acceleration) inside the travel window, and (18) for the sliding laws
+        unless ``[controller] sliding_check = "warn"``."""
         c, s = self.controller, self.safety
-        if not s.x2_min <= c.x2d <= s.x2_max:
-            raise ConfigError(f"[controller] x2d = {c.x2d!r}: outside the [safety] travel "
-                              f"window of cart 2 [{s.x2_min:g}, {s.x2_max:g}] m")
-        x1d = x1d_from_x2d(c.x2d, self.model.c)
-        if not s.x1_min <= x1d <= s.x1_max:
-            raise ConfigError(f"[controller] x2d = {c.x2d!r}: puts cart 1 at x1d = {x1d:g} m, "
-                              f"outside the [safety] travel window [{s.x1_min:g}, "
-                              f"{s.x1_max:g}] m")
+        if self.reference.profile.strip():
+            r = self.reference
+            try:
+                check_reference(self.setpoints(), x1=(s.x1_min, s.x1_max),
+                                x2=(s.x2_min, s.x2_max), v_max=r.v_max, a_max=r.a_max)
+            except ConfigError as exc:
+                raise ConfigError(f"[reference] profile = {r.profile!r}: {exc}") from None
+        else:
+            if not s.x2_min <= c.x2d <= s.x2_max:
+                raise ConfigError(f"[controller] x2d = {c.x2d!r}: outside the [safety] travel "
+                                  f"window of cart 2 [{s.x2_min:g}, {s.x2_max:g}] m")
+            x1d = x1d_from_x2d(c.x2d, self.model.c)
+            if not s.x1_min <= x1d <= s.x1_max:
+                raise ConfigError(f"[controller] x2d = {c.x2d!r}: puts cart 1 at x1d = "
+                                  f"{x1d:g} m, outside the [safety] travel window "
+                                  f"[{s.x1_min:g}, {s.x1_max:g}] m")
         if c.sliding_check == "refuse" and (why := self._sliding_violation()):
             raise ConfigError(f"[controller] beta = {c.beta!r}: {why}; set [controller] "
                               "sliding_check = \"warn\" to run it anyway")
+
+    def setpoints(self) -> Reference:
+        """A fresh :class:`~ecp210.control.reference.Reference` of this run (the profile of
+        ``[reference]``, or the constant ``[controller] x2d``); CSV waypoints read now."""
+        return reference_from_settings(self.reference, self.controller.x2d, self.model)
 
     def _sliding_violation(self) -> str:
         """What is wrong with (18) for a sliding law ('' when it holds or does not apply)."""

@@ -26,6 +26,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ecp210.control.model import Mechanics
+from ecp210.control.reference import Reference
 from ecp210.drivers.base import Driver, RigInfo
 from ecp210.errors import ConfigError, ControllerError
 from ecp210.rig.clock import Clock, HardwareClock, LockstepClock, RealTimeClock, clock_name
@@ -54,7 +56,8 @@ def controller_for(cfg: Config) -> Controller:
 
     if cfg.controller.type.startswith(PYTHON_PREFIX):
         return user_controller(cfg.controller.type, cfg)
-    return make_controller(cfg.controller, cfg.model, cfg.observer, cfg.hinf, cfg.loop.period)
+    return make_controller(cfg.controller, cfg.model, cfg.observer, cfg.hinf, cfg.loop.period,
+                           cfg.setpoints())
 
 
 def user_controller(spec: str, cfg: Config) -> Controller:
@@ -88,7 +91,7 @@ def user_controller(spec: str, cfg: Config) -> Controller:
     except Exception as exc:  # the user's constructor refused the config
         raise ConfigError(f"{where}: {class_name}() failed ({type(exc).__name__}: {exc})"
                           ) from None
-    return as_controller(user)
+    return as_controller(user, cfg)
 
 
 class UserController:
@@ -100,9 +103,16 @@ class UserController:
     ``(u, signals)`` with one float per name. An :class:`~ecp210.sample.Output` (which can also
     hand the safety supervisor velocity estimates) is taken as it is. A ``step`` that returns
     anything else is a :class:`~ecp210.errors.ControllerError` (the run faults, 0 N).
+
+    The setpoint: a ``step`` with a ``setpoint`` parameter gets the tick's
+    :class:`~ecp210.control.reference.Setpoint` (``x1d x2d v a``, of ``reference``: the run's
+    ``[reference]`` profile or constant ``[controller] x2d``) as ``step(t, sample,
+    setpoint=...)``; with a ``[reference]`` profile (``log_setpoint``) the signals ``x1d``
+    and ``x2d`` are logged ahead of the user's own (unless it logs fields of those names).
     """
 
-    def __init__(self, user: Any) -> None:
+    def __init__(self, user: Any, reference: Reference | None = None,
+                 log_setpoint: bool = False) -> None:
         step = getattr(user, "step", None)
         if not callable(step):
             raise ConfigError(f"controller {user!r}: needs a step(t, sample) method returning "
@@ -112,7 +122,13 @@ class UserController:
         if isinstance(fields, str) or not all(isinstance(f, str) for f in fields):
             raise ConfigError(f"controller {self.name}: fields = {fields!r}: must be a "
                               "sequence of signal names")
-        self.fields = tuple(fields)
+        self.reference = Reference.constant(0.0, Mechanics()) if reference is None else reference
+        try:
+            self._wants = "setpoint" in inspect.signature(step).parameters
+        except (TypeError, ValueError):
+            self._wants = False
+        self._log = log_setpoint and not {"x1d", "x2d"} & set(fields)
+        self.fields = (("x1d", "x2d") if self._log else ()) + tuple(fields)
         self._step = step
         reset = getattr(user, "reset", None)
         self._reset: Any = None
@@ -125,29 +141,37 @@ class UserController:
             self._reset(sample)
 
     def step(self, t: float, sample: Sample) -> Output:
-        out = self._step(t, sample)
+        sp = self.reference.at(t)
+        out = self._step(t, sample, setpoint=sp) if self._wants else self._step(t, sample)
+        head = (sp.x1d, sp.x2d) if self._log else ()
         if isinstance(out, Output):
-            return out
+            return out._replace(signals=head + tuple(out.signals)) if head else out
+        user = self.fields[len(head):]
         try:
-            if self.fields:
+            if user:
                 u, signals = out
                 signals = tuple(float(v) for v in signals)
-                if len(signals) != len(self.fields):
+                if len(signals) != len(user):
                     raise ValueError
-                return Output(float(u), signals)
-            return Output(float(out), ())
+                return Output(float(u), head + signals)
+            return Output(float(out), head)
         except (TypeError, ValueError):
-            want = (f"(u, {len(self.fields)} signals {', '.join(self.fields)})" if self.fields
+            want = (f"(u, {len(user)} signals {', '.join(user)})" if user
                     else "the force in N (a float)")
             raise ControllerError(f"controller {self.name}: step returned {out!r}; expected "
                                   f"{want}") from None
 
 
-def as_controller(controller: Any) -> Controller:
-    """A built-in controller as it is, any other object through :class:`UserController`."""
+def as_controller(controller: Any, cfg: Config | None = None) -> Controller:
+    """A built-in controller as it is, any other object through :class:`UserController`
+    (following the reference of ``cfg``)."""
     from ecp210.control.controllers import BUILTIN
 
-    return controller if isinstance(controller, BUILTIN) else UserController(controller)
+    if isinstance(controller, BUILTIN):
+        return controller
+    if cfg is None:
+        return UserController(controller)
+    return UserController(controller, cfg.setpoints(), bool(cfg.reference.profile.strip()))
 
 
 def _is_lockstep(cfg: Config, driver: Driver) -> bool:
@@ -226,6 +250,14 @@ class Session:
     """What the log's configuration message says of the run (driver, controller, clock...)."""
     _done: bool = False
 
+    @property
+    def reference(self) -> Reference | None:
+        """The setpoint profile the controller follows (None for a controller of its own
+        making); :meth:`~ecp210.control.reference.Reference.hold` on it, between ticks,
+        replaces the rest of the profile by a constant step (a live ``x2d`` change)."""
+        ref = getattr(self.controller, "reference", None)
+        return ref if isinstance(ref, Reference) else None
+
     def run(self, *, live: Live | None = None, handle_signals: bool = True,
             apply_knobs: bool = True) -> RunResult:
         """Run the loop once (:class:`~ecp210.rig.loop.Executive`): to the end of
@@ -296,7 +328,7 @@ def build(config: Config | str | Path, *, controller: Any = None, driver: Driver
     loop_over: dict[str, Any] = {} if duration is None else {"duration": duration}
     if log_over or loop_over:
         cfg = cfg.with_overrides(log=log_over, loop=loop_over)
-    ctrl = controller_for(cfg) if controller is None else as_controller(controller)
+    ctrl = controller_for(cfg) if controller is None else as_controller(controller, cfg)
     if cfg.log.out and telemetry is True:
         from ecp210.rig.telemetry.mcap_sink import check_output
 
@@ -313,6 +345,9 @@ def build(config: Config | str | Path, *, controller: Any = None, driver: Driver
         info_meta = {"driver_url": drv.url, "rig_info": info.to_dict(),
                      "controller": ctrl.name, "clock": clock_name(clock),
                      "argv": sys.argv[1:], "epoch_ns": time.time_ns(), **(meta or {})}
+        reference = getattr(ctrl, "reference", None)
+        if cfg.reference.profile.strip() and isinstance(reference, Reference):
+            info_meta["reference"] = reference.table()
         tel = (telemetry_for(cfg, fields, info_meta, realtime=not lockstep)
                if telemetry is True else telemetry or None)
         safety = SafetySupervisor(cfg.safety, lp.max_missed)

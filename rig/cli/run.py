@@ -27,6 +27,13 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"control law ([controller] type): {', '.join(CONTROLLERS)} or "
                         "python:package.module:Class")
     p.add_argument("--x2d", type=float, metavar="METRES", help="cart-2 setpoint (m)")
+    p.add_argument("--reference", metavar="PROFILE",
+                   help="setpoint profile ([reference] profile), segments KIND:ARGS@SECONDS "
+                        "separated by commas, e.g. '0.01@4,0.02@4,0.03@4' (steps), "
+                        "'minjerk:0.02@1.5,hold@3', 'sine:0.002/0.5@8', 'ramp:0.03@2', "
+                        "'chirp:0.002/0.2/2@10', 'csv:waypoints.csv'")
+    p.add_argument("--repeat", type=int, metavar="N",
+                   help="run the profile N times ([reference] repeat)")
     p.add_argument("--duration", type=float, metavar="S", help="run length (s)")
     clock = p.add_mutually_exclusive_group()
     clock.add_argument("--lockstep", dest="clock", action="store_const", const="lockstep",
@@ -57,6 +64,8 @@ def overrides(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     put("driver", "url", args.driver)
     put("controller", "type", args.controller)
     put("controller", "x2d", args.x2d)
+    put("reference", "profile", args.reference)
+    put("reference", "repeat", args.repeat)
     put("loop", "duration", args.duration)
     put("loop", "clock", args.clock)
     put("loop", "require_rt", True if args.require_rt else None)
