@@ -331,9 +331,9 @@ class Reference:
         return self.t0[-1] + self.segments[-1].duration
 
     @property
-    def constant_only(self) -> bool:
-        """Every segment is a step or hold (no velocity or acceleration anywhere)."""
-        return all(s.constant for s in self.segments)
+    def final(self) -> Setpoint:
+        """The setpoint once the profile is over (its last value, at rest)."""
+        return self.ends[-1]
 
     def at(self, t: float) -> Setpoint:
         """The setpoint at time ``t`` (s)."""
@@ -385,28 +385,29 @@ def reference_from_settings(settings: ReferenceSettings, x2d: float,
 
 def check_reference(ref: Reference, *, x1: tuple[float, float], x2: tuple[float, float],
                     v_max: float, a_max: float) -> None:
-    """Every segment inside the travel windows ``x1`` (of x1d) and ``x2`` (of x2d), its speed
-    within ``v_max`` and its acceleration within ``a_max``; else a one-line ConfigError naming
-    the segment."""
+    """Every segment's speed within ``v_max``, its acceleration within ``a_max``, and its
+    values inside the travel windows ``x2`` (of x2d) and ``x1`` (of x1d: the map (9)/(10) at
+    rest, cart 1 on either side of cart 2 pushing with at most ``m2 a + σ02 v + Fc2`` while it
+    moves); else a one-line ConfigError naming the segment."""
+    m = ref.model
     for n, (seg, t0) in enumerate(zip(ref.segments, ref.t0, strict=True), start=1):
         where = f"segment {n} ({seg.kind}, from t = {t0:g} s)"
-        lo, hi = seg.span()
-        if lo < x2[0] or hi > x2[1]:
-            raise ConfigError(f"{where} reaches x2d in [{lo:g}, {hi:g}] m, outside the "
-                              f"[safety] travel window of cart 2 [{x2[0]:g}, {x2[1]:g}] m")
         v, a = seg.peaks()
-        if seg.constant:
-            l1, h1 = x1d_from_x2d(lo, ref.c), x1d_from_x2d(hi, ref.c)
-        else:  # cart 1 on either side of cart 2, pushing with at most m2 a + σ02 v + Fc2
-            m = ref.model
-            reach = 0.5 * m.c + ((m.m2 * a + m.sigma02 * v + m.fc2) / m.k if m.k else 0.0)
-            l1, h1 = lo - reach, hi + reach
-        if l1 < x1[0] or h1 > x1[1]:
-            raise ConfigError(f"{where} puts cart 1 at x1d in [{l1:g}, {h1:g}] m, outside "
-                              f"the [safety] travel window [{x1[0]:g}, {x1[1]:g}] m")
         if v > v_max:
             raise ConfigError(f"{where} moves at {v:.4g} m/s, beyond [reference] v_max = "
                               f"{v_max:g} m/s")
         if a > a_max:
             raise ConfigError(f"{where} accelerates at {a:.4g} m/s², beyond [reference] "
                               f"a_max = {a_max:g} m/s²")
+        lo, hi = seg.span()
+        if lo < x2[0] or hi > x2[1]:
+            raise ConfigError(f"{where} reaches x2d in [{lo:g}, {hi:g}] m, outside the "
+                              f"[safety] travel window of cart 2 [{x2[0]:g}, {x2[1]:g}] m")
+        if seg.constant:
+            l1, h1 = x1d_from_x2d(lo, m.c), x1d_from_x2d(hi, m.c)
+        else:
+            reach = 0.5 * m.c + ((m.m2 * a + m.sigma02 * v + m.fc2) / m.k if m.k else 0.0)
+            l1, h1 = lo - reach, hi + reach
+        if l1 < x1[0] or h1 > x1[1]:
+            raise ConfigError(f"{where} puts cart 1 at x1d in [{l1:g}, {h1:g}] m, outside "
+                              f"the [safety] travel window [{x1[0]:g}, {x1[1]:g}] m")

@@ -428,9 +428,13 @@ class Executive:
         if st is not None and st.failed and s.reason != "log":  # failed while finishing
             message += f"; the log failed: {st.failed}"
             code = code or EXIT_FAULT
+        x2d = self.config.controller.x2d
+        ref = getattr(self.controller, "reference", None)
+        if self.config.reference.profile.strip() and ref is not None:
+            x2d = ref.final.x2d  # the metrics of the summary: to where the profile ends
         return RunResult(
             exit_code=code, status=status, message=message, fields=self.fields,
-            data=self.recent(), period=self.period, x2d=self.config.controller.x2d,
+            data=self.recent(), period=self.period, x2d=x2d,
             realtime=self.clock.realtime, fault_reason=s.reason, fault_detail=s.detail,
             overruns=self.overruns, missed=self.missed, clamped=s.clamped,
             last_push_us=self._last_push_us, wall=wall, rt=[str(k) for k in rt.knobs],

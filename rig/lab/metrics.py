@@ -6,13 +6,18 @@ Positions in m, force in N, time in s. The setpoint band of the paper's comparis
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from ecp210.control.reference import MOVING
+
 BAND = 5e-4
 """Settling band around x2d (m)."""
+
+SETTLE_LIMIT = 2.0
+"""A step of a reference profile settles when it enters the band this soon (s) and stays."""
 
 
 def _dt(t: np.ndarray) -> float:
@@ -138,3 +143,66 @@ def run_metrics(ticks: Mapping[str, np.ndarray], x2d: float | None = None,
         missed=missed_ticks(ticks["seq"]) if "seq" in ticks else 0,
         energy=actuator_work(x1, u),
     )
+
+
+@dataclass(frozen=True)
+class SegmentMetrics:
+    """One segment of a reference profile (control/reference.py): a step or hold settles
+    (``settle_time``, ``steady_error``, ``overshoot``; the tracking fields are nan), a ramp,
+    sine, chirp, move or waypoint segment is tracked (``rms_error``, ``peak_error`` of
+    x2 − x2d; the settling fields are nan). Positions in m, times in s."""
+
+    index: int
+    kind: str
+    t0: float
+    t1: float
+    """End of the segment, or of the run when it ends first."""
+    target: float
+    """The value a step holds, or where a move ends."""
+    settle_time: float = math.nan
+    """Since ``t0``, into ``target ± BAND`` until ``t1`` (nan: not settled by then)."""
+    steady_error: float = math.nan
+    """Mean |x2 − target| over the segment's last second."""
+    overshoot: float = math.nan
+    rms_error: float = math.nan
+    peak_error: float = math.nan
+
+    @property
+    def settled(self) -> bool:
+        """A step or hold in the band within :data:`SETTLE_LIMIT` of its start."""
+        return math.isfinite(self.settle_time) and self.settle_time <= SETTLE_LIMIT
+
+    def to_dict(self) -> dict[str, float | str | int]:
+        return asdict(self)
+
+
+def segment_metrics(ticks: Mapping[str, np.ndarray], segments: Sequence[Mapping[str, object]],
+                    band: float = BAND) -> list[SegmentMetrics]:
+    """The metrics of each reference segment (``kind``, ``t0``, ``t1``, ``target`` as the
+    log's ``reference`` entry holds them) from the tick columns ``t``, ``x2`` and ``x2d``;
+    segments the run did not reach are left out."""
+    t = np.asarray(ticks["t"], dtype=float)
+    x2 = np.asarray(ticks["x2"], dtype=float)
+    x2d = np.asarray(ticks["x2d"], dtype=float) if "x2d" in ticks else None
+    out: list[SegmentMetrics] = []
+    for n, seg in enumerate(segments, start=1):
+        t0, t1 = float(seg["t0"]), float(seg["t1"])  # type: ignore[arg-type]
+        sel = (t >= t0 - 1e-9) & (t < t1 - 1e-9)
+        if not np.any(sel):
+            continue
+        kind, target = str(seg["kind"]), float(seg["target"])  # type: ignore[arg-type]
+        ts, xs = t[sel], x2[sel]
+        end = min(t1, float(ts[-1]) + _dt(t))
+        if kind in MOVING:
+            if x2d is None:
+                continue
+            e = xs - x2d[sel]
+            out.append(SegmentMetrics(n, kind, t0, end, target,
+                                      rms_error=float(np.sqrt(np.mean(e * e))),
+                                      peak_error=float(np.max(np.abs(e)))))
+        else:
+            out.append(SegmentMetrics(n, kind, t0, end, target,
+                                      settle_time=settle_time(ts, xs, target, band),
+                                      steady_error=steady_error(ts, xs, target),
+                                      overshoot=overshoot(xs, target)))
+    return out

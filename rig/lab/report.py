@@ -14,7 +14,9 @@ Figures (PNG, matplotlib's Agg canvas through :class:`matplotlib.figure.Figure`,
 
 The metrics are :func:`ecp210.rig.lab.metrics.run_metrics` (settle time into ±0.5 mm, steady error
 over the last second, overshoot, u rms, max |u|, chattering, time stuck, faults, missed ticks)
-plus the overrun events of the log.
+plus the overrun events of the log; a run with a ``[reference]`` profile adds one row per
+segment (:func:`ecp210.rig.lab.metrics.segment_metrics`: settling per step, tracking RMS and
+peak error per moving segment).
 """
 
 from __future__ import annotations
@@ -29,8 +31,16 @@ from typing import Any
 
 import numpy as np
 
+from ecp210.control.reference import MOVING as MOVING_KINDS
 from ecp210.errors import ConfigError
-from ecp210.rig.lab.metrics import BAND, RunMetrics, run_metrics
+from ecp210.rig.lab.metrics import (
+    BAND,
+    SETTLE_LIMIT,
+    RunMetrics,
+    SegmentMetrics,
+    run_metrics,
+    segment_metrics,
+)
 from ecp210.rig.safety import fault_reason
 from ecp210.rig.telemetry.reader import Log, read_log
 
@@ -111,6 +121,43 @@ def run_label(config: dict[str, Any], meta: dict[str, Any]) -> str:
     if w1.get("kind", "none") != "none" and w1.get("amplitude", 0.0):
         parts.append(f"w1={w1['amplitude']:g}")
     return " ".join(parts)
+
+
+SEGMENT_COLUMNS = (
+    ("run", "run"),
+    ("segment", "segment"),
+    ("t0", "from (s)"),
+    ("target", "target (mm)"),
+    ("settle", "settle (s)"),
+    ("steady", "steady err (mm)"),
+    ("overshoot", "overshoot (mm)"),
+    ("rms", "tracking rms (mm)"),
+    ("peak", "tracking peak (mm)"),
+)
+"""Columns of the per-segment table of a run with a ``[reference]`` profile."""
+
+
+def run_segments(run: Run) -> list[SegmentMetrics]:
+    """The per-segment metrics of a run whose log names its reference segments (the
+    ``reference`` entry of the configuration message); [] for the constant step."""
+    table = run.log.meta.get("reference")
+    return segment_metrics(run.ticks, table) if isinstance(table, list) else []
+
+
+def segment_rows(runs: Sequence[Run]) -> list[dict[str, Any]]:
+    """One row per reference segment of each run (mm for positions); a step that did not
+    settle within SETTLE_LIMIT is marked ``(> 2 s)``."""
+    rows = []
+    for r in runs:
+        for m in run_segments(r):
+            settle: Any = m.settle_time
+            if m.kind not in MOVING_KINDS and not m.settled and math.isfinite(settle):
+                settle = f"{settle:.3f} (> {SETTLE_LIMIT:g} s)"
+            rows.append({"run": r.label, "segment": f"{m.index} {m.kind}", "t0": m.t0,
+                         "target": m.target * 1e3, "settle": settle,
+                         "steady": m.steady_error * 1e3, "overshoot": m.overshoot * 1e3,
+                         "rms": m.rms_error * 1e3, "peak": m.peak_error * 1e3})
+    return rows
 
 
 def _x2d(log: Log) -> float:
@@ -302,10 +349,16 @@ def write_report(runs: Sequence[Run], out: str | Path, *, dpi: int = 90,
         files += [plot_terms(r, out / f"terms-{slug(r.label)}.png", dpi) for r in runs]
     rows = [r.row() for r in runs]
     table = markdown_table(rows)
+    seg_rows = segment_rows(runs)
+    if seg_rows:
+        table += ("\n\nPer reference segment (settle into ±0.5 mm, steps and holds; tracking "
+                  "error x2 − x2d, moving segments):\n\n"
+                  + markdown_table(seg_rows, SEGMENT_COLUMNS))
     md = out / "metrics.md"
     md.write_text((f"# {title}\n\n" if title else "") + table + "\n", encoding="utf-8")
     js = out / "metrics.json"
-    js.write_text(json.dumps([{**row, "log": str(r.log.path)} for row, r in
-                              zip(rows, runs, strict=True)], indent=1, default=float) + "\n",
-                  encoding="utf-8")
+    js.write_text(json.dumps([{**row, "log": str(r.log.path),
+                               "segments": [m.to_dict() for m in run_segments(r)]}
+                              for row, r in zip(rows, runs, strict=True)],
+                             indent=1, default=float) + "\n", encoding="utf-8")
     return table, [*files, md, js]
