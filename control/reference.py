@@ -18,7 +18,8 @@ oscillate around it. The sequence runs ``repeat`` times, then its last value is 
 
 Evaluation is closed-form per tick (a polynomial or a sine of the time in the segment), with a
 cursor that moves forward with time; constant segments hand back one precomputed
-:class:`Setpoint`, so the paper's constant step costs one comparison a tick.
+:class:`Setpoint`, so the paper's constant step costs a few comparisons a tick
+(docs/benchmarks.md, control).
 """
 
 from __future__ import annotations

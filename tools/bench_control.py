@@ -35,6 +35,8 @@ GOAL_US = 20.0
 VARIANTS = {
     "smc-hinf (paper)": {},
     "smc-hinf, implicit observer": {"observer": {"discretisation": "implicit"}},
+    "smc-hinf, step profile": {"reference": {"profile": "0.02@3600"}},
+    "smc-hinf, sine profile": {"reference": {"profile": "sine:0.003/0.5@3600"}},
     "hinf": {"controller": {"type": "hinf"}},
     "smc": {"controller": {"type": "smc"}},
     "pi": {"controller": {"type": "pi"}},
