@@ -173,7 +173,8 @@ def test_three_steps_each_settle_within_2s_in_the_band(tmp_path: Path,
     """Issue 16: three targets, 4 s dwell, configs/robust.toml in SIL lockstep: x2 is inside
     ±0.5 mm of each target from 2 s after its step until the next; the log has x2d and x1d."""
     run = _robust_run(tmp_path, "0.01@4, 0.02@4, 0.03@4", 12.0)
-    capsys.readouterr()
+    printed = [line for line in capsys.readouterr().out.splitlines()
+               if line.startswith("segment ")]
     t, x2 = run.ticks["t"], run.ticks["x2"]
     targets = (0.01, 0.02, 0.03)
     for k, target in enumerate(targets):
@@ -186,6 +187,8 @@ def test_three_steps_each_settle_within_2s_in_the_band(tmp_path: Path,
     segs = run_segments(run)
     assert [s.kind for s in segs] == ["step"] * 3
     assert all(s.settled for s in segs), segs
+    assert printed == [s.describe() for s in segs]  # the run's summary, from the same ticks
+    assert printed[2].startswith("segment 3 step from 8 s to 30.00 mm: settle (±0.5 mm) ")
 
 
 def test_sine_and_minimum_jerk_move_are_tracked_and_reported(

@@ -88,10 +88,17 @@ def main(args: argparse.Namespace) -> int:
     from ecp210.rig.session import build
 
     cfg = load_config(args.config).with_overrides(**overrides(args))
-    result = build(cfg).run(live=LiveStatus())
+    session = build(cfg)
+    reference = session.reference
+    result = session.run(live=LiveStatus())
     for sig in (signal.SIGINT, signal.SIGTERM):  # the run is over: a late signal (the second
         signal.signal(sig, signal.SIG_IGN)       # of two) must not cut the summary short
     print("\n".join(result.summary()))
+    if cfg.reference.profile.strip() and reference is not None and len(result.data):
+        from ecp210.rig.lab.metrics import segment_metrics
+
+        for m in segment_metrics(result.ticks, reference.table()):
+            print(m.describe())
     if cfg.log.out:
         print(f"log: {cfg.log.out}")
     if result.exit_code:

@@ -175,6 +175,18 @@ class SegmentMetrics:
     def to_dict(self) -> dict[str, float | str | int]:
         return asdict(self)
 
+    def describe(self) -> str:
+        """One line (mm, s) for the end-of-run summary."""
+        head = f"segment {self.index} {self.kind} from {self.t0:g} s to {self.target * 1e3:.2f} mm"
+        if self.kind in MOVING:
+            return (f"{head}: tracking rms {self.rms_error * 1e3:.3f} mm, peak "
+                    f"{self.peak_error * 1e3:.3f} mm")
+        settle = ("not settled" if not math.isfinite(self.settle_time) else
+                  f"{self.settle_time:.3f} s" + ("" if self.settled else
+                                                 f" (> {SETTLE_LIMIT:g} s)"))
+        return (f"{head}: settle (±0.5 mm) {settle}, steady error "
+                f"{self.steady_error * 1e3:.3f} mm, overshoot {self.overshoot * 1e3:.3f} mm")
+
 
 def segment_metrics(ticks: Mapping[str, np.ndarray], segments: Sequence[Mapping[str, object]],
                     band: float = BAND) -> list[SegmentMetrics]:
