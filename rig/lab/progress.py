@@ -29,7 +29,9 @@ def status_line(ex: Executive, rate: float, speed: float) -> str:
     i = ex.i
     fields = ex.fields
     row = ex.last()
-    x2e = (row[fields.index("x2")] - ex.config.controller.x2d) * 1e3 if row is not None else 0.0
+    x2d = (row[fields.index("x2d")] if "x2d" in fields else ex.config.controller.x2d
+           ) if row is not None else 0.0
+    x2e = (row[fields.index("x2")] - x2d) * 1e3 if row is not None else 0.0
     u = row[fields.index("u")] if row is not None else 0.0
     t, total = i * ex.period, ex.n_ticks * ex.period
     s = ex.safety

@@ -189,11 +189,11 @@ def run_batch(cfg: Config, plants: Sequence[PlantSettings], progress: Any = None
     t = np.arange(n_ticks) * period
     seq = np.arange(n_ticks)
     out = np.empty((nb, len(METRICS)))
+    x2d = cfg.setpoints().final.x2d  # [controller] x2d, or where a [reference] profile ends
     for i in range(nb):
         e = ends[i]
         m = run_metrics({"t": t[:e], "x1": rec[0, i, :e], "x2": rec[1, i, :e],
-                         "u": rec[2, i, :e], "fault": rec[3, i, :e], "seq": seq[:e]},
-                        cfg.controller.x2d)
+                         "u": rec[2, i, :e], "fault": rec[3, i, :e], "seq": seq[:e]}, x2d)
         out[i] = [getattr(m, f) for f in METRICS]
     return out
 
