@@ -358,7 +358,8 @@ class Reference:
     def hold(self, t: float, x2d: float) -> None:
         """From time ``t`` (s) on, the constant ``x2d`` (m) instead of the rest of the profile
         (``ecp210 set reference.x2d=...``). Call it between ticks (the loop's thread); the
-        caller validates ``x2d`` against the travel windows as the config does."""
+        caller validates ``x2d`` first (``Config.check_setpoint``: the travel windows, as for
+        ``[controller] x2d``)."""
         i = max(0, bisect.bisect_right(self.t0, t) - 1)
         keep = i + 1 if t > self.t0[i] else i  # the segment under way runs until t
         self._set([*self.segments[:keep], Segment("step", math.inf, x2d, target=x2d)],

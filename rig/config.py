@@ -65,17 +65,23 @@ class Config(Settings):
             except ConfigError as exc:
                 raise ConfigError(f"[reference] profile = {r.profile!r}: {exc}") from None
         else:
-            if not s.x2_min <= c.x2d <= s.x2_max:
-                raise ConfigError(f"[controller] x2d = {c.x2d!r}: outside the [safety] travel "
-                                  f"window of cart 2 [{s.x2_min:g}, {s.x2_max:g}] m")
-            x1d = x1d_from_x2d(c.x2d, self.model.c)
-            if not s.x1_min <= x1d <= s.x1_max:
-                raise ConfigError(f"[controller] x2d = {c.x2d!r}: puts cart 1 at x1d = "
-                                  f"{x1d:g} m, outside the [safety] travel window "
-                                  f"[{s.x1_min:g}, {s.x1_max:g}] m")
+            self.check_setpoint(c.x2d)
         if c.sliding_check == "refuse" and (why := self._sliding_violation()):
             raise ConfigError(f"[controller] beta = {c.beta!r}: {why}; set [controller] "
                               "sliding_check = \"warn\" to run it anyway")
+
+    def check_setpoint(self, x2d: float, where: str = "[controller] x2d") -> None:
+        """A constant setpoint ``x2d`` (m) and its x1d of (9)/(10) inside the [safety] travel
+        windows, else a one-line ConfigError (the config's step, or a live
+        ``Reference.hold`` before it is applied)."""
+        s = self.safety
+        if not s.x2_min <= x2d <= s.x2_max:
+            raise ConfigError(f"{where} = {x2d!r}: outside the [safety] travel window of cart "
+                              f"2 [{s.x2_min:g}, {s.x2_max:g}] m")
+        x1d = x1d_from_x2d(x2d, self.model.c)
+        if not s.x1_min <= x1d <= s.x1_max:
+            raise ConfigError(f"{where} = {x2d!r}: puts cart 1 at x1d = {x1d:g} m, outside "
+                              f"the [safety] travel window [{s.x1_min:g}, {s.x1_max:g}] m")
 
     def setpoints(self) -> Reference:
         """A fresh :class:`~ecp210.control.reference.Reference` of this run (the profile of

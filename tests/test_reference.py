@@ -95,6 +95,10 @@ def test_hold_replaces_the_rest_by_a_constant_step() -> None:
         sp = ref.at(t)
         assert (sp.x2d, sp.v, sp.a) == (0.015, 0.0, 0.0)
     assert ref.table()[-1]["kind"] == "step" and ref.table()[1]["t1"] == 3.0
+    cfg = ecp210.load_config("paper")
+    cfg.check_setpoint(0.015)
+    with pytest.raises(ConfigError, match=r"x2d = 0\.059: puts cart 1 at x1d = 0\.064"):
+        cfg.check_setpoint(0.059, "reference.x2d")
 
 
 def _toml(tmp_path: Path, body: str) -> Path:
