@@ -178,10 +178,8 @@ def _number(text: str, what: str, item: str) -> float:
 def parse_item(item: str) -> tuple[str, tuple[float, ...], float, str]:
     """One ``KIND:ARGS@SECONDS`` item as ``(kind, numbers, seconds, path)`` (syntax only)."""
     kind, sep, rest = item.partition(":")
-    if not sep:
-        kind, rest = ("hold", "") if item.startswith("hold@") else ("step", item)
-        if kind == "hold":
-            rest = item[len("hold"):]
+    if not sep:  # 'X@T' is a step, 'hold@T' a hold
+        kind, rest = ("hold", item[4:]) if item.startswith("hold") else ("step", item)
     kind = kind.strip()
     if kind not in _KINDS:
         raise ConfigError(f"reference segment {item!r}: unknown kind {kind!r}; allowed: "
@@ -198,7 +196,7 @@ def parse_item(item: str) -> tuple[str, tuple[float, ...], float, str]:
     if seconds <= 0.0:
         raise ConfigError(f"reference segment {item!r}: duration {secs!r} must be > 0 s")
     want = {"step": 1, "hold": 0, "ramp": 1, "cubic": 1, "minjerk": 1, "sine": 2, "chirp": 3}
-    parts = [p for p in args.split("/")] if args.strip() else []
+    parts = args.split("/") if args.strip() else []
     if len(parts) != want[kind]:
         form = {0: "hold@T", 1: f"{kind}:X@T", 2: "sine:A/F@T", 3: "chirp:A/F0/F1@T"}
         raise ConfigError(f"reference segment {item!r}: expected {form[want[kind]]} (m, Hz, s)")
@@ -217,9 +215,25 @@ def parse_profile(text: str) -> list[tuple[str, tuple[float, ...], float, str]]:
 
 
 def read_waypoints(path: str | Path) -> tuple[list[float], list[float]]:
-    """Time (s) / position (m) rows of a CSV file (an optional header row first); times start
-    at 0 and strictly increase, at least two rows. One-line ConfigError naming the file and row
-    otherwise."""
+    """The waypoints of a CSV file.
+
+    Parameters
+    ----------
+    path : str or Path
+        Rows ``time, x2d`` (s, m), an optional header row first, blank lines skipped; times
+        start at 0 and strictly increase, at least two rows.
+
+    Returns
+    -------
+    (list of float, list of float)
+        The times and the positions.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the file and the row: unreadable, not two finite numbers, a first
+        time other than 0, a time that does not increase, fewer than two rows.
+    """
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
@@ -265,8 +279,28 @@ def _pchip(ts: Sequence[float], xs: Sequence[float]) -> tuple[tuple[float, float
 
 def segments_from_profile(text: str, *, start: float = 0.0, repeat: int = 1
                           ) -> list[Segment]:
-    """The segments of a profile text, ``repeat`` times over, each from where the previous
-    one ends (the first from ``start``); CSV files are read here."""
+    """The segments of a profile text.
+
+    Parameters
+    ----------
+    text : str
+        ``KIND:ARGS@SECONDS`` items separated by commas (module docstring).
+    start : float
+        Value the first segment starts from (m).
+    repeat : int
+        Times the sequence runs; each segment starts from where the previous one ends,
+        across repeats too.
+
+    Returns
+    -------
+    list of Segment
+        In time order (CSV files read and joined by PCHIP here).
+
+    Raises
+    ------
+    ConfigError
+        Malformed text or CSV (one line naming the segment or the file and row).
+    """
     items = parse_profile(text)
     csvs = {path: read_waypoints(path) for kind, _, _, path in items if kind == "csv"}
     out: list[Segment] = []
@@ -337,7 +371,8 @@ class Reference:
         return self.ends[-1]
 
     def at(self, t: float) -> Setpoint:
-        """The setpoint at time ``t`` (s)."""
+        """The setpoint at time ``t`` (s): the same object for every tick of a step or hold,
+        a new one per tick of a moving segment."""
         i = self.i
         if t < self.t0[i]:
             i = 0
@@ -376,8 +411,22 @@ class Reference:
 
 def reference_from_settings(settings: ReferenceSettings, x2d: float,
                             model: Mechanics) -> Reference:
-    """The run's reference: the profile of ``[reference]`` (CSV files read here), or the
-    constant step to ``[controller] x2d`` when ``profile`` is empty."""
+    """The run's reference.
+
+    Parameters
+    ----------
+    settings : ReferenceSettings
+        Section ``[reference]``; an empty ``profile`` means the constant step.
+    x2d : float
+        ``[controller] x2d`` (m), the constant step's value.
+    model : Mechanics
+        ``[model]``: c for the map (9)/(10), m2, σ02, Fc2, k for x1d while moving.
+
+    Returns
+    -------
+    Reference
+        A fresh one (its cursor at t = 0); CSV files read now.
+    """
     if not settings.profile.strip():
         return Reference.constant(x2d, model)
     segs = segments_from_profile(settings.profile, start=settings.start,
@@ -387,10 +436,24 @@ def reference_from_settings(settings: ReferenceSettings, x2d: float,
 
 def check_reference(ref: Reference, *, x1: tuple[float, float], x2: tuple[float, float],
                     v_max: float, a_max: float) -> None:
-    """Every segment's speed within ``v_max``, its acceleration within ``a_max``, and its
-    values inside the travel windows ``x2`` (of x2d) and ``x1`` (of x1d: the map (9)/(10) at
-    rest, cart 1 on either side of cart 2 pushing with at most ``m2 a + σ02 v + Fc2`` while it
-    moves); else a one-line ConfigError naming the segment."""
+    """Check every segment of a reference against the rig's limits.
+
+    Parameters
+    ----------
+    ref : Reference
+        The profile, as placed.
+    x1, x2 : (float, float)
+        Travel windows (m) of cart 1 and cart 2 (``[safety]``). x2d must stay inside ``x2``;
+        x1d inside ``x1``: the map (9)/(10) at rest, and while the setpoint moves cart 1 on
+        either side of cart 2, pushing with at most ``m2 a + σ02 v + Fc2``.
+    v_max, a_max : float
+        Largest speed (m/s) and acceleration (m/s²) of :meth:`Segment.peaks`.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the first segment (number, kind, start time) that breaks a limit.
+    """
     m = ref.model
     for n, (seg, t0) in enumerate(zip(ref.segments, ref.t0, strict=True), start=1):
         where = f"segment {n} ({seg.kind}, from t = {t0:g} s)"
