@@ -81,12 +81,25 @@ def delta_q(q1: float, q3: float, x1d: float, c: float) -> float:
     return q1 - q3 - 0.5 * abs(x1d - 0.5 * c) + 0.5 * abs(x1d + 0.5 * c)
 
 
-def x1d_for_motion(x2d: float, v: float, a: float, m: Mechanics) -> float:
-    """The cart-1 setpoint that carries cart 2 along a moving setpoint (x2d, v, a) of (1):
-    the spring must supply ``f = m2 a + σ02 v + Fc2 sign(v)``, so cart 1 stands on the side
-    of that force's sign, ``x1d = x2d + f/k ± c/2`` (the inverse of the dead zone (2)); with
-    no force needed (at rest) the static map :func:`x1d_from_x2d` of (9)/(10)."""
-    f = m.m2 * a + m.sigma02 * v + m.fc2 * sign(v)
+def x1d_at_rest(x2d: float, side: float, c: float) -> float:
+    """Cart 1 at rest against the spring, on ``side`` of cart 2: ``x1d = x2d + side c/2``
+    (``side`` +1 pushes cart 2 towards +x, −1 towards −x, 0 centres it in the gap). Cart 1
+    ends on the side it pushed cart 2 from, so ``side`` is the sign of the last move; the
+    inverse of (9) for a step from rest at 0, :func:`x1d_from_x2d`, is ``side = sign(x2d)``."""
+    return x2d + 0.5 * c if side > 0.0 else (x2d - 0.5 * c if side < 0.0 else x2d)
+
+
+def push_force(v: float, a: float, m: Mechanics) -> float:
+    """The spring force that carries cart 2 along a motion (v, a) of (1):
+    ``m2 a + σ02 v + Fc2 sign(v)`` (N)."""
+    return m.m2 * a + m.sigma02 * v + m.fc2 * sign(v)
+
+
+def x1d_for_motion(x2d: float, v: float, a: float, m: Mechanics, side: float) -> float:
+    """The cart-1 setpoint that carries cart 2 along a moving setpoint (x2d, v, a): cart 1 on
+    the side of the :func:`push_force` f, ``x1d = x2d + f/k ± c/2`` (the dead zone (2)
+    inverted); with no force needed, :func:`x1d_at_rest` on ``side``."""
+    f = push_force(v, a, m)
     if f == 0.0:
-        return x1d_from_x2d(x2d, m.c)
+        return x1d_at_rest(x2d, side, m.c)
     return x2d + (f / m.k if m.k > 0.0 else 0.0) + (0.5 * m.c if f > 0.0 else -0.5 * m.c)

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple
 
-from ecp210.control.model import Mechanics, x1d_for_motion, x1d_from_x2d
+from ecp210.control.model import Mechanics, push_force, sign, x1d_at_rest, x1d_for_motion
 from ecp210.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -47,10 +47,11 @@ _KINDS = ("step", "hold", *_SHAPES, "sine", "chirp", "csv")
 
 class Setpoint(NamedTuple):
     """The reference at one instant (m, m/s, m/s²); ``v``, ``a`` are the derivatives of x2d,
-    taken for x1d's too. At rest x1d is the map (9)/(10); while the setpoint moves, the
-    cart-1 position that pushes cart 2 along (:func:`~ecp210.control.model.x1d_for_motion`:
-    it changes side of the backlash gap, a jump of ~c, where the force cart 2 needs changes
-    sign)."""
+    taken for x1d's too. At rest x1d = x2d ± c/2 on the side cart 1 last pushed from
+    (:func:`~ecp210.control.model.x1d_at_rest`; the map (9)/(10) for the first step from 0);
+    while the setpoint moves, the cart-1 position that pushes cart 2 along
+    (:func:`~ecp210.control.model.x1d_for_motion`: it changes side of the backlash gap, a
+    jump of ~c, where the force cart 2 needs changes sign)."""
 
     x1d: float
     x2d: float
@@ -341,7 +342,7 @@ class Reference:
     @classmethod
     def constant(cls, x2d: float, model: Mechanics) -> Reference:
         """The paper's experiment: ``x2d`` from t = 0 on (the constant step)."""
-        return cls([Segment("step", math.inf, x2d, target=x2d)], model, start=x2d)
+        return cls([Segment("step", math.inf, x2d, target=x2d)], model)
 
     def _set(self, segments: list[Segment], t0: list[float] | None = None) -> None:
         """Place ``segments`` at the start times ``t0`` (default: end to end from 0)."""
@@ -352,13 +353,36 @@ class Reference:
         self.segments = segments
         self.t0 = t0
         self.t1 = [*t0[1:], math.inf]  # the last segment's value holds after its end
-        self.fixed = [self._point(s.target, 0.0, 0.0) if s.constant else None
-                      for s in segments]
-        self.ends = [self._point(s.end, 0.0, 0.0) for s in segments]
+        self.sides, ends = self._sides()
+        self.fixed = [Setpoint(x1d_at_rest(s.target, side, self.c), s.target, 0.0, 0.0)
+                      if s.constant else None for s, side in zip(segments, self.sides,
+                                                                 strict=True)]
+        self.ends = [Setpoint(x1d_at_rest(x, side, self.c), x, 0.0, 0.0) for x, side in ends]
         self.i = 0
 
-    def _point(self, x2d: float, v: float, a: float) -> Setpoint:
-        return Setpoint(x1d_from_x2d(x2d, self.c), x2d, v, a)
+    def _sides(self) -> tuple[list[float], list[tuple[float, float]]]:
+        """The side of cart 2 where cart 1 rests during each segment (where the setpoint needs
+        no force), and each segment's last value with the side after it. Cart 1 rests on the
+        side it last pushed from: a step's or a move's direction (the sign of its change,
+        the previous side when it has none), a sine's or waypoints' last force. From rest at
+        ``start``, a first step to x2d gives sign(x2d − start): (9)/(10) for start = 0."""
+        x, prev = self.start, 0.0
+        sides: list[float] = []
+        ends: list[tuple[float, float]] = []
+        for s, a, b in zip(self.segments, self.t0, self.t1, strict=True):
+            tau = min(s.duration, b - a)
+            last, v, acc = s.eval(tau)
+            if s.kind in ("sine", "chirp"):
+                side = prev or sign(s.amp)
+            else:
+                side = sign((s.target if s.constant else s.end) - (x if s.constant else s.x0))
+                side = side or prev
+            sides.append(side)
+            end = sign(push_force(v, acc, self.model)) if tau == s.duration else 0.0
+            prev = end if end and not s.constant and s.kind not in _SHAPES else side
+            ends.append((last, prev))
+            x = last
+        return sides, ends
 
     @property
     def duration(self) -> float:
@@ -388,7 +412,7 @@ class Reference:
         if tau >= seg.duration:
             return self.ends[i]
         x, v, a = seg.eval(tau)
-        return Setpoint(x1d_for_motion(x, v, a, self.model), x, v, a)
+        return Setpoint(x1d_for_motion(x, v, a, self.model, self.sides[i]), x, v, a)
 
     def hold(self, t: float, x2d: float) -> None:
         """From time ``t`` (s) on, the constant ``x2d`` (m) instead of the rest of the profile
@@ -469,7 +493,7 @@ def check_reference(ref: Reference, *, x1: tuple[float, float], x2: tuple[float,
             raise ConfigError(f"{where} reaches x2d in [{lo:g}, {hi:g}] m, outside the "
                               f"[safety] travel window of cart 2 [{x2[0]:g}, {x2[1]:g}] m")
         if seg.constant:
-            l1, h1 = x1d_from_x2d(lo, m.c), x1d_from_x2d(hi, m.c)
+            l1 = h1 = ref.fixed[n - 1].x1d  # type: ignore[union-attr]
         else:
             reach = 0.5 * m.c + ((m.m2 * a + m.sigma02 * v + m.fc2) / m.k if m.k else 0.0)
             l1, h1 = lo - reach, hi + reach

@@ -78,12 +78,18 @@ def test_moves_end_at_rest_at_their_target_and_segments_join() -> None:
 
 
 def test_x1d_is_the_setpoint_map_at_rest_and_the_pushing_side_in_motion() -> None:
+    """At rest cart 1 waits on the side it pushed cart 2 from ((9)/(10) for the first step
+    from 0); while the setpoint moves, on the side of the force cart 2 needs."""
     ref = _reference("0.02@1, ramp:0.03@1, ramp:0.02@1, -0.01@1")
     c = MODEL.c
     assert ref.at(0.5).x1d == pytest.approx(0.02 + c / 2)  # (9)/(10)
     assert ref.at(3.5).x1d == pytest.approx(-0.01 - c / 2)
     up, down = ref.at(1.5), ref.at(2.5)
     assert up.x1d > up.x2d + c / 2 and down.x1d < down.x2d - c / 2  # pushes, then pulls
+    back = _reference("0.02@1, 0.01@1, hold@1, minjerk:0.015@1, hold@1")
+    assert back.at(1.5).x1d == pytest.approx(0.01 - c / 2)  # it came down: the other side
+    assert back.at(2.5).x1d == pytest.approx(0.01 - c / 2)
+    assert back.at(4.5).x1d == pytest.approx(0.015 + c / 2)  # moved up again
 
 
 def test_hold_replaces_the_rest_by_a_constant_step() -> None:
@@ -172,19 +178,24 @@ def _robust_run(tmp_path: Path, profile: str, duration: float) -> Any:
     return load_run(out)
 
 
-def test_three_steps_each_settle_within_2s_in_the_band(tmp_path: Path,
-                                                       capsys: pytest.CaptureFixture) -> None:
+@pytest.mark.parametrize("targets, sides", [
+    ((0.01, 0.02, 0.03), (1, 1, 1)),
+    ((0.03, 0.01, -0.01), (1, -1, -1)),  # down, and across 0: cart 1 goes round to pull
+])
+def test_three_steps_each_settle_within_2s_in_the_band(
+        tmp_path: Path, capsys: pytest.CaptureFixture, targets: tuple[float, ...],
+        sides: tuple[int, ...]) -> None:
     """Issue 16: three targets, 4 s dwell, configs/robust.toml in SIL lockstep: x2 is inside
-    ±0.5 mm of each target from 2 s after its step until the next; the log has x2d and x1d."""
-    run = _robust_run(tmp_path, "0.01@4, 0.02@4, 0.03@4", 12.0)
+    ±0.5 mm of each target from 2 s after its step until the next; the log has x2d and x1d
+    (cart 1 waiting on the side it pushed from)."""
+    run = _robust_run(tmp_path, ", ".join(f"{x}@4" for x in targets), 12.0)
     printed = [line for line in capsys.readouterr().out.splitlines()
                if line.startswith("segment ")]
     t, x2 = run.ticks["t"], run.ticks["x2"]
-    targets = (0.01, 0.02, 0.03)
-    for k, target in enumerate(targets):
+    for k, (target, side) in enumerate(zip(targets, sides, strict=True)):
         inside = (t >= 4 * k) & (t < 4 * k + 4)
         assert np.all(run.ticks["x2d"][inside] == target)
-        assert np.allclose(run.ticks["x1d"][inside], target + MODEL.c / 2)
+        assert np.allclose(run.ticks["x1d"][inside], target + side * MODEL.c / 2)
         late = (t >= 4 * k + SETTLE_LIMIT) & (t < 4 * k + 4)
         assert np.max(np.abs(x2[late] - target)) < BAND, k
         assert abs(x2[np.searchsorted(t, 4 * k)] - target) > 5 * BAND  # a real step each time
@@ -192,7 +203,8 @@ def test_three_steps_each_settle_within_2s_in_the_band(tmp_path: Path,
     assert [s.kind for s in segs] == ["step"] * 3
     assert all(s.settled for s in segs), segs
     assert printed == [s.describe() for s in segs]  # the run's summary, from the same ticks
-    assert printed[2].startswith("segment 3 step from 8 s to 30.00 mm: settle (±0.5 mm) ")
+    assert printed[2].startswith(f"segment 3 step from 8 s to {targets[2] * 1e3:.2f} mm: "
+                                 "settle (±0.5 mm) ")
 
 
 def test_sine_and_minimum_jerk_move_are_tracked_and_reported(
@@ -250,3 +262,17 @@ def test_user_controller_gets_the_setpoint_and_the_log_carries_it(tmp_path: Path
     t = log.ticks["t"]
     assert np.all(log.ticks["x2d"][t < 1.0] == 0.01) and np.all(log.ticks["x2d"][t >= 1.0]
                                                                   == 0.02)
+
+
+def test_hold_between_ticks_changes_the_setpoint_and_the_cart_follows() -> None:
+    """``Session.reference.hold`` (what a live ``x2d`` change calls): from that time on the
+    logged x2d is the new constant and cart 2 settles there as after a step."""
+    session = ecp210.build(ecp210.load_config("robust").with_overrides(
+        reference={"profile": "0.02@3"}), duration=4.0, out="")
+    assert session.reference is not None
+    session.reference.hold(1.5, 0.01)
+    res = session.run()
+    t, x2, x2d = res.ticks["t"], res.ticks["x2"], res.ticks["x2d"]
+    assert np.all(x2d[t < 1.5] == 0.02) and np.all(x2d[t >= 1.5] == 0.01)
+    assert abs(x2[np.searchsorted(t, 1.5)] - 0.02) < BAND  # it was at the first target
+    assert np.max(np.abs(x2[t >= 1.5 + SETTLE_LIMIT] - 0.01)) < BAND
