@@ -208,10 +208,10 @@ class HinfSettings(Settings):
 
 
 def profile_text() -> Check:
-    """A reference profile, ``KIND:ARGS@SECONDS, ...`` (control/reference.py); "" = none."""
+    """A reference profile, ``KIND:ARGS@SECONDS, ...`` (control/profile.py); "" = none."""
 
     def check(v: Any) -> str | None:
-        from ecp210.control.reference import parse_profile
+        from ecp210.control.profile import parse_profile
 
         if not isinstance(v, str):
             return "a string"
@@ -226,7 +226,7 @@ def profile_text() -> Check:
 
 @dataclass(frozen=True)
 class ReferenceSettings(Settings):
-    """Section ``[reference]``: the cart-2 setpoint as a function of time (control/reference.py).
+    """Section ``[reference]``: the cart-2 setpoint as a function of time (control/profile.py).
 
     Without a profile the setpoint is ``[controller] x2d`` from t = 0 on, the paper's step."""
 

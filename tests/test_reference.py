@@ -13,7 +13,8 @@ import pytest
 
 import ecp210
 from ecp210.control.model import Mechanics
-from ecp210.control.reference import Reference, segments_from_profile
+from ecp210.control.profile import segments_from_profile
+from ecp210.control.reference import Reference
 from ecp210.errors import ConfigError
 from ecp210.rig.cli.main import main
 from ecp210.rig.lab.metrics import BAND, SETTLE_LIMIT

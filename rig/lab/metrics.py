@@ -11,7 +11,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from ecp210.control.reference import MOVING
+from ecp210.control.profile import MOVING
 
 BAND = 5e-4
 """Settling band around x2d (m)."""
@@ -147,7 +147,7 @@ def run_metrics(ticks: Mapping[str, np.ndarray], x2d: float | None = None,
 
 @dataclass(frozen=True)
 class SegmentMetrics:
-    """One segment of a reference profile (control/reference.py): a step or hold settles
+    """One segment of a reference profile (control/profile.py): a step or hold settles
     (``settle_time``, ``steady_error``, ``overshoot``; the tracking fields are nan), a ramp,
     sine, chirp, move or waypoint segment is tracked (``rms_error``, ``peak_error`` of
     x2 − x2d; the settling fields are nan). Positions in m, times in s."""

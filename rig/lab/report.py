@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from ecp210.control.reference import MOVING as MOVING_KINDS
+from ecp210.control.profile import MOVING as MOVING_KINDS
 from ecp210.errors import ConfigError
 from ecp210.rig.lab.metrics import (
     BAND,
