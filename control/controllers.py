@@ -149,11 +149,12 @@ class _Base:
 
     def _setpoint(self, x2d: float | None) -> Callable[[float], None]:
         """``x2d`` (m; None: the setpoint stays) held from the tick the change is applied at
-        (:meth:`Reference.hold`); the next ``reference.at(t)`` retargets the estimators."""
+        (:meth:`Reference.hold`), the estimators retargeted to it at once."""
 
         def apply(t: float) -> None:
             if x2d is not None:
                 self.reference.hold(t, x2d)
+                self.retarget(self.reference.at(t))
 
         return apply
 
