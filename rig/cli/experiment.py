@@ -12,9 +12,10 @@ classical controllers pd1, pid1, pd2, place, lqr (Kalman filter) and lqr-observe
 work) in DIR/metrics.md, overlay figures per experiment in DIR/<experiment>/.
 
 ``sweep``: every controller over a grid of plants (spring k, Coulomb levels, w1 amplitude,
-m2) with the model fixed at Table 1, batched; heat maps DIR/sweep-<controller>.png, metrics
-DIR/sweep-<controller>.npz, summary DIR/sweep.md. The summary lists every controller swept
-into DIR over the same grid and duration (so controllers can be swept one at a time).
+m2) with the model fixed at Table 1, batched, in local processes or on Dask (``--cluster``,
+docs/cluster.md); heat maps DIR/sweep-<controller>.png, metrics DIR/sweep-<controller>.npz,
+summary DIR/sweep.md. The summary lists every controller swept into DIR over the same grid and
+duration (so controllers can be swept one at a time).
 
 ``--docs FILE`` also rewrites the generated tables of FILE (between ``<!-- begin NAME -->``
 and ``<!-- end NAME -->`` markers) and copies the figures next to it (``figures/``).
@@ -63,6 +64,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     sp.add_argument("--backend", choices=("batch", "runs"), default="",
                     help="batch: one BatchPlant per block (default when sim.batch exists); "
                          "runs: one single lockstep run per scenario")
+    sp.add_argument("--cluster", default="", metavar="SPEC",
+                    help="run the blocks on Dask: local[:N] starts a local cluster of N "
+                         "worker processes, tcp://HOST:8786 uses a running scheduler "
+                         "(needs ecp210[cluster]; docs/cluster.md)")
     sp.add_argument("--replot", action="store_true",
                     help="do not run: redraw the heat maps and the summary from the sweeps "
                          "saved in DIR (same grid and duration)")
@@ -145,6 +150,7 @@ def _experiment_set(args: argparse.Namespace, default: list, marker: str, prefix
 
 def _sweep(args: argparse.Namespace) -> int:
     import shutil
+    from contextlib import nullcontext
 
     from ecp210.rig.lab.experiment import EXPERIMENTS, VARIANTS, experiment_config, update_generated
     from ecp210.rig.lab.sweep import (
@@ -160,14 +166,20 @@ def _sweep(args: argparse.Namespace) -> int:
     grid = Grid.make(args.n or DEFAULT_N)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    for v in [] if args.replot else variants:
-        cfg = experiment_config(EXPERIMENTS[0], v, args.duration)
-        res = sweep(cfg, grid, name=v.name, backend=args.backend, jobs=args.jobs,
-                    block=args.block)
-        res.save(out / f"sweep-{v.name}.npz")
-        plot_heatmaps(res, out / f"sweep-{v.name}.png", dpi=args.dpi)
-        print(f"{v.name}: {grid.size} scenarios × {args.duration:g} s in {res.wall:.1f} s "
-              f"({res.backend}, {args.jobs} jobs)")
+    if args.cluster:
+        from ecp210.rig.lab.cluster import connect, parse_cluster
+
+        parse_cluster(args.cluster)
+    with connect(args.cluster) if args.cluster and not args.replot else nullcontext() as ex:
+        for v in [] if args.replot else variants:
+            cfg = experiment_config(EXPERIMENTS[0], v, args.duration)
+            res = sweep(cfg, grid, name=v.name, backend=args.backend, jobs=args.jobs,
+                        block=args.block, executor=ex)
+            res.save(out / f"sweep-{v.name}.npz")
+            plot_heatmaps(res, out / f"sweep-{v.name}.png", dpi=args.dpi)
+            where = ex.label if ex is not None else f"{args.jobs} jobs"
+            print(f"{v.name}: {grid.size} scenarios × {args.duration:g} s in {res.wall:.1f} s "
+                  f"({res.backend}, {where})")
     results = load_results(out, grid, args.duration)
     if args.replot:
         wanted = {v.name for v in variants} if args.config else None

@@ -1,5 +1,6 @@
 """Live view of a run on stderr, from its own thread: a progress bar (lockstep) or a status line
-(real time: tick rate, overruns, x2 error, u, fault state).
+(real time: tick rate, overruns, x2 error, u, fault state); and :class:`ProgressLine`, the bar
+of the batch studies (sweep, tune).
 
 The tick never prints: this thread wakes every ``interval`` s and reads only counters the loop
 keeps anyway (``Executive.i``, the clock's overrun counters, the safety latch) and the last row
@@ -22,6 +23,37 @@ def bar(fraction: float, width: int = 24) -> str:
     """``[#####-------]`` for a fraction in [0, 1]."""
     n = max(0, min(width, round(fraction * width)))
     return "[" + "#" * n + "-" * (width - n) + "]"
+
+
+class ProgressLine:
+    """A progress bar with elapsed time and ETA on ``stream``: redrawn with ``\\r`` on a
+    terminal, otherwise one line per tenth of the work (and the last one)."""
+
+    def __init__(self, total: float, stream: TextIO | None = None) -> None:
+        self.total = max(total, 1e-300)
+        self.stream = stream if stream is not None else sys.stderr
+        self.tty = self.stream.isatty()
+        self._shown = -1
+        self._w0 = time.perf_counter()
+
+    def update(self, done: float, text: str, *, final: bool = False) -> None:
+        """Show ``done`` of ``total`` followed by ``text``."""
+        tenth = int(10 * done // self.total)
+        if not self.tty and tenth == self._shown and not final:
+            return
+        self._shown = tenth
+        el = time.perf_counter() - self._w0
+        eta = el * (self.total - done) / done if done else float("nan")
+        f = done / self.total
+        line = f"{bar(f)} {100 * f:3.0f}%  {text}  {el:6.1f} s  eta {eta:6.1f} s "
+        self.stream.write("\r" + line if self.tty else line + "\n")
+        self.stream.flush()
+
+    def close(self) -> None:
+        """End the redrawn line (on a terminal)."""
+        if self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
 
 
 def status_line(ex: Executive, rate: float, speed: float) -> str:

@@ -17,20 +17,22 @@ Back ends:
   once.
 - ``runs``: one :func:`ecp210.rig.lab.experiment.run_sil` per scenario (the single-run path).
 
-Blocks run in ``jobs`` worker processes; a progress bar counts scenario-ticks.
+The scenarios go out in :class:`Block` s, each a pure function of (configuration, block of
+scenarios) -> metrics (:func:`run_block`), to an :class:`Executor`: ``jobs`` local worker
+processes (:class:`ProcessBlocks`) or a Dask cluster (:mod:`ecp210.rig.lab.cluster`); the
+results are gathered by scenario index (:func:`gather`). A progress bar counts scenario-ticks.
 """
 
 from __future__ import annotations
 
 import math
 import multiprocessing as mp
-import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, Protocol, TextIO
 
 import numpy as np
 
@@ -214,6 +216,65 @@ def run_single(cfg: Config, plants: Sequence[PlantSettings], progress: Any = Non
 
 BACKENDS = {"batch": run_batch, "runs": run_single}
 
+@dataclass(frozen=True)
+class Block:
+    """Scenarios ``first``, ``first + 1``, ... of a grid (their plants) for one configuration
+    and back end: the unit of work an executor ships (:func:`run_block` of it is a pure
+    function of the block)."""
+
+    backend: str
+    cfg: Config
+    first: int
+    plants: tuple[PlantSettings, ...]
+
+    @property
+    def ticks(self) -> int:
+        """Scenario-ticks of the block (what the progress bar counts)."""
+        return len(self.plants) * max(1, round(self.cfg.loop.duration / self.cfg.loop.period))
+
+
+def run_block(block: Block, progress: Any = None) -> np.ndarray:
+    """Metrics of the block's scenarios (rows, in order; columns :data:`METRICS`)."""
+    return BACKENDS[block.backend](block.cfg, list(block.plants), progress)
+
+
+def split(cfg: Config, grid: Grid, backend: str, size: int) -> list[Block]:
+    """``grid``'s scenarios (plants from ``cfg.plant``) in blocks of ``size``."""
+    plants = grid.plants(cfg.plant)
+    return [Block(backend, cfg, i, tuple(plants[i:i + size])) for i in range(0, len(plants), size)]
+
+
+def gather(blocks: Sequence[Block], results: Sequence[np.ndarray], n: int) -> np.ndarray:
+    """The metrics of ``n`` scenarios from the blocks' results; raises RuntimeError unless
+    every scenario index came back exactly once."""
+    values = np.full((n, len(METRICS)), np.nan)
+    seen = np.zeros(n, dtype=int)
+    for b, r in zip(blocks, results, strict=True):
+        if np.shape(r) != (len(b.plants), len(METRICS)):
+            raise RuntimeError(f"sweep: block at scenario {b.first} returned shape "
+                               f"{np.shape(r)}, not {(len(b.plants), len(METRICS))}")
+        values[b.first:b.first + len(b.plants)] = r
+        seen[b.first:b.first + len(b.plants)] += 1
+    if (seen != 1).any():
+        lost, twice = np.flatnonzero(seen == 0), np.flatnonzero(seen > 1)
+        raise RuntimeError(f"sweep: scenarios {lost.tolist()} missing, {twice.tolist()} "
+                           "more than once")
+    return values
+
+
+class Executor(Protocol):
+    """Maps :func:`run_block` over blocks (:class:`ProcessBlocks` here,
+    :class:`ecp210.rig.lab.cluster.DaskBlocks` on Dask)."""
+
+    label: str
+    """For the progress line, e.g. ``2 jobs``."""
+
+    def map(self, blocks: Sequence[Block], poll: Callable[[int], None]) -> list[np.ndarray]:
+        """The results of the blocks, in their order; ``poll(scenario-ticks done)`` now and
+        then."""
+        ...
+
+
 _counter: Any = None
 
 
@@ -227,9 +288,30 @@ def _count(n: int) -> None:
         _counter.value += n
 
 
-def _block(args: tuple[str, Config, list[PlantSettings]]) -> np.ndarray:
-    backend, cfg, plants = args
-    return BACKENDS[backend](cfg, plants, _count)
+def _block(block: Block) -> np.ndarray:
+    return run_block(block, _count)
+
+
+class ProcessBlocks:
+    """Blocks in ``jobs`` forked worker processes of this machine."""
+
+    def __init__(self, jobs: int = 2) -> None:
+        if jobs < 1:
+            raise ConfigError(f"sweep: jobs = {jobs}: must be >= 1")
+        self.jobs = jobs
+        self.label = f"{jobs} jobs"
+
+    def map(self, blocks: Sequence[Block], poll: Callable[[int], None]) -> list[np.ndarray]:
+        ctx = mp.get_context("fork")
+        counter = ctx.Value("q", 0)
+        with ProcessPoolExecutor(self.jobs, mp_context=ctx, initializer=_init,
+                                 initargs=(counter,)) as ex:
+            futures = [ex.submit(_block, b) for b in blocks]
+            pending = set(futures)
+            while pending:
+                _, pending = wait(pending, timeout=0.5)
+                poll(counter.value)
+            return [f.result() for f in futures]
 
 
 def default_backend() -> str:
@@ -300,46 +382,29 @@ def load_results(folder: str | Path, grid: Grid, duration: float) -> list[SweepR
 
 
 def sweep(cfg: Config, grid: Grid, *, name: str = "", backend: str = "", jobs: int = 2,
-          block: int = 125, stream: TextIO | None = None) -> SweepResult:
+          block: int = 125, stream: TextIO | None = None,
+          executor: Executor | None = None) -> SweepResult:
     """Run ``cfg``'s controller over every plant of ``grid`` (``cfg.plant`` is the base) in
-    ``jobs`` processes, blocks of ``block`` scenarios; a progress bar on ``stream``."""
-    from ecp210.rig.lab.progress import bar
+    blocks of ``block`` scenarios, on ``executor`` (default: ``jobs`` local processes); a
+    progress bar on ``stream``."""
+    from ecp210.rig.lab.progress import ProgressLine
 
     backend = backend or default_backend()
     if backend not in BACKENDS:
         raise ConfigError(f"sweep backend {backend!r}: allowed {', '.join(BACKENDS)}")
     if jobs < 1 or block < 1:
         raise ConfigError(f"sweep: jobs = {jobs}, block = {block}: must be >= 1")
-    stream = stream if stream is not None else sys.stderr
-    plants = grid.plants(cfg.plant)
-    blocks = [plants[i:i + block] for i in range(0, len(plants), block)]
-    total = len(plants) * max(1, round(cfg.loop.duration / cfg.loop.period))
+    executor = executor if executor is not None else ProcessBlocks(jobs)
+    blocks = split(cfg, grid, backend, block)
+    bar = ProgressLine(sum(b.ticks for b in blocks), stream)
+    text = f"{name} {grid.size} scenarios ({backend}, {executor.label})"
     w0 = time.perf_counter()
-    tty = stream.isatty()
-    shown = -1
-    counter = mp.get_context("fork").Value("q", 0)
-    with ProcessPoolExecutor(jobs, mp_context=mp.get_context("fork"), initializer=_init,
-                             initargs=(counter,)) as ex:
-        futures = [ex.submit(_block, (backend, cfg, b)) for b in blocks]
-        pending = set(futures)
-        while pending:
-            _, pending = wait(pending, timeout=0.5)
-            done = counter.value
-            if not tty and (10 * done) // total == shown and pending:
-                continue
-            shown = (10 * done) // total
-            el = time.perf_counter() - w0
-            eta = el * (total - done) / done if done else math.nan
-            line = (f"{bar(done / total)} {100 * done / total:3.0f}%  {name} {len(plants)} "
-                    f"scenarios ({backend}, {jobs} jobs)  {el:6.1f} s  eta {eta:6.1f} s ")
-            stream.write("\r" + line if tty else line + "\n")
-            stream.flush()
-        values = np.concatenate([f.result() for f in futures])
-    wall = time.perf_counter() - w0
-    if tty:
-        stream.write("\n")
-    return SweepResult(name, grid, values.reshape(*grid.shape, len(METRICS)), wall, backend,
-                       cfg.loop.duration)
+    results = executor.map(blocks, lambda done: bar.update(done, text))
+    bar.update(bar.total, text, final=True)
+    bar.close()
+    values = gather(blocks, results, grid.size)
+    return SweepResult(name, grid, values.reshape(*grid.shape, len(METRICS)),
+                       time.perf_counter() - w0, backend, cfg.loop.duration)
 
 
 def _worst(a: np.ndarray, keep: tuple[int, int]) -> np.ndarray:
