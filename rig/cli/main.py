@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "log": ("ecp210.rig.cli.log", "inspect an MCAP log"),
     "report": ("ecp210.rig.cli.report", "figures and metrics from MCAP logs"),
     "experiment": ("ecp210.rig.cli.experiment", "the paper's experiments and robustness sweep"),
+    "tune": ("ecp210.rig.cli.tune", "search controller settings for a worst case over a grid"),
     "emulate": ("ecp210.rig.cli.emulate", "serve the SIL plant behind the serial/CAN protocol"),
     "rig": ("ecp210.rig.cli.rig", "bring-up checks of a real rig"),
 }

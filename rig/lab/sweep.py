@@ -293,25 +293,48 @@ def _block(block: Block) -> np.ndarray:
 
 
 class ProcessBlocks:
-    """Blocks in ``jobs`` forked worker processes of this machine."""
+    """Blocks in ``jobs`` forked worker processes of this machine: a pool per :meth:`map`, or
+    one for the whole ``with ProcessBlocks(jobs) as ex:`` block."""
 
     def __init__(self, jobs: int = 2) -> None:
         if jobs < 1:
             raise ConfigError(f"sweep: jobs = {jobs}: must be >= 1")
         self.jobs = jobs
         self.label = f"{jobs} jobs"
+        self._pool: tuple[ProcessPoolExecutor, Any] | None = None
 
-    def map(self, blocks: Sequence[Block], poll: Callable[[int], None]) -> list[np.ndarray]:
+    def _open(self) -> tuple[ProcessPoolExecutor, Any]:
         ctx = mp.get_context("fork")
         counter = ctx.Value("q", 0)
-        with ProcessPoolExecutor(self.jobs, mp_context=ctx, initializer=_init,
-                                 initargs=(counter,)) as ex:
+        return ProcessPoolExecutor(self.jobs, mp_context=ctx, initializer=_init,
+                                   initargs=(counter,)), counter
+
+    def __enter__(self) -> ProcessBlocks:
+        self._pool = self._open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._pool is not None:
+            self._pool[0].shutdown(cancel_futures=True)
+            self._pool = None
+
+    def map(self, blocks: Sequence[Block], poll: Callable[[int], None]) -> list[np.ndarray]:
+        ex, counter = self._pool or self._open()
+        counter.value = 0
+        try:
             futures = [ex.submit(_block, b) for b in blocks]
             pending = set(futures)
             while pending:
                 _, pending = wait(pending, timeout=0.5)
                 poll(counter.value)
             return [f.result() for f in futures]
+        except BaseException:  # Ctrl-C: do not run the queued blocks first
+            ex.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
+            raise
+        finally:
+            if self._pool is None:
+                ex.shutdown()
 
 
 def default_backend() -> str:

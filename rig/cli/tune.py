@@ -1,0 +1,90 @@
+"""``ecp210 tune``: CMA-ES over the controller's settings (β, δ0, α, p, observer gains, the H∞
+gains K1/K2 of P, ki3 and its zone) against the worst case over the sweep's grid of plants.
+
+The best configuration so far is written to ``--out`` (controller sections only, like
+configs/robust.toml, with the seed, budget, objective and grid in its header), so
+``ecp210 run --config OUT`` and ``ecp210 experiment sweep --config OUT`` take it. A checkpoint
+(``OUT.ckpt``) is written after every generation: after an interruption, the same command with
+``--resume`` continues where it stopped (``--budget`` may be raised). Search space, objective
+and penalties: docs/report.md, "Tuning".
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("tune", help="search controller settings for the worst case over a grid",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--budget", type=int, default=200, metavar="N",
+                   help="candidate evaluations, the start included (default 200)")
+    p.add_argument("--start", default="robust", metavar="FILE",
+                   help="where the search starts and what it leaves alone: a variant name or "
+                        "a TOML file's controller sections (default: robust)")
+    p.add_argument("--seed", type=int, default=1, help="CMA-ES seed, >= 1 (default 1)")
+    p.add_argument("--sigma", type=float, default=0.1,
+                   help="initial step in normalised coordinates (default 0.1)")
+    p.add_argument("--popsize", type=int, default=0,
+                   help="candidates per generation (default: cma's, 15 for 13 settings)")
+    p.add_argument("--grid", type=int, nargs=4, default=None, metavar=("NK", "NFC", "NW", "NM"),
+                   help="points on the sweep's k, Fc factor, w1 and m2 axes (default 10 5 4 5, "
+                        "the 1000-scenario sweep grid)")
+    p.add_argument("--duration", type=float, default=10.0, metavar="S",
+                   help="length of each scenario (default 10 s)")
+    p.add_argument("--u-max", type=float, default=5.0, metavar="N",
+                   help="peak force bound of the objective (default 5 N)")
+    p.add_argument("--chattering", type=float, default=500.0, metavar="N/S",
+                   help="chattering bound of the objective (default 500 N/s)")
+    p.add_argument("--out", default="runs/tune/tuned.toml", metavar="FILE",
+                   help="best configuration so far (default runs/tune/tuned.toml)")
+    p.add_argument("--checkpoint", default="", metavar="FILE",
+                   help="checkpoint file (default: OUT.ckpt)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the search of the checkpoint (same options; --budget may grow)")
+    p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--block", type=int, default=125, help="scenarios per block (default 125)")
+    p.add_argument("--backend", choices=("batch", "runs"), default="",
+                   help="how a block is computed (default: the sweep's)")
+    p.add_argument("--cluster", default="", metavar="SPEC",
+                   help="evaluate on Dask: local[:N] or tcp://HOST:8786 (docs/cluster.md)")
+    p.set_defaults(func=_tune)
+
+
+def _tune(args: argparse.Namespace) -> int:
+    from ecp210.rig.lab.sweep import DEFAULT_N, ProcessBlocks
+    from ecp210.rig.lab.tune import Objective, Setup, tune
+
+    setup = Setup(start=args.start, grid=tuple(args.grid or DEFAULT_N), duration=args.duration,
+                  seed=args.seed, sigma=args.sigma, popsize=args.popsize, backend=args.backend,
+                  block=args.block,
+                  objective=Objective(u_max=args.u_max, chattering=args.chattering))
+    setup.check()
+    local = ProcessBlocks(args.jobs)
+    if args.cluster:
+        from ecp210.rig.lab.cluster import connect, parse_cluster
+
+        parse_cluster(args.cluster)
+    command = "ecp210 " + shlex.join(sys.argv[1:]) if sys.argv[1:2] == ["tune"] else ""
+    try:
+        with connect(args.cluster) if args.cluster else local as ex:
+            state = tune(setup, args.budget, args.out, executor=ex,
+                         checkpoint=args.checkpoint or None, resume=args.resume,
+                         command=command)
+    except KeyboardInterrupt:
+        print(f"\ninterrupted; the same command with --resume continues from the last "
+              f"generation (best so far in {args.out})", file=sys.stderr)
+        raise
+    s, s0 = state.best.score, state.start_score
+    print(f"start:  f = {s0['f']:.4g}, worst settle {s0['worst_settle']:.4g} s, "
+          f"{s0['failed']}/{s0['scenarios']} failed")
+    print(f"best:   f = {s['f']:.4g}, worst settle {s['worst_settle']:.4g} s, "
+          f"{s['failed']}/{s['scenarios']} failed, peak |u| {s['u_max']:.3g} N, chattering "
+          f"{s['chattering']:.4g} N/s ({state.evals} evaluations, {state.generation} "
+          f"generations)")
+    for name, v in state.best.settings.items():
+        print(f"  {name:10s} {v:.6g}")
+    print(f"written: {args.out}")
+    return 0

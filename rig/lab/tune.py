@@ -1,0 +1,468 @@
+"""``ecp210 tune``: CMA-ES over the controller's settings against a worst case over a grid of
+plants (the robustness sweep's scenarios, :mod:`ecp210.rig.lab.sweep`).
+
+Search space (:data:`KNOBS`, each mapped linearly or logarithmically from [0, 1], CMA-ES runs
+bounded in those normalised coordinates): β, δ0, α, p of (15)/(16); the observer gains of (44),
+cart 1 and cart 2 tied (k1 = k5, k2 = k6, k3 = k7, k4 = k8); the H∞ gains K1 = P[0][0] and
+K2 = P[0][1] of u∞ = −g2ᵀ P q (42) with g2 = e1 (P[1][1] is raised to 2 K2²/K1 when needed so
+that P stays positive definite; it does not enter u∞); ki3, i3_zone and i3_vmax of the q3
+integral (configs/robust.toml). Every other setting is the start configuration's.
+
+Objective (:class:`Objective`, lower is better; all scenarios of the grid, each a SIL run of
+``duration`` s on the nominal experiment's configuration with the grid's plant):
+
+    f = max_i T_i + 10 · (failed / n) + min(10, max(0, max_i e_i / band − 1))
+        + 10 · max(0, max_i |u|_max,i / u_max − 1)
+        + 10 · max(0, max_i chattering_i / chattering − 1)
+
+with ``T_i`` the settling time of scenario i into ±``band`` of x2d (for good), and ``T_i =
+duration`` for a scenario that failed (no settling, steady error beyond the band, or a safety
+fault); ``e_i`` its steady error (mean |x2 − x2d| over the last second): the third term grades
+how far a stalled cart 2 is from the band. A candidate the configuration rejects (a range, the
+sliding condition (18), P not positive definite, ...) scores :data:`INVALID` and is never run.
+
+Reproducible: CMA-ES is seeded (``seed`` ≥ 1) and every evaluation is deterministic; the state
+(the optimiser, numpy's global generator cma draws from, the best so far) is checkpointed
+after every generation, so ``resume`` continues as if never interrupted. The budget counts
+candidate evaluations (the start configuration is the first); generations run while a whole
+one fits.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import pickle
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from ecp210.errors import ConfigError
+from ecp210.rig.config import Config, dump_config, load_config
+from ecp210.rig.lab.experiment import EXPERIMENTS, experiment_config, variant_of
+from ecp210.rig.lab.metrics import BAND
+from ecp210.rig.lab.sweep import (
+    METRICS,
+    Block,
+    Executor,
+    Grid,
+    ProcessBlocks,
+    default_backend,
+    gather,
+    split,
+)
+
+INSTALL = "ecp210 tune needs cma: pip install 'ecp210[tune]'"
+INVALID = 1000.0
+"""Objective of a candidate the configuration rejects."""
+PENALTY = 10.0
+"""Weight of each penalty term of the objective."""
+
+
+@dataclass(frozen=True)
+class Knob:
+    """One searched setting: ``[section] keys`` (all set to one value) over ``[lo, hi]``."""
+
+    section: str
+    keys: tuple[str, ...]
+    lo: float
+    hi: float
+    log: bool
+    doc: str
+
+    @property
+    def name(self) -> str:
+        return "=".join(self.keys)
+
+    def value(self, z: float) -> float:
+        """The setting at normalised coordinate ``z`` ∈ [0, 1], to 6 significant digits (what
+        is run is what the config file says)."""
+        z = min(1.0, max(0.0, float(z)))
+        v = (math.exp(math.log(self.lo) + z * math.log(self.hi / self.lo)) if self.log
+             else self.lo + z * (self.hi - self.lo))
+        return float(f"{v:.6g}")
+
+    def coord(self, v: float) -> float:
+        """The normalised coordinate of setting ``v`` (clipped to [0, 1])."""
+        z = (math.log(v / self.lo) / math.log(self.hi / self.lo) if self.log
+             else (v - self.lo) / (self.hi - self.lo))
+        return min(1.0, max(0.0, z))
+
+
+KNOBS = (
+    Knob("controller", ("beta",), 0.2, 3.0, True, "discontinuous gain β of (15) (m/s²)"),
+    Knob("controller", ("delta0",), 0.02, 1.0, True, "reaching law δ0 of (16)"),
+    Knob("controller", ("alpha",), 1.0, 1e7, True, "reaching law α of (16)"),
+    Knob("controller", ("p",), 1.0, 4.0, False, "reaching law exponent p of (16)"),
+    Knob("observer", ("k1", "k5"), 0.5, 50.0, True, "observer (44) k1 = k5"),
+    Knob("observer", ("k2", "k6"), 1.0, 200.0, True, "observer (44) k2 = k6"),
+    Knob("observer", ("k3", "k7"), 0.5, 50.0, True, "observer (44) k3 = k7"),
+    Knob("observer", ("k4", "k8"), 1.0, 1000.0, True, "observer (44) k4 = k8"),
+    Knob("hinf", ("K1",), 10.0, 1000.0, True, "u∞ gain on q1, P[0][0] of (42) (N/m per kg)"),
+    Knob("hinf", ("K2",), 1.0, 100.0, True, "u∞ gain on q2, P[0][1] of (42)"),
+    Knob("controller", ("ki3",), 0.0, 500.0, False, "integral gain on q3 (1/s³)"),
+    Knob("controller", ("i3_zone",), 5e-4, 1e-2, True, "|q3| below which ki3 integrates (m)"),
+    Knob("controller", ("i3_vmax",), 1e-3, 5e-2, True, "|q̂4| below which ki3 integrates (m/s)"),
+)
+"""The documented search space."""
+
+
+def _p_matrix(cfg: Config) -> list[list[float]]:
+    """The P of ``cfg``'s H∞ stage as a matrix (the printed or synthesized one resolved)."""
+    from ecp210.control.hinf import hinf_design
+
+    h = cfg.hinf
+    if isinstance(h.P, tuple):
+        return [list(r) for r in h.P]
+    d = hinf_design(cfg.model, gamma=h.gamma, rho=h.rho, eps=h.eps, P=h.P, g2=h.g2)
+    return [[float(v) for v in r] for r in d.P]
+
+
+def knob_values(cfg: Config) -> list[float]:
+    """The settings of ``cfg`` on :data:`KNOBS` (K1, K2 from its P)."""
+    P = _p_matrix(cfg)
+    out = []
+    for k in KNOBS:
+        if k.section == "hinf":
+            out.append(P[0][0] if k.keys == ("K1",) else P[0][1])
+        else:
+            out.append(float(getattr(getattr(cfg, k.section), k.keys[0])))
+    return out
+
+
+def overrides(base: Config, z: Sequence[float]) -> dict[str, dict[str, Any]]:
+    """The config sections that set :data:`KNOBS` to normalised coordinates ``z``."""
+    out: dict[str, dict[str, Any]] = {"controller": {}, "observer": {}, "hinf": {"g2": "e1"}}
+    P = _p_matrix(base)
+    for k, zi in zip(KNOBS, z, strict=True):
+        v = k.value(zi)
+        if k.keys == ("K1",):
+            P[0][0] = v
+        elif k.keys == ("K2",):
+            P[0][1] = P[1][0] = v
+        else:
+            out[k.section].update(dict.fromkeys(k.keys, v))
+    P[1][1] = max(P[1][1], 2.0 * P[0][1] ** 2 / P[0][0])
+    out["hinf"]["P"] = P
+    return out
+
+
+def candidate(base: Config, z: Sequence[float]) -> Config:
+    """``base`` with the knobs at ``z``, validated like a config file (ranges, (18)) and by the
+    controller's design checks (P > 0, observer (47)); raises ConfigError."""
+    from ecp210.rig.session import controller_for
+
+    cfg = base.with_overrides(**overrides(base, z))
+    controller_for(cfg)
+    return cfg
+
+
+@dataclass(frozen=True)
+class Objective:
+    """The worst-case objective (see the module docstring)."""
+
+    band: float = BAND
+    u_max: float = 5.0
+    """Bound on the peak force of every scenario (N)."""
+    chattering: float = 500.0
+    """Bound on the chattering (total variation of u per second) of every scenario (N/s)."""
+
+    def __post_init__(self) -> None:
+        for name in ("band", "u_max", "chattering"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ConfigError(f"tune objective {name} = {v!r}: must be > 0")
+
+    def evaluate(self, values: np.ndarray, duration: float) -> dict[str, float]:
+        """``f`` and its terms from the metrics (rows: scenarios, columns :data:`METRICS`)."""
+        col = {m: values[:, i] for i, m in enumerate(METRICS)}
+        st, err = col["settle_time"], col["steady_error"]
+        with np.errstate(invalid="ignore"):
+            ok = np.isfinite(st) & (err <= self.band) & (col["faults"] == 0)
+        t = np.where(ok, st, duration)
+        umax = float(np.nanmax(col["u_max"]))
+        chat = float(np.nanmax(col["chattering"]))
+        failed = int(np.count_nonzero(~ok))
+        worst_err = float(np.max(np.where(np.isfinite(err), err, np.inf)))
+        f = (float(np.max(t)) + PENALTY * failed / len(t)
+             + min(PENALTY, max(0.0, worst_err / self.band - 1.0))
+             + PENALTY * max(0.0, umax / self.u_max - 1.0)
+             + PENALTY * max(0.0, chat / self.chattering - 1.0))
+        return {"f": f, "worst_settle": float(np.max(t)), "failed": failed,
+                "worst_error": worst_err,
+                "scenarios": len(t), "u_max": umax, "chattering": chat}
+
+    def doc(self) -> str:
+        return (f"max settle (failed = duration) + {PENALTY:g}·failed/n + excess of the worst "
+                f"steady error over the band (in bands, at most {PENALTY:g}) + "
+                f"{PENALTY:g}·excess of "
+                f"peak |u| over {self.u_max:g} N + {PENALTY:g}·excess of chattering over "
+                f"{self.chattering:g} N/s (band ±{self.band * 1e3:g} mm)")
+
+
+@dataclass
+class Setup:
+    """What a search depends on (a resumed search must match it; the budget may grow)."""
+
+    start: str = "robust"
+    grid: tuple[int, int, int, int] = (10, 5, 4, 5)
+    duration: float = 10.0
+    seed: int = 1
+    sigma: float = 0.1
+    popsize: int = 0
+    """0: cma's default, 4 + ⌊3 ln(dimension)⌋."""
+    backend: str = ""
+    block: int = 125
+    objective: Objective = field(default_factory=Objective)
+
+    def check(self) -> None:
+        if self.seed < 1:
+            raise ConfigError(f"tune --seed {self.seed}: must be >= 1 (cma treats 0 as 'random')")
+        if not 0.0 < self.sigma <= 1.0:
+            raise ConfigError(f"tune --sigma {self.sigma!r}: must be in (0, 1] (normalised "
+                              "coordinates)")
+        if self.popsize != 0 and self.popsize < 2:
+            raise ConfigError(f"tune --popsize {self.popsize}: must be >= 2 (0 = cma's default)")
+        if not (math.isfinite(self.duration) and self.duration > 0):
+            raise ConfigError(f"tune --duration {self.duration!r}: must be > 0 s")
+        if self.block < 1:
+            raise ConfigError(f"tune --block {self.block}: must be >= 1")
+        Grid.make(self.grid)
+
+
+@dataclass
+class Best:
+    """The best candidate so far."""
+
+    z: list[float]
+    settings: dict[str, float]
+    score: dict[str, float]
+    evals: int
+    """Evaluations done when it was found."""
+
+
+@dataclass
+class State:
+    """The checkpoint: setup, optimiser, numpy's global generator, counters, best so far."""
+
+    setup: Setup
+    es: Any
+    rng: Any
+    evals: int
+    generation: int
+    start_score: dict[str, float]
+    best: Best
+    history: list[dict[str, float]]
+
+
+def _cma() -> Any:
+    try:
+        import cma
+    except ImportError:
+        raise ConfigError(INSTALL) from None
+    return cma
+
+
+def base_config(setup: Setup) -> Config:
+    """The nominal experiment with the start's controller sections, ``duration`` long."""
+    return experiment_config(EXPERIMENTS[0], variant_of(setup.start), setup.duration)
+
+
+def evaluate(configs: Sequence[Config | None], setup: Setup, executor: Executor,
+             poll: Callable[[float], None] = lambda f: None) -> list[dict[str, float]]:
+    """The objective of each configuration over the grid (``None``: :data:`INVALID`), all
+    their blocks mapped at once on ``executor``; ``poll(fraction done)``."""
+    grid = Grid.make(setup.grid)
+    backend = setup.backend or default_backend()
+    blocks: list[Block] = []
+    owner: list[int] = []
+    for j, cfg in enumerate(configs):
+        if cfg is not None:
+            mine = split(cfg, grid, backend, setup.block)
+            blocks += mine
+            owner += [j] * len(mine)
+    total = max(1, sum(b.ticks for b in blocks))
+    results = executor.map(blocks, lambda done: poll(done / total)) if blocks else []
+    out = []
+    for j, cfg in enumerate(configs):
+        if cfg is None:
+            out.append({"f": INVALID, "worst_settle": math.nan, "failed": grid.size,
+                        "worst_error": math.nan,
+                        "scenarios": grid.size, "u_max": math.nan, "chattering": math.nan})
+            continue
+        idx = [i for i, o in enumerate(owner) if o == j]
+        values = gather([blocks[i] for i in idx], [results[i] for i in idx], grid.size)
+        out.append(setup.objective.evaluate(values, setup.duration))
+    return out
+
+
+def settings_of(z: Sequence[float]) -> dict[str, float]:
+    """The knob settings at ``z``, by name."""
+    return {k.name: k.value(v) for k, v in zip(KNOBS, z, strict=True)}
+
+
+def _save(state: State, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(pickle.dumps(state))
+    os.replace(tmp, path)
+
+
+def load_state(path: str | Path) -> State:
+    """A checkpoint written by :func:`tune`."""
+    try:
+        state = pickle.loads(Path(path).read_bytes())
+    except (OSError, pickle.UnpicklingError, EOFError, AttributeError) as exc:
+        raise ConfigError(f"tune checkpoint {str(path)!r}: cannot read: {exc}") from None
+    if not isinstance(state, State):
+        raise ConfigError(f"tune checkpoint {str(path)!r}: not an ecp210 tune checkpoint")
+    return state
+
+
+def start_state(setup: Setup, executor: Executor) -> State:
+    """Evaluate the start configuration and set up CMA-ES there."""
+    cma = _cma()
+    setup.check()
+    base = base_config(setup)
+    z0 = [k.coord(v) for k, v in zip(KNOBS, knob_values(base), strict=True)]
+    opts = {"bounds": [0.0, 1.0], "seed": setup.seed, "verbose": -9}
+    if setup.popsize:
+        opts["popsize"] = setup.popsize
+    es = cma.CMAEvolutionStrategy(z0, setup.sigma, opts)
+    try:
+        cfg0: Config | None = candidate(base, z0)
+    except ConfigError:
+        cfg0 = None
+    score = evaluate([cfg0], setup, executor)[0]
+    best = Best(z0, settings_of(z0), score, 1)
+    return State(setup, es, np.random.get_state(), 1, 0, score, best,
+                 [{"generation": 0, "evals": 1, "best": score["f"], "median": score["f"]}])
+
+
+def run(state: State, budget: int, executor: Executor, *, checkpoint: Path | None = None,
+        on_best: Callable[[State], None] = lambda s: None,
+        stream: TextIO | None = None) -> State:
+    """Run generations of ``state`` while one fits in ``budget`` evaluations (and cma does not
+    stop), checkpointing after each."""
+    from ecp210.rig.lab.progress import ProgressLine
+
+    setup = state.setup
+    base = base_config(setup)
+    lam = state.es.popsize
+    bar = ProgressLine(budget, stream)
+    np.random.set_state(state.rng)
+
+    def text() -> str:
+        return (f"tune gen {state.generation} evals {state.evals}/{budget} best "
+                f"{state.best.score['f']:.4g} (start {state.start_score['f']:.4g})")
+
+    bar.update(state.evals, text(), final=True)
+    while state.evals + lam <= budget and not state.es.stop():
+        zs = [list(map(float, z)) for z in state.es.ask()]
+        cfgs: list[Config | None] = []
+        for z in zs:
+            try:
+                cfgs.append(candidate(base, z))
+            except ConfigError:
+                cfgs.append(None)
+        ev = state.evals
+        scores = evaluate(cfgs, setup, executor,
+                          lambda frac, ev=ev: bar.update(ev + frac * lam, text()))
+        fs = [s["f"] for s in scores]
+        state.es.tell(zs, fs)
+        state.evals += lam
+        state.generation += 1
+        state.rng = np.random.get_state()
+        i = int(np.argmin(fs))
+        improved = fs[i] < state.best.score["f"]
+        if improved:
+            state.best = Best(zs[i], settings_of(zs[i]), scores[i], state.evals)
+        state.history.append({"generation": state.generation, "evals": state.evals,
+                              "best": state.best.score["f"], "median": float(np.median(fs))})
+        if checkpoint is not None:
+            _save(state, checkpoint)
+        if improved:
+            on_best(state)
+        bar.update(state.evals, text(), final=True)
+    bar.close()
+    return state
+
+
+def tuned_toml(state: State, budget: int, command: str = "") -> str:
+    """The best candidate as a config file (controller sections only, like
+    configs/robust.toml) with its provenance in the header comments."""
+    import cma
+
+    setup, best = state.setup, state.best
+    base = base_config(setup)
+    sections = variant_of(setup.start).sections()
+    for name, keys in overrides(base, best.z).items():
+        sections.setdefault(name, {}).update(keys)
+    g = Grid.make(setup.grid)
+    s = best.score
+    head = [
+        f"# Tuned by `ecp210 tune` (CMA-ES, cma {cma.__version__}): seed {setup.seed}, budget "
+        f"{budget} evaluations ({state.evals} done, {state.generation} generations of "
+        f"{state.es.popsize}), sigma0 {setup.sigma:g}, start {setup.start!r}.",
+        f"# Scenarios: grid {' x '.join(map(str, setup.grid))} = {g.size} (k {min(g.k):g}-"
+        f"{max(g.k):g} N/m, fc {min(g.fc):.3g}-{max(g.fc):.3g}, w1 {min(g.w1):g}-"
+        f"{max(g.w1):g} N, m2 x {min(g.m2):g}-{max(g.m2):g}), {setup.duration:g} s each, "
+        f"backend {setup.backend or default_backend()}.",
+        f"# Objective: {setup.objective.doc()}.",
+        f"# Best f = {s['f']:.6g} at evaluation {best.evals}: worst settle "
+        f"{s['worst_settle']:.4g} s, {s['failed']}/{s['scenarios']} scenarios failed, peak |u| "
+        f"{s['u_max']:.4g} N, chattering {s['chattering']:.4g} N/s; start f = "
+        f"{state.start_score['f']:.6g}.",
+    ]
+    if command:
+        head.append(f"# Command: {command}")
+    return "\n".join(head) + "\n\n" + dump_config(sections)
+
+
+def write_tuned(state: State, budget: int, path: str | Path, command: str = "") -> Path:
+    """Write :func:`tuned_toml` to ``path`` and check that it loads as a config."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(tuned_toml(state, budget, command), encoding="utf-8")
+    load_config(tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def tune(setup: Setup, budget: int, out: str | Path, *, executor: Executor | None = None,
+         checkpoint: str | Path | None = None, resume: bool = False, command: str = "",
+         stream: TextIO | None = None) -> State:
+    """Search (or resume the search in ``checkpoint``) up to ``budget`` evaluations; the best
+    so far is written to ``out`` whenever it improves, and at the end."""
+    executor = executor if executor is not None else ProcessBlocks(2)
+    ck = Path(checkpoint) if checkpoint else Path(str(out) + ".ckpt")
+    _cma()
+    if resume:
+        state = load_state(ck)
+        saved, now = asdict(state.setup), asdict(setup)
+        if saved != now:
+            diff = ", ".join(f"{k} = {saved[k]!r}" for k in now if saved[k] != now[k])
+            raise ConfigError(f"tune --resume: {ck} was made with other settings (saved: "
+                              f"{diff}); repeat its options, only --budget may change")
+    else:
+        setup.check()
+        if budget < 1:
+            raise ConfigError(f"tune --budget {budget}: must be >= 1")
+        state = start_state(setup, executor)
+        _save(state, ck)
+    write_tuned(state, budget, out, command)
+    state = run(state, budget, executor, checkpoint=ck,
+                on_best=lambda s: write_tuned(s, budget, out, command), stream=stream)
+    write_tuned(state, budget, out, command)
+    return state
+
+
+def knob_table() -> str:
+    """The search space as markdown (docs)."""
+    rows = [f"| `[{k.section}] {k.name}` | {k.lo:g} | {k.hi:g} | {'log' if k.log else 'linear'} "
+            f"| {k.doc} |" for k in KNOBS]
+    return "\n".join(["| setting | low | high | scale | what |", "|---|---|---|---|---|", *rows])
