@@ -22,15 +22,9 @@ from ecp210.rig.lab.sweep import METRICS
 
 pytest.importorskip("cma")
 
-from ecp210.rig.lab.tune import (
-    KNOBS,
-    Objective,
-    Setup,
-    base_config,
-    candidate,
-    knob_values,
-    load_state,
-)
+from ecp210.rig.lab.knobs import KNOBS, candidate, knob_values
+from ecp210.rig.lab.objective import Objective
+from ecp210.rig.lab.tune import Setup, base_config, load_state
 
 ROBUST = Path(__file__).parents[1] / "configs" / "robust.toml"
 

@@ -1,31 +1,14 @@
-"""``ecp210 tune``: CMA-ES over the controller's settings against a worst case over a grid of
-plants (the robustness sweep's scenarios, :mod:`ecp210.rig.lab.sweep`).
-
-Search space (:data:`KNOBS`, each mapped linearly or logarithmically from [0, 1], CMA-ES runs
-bounded in those normalised coordinates): β, δ0, α, p of (15)/(16); the observer gains of (44),
-cart 1 and cart 2 tied (k1 = k5, k2 = k6, k3 = k7, k4 = k8); the H∞ gains K1 = P[0][0] and
-K2 = P[0][1] of u∞ = −g2ᵀ P q (42) with g2 = e1 (P[1][1] is raised to 2 K2²/K1 when needed so
-that P stays positive definite; it does not enter u∞); ki3, i3_zone and i3_vmax of the q3
-integral (configs/robust.toml). Every other setting is the start configuration's.
-
-Objective (:class:`Objective`, lower is better; all scenarios of the grid, each a SIL run of
-``duration`` s on the nominal experiment's configuration with the grid's plant):
-
-    f = max_i T_i + 10 · (failed / n) + min(10, max(0, max_i e_i / band − 1))
-        + 10 · max(0, max_i |u|_max,i / u_max − 1)
-        + 10 · max(0, max_i chattering_i / chattering − 1)
-
-with ``T_i`` the settling time of scenario i into ±``band`` of x2d (for good), and ``T_i =
-duration`` for a scenario that failed (no settling, steady error beyond the band, or a safety
-fault); ``e_i`` its steady error (mean |x2 − x2d| over the last second): the third term grades
-how far a stalled cart 2 is from the band. A candidate the configuration rejects (a range, the
-sliding condition (18), P not positive definite, ...) scores :data:`INVALID` and is never run.
+"""``ecp210 tune``: CMA-ES over the controller's settings (:mod:`ecp210.rig.lab.knobs`)
+against a worst case (:mod:`ecp210.rig.lab.objective`) over a grid of plants, the robustness
+sweep's scenarios (:mod:`ecp210.rig.lab.sweep`), on any block executor (local processes or
+Dask).
 
 Reproducible: CMA-ES is seeded (``seed`` ≥ 1) and every evaluation is deterministic; the state
 (the optimiser, numpy's global generator cma draws from, the best so far) is checkpointed
 after every generation, so ``resume`` continues as if never interrupted. The budget counts
 candidate evaluations (the start configuration is the first); generations run while a whole
-one fits.
+one fits. The best so far is written as a config file (controller sections only) with its
+provenance in the header comments.
 """
 
 from __future__ import annotations
@@ -43,9 +26,9 @@ import numpy as np
 from ecp210.errors import ConfigError
 from ecp210.rig.config import Config, dump_config, load_config
 from ecp210.rig.lab.experiment import EXPERIMENTS, experiment_config, variant_of
-from ecp210.rig.lab.metrics import BAND
+from ecp210.rig.lab.knobs import KNOBS, candidate, knob_values, overrides, settings_of
+from ecp210.rig.lab.objective import INVALID, Objective
 from ecp210.rig.lab.sweep import (
-    METRICS,
     Block,
     Executor,
     Grid,
@@ -56,151 +39,6 @@ from ecp210.rig.lab.sweep import (
 )
 
 INSTALL = "ecp210 tune needs cma: pip install 'ecp210[tune]'"
-INVALID = 1000.0
-"""Objective of a candidate the configuration rejects."""
-PENALTY = 10.0
-"""Weight of each penalty term of the objective."""
-
-
-@dataclass(frozen=True)
-class Knob:
-    """One searched setting: ``[section] keys`` (all set to one value) over ``[lo, hi]``."""
-
-    section: str
-    keys: tuple[str, ...]
-    lo: float
-    hi: float
-    log: bool
-    doc: str
-
-    @property
-    def name(self) -> str:
-        return "=".join(self.keys)
-
-    def value(self, z: float) -> float:
-        """The setting at normalised coordinate ``z`` ∈ [0, 1], to 6 significant digits (what
-        is run is what the config file says)."""
-        z = min(1.0, max(0.0, float(z)))
-        v = (math.exp(math.log(self.lo) + z * math.log(self.hi / self.lo)) if self.log
-             else self.lo + z * (self.hi - self.lo))
-        return float(f"{v:.6g}")
-
-    def coord(self, v: float) -> float:
-        """The normalised coordinate of setting ``v`` (clipped to [0, 1])."""
-        z = (math.log(v / self.lo) / math.log(self.hi / self.lo) if self.log
-             else (v - self.lo) / (self.hi - self.lo))
-        return min(1.0, max(0.0, z))
-
-
-KNOBS = (
-    Knob("controller", ("beta",), 0.2, 3.0, True, "discontinuous gain β of (15) (m/s²)"),
-    Knob("controller", ("delta0",), 0.02, 1.0, True, "reaching law δ0 of (16)"),
-    Knob("controller", ("alpha",), 1.0, 1e7, True, "reaching law α of (16)"),
-    Knob("controller", ("p",), 1.0, 4.0, False, "reaching law exponent p of (16)"),
-    Knob("observer", ("k1", "k5"), 0.5, 50.0, True, "observer (44) k1 = k5"),
-    Knob("observer", ("k2", "k6"), 1.0, 200.0, True, "observer (44) k2 = k6"),
-    Knob("observer", ("k3", "k7"), 0.5, 50.0, True, "observer (44) k3 = k7"),
-    Knob("observer", ("k4", "k8"), 1.0, 1000.0, True, "observer (44) k4 = k8"),
-    Knob("hinf", ("K1",), 10.0, 1000.0, True, "u∞ gain on q1, P[0][0] of (42) (N/m per kg)"),
-    Knob("hinf", ("K2",), 1.0, 100.0, True, "u∞ gain on q2, P[0][1] of (42)"),
-    Knob("controller", ("ki3",), 0.0, 500.0, False, "integral gain on q3 (1/s³)"),
-    Knob("controller", ("i3_zone",), 5e-4, 1e-2, True, "|q3| below which ki3 integrates (m)"),
-    Knob("controller", ("i3_vmax",), 1e-3, 5e-2, True, "|q̂4| below which ki3 integrates (m/s)"),
-)
-"""The documented search space."""
-
-
-def _p_matrix(cfg: Config) -> list[list[float]]:
-    """The P of ``cfg``'s H∞ stage as a matrix (the printed or synthesized one resolved)."""
-    from ecp210.control.hinf import hinf_design
-
-    h = cfg.hinf
-    if isinstance(h.P, tuple):
-        return [list(r) for r in h.P]
-    d = hinf_design(cfg.model, gamma=h.gamma, rho=h.rho, eps=h.eps, P=h.P, g2=h.g2)
-    return [[float(v) for v in r] for r in d.P]
-
-
-def knob_values(cfg: Config) -> list[float]:
-    """The settings of ``cfg`` on :data:`KNOBS` (K1, K2 from its P)."""
-    P = _p_matrix(cfg)
-    out = []
-    for k in KNOBS:
-        if k.section == "hinf":
-            out.append(P[0][0] if k.keys == ("K1",) else P[0][1])
-        else:
-            out.append(float(getattr(getattr(cfg, k.section), k.keys[0])))
-    return out
-
-
-def overrides(base: Config, z: Sequence[float]) -> dict[str, dict[str, Any]]:
-    """The config sections that set :data:`KNOBS` to normalised coordinates ``z``."""
-    out: dict[str, dict[str, Any]] = {"controller": {}, "observer": {}, "hinf": {"g2": "e1"}}
-    P = _p_matrix(base)
-    for k, zi in zip(KNOBS, z, strict=True):
-        v = k.value(zi)
-        if k.keys == ("K1",):
-            P[0][0] = v
-        elif k.keys == ("K2",):
-            P[0][1] = P[1][0] = v
-        else:
-            out[k.section].update(dict.fromkeys(k.keys, v))
-    P[1][1] = max(P[1][1], 2.0 * P[0][1] ** 2 / P[0][0])
-    out["hinf"]["P"] = P
-    return out
-
-
-def candidate(base: Config, z: Sequence[float]) -> Config:
-    """``base`` with the knobs at ``z``, validated like a config file (ranges, (18)) and by the
-    controller's design checks (P > 0, observer (47)); raises ConfigError."""
-    from ecp210.rig.session import controller_for
-
-    cfg = base.with_overrides(**overrides(base, z))
-    controller_for(cfg)
-    return cfg
-
-
-@dataclass(frozen=True)
-class Objective:
-    """The worst-case objective (see the module docstring)."""
-
-    band: float = BAND
-    u_max: float = 5.0
-    """Bound on the peak force of every scenario (N)."""
-    chattering: float = 500.0
-    """Bound on the chattering (total variation of u per second) of every scenario (N/s)."""
-
-    def __post_init__(self) -> None:
-        for name in ("band", "u_max", "chattering"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ConfigError(f"tune objective {name} = {v!r}: must be > 0")
-
-    def evaluate(self, values: np.ndarray, duration: float) -> dict[str, float]:
-        """``f`` and its terms from the metrics (rows: scenarios, columns :data:`METRICS`)."""
-        col = {m: values[:, i] for i, m in enumerate(METRICS)}
-        st, err = col["settle_time"], col["steady_error"]
-        with np.errstate(invalid="ignore"):
-            ok = np.isfinite(st) & (err <= self.band) & (col["faults"] == 0)
-        t = np.where(ok, st, duration)
-        umax = float(np.nanmax(col["u_max"]))
-        chat = float(np.nanmax(col["chattering"]))
-        failed = int(np.count_nonzero(~ok))
-        worst_err = float(np.max(np.where(np.isfinite(err), err, np.inf)))
-        f = (float(np.max(t)) + PENALTY * failed / len(t)
-             + min(PENALTY, max(0.0, worst_err / self.band - 1.0))
-             + PENALTY * max(0.0, umax / self.u_max - 1.0)
-             + PENALTY * max(0.0, chat / self.chattering - 1.0))
-        return {"f": f, "worst_settle": float(np.max(t)), "failed": failed,
-                "worst_error": worst_err,
-                "scenarios": len(t), "u_max": umax, "chattering": chat}
-
-    def doc(self) -> str:
-        return (f"max settle (failed = duration) + {PENALTY:g}·failed/n + excess of the worst "
-                f"steady error over the band (in bands, at most {PENALTY:g}) + "
-                f"{PENALTY:g}·excess of "
-                f"peak |u| over {self.u_max:g} N + {PENALTY:g}·excess of chattering over "
-                f"{self.chattering:g} N/s (band ±{self.band * 1e3:g} mm)")
 
 
 @dataclass
@@ -297,11 +135,6 @@ def evaluate(configs: Sequence[Config | None], setup: Setup, executor: Executor,
         values = gather([blocks[i] for i in idx], [results[i] for i in idx], grid.size)
         out.append(setup.objective.evaluate(values, setup.duration))
     return out
-
-
-def settings_of(z: Sequence[float]) -> dict[str, float]:
-    """The knob settings at ``z``, by name."""
-    return {k.name: k.value(v) for k, v in zip(KNOBS, z, strict=True)}
 
 
 def _save(state: State, path: Path) -> None:
@@ -461,8 +294,3 @@ def tune(setup: Setup, budget: int, out: str | Path, *, executor: Executor | Non
     return state
 
 
-def knob_table() -> str:
-    """The search space as markdown (docs)."""
-    rows = [f"| `[{k.section}] {k.name}` | {k.lo:g} | {k.hi:g} | {'log' if k.log else 'linear'} "
-            f"| {k.doc} |" for k in KNOBS]
-    return "\n".join(["| setting | low | high | scale | what |", "|---|---|---|---|---|", *rows])
