@@ -99,3 +99,20 @@ def test_cli_sweep_on_a_local_cluster(tmp_path) -> None:  # type: ignore[no-unty
     assert out.returncode == 0, out.stderr
     assert "dask" in out.stdout and "2 workers" in out.stdout
     assert (tmp_path / "sweep-pi.npz").is_file()
+
+
+@pytest.mark.slow
+def test_tune_on_dask_is_the_local_search(dask2, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    pytest.importorskip("cma")
+    from ecp210.rig.lab.sweep import ProcessBlocks
+    from ecp210.rig.lab.tune import Setup, tune
+
+    def search(executor: object, name: str):  # type: ignore[no-untyped-def]
+        setup = Setup(grid=(2, 1, 1, 1), duration=1.5, popsize=4, backend="runs", block=1)
+        return tune(setup, 9, tmp_path / f"{name}.toml", executor=executor,  # type: ignore[arg-type]
+                    stream=io.StringIO())
+
+    here, there = search(ProcessBlocks(2), "local"), search(dask2, "dask")
+    assert there.generation == here.generation == 2
+    assert there.history == here.history and there.best.z == here.best.z
+    assert (tmp_path / "dask.toml").read_text() == (tmp_path / "local.toml").read_text()

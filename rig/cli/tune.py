@@ -28,7 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--sigma", type=float, default=0.1,
                    help="initial step in normalised coordinates (default 0.1)")
     p.add_argument("--popsize", type=int, default=0,
-                   help="candidates per generation (default: cma's, 15 for 13 settings)")
+                   help="candidates per generation (default: cma's, 11 for the 13 settings)")
     p.add_argument("--grid", type=int, nargs=4, default=None, metavar=("NK", "NFC", "NW", "NM"),
                    help="points on the sweep's k, Fc factor, w1 and m2 axes (default 10 5 4 5, "
                         "the 1000-scenario sweep grid)")
