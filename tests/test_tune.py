@@ -206,3 +206,12 @@ def test_an_interrupted_search_resumes_as_if_never_stopped(reference) -> None:  
     a, r = load_state(str(out) + ".ckpt"), load_state(ck)
     assert r.generation == 3 and r.history == a.history
     assert r.best.z == a.best.z and r.best.score == a.best.score
+
+
+@pytest.mark.parametrize("k", [105.0, 375.0])
+def test_the_shipped_tuned_config_settles_as_its_header_says(k: float) -> None:
+    """configs/tuned.toml: settled into ±0.5 mm by 1.49 s on both ends of the k range."""
+    cfg = ecp210.load_config("tuned").with_overrides(plant={"k": k}, loop={"clock": "lockstep"})
+    m = ecp210.run(cfg, duration=4.0, out="").metrics()
+    assert m.faults == 0 and m.steady_error <= 5e-4
+    assert m.settle_time <= 1.49
