@@ -215,3 +215,18 @@ def test_the_shipped_tuned_config_settles_as_its_header_says(k: float) -> None:
     m = ecp210.run(cfg, duration=4.0, out="").metrics()
     assert m.faults == 0 and m.steady_error <= 5e-4
     assert m.settle_time <= 1.49
+
+
+@pytest.mark.parametrize("module, argv, extra", [
+    ("cma", [], "ecp210[tune]"),
+    ("distributed", ["--cluster", "local:1"], "ecp210[cluster]"),
+])
+def test_without_the_optional_package_one_line_says_what_to_install(
+        module: str, argv: list[str], extra: str, tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.setitem(sys.modules, module, None)  # import raises ImportError
+    rc = main(["tune", "--grid", "1", "1", "1", "1", "--duration", "0.5", "--out",
+               str(tmp_path / "t.toml"), *argv])
+    err = capsys.readouterr().err
+    assert rc == 2 and f"pip install '{extra}'" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "t.toml").exists()
