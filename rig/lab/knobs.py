@@ -5,8 +5,9 @@ or logarithmically from a normalised coordinate in [0, 1] (CMA-ES runs bounded t
 (k1 = k5, k2 = k6, k3 = k7, k4 = k8); the H∞ gains K1 = P[0][0] and K2 = P[0][1] of
 u∞ = −g2ᵀ P q (42) with g2 = e1, the other entries of P the start's (P[1][1], which does not
 enter u∞, is raised to 2 K2²/K1 when needed: for a block-diagonal P such as robust's that keeps
-P positive definite; otherwise a candidate with P not positive definite is refused); ki3, i3_zone and i3_vmax of the q3 integral
-(configs/robust.toml). Every other setting is the start configuration's.
+P positive definite; otherwise a candidate with P not positive definite is refused); ki3,
+i3_zone and i3_vmax of the q3 integral (configs/robust.toml). Every other setting is the start
+configuration's.
 """
 
 from __future__ import annotations
