@@ -20,10 +20,17 @@ u∞ uses the measured q1, q3 and the observed q̂2, q̂4 (§6.1: the observed v
 as feedback in the controller"). Beyond the paper, ``controller.ki3 > 0`` adds integral action on
 q3 to u∞ (``−ki3 ∫ q3 dt`` while ``|q3| < i3_zone`` and ``|q̂4| < i3_vmax``;
 configs/robust.toml); 0 is the paper's (42).
+
+Live changes (docs/live.md): :meth:`prepare` builds, on the caller's thread, the change to new
+settings of the gains of :data:`LIVE_GAINS` and the setpoint; the loop calls what it returns at
+a tick boundary. A new setpoint moves the observer's (and estimator's) coordinates q = x − xd
+(8) with it, x1d by (9)/(10); the sliding laws then restart the surface integrals as at the
+activation (``s0``), a new step from where the carts are.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
@@ -31,10 +38,11 @@ import numpy as np
 from ecp210.control import kernel
 from ecp210.control.checks import require
 from ecp210.control.hinf import HinfDesign, hinf_from_settings
-from ecp210.control.model import Mechanics, x1d_from_x2d
+from ecp210.control.model import Mechanics
 from ecp210.control.observer import Observer, ObserverConditions
 from ecp210.control.pi import PI
 from ecp210.control.reaching import SlidingCondition, sliding_condition
+from ecp210.control.reference import Reference, Setpoint
 from ecp210.control.settings import CONTROLLERS, ControllerSettings, HinfSettings, ObserverSettings
 from ecp210.control.smc import SlidingLaw
 from ecp210.control.statefb import Estimator, StateFeedbackDesign, state_feedback_design
@@ -66,6 +74,20 @@ state-feedback estimate ê = (x1 − x1d, ẋ1, x2 − x2d, ẋ2), z = ∫ q3 dt
 the limit and the warm-up flag."""
 
 
+LIVE_GAINS: dict[str, tuple[str, ...]] = {
+    "smc-hinf": ("beta", "lam", "delta0", "alpha", "p", "ki3", "i3_zone", "i3_vmax"),
+    "smc": ("beta", "lam", "delta0", "alpha", "p"),
+    "hinf": ("ki3", "i3_zone", "i3_vmax"),
+    "pi": ("pi_kp", "pi_ki", "pi_umax"),
+    "pd1": ("pd1_kp", "pd1_kd", "pd_umax"),
+    "pid1": ("pd1_kp", "pd1_kd", "pid1_ki", "pd_umax"),
+    "pd2": ("pd2_kp", "pd2_kd", "pd_umax"),
+    "place": ("place_poles", "sf_umax"),
+    "lqr": ("lqr_q", "lqr_r", "sf_umax"),
+}
+"""The ``[controller]`` gains each built-in law takes while it runs (beside ``x2d``)."""
+
+
 class Design(NamedTuple):
     """What was checked when the controller was built (printed by ``ecp210 synth``)."""
 
@@ -75,7 +97,14 @@ class Design(NamedTuple):
 
 
 class _Base:
-    """Observer, setpoints, elapsed time and warm-up shared by every controller.
+    """Observer, setpoints, elapsed time and warm-up shared by every controller, on the
+    kernel's state and parameter vectors (:mod:`ecp210.control.kernel` layout).
+
+    The setpoint is ``reference.at(t)`` of each tick (control/reference.py; default the
+    constant ``controller.x2d``). When it is a new setpoint, the kernel's
+    :func:`~ecp210.control.kernel.retarget` takes it: the estimators are re-expressed in the
+    new coordinates (8) (the carts' estimates do not jump), the laws act on the new errors and,
+    with a moving setpoint, on its velocity and acceleration.
 
     Integrators (observer, surface, PI) advance at each tick by the time elapsed since the
     previous tick, ``t − t_prev``: the period in lockstep, more after a skipped tick; with
@@ -89,35 +118,76 @@ class _Base:
     fields: tuple[str, ...]
 
     def __init__(self, name: str, controller: ControllerSettings, model: Mechanics,
-                 observer: ObserverSettings, period: float) -> None:
+                 observer: ObserverSettings, period: float,
+                 reference: Reference | None = None) -> None:
         self.name = name
-        self.x2d = controller.x2d
-        self.x1d = x1d_from_x2d(controller.x2d, model.c)
-        self.observer = Observer(model, observer, x1d=self.x1d, x2d=self.x2d)
+        self.model = model
+        self.reference = (Reference.constant(controller.x2d, model) if reference is None
+                          else reference)
+        self.sp = sp = self.reference.at(0.0)
+        self.observer = Observer(model, observer, x1d=sp.x1d, x2d=sp.x2d)
         self.period = float(period)
         self.max_gap = self.MAX_GAP * self.period
         self.warmup = controller.warmup
         self.rig_time = controller.timebase == "rig"
         self.params = np.zeros(kernel.PARAMS)
-        """The kernel's parameters (:mod:`ecp210.control.kernel` layout): the observer's and
-        the time base here, the law's filled in by each controller."""
+        """The kernel's parameters: the observer's (a view: :attr:`observer` ``.op``), the
+        setpoint's and the time base here, the law's filled in by each controller."""
         self.params[:kernel.OBS_PARAMS] = self.observer.op
+        self.observer.op = self.params[:kernel.OBS_PARAMS]
         self.params[[kernel.PERIOD, kernel.MAX_GAP, kernel.WARMUP, kernel.RIG_TIME]] = (
             self.period, self.max_gap, self.warmup, self.rig_time)
         self.state = np.zeros(kernel.STATE)
         """The kernel's state; the observer's estimate is a view of its first entries."""
         self.observer.ob = self.state[:kernel.OBS_STATE]
+        kernel.retarget(self.state, self.params, sp.x1d, sp.x2d, sp.v, sp.a)
         self._sig = np.zeros(kernel.SIGNALS)
+
+    x1d = property(lambda self: self.sp.x1d, doc="x1d (m) of this tick's setpoint")
+    x2d = property(lambda self: self.sp.x2d, doc="x2d (m) of this tick's setpoint")
+    v = property(lambda self: self.sp.v, doc="the setpoint's velocity (m/s)")
+    a = property(lambda self: self.sp.a, doc="the setpoint's acceleration (m/s²)")
 
     def reset(self, sample: Sample) -> None:
         """Observer start from this sample; integrators and warm-up restart at the next step."""
+        self.retarget(self.reference.at(0.0))
         kernel.controller_reset(self.state, self.params, sample.x1, sample.x2)
+
+    def prepare(self, controller: ControllerSettings,
+                x2d: float | None = None) -> Callable[[float], None]:
+        """The change to ``controller``'s setpoint and :data:`LIVE_GAINS`, built now; the
+        loop applies it at a tick boundary by calling the result with the tick's time."""
+        return self._setpoint(x2d)
+
+    def _setpoint(self, x2d: float | None) -> Callable[[float], None]:
+        """``x2d`` (m; None: the setpoint stays) held from the tick the change is applied at
+        (:meth:`Reference.hold`), the estimators retargeted to it at once."""
+
+        def apply(t: float) -> None:
+            if x2d is not None:
+                self.reference.hold(t, x2d)
+                self.retarget(self.reference.at(t))
+
+        return apply
+
+    def _follow(self, t: float) -> None:
+        """Take this tick's setpoint when the reference gives a new one (cheap otherwise)."""
+        sp = self.reference.at(t)
+        if sp is not self.sp:
+            self.retarget(sp)
 
     def _observe(self, t: float, sample: Sample) -> tuple[float, float, float]:
         """q1, q3 of this sample and the time since the previous tick (on the timebase);
         advances the observer over that interval (the first step after reset starts the
         warm-up clock instead): :func:`ecp210.control.kernel.tick`."""
+        self._follow(t)
         return kernel.tick(self.state, self.params, t, sample.x1, sample.x2, sample.t)
+
+    def retarget(self, sp: Setpoint) -> None:
+        """Take the setpoint ``sp`` (the observer re-expressed in its coordinates, the law's
+        feed-forward set: :func:`ecp210.control.kernel.retarget`)."""
+        self.sp = sp
+        kernel.retarget(self.state, self.params, sp.x1d, sp.x2d, sp.v, sp.a)
 
 
 class SlidingModeController(_Base):
@@ -128,28 +198,54 @@ class SlidingModeController(_Base):
     fields = SLIDING_FIELDS
 
     def __init__(self, name: str, controller: ControllerSettings, model: Mechanics,
-                 observer: ObserverSettings, hinf: HinfSettings, period: float) -> None:
-        super().__init__(name, controller, model, observer, period)
+                 observer: ObserverSettings, hinf: HinfSettings, period: float,
+                 reference: Reference | None = None) -> None:
+        super().__init__(name, controller, model, observer, period, reference)
         c = controller
         self.law = SlidingLaw(model, beta=c.beta, lam=c.lam, delta0=c.delta0, alpha=c.alpha,
                               p=c.p, sliding=name != "hinf")
         surface = SlidingSurface(s0=c.s0)
         hd = hinf_from_settings(model, hinf)
         gain = (0.0, 0.0, 0.0, 0.0) if name == "smc" else hd.K
-        ki3 = c.ki3 if name != "smc" and hinf.enabled else 0.0
+        self.with_i3 = name != "smc" and hinf.enabled
         self.design = Design(self.observer.conditions, hd, sliding_condition(
             beta=c.beta, delta0=c.delta0, fc1=model.fc1, m1=model.m1, w1_bound=c.w1_bound))
-        prm = self.law.fill(self.params)
+        prm = self._gains(self.law, c, self.params)
         prm[kernel.G1:kernel.G1 + 4] = gain
-        prm[[kernel.KI3, kernel.I3_ZONE, kernel.I3_VMAX, kernel.S0_LITERAL, kernel.LAW]] = (
-            ki3, c.i3_zone, c.i3_vmax, surface.s0 == "paper-literal", kernel.SLIDING_LAW)
+        prm[[kernel.S0_LITERAL, kernel.LAW]] = (surface.s0 == "paper-literal",
+                                                kernel.SLIDING_LAW)
+
+    def _gains(self, law: SlidingLaw, c: ControllerSettings, prm: np.ndarray) -> np.ndarray:
+        """``prm`` with the law's entries and the integral on q3 of ``c`` written."""
+        law.fill(prm)
+        prm[[kernel.KI3, kernel.I3_ZONE, kernel.I3_VMAX]] = (
+            c.ki3 if self.with_i3 else 0.0, c.i3_zone, c.i3_vmax)
+        return prm
+
+    def prepare(self, controller: ControllerSettings,
+                x2d: float | None = None) -> Callable[[float], None]:
+        c = controller
+        law = SlidingLaw(self.model, beta=c.beta, lam=c.lam, delta0=c.delta0, alpha=c.alpha,
+                         p=c.p, sliding=self.name != "hinf")
+        gains = np.array(kernel.SLIDING_GAINS)
+        values = self._gains(law, c, self.params.copy())[gains]
+        setpoint = self._setpoint(x2d)
+
+        def apply(t: float) -> None:
+            setpoint(t)
+            self.law = law
+            self.params[gains] = values
+
+        return apply
 
     def step(self, t: float, sample: Sample) -> Output:
         """One tick of (44), (14), (42), (16) and (15)."""
+        self._follow(t)
         sig = self._sig
         u = kernel.sliding_step(self.state, self.params, t, sample.x1, sample.x2, sample.t, sig)
         signals = tuple(sig.tolist())
-        return Output(u, signals, signals[3], signals[5])
+        v = self.sp.v
+        return Output(u, signals, signals[3] + v, signals[5] + v)
 
 
 class PIDController(_Base):
@@ -160,33 +256,58 @@ class PIDController(_Base):
     kernel :func:`ecp210.control.kernel.pid_step` (the sweep's compiled loop runs the same)."""
 
     def __init__(self, name: str, controller: ControllerSettings, model: Mechanics,
-                 observer: ObserverSettings, period: float) -> None:
-        super().__init__(name, controller, model, observer, period)
-        c = controller
+                 observer: ObserverSettings, period: float,
+                 reference: Reference | None = None) -> None:
+        super().__init__(name, controller, model, observer, period, reference)
+        with_d = name != "pi"
+        self.fields = PD_FIELDS if with_d else PI_FIELDS
+        self.design = Design(self.observer.conditions, None, None)
+        self.pi = self._gains(controller, self.params)
+        """The PI core on this controller's vectors (its integral, gains and limit)."""
+        self.pi.prm, self.pi.st = self.params, self.state
+        self.params[[kernel.CART1, kernel.WITH_D, kernel.LAW]] = (
+            name in ("pd1", "pid1"), with_d, kernel.PID_LAW)
+        self._n = len(self.fields)
+
+    def _gains(self, c: ControllerSettings, prm: np.ndarray) -> PI:
+        """The PI of ``c``'s kp, ki, umax (checked), written into ``prm`` with kd."""
         kp, ki, kd, umax = {
             "pi": (c.pi_kp, c.pi_ki, 0.0, c.pi_umax),
             "pd1": (c.pd1_kp, 0.0, c.pd1_kd, c.pd_umax),
             "pid1": (c.pd1_kp, c.pid1_ki, c.pd1_kd, c.pd_umax),
             "pd2": (c.pd2_kp, 0.0, c.pd2_kd, c.pd_umax),
-        }[name]
-        with_d = name != "pi"
-        self.fields = PD_FIELDS if with_d else PI_FIELDS
-        self.design = Design(self.observer.conditions, None, None)
-        prm = PI(kp=kp, ki=ki, umax=umax).fill(self.params)
-        prm[[kernel.KD, kernel.CART1, kernel.WITH_D, kernel.LAW]] = (
-            kd, name in ("pd1", "pid1"), with_d, kernel.PID_LAW)
-        self._n = len(self.fields)
+        }[self.name]
+        pi = PI(kp=kp, ki=ki, umax=umax)
+        pi.fill(prm)[kernel.KD] = kd
+        return pi
+
+    def prepare(self, controller: ControllerSettings,
+                x2d: float | None = None) -> Callable[[float], None]:
+        gains = np.array(kernel.PID_GAINS)
+        prm = self.params.copy()
+        self._gains(controller, prm)
+        values = prm[gains]  # the integral state stays
+        setpoint = self._setpoint(x2d)
+
+        def apply(t: float) -> None:
+            setpoint(t)
+            self.params[gains] = values
+
+        return apply
 
     def step(self, t: float, sample: Sample) -> Output:
         """One PI / PD / PID tick."""
+        self._follow(t)
         sig = self._sig
         u = kernel.pid_step(self.state, self.params, t, sample.x1, sample.x2, sample.t, sig)
         signals = tuple(sig[:self._n].tolist())
-        return Output(u, signals, signals[3], signals[5])
+        v = self.sp.v
+        return Output(u, signals, signals[3] + v, signals[5] + v)
 
 
 class StateFeedbackController(_Base):
-    """``place`` / ``lqr``: u = −K [ê, z], limited to ``sf_umax``; z = ∫ q3 dt on the measured
+    """``place`` / ``lqr``: u = −K [ê, z], limited to ``sf_umax`` (with a moving setpoint the
+    velocities of ê less the setpoint's); z = ∫ q3 dt on the measured
     q3 (forward Euler over the tick interval, held while the output is saturated in its
     direction). The estimator (control/statefb.py) is corrected with this tick's positions and
     predicted with the force sent, one nominal period ahead. The paper's observer (44) runs
@@ -195,20 +316,46 @@ class StateFeedbackController(_Base):
     fields = STATE_FIELDS
 
     def __init__(self, name: str, controller: ControllerSettings, model: Mechanics,
-                 observer: ObserverSettings, period: float) -> None:
-        super().__init__(name, controller, model, observer, period)
+                 observer: ObserverSettings, period: float,
+                 reference: Reference | None = None) -> None:
+        super().__init__(name, controller, model, observer, period, reference)
         c = controller
-        self.statefb: StateFeedbackDesign = state_feedback_design(
-            model, period, law=name, estimator=c.sf_estimator,
-            place_poles=np.array(c.place_poles), lqr_q=np.array(c.lqr_q), lqr_r=c.lqr_r,
-            observer_poles=np.array(c.observer_poles), kf_force=c.kf_force,
-            kf_position=c.kf_position)
+        self.statefb: StateFeedbackDesign = self._design(c)
         self.K = tuple(float(k) for k in self.statefb.K[0])
         self.estimator = Estimator(self.statefb)
         self.umax = c.sf_umax
         self.z = self.q3_prev = 0.0
         self.winding = False
         self.design = Design(self.observer.conditions, None, None)
+
+    def _design(self, c: ControllerSettings) -> StateFeedbackDesign:
+        return state_feedback_design(
+            self.model, self.period, law=self.name, estimator=c.sf_estimator,
+            place_poles=np.array(c.place_poles), lqr_q=np.array(c.lqr_q), lqr_r=c.lqr_r,
+            observer_poles=np.array(c.observer_poles), kf_force=c.kf_force,
+            kf_position=c.kf_position)
+
+    def prepare(self, controller: ControllerSettings,
+                x2d: float | None = None) -> Callable[[float], None]:
+        """The gain designed again (DesignError when it fails); the estimator, whose settings
+        are not live, keeps its gain and state."""
+        K = tuple(float(k) for k in self._design(controller).K[0])
+        umax = controller.sf_umax
+        setpoint = self._setpoint(x2d)
+
+        def apply(t: float) -> None:
+            setpoint(t)
+            self.K, self.umax = K, umax
+
+        return apply
+
+    def retarget(self, sp: Setpoint) -> None:
+        """The estimate ê re-expressed in the new setpoint's coordinates, as the observer."""
+        d1, d3 = self.x1d - sp.x1d, self.x2d - sp.x2d
+        super().retarget(sp)
+        e = self.estimator.e
+        e[0] += d1
+        e[2] += d3
 
     def reset(self, sample: Sample) -> None:
         super().reset(sample)
@@ -229,7 +376,8 @@ class StateFeedbackController(_Base):
                 self.z += h * self.q3_prev
             st[kernel.ACTIVE] = 1.0
             k = self.K
-            u_fb = -(k[0] * e1 + k[1] * e2 + k[2] * e3 + k[3] * e4 + k[4] * self.z)
+            u_fb = -(k[0] * e1 + k[1] * (e2 - self.v) + k[2] * e3 + k[3] * (e4 - self.v)
+                     + k[4] * self.z)
             umax = self.umax
             u = umax if u_fb > umax else (-umax if u_fb < -umax else u_fb)
             self.winding = u != u_fb and (u_fb > 0.0) == (-k[4] * q3 > 0.0)
@@ -249,8 +397,10 @@ BUILTIN = (SlidingModeController, PIDController, StateFeedbackController)
 
 
 def make_controller(controller: ControllerSettings, model: Mechanics, observer: ObserverSettings,
-                    hinf: HinfSettings, period: float) -> Controller:
-    """The controller named by ``controller.type`` for the model and the control period (s).
+                    hinf: HinfSettings, period: float,
+                    reference: Reference | None = None) -> Controller:
+    """The controller named by ``controller.type`` for the model and the control period (s),
+    following ``reference`` (default: the constant ``controller.x2d``).
 
     Raises :class:`~ecp210.errors.DesignError` when a design condition fails (observer (47) with
     configured Ψ, P not positive definite, no solution of (41), poles or weights that admit no
@@ -260,7 +410,8 @@ def make_controller(controller: ControllerSettings, model: Mechanics, observer: 
     require("type", controller.type, choice(*CONTROLLERS), "[controller]")
     kind = controller.type
     if kind in ("pi", "pd1", "pid1", "pd2"):
-        return PIDController(kind, controller, model, observer, period)
+        return PIDController(kind, controller, model, observer, period, reference)
     if kind in ("place", "lqr"):
-        return StateFeedbackController(kind, controller, model, observer, period)
-    return SlidingModeController(controller.type, controller, model, observer, hinf, period)
+        return StateFeedbackController(kind, controller, model, observer, period, reference)
+    return SlidingModeController(controller.type, controller, model, observer, hinf, period,
+                                 reference)

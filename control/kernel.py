@@ -23,34 +23,42 @@ Q1, Q2, Q3, Q4, Y1, Y3 = range(6)
 OBS_STATE = 6
 K1 = 0
 """Observer parameters: gains k1..k8 at ``K1 + j - 1``, then the flags and the model."""
-IMPLICIT, MEASURED, X1D, X2D, MK, MC, A1, B1, A2, B2 = range(8, 18)
+IMPLICIT, MEASURED, X1D, X2D, MK, MC, A1, B1, A2, B2, V1D, V2D = range(8, 20)
 """Backward-Euler injection (1/0), start at the measured positions (1/0), setpoints, model
-spring ``k`` and backlash ``c``, ``σ01/m1``, ``1/m1``, ``σ02/m2``, ``1/m2``."""
-OBS_PARAMS = 18
+spring ``k`` and backlash ``c``, ``σ01/m1``, ``1/m1``, ``σ02/m2``, ``1/m2``, the setpoints'
+velocities (0 for a constant setpoint; :func:`observer_retarget`)."""
+OBS_PARAMS = 20
 
 # ---------------------------------------------------------------- the sliding controller
 IQ1, IUINF, I3, Q1_PREV, UINF_PREV, T_PREV, T_ON, U, STARTED, ACTIVE = range(6, 16)
 """Controller state after the observer's: the surface's integrals ∫q1, ∫u∞, the integral on
 q3, last tick's q1 and u∞, the time base, the activation time, the last command, flags."""
 STATE = 16
-(LM1, SIGMA01, BETA, LAM, SLIDING, DELTA0, ALPHA, POW, S_CUT, S_FLAT, G1, KI3, I3_ZONE,
- I3_VMAX, PERIOD, MAX_GAP, WARMUP, RIG_TIME, S0_LITERAL) = (18, 19, 20, 21, 22, 23, 24, 25, 26,
-                                                            27, 28, 32, 33, 34, 35, 36, 37, 38,
-                                                            39)
+(LM1, SIGMA01, BETA, LAM, SLIDING, DELTA0, ALPHA, POW, S_CUT, S_FLAT, G1) = range(
+    OBS_PARAMS, OBS_PARAMS + 11)
+(KI3, I3_ZONE, I3_VMAX, PERIOD, MAX_GAP, WARMUP, RIG_TIME, S0_LITERAL) = range(
+    G1 + 4, G1 + 12)
 """Controller parameters after the observer's: law (15) (m1, σ01, β, λ, sliding terms on),
 reaching law (16) (δ0, α, p and its two thresholds), the u∞ gains at ``G1 .. G1 + 3``, the
 integral on q3, the period and longest accepted tick interval, the warm-up, the rig time base
 flag and the surface's start."""
-LAW = 40
+LAW = S0_LITERAL + 1
 """Which controller the vector is of: :data:`SLIDING_LAW` or :data:`PID_LAW`."""
 SLIDING_LAW, PID_LAW = 0.0, 1.0
-KP, KI, KD, UMAX, I_MAX, CART1, WITH_D = range(18, 25)
+A1D = LAW + 1
+"""The setpoint's acceleration (m/s², the feed-forward of law (15); 0 for a constant one)."""
+KP, KI, KD, UMAX, I_MAX, CART1, WITH_D = range(OBS_PARAMS, OBS_PARAMS + 7)
 """PI / PD / PID parameters (in place of the sliding law's): gains, output limit, bound of
 the integral (``umax / ki``), the controlled cart (1/0: cart 1 to x1d, else cart 2 to x2d),
 a derivative term (1/0)."""
 INTEGRAL, E_PREV, WINDING = 6, 7, 8
 """PI state (in place of the surface's)."""
-PARAMS = 41
+PARAMS = A1D + 1
+SLIDING_GAINS = (BETA, LAM, DELTA0, ALPHA, POW, S_CUT, S_FLAT, KI3, I3_ZONE, I3_VMAX)
+"""The entries of the sliding laws' gains a live change writes (:data:`LIVE_GAINS` of
+:mod:`ecp210.control.controllers`)."""
+PID_GAINS = (KP, KI, KD, UMAX, I_MAX)
+"""The entries of the PI / PD / PID gains a live change writes (the integral stays)."""
 SIGNALS = 20
 """Signals of one tick at most (``SLIDING_FIELDS``; the PI has 16, the PD / PID 17)."""
 
@@ -99,24 +107,48 @@ def _implicit(h: float, y: float, p: float, v: float, drift: float, ka: float, k
 def observe(ob: np.ndarray, op: np.ndarray, q1: float, q3: float, u: float, h: float) -> None:
     """(44) over ``h`` seconds from the previous tick to this one (in place): ``q1``, ``q3``
     measured now, ``u`` held over the interval; explicit Euler (the paper's) or the implicit
-    injection (module docstring of :mod:`ecp210.control.observer`)."""
+    injection (module docstring of :mod:`ecp210.control.observer`). With a moving setpoint
+    (``V1D``, ``V2D``) the carts' velocities are q2 + v1d, q4 + v2d: (44) integrates the
+    plant's velocities, not the errors'."""
+    v1d, v2d = op[V1D], op[V2D]
     f = contact_force(ob[Q1] + op[X1D], ob[Q3] + op[X2D], op[MK], op[MC])
-    d2 = op[B1] * (u - f) - op[A1] * ob[Q2]
-    d4 = op[B2] * f - op[A2] * ob[Q4]
+    w2 = ob[Q2] + v1d
+    w4 = ob[Q4] + v2d
+    d2 = op[B1] * (u - f) - op[A1] * w2
+    d4 = op[B2] * f - op[A2] * w4
     k = op[K1:K1 + 8]
     if op[IMPLICIT]:
-        ob[Q1], ob[Q2] = _implicit(h, q1, ob[Q1], ob[Q2], d2, k[0], k[1], k[2], k[3])
-        ob[Q3], ob[Q4] = _implicit(h, q3, ob[Q3], ob[Q4], d4, k[4], k[5], k[6], k[7])
+        ob[Q1], w2 = _implicit(h, q1, ob[Q1], w2, d2, k[0], k[1], k[2], k[3])
+        ob[Q3], w4 = _implicit(h, q3, ob[Q3], w4, d4, k[4], k[5], k[6], k[7])
+        ob[Q2] = w2 - v1d
+        ob[Q4] = w4 - v2d
     else:
         e1 = ob[Y1] - ob[Q1]
         e3 = ob[Y3] - ob[Q3]
         s1 = sign(e1)
         s3 = sign(e3)
-        ob[Q1] += h * (ob[Q2] + k[0] * math.sqrt(abs(e1)) * s1 + k[1] * e1)
+        ob[Q1] += h * (w2 + k[0] * math.sqrt(abs(e1)) * s1 + k[1] * e1)
         ob[Q2] += h * (d2 + k[2] * s1 + k[3] * e1)
-        ob[Q3] += h * (ob[Q4] + k[4] * math.sqrt(abs(e3)) * s3 + k[5] * e3)
+        ob[Q3] += h * (w4 + k[4] * math.sqrt(abs(e3)) * s3 + k[5] * e3)
         ob[Q4] += h * (d4 + k[6] * s3 + k[7] * e3)
     ob[Y1], ob[Y3] = q1, q3
+
+
+@kernel
+def observer_retarget(ob: np.ndarray, op: np.ndarray, x1d: float, x2d: float, v1d: float,
+                      v2d: float) -> None:
+    """A new setpoint (m) and its velocity (m/s): the estimate and the last measurement are
+    re-expressed in the new coordinates (8) (the carts' estimated positions and velocities do
+    not change), so a step of the setpoint is no measurement jump for (44)."""
+    d1 = op[X1D] - x1d
+    d3 = op[X2D] - x2d
+    ob[Q1] += d1
+    ob[Y1] += d1
+    ob[Q3] += d3
+    ob[Y3] += d3
+    ob[Q2] += op[V1D] - v1d
+    ob[Q4] += op[V2D] - v2d
+    op[X1D], op[X2D], op[V1D], op[V2D] = x1d, x2d, v1d, v2d
 
 
 # ---------------------------------------------------------------- (16), (14), (15)
@@ -156,9 +188,12 @@ def surface_advance(st: np.ndarray, q1: float, uinf: float, h: float) -> None:
 
 @kernel
 def law_terms(prm: np.ndarray, x1: float, x2: float, q1: float, q2: float, s: float,
-              uinf: float) -> tuple[float, float, float, float, float, float, float]:
-    """The terms of (15) ``(σ01 q2, f(x1, x2), m1 (−q1 − q2), m1 u∞, −m1 λ s,
-    −m1 β/N(s) sign(s), N(s))`` for measured positions x1, x2, q1, q2 of (8), s and u∞."""
+              uinf: float, v1d: float, a1d: float
+              ) -> tuple[float, float, float, float, float, float, float]:
+    """The terms of (15) ``(σ01 (q2 + v1d), f(x1, x2), m1 (a1d − q1 − q2), m1 u∞, −m1 λ s,
+    −m1 β/N(s) sign(s), N(s))`` for measured positions x1, x2, q1, q2 of (8), s, u∞ and the
+    setpoint's velocity and acceleration: with a moving setpoint (15) cancels
+    σ01 ẋ1 = σ01 (q2 + v1d) and imposes q̇2 = ẍ1 − a1d (both 0 extra for a constant one)."""
     m1 = prm[LM1]
     n_s = reaching(s, prm[DELTA0], prm[ALPHA], prm[POW], prm[S_FLAT], prm[S_CUT])
     if prm[SLIDING]:
@@ -166,8 +201,18 @@ def law_terms(prm: np.ndarray, x1: float, x2: float, q1: float, q2: float, s: fl
         u_disc = -m1 * prm[BETA] / n_s * sign(s)
     else:
         u_lam = u_disc = 0.0
-    return (prm[SIGMA01] * q2, contact_force(x1, x2, prm[MK], prm[MC]), -m1 * (q1 + q2),
-            m1 * uinf, u_lam, u_disc, n_s)
+    return (prm[SIGMA01] * (q2 + v1d), contact_force(x1, x2, prm[MK], prm[MC]),
+            m1 * (a1d - (q1 + q2)), m1 * uinf, u_lam, u_disc, n_s)
+
+
+@kernel
+def retarget(st: np.ndarray, prm: np.ndarray, x1d: float, x2d: float, v: float,
+             a: float) -> None:
+    """The setpoint ``(x1d, x2d, v, a)`` of the reference from this tick on (``v``, ``a`` of
+    x2d, taken for x1d's too): the observer re-expressed in its coordinates
+    (:func:`observer_retarget`), the law's feed-forward (:func:`law_terms`) set."""
+    observer_retarget(st, prm, x1d, x2d, v, v)
+    prm[A1D] = a
 
 
 @kernel
@@ -234,8 +279,8 @@ def sliding_step(st: np.ndarray, prm: np.ndarray, t: float, x1: float, x2: float
     g = prm[G1:G1 + 4]
     uinf = -(g[0] * q1 + g[1] * q2 + g[2] * q3 + g[3] * q4) - prm[KI3] * st[I3]
     s = surface_value(st, q1, q2)
-    u_visc, u_spring, u_lin, u_hinf, u_lam, u_disc, n_s = law_terms(prm, x1, x2, q1, q2, s,
-                                                                    uinf)
+    u_visc, u_spring, u_lin, u_hinf, u_lam, u_disc, n_s = law_terms(
+        prm, x1, x2, q1, q2, s, uinf, prm[V1D], prm[A1D])
     u = u_visc + u_spring + u_lin + u_hinf + u_lam + u_disc
     st[U] = u
     st[Q1_PREV] = q1

@@ -78,7 +78,7 @@ class Observer:
     setpoint); ``"measured"``: q̂1, q̂3 start at the measured positions, q̂2 = q̂4 = 0.
     """
 
-    __slots__ = ("conditions", "implicit", "ob", "op", "start", "x1d", "x2d")
+    __slots__ = ("conditions", "implicit", "ob", "op", "start")
 
     def __init__(self, model: Mechanics, settings: ObserverSettings, *, x1d: float,
                  x2d: float) -> None:
@@ -91,11 +91,10 @@ class Observer:
         o = settings
         self.start = o.start
         self.implicit = o.discretisation == "implicit"
-        self.x1d, self.x2d = float(x1d), float(x2d)
         self.op = np.array([o.k1, o.k2, o.k3, o.k4, o.k5, o.k6, o.k7, o.k8, self.implicit,
-                            self.start == "measured", self.x1d, self.x2d, model.k, model.c,
+                            self.start == "measured", float(x1d), float(x2d), model.k, model.c,
                             model.sigma01 / model.m1, 1.0 / model.m1, model.sigma02 / model.m2,
-                            1.0 / model.m2])
+                            1.0 / model.m2, 0.0, 0.0])
         """Parameters (:data:`ecp210.control.kernel.OBS_PARAMS` layout)."""
         self.ob = np.zeros(kernel.OBS_STATE)
         """State: q̂1..q̂4 and the previous measurement (a controller may hand its own view)."""
@@ -104,12 +103,25 @@ class Observer:
     q2 = property(lambda self: float(self.ob[kernel.Q2]), doc="q̂2 (m/s)")
     q3 = property(lambda self: float(self.ob[kernel.Q3]), doc="q̂3 (m)")
     q4 = property(lambda self: float(self.ob[kernel.Q4]), doc="q̂4 (m/s)")
+    x1d = property(lambda self: float(self.op[kernel.X1D]), doc="x1d (m) of (8)")
+    x2d = property(lambda self: float(self.op[kernel.X2D]), doc="x2d (m) of (8)")
+    v1d = property(lambda self: float(self.op[kernel.V1D]), doc="ẋ1d (m/s)")
+    v2d = property(lambda self: float(self.op[kernel.V2D]), doc="ẋ2d (m/s)")
 
     def reset(self, q1: float, q3: float) -> None:
         """Initial estimate per ``start`` for the first measured q1, q3."""
         kernel.observer_reset(self.ob, self.op, q1, q3)
 
+    def retarget(self, x1d: float, x2d: float, v1d: float, v2d: float) -> None:
+        """A new setpoint (m) and its velocity (m/s) of the reference: the estimate and the
+        last measurement are re-expressed in the new coordinates (8) (the carts' estimated
+        positions and velocities do not change), so a step of the setpoint is no
+        measurement jump for (44)."""
+        kernel.observer_retarget(self.ob, self.op, x1d, x2d, v1d, v2d)
+
     def advance(self, q1: float, q3: float, u: float, h: float) -> None:
         """(44) over ``h`` seconds (one period, more after a skipped tick), from the previous
-        tick to this one: ``q1``, ``q3`` are measured now, ``u`` was held over the interval."""
+        tick to this one: ``q1``, ``q3`` are measured now, ``u`` was held over the interval.
+        With a moving setpoint (``v1d``, ``v2d`` of :meth:`retarget`) the carts' velocities
+        are q2 + v1d, q4 + v2d: (44) integrates the plant's velocities, not the errors'."""
         kernel.observe(self.ob, self.op, q1, q3, u, h)

@@ -18,23 +18,29 @@ class PI:
     elapsed time times the previous tick's error (forward Euler). The kernel
     :func:`ecp210.control.kernel.pi_update` on this object's state and parameters."""
 
-    __slots__ = ("i_max", "ki", "kp", "prm", "st", "umax")
+    __slots__ = ("prm", "st")
 
     def __init__(self, *, kp: float, ki: float, umax: float) -> None:
         require("pi_kp", kp, nonneg(), "PI baseline")
         require("pi_ki", ki, nonneg(), "PI baseline")
         require("pi_umax", umax, positive(), "PI baseline")
-        self.kp, self.ki, self.umax = float(kp), float(ki), float(umax)
-        self.i_max = umax / ki if ki > 0.0 else 0.0
-        self.prm = self.fill(np.zeros(kernel.PARAMS))
+        self.prm = np.zeros(kernel.PARAMS)
+        """Parameters (:mod:`ecp210.control.kernel` layout; a controller may hand its own)."""
+        self.prm[[kernel.KP, kernel.KI, kernel.UMAX, kernel.I_MAX]] = (
+            kp, ki, umax, umax / ki if ki > 0.0 else 0.0)
         self.st = np.zeros(kernel.STATE)
 
     def fill(self, prm: np.ndarray) -> np.ndarray:
         """Write the PI's entries of a controller parameter vector and return it."""
-        prm[[kernel.KP, kernel.KI, kernel.UMAX, kernel.I_MAX]] = (self.kp, self.ki, self.umax,
-                                                                  self.i_max)
+        idx = [kernel.KP, kernel.KI, kernel.UMAX, kernel.I_MAX]
+        prm[idx] = self.prm[idx]
         return prm
 
+    kp = property(lambda self: float(self.prm[kernel.KP]), doc="proportional gain (N/m)")
+    ki = property(lambda self: float(self.prm[kernel.KI]), doc="integral gain (N/(m s))")
+    umax = property(lambda self: float(self.prm[kernel.UMAX]), doc="output limit (N)")
+    i_max = property(lambda self: float(self.prm[kernel.I_MAX]),
+                     doc="bound of the integral, umax / ki (m s)")
     integral = property(lambda self: float(self.st[kernel.INTEGRAL]), doc="∫ e dt")
 
     def reset(self) -> None:

@@ -1,4 +1,5 @@
-"""Control law (15) with the model parameters of ``[model]``:
+"""Control law (15) with the model parameters of ``[model]`` (and a moving setpoint's
+feed-forward, :meth:`SlidingLaw.terms`):
 
 ``u = σ01 q2 + f(q1 + x1d, q3 + x2d) + m1 [−q1 − q2 + u∞ − λ s − β/N(s) sign(s)]``.
 """
@@ -62,6 +63,11 @@ class SlidingLaw:
         return prm
 
     def terms(self, x1: float, x2: float, q1: float, q2: float, s: float,
-              uinf: float) -> LawTerms:
-        """Each term of (15) for measured positions x1, x2 (m), q1, q2 of (8), s and u∞."""
-        return LawTerms(*kernel.law_terms(self.prm, x1, x2, q1, q2, s, uinf))
+              uinf: float, v1d: float = 0.0, a1d: float = 0.0) -> LawTerms:
+        """Each term of (15) for measured positions x1, x2 (m), q1, q2 of (8), s and u∞.
+
+        A moving setpoint (velocity ``v1d``, acceleration ``a1d`` of x1d) adds its
+        feed-forward: (15) cancels σ01 ẋ1 = σ01 (q2 + v1d) and imposes q̇2 = ẍ1 − a1d, so
+        ``u_visc = σ01 (q2 + v1d)`` and ``u_lin = m1 (a1d − q1 − q2)`` (both 0 extra for a
+        constant setpoint)."""
+        return LawTerms(*kernel.law_terms(self.prm, x1, x2, q1, q2, s, uinf, v1d, a1d))

@@ -1,26 +1,24 @@
 """Rig emulator: the SIL plant behind the wire protocols, in real time.
 
 :class:`SerialEmulator` serves ``docs/protocol.md`` on the master side of a pseudo-terminal pair
-(the host opens :attr:`SerialEmulator.port`); :class:`ecp210.drivers.can_emulator.CanEmulator`
-serves the DBC over python-can or slcan. Both drive :class:`~ecp210.drivers.firmware.Firmware`
-on the wall clock, and apply the :class:`Faults` injected for testing the host. The serial box
-speaks versions 1 and 2: after a STREAM it sends TICK frames unasked on its own timer.
+or on a TCP listener (the host opens :attr:`SerialEmulator.port`);
+:class:`ecp210.drivers.can_emulator.CanEmulator` serves the DBC over python-can or slcan.
+Both drive :class:`~ecp210.drivers.firmware.Firmware` on the wall clock, and apply the
+:class:`Faults` injected for testing the host. The serial box speaks versions 1 and 2: after a
+STREAM it sends TICK frames unasked on its own timer.
 """
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import heapq
-import os
 import random
-import select
 import threading
 import time
-import tty
 from dataclasses import dataclass
 from typing import Any
 
+from ecp210.drivers.emulator_line import PtyLine, TcpLine
 from ecp210.drivers.firmware import Firmware
 from ecp210.drivers.protocol import (
     DELIMITER,
@@ -185,15 +183,14 @@ class EmulatorBase:
                     estop = False
                     self.firmware.rig_fault(now, 2)
                     self.send_fault(2, "emergency stop pressed")
-                while self.stream_us and self._next_us <= now * 1e6:
-                    self.stream_tick()
+                self.run_stream(now)
                 while self._outbox and self._outbox[0][0] <= now:
                     self.transmit(heapq.heappop(self._outbox)[2])
                 wait = TICK if not self._outbox else min(TICK, self._outbox[0][0] - now)
                 if self.stream_us:
                     wait = min(wait, self._next_us * 1e-6 - now)
                 self.receive(max(wait, 0.0))
-                self.firmware.advance(self.now())
+                self.advance(self.now())
         finally:
             self.stats.watchdog_trips = self.firmware.trips
             self.stats.rig_faults = self.firmware.rig_faults
@@ -209,6 +206,16 @@ class EmulatorBase:
         self.stream_us = 0  # every HELLO stops a stream
         return ok
 
+    def advance(self, now: float) -> None:
+        """The box's own work between frames up to rig time ``now`` (plant, watchdog)."""
+        self.firmware.advance(now)
+
+    def run_stream(self, now: float) -> None:
+        """Every TICK whose latch instant is due by rig time ``now``, oldest first: none is
+        skipped (``docs/protocol.md`` section 7, rule 8)."""
+        while self.stream_us and self._next_us <= round(now * 1e6):
+            self.stream_tick()
+
     def start_stream(self, period_us: int, now: float) -> None:
         """A STREAM of a v2 session: the first latch one period from now (0 stops)."""
         self.stream_us = period_us
@@ -216,8 +223,9 @@ class EmulatorBase:
         self._tick_seq = 0
 
     def stream_tick(self) -> None:
-        """The stream timer fired: latch encoders, status and clock at the grid instant, queue
-        a TICK, and set the timer one period on."""
+        """The stream timer fired: latch encoders and status (at the grid instant, or now if
+        the emulator runs it late), queue a TICK stamped with the grid instant, and set the timer
+        one period on."""
         t_us = self._next_us
         self._next_us += self.stream_us
         fw = self.firmware
@@ -251,16 +259,18 @@ class EmulatorBase:
 
 
 class SerialEmulator(EmulatorBase):
-    """The serial protocol on a pseudo-terminal; the host opens ``serial://`` + :attr:`port`."""
+    """The serial protocol on a pseudo-terminal or a TCP listener
+    (:mod:`ecp210.drivers.emulator_line`); the host opens ``serial://`` + :attr:`port`."""
 
     versions = (PROTOCOL_VERSION, PROTOCOL_STREAM)
 
-    def __init__(self, plant: PlantSettings, **kwargs: Any) -> None:
+    def __init__(self, plant: PlantSettings, *, listen: str | None = None,
+                 **kwargs: Any) -> None:
         super().__init__(plant, **kwargs)
-        self._master, self._slave = os.openpty()
-        tty.setraw(self._slave)
-        os.set_blocking(self._master, False)
-        self.port = os.ttyname(self._slave)
+        self.line = PtyLine() if listen is None else TcpLine.from_url(listen)
+        """The wire: a pseudo-terminal, or with ``listen`` (``tcp://HOST:PORT``) a TCP
+        listener the host reaches as ``serial://socket://HOST:PORT``."""
+        self.port = self.line.port
         self._deframer = Deframer()
         self._session = False
 
@@ -270,13 +280,7 @@ class SerialEmulator(EmulatorBase):
         return f"serial://{self.port}"
 
     def receive(self, timeout: float) -> None:
-        try:
-            ready, _, _ = select.select((self._master,), (), (), timeout)
-            data = os.read(self._master, 4096) if ready else b""
-        except BlockingIOError:
-            return
-        except OSError:  # EIO: no host has the port open
-            return
+        data = self.line.recv(timeout)
         if data:
             self.feed(self.inject.corrupt(data), self.now())
 
@@ -342,11 +346,7 @@ class SerialEmulator(EmulatorBase):
         """Put bytes on the line, unless the injected faults drop or alter them."""
         if self.inject.drop():
             return
-        with contextlib.suppress(OSError):  # host not reading / not connected: lost
-            os.write(self._master, self.inject.corrupt(data))
+        self.line.send(self.inject.corrupt(data))
 
     def close(self) -> None:
-        for fd in (self._master, self._slave):
-            with contextlib.suppress(OSError):
-                os.close(fd)
-        self._master = self._slave = -1
+        self.line.close()

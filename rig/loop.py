@@ -25,6 +25,11 @@ command, and a write would advance its virtual time), in the tick of any fault, 
 way out -- normal end, exception, SIGINT (exit 130), SIGTERM (exit 143). Overruns are recorded
 as ``overrun`` events, faults as ``fault`` events, the start (with the real-time knobs) and the
 stop as ``start``/``stop`` events.
+
+Live changes (``ecp210 run --control``, docs/live.md): a
+:class:`~ecp210.rig.remote.change.ChangeQueue` hands finished changes over without a lock; each
+tick tests it once, and a change waiting there is applied after the read and before the
+controller's step, the whole group at once, and logged as a ``set`` event of that tick.
 """
 
 from __future__ import annotations
@@ -36,7 +41,7 @@ import struct
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -49,6 +54,12 @@ from ecp210.rig.rt import RtState, apply_rt
 from ecp210.rig.safety import SafetySupervisor
 from ecp210.rig.telemetry.handoff import TICK_BASE_FIELDS, TelemetryPort, TelemetryStats, TickBase
 from ecp210.sample import Controller
+
+if TYPE_CHECKING:
+    from collections import deque
+    from collections.abc import Callable
+
+    from ecp210.rig.remote.change import Change, ChangeQueue
 
 TIMING_FIELDS = ("late_us", "read_us", "compute_us", "write_us", "push_us")
 """Timing columns of the tick record (µs)."""
@@ -86,6 +97,9 @@ class RunResult:
     period: float
     x2d: float
     realtime: bool
+    clock: str = ""
+    """The clock that ran (``lockstep``, ``realtime`` or ``hardware``, :data:`CLOCK_WORDS`);
+    empty: named by ``realtime``."""
     fault_reason: str = ""
     fault_detail: str = ""
     overruns: int = 0
@@ -151,7 +165,7 @@ class RunResult:
                          f"{m.steady_error * 1e3:.3f} mm, overshoot {m.overshoot * 1e3:.3f} mm, "
                          f"max |u| {m.u_max:.3f} N, u rms {m.u_rms:.3f} N, "
                          f"chattering {m.chattering:.1f} N/s, stuck {m.time_stuck:.2f} s")
-        mode = "real time" if self.realtime else "lockstep"
+        mode = CLOCK_WORDS[self.clock or ("realtime" if self.realtime else "lockstep")]
         lines.append(f"{self.n_ticks} ticks in {self.wall:.2f} s ({mode}, "
                      f"{self.speed:.1f}× real time); overruns {self.overruns}, missed ticks "
                      f"{self.missed}, clamped {self.clamped}")
@@ -162,6 +176,25 @@ class RunResult:
             lines.append(self.telemetry.summary())
         return lines
 
+    def summary_data(self) -> dict[str, Any]:
+        """The summary as data (``ecp210 run --json``), SI units (s, m, N), timing in µs; NaN
+        where a metric is undefined (a run that never settled)."""
+        return {
+            "status": self.status, "exit_code": self.exit_code, "message": self.message,
+            "fault": ({"reason": self.fault_reason, "detail": self.fault_detail}
+                      if self.fault_reason else None),
+            "x2d": self.x2d, "ticks": self.n_ticks, "duration": self.duration,
+            "clock": "real time" if self.realtime else "lockstep", "wall": self.wall,
+            "speed": self.speed, "overruns": self.overruns, "missed": self.missed,
+            "clamped": self.clamped, "window": len(self.data) if self.window else None,
+            "metrics": self.metrics().to_dict() if len(self.data) else None,
+            "timing_us": self.timing(), "rt": list(self.rt),
+            "telemetry": None if self.telemetry is None else {
+                "written": self.telemetry.written, "dropped": self.telemetry.dropped,
+                "events": self.telemetry.events, "sink_errors": list(self.telemetry.sink_errors),
+                "failed": self.telemetry.failed},
+        }
+
 
 class Executive:
     """One run of the loop; see the module docstring. Counters ``i`` (ticks done) and ``data``
@@ -170,8 +203,12 @@ class Executive:
     def __init__(self, config: Config, driver: Driver, controller: Controller,
                  safety: SafetySupervisor, telemetry: TelemetryPort | None, clock: Clock, *,
                  live: Live | None = None, handle_signals: bool = True,
-                 apply_knobs: bool = True) -> None:
+                 apply_knobs: bool = True, changes: ChangeQueue | None = None) -> None:
         self.config = config
+        """The configuration running now (a live change replaces it at a tick boundary)."""
+        self.changes = changes
+        if changes is not None:
+            changes.executive = self
         self.driver = driver
         self.controller = controller
         self.telemetry = telemetry
@@ -301,6 +338,7 @@ class Executive:
         read, write, step = self.driver.read, self.driver.write, self.controller.step
         reset, filt, wait = self.controller.reset, safety.filter, clock.wait_next
         tel = self.telemetry
+        inbox = self.changes.inbox if self.changes is not None else ()
         push = tel.push if tel is not None else _discard
         event = tel.event if tel is not None else _discard
         mono = time.monotonic_ns
@@ -324,6 +362,8 @@ class Executive:
             if pending_reset:
                 reset(sample)
                 pending_reset = False
+            if inbox:
+                self._apply(inbox, k, t, event)  # type: ignore[arg-type]
             u_cmd, signals, v1, v2 = step(t, sample)
             u = filt(sample, u_cmd, signals, v1, v2, clock.behind)
             c = mono()
@@ -365,11 +405,28 @@ class Executive:
                 break
         self._last_push_us = push_us
 
+    def _apply(self, inbox: deque[Change], k: int, t: float,
+               event: Callable[[float, str, str], None]) -> None:
+        """Apply every change waiting, in order, each as one group, at tick ``k``."""
+        changes = self.changes
+        assert changes is not None
+        while inbox:
+            change = inbox.popleft()
+            if change.controller is not None:
+                change.controller(t)
+            if change.safety is not None:
+                self.safety.settings = change.safety
+            self.config = changes.config = change.config
+            event(t, "set", f'{{"tick": {k}, "t": {t!r}, {change.text}')
+            changes.applied.append((change.id, k, t))
+
     def _shutdown(self, rt: RtState) -> str:
         """0 N and close the driver at once (a slow clean-up must not trip the rig's
         watchdog first), then undo the knobs and close telemetry; the signal handlers are put
         back last, so no signal interrupts any of it. Returns what failed."""
         self.stopping = True
+        if self.changes is not None:
+            self.changes.closed = True
         problems = []
         driver = self.driver
         try:
@@ -393,6 +450,9 @@ class Executive:
                 self.telemetry.event(self.t, "fault", f"{s.reason}: {s.detail}; "
                                      f"{self.zero_note}")
                 self.fault_logged = True
+            report = self.changes.report if self.changes is not None else None
+            if report is not None:
+                self.telemetry.event(self.t, "control", report())
             status, code = self._status()
             self.telemetry.event(self.t, "stop", f"{status} (exit {code}); {self.zero_note}"
                                  + "".join(f"; {p}" for p in problems))
@@ -428,11 +488,15 @@ class Executive:
         if st is not None and st.failed and s.reason != "log":  # failed while finishing
             message += f"; the log failed: {st.failed}"
             code = code or EXIT_FAULT
+        x2d = self.config.controller.x2d
+        ref = getattr(self.controller, "reference", None)
+        if self.config.reference.profile.strip() and ref is not None:
+            x2d = ref.final.x2d  # the metrics of the summary: to where the profile ends
         return RunResult(
             exit_code=code, status=status, message=message, fields=self.fields,
-            data=self.recent(), period=self.period, x2d=self.config.controller.x2d,
-            realtime=self.clock.realtime, fault_reason=s.reason, fault_detail=s.detail,
-            overruns=self.overruns, missed=self.missed, clamped=s.clamped,
+            data=self.recent(), period=self.period, x2d=x2d,
+            realtime=self.clock.realtime, clock=clock_name(self.clock), fault_reason=s.reason,
+            fault_detail=s.detail, overruns=self.overruns, missed=self.missed, clamped=s.clamped,
             last_push_us=self._last_push_us, wall=wall, rt=[str(k) for k in rt.knobs],
             telemetry=self._stats, n_ticks=self.i)
 

@@ -20,7 +20,15 @@ from ecp210.rig.lab.experiment import (
     run_sil,
 )
 from ecp210.rig.lab.kernel import evaluate, trajectories
-from ecp210.rig.lab.sweep import METRICS, Grid, block_metrics, scenario_plant, sweep
+from ecp210.rig.lab.sweep import (
+    METRICS,
+    Block,
+    Grid,
+    run_block,
+    scenario_plant,
+    split,
+    sweep,
+)
 from ecp210.sim.settings import EncoderSettings, PlantSettings
 
 SAMPLE = [(105.0, 1.0, 0.0, 1.0), (375.0, 2.0, 0.3, 0.8), (240.0, 0.5, 0.1, 1.2),
@@ -70,9 +78,9 @@ def test_a_block_of_the_grid_is_the_same_rows_as_the_sweep() -> None:
     cfg = experiment_config(EXPERIMENTS[0], VARIANTS["smc-hinf-printed"], 1.0)
     grid = Grid(k=(105.0, 375.0), fc=(1.0, 2.0), w1=(0.0, 0.3), m2=(1.0,))
     whole = sweep(cfg, grid, block=3).values.reshape(grid.size, -1)
-    np.testing.assert_array_equal(block_metrics(cfg, grid, 2, 7), whole[2:7])
-    with pytest.raises(ConfigError, match="within the grid"):
-        block_metrics(cfg, grid, 5, 9)
+    mine = Block("kernel", cfg, 2, tuple(grid.plants(cfg.plant)[2:7]))
+    np.testing.assert_array_equal(run_block(mine), whole[2:7])
+    assert [b.backend for b in split(cfg, grid, "", 3)] == ["kernel"] * 3
 
 
 def test_controllers_without_a_kernel_take_the_per_run_path() -> None:

@@ -8,7 +8,7 @@ processes, the reference). Prints scenarios/s and ticks/s of both, the ratio, an
 metrics agree; then the full grid on the kernel alone (``--full``). Figures vary with the
 machine's load; the ratio is what means something.
 
-    python tools/bench_sweep.py [--scenarios 40] [--duration 10] [--full] [--write]
+    python tools/bench_sweep.py [--scenarios 40] [--duration 10] [--full] [--no-write]
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ def main() -> int:
                     choices=sorted(v for v in VARIANTS if v != "pi"))
     ap.add_argument("--full", action="store_true",
                     help="also the default 1000-scenario grid on the kernel")
-    ap.add_argument("--write", action="store_true", help="update docs/benchmarks.md")
+    ap.add_argument("--no-write", action="store_true", help="do not touch docs/benchmarks.md")
     args = ap.parse_args()
     cfg = experiment_config(EXPERIMENTS[0], VARIANTS[args.controller], args.duration)
     grid = Grid.make((args.scenarios, 1, 1, 1))
@@ -98,7 +98,7 @@ def main() -> int:
                       f"draws the heat maps)."]
     text = "\n".join(lines)
     print(text)
-    if args.write:
+    if not args.no_write:
         write_section(text)
     return 0 if agree else 1
 

@@ -12,9 +12,10 @@ classical controllers pd1, pid1, pd2, place, lqr (Kalman filter) and lqr-observe
 work) in DIR/metrics.md, overlay figures per experiment in DIR/<experiment>/.
 
 ``sweep``: every controller over a grid of plants (spring k, Coulomb levels, w1 amplitude,
-m2) with the model fixed at Table 1, batched; heat maps DIR/sweep-<controller>.png, metrics
-DIR/sweep-<controller>.npz, summary DIR/sweep.md. The summary lists every controller swept
-into DIR over the same grid and duration (so controllers can be swept one at a time).
+m2) with the model fixed at Table 1, batched, in local processes or on Dask (``--cluster``,
+docs/cluster.md); heat maps DIR/sweep-<controller>.png, metrics DIR/sweep-<controller>.npz,
+summary DIR/sweep.md. The summary lists every controller swept into DIR over the same grid and
+duration (so controllers can be swept one at a time).
 
 ``--docs FILE`` also rewrites the generated tables of FILE (between ``<!-- begin NAME -->``
 and ``<!-- end NAME -->`` markers) and copies the figures next to it (``figures/``).
@@ -23,9 +24,12 @@ and ``<!-- end NAME -->`` markers) and copies the figures next to it (``figures/
 from __future__ import annotations
 
 import argparse
+import io
 import sys
 from pathlib import Path
 from typing import Any
+
+from ecp210.rig.cli.output import quiet, say
 
 DEFAULT_SWEEP = ("smc-hinf-printed", "pi", "robust")
 
@@ -70,8 +74,13 @@ def register(sub: argparse._SubParsersAction) -> None:
                     help="scenarios per block (default 125)")
     sp.add_argument("--backend", choices=("kernel", "runs"), default="",
                     help="kernel: the compiled loop, parallel over scenarios (default for "
-                         "smc-hinf, hinf, smc, pi, pd1, pid1, pd2); runs: one single lockstep "
-                         "run per scenario (the only one for the other controllers)")
+                         "smc-hinf, hinf, smc, pi, pd1, pid1, pd2 with a constant setpoint); "
+                         "runs: one single lockstep run per scenario (the only one for the "
+                         "other controllers and [reference] profiles)")
+    sp.add_argument("--cluster", default="", metavar="SPEC",
+                    help="run the blocks on Dask: local[:N] starts a local cluster of N "
+                         "worker processes, tcp://HOST:8786 uses a running scheduler "
+                         "(needs ecp210[cluster]; docs/cluster.md)")
     sp.add_argument("--replot", action="store_true",
                     help="do not run: redraw the heat maps and the summary from the sweeps "
                          "saved in DIR (same grid and duration)")
@@ -170,20 +179,21 @@ def _experiment_set(args: argparse.Namespace, default: list, marker: str, prefix
         raise ConfigError(f"--experiments {bad[0]!r}: allowed {', '.join(known)}")
     experiments = [known[n] for n in names] or list(EXPERIMENTS)
     runs = run_paper(args.out, duration=args.duration, experiments=experiments,
-                     variants=variants, live=sys.stderr.isatty())
+                     variants=variants, live=sys.stderr.isatty() and not quiet(args))
     table, figures = report_paper(runs, args.out, dpi=args.dpi, columns=columns)
-    print(table)
-    print(f"logs, figures and metrics.md in {args.out}/")
+    say(args, table)
+    say(args, f"logs, figures and metrics.md in {args.out}/")
     if args.docs:
         doc = Path(args.docs)
         update_generated(doc, {marker: table})
         copied = copy_figures(figures, doc.parent / "figures", prefix)
-        print(f"updated {doc} and {len(copied)} figures in {doc.parent / 'figures'}/")
+        say(args, f"updated {doc} and {len(copied)} figures in {doc.parent / 'figures'}/")
     return 0
 
 
 def _sweep(args: argparse.Namespace) -> int:
     import shutil
+    from contextlib import nullcontext
 
     from ecp210.rig.lab.experiment import EXPERIMENTS, VARIANTS, experiment_config, update_generated
     from ecp210.rig.lab.sweep import (
@@ -197,14 +207,22 @@ def _sweep(args: argparse.Namespace) -> int:
     grid = _grid(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    for v in [] if args.replot else variants:
-        cfg = experiment_config(EXPERIMENTS[0], v, args.duration)
-        res = sweep(cfg, grid, name=v.name, backend=args.backend, jobs=args.jobs,
-                    block=args.block)
-        res.save(out / f"sweep-{v.name}.npz")
-        plot_heatmaps(res, out / f"sweep-{v.name}.png", dpi=args.dpi)
-        print(f"{v.name}: {grid.size} scenarios × {args.duration:g} s in {res.wall:.1f} s "
-              f"({res.backend}, {args.jobs} {'threads' if res.backend == 'kernel' else 'jobs'})")
+    if args.cluster:
+        from ecp210.rig.lab.cluster import connect, parse_cluster
+
+        parse_cluster(args.cluster)
+    with connect(args.cluster) if args.cluster and not args.replot else nullcontext() as ex:
+        for v in [] if args.replot else variants:
+            cfg = experiment_config(EXPERIMENTS[0], v, args.duration)
+            res = sweep(cfg, grid, name=v.name, backend=args.backend, jobs=args.jobs,
+                        block=args.block, executor=ex,
+                        stream=io.StringIO() if quiet(args) else None)
+            res.save(out / f"sweep-{v.name}.npz")
+            plot_heatmaps(res, out / f"sweep-{v.name}.png", dpi=args.dpi)
+            where = ex.label if ex is not None else (
+                f"{args.jobs} {'threads' if res.backend == 'kernel' else 'jobs'}")
+            say(args, f"{v.name}: {grid.size} scenarios × {args.duration:g} s in "
+                      f"{res.wall:.1f} s ({res.backend}, {where})")
     results = load_results(out, grid, args.duration)
     if args.replot:
         wanted = {v.name for v in variants} if args.config else None
@@ -217,7 +235,7 @@ def _sweep(args: argparse.Namespace) -> int:
     maps = [out / f"sweep-{r.name}.png" for r in results]
     table = summary_table(results)
     (out / "sweep.md").write_text(table + "\n", encoding="utf-8")
-    print(table)
+    say(args, table)
     if args.docs:
         doc = Path(args.docs)
         update_generated(doc, {"sweep-table": table})
@@ -225,5 +243,5 @@ def _sweep(args: argparse.Namespace) -> int:
         dest.mkdir(parents=True, exist_ok=True)
         for m in maps:
             shutil.copyfile(m, dest / m.name)
-        print(f"updated {doc} and {len(maps)} heat maps in {dest}/")
+        say(args, f"updated {doc} and {len(maps)} heat maps in {dest}/")
     return 0

@@ -3,7 +3,9 @@
 Exit codes: 0 ok, 1 fault (or driver error), 2 config error, 130 SIGINT, 143 SIGTERM. Every
 option is a key of the configuration and goes through ``Config.with_overrides`` (validated like
 the file). ``--lockstep`` / ``--realtime`` override ``[loop] clock``; ``auto`` is lockstep for
-``sim://`` and real time for every other driver.
+``sim://`` and real time for every other driver. ``--control ADDR`` takes live changes while
+the loop runs (``ecp210 set``, ``ecp210 get``; docs/live.md); only loopback unless
+``--control-remote``.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import sys
 from typing import Any
 
 from ecp210.control.settings import CONTROLLERS
+from ecp210.rig.cli.output import print_json, quiet
 from ecp210.rig.config import shipped
 
 
@@ -27,6 +30,13 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"control law ([controller] type): {', '.join(CONTROLLERS)} or "
                         "python:package.module:Class")
     p.add_argument("--x2d", type=float, metavar="METRES", help="cart-2 setpoint (m)")
+    p.add_argument("--reference", metavar="PROFILE",
+                   help="setpoint profile ([reference] profile), segments KIND:ARGS@SECONDS "
+                        "separated by commas, e.g. '0.01@4,0.02@4,0.03@4' (steps), "
+                        "'minjerk:0.02@1.5,hold@3', 'sine:0.002/0.5@8', 'ramp:0.03@2', "
+                        "'chirp:0.002/0.2/2@10', 'csv:waypoints.csv'")
+    p.add_argument("--repeat", type=int, metavar="N",
+                   help="run the profile N times ([reference] repeat)")
     p.add_argument("--duration", type=float, metavar="S", help="run length (s)")
     clock = p.add_mutually_exclusive_group()
     clock.add_argument("--lockstep", dest="clock", action="store_const", const="lockstep",
@@ -41,8 +51,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     live.add_argument("--rerun-save", metavar="FILE.rrd", help="stream to a .rrd file")
     live.add_argument("--rerun-connect", metavar="ADDR",
                       help="stream to a Rerun server (rerun+http://host:port/proxy)")
+    p.add_argument("--control", metavar="ADDR",
+                   help="take live changes (ecp210 set/get, ecp210.connect) on this socket "
+                        "while the loop runs: a Unix socket path or tcp://127.0.0.1:PORT "
+                        "(docs/live.md)")
+    p.add_argument("--control-remote", action="store_true",
+                   help="let --control listen on a host that is not loopback (anyone who "
+                        "reaches it can change gains and the setpoint)")
     p.add_argument("--require-rt", action="store_true",
                    help="fail unless every real-time knob is applied")
+    p.add_argument("--json", action="store_true",
+                   help="print the summary as one JSON object (SI units, timing in µs, null "
+                        "where undefined) instead of the text")
     p.set_defaults(func=main, clock=None)
 
 
@@ -57,6 +77,8 @@ def overrides(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     put("driver", "url", args.driver)
     put("controller", "type", args.controller)
     put("controller", "x2d", args.x2d)
+    put("reference", "profile", args.reference)
+    put("reference", "repeat", args.repeat)
     put("loop", "duration", args.duration)
     put("loop", "clock", args.clock)
     put("loop", "require_rt", True if args.require_rt else None)
@@ -76,15 +98,36 @@ def overrides(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
 def main(args: argparse.Namespace) -> int:
     from ecp210.rig.config import load_config
     from ecp210.rig.lab.progress import LiveStatus
+    from ecp210.rig.remote.server import ControlServer
     from ecp210.rig.session import build
 
     cfg = load_config(args.config).with_overrides(**overrides(args))
-    result = build(cfg).run(live=LiveStatus())
+    server = (ControlServer(args.control, allow_remote=args.control_remote)
+              if args.control else None)  # listening (or refused) before the driver opens
+    try:
+        session = build(cfg)
+        changes = server.serve(session) if server is not None else None
+        reference = session.reference
+        result = session.run(live=None if quiet(args) else LiveStatus(), changes=changes)
+    finally:
+        if server is not None:
+            server.close()
     for sig in (signal.SIGINT, signal.SIGTERM):  # the run is over: a late signal (the second
         signal.signal(sig, signal.SIG_IGN)       # of two) must not cut the summary short
-    print("\n".join(result.summary()))
-    if cfg.log.out:
-        print(f"log: {cfg.log.out}")
+    if args.json:
+        print_json({**result.summary_data(), "log": cfg.log.out or None,
+                    **({"control": server.summary()} if server is not None else {})})
+    elif not quiet(args):
+        print("\n".join(result.summary()))
+        if cfg.reference.profile.strip() and reference is not None and len(result.data):
+            from ecp210.rig.lab.metrics import segment_metrics
+
+            for m in segment_metrics(result.ticks, reference.table()):
+                print(m.describe())
+        if server is not None:
+            print(server.summary())
+        if cfg.log.out:
+            print(f"log: {cfg.log.out}")
     if result.exit_code:
         print(f"ecp210: {result.message}", file=sys.stderr)
     return result.exit_code

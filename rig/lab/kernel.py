@@ -11,7 +11,9 @@ with the noise the scenario's seeded generator draws), the controller
 which the progress callback is told how many scenario-ticks are done.
 
 The controllers written as kernels are :data:`KERNEL_TYPES`; the others (state feedback,
-``python:`` classes) have only their Python step and go through the per-run path.
+``python:`` classes) have only their Python step and go through the per-run path, as does a
+``[reference]`` profile (the loop follows the constant setpoint the parameters hold; a single
+run updates them per tick, :func:`ecp210.control.kernel.retarget`).
 :func:`evaluate` is the narrow entry point (a block of scenarios in, metrics out) for the
 sweep, the tuner and a cluster's workers.
 """
@@ -52,9 +54,20 @@ quantum and largest level, the initial state, whether encoder noise is drawn."""
 IO_SIZE = 14
 
 
+def refusal(cfg: Config) -> str:
+    """Why ``cfg`` cannot run in the compiled loop, in one phrase (``""``: it can). The loop
+    follows a constant setpoint only: a ``[reference]`` profile takes the per-run path."""
+    if cfg.controller.type not in KERNEL_TYPES:
+        return (f"[controller] type {cfg.controller.type!r} has no kernel (those with one: "
+                f"{', '.join(KERNEL_TYPES)})")
+    if cfg.reference.profile.strip():
+        return "a [reference] profile (the compiled loop follows a constant setpoint only)"
+    return ""
+
+
 def compiled(cfg: Config) -> bool:
-    """Whether ``cfg``'s controller runs in the compiled loop."""
-    return cfg.controller.type in KERNEL_TYPES
+    """Whether ``cfg`` runs in the compiled loop (:func:`refusal`)."""
+    return not refusal(cfg)
 
 
 def _io(cfg: Config, plant: PlantSettings) -> tuple[np.ndarray, np.ndarray]:
@@ -140,10 +153,8 @@ class _Setup:
         from ecp210.drivers import open_driver
         from ecp210.rig.session import build
 
-        if not compiled(cfg):
-            raise ConfigError(f"compiled sweep: [controller] type {cfg.controller.type!r} has "
-                              f"no kernel (those with one: {', '.join(KERNEL_TYPES)}); use the "
-                              f"per-run path")
+        if why := refusal(cfg):
+            raise ConfigError(f"compiled sweep: {why}; use the per-run path")
         self.period = cfg.loop.period
         self.n_ticks = max(1, round(cfg.loop.duration / self.period))
         self.cfg = cfg = cfg.with_overrides(driver={"url": "sim://"}, loop={"clock": "lockstep"})

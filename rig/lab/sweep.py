@@ -16,8 +16,12 @@ Back ends:
   the only one for PI, PD, state feedback and ``python:`` controllers), blocks in ``jobs``
   worker processes.
 
-A progress bar counts scenario-ticks. :func:`_block` (``(backend, cfg, plants)`` -> metrics
-rows) is the unit of work a block is.
+The scenarios go out in :class:`Block` s, each a pure function of (configuration, block of
+scenarios) -> metrics (:func:`run_block`, the unit of work of a sweep, a tuner and a cluster's
+worker), to an :class:`Executor`: this process (:class:`KernelBlocks`, the default of the
+``kernel`` back end), ``jobs`` local worker processes (:class:`ProcessBlocks`, the default of
+``runs``) or a Dask cluster (:mod:`ecp210.rig.lab.cluster`); the results are gathered by
+scenario index (:func:`gather`). A progress bar counts scenario-ticks.
 """
 
 from __future__ import annotations
@@ -25,19 +29,18 @@ from __future__ import annotations
 import itertools
 import math
 import multiprocessing as mp
-import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, Protocol, TextIO
 
 import numpy as np
 
 from ecp210.errors import ConfigError
 from ecp210.rig.config import Config
-from ecp210.rig.lab.kernel import KERNEL_TYPES, METRICS, compiled, evaluate
+from ecp210.rig.lab.kernel import METRICS, compiled, evaluate, refusal
 from ecp210.sim.settings import Perturbation, PlantSettings
 
 AXES = ("k", "fc", "w1", "m2")
@@ -178,6 +181,71 @@ def run_single(cfg: Config, plants: Sequence[PlantSettings], progress: Any = Non
 
 
 BACKENDS = {"kernel": evaluate, "runs": run_single}
+"""How a block's metrics are computed (:func:`run_block`)."""
+
+
+@dataclass(frozen=True)
+class Block:
+    """Scenarios ``first``, ``first + 1``, ... of a grid (their plants) for one configuration
+    and back end: the unit of work an executor ships (:func:`run_block` of it is a pure
+    function of the block)."""
+
+    backend: str
+    cfg: Config
+    first: int
+    plants: tuple[PlantSettings, ...]
+
+    @property
+    def ticks(self) -> int:
+        """Scenario-ticks of the block (what the progress bar counts)."""
+        return len(self.plants) * max(1, round(self.cfg.loop.duration / self.cfg.loop.period))
+
+
+def run_block(block: Block, progress: Any = None) -> np.ndarray:
+    """Metrics of the block's scenarios (rows, in order; columns :data:`METRICS`)."""
+    return BACKENDS[block.backend](block.cfg, list(block.plants), progress)
+
+
+def split(cfg: Config, grid: Grid, backend: str, size: int) -> list[Block]:
+    """``grid``'s scenarios (plants from ``cfg.plant``) in blocks of ``size`` for ``backend``
+    (``""``: :func:`default_backend`; one ``cfg`` cannot run on: ConfigError)."""
+    backend = check_backend(cfg, backend)
+    if size < 1:
+        raise ConfigError(f"sweep: block = {size}: must be >= 1")
+    plants = grid.plants(cfg.plant)
+    return [Block(backend, cfg, i, tuple(plants[i:i + size])) for i in range(0, len(plants), size)]
+
+
+def gather(blocks: Sequence[Block], results: Sequence[np.ndarray], n: int) -> np.ndarray:
+    """The metrics of ``n`` scenarios from the blocks' results; raises RuntimeError unless
+    every scenario index came back exactly once."""
+    values = np.full((n, len(METRICS)), np.nan)
+    seen = np.zeros(n, dtype=int)
+    for b, r in zip(blocks, results, strict=True):
+        if np.shape(r) != (len(b.plants), len(METRICS)):
+            raise RuntimeError(f"sweep: block at scenario {b.first} returned shape "
+                               f"{np.shape(r)}, not {(len(b.plants), len(METRICS))}")
+        values[b.first:b.first + len(b.plants)] = r
+        seen[b.first:b.first + len(b.plants)] += 1
+    if (seen != 1).any():
+        lost, twice = np.flatnonzero(seen == 0), np.flatnonzero(seen > 1)
+        raise RuntimeError(f"sweep: scenarios {lost.tolist()} missing, {twice.tolist()} "
+                           "more than once")
+    return values
+
+
+class Executor(Protocol):
+    """Maps :func:`run_block` over blocks (:class:`ProcessBlocks` here,
+    :class:`ecp210.rig.lab.cluster.DaskBlocks` on Dask)."""
+
+    label: str
+    """For the progress line, e.g. ``2 jobs``."""
+
+    def map(self, blocks: Sequence[Block], poll: Callable[[int], None]) -> list[np.ndarray]:
+        """The results of the blocks, in their order; ``poll(scenario-ticks done)`` now and
+        then."""
+        ...
+
 
 _counter: Any = None
 
@@ -192,29 +260,107 @@ def _count(n: int) -> None:
         _counter.value += n
 
 
-def _block(args: tuple[str, Config, list[PlantSettings]]) -> np.ndarray:
-    backend, cfg, plants = args
-    return BACKENDS[backend](cfg, plants, _count)
+def _block(block: Block) -> np.ndarray:
+    return run_block(block, _count)
 
 
-def block_metrics(cfg: Config, grid: Grid, start: int, stop: int, *, backend: str = "",
-                  progress: Any = None) -> np.ndarray:
-    """Metrics (rows: scenarios ``start .. stop - 1`` of ``grid`` in C order, columns:
-    :data:`METRICS`) of ``cfg``'s controller, on ``backend`` (default: :func:`default_backend`)
-    in this process. The unit of work a tuner or a cluster's worker runs: its result is the
-    same rows :func:`sweep` computes for those scenarios, bit for bit."""
-    if not 0 <= start <= stop <= grid.size:
-        raise ConfigError(f"sweep block [{start}, {stop}): must lie within the grid's "
-                          f"{grid.size} scenarios")
-    backend = backend or default_backend(cfg)
-    if backend not in BACKENDS:
-        raise ConfigError(f"sweep backend {backend!r}: allowed {', '.join(BACKENDS)}")
-    return BACKENDS[backend](cfg, grid.plants(cfg.plant)[start:stop], progress)
+class KernelBlocks:
+    """Blocks one after the other in this process, each parallel over its scenarios on
+    ``jobs`` threads (the compiled loop's ``prange``): the ``kernel`` back end's executor on
+    one machine."""
+
+    def __init__(self, jobs: int = 2) -> None:
+        if jobs < 1:
+            raise ConfigError(f"sweep: jobs = {jobs}: must be >= 1")
+        self.jobs = jobs
+        self.label = f"{jobs} threads"
+
+    def __enter__(self) -> KernelBlocks:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+    def map(self, blocks: Sequence[Block], poll: Callable[[int], None]) -> list[np.ndarray]:
+        import numba
+
+        numba.set_num_threads(min(self.jobs, numba.config.NUMBA_NUM_THREADS))
+        done = 0
+
+        def count(n: int) -> None:
+            nonlocal done
+            done += n
+            poll(done)
+
+        return [run_block(b, count) for b in blocks]
+
+
+class ProcessBlocks:
+    """Blocks in ``jobs`` forked worker processes of this machine: a pool per :meth:`map`, or
+    one for the whole ``with ProcessBlocks(jobs) as ex:`` block."""
+
+    def __init__(self, jobs: int = 2) -> None:
+        if jobs < 1:
+            raise ConfigError(f"sweep: jobs = {jobs}: must be >= 1")
+        self.jobs = jobs
+        self.label = f"{jobs} jobs"
+        self._pool: tuple[ProcessPoolExecutor, Any] | None = None
+
+    def _open(self) -> tuple[ProcessPoolExecutor, Any]:
+        ctx = mp.get_context("fork")
+        counter = ctx.Value("q", 0)
+        return ProcessPoolExecutor(self.jobs, mp_context=ctx, initializer=_init,
+                                   initargs=(counter,)), counter
+
+    def __enter__(self) -> ProcessBlocks:
+        self._pool = self._open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._pool is not None:
+            self._pool[0].shutdown(cancel_futures=True)
+            self._pool = None
+
+    def map(self, blocks: Sequence[Block], poll: Callable[[int], None]) -> list[np.ndarray]:
+        ex, counter = self._pool or self._open()
+        counter.value = 0
+        try:
+            futures = [ex.submit(_block, b) for b in blocks]
+            pending = set(futures)
+            while pending:
+                _, pending = wait(pending, timeout=0.5)
+                poll(counter.value)
+            return [f.result() for f in futures]
+        except BaseException:  # Ctrl-C: do not run the queued blocks first
+            ex.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
+            raise
+        finally:
+            if self._pool is None:
+                ex.shutdown()
 
 
 def default_backend(cfg: Config) -> str:
-    """``kernel`` when ``cfg``'s controller has one (:data:`KERNEL_TYPES`), else ``runs``."""
+    """``kernel`` when ``cfg`` runs in the compiled loop (a controller of
+    :data:`KERNEL_TYPES`, a constant setpoint), else ``runs``."""
     return "kernel" if compiled(cfg) else "runs"
+
+
+def check_backend(cfg: Config, backend: str) -> str:
+    """``backend`` (``""``: :func:`default_backend`) if ``cfg`` can run on it; ConfigError
+    with one line otherwise."""
+    backend = backend or default_backend(cfg)
+    if backend not in BACKENDS:
+        raise ConfigError(f"sweep backend {backend!r}: allowed {', '.join(BACKENDS)}")
+    if backend == "kernel" and (why := refusal(cfg)):
+        raise ConfigError(f"sweep backend 'kernel': {why}; use --backend runs")
+    return backend
+
+
+def local_executor(backend: str, jobs: int) -> KernelBlocks | ProcessBlocks:
+    """This machine's executor of ``backend``: :class:`KernelBlocks` for ``kernel``,
+    :class:`ProcessBlocks` for ``runs``."""
+    return KernelBlocks(jobs) if backend == "kernel" else ProcessBlocks(jobs)
 
 
 @dataclass
@@ -279,68 +425,27 @@ def load_results(folder: str | Path, grid: Grid, duration: float) -> list[SweepR
 
 
 def sweep(cfg: Config, grid: Grid, *, name: str = "", backend: str = "", jobs: int = 2,
-          block: int = 125, stream: TextIO | None = None) -> SweepResult:
+          block: int = 125, stream: TextIO | None = None,
+          executor: Executor | None = None) -> SweepResult:
     """Run ``cfg``'s controller over every plant of ``grid`` (``cfg.plant`` is the base) in
-    ``jobs`` processes, blocks of ``block`` scenarios; a progress bar on ``stream``."""
-    from ecp210.rig.lab.progress import bar
+    blocks of ``block`` scenarios, on ``executor`` (default: :func:`local_executor` of the
+    back end with ``jobs``); a progress bar on ``stream``."""
+    from ecp210.rig.lab.progress import ProgressLine
 
-    backend = backend or default_backend(cfg)
-    if backend not in BACKENDS:
-        raise ConfigError(f"sweep backend {backend!r}: allowed {', '.join(BACKENDS)}")
-    if backend == "kernel" and not compiled(cfg):
-        raise ConfigError(f"sweep backend 'kernel': [controller] type {cfg.controller.type!r} "
-                          f"has no kernel (those with one: {', '.join(KERNEL_TYPES)}); use "
-                          f"--backend runs")
+    backend = check_backend(cfg, backend)
     if jobs < 1 or block < 1:
         raise ConfigError(f"sweep: jobs = {jobs}, block = {block}: must be >= 1")
-    stream = stream if stream is not None else sys.stderr
-    plants = grid.plants(cfg.plant)
-    blocks = [plants[i:i + block] for i in range(0, len(plants), block)]
-    total = len(plants) * max(1, round(cfg.loop.duration / cfg.loop.period))
+    executor = executor if executor is not None else local_executor(backend, jobs)
+    blocks = split(cfg, grid, backend, block)
+    bar = ProgressLine(sum(b.ticks for b in blocks), stream)
+    text = f"{name} {grid.size} scenarios ({backend}, {executor.label})"
     w0 = time.perf_counter()
-    tty = stream.isatty()
-    shown = -1
-
-    def show(done: int, more: bool) -> None:
-        nonlocal shown
-        if not tty and (10 * done) // total == shown and more:
-            return
-        shown = (10 * done) // total
-        el = time.perf_counter() - w0
-        eta = el * (total - done) / done if done else math.nan
-        line = (f"{bar(done / total)} {100 * done / total:3.0f}%  {name} {len(plants)} "
-                f"scenarios ({backend}, {jobs} {'threads' if backend == 'kernel' else 'jobs'})"
-                f"  {el:6.1f} s  eta {eta:6.1f} s ")
-        stream.write("\r" + line if tty else line + "\n")
-        stream.flush()
-
-    if backend == "kernel":  # in this process, parallel over scenarios on `jobs` threads
-        import numba
-
-        numba.set_num_threads(min(jobs, numba.config.NUMBA_NUM_THREADS))
-        done = 0
-
-        def count(n: int) -> None:
-            nonlocal done
-            done += n
-            show(done, done < total)
-
-        values = np.concatenate([evaluate(cfg, b, count) for b in blocks])
-    else:
-        counter = mp.get_context("fork").Value("q", 0)
-        with ProcessPoolExecutor(jobs, mp_context=mp.get_context("fork"), initializer=_init,
-                                 initargs=(counter,)) as ex:
-            futures = [ex.submit(_block, (backend, cfg, b)) for b in blocks]
-            pending = set(futures)
-            while pending:
-                _, pending = wait(pending, timeout=0.5)
-                show(counter.value, bool(pending))
-            values = np.concatenate([f.result() for f in futures])
-    wall = time.perf_counter() - w0
-    if tty:
-        stream.write("\n")
-    return SweepResult(name, grid, values.reshape(*grid.shape, len(METRICS)), wall, backend,
-                       cfg.loop.duration)
+    results = executor.map(blocks, lambda done: bar.update(done, text))
+    bar.update(bar.total, text, final=True)
+    bar.close()
+    values = gather(blocks, results, grid.size)
+    return SweepResult(name, grid, values.reshape(*grid.shape, len(METRICS)),
+                       time.perf_counter() - w0, backend, cfg.loop.duration)
 
 
 def _worst(a: np.ndarray, keep: tuple[int, int]) -> np.ndarray:
