@@ -40,11 +40,22 @@ class SafetySupervisor:
     """Latching limits on what the rig is told to do; ``filter`` returns the force to write."""
 
     def __init__(self, settings: SafetySettings, max_missed: int = 20) -> None:
-        self.settings = settings
+        self._settings = settings
         self.max_missed = max_missed
         self.limits = limits(settings)
         """``[safety]`` as the kernel :func:`check` takes it."""
         self.reset()
+
+    @property
+    def settings(self) -> SafetySettings:
+        """``[safety]`` of the run; setting it (a live change at a tick boundary) writes the
+        new limits into :attr:`limits` in place."""
+        return self._settings
+
+    @settings.setter
+    def settings(self, settings: SafetySettings) -> None:
+        self._settings = settings
+        self.limits[:] = limits(settings)
 
     def reset(self) -> None:
         """Clear the latch and the counters (a new run)."""

@@ -33,7 +33,9 @@ def imports(path: Path) -> set[str]:
 
 @pytest.mark.parametrize("folder", sorted(ALLOWED))
 def test_each_layer_imports_only_what_is_below_it(folder: str) -> None:
-    facade = {ROOT / "ecp210" / "__main__.py"}  # the command line: rig on purpose
+    # the command line, and jit.warm() (a short sweep and a run compile every kernel): rig
+    # on purpose, imported inside the function
+    facade = {ROOT / "ecp210" / "__main__.py", ROOT / "ecp210" / "jit.py"}
     bad = {f"{p.relative_to(ROOT)}: {m}" for p in (ROOT / folder).rglob("*.py")
            if p not in facade for m in imports(p) if not ALLOWED[folder](m)}
     assert not bad, sorted(bad)
