@@ -92,6 +92,23 @@ def test_controllers_without_a_kernel_take_the_per_run_path() -> None:
     assert sweep(cfg, Grid.make((2, 1, 1, 1))).backend == "runs"
 
 
+
+def test_a_reference_profile_takes_the_per_run_path() -> None:
+    """The compiled loop follows a constant setpoint: a [reference] profile is swept per run
+    (measured against where it ends) and refused by the kernel with one line."""
+    cfg = experiment_config(EXPERIMENTS[0], VARIANTS["smc-hinf-printed"], 1.0).with_overrides(
+        reference={"profile": "0.005@0.5, 0.01@0.5"})
+    with pytest.raises(ConfigError, match=r"\[reference\] profile.*--backend runs") as err:
+        sweep(cfg, Grid.make((1, 1, 1, 1)), backend="kernel")
+    assert "\n" not in str(err.value)
+    grid = Grid.make((1, 1, 1, 1))
+    res = sweep(cfg, grid)
+    assert res.backend == "runs"
+    want = run_sil(cfg.with_overrides(plant=grid.plants(cfg.plant)[0].to_dict())).metrics()
+    assert res.metric("steady_error").item() == want.steady_error
+    assert res.metric("settle_time").item() == want.settle_time
+
+
 _UNCOMPILED = """
 import json, sys
 from ecp210.rig.lab.experiment import EXPERIMENTS, VARIANTS, experiment_config
