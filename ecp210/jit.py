@@ -12,8 +12,8 @@ second. Compiling all of them takes about half a minute of CPU.
 - ``compile`` (default): compiled (from the cache once it is there);
 - ``auto`` (``ecp210 run``'s default): compiled if the cache holds this version's kernels,
   else the same functions run as Python for this process -- a single run's tick costs no
-  more that way -- while ``python -m ecp210.jit`` compiles them in the background, so the
-  next process finds them cached;
+  more that way -- while ``python -m ecp210.rig.lab.warm`` compiles them in the background,
+  so the next process finds them cached;
 - ``python``: uncompiled, as ``NUMBA_DISABLE_JIT=1`` (debugging, coverage).
 """
 
@@ -48,7 +48,8 @@ def _stamp() -> str:
 
 
 def marker() -> Path:
-    """The file that says this version's kernels are in the cache (written by :func:`warm`)."""
+    """The file that says this version's kernels are in the cache (written by
+    ``ecp210.rig.lab.warm``)."""
     base = os.environ.get("NUMBA_CACHE_DIR")
     folder = Path(base) if base else Path(__file__).resolve().parent / "__pycache__"
     if not base and not os.access(folder.parent, os.W_OK):
@@ -73,15 +74,20 @@ def _choose() -> bool:
     return False
 
 
+WARM = "ecp210.rig.lab.warm"
+"""The module that compiles every kernel and writes the :func:`marker` (run as ``-m``)."""
+
+
 def _compile_in_background(done: Path) -> None:
-    """Start ``python -m ecp210.jit`` detached, unless one started in the last 10 minutes."""
+    """Start ``python -m ecp210.rig.lab.warm`` detached, unless one started in the last 10
+    minutes."""
     lock = done.with_suffix(".lock")
     try:
         lock.parent.mkdir(parents=True, exist_ok=True)
         if lock.exists() and time.time() - lock.stat().st_mtime < 600.0:
             return
         lock.write_text(str(os.getpid()), encoding="utf-8")
-        subprocess.Popen([sys.executable, "-m", "ecp210.jit"], stdin=subprocess.DEVNULL,
+        subprocess.Popen([sys.executable, "-m", WARM], stdin=subprocess.DEVNULL,
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                          start_new_session=True, env={**os.environ, "ECP210_JIT": "compile"})
     except OSError:  # no place to write: the next process compiles in the foreground
@@ -104,7 +110,7 @@ parallel_kernel: Any = numba.njit(cache=True, nogil=True, parallel=True) if COMP
 
 prange: Any = numba.prange if COMPILED else range
 
-__all__ = ["COMPILED", "kernel", "larger", "parallel_kernel", "prange", "smaller", "warm"]
+__all__ = ["COMPILED", "kernel", "larger", "marker", "parallel_kernel", "prange", "smaller"]
 
 
 @kernel
@@ -117,30 +123,3 @@ def smaller(a: float, b: float) -> float:
 def larger(a: float, b: float) -> float:
     """``max(a, b)`` as Python's: ``a`` on ties and when either is NaN but ``b > a``."""
     return b if b > a else a
-
-
-def warm() -> Path:
-    """Compile (or load) every kernel by running a short sweep of the paper's configuration
-    (exact and substep plants, noise, each sliding controller) and a single run; then write
-    the :func:`marker`. Returns it."""
-    from ecp210.rig.config import load_config
-    from ecp210.rig.lab.experiment import run_sil
-    from ecp210.rig.lab.kernel import trajectories
-    from ecp210.sim.settings import EncoderSettings
-
-    cfg = load_config("paper").with_overrides(loop={"duration": 0.05}, log={"out": ""},
-                                              controller={"warmup": 0.0})
-    p = cfg.plant
-    trajectories(cfg, [p, p.replace(integrator="substep"),
-                       p.replace(encoder=EncoderSettings(noise=1e-6))])
-    run_sil(cfg)
-    done = marker()
-    done.parent.mkdir(parents=True, exist_ok=True)
-    done.write_text(f"compiled {time.strftime('%Y-%m-%d %H:%M:%S')}\n", encoding="utf-8")
-    done.with_suffix(".lock").unlink(missing_ok=True)
-    return done
-
-
-if __name__ == "__main__":
-    if COMPILED:
-        print(f"kernels compiled and cached: {warm()}")
