@@ -109,6 +109,17 @@ class _Base:
         self.observer.ob = self.state[:kernel.OBS_STATE]
         self._sig = np.zeros(kernel.SIGNALS)
 
+    def _load(self, law: bool = True) -> None:
+        """Run one tick on a scratch copy: the kernels are loaded (or compiled) at
+        construction, never by a run's first tick (a real-time watchdog is running then);
+        ``law``: the controller's law is a kernel too."""
+        st = self.state.copy()
+        kernel.controller_reset(st, self.params, self.x1d, self.x2d)
+        if law:
+            kernel.controller_step(st, self.params, 0.0, self.x1d, self.x2d, 0.0,
+                                   self._sig.copy())
+        kernel.tick(st, self.params, self.period, self.x1d, self.x2d, self.period)
+
     def reset(self, sample: Sample) -> None:
         """Observer start from this sample; integrators and warm-up restart at the next step."""
         kernel.controller_reset(self.state, self.params, sample.x1, sample.x2)
@@ -143,11 +154,13 @@ class SlidingModeController(_Base):
         prm[kernel.G1:kernel.G1 + 4] = gain
         prm[[kernel.KI3, kernel.I3_ZONE, kernel.I3_VMAX, kernel.S0_LITERAL, kernel.LAW]] = (
             ki3, c.i3_zone, c.i3_vmax, surface.s0 == "paper-literal", kernel.SLIDING_LAW)
+        self._load()
 
     def step(self, t: float, sample: Sample) -> Output:
         """One tick of (44), (14), (42), (16) and (15)."""
         sig = self._sig
-        u = kernel.sliding_step(self.state, self.params, t, sample.x1, sample.x2, sample.t, sig)
+        u = kernel.controller_step(self.state, self.params, t, sample.x1, sample.x2, sample.t,
+                                   sig)
         signals = tuple(sig.tolist())
         return Output(u, signals, signals[3], signals[5])
 
@@ -176,11 +189,13 @@ class PIDController(_Base):
         prm[[kernel.KD, kernel.CART1, kernel.WITH_D, kernel.LAW]] = (
             kd, name in ("pd1", "pid1"), with_d, kernel.PID_LAW)
         self._n = len(self.fields)
+        self._load()
 
     def step(self, t: float, sample: Sample) -> Output:
         """One PI / PD / PID tick."""
         sig = self._sig
-        u = kernel.pid_step(self.state, self.params, t, sample.x1, sample.x2, sample.t, sig)
+        u = kernel.controller_step(self.state, self.params, t, sample.x1, sample.x2, sample.t,
+                                   sig)
         signals = tuple(sig[:self._n].tolist())
         return Output(u, signals, signals[3], signals[5])
 
@@ -209,6 +224,7 @@ class StateFeedbackController(_Base):
         self.z = self.q3_prev = 0.0
         self.winding = False
         self.design = Design(self.observer.conditions, None, None)
+        self._load(law=False)
 
     def reset(self, sample: Sample) -> None:
         super().reset(sample)

@@ -317,6 +317,7 @@ class DriverBase(ABC):
         self._npc = info.newtons_per_count
         self._limit = info.force_limit
         self._max_counts = min(COUNTS_MAX, math.floor(info.force_limit / self._npc))
+        dac_counts(0.0, self._npc, self._max_counts)  # loaded now, not by the first write
         self.info = info
         return info
 

@@ -40,6 +40,7 @@ class Firmware:
         """The plant advances in steps of this length (s): the rig's internal sample period."""
         self.plant = Plant(plant)
         """The mechanics behind the box."""
+        self.plant.prepare(quantum)  # its one-time work now, not at the first command
         self.encoder = Encoder(plant.encoder)
         self.actuator = Actuator(plant.actuator)
         act = plant.actuator

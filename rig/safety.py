@@ -44,6 +44,7 @@ class SafetySupervisor:
         self.max_missed = max_missed
         self.limits = limits(settings)
         """``[safety]`` as the kernel :func:`check` takes it."""
+        check(self.limits, 0.0, 0.0, 0.0, False, False, 0.0, 0.0, 0.0, 0.0, False)  # load it
         self.reset()
 
     def reset(self) -> None:

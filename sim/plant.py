@@ -70,6 +70,8 @@ class Plant:
         if fl is None:
             exact = self.settings.integrator == "exact"
             fl = self._flows[dt] = flows(self.params, dt) if exact else _NO_FLOWS
+            st = self.state  # and the kernel loaded (or compiled) now, not at the first step
+            advance(st.x1, st.v1, st.x2, st.v2, st.t, 0.0, dt, self.params, fl)
         return fl
 
     def step(self, u: float, dt: float) -> None:

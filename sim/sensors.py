@@ -23,6 +23,7 @@ class Encoder:
         self.counts_per_m2 = settings.counts_per_m2
         self._noise = settings.noise
         self._rng = random.Random(settings.seed)
+        nearest(0.0)  # the kernel loaded now, not by the first sample
 
     def reset(self) -> None:
         """Restart the noise sequence from the seed."""
@@ -73,6 +74,7 @@ class Actuator:
         self._q = settings.newtons_per_count
         self._max_counts = (math.floor(settings.force_limit / self._q * (1.0 + 1e-12))
                             if self._q > 0.0 else 0)
+        actuate(0.0, self._limit, self._q, float(self._max_counts))  # loaded now
 
     def force(self, u: Any) -> float:
         """Force (N) actually applied for the command ``u`` (N)."""
