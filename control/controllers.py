@@ -148,6 +148,17 @@ class _Base:
     v = property(lambda self: self.sp.v, doc="the setpoint's velocity (m/s)")
     a = property(lambda self: self.sp.a, doc="the setpoint's acceleration (m/s²)")
 
+    def _load(self, law: bool = True) -> None:
+        """Run one tick and a retarget on scratch copies: the kernels are loaded (or compiled)
+        at construction, never by a run's first tick (a real-time watchdog is running then);
+        ``law``: the controller's law is a kernel too."""
+        st, prm, sp = self.state.copy(), self.params.copy(), self.sp
+        kernel.controller_reset(st, prm, sp.x1d, sp.x2d)
+        kernel.retarget(st, prm, sp.x1d, sp.x2d, sp.v, sp.a)
+        if law:
+            kernel.controller_step(st, prm, 0.0, sp.x1d, sp.x2d, 0.0, self._sig.copy())
+        kernel.tick(st, prm, self.period, sp.x1d, sp.x2d, self.period)
+
     def reset(self, sample: Sample) -> None:
         """Observer start from this sample; integrators and warm-up restart at the next step."""
         self.retarget(self.reference.at(0.0))
@@ -214,6 +225,7 @@ class SlidingModeController(_Base):
         prm[kernel.G1:kernel.G1 + 4] = gain
         prm[[kernel.S0_LITERAL, kernel.LAW]] = (surface.s0 == "paper-literal",
                                                 kernel.SLIDING_LAW)
+        self._load()
 
     def _gains(self, law: SlidingLaw, c: ControllerSettings, prm: np.ndarray) -> np.ndarray:
         """``prm`` with the law's entries and the integral on q3 of ``c`` written."""
@@ -242,7 +254,8 @@ class SlidingModeController(_Base):
         """One tick of (44), (14), (42), (16) and (15)."""
         self._follow(t)
         sig = self._sig
-        u = kernel.sliding_step(self.state, self.params, t, sample.x1, sample.x2, sample.t, sig)
+        u = kernel.controller_step(self.state, self.params, t, sample.x1, sample.x2, sample.t,
+                                   sig)
         signals = tuple(sig.tolist())
         v = self.sp.v
         return Output(u, signals, signals[3] + v, signals[5] + v)
@@ -268,6 +281,7 @@ class PIDController(_Base):
         self.params[[kernel.CART1, kernel.WITH_D, kernel.LAW]] = (
             name in ("pd1", "pid1"), with_d, kernel.PID_LAW)
         self._n = len(self.fields)
+        self._load()
 
     def _gains(self, c: ControllerSettings, prm: np.ndarray) -> PI:
         """The PI of ``c``'s kp, ki, umax (checked), written into ``prm`` with kd."""
@@ -299,7 +313,8 @@ class PIDController(_Base):
         """One PI / PD / PID tick."""
         self._follow(t)
         sig = self._sig
-        u = kernel.pid_step(self.state, self.params, t, sample.x1, sample.x2, sample.t, sig)
+        u = kernel.controller_step(self.state, self.params, t, sample.x1, sample.x2, sample.t,
+                                   sig)
         signals = tuple(sig[:self._n].tolist())
         v = self.sp.v
         return Output(u, signals, signals[3] + v, signals[5] + v)
@@ -327,6 +342,7 @@ class StateFeedbackController(_Base):
         self.z = self.q3_prev = 0.0
         self.winding = False
         self.design = Design(self.observer.conditions, None, None)
+        self._load(law=False)
 
     def _design(self, c: ControllerSettings) -> StateFeedbackDesign:
         return state_feedback_design(
