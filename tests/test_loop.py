@@ -169,7 +169,11 @@ def test_require_rt_fails_when_a_knob_is_refused(monkeypatch: pytest.MonkeyPatch
     monkeypatch.setattr(os, "sched_setscheduler", refuse)
     lp = config().loop.replace(mlock=False, gc="keep")
     st = apply_rt(lp)  # not required: reported, not fatal
-    assert [k.name for k in st.missing] == ["SCHED_FIFO"] and "NOT applied" in st.summary()
+    # the same refusal reaches any thread an earlier test left in this process (a library's
+    # worker pool): those are reported as "helper threads", nothing else is missing
+    missing = [k.name for k in st.missing]
+    assert missing[0] == "SCHED_FIFO" and set(missing) <= {"SCHED_FIFO", "helper threads"}
+    assert "NOT applied" in st.summary()
     st.restore()
     with pytest.raises(RealTimeError, match="SCHED_FIFO"):
         apply_rt(lp.replace(require_rt=True))
