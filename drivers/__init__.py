@@ -7,8 +7,9 @@
     sim://?lockstep=0                            the same plant advanced by the wall clock
     serial:///dev/ttyUSB0?baud=1000000&timeout=0.005
     serial:///dev/ttyUSB0?stream=1               the box streams on its timer (protocol v2)
-    can://socketcan/can0?bitrate=1000000         any python-can interface / channel
-    can://virtual/rig   can://slcan//dev/ttyACM0
+    can://socketcan/can0?bitrate=1000000         any python-can interface / channel, its options
+    can://virtual/rig   can://slcan//dev/ttyACM0   can://?config=default (python-can's config)
+    can://socketcan/can0?stream=1&base_id=0x110  the box streams (protocol v2); its base id
     quanser://0?board=q8_usb                     a Quanser HIL board (the Quanser SDK's Python API)
     nidaqmx://Dev1?enable=port0/line0            an NI-DAQmx card (pip install 'ecp210[nidaqmx]')
 
@@ -43,8 +44,9 @@ BACKENDS: dict[str, tuple[str, str]] = {
 URL_FORMS: dict[str, str] = {
     "sim": "sim://[?lockstep=1|0]",
     "serial": "serial:///dev/ttyUSB0[?baud=1000000&timeout=0.005&stream=0|1]",
-    "can": "can://<interface>/<channel>[?bitrate=1000000] (e.g. can://socketcan/can0, "
-           "can://virtual/rig, can://slcan//dev/ttyACM0)",
+    "can": "can://<interface>/<channel>[?bitrate=1000000&stream=0|1&base_id=0x110&<python-can "
+           "keyword>=...&config=default|PATH&section=NAME] (e.g. can://socketcan/can0, "
+           "can://virtual/rig, can://slcan//dev/ttyACM0, can://?config=default)",
     "quanser": "quanser://<board id>[?board=q8_usb&enc1=0&enc2=1&ao=0&n_per_v=5.25&v_max=10]",
     "nidaqmx": "nidaqmx://<device>[?ctr1=ctr0&ctr2=ctr1&ao=ao0&enable=port0/line0&n_per_v=5.25]",
 }
@@ -123,7 +125,7 @@ def open_driver(url: str, *, settings: DriverSettings | None = None, period: flo
             f"{takes})")
     allowed = {**{k: "" for k in COMMON_OPTIONS}, **cls.options}
     unknown = sorted(set(options) - set(allowed))
-    if unknown:
+    if unknown and not cls.checks_options:
         raise DriverConfigError(
             f"driver URL {url!r}: unknown option {unknown[0]!r}; allowed: "
             f"{', '.join(sorted(allowed))} (expected {cls.url_form})")

@@ -236,6 +236,9 @@ class DriverBase(ABC):
     """The expected URL shape, quoted in error messages."""
     options: ClassVar[dict[str, str]] = {}
     """URL query options accepted by this backend -> one-line description."""
+    checks_options: ClassVar[bool] = False
+    """True: ``from_url`` checks the query itself (the options ``can://`` takes depend on
+    the python-can interface); else ``open_driver`` refuses any option not in :attr:`options`."""
     backend_options: ClassVar[tuple[str, ...]] = ()
     """Keywords of ``open_driver`` that only this backend takes (``sim://``: plant, lockstep)."""
     lockstep: bool = False

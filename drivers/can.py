@@ -1,56 +1,215 @@
-"""``can://INTERFACE/CHANNEL?bitrate=…``: the interface box on a CAN bus (``ecp210.dbc``).
+"""``can://INTERFACE/CHANNEL?bitrate=…&stream=0|1&base_id=0x110``: the interface box on a CAN
+bus (``ecp210.dbc``, ``docs/protocol.md`` sections 4 and 7).
 
 Any python-can interface: ``can://socketcan/can0``, ``can://virtual/rig`` (in-process),
 ``can://slcan//dev/ttyACM0`` (the channel is everything after the interface's slash; slcan uses
-:class:`~ecp210.drivers.slcan.BufferedSlcanBus`, python-can's slcan with a faster reader). Same
-semantics as the serial backend: :meth:`read` sends POLL and waits for SAMPLE + STATUS echoing
-its seq; :meth:`write` sends CMD. A pair whose check byte is wrong counts as a CRC error.
+:class:`~ecp210.drivers.slcan.BufferedSlcanBus`, python-can's slcan with a faster reader).
+
+Polled (``stream=0``, the default, protocol 1): :meth:`read` sends POLL and waits for SAMPLE +
+STATUS echoing its seq; :meth:`write` sends CMD. Streamed (``stream=1``, protocol 2): after the
+handshake the box is sent STREAM at the control period and sends TICK + TICK_STATUS on its own
+timer; the driver offers the hardware clock (:class:`~ecp210.drivers.boxstream.BoxStream`, the
+same host side as ``serial://...?stream=1``). A pair whose check byte is wrong counts as a CRC
+error.
+
+Options besides ecp210's (``stream``, ``base_id``): python-can's own keywords (``bitrate``,
+``data_bitrate``, ``fd``, ``receive_own_messages``) and the named keywords of the interface's
+bus class (``tty_baudrate`` for slcan, ``local_loopback`` for socketcan, ...), typed from their
+defaults; ``config=default`` (python-can's config files and ``CAN_*`` environment variables,
+``can.util.load_config``) or ``config=PATH`` reads the rest, from section ``section=NAME``
+(default ``default``), so ``can://?config=default`` takes interface and channel from there too;
+the URL's values win. Anything else is refused with the list of what is allowed. An interface
+whose vendor library is missing (``can://kvaser/0``, ``can://neovi/1``) is one line saying what
+to install (:class:`~ecp210.errors.MissingSdkError`, exit 2).
 """
 
 from __future__ import annotations
 
 import contextlib
+import inspect
+import logging
+import os
 import time
+from collections.abc import Iterator
 from typing import Any, ClassVar
 
 import can
+from can.exceptions import CanInterfaceNotImplementedError
+from can.interface import _get_class_for_interface
 
-from ecp210.drivers import URL_FORMS, parse_option
+from ecp210.drivers import COMMON_OPTIONS, URL_FORMS, parse_option
 from ecp210.drivers.base import DriverBase, RawSample, RigInfo, Status
+from ecp210.drivers.boxstream import BoxStream, TickFields, stream_period_us
 from ecp210.drivers.canmsg import CanCodec
-from ecp210.drivers.protocol import FAULT_CODES, PROTOCOL_VERSION, Unwrap
+from ecp210.drivers.protocol import FAULT_CODES, PROTOCOL_STREAM, PROTOCOL_VERSION, Unwrap
 from ecp210.drivers.serial import HANDSHAKE_TIMEOUT, HANDSHAKE_TRIES, check_port
 from ecp210.drivers.settings import DriverSettings
 from ecp210.drivers.slcan import BufferedSlcanBus
-from ecp210.errors import DriverConfigError, DriverError, DriverInitializationError, ProtocolError
+from ecp210.errors import (
+    ConfigError,
+    DriverConfigError,
+    DriverError,
+    DriverInitializationError,
+    MissingSdkError,
+    ProtocolError,
+)
 
-SLCAN_OPTIONS = {"tty_baudrate": int, "sleep_after_open": float}
+OWN_OPTIONS = {"stream": "1 = the box streams samples on its timer (protocol 2, hardware clock); "
+                         "0 = poll every tick (protocol 1, the default)",
+               "base_id": "the box's base id (0x110 default; every id is base + offset)",
+               "config": "default (python-can's config files and CAN_* variables) or a path",
+               "section": "section of the python-can config file (default: default)"}
+"""ecp210's own ``can://`` options."""
+PYTHON_CAN_OPTIONS: dict[str, type] = {"bitrate": int, "data_bitrate": int, "fd": bool,
+                                       "receive_own_messages": bool}
+"""python-can keywords every interface is given (those that do not use one ignore it)."""
+NOT_OPTIONS = {"self", "channel", "interface", "bustype", "can_filters", "kwargs", "context",
+               "config"}
+"""Bus keywords a URL cannot set (the driver sets them, or they are not values)."""
+SDK_HINTS = {
+    "kvaser": "Kvaser's CANlib (the Kvaser drivers and SDK from kvaser.com)",
+    "neovi": "python-ics: pip install 'python-can[neovi]'",
+    "pcan": "PEAK's PCAN-Basic library (peak-system.com; libpcanbasic on Linux)",
+    "vector": "Vector's XL Driver Library (Windows)",
+    "ixxat": "HMS IXXAT's VCI driver",
+    "nican": "NI-CAN (Windows)",
+    "nixnet": "NI-XNET and nixnet: pip install 'python-can[nixnet]'",
+    "cantact": "cantact: pip install 'python-can[cantact]'",
+    "gs_usb": "gs_usb: pip install 'python-can[gs-usb]'",
+    "etas": "ETAS's ECI/BOA driver",
+}
+"""What to install for interfaces that need a vendor library."""
 
 
-class CanDriver(DriverBase):
+@contextlib.contextmanager
+def _quiet_python_can() -> Iterator[None]:
+    """python-can's backends log warnings on import when their library is missing ("Kvaser
+    canlib is unavailable."): the driver says that once, in its own one line."""
+    log = logging.getLogger("can")
+    level = log.level
+    log.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        log.setLevel(level)
+
+
+def missing_sdk(url: str, interface: str, exc: BaseException) -> MissingSdkError:
+    """The one line for an interface whose vendor library is not there."""
+    what = SDK_HINTS.get(interface, "its vendor library")
+    return MissingSdkError(f"driver URL {url!r}: python-can's {interface} interface cannot "
+                           f"load: {what} is not installed ({exc})")
+
+
+def bus_class(url: str, interface: str) -> type[can.BusABC]:
+    """python-can's bus class of ``interface`` (imported: its options come from its
+    signature)."""
+    if interface not in can.interfaces.VALID_INTERFACES:
+        raise DriverConfigError(
+            f"driver URL {url!r}: unknown python-can interface {interface!r}; one of "
+            f"{', '.join(sorted(can.interfaces.VALID_INTERFACES))}")
+    try:
+        with _quiet_python_can():
+            return _get_class_for_interface(interface)
+    except CanInterfaceNotImplementedError as exc:
+        raise missing_sdk(url, interface, exc) from None
+
+
+def interface_options(cls: type[can.BusABC]) -> dict[str, type | None]:
+    """The named keywords of a bus class -> the type of their default (None: untyped, cast
+    as python-can casts its config file's strings)."""
+    out: dict[str, type | None] = {}
+    for name, p in inspect.signature(cls.__init__).parameters.items():
+        if name in NOT_OPTIONS or name in COMMON_OPTIONS or p.kind in (p.VAR_KEYWORD,
+                                                                       p.VAR_POSITIONAL):
+            continue
+        d = p.default
+        out[name] = type(d) if isinstance(d, bool | int | float) else None
+    return out
+
+
+def bus_options(url: str, interface: str, options: dict[str, str]) -> dict[str, Any]:
+    """The URL's python-can options, typed; an unknown one is a one-line DriverConfigError
+    listing what ``interface`` takes."""
+    own = interface_options(bus_class(url, interface))
+    allowed = {**dict.fromkeys(own), **PYTHON_CAN_OPTIONS, **own}
+    kwargs: dict[str, Any] = {}
+    for key, value in options.items():
+        if key not in allowed:
+            names = sorted({*allowed, *OWN_OPTIONS, *COMMON_OPTIONS})
+            raise DriverConfigError(
+                f"driver URL {url!r}: unknown option {key!r} for python-can's {interface} "
+                f"interface; allowed: {', '.join(names)} (expected {URL_FORMS['can']})")
+        typ = allowed[key]
+        if typ is None:
+            kwargs[key] = can.util.cast_from_string(value)
+        elif typ is int:
+            kwargs[key] = parse_int(url, key, value)
+        else:
+            kwargs[key] = parse_option(url, key, value, typ)
+    return kwargs
+
+
+def parse_int(url: str, key: str, value: str) -> int:
+    """An integer option, decimal or 0x-hex."""
+    try:
+        return int(value, 0)
+    except ValueError:
+        raise DriverConfigError(f"driver URL {url!r}: option {key}={value!r}: must be an "
+                                "integer (decimal or 0x...)") from None
+
+
+def file_config(url: str, source: str, section: str, given: dict[str, Any]) -> dict[str, Any]:
+    """python-can's configuration (``can.util.load_config``: ``given``, then the ``CAN_*``
+    environment variables, then the file(s), section ``section`` before ``default``)."""
+    path = None if source == "default" else os.path.expanduser(source)
+    if path is not None and not os.path.isfile(path):
+        raise DriverConfigError(f"driver URL {url!r}: config={source!r}: no such file; "
+                                "allowed: default (python-can's own files) or a file's path")
+    try:
+        return dict(can.util.load_config(path=path, config=given, context=section))
+    except CanInterfaceNotImplementedError:
+        raise DriverConfigError(
+            f"driver URL {url!r}: no python-can interface in the URL or in config={source!r} "
+            f"[{section}]; expected {URL_FORMS['can']}") from None
+    except (ValueError, TypeError) as exc:
+        raise DriverConfigError(f"driver URL {url!r}: config={source!r}: {exc}") from None
+
+
+class CanDriver(DriverBase, BoxStream):
     """Host side of the CAN protocol; see the module docstring."""
 
     scheme = "can"
     url_form = URL_FORMS["can"]
     options: ClassVar[dict[str, str]] = {
-        "bitrate": "CAN bit rate (bit/s), passed to python-can",
-        "tty_baudrate": "slcan only: serial rate to the adapter",
-        "sleep_after_open": "slcan only: wait after opening the adapter (s)",
-    }
+        **OWN_OPTIONS, "bitrate": "CAN bit rate (bit/s)",
+        "data_bitrate": "CAN FD data phase bit rate (bit/s)", "fd": "CAN FD (0/1)",
+        "receive_own_messages": "python-can: also receive what this bus sends (0/1)"}
+    checks_options = True
 
     def __init__(self, url: str, settings: DriverSettings | None = None, period: float = 1e-3,
                  interface: str = "virtual", channel: str = "rig",
-                 bus_kwargs: dict[str, Any] | None = None) -> None:
+                 bus_kwargs: dict[str, Any] | None = None, *, stream: bool = False,
+                 base_id: int | None = None) -> None:
         super().__init__(url, settings, period)
         self.interface = interface
         self.channel = channel
         self.bus_kwargs = bus_kwargs or {}
-        self.codec = CanCodec()
-        """The last FAULT: (code name, info)."""
+        self.stream = stream
+        self.version = PROTOCOL_STREAM if stream else PROTOCOL_VERSION
+        """The protocol version asked for in HELLO."""
+        self.clocks = ("hardware", "realtime") if stream else ("realtime",)
+        try:
+            self.codec = CanCodec(base_id)
+        except ConfigError as exc:
+            raise DriverConfigError(f"driver URL {url!r}: {exc}") from None
         self._bus: can.BusABC | None = None
         self._poll_seq = 0
         self._cmd_seq = 0
         self._time = Unwrap(24)
+        self._stream_init()
+        self._half: tuple[dict[str, Any], bytes] | None = None
+        """A TICK whose TICK_STATUS has not come yet."""
         ids = self.codec.ids
         self._id_sample, self._id_status, self._id_fault = (ids["SAMPLE"], ids["STATUS"],
                                                             ids["FAULT"])
@@ -58,24 +217,28 @@ class CanDriver(DriverBase):
     @classmethod
     def from_url(cls, url: str, location: str, options: dict[str, str], *,
                  settings: DriverSettings, period: float) -> CanDriver:
+        options = dict(options)
+        own = {k: options.pop(k) for k in OWN_OPTIONS if k in options}
         interface, _, channel = location.partition("/")
+        if "section" in own and "config" not in own:
+            raise DriverConfigError(f"driver URL {url!r}: section= names a section of "
+                                    "python-can's config file: give config= too")
+        from_file: dict[str, Any] = {}
+        if "config" in own:
+            given = {k: v for k, v in (("interface", interface), ("channel", channel)) if v}
+            from_file = file_config(url, own["config"], own.get("section", "default"), given)
+            interface = from_file.pop("interface")
+            channel = from_file.pop("channel", None) or channel
         if not interface or not channel:
             raise DriverConfigError(
                 f"driver URL {url!r}: needs an interface and a channel; expected {cls.url_form}")
-        if interface not in can.interfaces.VALID_INTERFACES:
-            raise DriverConfigError(
-                f"driver URL {url!r}: unknown python-can interface {interface!r}; one of "
-                f"{', '.join(sorted(can.interfaces.VALID_INTERFACES))}")
-        kwargs: dict[str, Any] = {}
-        if "bitrate" in options:
-            kwargs["bitrate"] = parse_option(url, "bitrate", options["bitrate"], int)
-        for key, typ in SLCAN_OPTIONS.items():
-            if key in options:
-                if interface != "slcan":
-                    raise DriverConfigError(
-                        f"driver URL {url!r}: option {key!r} is for slcan only")
-                kwargs[key] = parse_option(url, key, options[key], typ)
-        return cls(url, settings, period, interface, channel, kwargs)
+        kwargs = {**from_file, **bus_options(url, interface, options)}
+        stream = bool(parse_option(url, "stream", own.get("stream", "0"), bool))
+        if stream:
+            stream_period_us(url, period)
+        base_id = parse_int(url, "base_id", own["base_id"]) if "base_id" in own else None
+        return cls(url, settings, period, interface, str(channel), kwargs, stream=stream,
+                   base_id=base_id)
 
     def _send(self, frame: tuple[int, bytes]) -> None:
         fid, data = frame
@@ -87,9 +250,9 @@ class CanDriver(DriverBase):
 
     def _recv(self, deadline: float) -> tuple[str, dict[str, Any], bytes] | None:
         """The next message of ours, None at the deadline; malformed input is counted."""
-        while (left := deadline - time.monotonic()) > 0.0:
+        while True:  # at least one look, so a deadline already past takes what is queued
             try:
-                msg = self._bus.recv(left)
+                msg = self._bus.recv(max(0.0, deadline - time.monotonic()))
             except (can.CanOperationError, ValueError, IndexError) as exc:
                 if not isinstance(exc, ValueError | IndexError) and not isinstance(
                         exc.__cause__, ValueError):
@@ -108,7 +271,6 @@ class CanDriver(DriverBase):
                 continue
             if decoded is not None:
                 return decoded[0], decoded[1], bytes(msg.data)
-        return None
 
     def _garbled(self) -> None:
         """An slcan line garbled on the adapter's serial link: python-can raised on it (and
@@ -119,34 +281,44 @@ class CanDriver(DriverBase):
             buf.clear()
 
     def _open_internal(self) -> RigInfo:
-        filters = [{"can_id": i, "can_mask": 0x7FF, "extended": False}
-                   for i in (self._id_fault, self._id_sample, self._id_status,
-                             *(self.codec.ids[n] for n in ("INFO", "INFO_ENC", "INFO_DAC",
-                                                           "INFO_NAME")))]
+        names = ["FAULT", "SAMPLE", "STATUS", "INFO", "INFO_ENC", "INFO_DAC", "INFO_NAME"]
+        if self.stream:
+            names += ["TICK", "TICK_STATUS"]
+        filters = [{"can_id": self.codec.ids[n], "can_mask": 0x7FF, "extended": False}
+                   for n in names]
         slcan = self.interface == "slcan"
         if slcan:
             check_port(self.url, self.channel)
         try:
-            if slcan:
-                self._bus = BufferedSlcanBus(channel=self.channel, can_filters=filters,
-                                             **self.bus_kwargs)
-            else:
-                self._bus = can.Bus(interface=self.interface, channel=self.channel,
-                                    can_filters=filters, **self.bus_kwargs)
+            with _quiet_python_can():
+                if slcan:
+                    self._bus = BufferedSlcanBus(channel=self.channel, can_filters=filters,
+                                                 **self.bus_kwargs)
+                else:
+                    self._bus = can.Bus(interface=self.interface, channel=self.channel,
+                                        can_filters=filters, **self.bus_kwargs)
+        except (ImportError, NameError, CanInterfaceNotImplementedError) as exc:
+            raise missing_sdk(self.url, self.interface, exc) from None
         except (can.CanError, OSError, ValueError) as exc:
             if slcan:
                 check_port(self.url, self.channel, probe=True)
+            if isinstance(exc, OSError) and "librar" in str(exc):
+                raise missing_sdk(self.url, self.interface, exc) from None
             raise DriverInitializationError(
                 f"{self.url}: cannot open {self.interface} channel {self.channel}: {exc}"
             ) from None
         try:
-            return self._handshake()
+            info = self._handshake()
+            if self.stream:
+                self._send(self.codec.encode("STREAM", {"Period": round(self.period * 1e6)}))
+            return info
         except BaseException:
             self._close_internal()
             raise
 
     def _handshake(self) -> RigInfo:
-        hello = self.codec.encode("HELLO", {"Version": PROTOCOL_VERSION,
+        version = self.version
+        hello = self.codec.encode("HELLO", {"Version": version,
                                             "Watchdog": round(self.settings.watchdog * 1e6)})
         for _ in range(HANDSHAKE_TRIES):
             self._send(hello)
@@ -156,28 +328,32 @@ class CanDriver(DriverBase):
                 name, sig, _ = m
                 if name == "FAULT":
                     if self._note_fault(sig) == "version":
+                        hint = ("; it cannot stream: use stream=0 to poll it (protocol 1)"
+                                if self.stream else "")
                         raise DriverInitializationError(
-                            f"{self.url}: rig rejected protocol version {PROTOCOL_VERSION} "
-                            f"(it speaks {sig['Info']})")
+                            f"{self.url}: rig rejected protocol version {version} "
+                            f"(it speaks {sig['Info']}){hint}")
                 elif name.startswith("INFO"):
                     got[name] = sig
             if len(got) == 4:
-                version = got["INFO"]["Version"]
-                if version != PROTOCOL_VERSION:
+                rig = got["INFO"]["Version"]
+                if rig != version:
                     raise DriverInitializationError(
-                        f"{self.url}: protocol version mismatch: rig speaks {version}, host "
-                        f"speaks {PROTOCOL_VERSION}")
+                        f"{self.url}: protocol version mismatch: rig speaks {rig}, host "
+                        f"speaks {version}")
                 enc, dac = got["INFO_ENC"], got["INFO_DAC"]
-                return RigInfo(version, enc["CountsPerM1"], enc["CountsPerM2"],
+                return RigInfo(rig, enc["CountsPerM1"], enc["CountsPerM2"],
                                dac["NewtonsPerCount"], dac["ForceLimit"],
                                got["INFO"]["Watchdog"] / 1e6,
                                self.codec.name_of(got["INFO_NAME"]["Name"]))
         raise DriverInitializationError(
             f"{self.url}: no INFO from the rig on {self.interface} channel {self.channel} after "
             f"{HANDSHAKE_TRIES} HELLOs ({HANDSHAKE_TIMEOUT:g} s each); is the box powered, "
-            "the bus terminated and the bit rate right?")
+            f"the bus terminated, the bit rate right and its base id 0x{self.codec.base_id:03x}?")
 
     def _read_internal(self, timeout: float) -> RawSample | None:
+        if self.stream:
+            return self._read_stream(timeout)
         self._poll_seq += 1
         want = self._poll_seq & 0xFFFF
         deadline = time.monotonic() + timeout
@@ -212,6 +388,25 @@ class CanDriver(DriverBase):
         self.note_error("timeout")
         return None
 
+    def _next_frame(self, deadline: float) -> TickFields | None:
+        """The next TICK + TICK_STATUS pair whose check byte holds (``BoxStream``)."""
+        while (m := self._recv(deadline)) is not None:
+            name, sig, data = m
+            if name == "TICK":
+                self._half = (sig, data)
+            elif name == "TICK_STATUS":
+                tick, self._half = self._half, None
+                if tick is None or tick[0]["Seq8"] != sig["Seq"] & 0xFF \
+                        or not self.codec.pair_ok(tick[1], data):
+                    self.note_error("crc")
+                    continue
+                s = tick[0]
+                return (sig["Seq"], sig["CmdSeq"], sig["RigTime"], s["Enc1"], s["Enc2"],
+                        self.codec.flags(s), time.monotonic_ns())
+            elif name == "FAULT":
+                self._note_fault(sig)
+        return None
+
     def _note_fault(self, sig: dict[str, Any]) -> str:
         """Keep a FAULT message's reason; returns its name."""
         name = FAULT_CODES.get(sig["Code"], "other")
@@ -219,11 +414,17 @@ class CanDriver(DriverBase):
         return name
 
     def _write_internal(self, counts: int, enable: bool) -> None:
-        self._cmd_seq += 1
+        self._cmd_seq = self._tick_seq if self.stream else self._cmd_seq + 1
         self._send(self.codec.cmd(self._cmd_seq & 0xFFFF, counts, enable))
 
     def _close_internal(self) -> None:
         bus, self._bus = self._bus, None
-        if bus is not None:
-            with contextlib.suppress(can.CanError, OSError):
-                bus.shutdown()
+        if bus is None:
+            return
+        if self.stream:
+            with contextlib.suppress(can.CanError, OSError):  # the CMD 0 N went out before
+                bus.send(can.Message(arbitration_id=self.codec.ids["STREAM"],
+                                     data=self.codec.encode("STREAM", {"Period": 0})[1],
+                                     is_extended_id=False))
+        with contextlib.suppress(can.CanError, OSError):
+            bus.shutdown()

@@ -1,5 +1,7 @@
 """CAN side of the rig emulator: the DBC protocol over a python-can bus, or as an slcan adapter
 on a pseudo-terminal (the host opens ``can://slcan/<pty>``, python-can's slcan interface).
+Protocols 1 and 2 (after a STREAM, TICK + TICK_STATUS on the box's timer), a HEARTBEAT at the
+DBC's cycle time, every id on the configured base id.
 
 Corruption: on the slcan serial link bytes change (the check bytes catch it); on a CAN bus a
 corrupted frame is dropped, as the controllers' CRC would.
@@ -15,8 +17,9 @@ from typing import Any
 
 import can
 
-from ecp210.drivers.canmsg import CanCodec
+from ecp210.drivers.canmsg import CanCodec, database, default_base_id
 from ecp210.drivers.emulator import EmulatorBase, FaultInjector
+from ecp210.drivers.protocol import PROTOCOL_STREAM, PROTOCOL_VERSION, STREAM_PERIOD_US
 from ecp210.errors import ConfigError, ProtocolError
 from ecp210.sim.settings import PlantSettings
 
@@ -27,10 +30,10 @@ class BusWire:
     """A python-can bus (``virtual`` works within one process only)."""
 
     def __init__(self, interface: str, channel: str, bitrate: int | None,
-                 inject: FaultInjector) -> None:
+                 inject: FaultInjector, query: str = "") -> None:
         kwargs = {"bitrate": bitrate} if bitrate else {}
         self.bus = can.Bus(interface=interface, channel=channel, **kwargs)
-        self.url = f"can://{interface}/{channel}"
+        self.url = f"can://{interface}/{channel}{'?' + query if query else ''}"
         self.inject = inject
 
     def recv(self, timeout: float) -> list[Frame]:
@@ -56,12 +59,12 @@ class BusWire:
 class SlcanWire:
     """The adapter end of an slcan (Lawicel) serial link on a pty master."""
 
-    def __init__(self, inject: FaultInjector) -> None:
+    def __init__(self, inject: FaultInjector, query: str = "") -> None:
         self._master, self._slave = os.openpty()
         tty.setraw(self._slave)
         os.set_blocking(self._master, False)
         self.port = os.ttyname(self._slave)
-        self.url = f"can://slcan/{self.port}?sleep_after_open=0"
+        self.url = f"can://slcan/{self.port}?sleep_after_open=0{'&' + query if query else ''}"
         self.inject = inject
         self.bad_lines = 0
         self._buf = bytearray()
@@ -107,20 +110,30 @@ class SlcanWire:
 
 
 class CanEmulator(EmulatorBase):
-    """The CAN protocol around the SIL plant; the host connects to :attr:`url`."""
+    """The CAN protocol around the SIL plant; the host connects to :attr:`url` (which carries
+    ``base_id`` when it is not the default)."""
+
+    versions = (PROTOCOL_VERSION, PROTOCOL_STREAM)
 
     def __init__(self, plant: PlantSettings, *, interface: str = "slcan",
-                 channel: str | None = None, bitrate: int | None = None, **kwargs: Any) -> None:
+                 channel: str | None = None, bitrate: int | None = None,
+                 base_id: int | None = None, **kwargs: Any) -> None:
         super().__init__(plant, **kwargs)
-        self.codec = CanCodec()
+        self.codec = CanCodec(base_id)
+        query = "" if base_id is None or base_id == default_base_id() else \
+            f"base_id=0x{base_id:03x}"
         if interface == "slcan":
             if channel:
                 raise ConfigError("emulate can --interface slcan: the channel is the "
                                   "pseudo-terminal it creates; do not give --channel")
-            self.wire: BusWire | SlcanWire = SlcanWire(self.inject)
+            self.wire: BusWire | SlcanWire = SlcanWire(self.inject, query)
         else:
-            self.wire = BusWire(interface, channel or "ecp210", bitrate, self.inject)
+            self.wire = BusWire(interface, channel or "ecp210", bitrate, self.inject, query)
         self._session = False
+        self._heartbeat_us = database().get_message_by_name("HEARTBEAT").cycle_time * 1000
+        """HEARTBEAT period (µs): the DBC's ``GenMsgCycleTime``."""
+        self.heartbeats = 0
+        self._next_heartbeat_us = 0
 
     @property
     def url(self) -> str:
@@ -145,6 +158,8 @@ class CanEmulator(EmulatorBase):
             return
         if decoded is None:
             return  # someone else's message
+        if decoded[0] == "STREAM" and PROTOCOL_STREAM not in self.versions:
+            return  # a version 1 box knows no such message: someone else's id
         self.stats.frames += 1
         if self.inject.drop():
             return
@@ -163,6 +178,14 @@ class CanEmulator(EmulatorBase):
                 self.stats.ignored += 1
             else:
                 self.command(now, sig["Seq"], sig["Force"], bool(sig["Enable"]))
+        elif name == "STREAM":
+            period = sig["Period"]
+            if not self._session or fw.protocol < PROTOCOL_STREAM:
+                self.stats.ignored += 1
+            elif period and not STREAM_PERIOD_US[0] <= period <= STREAM_PERIOD_US[1]:
+                self.send_fault(255, f"stream period {period} us unsupported", period)
+            else:
+                self.start_stream(period, now)
         elif name == "HELLO":
             self._session = self.open_session(sig["Version"], now)
             if not self._session:
@@ -174,6 +197,27 @@ class CanEmulator(EmulatorBase):
                 self.reply(frame)
         else:
             self.stats.protocol_errors += 1  # a rig-to-host message sent to the rig
+
+    def send_tick(self, seq: int, cmd_seq: int, t_us: int, enc1: int, enc2: int,
+                  status: int) -> None:
+        for frame in self.codec.sample(seq, cmd_seq, t_us, enc1, enc2, status,
+                                       ("TICK", "TICK_STATUS")):
+            self.reply(frame)
+
+    def periodic(self, now: float) -> None:
+        """The HEARTBEAT timer: every 100 ms (the DBC's cycle time) from power-up, stamped with the
+        timer's instant (a late pass sends once and stays on the grid)."""
+        now_us = round(now * 1e6)
+        due = self._next_heartbeat_us
+        if now_us < due:
+            return
+        period = self._heartbeat_us
+        self._next_heartbeat_us = due + period * ((now_us - due) // period + 1)
+        fw = self.firmware
+        version = fw.protocol if self._session else 0
+        self.reply(self.codec.heartbeat(version, fw.sample(now)[2], bool(self.stream_us),
+                                        fw.cmd_seq, due, self.heartbeats))
+        self.heartbeats += 1
 
     def send_fault(self, code: int, detail: str, info: int = 0) -> None:
         self.reply(self.codec.encode("FAULT", {"Code": code, "Info": info}))

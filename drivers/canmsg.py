@@ -1,5 +1,9 @@
 """CAN protocol of the interface box: the messages of ``ecp210.dbc``, encoded and decoded with
-cantools, plus the check bytes that protect CMD and the SAMPLE/STATUS pair.
+cantools, plus the check bytes that protect CMD and the SAMPLE/STATUS and TICK/TICK_STATUS pairs.
+
+Every id is a base id plus the message's fixed offset; the DBC holds the ids for its default
+base (its ``BaseId`` attribute, 0x110: CANopen's unused range 0x101-0x17F), and
+:class:`CanCodec` moves them all to another base (``can://...?base_id=``).
 
 The check byte is the low byte of CRC-16/CCITT-FALSE (as on the serial line): CAN's own CRC
 covers the bus, but not an slcan adapter's serial link, where a byte can change unnoticed.
@@ -15,7 +19,7 @@ from typing import Any
 import cantools
 
 from ecp210.drivers.base import Status
-from ecp210.errors import ProtocolError
+from ecp210.errors import ConfigError, ProtocolError
 
 DBC_PATH = Path(__file__).with_name("ecp210.dbc")
 
@@ -29,6 +33,23 @@ FLAG_SIGNALS = (("Enabled", Status.ENABLED), ("Watchdog", Status.WATCHDOG),
 def database() -> Any:
     """The DBC, loaded once."""
     return cantools.database.load_file(str(DBC_PATH))
+
+
+def default_base_id() -> int:
+    """The DBC's ``BaseId``: the base id its message ids are written for."""
+    return int(database().dbc.attributes["BaseId"].value)
+
+
+def check_base_id(base_id: int) -> int:
+    """``base_id`` if every id of the protocol fits in 11 bits on it, else ConfigError."""
+    db = database()
+    default = default_base_id()
+    span = max(m.frame_id for m in db.messages) - default
+    if not 0 <= base_id <= 0x7FF - span:
+        raise ConfigError(f"CAN base id 0x{base_id:x}: must be 0x000 to 0x{0x7FF - span:03x} "
+                          f"(the ids run from the base to base + 0x{span:x}); default "
+                          f"0x{default:03x}")
+    return base_id
 
 
 def check_byte(data: bytes) -> int:
@@ -46,22 +67,27 @@ def reserved_mask(message: Any) -> int:
 
 
 class CanCodec:
-    """Encode/decode the ecp210 messages; ids and lengths come from the DBC."""
+    """Encode/decode the ecp210 messages; ids and lengths come from the DBC, moved to
+    ``base_id`` (default: the DBC's ``BaseId``)."""
 
-    def __init__(self) -> None:
+    def __init__(self, base_id: int | None = None) -> None:
         db = database()
+        default = default_base_id()
+        self.base_id = default if base_id is None else check_base_id(base_id)
+        shift = self.base_id - default
         self.by_name = {m.name: m for m in db.messages}
-        self.by_id = {m.frame_id: m for m in db.messages}
-        self.ids = {m.name: m.frame_id for m in db.messages}
+        self.ids = {m.name: m.frame_id + shift for m in db.messages}
+        self.by_id = {m.frame_id + shift: m for m in db.messages}
         self._cmd_check = self.by_name["CMD"].get_signal_by_name("Check").start // 8
         self._status_check = self.by_name["STATUS"].get_signal_by_name("Check").start // 8
-        self._sample_id = self.ids["SAMPLE"]
-        self._sample_reserved = reserved_mask(self.by_name["SAMPLE"])
-        """SAMPLE bits 14-15: reserved status bits (``docs/protocol.md``), a bad frame if set."""
+        self._reserved = {self.ids[n]: reserved_mask(self.by_name[n])
+                          for n in ("SAMPLE", "TICK")}
+        """SAMPLE / TICK bits 14-15: reserved status bits (``docs/protocol.md``), a bad frame
+        if set."""
 
     def encode(self, name: str, values: dict[str, Any]) -> tuple[int, bytes]:
-        m = self.by_name[name]
-        return m.frame_id, m.encode(values, scaling=False, strict=True)
+        """``(id, data)`` of message ``name`` from raw (unscaled) signal values."""
+        return self.ids[name], self.by_name[name].encode(values, scaling=False, strict=True)
 
     def decode(self, frame_id: int, data: bytes) -> tuple[str, dict[str, Any]] | None:
         """``(name, signals)``; None for an id that is not ours; ProtocolError if malformed."""
@@ -71,8 +97,9 @@ class CanCodec:
         if len(data) != m.length:
             raise ProtocolError(f"CAN {m.name} (0x{frame_id:03x}) with {len(data)} data bytes, "
                                 f"expected {m.length}")
-        if frame_id == self._sample_id and int.from_bytes(data, "little") & self._sample_reserved:
-            raise ProtocolError(f"CAN SAMPLE (0x{frame_id:03x}) sets reserved bits: "
+        reserved = self._reserved.get(frame_id, 0)
+        if reserved and int.from_bytes(data, "little") & reserved:
+            raise ProtocolError(f"CAN {m.name} (0x{frame_id:03x}) sets reserved bits: "
                                 f"{bytes(data).hex()}")
         return m.name, m.decode(bytes(data), decode_choices=False, scaling=False)
 
@@ -92,16 +119,26 @@ class CanCodec:
     # -- rig to host -------------------------------------------------------------------------
 
     def sample(self, seq: int, cmd_seq: int, t_us: int, enc1: int, enc2: int,
-               status: int) -> tuple[tuple[int, bytes], tuple[int, bytes]]:
-        """SAMPLE then STATUS answering the POLL ``seq``."""
+               status: int, names: tuple[str, str] = ("SAMPLE", "STATUS"),
+               ) -> tuple[tuple[int, bytes], tuple[int, bytes]]:
+        """SAMPLE then STATUS answering the POLL ``seq`` (``names`` = ``("TICK",
+        "TICK_STATUS")``: the stream's pair, ``seq`` the box's sample counter)."""
         values = {name: int(bool(status & bit)) for name, bit in FLAG_SIGNALS}
         values.update(Seq8=seq & 0xFF, Enc1=enc1, Enc2=enc2)
-        s = self.encode("SAMPLE", values)
-        fid, st = self.encode("STATUS", {"Seq": seq, "CmdSeq": cmd_seq,
+        s = self.encode(names[0], values)
+        fid, st = self.encode(names[1], {"Seq": seq & 0xFFFF, "CmdSeq": cmd_seq,
                                          "RigTime": t_us & 0xFFFFFF, "Check": 0})
         out = bytearray(st)
         out[self._status_check] = check_byte(s[1] + st[:self._status_check])
         return s, (fid, bytes(out))
+
+    def heartbeat(self, version: int, status: int, streaming: bool, cmd_seq: int, t_us: int,
+                  counter: int) -> tuple[int, bytes]:
+        """The box's HEARTBEAT (``version`` 0: no session)."""
+        values = {name: int(bool(status & bit)) for name, bit in FLAG_SIGNALS}
+        values.update(Version=version, Streaming=int(streaming), CmdSeq=cmd_seq,
+                      RigTime=t_us & 0xFFFFFF, Counter=counter & 0xFF)
+        return self.encode("HEARTBEAT", values)
 
     def pair_ok(self, sample: bytes, status: bytes) -> bool:
         """The STATUS's check byte covers this SAMPLE and itself."""

@@ -14,6 +14,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from ecp210.drivers.canmsg import default_base_id
 from ecp210.errors import ConfigError
 
 LIBRARY = Path(__file__).resolve().parents[1] / "firmware" / "build" / "host" / "libecp210box.so"
@@ -101,6 +102,9 @@ def library() -> ctypes.CDLL:
         lib.host_state.argtypes = (ctypes.POINTER(_State),)
         for f in (lib.fw_init, lib.fw_service, lib.fw_serial_rx, lib.fw_can_rx, lib.host_state):
             f.restype = None
+        lib.can_link_set_base.argtypes = (ctypes.c_uint16,)
+        lib.can_link_set_base.restype = ctypes.c_bool
+        lib.can_link_base.restype = ctypes.c_uint16
         _lib = lib
     return _lib
 
@@ -122,12 +126,14 @@ class CBox:
         Width of the emulated hardware counters (16 exercises the core's wrap handling).
     wires
         ``WIRE_SERIAL`` and/or ``WIRE_CAN``: where the box reports its own faults.
+    can_base
+        The CAN base id (``can_link_set_base``; default: the DBC's ``BaseId``).
     """
 
     def __init__(self, *, counts_per_m1: float, counts_per_m2: float,
                  newtons_per_count: float, force_limit: float, max_counts: int,
                  watchdog_us: int, name: str, enc_bits: int = 16,
-                 wires: int = WIRE_SERIAL, now_us: int = 0) -> None:
+                 wires: int = WIRE_SERIAL, now_us: int = 0, can_base: int | None = None) -> None:
         if enc_bits not in (16, 32):
             raise ConfigError(f"C firmware: enc_bits = {enc_bits}; allowed: 16 or 32")
         raw = name.encode("utf-8")
@@ -143,6 +149,9 @@ class CBox:
         cfg = _Config(counts_per_m1, counts_per_m2, newtons_per_count, force_limit,
                       max_counts, watchdog_us, enc_bits, raw)
         self._lib.fw_init(ctypes.byref(cfg), wires)
+        base = default_base_id() if can_base is None else can_base
+        if not self._lib.can_link_set_base(base):
+            raise ConfigError(f"C firmware: CAN base id 0x{base:x} refused (ids beyond 0x7ff)")
 
     def inputs(self, now_us: int, enc1: int, enc2: int, *, estop: bool = False,
                limit: bool = False) -> None:

@@ -187,6 +187,7 @@ class EmulatorBase:
                     self.send_fault(2, "emergency stop pressed")
                 while self.stream_us and self._next_us <= now * 1e6:
                     self.stream_tick()
+                self.periodic(now)
                 while self._outbox and self._outbox[0][0] <= now:
                     self.transmit(heapq.heappop(self._outbox)[2])
                 wait = TICK if not self._outbox else min(TICK, self._outbox[0][0] - now)
@@ -223,8 +224,17 @@ class EmulatorBase:
         fw = self.firmware
         enc1, enc2, status = fw.sample(t_us * 1e-6)
         self.stats.ticks += 1
-        self.reply(Tick(self._tick_seq, fw.cmd_seq, t_us & 0xFFFFFFFF, enc1, enc2, status))
+        self.send_tick(self._tick_seq, fw.cmd_seq, t_us, enc1, enc2, status)
         self._tick_seq = (self._tick_seq + 1) & 0xFFFF
+
+    def send_tick(self, seq: int, cmd_seq: int, t_us: int, enc1: int, enc2: int,
+                  status: int) -> None:
+        """Queue the stream's sample ``seq`` latched at rig time ``t_us`` (µs)."""
+        self.reply(Tick(seq, cmd_seq, t_us & 0xFFFFFFFF, enc1, enc2, status))
+
+    def periodic(self, now: float) -> None:
+        """Called on every pass of :meth:`serve`: what the box sends on its own timers besides
+        the stream (CAN: the heartbeat)."""
 
     def command(self, now: float, seq: int, counts: int, enable: bool) -> None:
         """Hand a command of an open session to the firmware at rig time ``now``."""

@@ -31,12 +31,12 @@ import serial
 
 from ecp210.drivers import URL_FORMS, parse_option
 from ecp210.drivers.base import DriverBase, RawSample, RigInfo, Status
+from ecp210.drivers.boxstream import BoxStream, TickFields, stream_period_us
 from ecp210.drivers.protocol import (
     DELIMITER,
     FAULT_CODES,
     PROTOCOL_STREAM,
     PROTOCOL_VERSION,
-    STREAM_PERIOD_US,
     CrcError,
     Deframer,
     Fault,
@@ -96,7 +96,7 @@ def check_port(url: str, port: str, *, probe: bool = False) -> None:
                                 "port such as /dev/ttyUSB0 or /dev/ttyACM0")
 
 
-class SerialDriver(DriverBase):
+class SerialDriver(DriverBase, BoxStream):
     """Host side of the serial protocol; see the module docstring."""
 
     scheme = "serial"
@@ -124,14 +124,7 @@ class SerialDriver(DriverBase):
         self._poll_seq = 0
         self._cmd_seq = 0
         self._time = Unwrap(32)
-        self._box_seq = Unwrap(16)
-        self._last_box_seq = -1
-        self._tick_seq = 0
-        """The box's seq of the last TICK read (a CMD in stream mode carries it)."""
-        self._pending: RawSample | None = None
-        """A TICK :meth:`wait_sample` received, for the next :meth:`read`."""
-        self._waited = False
-        """:meth:`wait_sample` timed out: the next :meth:`read` is a miss at once."""
+        self._stream_init()
 
     @classmethod
     def from_url(cls, url: str, location: str, options: dict[str, str], *,
@@ -143,12 +136,8 @@ class SerialDriver(DriverBase):
         if baud <= 0:
             raise DriverConfigError(f"driver URL {url!r}: baud={baud}: must be > 0")
         stream = bool(parse_option(url, "stream", options.get("stream", "0"), bool))
-        lo, hi = STREAM_PERIOD_US
-        if stream and not (lo <= period * 1e6 <= hi
-                           and abs(period * 1e6 - round(period * 1e6)) < 1e-6):
-            raise DriverConfigError(
-                f"driver URL {url!r}: stream=1 at a period of {period:g} s; allowed: a whole "
-                f"number of µs from {lo} to {hi} ([loop] rate)")
+        if stream:
+            stream_period_us(url, period)
         return cls(url, settings, period, location, baud, stream)
 
     # -- byte level --------------------------------------------------------------------------
@@ -267,62 +256,16 @@ class SerialDriver(DriverBase):
         self.note_error("timeout")
         return None
 
-    def _read_stream(self, timeout: float) -> RawSample | None:
-        raw, self._pending = self._pending, None
-        if raw is None and not self._waited:
-            got = self._next_tick(time.monotonic() + timeout)
-            raw = None if got is None else got[0]
-        self._waited = False
-        if raw is None:
-            self.note_error("timeout")
-        return raw
-
-    def wait_sample(self, timeout: float, newest: bool = True) -> tuple[RawSample, int] | None:
-        """The hardware clock's wait (``stream=1``): block until a TICK not returned yet is
-        there, up to ``timeout`` s; ``newest``: skip to the newest queued one (else the
-        oldest). Returns it in rig units with its arrival time (monotonic ns) and keeps it for
-        the next :meth:`read`; None at the timeout (the next read is then a miss at once)."""
-        got = self._next_tick(time.monotonic() + timeout, newest)
-        self._pending = None if got is None else got[0]
-        self._waited = got is None
-        return got
-
-    def _next_tick(self, deadline: float, newest: bool = True) -> tuple[RawSample, int] | None:
-        """The next TICK (the newest queued one if ``newest``), or None at the deadline."""
-        best = None
-        while True:
-            frame = self._frames(deadline if best is None else 0.0)
-            if frame is None:
-                return best
+    def _next_frame(self, deadline: float) -> TickFields | None:
+        while (frame := self._frames(deadline)) is not None:
             if isinstance(frame, Tick):
-                raw = self._tick(frame)
-                if raw is not None:
-                    if best is not None:
-                        self.stats.lost += 1  # skipped: the loop is behind the box
-                    best = raw, self._rx_ns
-                    if not newest:
-                        return best
-            elif isinstance(frame, Fault):
+                return (frame.seq, frame.cmd_seq, frame.t_us, frame.enc1, frame.enc2,
+                        frame.status, self._rx_ns)
+            if isinstance(frame, Fault):
                 self._note_fault(frame)
             elif not isinstance(frame, Info):
                 self.note_error("protocol")
-
-    def _tick(self, frame: Tick) -> RawSample | None:
-        """A TICK in rig units; None (a gap) when it is older than the last one."""
-        seq = self._box_seq(frame.seq)
-        t_us = self._time(frame.t_us)
-        if seq is None or t_us is None or seq <= self._last_box_seq:
-            self.note_error("gap")
-            return None
-        if self._last_box_seq >= 0:
-            self.stats.lost += seq - self._last_box_seq - 1
-        self._last_box_seq = seq
-        status = frame.status
-        if frame.cmd_seq != self._cmd_seq & 0xFFFF:
-            self.note_error("gap")
-            status |= Status.CMD_LOST
-        self._tick_seq = frame.seq
-        return RawSample(seq, t_us * 1e-6, frame.enc1, frame.enc2, status)
+        return None
 
     def _note_fault(self, frame: Fault) -> None:
         self.rig_fault = f"{FAULT_CODES.get(frame.code, 'other')}: {frame.detail}"

@@ -169,7 +169,7 @@ def _clock_for(cfg: Config, driver: Driver) -> Clock:
     clocks = getattr(driver, "clocks", ("realtime",))
     if lp.clock == "hardware" and "hardware" not in clocks:
         raise ConfigError(f"[loop] clock = 'hardware': driver {driver.url} offers "
-                          f"{', '.join(clocks)}; a box streams with serial://...?stream=1")
+                          f"{', '.join(clocks)}; a box streams with serial://...?stream=1 or can://...?stream=1")
     if lp.clock in ("auto", "hardware") and "hardware" in clocks:
         return HardwareClock(lp.period, driver.wait_sample,  # type: ignore[attr-defined]
                              timeout=cfg.driver.read_timeout, overrun=lp.overrun)

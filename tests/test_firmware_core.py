@@ -3,11 +3,14 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import pytest
 from firmware_build import build
 
 from ecp210.drivers.base import Status
-from ecp210.drivers.canmsg import CanCodec
+from ecp210.drivers.canmsg import CanCodec, default_base_id
 from ecp210.drivers.cbox import WIRE_CAN, CBox
 from ecp210.drivers.protocol import (
     DELIMITER,
@@ -20,6 +23,7 @@ from ecp210.drivers.protocol import (
     decode,
     encode,
 )
+from ecp210.errors import ConfigError
 
 CPM = 226_637.0
 NPC = 20.0 / 32767
@@ -30,10 +34,11 @@ def host_library() -> None:
     build("host")
 
 
-def make_box(bits: int = 16, now_us: int = 0, wires: int = 1) -> CBox:
+def make_box(bits: int = 16, now_us: int = 0, wires: int = 1,
+             can_base: int | None = None) -> CBox:
     return CBox(counts_per_m1=CPM, counts_per_m2=CPM, newtons_per_count=NPC, force_limit=20.0,
                 max_counts=32767, watchdog_us=10_000, name="unit", enc_bits=bits,
-                wires=wires, now_us=now_us)
+                wires=wires, now_us=now_us, can_base=can_base)
 
 
 def frames(box: CBox) -> list[object]:
@@ -139,3 +144,22 @@ def test_the_can_link_answers_in_the_dbc_layout() -> None:
     box.can(*codec.encode("HELLO", {"Version": 3, "Watchdog": 0}))
     first = box.sent_can()[0]
     assert codec.decode(*first) == ("FAULT", {"Code": 1, "Info": 1})
+
+
+def test_the_c_can_link_moves_every_id_to_its_base() -> None:
+    """The build's default base is the DBC's; on another base the box answers there only."""
+    out = subprocess.run([sys.executable, "-c", "from ecp210.drivers.cbox import library; "
+                          "print(library().can_link_base())"], capture_output=True, text=True,
+                         check=True)
+    assert int(out.stdout) == default_base_id() == 0x110
+    codec = CanCodec(0x300)
+    box = make_box(wires=WIRE_CAN, can_base=0x300)
+    box.service()
+    box.can(*CanCodec().encode("HELLO", {"Version": 1, "Watchdog": 50_000}))
+    assert box.sent_can() == []  # the default base's HELLO is someone else's message now
+    box.can(*codec.encode("HELLO", {"Version": 1, "Watchdog": 50_000}))
+    ids = [i for i, _ in box.sent_can()]
+    assert ids == [codec.ids[n] for n in ("INFO", "INFO_ENC", "INFO_DAC", "INFO_NAME")]
+    assert ids == [0x30A, 0x30B, 0x30C, 0x30D]
+    with pytest.raises(ConfigError, match="0x7f8"):
+        make_box(wires=WIRE_CAN, can_base=0x7F8)

@@ -206,6 +206,7 @@ def test_the_c_core_matches_the_python_model_on_random_can_streams() -> None:
                   max_counts=DAC_FULL_SCALE, watchdog_us=round(DEFAULT_WATCHDOG * 1e6),
                   name=NAME, wires=WIRE_CAN)
     py = CanEmulator(PlantSettings(), watchdog=DEFAULT_WATCHDOG, name=NAME)
+    py.versions = (1,)  # the C core's CAN link speaks version 1 only so far
     py.firmware.plant = StandInPlant(StandInState(track))
     sent: list[tuple[int, bytes]] = []
     py.reply = sent.append  # type: ignore[method-assign]
@@ -234,7 +235,9 @@ def test_the_c_core_matches_the_python_model_on_random_can_streams() -> None:
                 fid, data = codec.encode("HELLO", {"Version": rng.choice((1, 1, 1, 2, 9)),
                                                    "Watchdog": odd_watchdog(rng)})
             else:
-                fid = rng.choice((0x100, 0x101, 0x700, 0x180, 0x701, 0x123))
+                fid = rng.choice((*(codec.ids[n] for n in ("CMD", "POLL", "HELLO", "SAMPLE",
+                                                           "INFO", "STREAM")),
+                                  0x100, 0x123))
                 data = bytes(rng.randrange(256) for _ in range(rng.randint(0, 8)))
             py.handle(fid, data, now)
             py.firmware.advance(now)

@@ -7,6 +7,27 @@
 #include "hal.h"
 #include "wire.h"
 
+static uint16_t base_id = BOX_CAN_BASE_ID;
+
+bool can_link_set_base(uint16_t base)
+{
+    if ((uint32_t)base + CAN_IDS - 1u > 0x7FFu) {
+        return false;
+    }
+    base_id = base;
+    return true;
+}
+
+uint16_t can_link_base(void)
+{
+    return base_id;
+}
+
+static void send(unsigned offset, const uint8_t *data, uint8_t dlc)
+{
+    hal_can_write((uint16_t)(base_id + offset), data, dlc);
+}
+
 void can_link_send_sample(uint16_t seq, const box_sample_t *smp)
 {
     uint8_t both[16];
@@ -19,8 +40,8 @@ void can_link_send_sample(uint16_t seq, const box_sample_t *smp)
     put_u16(status + 2, smp->cmd_seq);
     put_u24(status + 4, smp->t_us);
     status[7] = (uint8_t)crc16(both, 15);
-    hal_can_write(CAN_SAMPLE, sample, 8);
-    hal_can_write(CAN_STATUS, status, 8);
+    send(CAN_SAMPLE, sample, 8);
+    send(CAN_STATUS, status, 8);
 }
 
 void can_link_send_fault(uint8_t code, uint32_t info)
@@ -28,7 +49,7 @@ void can_link_send_fault(uint8_t code, uint32_t info)
     uint8_t f[5];
     f[0] = code;
     put_u32(f + 1, info);
-    hal_can_write(CAN_FAULT, f, 5);
+    send(CAN_FAULT, f, 5);
 }
 
 static void send_info(const box_t *b)
@@ -36,20 +57,23 @@ static void send_info(const box_t *b)
     uint8_t f[8];
     put_u16(f, BOX_PROTOCOL_VERSION);
     put_u32(f + 2, b->watchdog_us);
-    hal_can_write(CAN_INFO, f, 6);
+    send(CAN_INFO, f, 6);
     put_f32(f, b->cfg.counts_per_m1);
     put_f32(f + 4, b->cfg.counts_per_m2);
-    hal_can_write(CAN_INFO_ENC, f, 8);
+    send(CAN_INFO_ENC, f, 8);
     put_f32(f, b->cfg.newtons_per_count);
     put_f32(f + 4, b->cfg.force_limit);
-    hal_can_write(CAN_INFO_DAC, f, 8);
+    send(CAN_INFO_DAC, f, 8);
     memcpy(f, b->cfg.name, 8);
-    hal_can_write(CAN_INFO_NAME, f, 8);
+    send(CAN_INFO_NAME, f, 8);
 }
 
 void can_link_rx(box_t *b, uint16_t id, const uint8_t *data, uint8_t dlc)
 {
-    switch (id) {
+    if (id < base_id || id >= base_id + CAN_IDS) {
+        return; /* not ours */
+    }
+    switch (id - base_id) {
     case CAN_POLL:
         if (dlc == 2u) {
             box_sample_t smp;

@@ -1,14 +1,30 @@
-/* The CAN wire (docs/protocol.md, section 4, drivers/ecp210.dbc): frames to box calls and back. */
+/* The CAN wire (docs/protocol.md, section 4, drivers/ecp210.dbc): frames to box calls and back.
+ * Every id is the base id plus the message's offset below (the DBC's order). */
 #ifndef ECP210_CAN_LINK_H
 #define ECP210_CAN_LINK_H
 
+#include <stdbool.h>
 #include <stdint.h>
 
 #include "box.h"
 
-enum { CAN_FAULT = 0x080, CAN_CMD = 0x100, CAN_POLL = 0x101, CAN_SAMPLE = 0x180,
-       CAN_STATUS = 0x181, CAN_HELLO = 0x700, CAN_INFO = 0x701, CAN_INFO_ENC = 0x702,
-       CAN_INFO_DAC = 0x703, CAN_INFO_NAME = 0x704 };
+/* Default base id: the DBC's BaseId, inside the range 0x101-0x17F that CANopen (CiA 301) leaves
+ * unused. A build may define another (-DBOX_CAN_BASE_ID=0x300); a port may set one at run time
+ * (DIP switches, flash) with can_link_set_base before it serves the bus. */
+#ifndef BOX_CAN_BASE_ID
+#define BOX_CAN_BASE_ID 0x110u
+#endif
+
+/* Offsets from the base id. */
+enum { CAN_FAULT = 0, CAN_CMD, CAN_POLL, CAN_SAMPLE, CAN_STATUS, CAN_TICK, CAN_TICK_STATUS,
+       CAN_STREAM, CAN_HEARTBEAT, CAN_HELLO, CAN_INFO, CAN_INFO_ENC, CAN_INFO_DAC,
+       CAN_INFO_NAME, CAN_IDS };
+
+/* Move every id to `base`; false (and nothing changes) unless base + CAN_IDS - 1 <= 0x7FF. */
+bool can_link_set_base(uint16_t base);
+
+/* The base id in force. */
+uint16_t can_link_base(void);
 
 /* One received frame; ids that are not ours and wrong lengths are ignored. */
 void can_link_rx(box_t *b, uint16_t id, const uint8_t *data, uint8_t dlc);

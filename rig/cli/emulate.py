@@ -37,6 +37,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "interface name (e.g. socketcan, udp_multicast)")
     c.add_argument("--channel", default=None, help="python-can channel (not for slcan)")
     c.add_argument("--bitrate", type=int, default=1_000_000, help="CAN bit rate (bit/s)")
+    c.add_argument("--base-id", type=lambda v: int(v, 0), default=None,
+                   help="the box's CAN base id, e.g. 0x110 (the default: the DBC's BaseId); "
+                        "the printed URL carries it")
     f = p.add_argument_group("fault injection")
     f.add_argument("--drop", type=float, default=0.0, help="probability a frame is lost")
     f.add_argument("--corrupt", type=float, default=0.0,
@@ -86,7 +89,8 @@ def _run(args: argparse.Namespace) -> int:
         from ecp210.drivers.can_emulator import CanEmulator
 
         em = CanEmulator(cfg.plant, interface=args.interface, channel=args.channel,
-                         bitrate=args.bitrate, watchdog=watchdog, faults=faults,
+                         bitrate=args.bitrate, base_id=args.base_id, watchdog=watchdog,
+                         faults=faults,
                          calibrated=not args.uncalibrated)
     if args.priority > 0:
         _realtime(args.priority)

@@ -1,0 +1,131 @@
+"""The CAN conventions of ``drivers/ecp210.dbc``, read from the file itself (issue 15): a
+strict load, ids on a documented base away from CANopen's function codes, a cycle time and a
+send type on every message, physical scaling where the scale is fixed, the box's heartbeat at
+the DBC's period, and the base id movable on the host and the emulator."""
+
+from __future__ import annotations
+
+import itertools
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import can
+import cantools
+import pytest
+
+import ecp210.drivers
+from ecp210.drivers import open_driver
+from ecp210.drivers.can_emulator import CanEmulator
+from ecp210.drivers.canmsg import CanCodec
+from ecp210.errors import ConfigError, DriverConfigError, DriverInitializationError
+from ecp210.sim.settings import PlantSettings
+
+DBC = Path(ecp210.drivers.__file__).with_name("ecp210.dbc")
+CANOPEN_UNUSED = range(0x101, 0x180)
+"""CiA 301's reserved COB-IDs 0x101-0x180 (no predefined object, no configurable PDO/SDO)."""
+
+
+@pytest.fixture(scope="module")
+def db() -> cantools.database.can.Database:
+    return cantools.database.load_file(str(DBC), strict=True)
+
+
+def test_the_dbc_loads_strictly_and_names_its_base_id(db: cantools.database.can.Database) -> None:
+    base = db.dbc.attributes["BaseId"].value
+    ids = sorted(m.frame_id for m in db.messages)
+    assert base == 0x110 and ids == list(range(base, base + len(ids)))  # base + offset 0..13
+    assert all(not m.is_extended_frame and m.length <= 8 for m in db.messages)
+
+
+def test_no_default_id_sits_on_canopen_function_codes(db: cantools.database.can.Database) -> None:
+    for m in db.messages:
+        assert not 0x000 <= m.frame_id <= 0x0FF, m.name  # NMT, SYNC, EMCY
+        assert not 0x700 <= m.frame_id <= 0x7FF, m.name  # heartbeats, LSS
+        assert m.frame_id in CANOPEN_UNUSED, m.name
+
+
+def test_every_message_has_a_cycle_time_and_a_send_type(
+        db: cantools.database.can.Database) -> None:
+    for m in db.messages:
+        attrs = m.dbc.attributes
+        assert "GenMsgCycleTime" in attrs and "GenMsgSendType" in attrs, m.name
+        cyclic = m.send_type in ("Cyclic", "CyclicIfActive")
+        assert cyclic == (attrs["GenMsgCycleTime"].value > 0), m.name
+    by_name = {m.name: m for m in db.messages}
+    for name in ("CMD", "POLL", "SAMPLE", "STATUS", "TICK", "TICK_STATUS"):
+        assert by_name[name].cycle_time == 1  # the 1 kHz loop
+    hb = by_name["HEARTBEAT"]
+    assert (hb.send_type, hb.cycle_time, hb.senders) == ("Cyclic", 100, ["RIG"])
+
+
+def test_signals_carry_physical_scaling_and_units(db: cantools.database.can.Database) -> None:
+    timed = 0
+    for m in db.messages:
+        for s in m.signals:
+            if s.name in ("RigTime", "Watchdog", "Period") and s.length != 1:
+                assert (s.scale, s.unit) == (1e-6, "s"), (m.name, s.name)  # µs on the wire
+                timed += 1
+            elif s.name.startswith("Enc") or s.name == "Force":
+                assert s.unit == "count"  # the scale comes from INFO: not fixed
+    assert timed == 6  # 3 RigTime, 2 Watchdog, STREAM Period
+    # a physical decode gives seconds: 0x0186a0 µs of STATUS RigTime = 0.1 s
+    status = db.get_message_by_name("STATUS")
+    data = bytes([0, 0, 0, 0, 0xA0, 0x86, 0x01, 0])
+    assert status.decode(data)["RigTime"] == pytest.approx(0.1)
+
+
+def test_the_codec_moves_every_id_to_another_base() -> None:
+    default, moved = CanCodec(), CanCodec(0x300)
+    assert {n: i - 0x300 for n, i in moved.ids.items()} == {
+        n: i - 0x110 for n, i in default.ids.items()}
+    fid, data = moved.cmd(5, -3, True)
+    assert fid == 0x301 and moved.decode(fid, data)[0] == "CMD"
+    assert default.decode(fid, data) is None  # someone else's id for the default base
+    for bad in (-1, 0x7F3):
+        with pytest.raises(ConfigError, match="0x7f2"):
+            CanCodec(bad)
+
+
+def test_base_id_is_a_url_option(serve: Callable) -> None:
+    em = serve(CanEmulator(PlantSettings(), interface="virtual", channel="base300",
+                           base_id=0x300))
+    assert em.url == "can://virtual/base300?base_id=0x300"
+    with open_driver(em.url + "&watchdog=1&timeout=0.02") as d:
+        assert d.info.protocol == 1 and d.read().seq == 1
+    with pytest.raises(DriverInitializationError, match="base id 0x110"):
+        open_driver("can://virtual/base300?watchdog=1").open()  # the default base: silence
+    for bad, why in (("0x800", "0x7f2"), ("zz", "integer")):
+        with pytest.raises(DriverConfigError, match=why):
+            open_driver(f"can://virtual/x?base_id={bad}")
+
+
+def test_the_box_sends_its_heartbeat_at_the_dbc_period(serve: Callable) -> None:
+    listener = can.Bus(interface="virtual", channel="hb")
+    em = serve(CanEmulator(PlantSettings(), interface="virtual", channel="hb"))
+    codec = CanCodec()
+    beats = []
+    try:
+        deadline = time.monotonic() + 20.0
+        while len(beats) < 4 and time.monotonic() < deadline:
+            msg = listener.recv(0.5)
+            if msg is not None and msg.arbitration_id == codec.ids["HEARTBEAT"]:
+                beats.append(codec.decode(msg.arbitration_id, bytes(msg.data))[1])
+        with open_driver(f"{em.url}?watchdog=1&timeout=0.02") as d:
+            d.write(0.5)
+            in_session: dict = {}
+            while not in_session.get("CmdSeq") and time.monotonic() < deadline:
+                msg = listener.recv(0.5)
+                if msg is not None and msg.arbitration_id == codec.ids["HEARTBEAT"]:
+                    in_session = codec.decode(msg.arbitration_id, bytes(msg.data))[1]
+    finally:
+        listener.shutdown()
+    assert len(beats) == 4
+    counters = [b["Counter"] for b in beats]
+    assert counters == list(range(counters[0], counters[0] + 4))  # none lost
+    t = [b["RigTime"] for b in beats]
+    # on the box's 100 ms timer (a pass that came late sends once, on the grid)
+    assert all((b - a) % 2**24 % 100_000 == 0 < (b - a) % 2**24 for a, b in itertools.pairwise(t))
+    assert all(b["Version"] == 0 and not b["Enabled"] for b in beats)  # no session yet
+    assert in_session["Version"] == 1 and in_session["Enabled"]
+    assert in_session["CmdSeq"] == 1
