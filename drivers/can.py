@@ -67,15 +67,15 @@ NOT_OPTIONS = {"self", "channel", "interface", "bustype", "can_filters", "kwargs
                "config"}
 """Bus keywords a URL cannot set (the driver sets them, or they are not values)."""
 SDK_HINTS = {
-    "kvaser": "Kvaser's CANlib (the Kvaser drivers and SDK from kvaser.com)",
-    "neovi": "python-ics: pip install 'python-can[neovi]'",
+    "kvaser": "Kvaser's CANlib (the Kvaser drivers and SDK, kvaser.com)",
+    "neovi": "python-ics (pip install 'python-can[neovi]')",
     "pcan": "PEAK's PCAN-Basic library (peak-system.com; libpcanbasic on Linux)",
     "vector": "Vector's XL Driver Library (Windows)",
     "ixxat": "HMS IXXAT's VCI driver",
     "nican": "NI-CAN (Windows)",
-    "nixnet": "NI-XNET and nixnet: pip install 'python-can[nixnet]'",
-    "cantact": "cantact: pip install 'python-can[cantact]'",
-    "gs_usb": "gs_usb: pip install 'python-can[gs-usb]'",
+    "nixnet": "NI-XNET and nixnet (pip install 'python-can[nixnet]')",
+    "cantact": "cantact (pip install 'python-can[cantact]')",
+    "gs_usb": "gs_usb (pip install 'python-can[gs-usb]')",
     "etas": "ETAS's ECI/BOA driver",
 }
 """What to install for interfaces that need a vendor library."""
@@ -98,7 +98,7 @@ def missing_sdk(url: str, interface: str, exc: BaseException) -> MissingSdkError
     """The one line for an interface whose vendor library is not there."""
     what = SDK_HINTS.get(interface, "its vendor library")
     return MissingSdkError(f"driver URL {url!r}: python-can's {interface} interface cannot "
-                           f"load: {what} is not installed ({exc})")
+                           f"load ({exc}); install {what}")
 
 
 def bus_class(url: str, interface: str) -> type[can.BusABC]:
