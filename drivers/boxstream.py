@@ -106,8 +106,8 @@ class BoxStream:
         if seq is None or t_us is None or seq <= self._last_box_seq:
             self.note_error("gap")
             return None
-        if self._last_box_seq >= 0:
-            self.stats.lost += seq - self._last_box_seq - 1
+        # the box counts from 0 at STREAM: before the first sample that came, all are lost
+        self.stats.lost += seq - self._last_box_seq - 1
         self._last_box_seq = seq
         if cmd_seq != self._cmd_seq & 0xFFFF:
             self.note_error("gap")

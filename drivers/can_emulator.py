@@ -205,8 +205,9 @@ class CanEmulator(EmulatorBase):
             self.reply(frame)
 
     def periodic(self, now: float) -> None:
-        """The HEARTBEAT timer: every 100 ms (the DBC's cycle time) from power-up, stamped with the
-        timer's instant (a late pass sends once and stays on the grid)."""
+        """The HEARTBEAT timer: every 100 ms (the DBC's cycle time) from power-up, stamped with
+        the timer's instant (a late pass sends once and stays on the grid); without the
+        configured latency or drops."""
         now_us = round(now * 1e6)
         due = self._next_heartbeat_us
         if now_us < due:
@@ -215,8 +216,10 @@ class CanEmulator(EmulatorBase):
         self._next_heartbeat_us = due + period * ((now_us - due) // period + 1)
         fw = self.firmware
         version = fw.protocol if self._session else 0
-        self.reply(self.codec.heartbeat(version, fw.sample(now)[2], bool(self.stream_us),
-                                        fw.cmd_seq, due, self.heartbeats))
+        # straight onto the wire: not subject to the injected drops, so the fault generator's
+        # sequence does not depend on how long the box has been running
+        self.wire.send(self.codec.heartbeat(version, fw.sample(now)[2], bool(self.stream_us),
+                                            fw.cmd_seq, due, self.heartbeats))
         self.heartbeats += 1
 
     def send_fault(self, code: int, detail: str, info: int = 0) -> None:

@@ -149,7 +149,8 @@ def test_lost_ticks_are_counted_as_gaps_in_the_box_count(serve: Callable) -> Non
         lost = drv.stats.lost
     steps = np.diff(seqs)
     assert np.all(steps >= 1)
-    assert lost == int((steps - 1).sum()) > 0
+    # every sample the box counted up to the last one read was read or counted lost, once
+    assert lost == seqs[-1] + 1 - len(seqs) >= int((steps - 1).sum()) > 0
 
 
 def test_stream_1_is_refused_by_a_version_1_box_with_a_hint_to_poll(serve: Callable) -> None:

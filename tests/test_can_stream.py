@@ -1,0 +1,266 @@
+"""Protocol v2 on the CAN wire (``docs/protocol.md`` section 7, issue 14): the Python box's
+stream spoken to in raw frames, the host driver's ``stream=1`` (negotiation, lost samples
+counted, a version 1 box refused), the session's hardware clock, and streamed closed-loop runs
+(in-process on python-can's virtual bus; over slcan on a pty beside a polled run)."""
+
+from __future__ import annotations
+
+import itertools
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+import pytest
+
+import ecp210
+from ecp210.drivers import open_driver
+from ecp210.drivers.base import Status
+from ecp210.drivers.can_emulator import CanEmulator
+from ecp210.drivers.canmsg import CanCodec
+from ecp210.drivers.emulator import Faults
+from ecp210.errors import DriverInitializationError
+from ecp210.rig.clock import HardwareClock
+from ecp210.rig.config import dump_config, load_config
+from ecp210.rig.session import build as build_session
+from ecp210.sim.settings import PlantSettings
+
+PERIOD = 1e-3
+codec = CanCodec()
+ID_NAMES = {v: k for k, v in codec.ids.items()}
+
+
+class RawHost:
+    """A host speaking CAN frames to a box directly (no driver), as the conformance suite
+    speaks serial frames."""
+
+    def __init__(self, channel: str) -> None:
+        self.bus = can.Bus(interface="virtual", channel=channel)
+        self._tick: tuple[dict[str, Any], bytes] | None = None
+
+    def send(self, name: str, values: dict[str, Any]) -> None:
+        fid, data = codec.cmd(values["Seq"], values["Force"], values["Enable"]) \
+            if name == "CMD" else codec.encode(name, values)
+        self.bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+
+    def frames(self, duration: float) -> Iterator[tuple[str, dict[str, Any], bytes]]:
+        """The box's frames for ``duration`` s (heartbeats left out)."""
+        end = time.monotonic() + duration
+        while (left := end - time.monotonic()) > 0:
+            msg = self.bus.recv(left)
+            if msg is None:
+                return
+            name = ID_NAMES.get(msg.arbitration_id)
+            if name and name != "HEARTBEAT":
+                data = bytes(msg.data)
+                yield name, codec.decode(msg.arbitration_id, data)[1], data
+
+    def ticks(self, duration: float) -> list[dict[str, Any]]:
+        """TICK_STATUS signals (plus the TICK's flags), pair checked, for ``duration`` s (a
+        pair split by the end of the last call is completed in this one)."""
+        out = []
+        for name, sig, data in self.frames(duration):
+            if name == "TICK":
+                self._tick = (sig, data)
+            elif name == "TICK_STATUS":
+                tick, self._tick = self._tick, None
+                assert tick is not None and codec.pair_ok(tick[1], data)
+                assert tick[0]["Seq8"] == sig["Seq"] & 0xFF
+                out.append({**sig, "status": codec.flags(tick[0])})
+        return out
+
+    def hello(self, version: int) -> dict[str, dict[str, Any]]:
+        self.send("HELLO", {"Version": version, "Watchdog": 300_000})
+        got: dict[str, dict[str, Any]] = {}
+        for name, sig, _ in self.frames(2.0):
+            got[name] = sig
+            if name == "INFO_NAME":
+                break
+        return got
+
+
+@pytest.fixture
+def raw(serve: Callable) -> Iterator[tuple[CanEmulator, RawHost]]:
+    em = serve(CanEmulator(PlantSettings(), interface="virtual", channel="raw2"))
+    host = RawHost("raw2")
+    yield em, host
+    host.bus.shutdown()
+
+
+def test_the_box_streams_on_its_timer_exactly_one_period_apart(raw: tuple) -> None:
+    em, host = raw
+    assert host.hello(2)["INFO"]["Version"] == 2
+    host.send("STREAM", {"Period": 2000})
+    ticks = host.ticks(0.5)
+    assert len(ticks) > 20
+    seq = [t["Seq"] for t in ticks]
+    assert seq == list(range(seq[0], seq[0] + len(seq))) and seq[0] == 0  # none skipped
+    assert all((b["RigTime"] - a["RigTime"]) % 2**24 == 2000
+               for a, b in itertools.pairwise(ticks))  # latch instants, not send times
+    # a CMD answering TICK n: a later TICK carries CmdSeq n, and the box obeys it
+    n = ticks[-1]["Seq"]
+    host.send("CMD", {"Seq": n, "Force": 625, "Enable": 1})
+    later = host.ticks(0.1)
+    assert later and later[-1]["CmdSeq"] == n and later[-1]["status"] & Status.ENABLED
+    assert em.firmware.force == pytest.approx(625 * em.firmware.newtons_per_count)
+    # a CMD answering an old TICK is obeyed when it comes: held until then (zero-order hold)
+    host.send("CMD", {"Seq": later[0]["Seq"], "Force": 0, "Enable": 0})
+    assert host.ticks(0.1)[-1]["CmdSeq"] == later[0]["Seq"] and em.firmware.force == 0.0
+    host.send("STREAM", {"Period": 0})
+    host.ticks(0.1)  # what was in flight
+    assert host.ticks(0.2) == []
+
+
+def test_a_hello_stops_the_stream_and_a_v1_session_ignores_stream(raw: tuple) -> None:
+    _, host = raw
+    host.hello(2)
+    host.send("STREAM", {"Period": 1000})
+    assert host.ticks(0.1)
+    assert host.hello(1)["INFO"]["Version"] == 1
+    host.ticks(0.05)
+    assert host.ticks(0.2) == []
+    host.send("STREAM", {"Period": 1000})  # a version 1 session: ignored
+    assert host.ticks(0.2) == []
+
+
+def test_a_bad_period_is_a_fault_and_the_stream_goes_on_as_it_was(raw: tuple) -> None:
+    _, host = raw
+    host.hello(2)
+    host.send("STREAM", {"Period": 1000})
+    host.send("STREAM", {"Period": 50})
+    names, faults = [], []
+    for name, sig, _ in host.frames(0.3):
+        names.append(name)
+        if name == "FAULT":
+            faults.append(sig)
+    assert faults == [{"Code": 255, "Info": 50}]
+    after = names[names.index("FAULT"):]
+    assert after.count("TICK_STATUS") > 10  # still streaming at 1 ms
+
+
+def test_ticks_do_not_feed_the_watchdog(raw: tuple) -> None:
+    em, host = raw
+    host.hello(2)
+    host.send("STREAM", {"Period": 1000})
+    host.send("CMD", {"Seq": 0, "Force": 100, "Enable": 1})
+    ticks = host.ticks(0.6)  # watchdog 0.3 s
+    assert ticks[0]["status"] & Status.ENABLED and ticks[-1]["status"] & Status.WATCHDOG
+    assert em.firmware.trips == 1 and em.firmware.force == 0.0
+
+
+# -- the host driver with stream=1 -----------------------------------------------------------
+
+
+def test_lost_ticks_are_counted_as_gaps_in_the_box_count(serve: Callable) -> None:
+    em = serve(CanEmulator(PlantSettings(), interface="virtual", channel="lost",
+                           faults=Faults(drop=0.05, seed=3)))
+    drv = open_driver(em.url + "?stream=1&watchdog=1&max_errors=50", period=PERIOD)
+    seqs = []
+    with drv:
+        assert drv.info.protocol == 2 and drv.clocks == ("hardware", "realtime")
+        for _ in range(400):
+            s = drv.read(0.05)
+            if not s.status & Status.STALE:
+                seqs.append(s.seq)
+            drv.write(0.0)
+        lost = drv.stats.lost
+    steps = np.diff(seqs)
+    assert np.all(steps >= 1)
+    # every sample the box counted up to the last one read was read or counted lost, once
+    assert lost == seqs[-1] + 1 - len(seqs) >= int((steps - 1).sum()) > 0
+    assert drv.stats.crc_errors > 0  # a pair with one half dropped is not a sample
+
+
+def test_stream_1_is_refused_by_a_version_1_box_with_a_hint_to_poll(serve: Callable) -> None:
+    em = serve(CanEmulator(PlantSettings(), interface="virtual", channel="v1box"))
+    em.versions = (1,)
+    with pytest.raises(DriverInitializationError, match="stream=0"):
+        open_driver(em.url + "?stream=1", period=PERIOD).open()
+    with open_driver(em.url + "?watchdog=1", period=PERIOD) as polled:
+        assert polled.info.protocol == 1 and polled.clocks == ("realtime",)
+    assert em.stats.ticks == 0
+
+
+def test_close_stops_the_stream(serve: Callable) -> None:
+    em = serve(CanEmulator(PlantSettings(), interface="virtual", channel="stop"))
+    with open_driver(em.url + "?stream=1&watchdog=1", period=PERIOD) as d:
+        d.read(0.5)
+    time.sleep(0.1)
+    n = em.stats.ticks
+    time.sleep(0.2)
+    assert n > 0 and em.stats.ticks == n and em.stream_us == 0 and not em.firmware.enabled
+
+
+def test_the_session_runs_the_hardware_clock_for_a_streaming_can_box(serve: Callable) -> None:
+    em = serve(CanEmulator(PlantSettings(), interface="virtual", channel="clk"))
+    cfg = load_config("paper").with_overrides(driver={"url": em.url + "?stream=1&watchdog=1"})
+    with build_session(cfg, telemetry=None) as session:
+        assert type(session.clock) is HardwareClock and session.meta["clock"] == "hardware"
+
+
+# -- streamed runs ---------------------------------------------------------------------------
+
+
+def patient(url: str) -> Any:
+    return load_config("paper").with_overrides(
+        driver={"url": url}, loop={"max_missed": 1000}, safety={"stale_ticks": 1000})
+
+
+def check_streamed_log(log: Any, missed: int) -> None:
+    """Reaches the setpoint; the box's clock steps one period per step of its count (gaps
+    included); the missed ticks are the gaps, counted."""
+    x2d = load_config("paper").controller.x2d
+    t = log.ticks
+    x2 = t["x2"]
+    assert abs(x2[-1] - x2d) < 0.05 * x2d and max(x2) < 1.2 * x2d
+    seq, rig_t = t["seq"], t["rig_t"]
+    fresh = np.concatenate(([True], np.diff(rig_t) != 0))  # the rest ran on the last sample
+    assert np.array_equal(np.round((rig_t[fresh] - rig_t[0]) * 1e6),
+                          np.round((seq[fresh] - seq[0]) * 1e3))
+    assert fresh.mean() > 0.9
+    assert missed == int((np.diff(seq) - 1).sum())
+    assert np.all(np.diff(t["host_us"]) > 0)
+
+
+def test_a_streamed_run_on_the_virtual_bus(serve: Callable, tmp_path: Path) -> None:
+    em = serve(CanEmulator(PlantSettings(), interface="virtual", channel="run2"))
+    out = tmp_path / "can_stream.mcap"
+    cfg = patient(f"{em.url}?stream=1&watchdog=1&timeout=0.02&max_errors=20")
+    result = ecp210.run(cfg, duration=3.0, out=out, handle_signals=False)
+    assert result.exit_code == 0, result.message
+    check_streamed_log(ecp210.read_log(out), result.missed)
+    assert em.stats.ticks > 0 and em.firmware.trips == 0
+
+
+def run_through(tmp_path: Path, query: str) -> tuple[Any, str]:
+    cfg = tmp_path / "patient.toml"
+    cfg.write_text(dump_config(patient("sim://")))
+    em = subprocess.Popen([sys.executable, "-m", "ecp210", "emulate", "can"],
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    url = em.stdout.readline().strip()  # type: ignore[union-attr]
+    out = tmp_path / f"can{len(query)}.mcap"
+    try:
+        assert url.startswith("can://slcan/"), em.stderr.read()  # type: ignore[union-attr]
+        run = subprocess.run([sys.executable, "-m", "ecp210", "run", "--driver",
+                              f"{url}&watchdog=1&timeout=0.02&max_errors=20{query}",
+                              "--config", str(cfg), "--duration", "4", "--out", str(out)],
+                             capture_output=True, text=True, timeout=120)
+    finally:
+        em.terminate()
+        em.communicate(timeout=10)
+    assert run.returncode == 0, run.stderr
+    return ecp210.read_log(out), run.stderr + run.stdout
+
+
+@pytest.mark.slow
+def test_a_streamed_slcan_run_beside_a_polled_one(tmp_path: Path) -> None:
+    polled, polled_err = run_through(tmp_path, "")
+    streamed, err = run_through(tmp_path, "&stream=1")
+    assert "hardware clock" in err.splitlines()[0] and "real time" in polled_err.splitlines()[0]
+    assert len(polled.ticks["seq"]) > 0
+    missed = int(err.split("missed ticks ")[1].split(",")[0])
+    check_streamed_log(streamed, missed)
