@@ -5,7 +5,8 @@
 #   make clean
 # Options: BOX_DEFS="-DBOX_COUNTS_PER_M=226637.0f -DBOX_NEWTONS_PER_COUNT=1.6e-3f
 #          -DBOX_FORCE_LIMIT=5.0f" (the scales INFO reports, per port), FLASH_SIZE=0x00800000
-#          (Teensy 4.1; default 0x00200000, Teensy 4.0). Run `make clean` after changing them.
+#          (Teensy 4.1; default 0x00200000, Teensy 4.0), -DBOX_CAN_BASE_ID=0x300 (the CAN base
+#          id; default 0x110, drivers/ecp210.dbc). Run `make clean` after changing them.
 BOX_DEFS ?=
 FLASH_SIZE ?= 0x00200000
 CORE_SRC := $(wildcard core/*.c)
