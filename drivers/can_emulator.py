@@ -189,7 +189,7 @@ class CanEmulator(EmulatorBase):
         elif name == "HELLO":
             self._session = self.open_session(sig["Version"], now)
             if not self._session:
-                self.send_fault(1, "unsupported protocol version", fw.protocol)
+                self.send_fault(1, "unsupported protocol version", max(self.versions))
             info = fw.hello(now, sig["Watchdog"] / 1e6)
             for frame in self.codec.info(info.protocol, info.counts_per_m1, info.counts_per_m2,
                                          info.newtons_per_count, info.force_limit,

@@ -5,9 +5,10 @@ echo process at the same scheduling), so results are ratios on this machine. Eac
 paced at 1 kHz for ``--ticks`` ticks; the emulator runs in its own process (serial, slcan) or
 thread (python-can virtual, which is in-process only).
 
-Then polled and streamed serial side by side (protocol v1 POLL/SAMPLE against v2 box-timed
-TICKs, ``docs/protocol.md`` section 7): the same emulator process, the paper's loop run by the
-executive for ``--ticks`` ticks on each path in turn (real-time clock vs hardware clock).
+Then polled and streamed side by side on each wire (protocol v1 POLL/SAMPLE against v2
+box-timed TICKs, ``docs/protocol.md`` section 7; ``serial://`` on a pty, ``can://`` over slcan on
+a pty): one emulator process per wire, the paper's loop run by the executive for ``--ticks``
+ticks on each path in turn (real-time clock vs hardware clock).
 
     python tools/bench_drivers.py [--ticks 3000] [--no-write] [--stream-only]
 
@@ -97,26 +98,31 @@ def main() -> int:
                     help="only the polled / streamed comparison (implies --no-write)")
     args = ap.parse_args()
     if args.stream_only:
-        polled_vs_streamed(args.ticks)
+        for wire in ("serial", "can"):
+            polled_vs_streamed(args.ticks, wire)
+        stream_note()
         return 0
     with printed_section("drivers", not args.no_write):
         measure(args.ticks)
-        polled_vs_streamed(args.ticks)
+        for wire in ("serial", "can"):
+            polled_vs_streamed(args.ticks, wire)
+        stream_note()
     return 0
 
 
-def polled_vs_streamed(n: int) -> None:
-    """The paper's loop for ``n`` ticks through ``serial://`` polled and streamed, one
-    emulator process; prints the table."""
+def polled_vs_streamed(n: int, wire: str) -> None:
+    """The paper's loop for ``n`` ticks through ``wire`` (``serial`` or ``can``, over slcan)
+    polled and streamed, one emulator process; prints the table."""
     cfg = load_config("paper").with_overrides(
         loop={"max_missed": 1000, "duration": n * 1e-3}, safety={"stale_ticks": 1000})
     opts = "watchdog=1&timeout=0.02&max_errors=50"
-    proc, url = subprocess_emulator("serial")
+    proc, url = subprocess_emulator(wire)
+    url += "&" if "?" in url else "?"
     rows = []
     try:
         for name, query in (("polled (v1, real-time clock)", ""),
                             ("streamed (v2, hardware clock)", "&stream=1")):
-            session = build(cfg.with_overrides(driver={"url": f"{url}?{opts}{query}"}),
+            session = build(cfg.with_overrides(driver={"url": f"{url}{opts}{query}"}),
                             telemetry=None)
             stats = session.driver.stats  # type: ignore[attr-defined]
             res = session.run(handle_signals=False)
@@ -128,16 +134,22 @@ def polled_vs_streamed(n: int) -> None:
     finally:
         proc.terminate()
         proc.communicate(timeout=10)
-    print(f"\n| serial:// path ({n} ticks of the paper loop at 1 kHz) | ticks run | missed | "
+    print(f"\n| {wire}:// path ({n} ticks of the paper loop at 1 kHz) | ticks run | missed | "
           "held (same sample) | late p50 / p99 µs | read p50 / p99 µs | CMD late or lost | "
           "samples lost |\n|---|---|---|---|---|---|---|---|")
     for name, ticks, missed, held, late, read, gaps, lost in rows:
         print(f"| {name} | {ticks} | {missed} | {held} | {late['p50']:.0f} / "
               f"{late['p99']:.0f} | {read['p50']:.0f} / {read['p99']:.0f} | {gaps} | {lost} |")
+
+
+def stream_note() -> None:
+    """What the columns of the polled / streamed tables mean."""
     print("\nLateness: polled, the tick's start against the host's deadline; streamed, the "
-          "TICK's arrival against the box's time stamp (least offset = 0). read: polled, one "
-          "POLL/SAMPLE round trip; streamed, taking the TICK the clock waited for. CMD late or "
-          "lost: samples whose cmd_seq was not the host's last command (+ late answers).")
+          "sample's arrival against the box's time stamp (least offset = 0). read: polled, one "
+          "POLL/SAMPLE round trip; streamed, taking the sample the clock waited for. CMD late or "
+          "lost: samples whose cmd_seq was not the host's last command (+ late answers). "
+          "Samples lost: every box sample from the stream's start that the loop did not get "
+          "(including those queued between the handshake and the first tick).")
 
 
 def measure(n: int) -> None:
