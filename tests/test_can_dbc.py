@@ -129,3 +129,13 @@ def test_the_box_sends_its_heartbeat_at_the_dbc_period(serve: Callable) -> None:
     assert all(b["Version"] == 0 and not b["Enabled"] for b in beats)  # no session yet
     assert in_session["Version"] == 1 and in_session["Enabled"]
     assert in_session["CmdSeq"] == 1
+
+
+def test_the_protocol_pages_id_table_is_the_dbc(db: cantools.database.can.Database) -> None:
+    doc = (DBC.parents[1] / "docs" / "protocol.md").read_text()
+    section = doc.split("## 4. CAN wire")[1].split("## 5.")[0]
+    rows = [r.split("|")[1:6] for r in section.splitlines() if r.startswith("| +")]
+    table = {name.strip(): (int(off.strip()[1:]), int(fid, 16), int(dlc))
+             for off, fid, name, _, dlc in rows}
+    base = db.dbc.attributes["BaseId"].value
+    assert table == {m.name: (m.frame_id - base, m.frame_id, m.length) for m in db.messages}
