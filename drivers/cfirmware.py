@@ -1,5 +1,5 @@
 """The C firmware (``firmware/``, host port) in front of the SIL plant: ``ecp210 emulate serial
---firmware c``.
+--firmware c`` and ``ecp210 emulate can --firmware c``.
 
 :class:`CFirmware` is the Python box model (:class:`~ecp210.drivers.firmware.Firmware`) with its
 protocol logic replaced by the C core: it keeps the model's plant, encoders and actuator, hands
@@ -7,6 +7,8 @@ the C box the plant's encoder counts through the HAL (as 16-bit counters, so the
 handling runs on every negative position) and applies the DAC counts the box writes.
 :class:`CSerialEmulator` passes the line's bytes to the C core unparsed; the core's own stream
 timer (protocol v2) sends its TICKs from the service passes the emulator runs.
+:class:`CCanEmulator` hands it each CAN frame (the C core's CAN link speaks versions 1 and 2; it
+sends no HEARTBEAT yet).
 """
 
 from __future__ import annotations
@@ -14,8 +16,9 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from ecp210.drivers.cbox import CBox
-from ecp210.drivers.emulator import SerialEmulator
+from ecp210.drivers.can_emulator import CanEmulator
+from ecp210.drivers.cbox import WIRE_CAN, WIRE_SERIAL, CBox
+from ecp210.drivers.emulator import EmulatorBase, SerialEmulator
 from ecp210.drivers.firmware import DAC_FULL_SCALE, Firmware
 from ecp210.drivers.protocol import PROTOCOL_STREAM, PROTOCOL_VERSION
 from ecp210.errors import ConfigError
@@ -28,6 +31,9 @@ ESTOP = 2
 class CFirmware(Firmware):
     """The plant behind the C core; the core's state machine replaces the model's."""
 
+    wires = WIRE_SERIAL
+    """Where the C box serves (and reports its own faults)."""
+
     def __init__(self, plant: PlantSettings, **kwargs: Any) -> None:
         super().__init__(plant, **kwargs)
         c = 1.0 if self.calibrated else 0.0
@@ -37,7 +43,8 @@ class CFirmware(Firmware):
                         newtons_per_count=c * self.newtons_per_count, force_limit=limit,
                         max_counts=min(DAC_FULL_SCALE,
                                        math.floor(limit / self.newtons_per_count * (1 + 1e-12))),
-                        watchdog_us=round(self.watchdog * 1e6), name=self.name)
+                        watchdog_us=round(self.watchdog * 1e6), name=self.name,
+                        wires=self.wires)
         self.now_us = 0
         """The box's clock (µs since the emulator started, not wrapped)."""
 
@@ -90,6 +97,30 @@ class CFirmware(Firmware):
         return self.box.sent()
 
 
+class CCanFirmware(CFirmware):
+    """The C core serving the CAN wire."""
+
+    wires = WIRE_CAN
+
+
+def mirror(em: EmulatorBase, fw: CFirmware, now: float) -> None:
+    """After a call into the C box at rig time ``now``: its counters and stream timer mirrored
+    on the emulator ``em`` (which runs the timer's service passes)."""
+    state = fw.box.state()
+    if state.session and em.session_start is None:
+        em.session_start = now
+    if state.commands and em.first_command is None:
+        em.first_command = now
+    st = em.stats
+    st.commands, st.ignored, st.polls = state.commands, state.ignored, state.samples
+    st.frames, st.crc_errors, st.protocol_errors = (state.frames, state.crc_errors,
+                                                    state.bad_frames)
+    st.ticks = state.ticks
+    em.stream_us = state.stream_us
+    ahead = (state.next_us - fw.now_us) & 0xFFFFFFFF  # the box's 32-bit clock, unwrapped
+    em._next_us = fw.now_us + (ahead - (1 << 32) if ahead >= 1 << 31 else ahead)
+
+
 class CSerialEmulator(SerialEmulator):
     """The serial emulator with the C core speaking the protocol. Its counters are the C
     box's; of the injected faults, ``drop`` loses whole answers (incoming bytes reach the box
@@ -105,20 +136,7 @@ class CSerialEmulator(SerialEmulator):
     def _collect(self, out: bytes, now: float) -> None:
         """After a call into the C box at rig time ``now``: its counters and stream timer
         mirrored here, what it sent queued."""
-        fw = self.firmware
-        state = fw.box.state()
-        if state.session and self.session_start is None:
-            self.session_start = now
-        if state.commands and self.first_command is None:
-            self.first_command = now
-        st = self.stats
-        st.commands, st.ignored, st.polls = state.commands, state.ignored, state.samples
-        st.frames, st.crc_errors, st.protocol_errors = (state.frames, state.crc_errors,
-                                                        state.bad_frames)
-        st.ticks = state.ticks
-        self.stream_us = state.stream_us
-        ahead = (state.next_us - fw.now_us) & 0xFFFFFFFF  # the box's 32-bit clock, unwrapped
-        self._next_us = fw.now_us + (ahead - (1 << 32) if ahead >= 1 << 31 else ahead)
+        mirror(self, self.firmware, now)
         if out:
             self.reply(out)
 
@@ -140,3 +158,41 @@ class CSerialEmulator(SerialEmulator):
 
     def transmit(self, item: Any) -> None:
         self.write(item)
+
+
+class CCanEmulator(CanEmulator):
+    """The CAN emulator with the C core speaking the protocol: each frame goes to the C box
+    as it came (no injected drop of an incoming frame; replies are dropped and delayed as in
+    Python). The C box sends no HEARTBEAT yet."""
+
+    firmware: CFirmware
+    versions = (PROTOCOL_VERSION, PROTOCOL_STREAM)
+
+    def __init__(self, plant: PlantSettings, **kwargs: Any) -> None:
+        super().__init__(plant, model=CCanFirmware, **kwargs)
+
+    def _collect(self, now: float) -> None:
+        mirror(self, self.firmware, now)
+        for frame in self.firmware.box.sent_can():
+            self.reply(frame)
+
+    def handle(self, fid: int, data: bytes, now: float) -> None:
+        self.firmware.advance(now)
+        self.firmware.box.can(fid, data)
+        self._collect(now)
+
+    def advance(self, now: float) -> None:
+        """The C box serviced up to rig time ``now``: its stream timer may have sent a TICK."""
+        self.firmware.advance(now)
+        self._collect(now)
+
+    def stream_tick(self) -> None:
+        """Service the C box at the latch instant due: its timer sends the TICK pair."""
+        self.advance(self._next_us * 1e-6)
+
+    def periodic(self, now: float) -> None:
+        """The C box has no heartbeat timer yet."""
+
+    def send_fault(self, code: int, detail: str, info: int = 0) -> None:
+        """The C box sends its own FAULT frame."""
+        self._collect(self.firmware.now_us * 1e-6)

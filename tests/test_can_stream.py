@@ -1,7 +1,8 @@
-"""Protocol v2 on the CAN wire (``docs/protocol.md`` section 7, issue 14): the Python box's
-stream spoken to in raw frames, the host driver's ``stream=1`` (negotiation, lost samples
-counted, a version 1 box refused), the session's hardware clock, and streamed closed-loop runs
-(in-process on python-can's virtual bus; over slcan on a pty beside a polled run)."""
+"""Protocol v2 on the CAN wire (``docs/protocol.md`` section 7, issue 14): the Python box's and
+the C firmware's stream spoken to in raw frames, the host driver's ``stream=1`` (negotiation,
+lost samples counted, a version 1 box refused), the session's hardware clock, and streamed
+closed-loop runs (in-process on python-can's virtual bus; over slcan on a pty beside a polled
+run, with either box)."""
 
 from __future__ import annotations
 
@@ -16,12 +17,14 @@ from typing import Any
 import can
 import numpy as np
 import pytest
+from firmware_build import build
 
 import ecp210
 from ecp210.drivers import open_driver
 from ecp210.drivers.base import Status
 from ecp210.drivers.can_emulator import CanEmulator
 from ecp210.drivers.canmsg import CanCodec
+from ecp210.drivers.cfirmware import CCanEmulator, CFirmware
 from ecp210.drivers.emulator import Faults
 from ecp210.errors import DriverInitializationError
 from ecp210.rig.clock import HardwareClock
@@ -83,12 +86,22 @@ class RawHost:
         return got
 
 
-@pytest.fixture
-def raw(serve: Callable) -> Iterator[tuple[CanEmulator, RawHost]]:
-    em = serve(CanEmulator(PlantSettings(), interface="virtual", channel="raw2"))
-    host = RawHost("raw2")
+@pytest.fixture(params=["python", "c"])
+def raw(request: pytest.FixtureRequest, serve: Callable) -> Iterator[tuple[CanEmulator, RawHost]]:
+    """The Python box or the C firmware's host build, on python-can's virtual bus."""
+    if request.param == "c":
+        build("host")
+    kind = CCanEmulator if request.param == "c" else CanEmulator
+    em = serve(kind(PlantSettings(), interface="virtual", channel=f"raw2{request.param}"))
+    host = RawHost(f"raw2{request.param}")
     yield em, host
     host.bus.shutdown()
+
+
+def force(em: CanEmulator) -> float:
+    """The force the box applies (N)."""
+    fw = em.firmware
+    return fw.box.dac * fw.newtons_per_count if isinstance(fw, CFirmware) else fw.force
 
 
 def test_the_box_streams_on_its_timer_exactly_one_period_apart(raw: tuple) -> None:
@@ -106,10 +119,10 @@ def test_the_box_streams_on_its_timer_exactly_one_period_apart(raw: tuple) -> No
     host.send("CMD", {"Seq": n, "Force": 625, "Enable": 1})
     later = host.ticks(0.1)
     assert later and later[-1]["CmdSeq"] == n and later[-1]["status"] & Status.ENABLED
-    assert em.firmware.force == pytest.approx(625 * em.firmware.newtons_per_count)
+    assert force(em) == pytest.approx(625 * em.firmware.newtons_per_count)
     # a CMD answering an old TICK is obeyed when it comes: held until then (zero-order hold)
     host.send("CMD", {"Seq": later[0]["Seq"], "Force": 0, "Enable": 0})
-    assert host.ticks(0.1)[-1]["CmdSeq"] == later[0]["Seq"] and em.firmware.force == 0.0
+    assert host.ticks(0.1)[-1]["CmdSeq"] == later[0]["Seq"] and force(em) == 0.0
     host.send("STREAM", {"Period": 0})
     host.ticks(0.1)  # what was in flight
     assert host.ticks(0.2) == []
@@ -149,7 +162,7 @@ def test_ticks_do_not_feed_the_watchdog(raw: tuple) -> None:
     host.send("CMD", {"Seq": 0, "Force": 100, "Enable": 1})
     ticks = host.ticks(0.6)  # watchdog 0.3 s
     assert ticks[0]["status"] & Status.ENABLED and ticks[-1]["status"] & Status.WATCHDOG
-    assert em.firmware.trips == 1 and em.firmware.force == 0.0
+    assert em.firmware.trips == 1 and force(em) == 0.0
 
 
 # -- the host driver with stream=1 -----------------------------------------------------------
@@ -236,10 +249,10 @@ def test_a_streamed_run_on_the_virtual_bus(serve: Callable, tmp_path: Path) -> N
     assert em.stats.ticks > 0 and em.firmware.trips == 0
 
 
-def run_through(tmp_path: Path, query: str) -> tuple[Any, str]:
+def run_through(tmp_path: Path, query: str, box: str) -> tuple[Any, str]:
     cfg = tmp_path / "patient.toml"
     cfg.write_text(dump_config(patient("sim://")))
-    em = subprocess.Popen([sys.executable, "-m", "ecp210", "emulate", "can"],
+    em = subprocess.Popen([sys.executable, "-m", "ecp210", "emulate", "can", "--firmware", box],
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     url = em.stdout.readline().strip()  # type: ignore[union-attr]
     out = tmp_path / f"can{len(query)}.mcap"
@@ -257,9 +270,12 @@ def run_through(tmp_path: Path, query: str) -> tuple[Any, str]:
 
 
 @pytest.mark.slow
-def test_a_streamed_slcan_run_beside_a_polled_one(tmp_path: Path) -> None:
-    polled, polled_err = run_through(tmp_path, "")
-    streamed, err = run_through(tmp_path, "&stream=1")
+@pytest.mark.parametrize("box", ["python", "c"])
+def test_a_streamed_slcan_run_beside_a_polled_one(tmp_path: Path, box: str) -> None:
+    if box == "c":
+        build("host")
+    polled, polled_err = run_through(tmp_path, "", box)
+    streamed, err = run_through(tmp_path, "&stream=1", box)
     assert "hardware clock" in err.splitlines()[0] and "real time" in polled_err.splitlines()[0]
     assert len(polled.ticks["seq"]) > 0
     missed = int(err.split("missed ticks ")[1].split(",")[0])

@@ -146,7 +146,7 @@ def test_the_can_link_answers_in_the_dbc_layout() -> None:
     assert (status["Seq"], status["CmdSeq"], status["RigTime"]) == (0x1234, 0, 1234)
     box.can(*codec.encode("HELLO", {"Version": 3, "Watchdog": 0}))
     first = box.sent_can()[0]
-    assert codec.decode(*first) == ("FAULT", {"Code": 1, "Info": 1})
+    assert codec.decode(*first) == ("FAULT", {"Code": 1, "Info": 2})  # it speaks up to 2
 
 
 def test_the_c_can_link_moves_every_id_to_its_base() -> None:
@@ -209,14 +209,51 @@ def test_the_stream_timer_runs_across_the_32_bit_clock_wrap() -> None:
     assert [t.t_us for t in got] == [(start + (k + 1) * 1000) & 0xFFFFFFFF for k in range(7)]
 
 
-def test_a_can_hello_stops_the_serial_stream_and_cannot_open_version_2() -> None:
+def test_a_can_hello_stops_the_serial_stream_and_opens_version_2_on_can() -> None:
     box = make_box(wires=WIRE_SERIAL | WIRE_CAN)
     stream_from(box, 1_000, 1000)
     assert len(serviced(box, 2_000)) == 1
+    box.sent_can()  # the TICK pair on the CAN wire, too
     codec = CanCodec()
-    box.can(*codec.encode("HELLO", {"Version": 2, "Watchdog": 100_000}))
-    assert codec.decode(*box.sent_can()[0]) == ("FAULT", {"Code": 1, "Info": 1})  # CAN: v1
+    box.can(*codec.encode("HELLO", {"Version": 9, "Watchdog": 100_000}))
+    assert codec.decode(*box.sent_can()[0]) == ("FAULT", {"Code": 1, "Info": 2})  # it speaks 2
     assert serviced(box, 5_000) == [] and box.state().stream_us == 0
+    box.can(*codec.encode("HELLO", {"Version": 2, "Watchdog": 100_000}))
+    assert codec.decode(*box.sent_can()[0])[1]["Version"] == 2
+
+
+def test_the_can_link_streams_tick_pairs_on_the_box_timer() -> None:
+    """Protocol section 7 on the CAN wire: STREAM in a version 2 session, TICK + TICK_STATUS
+    at each latch instant (the DBC layout, check byte over the pair), a bad period refused
+    with FAULT(255, period) and the stream left as it was, STREAM ignored in a v1 session."""
+    codec = CanCodec(0x300)
+    box = make_box(wires=WIRE_CAN, can_base=0x300)
+    box.inputs(1_000, 0, 0)
+    box.service()
+    box.can(*codec.encode("HELLO", {"Version": 1, "Watchdog": 100_000}))
+    box.can(*codec.encode("STREAM", {"Period": 1000}))
+    box.inputs(5_000, 0, 0)
+    box.service()
+    assert [codec.decode(*f)[0] for f in box.sent_can()] == ["INFO", "INFO_ENC", "INFO_DAC",
+                                                             "INFO_NAME"]  # v1: no stream
+    box.can(*codec.encode("HELLO", {"Version": 2, "Watchdog": 100_000}))
+    assert codec.decode(*box.sent_can()[0])[1]["Version"] == 2
+    box.can(*codec.encode("STREAM", {"Period": 1000}))  # T_0 = 6000
+    box.can(*codec.encode("STREAM", {"Period": 99}))
+    assert box.sent_can() == [codec.encode("FAULT", {"Code": 255, "Info": 99})]
+    got = []
+    for k, t in enumerate((6_000, 7_010, 8_000, 9_500)):
+        box.inputs(t, 100 * k, -k)
+        box.service()
+        got += box.sent_can()
+    assert [fid for fid, _ in got] == [codec.ids["TICK"], codec.ids["TICK_STATUS"]] * 4
+    for k in range(4):
+        (_, tick), (_, status) = got[2 * k], got[2 * k + 1]
+        assert codec.pair_ok(tick, status)
+        t, st = codec.decode(codec.ids["TICK"], tick)[1], \
+            codec.decode(codec.ids["TICK_STATUS"], status)[1]
+        assert (st["Seq"], t["Seq8"], st["RigTime"], t["Enc1"], t["Enc2"]) == (
+            k, k, 6_000 + 1000 * k, 100 * k, -k)  # latched at the pass, stamped T_k
 
 
 def test_an_estop_press_is_reported_before_the_tick_carrying_it_and_the_stream_goes_on() -> None:

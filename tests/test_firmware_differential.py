@@ -1,7 +1,8 @@
 """The C core (``firmware/``, host port) against the Python box model (``drivers/firmware.py`` +
 ``drivers/emulator.py``): the same seeded random streams of frames, garbage, time steps, cart
 positions and E-stop pulses go into both, and every output byte and the state after every event
-must be equal -- versions 1 and 2 of the serial wire, the stream timer's TICKs included.
+must be equal -- versions 1 and 2 of the serial and the CAN wire, the stream timer's TICKs
+included.
 
 Times advance in even microseconds and every watchdog period is odd, so no event falls exactly
 on a watchdog deadline (the model compares float seconds, the box integer µs).
@@ -19,10 +20,9 @@ from firmware_build import build
 
 from ecp210.drivers.can_emulator import CanEmulator
 from ecp210.drivers.canmsg import CanCodec
-from ecp210.drivers.cbox import WIRE_CAN, CBox
-from ecp210.drivers.cfirmware import CFirmware, CSerialEmulator
+from ecp210.drivers.cfirmware import CCanEmulator, CFirmware, CSerialEmulator
 from ecp210.drivers.emulator import SerialEmulator
-from ecp210.drivers.firmware import DAC_FULL_SCALE, Firmware
+from ecp210.drivers.firmware import Firmware
 from ecp210.drivers.protocol import (
     DELIMITER,
     Cmd,
@@ -217,56 +217,57 @@ def test_the_c_core_matches_the_python_model_on_random_serial_streams() -> None:
     assert ticks > 5000 and streamed > 1000 and Tick.TYPE in lines[c]
 
 
+def can_event(rng: random.Random, codec: CanCodec) -> tuple[int, bytes]:
+    """One CAN frame: a host message, a malformed or foreign one."""
+    r = rng.random()
+    seq = rng.randrange(65536)
+    if r < 0.35:
+        return codec.encode("POLL", {"Seq": seq})
+    if r < 0.7:
+        fid, data = codec.cmd(seq, command_counts(rng), rng.random() < 0.8)
+        if rng.random() < 0.1:
+            data = data[:5] + bytes(((data[5] + 1) & 0xFF,))
+        return fid, data
+    if r < 0.8:
+        return codec.encode("HELLO", {"Version": rng.choice((1, 2, 2, 2, 9)),
+                                      "Watchdog": odd_watchdog(rng)})
+    if r < 0.88:
+        return codec.encode("STREAM", {"Period": stream_period(rng)})
+    fid = rng.choice((*(codec.ids[n] for n in ("CMD", "POLL", "HELLO", "SAMPLE", "INFO",
+                                               "STREAM", "TICK", "HEARTBEAT")), 0x100, 0x123))
+    return fid, bytes(rng.randrange(256) for _ in range(rng.randint(0, 8)))
+
+
 def test_the_c_core_matches_the_python_model_on_random_can_streams() -> None:
-    box = CFirmware(PlantSettings(), watchdog=DEFAULT_WATCHDOG, name=NAME, protocol=1)
-    track = Track()
-    box.plant = StandInPlant(StandInState(track))
-    cbox: CBox = box.box
-    cbox.__init__(counts_per_m1=box.encoder.counts_per_m1,  # type: ignore[misc]
-                  counts_per_m2=box.encoder.counts_per_m2,
-                  newtons_per_count=box.newtons_per_count,
-                  force_limit=box.settings.actuator.force_limit,
-                  max_counts=DAC_FULL_SCALE, watchdog_us=round(DEFAULT_WATCHDOG * 1e6),
-                  name=NAME, wires=WIRE_CAN)
-    py = CanEmulator(PlantSettings(), watchdog=DEFAULT_WATCHDOG, name=NAME)
-    py.versions = (1,)  # the C core's CAN link speaks version 1 only so far
-    py.firmware.plant = StandInPlant(StandInState(track))
-    sent: list[tuple[int, bytes]] = []
-    py.reply = sent.append  # type: ignore[method-assign]
+    """Versions 1 and 2 of the CAN wire, the stream timer's TICK pairs included (the C box's
+    heartbeat is not there yet: the Python box's is left out, its serve loop sends it)."""
+    py, c, track = pair((CanEmulator, CCanEmulator), watchdog=DEFAULT_WATCHDOG, name=NAME)
+    sent: dict[object, list[tuple[int, bytes]]] = {py: [], c: []}
+    for em in (py, c):
+        em.reply = sent[em].append  # type: ignore[method-assign]
     codec = CanCodec()
     rng = random.Random(210)
-    cpm = box.encoder.counts_per_m1
+    cpm = py.firmware.encoder.counts_per_m1
     t_us = 0
-    for n in range(3_000):
+    ticks = streamed = 0
+    for n in range(4_000):
         t_us += step_world(rng, track, cpm)
         now = t_us * 1e-6
-        r = rng.random()
-        seq = rng.randrange(65536)
-        if r < 0.01:
-            py.firmware.rig_fault(now, 2)
-            py.send_fault(2, "emergency stop pressed")
-            box.rig_fault(now, 2)
-            out = cbox.sent_can()
+        for em in (py, c):
+            em.run_stream(now)
+        if rng.random() < 0.01:
+            for em in (py, c):
+                em.firmware.rig_fault(now, 2)
+                em.send_fault(2, "emergency stop pressed")
         else:
-            if r < 0.4:
-                fid, data = codec.encode("POLL", {"Seq": seq})
-            elif r < 0.8:
-                fid, data = codec.cmd(seq, command_counts(rng), rng.random() < 0.8)
-                if rng.random() < 0.1:
-                    data = data[:5] + bytes(((data[5] + 1) & 0xFF,))
-            elif r < 0.9:
-                fid, data = codec.encode("HELLO", {"Version": rng.choice((1, 1, 1, 2, 9)),
-                                                   "Watchdog": odd_watchdog(rng)})
-            else:
-                fid = rng.choice((*(codec.ids[n] for n in ("CMD", "POLL", "HELLO", "SAMPLE",
-                                                           "INFO", "STREAM")),
-                                  0x100, 0x123))
-                data = bytes(rng.randrange(256) for _ in range(rng.randint(0, 8)))
-            py.handle(fid, data, now)
-            py.firmware.advance(now)
-            box.advance(now)
-            cbox.can(fid, data)
-            out = cbox.sent_can()
-        assert out == sent, f"event {n} at {t_us} µs"
-        sent.clear()
-        same_state(py.firmware, box)
+            fid, data = can_event(rng, codec)
+            for em in (py, c):
+                em.handle(fid, data, now)
+                em.advance(now)
+        assert sent[c] == sent[py], f"event {n} at {t_us} µs"
+        ticks += sum(fid == codec.ids["TICK_STATUS"] for fid, _ in sent[c])
+        for em in (py, c):
+            sent[em].clear()
+        same_state(py.firmware, c.firmware)
+        streamed += bool(c.firmware.box.state().stream_us)
+    assert ticks > 2000 and streamed > 500

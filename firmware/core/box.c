@@ -89,11 +89,6 @@ bool box_open(box_t *b, uint16_t version, uint16_t max_version, uint32_t watchdo
     return b->session;
 }
 
-bool box_hello(box_t *b, uint16_t version, uint32_t watchdog_us)
-{
-    return box_open(b, version, BOX_PROTOCOL_VERSION, watchdog_us);
-}
-
 box_stream_t box_stream(box_t *b, uint32_t period_us)
 {
     if (!b->session || b->version < BOX_PROTOCOL_STREAM) {

@@ -10,7 +10,7 @@
 #include "encoder.h"
 
 #define BOX_PROTOCOL_VERSION 1u /* polled (v1): every wire */
-#define BOX_PROTOCOL_STREAM 2u  /* v1 + box-timed streaming (v2): the serial wire */
+#define BOX_PROTOCOL_STREAM 2u  /* v1 + box-timed streaming (v2): every wire */
 #define BOX_STREAM_MIN_US 100u
 #define BOX_STREAM_MAX_US 1000000u
 #define BOX_NAME_LEN 16u
@@ -85,9 +85,6 @@ uint8_t box_service(box_t *b);
  * whether `version` is supported (it opens a session of that version; otherwise the session
  * ends). */
 bool box_open(box_t *b, uint16_t version, uint16_t max_version, uint32_t watchdog_us);
-
-/* A HELLO on a version 1 wire (CAN): box_open up to BOX_PROTOCOL_VERSION. */
-bool box_hello(box_t *b, uint16_t version, uint32_t watchdog_us);
 
 /* Result of a STREAM frame. */
 typedef enum { BOX_STREAM_OK, BOX_STREAM_IGNORED, BOX_STREAM_BAD_PERIOD } box_stream_t;

@@ -28,7 +28,8 @@ static void send(unsigned offset, const uint8_t *data, uint8_t dlc)
     hal_can_write((uint16_t)(base_id + offset), data, dlc);
 }
 
-void can_link_send_sample(uint16_t seq, const box_sample_t *smp)
+/* A sample as the pair at `offset` (SAMPLE + STATUS or TICK + TICK_STATUS). */
+static void send_pair(unsigned offset, uint16_t seq, const box_sample_t *smp)
 {
     uint8_t both[16];
     uint8_t *sample = both, *status = both + 8;
@@ -40,8 +41,18 @@ void can_link_send_sample(uint16_t seq, const box_sample_t *smp)
     put_u16(status + 2, smp->cmd_seq);
     put_u24(status + 4, smp->t_us);
     status[7] = (uint8_t)crc16(both, 15);
-    send(CAN_SAMPLE, sample, 8);
-    send(CAN_STATUS, status, 8);
+    send(offset, sample, 8);
+    send(offset + 1u, status, 8);
+}
+
+void can_link_send_sample(uint16_t seq, const box_sample_t *smp)
+{
+    send_pair(CAN_SAMPLE, seq, smp);
+}
+
+void can_link_send_tick(uint16_t seq, const box_sample_t *smp)
+{
+    send_pair(CAN_TICK, seq, smp);
 }
 
 void can_link_send_fault(uint8_t code, uint32_t info)
@@ -55,7 +66,7 @@ void can_link_send_fault(uint8_t code, uint32_t info)
 static void send_info(const box_t *b)
 {
     uint8_t f[8];
-    put_u16(f, BOX_PROTOCOL_VERSION);
+    put_u16(f, b->version);
     put_u32(f + 2, b->watchdog_us);
     send(CAN_INFO, f, 6);
     put_f32(f, b->cfg.counts_per_m1);
@@ -91,10 +102,19 @@ void can_link_rx(box_t *b, uint16_t id, const uint8_t *data, uint8_t dlc)
     case CAN_HELLO:
         if (dlc == 6u) {
             fw_service();
-            if (!box_hello(b, get_u16(data), get_u32(data + 2))) {
-                can_link_send_fault(FAULT_VERSION, BOX_PROTOCOL_VERSION);
+            if (!box_open(b, get_u16(data), BOX_PROTOCOL_STREAM, get_u32(data + 2))) {
+                can_link_send_fault(FAULT_VERSION, BOX_PROTOCOL_STREAM);
             }
             send_info(b);
+        }
+        break;
+    case CAN_STREAM:
+        if (dlc == 4u) {
+            uint32_t period = get_u32(data);
+            fw_service();
+            if (box_stream(b, period) == BOX_STREAM_BAD_PERIOD) {
+                can_link_send_fault(FAULT_OTHER, period);
+            }
         }
         break;
     default:

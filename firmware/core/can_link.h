@@ -1,4 +1,5 @@
-/* The CAN wire (docs/protocol.md, section 4, drivers/ecp210.dbc): frames to box calls and back.
+/* The CAN wire (docs/protocol.md, sections 4 and 7, drivers/ecp210.dbc): frames to box calls
+ * and back, protocol versions 1 and 2 (STREAM, TICK + TICK_STATUS).
  * Every id is the base id plus the message's offset below (the DBC's order). */
 #ifndef ECP210_CAN_LINK_H
 #define ECP210_CAN_LINK_H
@@ -31,6 +32,9 @@ void can_link_rx(box_t *b, uint16_t id, const uint8_t *data, uint8_t dlc);
 
 /* SAMPLE then STATUS answering the POLL `seq`. */
 void can_link_send_sample(uint16_t seq, const box_sample_t *smp);
+
+/* TICK then TICK_STATUS: the stream's sample `seq` (protocol section 7, the CAN wire). */
+void can_link_send_tick(uint16_t seq, const box_sample_t *smp);
 
 /* FAULT(code, info). */
 void can_link_send_fault(uint8_t code, uint32_t info);

@@ -27,8 +27,13 @@ void fw_service(void)
     }
     uint16_t seq;
     box_sample_t smp;
-    if ((wires & FW_WIRE_SERIAL) && box_tick(&box, &seq, &smp)) { /* the v2 stream timer */
-        serial_link_send_tick(seq, &smp);
+    if (box_tick(&box, &seq, &smp)) { /* the v2 stream timer: its TICK on every wire */
+        if (wires & FW_WIRE_SERIAL) {
+            serial_link_send_tick(seq, &smp);
+        }
+        if (wires & FW_WIRE_CAN) {
+            can_link_send_tick(seq, &smp);
+        }
     }
 }
 

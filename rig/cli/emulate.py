@@ -28,7 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "for the host; 0 = leave the scheduler; ignored where not permitted)")
     p.add_argument("--firmware", choices=("python", "c"), default="python",
                    help="the box's protocol logic: the Python model (default) or the C core of "
-                        "firmware/ (serial only; build it with `make -C firmware host`)")
+                        "firmware/ (build it with `make -C firmware host`)")
     p.add_argument("--uncalibrated", action="store_true",
                    help="report scales of 0 in INFO (the host uses its [driver] scales)")
     c = p.add_argument_group("CAN")
@@ -67,7 +67,6 @@ def _realtime(priority: int) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     from ecp210.drivers.emulator import Faults
-    from ecp210.errors import ConfigError
     from ecp210.rig.config import load_config
 
     cfg = load_config(args.config)
@@ -82,16 +81,15 @@ def _run(args: argparse.Namespace) -> int:
         if args.firmware == "c":
             from ecp210.drivers.cfirmware import CSerialEmulator as kind
         em = kind(cfg.plant, watchdog=watchdog, faults=faults, calibrated=not args.uncalibrated)
-    elif args.firmware == "c":
-        raise ConfigError("emulate can --firmware c: not available; allowed: --firmware python "
-                          "(the C core's CAN link is tested through its host library)")
     else:
         from ecp210.drivers.can_emulator import CanEmulator
 
-        em = CanEmulator(cfg.plant, interface=args.interface, channel=args.channel,
-                         bitrate=args.bitrate, base_id=args.base_id, watchdog=watchdog,
-                         faults=faults,
-                         calibrated=not args.uncalibrated)
+        kind = CanEmulator
+        if args.firmware == "c":
+            from ecp210.drivers.cfirmware import CCanEmulator as kind
+        em = kind(cfg.plant, interface=args.interface, channel=args.channel,
+                  bitrate=args.bitrate, base_id=args.base_id, watchdog=watchdog, faults=faults,
+                  calibrated=not args.uncalibrated)
     if args.priority > 0:
         _realtime(args.priority)
     print(em.url, flush=True)
