@@ -158,8 +158,8 @@ def test_a_bad_period_is_a_fault_and_the_stream_goes_on_as_it_was(raw: tuple) ->
 def test_ticks_do_not_feed_the_watchdog(raw: tuple) -> None:
     em, host = raw
     host.hello(2)
+    host.send("CMD", {"Seq": 0, "Force": 100, "Enable": 1})  # before the first latch
     host.send("STREAM", {"Period": 1000})
-    host.send("CMD", {"Seq": 0, "Force": 100, "Enable": 1})
     ticks = host.ticks(0.6)  # watchdog 0.3 s
     assert ticks[0]["status"] & Status.ENABLED and ticks[-1]["status"] & Status.WATCHDOG
     assert em.firmware.trips == 1 and force(em) == 0.0
