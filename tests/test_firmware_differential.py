@@ -1,7 +1,8 @@
 """The C core (``firmware/``, host port) against the Python box model (``drivers/firmware.py`` +
 ``drivers/emulator.py``): the same seeded random streams of frames, garbage, time steps, cart
 positions and E-stop pulses go into both, and every output byte and the state after every event
-must be equal.
+must be equal -- versions 1 and 2 of the serial and the CAN wire, the stream timer's TICKs
+included.
 
 Times advance in even microseconds and every watchdog period is odd, so no event falls exactly
 on a watchdog deadline (the model compares float seconds, the box integer µs).
@@ -19,10 +20,9 @@ from firmware_build import build
 
 from ecp210.drivers.can_emulator import CanEmulator
 from ecp210.drivers.canmsg import CanCodec
-from ecp210.drivers.cbox import WIRE_CAN, CBox
-from ecp210.drivers.cfirmware import CFirmware, CSerialEmulator
+from ecp210.drivers.cfirmware import CCanEmulator, CFirmware, CSerialEmulator
 from ecp210.drivers.emulator import SerialEmulator
-from ecp210.drivers.firmware import DAC_FULL_SCALE, Firmware
+from ecp210.drivers.firmware import Firmware
 from ecp210.drivers.protocol import (
     DELIMITER,
     Cmd,
@@ -31,6 +31,8 @@ from ecp210.drivers.protocol import (
     Info,
     Poll,
     SampleFrame,
+    Stream,
+    Tick,
     encode,
 )
 from ecp210.sim.settings import PlantSettings
@@ -89,6 +91,12 @@ def command_counts(rng: random.Random) -> int:
                        -32767, rng.randint(32000, 32767)))
 
 
+def stream_period(rng: random.Random) -> int:
+    """Stop, a period in range (its ends included), or one outside it."""
+    return rng.choice((0, 100, 1_000_000, rng.randint(100, 6_000), rng.randint(100, 6_000),
+                       rng.randint(0, 99), 1_000_001, rng.randint(1_000_001, 2**32 - 1)))
+
+
 def serial_event(rng: random.Random) -> bytes:
     """One burst of line bytes: a frame, several, part of one, or garbage."""
     r = rng.random()
@@ -98,10 +106,14 @@ def serial_event(rng: random.Random) -> bytes:
     elif r < 0.62:
         frame = Cmd(seq, command_counts(rng), rng.random() < 0.8)
     elif r < 0.68:
-        frame = Hello(1 if rng.random() < 0.85 else rng.randrange(65536), odd_watchdog(rng))
+        frame = Hello(rng.choice((1, 2)) if rng.random() < 0.85 else rng.randrange(65536),
+                      odd_watchdog(rng))
     elif r < 0.71:
         frame = rng.choice((Info(1, 1.0, 2.0, 3.0, 4.0, 5, "x"),
-                            SampleFrame(seq, 1, 2, 3, 4, 5), Fault(2, "e")))
+                            SampleFrame(seq, 1, 2, 3, 4, 5), Fault(2, "e"),
+                            Tick(seq, 1, 2, 3, 4, 5)))
+    elif r < 0.74:
+        frame = Stream(stream_period(rng))
     else:
         return garbage(rng)
     wire = DELIMITER + encode(frame)  # type: ignore[arg-type]
@@ -162,17 +174,23 @@ def same_state(py: Firmware, c: CFirmware) -> None:
 
 def test_the_c_core_matches_the_python_model_on_random_serial_streams() -> None:
     py, c, track = pair((SerialEmulator, CSerialEmulator), watchdog=DEFAULT_WATCHDOG, name=NAME)
-    py.versions = c.versions  # the C core speaks version 1 only so far
     lines: dict[object, bytearray] = {py: bytearray(), c: bytearray()}
     for em in (py, c):
         em.write = lines[em].extend  # type: ignore[method-assign]
     rng = random.Random(2010)
     cpm = py.firmware.encoder.counts_per_m1
     t_us = 0
-    frames = wraps = trips = 0
+    frames = wraps = trips = ticks = streamed = 0
+
+    def until(t: float) -> None:
+        """Both boxes' stream timers run up to rig time ``t`` (as the serve loop does)."""
+        for em in (py, c):
+            em.run_stream(t)
+
     for n in range(12_000):
         t_us += step_world(rng, track, cpm)
         now = t_us * 1e-6
+        until(now)
         if rng.random() < 0.01:
             for em in (py, c):
                 em.firmware.rig_fault(now, 2)
@@ -184,66 +202,72 @@ def test_the_c_core_matches_the_python_model_on_random_serial_streams() -> None:
             t_us += 2  # the rest of a cut burst arrives later
             for em in (py, c):
                 em.feed(data[:cut], now)
+            until(t_us * 1e-6)
+            for em in (py, c):
                 em.feed(data[cut:], t_us * 1e-6)
-                em.firmware.advance(t_us * 1e-6)  # as the serve loop does between reads
+                em.advance(t_us * 1e-6)  # as the serve loop does between reads
         assert lines[c] == lines[py], f"event {n} at {t_us} µs"
         same_state(py.firmware, c.firmware)
         assert c.stats == py.stats, f"event {n} at {t_us} µs"
         wraps += round(track.x1 * cpm) < 0
-        trips = c.firmware.box.state().trips
+        state = c.firmware.box.state()
+        trips, ticks = state.trips, state.ticks
+        streamed += bool(state.stream_us)
     assert frames >= 10_000 and wraps > 1000 and trips > 50
+    assert ticks > 5000 and streamed > 1000 and Tick.TYPE in lines[c]
+
+
+def can_event(rng: random.Random, codec: CanCodec) -> tuple[int, bytes]:
+    """One CAN frame: a host message, a malformed or foreign one."""
+    r = rng.random()
+    seq = rng.randrange(65536)
+    if r < 0.35:
+        return codec.encode("POLL", {"Seq": seq})
+    if r < 0.7:
+        fid, data = codec.cmd(seq, command_counts(rng), rng.random() < 0.8)
+        if rng.random() < 0.1:
+            data = data[:5] + bytes(((data[5] + 1) & 0xFF,))
+        return fid, data
+    if r < 0.8:
+        return codec.encode("HELLO", {"Version": rng.choice((1, 2, 2, 2, 9)),
+                                      "Watchdog": odd_watchdog(rng)})
+    if r < 0.88:
+        return codec.encode("STREAM", {"Period": stream_period(rng)})
+    fid = rng.choice((*(codec.ids[n] for n in ("CMD", "POLL", "HELLO", "SAMPLE", "INFO",
+                                               "STREAM", "TICK", "HEARTBEAT")), 0x100, 0x123))
+    return fid, bytes(rng.randrange(256) for _ in range(rng.randint(0, 8)))
 
 
 def test_the_c_core_matches_the_python_model_on_random_can_streams() -> None:
-    box = CFirmware(PlantSettings(), watchdog=DEFAULT_WATCHDOG, name=NAME, protocol=1)
-    track = Track()
-    box.plant = StandInPlant(StandInState(track))
-    cbox: CBox = box.box
-    cbox.__init__(counts_per_m1=box.encoder.counts_per_m1,  # type: ignore[misc]
-                  counts_per_m2=box.encoder.counts_per_m2,
-                  newtons_per_count=box.newtons_per_count,
-                  force_limit=box.settings.actuator.force_limit,
-                  max_counts=DAC_FULL_SCALE, watchdog_us=round(DEFAULT_WATCHDOG * 1e6),
-                  name=NAME, wires=WIRE_CAN)
-    py = CanEmulator(PlantSettings(), watchdog=DEFAULT_WATCHDOG, name=NAME)
-    py.versions = (1,)  # the C core's CAN link speaks version 1 only so far
-    py.firmware.plant = StandInPlant(StandInState(track))
-    sent: list[tuple[int, bytes]] = []
-    py.reply = sent.append  # type: ignore[method-assign]
+    """Versions 1 and 2 of the CAN wire, the stream timer's TICK pairs included (the C box's
+    heartbeat is not there yet: the Python box's is left out, its serve loop sends it)."""
+    py, c, track = pair((CanEmulator, CCanEmulator), watchdog=DEFAULT_WATCHDOG, name=NAME)
+    sent: dict[object, list[tuple[int, bytes]]] = {py: [], c: []}
+    for em in (py, c):
+        em.reply = sent[em].append  # type: ignore[method-assign]
     codec = CanCodec()
     rng = random.Random(210)
-    cpm = box.encoder.counts_per_m1
+    cpm = py.firmware.encoder.counts_per_m1
     t_us = 0
-    for n in range(3_000):
+    ticks = streamed = 0
+    for n in range(4_000):
         t_us += step_world(rng, track, cpm)
         now = t_us * 1e-6
-        r = rng.random()
-        seq = rng.randrange(65536)
-        if r < 0.01:
-            py.firmware.rig_fault(now, 2)
-            py.send_fault(2, "emergency stop pressed")
-            box.rig_fault(now, 2)
-            out = cbox.sent_can()
+        for em in (py, c):
+            em.run_stream(now)
+        if rng.random() < 0.01:
+            for em in (py, c):
+                em.firmware.rig_fault(now, 2)
+                em.send_fault(2, "emergency stop pressed")
         else:
-            if r < 0.4:
-                fid, data = codec.encode("POLL", {"Seq": seq})
-            elif r < 0.8:
-                fid, data = codec.cmd(seq, command_counts(rng), rng.random() < 0.8)
-                if rng.random() < 0.1:
-                    data = data[:5] + bytes(((data[5] + 1) & 0xFF,))
-            elif r < 0.9:
-                fid, data = codec.encode("HELLO", {"Version": rng.choice((1, 1, 1, 2, 9)),
-                                                   "Watchdog": odd_watchdog(rng)})
-            else:
-                fid = rng.choice((*(codec.ids[n] for n in ("CMD", "POLL", "HELLO", "SAMPLE",
-                                                           "INFO", "STREAM")),
-                                  0x100, 0x123))
-                data = bytes(rng.randrange(256) for _ in range(rng.randint(0, 8)))
-            py.handle(fid, data, now)
-            py.firmware.advance(now)
-            box.advance(now)
-            cbox.can(fid, data)
-            out = cbox.sent_can()
-        assert out == sent, f"event {n} at {t_us} µs"
-        sent.clear()
-        same_state(py.firmware, box)
+            fid, data = can_event(rng, codec)
+            for em in (py, c):
+                em.handle(fid, data, now)
+                em.advance(now)
+        assert sent[c] == sent[py], f"event {n} at {t_us} µs"
+        ticks += sum(fid == codec.ids["TICK_STATUS"] for fid, _ in sent[c])
+        for em in (py, c):
+            sent[em].clear()
+        same_state(py.firmware, c.firmware)
+        streamed += bool(c.firmware.box.state().stream_us)
+    assert ticks > 2000 and streamed > 500
