@@ -7,8 +7,8 @@ thread (python-can virtual, which is in-process only).
 
 Then polled and streamed side by side (protocol v1 POLL/SAMPLE against v2 box-timed
 TICKs, ``docs/protocol.md`` section 7) for each box -- the Python emulator and the C firmware's
-host build on the serial wire (``ecp210 emulate serial --firmware c``, built here with
-``make -C firmware host``), the Python emulator on the CAN wire (slcan on a pty):
+host build (``ecp210 emulate serial|can --firmware c``, built here with ``make -C firmware
+host``), on the serial wire and on the CAN wire (slcan on a pty):
 one emulator process per box, the paper's loop run by the executive for ``--ticks`` ticks on
 each path in turn (real-time clock vs hardware clock).
 
@@ -41,7 +41,7 @@ from ecp210.sim.settings import PlantSettings
 
 FIRMWARE = Path(__file__).resolve().parents[1] / "firmware"
 BOXES = {"serial, Python box": ("serial",), "serial, C firmware": ("serial", "--firmware", "c"),
-         "can (slcan), Python box": ("can",)}
+         "can (slcan), Python box": ("can",), "can (slcan), C firmware": ("can", "--firmware", "c")}
 """The boxes the polled and the streamed path are compared on: ``ecp210 emulate`` arguments."""
 ECHO = ("import os, sys, tty\nfd = os.open(sys.argv[1], os.O_RDWR)\ntty.setraw(fd)\n"
         "print('ok', flush=True)\nwhile True:\n    d = os.read(fd, 64)\n    if not d: break\n"
