@@ -70,8 +70,9 @@ def test_emulate_help_is_specific_to_each_wire() -> None:
     helps = every_help()
     can, ser = helps["ecp210 emulate can"], helps["ecp210 emulate serial"]
     assert "--bitrate" in can and "--interface" in can and "slcan" in can
-    assert "--listen" not in can and "--firmware" not in can
+    assert "--listen" not in can and "--base-id" in can and "--firmware" in can  # C core: both
     assert "--listen" in ser and "--firmware" in ser and "--bitrate" not in ser
+    assert "--base-id" not in ser
 
 
 def test_emulate_can_refuses_a_serial_only_option() -> None:
