@@ -37,10 +37,11 @@ import numpy as np
 
 from ecp210.control.checks import require
 from ecp210.control.hinf import HinfDesign, hinf_from_settings
-from ecp210.control.model import Mechanics, x1d_from_x2d
+from ecp210.control.model import Mechanics
 from ecp210.control.observer import Observer, ObserverConditions
 from ecp210.control.pi import PI
 from ecp210.control.reaching import SlidingCondition, sliding_condition
+from ecp210.control.reference import Reference, Setpoint
 from ecp210.control.settings import CONTROLLERS, ControllerSettings, HinfSettings, ObserverSettings
 from ecp210.control.smc import SlidingLaw
 from ecp210.control.statefb import Estimator, StateFeedbackDesign, state_feedback_design
@@ -97,6 +98,11 @@ class Design(NamedTuple):
 class _Base:
     """Observer, setpoints, elapsed time and warm-up shared by every controller.
 
+    The setpoint is ``reference.at(t)`` of each tick (control/reference.py; default the
+    constant ``controller.x2d``). When it changes, the estimators are re-expressed in the new
+    coordinates (8) (:meth:`Observer.retarget`: the carts' estimates do not jump), the laws
+    act on the new errors and, with a moving setpoint, on its velocity and acceleration.
+
     Integrators (observer, surface, PI) advance at each tick by the time elapsed since the
     previous tick, ``t − t_prev``: the period in lockstep, more after a skipped tick; with
     ``controller.timebase = "rig"`` by the measured sampling period instead, the difference of
@@ -109,12 +115,17 @@ class _Base:
     fields: tuple[str, ...]
 
     def __init__(self, name: str, controller: ControllerSettings, model: Mechanics,
-                 observer: ObserverSettings, period: float) -> None:
+                 observer: ObserverSettings, period: float,
+                 reference: Reference | None = None) -> None:
         self.name = name
         self.model = model
-        self.x2d = controller.x2d
-        self.x1d = x1d_from_x2d(controller.x2d, model.c)
+        self.reference = (Reference.constant(controller.x2d, model) if reference is None
+                          else reference)
+        self.sp = self.reference.at(0.0)
+        self.x1d, self.x2d = self.sp.x1d, self.sp.x2d
+        self.v, self.a = self.sp.v, self.sp.a
         self.observer = Observer(model, observer, x1d=self.x1d, x2d=self.x2d)
+        self.observer.retarget(self.x1d, self.x2d, self.v, self.v)
         self.period = float(period)
         self.max_gap = self.MAX_GAP * self.period
         self.warmup = controller.warmup
@@ -125,34 +136,35 @@ class _Base:
 
     def reset(self, sample: Sample) -> None:
         """Observer start from this sample; integrators and warm-up restart at the next step."""
+        self.retarget(self.reference.at(0.0))
         self.observer.reset(sample.x1 - self.x1d, sample.x2 - self.x2d)
         self.u = 0.0
         self.started = self.active = False
 
-    def prepare(self, controller: ControllerSettings) -> Callable[[float], None]:
+    def prepare(self, controller: ControllerSettings,
+                x2d: float | None = None) -> Callable[[float], None]:
         """The change to ``controller``'s setpoint and :data:`LIVE_GAINS`, built now; the
         loop applies it at a tick boundary by calling the result with the tick's time."""
-        return self._setpoint(controller)
+        return self._setpoint(x2d)
 
-    def _setpoint(self, controller: ControllerSettings) -> Callable[[float], None]:
-        x2d = controller.x2d
-        x1d = x1d_from_x2d(x2d, self.model.c)
+    def _setpoint(self, x2d: float | None) -> Callable[[float], None]:
+        """``x2d`` (m; None: the setpoint stays) held from the tick the change is applied at
+        (:meth:`Reference.hold`), the estimators retargeted to it at once."""
 
         def apply(t: float) -> None:
-            if x2d != self.x2d:
-                self._retarget(x1d, x2d)
+            if x2d is not None:
+                self.reference.hold(t, x2d)
+                self.retarget(self.reference.at(t))
 
         return apply
-
-    def _retarget(self, x1d: float, x2d: float) -> None:
-        """Move to new setpoints (tick thread)."""
-        self.observer.retarget(x1d, x2d)
-        self.x1d, self.x2d = x1d, x2d
 
     def _observe(self, t: float, sample: Sample) -> tuple[float, float, float]:
         """q1, q3 of this sample and the time since the previous tick (on the timebase);
         advances the observer over that interval (the first step after reset starts the
         warm-up clock instead)."""
+        sp = self.reference.at(t)
+        if sp is not self.sp:
+            self.retarget(sp)
         q1 = sample.x1 - self.x1d
         q3 = sample.x2 - self.x2d
         now = sample.t if self.rig_time else t
@@ -168,6 +180,12 @@ class _Base:
         self.t_prev = now
         return q1, q3, h
 
+    def retarget(self, sp: Setpoint) -> None:
+        """Take the setpoint ``sp`` (the observer re-expressed in its coordinates)."""
+        self.sp = sp
+        self.x1d, self.x2d, self.v, self.a = sp
+        self.observer.retarget(sp.x1d, sp.x2d, sp.v, sp.v)
+
 
 class SlidingModeController(_Base):
     """``smc-hinf``, ``hinf`` and ``smc``: observer (44), surface (14), law (15), u∞ (42)."""
@@ -175,8 +193,9 @@ class SlidingModeController(_Base):
     fields = SLIDING_FIELDS
 
     def __init__(self, name: str, controller: ControllerSettings, model: Mechanics,
-                 observer: ObserverSettings, hinf: HinfSettings, period: float) -> None:
-        super().__init__(name, controller, model, observer, period)
+                 observer: ObserverSettings, hinf: HinfSettings, period: float,
+                 reference: Reference | None = None) -> None:
+        super().__init__(name, controller, model, observer, period, reference)
         c = controller
         self.law = SlidingLaw(model, beta=c.beta, lam=c.lam, delta0=c.delta0, alpha=c.alpha,
                               p=c.p, sliding=name != "hinf")
@@ -191,12 +210,13 @@ class SlidingModeController(_Base):
             beta=c.beta, delta0=c.delta0, fc1=model.fc1, m1=model.m1, w1_bound=c.w1_bound))
         self.q1_prev = self.uinf_prev = 0.0
 
-    def prepare(self, controller: ControllerSettings) -> Callable[[float], None]:
+    def prepare(self, controller: ControllerSettings,
+                x2d: float | None = None) -> Callable[[float], None]:
         c = controller
         law = SlidingLaw(self.model, beta=c.beta, lam=c.lam, delta0=c.delta0, alpha=c.alpha,
                          p=c.p, sliding=self.name != "hinf")
         ki3 = c.ki3 if self.with_i3 else 0.0
-        setpoint = self._setpoint(c)
+        setpoint = self._setpoint(x2d)
 
         def apply(t: float) -> None:
             setpoint(t)
@@ -204,10 +224,6 @@ class SlidingModeController(_Base):
             self.ki3, self.i3_zone, self.i3_vmax = ki3, c.i3_zone, c.i3_vmax
 
         return apply
-
-    def _retarget(self, x1d: float, x2d: float) -> None:
-        super()._retarget(x1d, x2d)
-        self.active = False  # the next tick after the warm-up activates again: s0, i3 = 0
 
     def step(self, t: float, sample: Sample) -> Output:
         """One tick of (44), (14), (42), (16) and (15)."""
@@ -222,7 +238,8 @@ class SlidingModeController(_Base):
         elif t < self.t_on:
             self.u = 0.0
             return Output(0.0, (self.x1d, self.x2d, q1, q2, q3, q4, ob.q1, q2, ob.q3, q4,
-                                0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0), q2, q4)
+                                0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0),
+                          q2 + self.v, q4 + self.v)
         else:
             self.active = True
             surface.reset(q1, q2)
@@ -231,13 +248,14 @@ class SlidingModeController(_Base):
         uinf = -(k1 * q1 + k2 * q2 + k3 * q3 + k4 * q4) - self.ki3 * self.i3
         s = surface.value(q1, q2)
         u_visc, u_spring, u_lin, u_hinf, u_lam, u_disc, n_s = self.law.terms(
-            sample.x1, sample.x2, q1, q2, s, uinf)
+            sample.x1, sample.x2, q1, q2, s, uinf, self.v, self.a)
         u = u_visc + u_spring + u_lin + u_hinf + u_lam + u_disc
         self.u = u
         self.q1_prev = q1
         self.uinf_prev = uinf
         return Output(u, (self.x1d, self.x2d, q1, q2, q3, q4, ob.q1, q2, ob.q3, q4, s, n_s,
-                          uinf, u_visc, u_spring, u_lin, u_hinf, u_lam, u_disc, 0.0), q2, q4)
+                          uinf, u_visc, u_spring, u_lin, u_hinf, u_lam, u_disc, 0.0),
+                      q2 + self.v, q4 + self.v)
 
 
 class PIDController(_Base):
@@ -247,8 +265,9 @@ class PIDController(_Base):
     The observer runs for that derivative and the logged q̂ only."""
 
     def __init__(self, name: str, controller: ControllerSettings, model: Mechanics,
-                 observer: ObserverSettings, period: float) -> None:
-        super().__init__(name, controller, model, observer, period)
+                 observer: ObserverSettings, period: float,
+                 reference: Reference | None = None) -> None:
+        super().__init__(name, controller, model, observer, period, reference)
         c = controller
         kp, ki, self.kd, umax = self._gains(c)
         self.cart1 = name in ("pd1", "pid1")
@@ -266,10 +285,11 @@ class PIDController(_Base):
             "pd2": (c.pd2_kp, 0.0, c.pd2_kd, c.pd_umax),
         }[self.name]
 
-    def prepare(self, controller: ControllerSettings) -> Callable[[float], None]:
+    def prepare(self, controller: ControllerSettings,
+                x2d: float | None = None) -> Callable[[float], None]:
         kp, ki, kd, umax = self._gains(controller)
         i_max = PI(kp=kp, ki=ki, umax=umax).i_max  # the integral state stays
-        setpoint = self._setpoint(controller)
+        setpoint = self._setpoint(x2d)
 
         def apply(t: float) -> None:
             setpoint(t)
@@ -299,11 +319,12 @@ class PIDController(_Base):
         self.u = u
         terms = (u_p, u_i, u_d, warm) if self.with_d else (u_p, u_i, warm)
         return Output(u, (self.x1d, self.x2d, q1, ob.q2, q3, ob.q4, ob.q1, ob.q2, ob.q3, ob.q4,
-                          0.0, 0.0, 0.0, *terms), ob.q2, ob.q4)
+                          0.0, 0.0, 0.0, *terms), ob.q2 + self.v, ob.q4 + self.v)
 
 
 class StateFeedbackController(_Base):
-    """``place`` / ``lqr``: u = −K [ê, z], limited to ``sf_umax``; z = ∫ q3 dt on the measured
+    """``place`` / ``lqr``: u = −K [ê, z], limited to ``sf_umax`` (with a moving setpoint the
+    velocities of ê less the setpoint's); z = ∫ q3 dt on the measured
     q3 (forward Euler over the tick interval, held while the output is saturated in its
     direction). The estimator (control/statefb.py) is corrected with this tick's positions and
     predicted with the force sent, one nominal period ahead. The paper's observer (44) runs
@@ -312,8 +333,9 @@ class StateFeedbackController(_Base):
     fields = STATE_FIELDS
 
     def __init__(self, name: str, controller: ControllerSettings, model: Mechanics,
-                 observer: ObserverSettings, period: float) -> None:
-        super().__init__(name, controller, model, observer, period)
+                 observer: ObserverSettings, period: float,
+                 reference: Reference | None = None) -> None:
+        super().__init__(name, controller, model, observer, period, reference)
         c = controller
         self.statefb: StateFeedbackDesign = self._design(c)
         self.K = tuple(float(k) for k in self.statefb.K[0])
@@ -330,12 +352,13 @@ class StateFeedbackController(_Base):
             observer_poles=np.array(c.observer_poles), kf_force=c.kf_force,
             kf_position=c.kf_position)
 
-    def prepare(self, controller: ControllerSettings) -> Callable[[float], None]:
+    def prepare(self, controller: ControllerSettings,
+                x2d: float | None = None) -> Callable[[float], None]:
         """The gain designed again (DesignError when it fails); the estimator, whose settings
         are not live, keeps its gain and state."""
         K = tuple(float(k) for k in self._design(controller).K[0])
         umax = controller.sf_umax
-        setpoint = self._setpoint(controller)
+        setpoint = self._setpoint(x2d)
 
         def apply(t: float) -> None:
             setpoint(t)
@@ -343,11 +366,13 @@ class StateFeedbackController(_Base):
 
         return apply
 
-    def _retarget(self, x1d: float, x2d: float) -> None:
+    def retarget(self, sp: Setpoint) -> None:
+        """The estimate ê re-expressed in the new setpoint's coordinates, as the observer."""
+        d1, d3 = self.x1d - sp.x1d, self.x2d - sp.x2d
+        super().retarget(sp)
         e = self.estimator.e
-        e[0] -= x1d - self.x1d
-        e[2] -= x2d - self.x2d
-        super()._retarget(x1d, x2d)
+        e[0] += d1
+        e[2] += d3
 
     def reset(self, sample: Sample) -> None:
         super().reset(sample)
@@ -366,7 +391,8 @@ class StateFeedbackController(_Base):
                 self.z += h * self.q3_prev
             self.active = True
             k = self.K
-            u_fb = -(k[0] * e1 + k[1] * e2 + k[2] * e3 + k[3] * e4 + k[4] * self.z)
+            u_fb = -(k[0] * e1 + k[1] * (e2 - self.v) + k[2] * e3 + k[3] * (e4 - self.v)
+                     + k[4] * self.z)
             umax = self.umax
             u = umax if u_fb > umax else (-umax if u_fb < -umax else u_fb)
             self.winding = u != u_fb and (u_fb > 0.0) == (-k[4] * q3 > 0.0)
@@ -386,8 +412,10 @@ BUILTIN = (SlidingModeController, PIDController, StateFeedbackController)
 
 
 def make_controller(controller: ControllerSettings, model: Mechanics, observer: ObserverSettings,
-                    hinf: HinfSettings, period: float) -> Controller:
-    """The controller named by ``controller.type`` for the model and the control period (s).
+                    hinf: HinfSettings, period: float,
+                    reference: Reference | None = None) -> Controller:
+    """The controller named by ``controller.type`` for the model and the control period (s),
+    following ``reference`` (default: the constant ``controller.x2d``).
 
     Raises :class:`~ecp210.errors.DesignError` when a design condition fails (observer (47) with
     configured Ψ, P not positive definite, no solution of (41), poles or weights that admit no
@@ -397,7 +425,8 @@ def make_controller(controller: ControllerSettings, model: Mechanics, observer: 
     require("type", controller.type, choice(*CONTROLLERS), "[controller]")
     kind = controller.type
     if kind in ("pi", "pd1", "pid1", "pd2"):
-        return PIDController(kind, controller, model, observer, period)
+        return PIDController(kind, controller, model, observer, period, reference)
     if kind in ("place", "lqr"):
-        return StateFeedbackController(kind, controller, model, observer, period)
-    return SlidingModeController(controller.type, controller, model, observer, hinf, period)
+        return StateFeedbackController(kind, controller, model, observer, period, reference)
+    return SlidingModeController(controller.type, controller, model, observer, hinf, period,
+                                 reference)

@@ -149,12 +149,15 @@ def prepare_change(cfg: Config, controller: Any, request: object, change_id: int
         section, _, name = key.partition(".")
         if section == "safety":
             _tighter(name, was[key], getattr(new.safety, name))
+    x2d = new.controller.x2d if SETPOINT in values else None
     apply = None
-    if "controller" in over:
-        try:
-            apply = controller.prepare(new.controller)
-        except ConfigError as exc:
-            raise ChangeRejected(str(exc)) from None
+    try:
+        if x2d is not None:  # with a [reference] profile the config's x2d is not checked
+            new.check_setpoint(x2d, SETPOINT)
+        if "controller" in over:
+            apply = controller.prepare(new.controller, x2d)
+    except ConfigError as exc:
+        raise ChangeRejected(str(exc)) from None
     now = {k: value_of(new, k) for k in values}
     text = (f'"id": {change_id}, "set": {json.dumps(now, allow_nan=False)}, '
             f'"was": {json.dumps(was, allow_nan=False)}}}')
