@@ -4,11 +4,14 @@ of version 2 (late service passes, the clock wrap, CAN HELLOs)."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import pytest
 from firmware_build import build
 
 from ecp210.drivers.base import Status
-from ecp210.drivers.canmsg import CanCodec
+from ecp210.drivers.canmsg import CanCodec, default_base_id
 from ecp210.drivers.cbox import WIRE_CAN, WIRE_SERIAL, CBox
 from ecp210.drivers.protocol import (
     DELIMITER,
@@ -23,6 +26,7 @@ from ecp210.drivers.protocol import (
     decode,
     encode,
 )
+from ecp210.errors import ConfigError
 
 CPM = 226_637.0
 NPC = 20.0 / 32767
@@ -33,10 +37,11 @@ def host_library() -> None:
     build("host")
 
 
-def make_box(bits: int = 16, now_us: int = 0, wires: int = 1) -> CBox:
+def make_box(bits: int = 16, now_us: int = 0, wires: int = 1,
+             can_base: int | None = None) -> CBox:
     return CBox(counts_per_m1=CPM, counts_per_m2=CPM, newtons_per_count=NPC, force_limit=20.0,
                 max_counts=32767, watchdog_us=10_000, name="unit", enc_bits=bits,
-                wires=wires, now_us=now_us)
+                wires=wires, now_us=now_us, can_base=can_base)
 
 
 def frames(box: CBox) -> list[object]:
@@ -141,7 +146,26 @@ def test_the_can_link_answers_in_the_dbc_layout() -> None:
     assert (status["Seq"], status["CmdSeq"], status["RigTime"]) == (0x1234, 0, 1234)
     box.can(*codec.encode("HELLO", {"Version": 3, "Watchdog": 0}))
     first = box.sent_can()[0]
-    assert codec.decode(*first) == ("FAULT", {"Code": 1, "Info": 1})
+    assert codec.decode(*first) == ("FAULT", {"Code": 1, "Info": 2})  # it speaks up to 2
+
+
+def test_the_c_can_link_moves_every_id_to_its_base() -> None:
+    """The build's default base is the DBC's; on another base the box answers there only."""
+    out = subprocess.run([sys.executable, "-c", "from ecp210.drivers.cbox import library; "
+                          "print(library().can_link_base())"], capture_output=True, text=True,
+                         check=True)
+    assert int(out.stdout) == default_base_id() == 0x110
+    codec = CanCodec(0x300)
+    box = make_box(wires=WIRE_CAN, can_base=0x300)
+    box.service()
+    box.can(*CanCodec().encode("HELLO", {"Version": 1, "Watchdog": 50_000}))
+    assert box.sent_can() == []  # the default base's HELLO is someone else's message now
+    box.can(*codec.encode("HELLO", {"Version": 1, "Watchdog": 50_000}))
+    ids = [i for i, _ in box.sent_can()]
+    assert ids == [codec.ids[n] for n in ("INFO", "INFO_ENC", "INFO_DAC", "INFO_NAME")]
+    assert ids == [0x30A, 0x30B, 0x30C, 0x30D]
+    with pytest.raises(ConfigError, match="0x7f8"):
+        make_box(wires=WIRE_CAN, can_base=0x7F8)
 
 
 def stream_from(box: CBox, t_us: int, period_us: int) -> None:
@@ -185,14 +209,51 @@ def test_the_stream_timer_runs_across_the_32_bit_clock_wrap() -> None:
     assert [t.t_us for t in got] == [(start + (k + 1) * 1000) & 0xFFFFFFFF for k in range(7)]
 
 
-def test_a_can_hello_stops_the_serial_stream_and_cannot_open_version_2() -> None:
+def test_a_can_hello_stops_the_serial_stream_and_opens_version_2_on_can() -> None:
     box = make_box(wires=WIRE_SERIAL | WIRE_CAN)
     stream_from(box, 1_000, 1000)
     assert len(serviced(box, 2_000)) == 1
+    box.sent_can()  # the TICK pair on the CAN wire, too
     codec = CanCodec()
-    box.can(*codec.encode("HELLO", {"Version": 2, "Watchdog": 100_000}))
-    assert codec.decode(*box.sent_can()[0]) == ("FAULT", {"Code": 1, "Info": 1})  # CAN: v1
+    box.can(*codec.encode("HELLO", {"Version": 9, "Watchdog": 100_000}))
+    assert codec.decode(*box.sent_can()[0]) == ("FAULT", {"Code": 1, "Info": 2})  # it speaks 2
     assert serviced(box, 5_000) == [] and box.state().stream_us == 0
+    box.can(*codec.encode("HELLO", {"Version": 2, "Watchdog": 100_000}))
+    assert codec.decode(*box.sent_can()[0])[1]["Version"] == 2
+
+
+def test_the_can_link_streams_tick_pairs_on_the_box_timer() -> None:
+    """Protocol section 7 on the CAN wire: STREAM in a version 2 session, TICK + TICK_STATUS
+    at each latch instant (the DBC layout, check byte over the pair), a bad period refused
+    with FAULT(255, period) and the stream left as it was, STREAM ignored in a v1 session."""
+    codec = CanCodec(0x300)
+    box = make_box(wires=WIRE_CAN, can_base=0x300)
+    box.inputs(1_000, 0, 0)
+    box.service()
+    box.can(*codec.encode("HELLO", {"Version": 1, "Watchdog": 100_000}))
+    box.can(*codec.encode("STREAM", {"Period": 1000}))
+    box.inputs(5_000, 0, 0)
+    box.service()
+    assert [codec.decode(*f)[0] for f in box.sent_can()] == ["INFO", "INFO_ENC", "INFO_DAC",
+                                                             "INFO_NAME"]  # v1: no stream
+    box.can(*codec.encode("HELLO", {"Version": 2, "Watchdog": 100_000}))
+    assert codec.decode(*box.sent_can()[0])[1]["Version"] == 2
+    box.can(*codec.encode("STREAM", {"Period": 1000}))  # T_0 = 6000
+    box.can(*codec.encode("STREAM", {"Period": 99}))
+    assert box.sent_can() == [codec.encode("FAULT", {"Code": 255, "Info": 99})]
+    got = []
+    for k, t in enumerate((6_000, 7_010, 8_000, 9_500)):
+        box.inputs(t, 100 * k, -k)
+        box.service()
+        got += box.sent_can()
+    assert [fid for fid, _ in got] == [codec.ids["TICK"], codec.ids["TICK_STATUS"]] * 4
+    for k in range(4):
+        (_, tick), (_, status) = got[2 * k], got[2 * k + 1]
+        assert codec.pair_ok(tick, status)
+        t, st = codec.decode(codec.ids["TICK"], tick)[1], \
+            codec.decode(codec.ids["TICK_STATUS"], status)[1]
+        assert (st["Seq"], t["Seq8"], st["RigTime"], t["Enc1"], t["Enc2"]) == (
+            k, k, 6_000 + 1000 * k, 100 * k, -k)  # latched at the pass, stamped T_k
 
 
 def test_an_estop_press_is_reported_before_the_tick_carrying_it_and_the_stream_goes_on() -> None:

@@ -157,6 +157,7 @@ def test_lost_ticks_are_counted_as_gaps_in_the_box_count(serve: Callable, box: s
     steps = np.diff(seqs)
     assert np.all(steps >= 1)
     assert lost == int((steps - 1).sum()) > 0
+    assert before == seqs[0]  # the box counts from 0: those before the first read are lost too
 
 
 def test_stream_1_is_refused_by_a_version_1_box_with_a_hint_to_poll(serve: Callable) -> None:

@@ -44,6 +44,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "interface name (e.g. socketcan, udp_multicast)")
     c.add_argument("--channel", default=None, help="python-can channel (not for slcan)")
     c.add_argument("--bitrate", type=int, default=1_000_000, help="CAN bit rate (bit/s)")
+    c.add_argument("--base-id", type=lambda v: int(v, 0), default=None,
+                   help="the box's CAN base id, e.g. 0x300 (default: the DBC's BaseId, 0x110); "
+                        "the printed URL carries it")
+    c.add_argument("--firmware", choices=("python", "c"), default="python",
+                   help="the box's protocol logic: the Python model (default) or the C core of "
+                        "firmware/ (build it with: make -C firmware host)")
     _common(c, "a frame's data is corrupted")
     p.set_defaults(func=_run)
 
@@ -104,9 +110,12 @@ def _run(args: argparse.Namespace) -> int:
     else:
         from ecp210.drivers.can_emulator import CanEmulator
 
-        em = CanEmulator(cfg.plant, interface=args.interface, channel=args.channel,
-                         bitrate=args.bitrate, watchdog=watchdog, faults=faults,
-                         calibrated=not args.uncalibrated)
+        kind = CanEmulator
+        if args.firmware == "c":
+            from ecp210.drivers.cfirmware import CCanEmulator as kind
+        em = kind(cfg.plant, interface=args.interface, channel=args.channel,
+                  bitrate=args.bitrate, base_id=args.base_id, watchdog=watchdog, faults=faults,
+                  calibrated=not args.uncalibrated)
     if args.priority > 0:
         _realtime(args.priority)
     print(em.url, flush=True)
