@@ -229,7 +229,9 @@ def check_streamed_log(log: Any, missed: int) -> None:
     x2d = load_config("paper").controller.x2d
     t = log.ticks
     x2 = t["x2"]
-    assert abs(x2[-1] - x2d) < 0.05 * x2d and max(x2) < 1.2 * x2d
+    # within 10 % of x2d: on a loaded 2-core VM a streamed run missed 353 of 4000 ticks (the
+    # force held over each gap) and stuck 1.8 mm past x2d; a dead stream stays near 0 m
+    assert abs(x2[-1] - x2d) < 0.1 * x2d and max(x2) < 1.2 * x2d
     seq, rig_t = t["seq"], t["rig_t"]
     fresh = np.concatenate(([True], np.diff(rig_t) != 0))  # the rest ran on the last sample
     assert np.array_equal(np.round((rig_t[fresh] - rig_t[0]) * 1e6),
