@@ -8,8 +8,9 @@
     serial:///dev/ttyUSB0?baudrate=1000000&timeout=0.005
     serial:///dev/ttyUSB0?stream=1               the box streams on its timer (protocol v2)
     serial://socket://host:5000                  any pyserial URL (socket, rfc2217, loop...)
-    can://socketcan/can0?bitrate=1000000         any python-can interface / channel
-    can://virtual/rig   can://slcan//dev/ttyACM0
+    can://socketcan/can0?bitrate=1000000         any python-can interface / channel, its options
+    can://virtual/rig   can://slcan//dev/ttyACM0   can://?config=default (python-can's config)
+    can://socketcan/can0?stream=1&base_id=0x110  the box streams (protocol v2); its base id
     quanser://0?board=q8_usb                     a Quanser HIL board (the Quanser SDK's Python API)
     nidaqmx://Dev1?enable=port0/line0            an NI-DAQmx card (pip install 'ecp210[nidaqmx]')
 
@@ -46,8 +47,9 @@ URL_FORMS: dict[str, str] = {
     "serial": "serial://<device or pyserial URL>[?baudrate=1000000&timeout=0.005&stream=0|1] "
               "(e.g. serial:///dev/ttyUSB0, serial://socket://host:5000, "
               "serial://rfc2217://host:2217)",
-    "can": "can://<interface>/<channel>[?bitrate=1000000] (e.g. can://socketcan/can0, "
-           "can://virtual/rig, can://slcan//dev/ttyACM0)",
+    "can": "can://<interface>/<channel>[?bitrate=1000000&stream=0|1&base_id=0x110&<python-can "
+           "keyword>=...&config=default|PATH&section=NAME] (e.g. can://socketcan/can0, "
+           "can://virtual/rig, can://slcan//dev/ttyACM0, can://?config=default)",
     "quanser": "quanser://<board id>[?board=q8_usb&enc1=0&enc2=1&ao=0&n_per_v=5.25&v_max=10]",
     "nidaqmx": "nidaqmx://<device>[?ctr1=ctr0&ctr2=ctr1&ao=ao0&enable=port0/line0&n_per_v=5.25]",
 }
@@ -126,7 +128,7 @@ def open_driver(url: str, *, settings: DriverSettings | None = None, period: flo
             f"{takes})")
     allowed = {**{k: "" for k in COMMON_OPTIONS}, **cls.options}
     unknown = sorted(set(options) - set(allowed))
-    if unknown:
+    if unknown and not cls.checks_options:
         raise DriverConfigError(
             f"driver URL {url!r}: unknown option {unknown[0]!r}; allowed: "
             f"{', '.join(sorted(allowed))} (expected {cls.url_form})")

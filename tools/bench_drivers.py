@@ -5,9 +5,10 @@ echo process at the same scheduling), so results are ratios on this machine. Eac
 paced at 1 kHz for ``--ticks`` ticks; the emulator runs in its own process (serial, slcan) or
 thread (python-can virtual, which is in-process only).
 
-Then polled and streamed serial side by side (protocol v1 POLL/SAMPLE against v2 box-timed
+Then polled and streamed side by side (protocol v1 POLL/SAMPLE against v2 box-timed
 TICKs, ``docs/protocol.md`` section 7) for each box -- the Python emulator and the C firmware's
-host build (``ecp210 emulate serial --firmware c``, built here with ``make -C firmware host``):
+host build (``ecp210 emulate serial|can --firmware c``, built here with ``make -C firmware
+host``), on the serial wire and on the CAN wire (slcan on a pty):
 one emulator process per box, the paper's loop run by the executive for ``--ticks`` ticks on
 each path in turn (real-time clock vs hardware clock).
 
@@ -39,8 +40,9 @@ from ecp210.rig.session import build
 from ecp210.sim.settings import PlantSettings
 
 FIRMWARE = Path(__file__).resolve().parents[1] / "firmware"
-BOXES = {"Python box": (), "C firmware": ("--firmware", "c")}
-"""The boxes the polled and the streamed path are compared on: ``ecp210 emulate serial`` options."""
+BOXES = {"serial, Python box": ("serial",), "serial, C firmware": ("serial", "--firmware", "c"),
+         "can (slcan), Python box": ("can",), "can (slcan), C firmware": ("can", "--firmware", "c")}
+"""The boxes the polled and the streamed path are compared on: ``ecp210 emulate`` arguments."""
 ECHO = ("import os, sys, tty\nfd = os.open(sys.argv[1], os.O_RDWR)\ntty.setraw(fd)\n"
         "print('ok', flush=True)\nwhile True:\n    d = os.read(fd, 64)\n    if not d: break\n"
         "    os.write(fd, d)\n")
@@ -122,7 +124,7 @@ def main() -> int:
 
 
 def polled_vs_streamed(n: int, rounds: int) -> None:
-    """The paper's loop for ``n`` ticks through ``serial://`` polled and streamed, one
+    """The paper's loop for ``n`` ticks through each of :data:`BOXES` polled and streamed, one
     emulator process per box and round; prints the table."""
     cfg = load_config("paper").with_overrides(
         loop={"max_missed": 1000, "duration": n * 1e-3}, safety={"stale_ticks": 1000})
@@ -131,11 +133,12 @@ def polled_vs_streamed(n: int, rounds: int) -> None:
     load = os.getloadavg()[0]
     rows = []
     for (r, (box, options)) in itertools.product(range(1, rounds + 1), BOXES.items()):
-        proc, url = subprocess_emulator("serial", *options)
+        proc, url = subprocess_emulator(*options)
+        url += "&" if "?" in url else "?"
         try:
             for name, query in (("polled (v1, real-time clock)", ""),
                                 ("streamed (v2, hardware clock)", "&stream=1")):
-                session = build(cfg.with_overrides(driver={"url": f"{url}?{opts}{query}"}),
+                session = build(cfg.with_overrides(driver={"url": f"{url}{opts}{query}"}),
                                 telemetry=None)
                 stats = session.driver.stats  # type: ignore[attr-defined]
                 res = session.run(handle_signals=False)
@@ -148,7 +151,7 @@ def polled_vs_streamed(n: int, rounds: int) -> None:
         finally:
             proc.terminate()
             proc.communicate(timeout=10)
-    print(f"\n| round: serial:// path ({n} ticks of the paper loop at 1 kHz) | ticks run | "
+    print(f"\n| round: box, path ({n} ticks of the paper loop at 1 kHz) | ticks run | "
           "missed | "
           "held (same sample) | late p50 / p99 µs | read p50 / p99 µs | CMD late or lost | "
           "samples lost |\n|---|---|---|---|---|---|---|---|")
