@@ -169,6 +169,29 @@ def test_a_gain_change_reaches_the_law() -> None:
     assert out.signals[ctrl.fields.index("u_p")] == pytest.approx(50.0 * 0.02)
 
 
+
+def test_a_sliding_gain_change_lands_when_applied_not_when_prepared() -> None:
+    """The new β reaches law (15)'s discontinuous term at the tick it is applied (the
+    change is built on the socket's thread; until then the running law is untouched)."""
+    cfg = paper(type="smc")
+    ctrl = controller_for(cfg)
+    m1 = cfg.model.m1
+
+    def disc(t: float, seq: int) -> float:
+        out = ctrl.step(t, Sample(seq, t, 0.0, 0.0, 0))  # 20 mm short of x2d
+        u_disc, n_s = (out.signals[ctrl.fields.index(k)] for k in ("u_disc", "n_s"))
+        return abs(u_disc * n_s / m1)  # β |sign s|
+
+    ctrl.reset(Sample(0, 0.0, 0.0, 0.0, 0))
+    ctrl.step(0.0, Sample(0, 0.0, 0.0, 0.0, 0))
+    assert disc(0.5, 1) == 0.0  # the activation tick: s = 0 (s0 = paper-literal)
+    assert disc(0.501, 2) == pytest.approx(0.35)
+    apply = prepare_change(cfg, ctrl, {"controller.beta": 0.5}, 1).controller
+    assert disc(0.502, 3) == pytest.approx(0.35)
+    apply(0.503)
+    assert disc(0.503, 4) == pytest.approx(0.5)
+
+
 # -- the CLI's parsing and a server without a loop ---------------------------------------------
 
 def test_assignments_parse() -> None:
