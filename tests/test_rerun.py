@@ -144,7 +144,11 @@ def test_live_stream_into_a_headless_rerun_server(tmp_path: Path) -> None:
             time.sleep(0.2)
     finally:
         server.terminate()
-        server.wait(timeout=30)
+        try:
+            server.wait(timeout=30)
+        except subprocess.TimeoutExpired:  # what it received was read above; only its exit hung
+            server.kill()
+            server.wait()
     assert np.array_equal(tick, np.arange(len(rows)))
     assert np.array_equal(values[:, 1], rows[:, fields.index("x2")])
 

@@ -185,7 +185,10 @@ def test_an_interrupted_search_resumes_as_if_never_stopped(reference) -> None:  
     c = tmp / "c.toml"
     cmd = [sys.executable, "-m", "ecp210.rig.cli.main", "tune", *ARGS, "--start",
            str(start_file(tmp)), "--out", str(c)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # SIGINT as an interactive shell leaves it: a pytest started in the background (`&`)
+    # passes it on ignored, and the search would never hear the Ctrl-C
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     ck = Path(str(c) + ".ckpt")
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline and proc.poll() is None:
