@@ -7,8 +7,8 @@ the C box the plant's encoder counts through the HAL (as 16-bit counters, so the
 handling runs on every negative position) and applies the DAC counts the box writes.
 :class:`CSerialEmulator` passes the line's bytes to the C core unparsed; the core's own stream
 timer (protocol v2) sends its TICKs from the service passes the emulator runs.
-:class:`CCanEmulator` hands it each CAN frame (the C core's CAN link speaks versions 1 and 2; it
-sends no HEARTBEAT yet).
+:class:`CCanEmulator` hands it each CAN frame (the C core's CAN link speaks versions 1 and 2 and
+sends the HEARTBEAT from its own timer).
 """
 
 from __future__ import annotations
@@ -163,7 +163,7 @@ class CSerialEmulator(SerialEmulator):
 class CCanEmulator(CanEmulator):
     """The CAN emulator with the C core speaking the protocol: each frame goes to the C box
     as it came (no injected drop of an incoming frame; replies are dropped and delayed as in
-    Python). The C box sends no HEARTBEAT yet."""
+    Python). The C box's HEARTBEATs go straight onto the wire, as the Python box's do."""
 
     firmware: CFirmware
     versions = (PROTOCOL_VERSION, PROTOCOL_STREAM)
@@ -173,8 +173,13 @@ class CCanEmulator(CanEmulator):
 
     def _collect(self, now: float) -> None:
         mirror(self, self.firmware, now)
+        heartbeat = self.codec.ids["HEARTBEAT"]
         for frame in self.firmware.box.sent_can():
-            self.reply(frame)
+            if frame[0] == heartbeat:  # not subject to the injected latency and drops
+                self.wire.send(frame)
+                self.heartbeats += 1
+            else:
+                self.reply(frame)
 
     def handle(self, fid: int, data: bytes, now: float) -> None:
         self.firmware.advance(now)
@@ -191,7 +196,8 @@ class CCanEmulator(CanEmulator):
         self.advance(self._next_us * 1e-6)
 
     def periodic(self, now: float) -> None:
-        """The C box has no heartbeat timer yet."""
+        """The C box serviced up to rig time ``now``: its timer may have sent a HEARTBEAT."""
+        self.advance(now)
 
     def send_fault(self, code: int, detail: str, info: int = 0) -> None:
         """The C box sends its own FAULT frame."""

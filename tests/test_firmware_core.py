@@ -158,6 +158,7 @@ def test_the_c_can_link_moves_every_id_to_its_base() -> None:
     codec = CanCodec(0x300)
     box = make_box(wires=WIRE_CAN, can_base=0x300)
     box.service()
+    assert [i for i, _ in box.sent_can()] == [0x308]  # the power-up HEARTBEAT, on the base
     box.can(*CanCodec().encode("HELLO", {"Version": 1, "Watchdog": 50_000}))
     assert box.sent_can() == []  # the default base's HELLO is someone else's message now
     box.can(*codec.encode("HELLO", {"Version": 1, "Watchdog": 50_000}))
@@ -230,6 +231,7 @@ def test_the_can_link_streams_tick_pairs_on_the_box_timer() -> None:
     box = make_box(wires=WIRE_CAN, can_base=0x300)
     box.inputs(1_000, 0, 0)
     box.service()
+    assert [codec.decode(*f)[0] for f in box.sent_can()] == ["HEARTBEAT"]  # of power-up
     box.can(*codec.encode("HELLO", {"Version": 1, "Watchdog": 100_000}))
     box.can(*codec.encode("STREAM", {"Period": 1000}))
     box.inputs(5_000, 0, 0)

@@ -131,16 +131,22 @@ static void latch(box_t *b, box_sample_t *s)
         s->enc[ch] = encoder_update(&b->enc[ch], hal_encoder_raw(ch));
     }
     s->cmd_seq = b->cmd_seq;
-    s->status = b->latched;
+    s->status = box_status(b);
+}
+
+uint8_t box_status(const box_t *b)
+{
+    uint8_t status = b->latched;
     if (b->enabled && !b->latched) {
-        s->status |= ST_ENABLED;
+        status |= ST_ENABLED;
     }
     if (b->saturated) {
-        s->status |= ST_SATURATED;
+        status |= ST_SATURATED;
     }
     if (hal_limit_active()) {
-        s->status |= ST_LIMIT;
+        status |= ST_LIMIT;
     }
+    return status;
 }
 
 void box_sample(box_t *b, box_sample_t *s)

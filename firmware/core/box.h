@@ -106,4 +106,7 @@ void box_command(box_t *b, uint16_t seq, int16_t counts, bool enable);
 /* Latch encoders, clock and status now (the answer to POLL). */
 void box_sample(box_t *b, box_sample_t *s);
 
+/* Status flags now (ST_*): what a SAMPLE, TICK or HEARTBEAT carries. */
+uint8_t box_status(const box_t *b);
+
 #endif

@@ -8,6 +8,8 @@
 #include "wire.h"
 
 static uint16_t base_id = BOX_CAN_BASE_ID;
+static uint32_t heartbeat_due_us; /* instant of the next HEARTBEAT (rig clock, wraps at 2^32) */
+static uint8_t heartbeat_counter; /* its Counter, +1 per HEARTBEAT, modulo 2^8 */
 
 bool can_link_set_base(uint16_t base)
 {
@@ -61,6 +63,30 @@ void can_link_send_fault(uint8_t code, uint32_t info)
     f[0] = code;
     put_u32(f + 1, info);
     send(CAN_FAULT, f, 5);
+}
+
+void can_link_init(void)
+{
+    heartbeat_due_us = hal_now_us();
+    heartbeat_counter = 0;
+}
+
+void can_link_service(const box_t *b)
+{
+    uint32_t now = hal_now_us();
+    uint32_t due = heartbeat_due_us;
+    /* signed: due once the clock has reached the instant (wrap-safe, as the stream timer) */
+    if ((int32_t)(now - due) < 0) {
+        return;
+    }
+    heartbeat_due_us = due + CAN_HEARTBEAT_US * ((now - due) / CAN_HEARTBEAT_US + 1u);
+    uint8_t f[8];
+    f[0] = b->session ? (uint8_t)b->version : 0u;
+    f[1] = (uint8_t)((box_status(b) & 0x3Fu) | (b->stream_us ? 0x80u : 0u));
+    put_u16(f + 2, b->cmd_seq);
+    put_u24(f + 4, due);
+    f[7] = heartbeat_counter++;
+    send(CAN_HEARTBEAT, f, 8);
 }
 
 static void send_info(const box_t *b)

@@ -12,6 +12,7 @@ void fw_init(const box_config_t *cfg, unsigned wire_mask)
     wires = wire_mask;
     serial_link_init(&serial);
     box_init(&box, cfg);
+    can_link_init();
 }
 
 void fw_service(void)
@@ -34,6 +35,9 @@ void fw_service(void)
         if (wires & FW_WIRE_CAN) {
             can_link_send_tick(seq, &smp);
         }
+    }
+    if (wires & FW_WIRE_CAN) {
+        can_link_service(&box); /* the HEARTBEAT timer */
     }
 }
 

@@ -15,7 +15,8 @@ enum { FW_WIRE_SERIAL = 1, FW_WIRE_CAN = 2 };
 void fw_init(const box_config_t *cfg, unsigned wires);
 
 /* Clock, encoders, E-stop and watchdog; a fault latched here is reported on every wire; then
- * the stream timer (v2): a TICK when its latch instant is due. */
+ * the stream timer (v2): a TICK when its latch instant is due; then, on the CAN wire, the
+ * HEARTBEAT timer (every CAN_HEARTBEAT_US from fw_init). */
 void fw_service(void);
 
 void fw_serial_rx(const uint8_t *data, size_t len);
