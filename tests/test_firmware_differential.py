@@ -19,7 +19,7 @@ from cobs import cobs
 from firmware_build import build
 
 from ecp210.drivers.can_emulator import CanEmulator
-from ecp210.drivers.canmsg import CanCodec
+from ecp210.drivers.canmsg import CanCodec, database
 from ecp210.drivers.cfirmware import CCanEmulator, CFirmware, CSerialEmulator
 from ecp210.drivers.emulator import SerialEmulator
 from ecp210.drivers.firmware import Firmware
@@ -239,20 +239,29 @@ def can_event(rng: random.Random, codec: CanCodec) -> tuple[int, bytes]:
 
 
 def test_the_c_core_matches_the_python_model_on_random_can_streams() -> None:
-    """Versions 1 and 2 of the CAN wire, the stream timer's TICK pairs included (the C box's
-    heartbeat is not there yet: the Python box's is left out, its serve loop sends it)."""
+    """Versions 1 and 2 of the CAN wire, the stream timer's TICK pairs and the HEARTBEATs
+    included (each box's heartbeat timer served at its instants, as the serve loop would,
+    between the stream's)."""
     py, c, track = pair((CanEmulator, CCanEmulator), watchdog=DEFAULT_WATCHDOG, name=NAME)
     sent: dict[object, list[tuple[int, bytes]]] = {py: [], c: []}
     for em in (py, c):
         em.reply = sent[em].append  # type: ignore[method-assign]
+        em.wire.send = sent[em].append  # type: ignore[method-assign]  # the heartbeat's way
     codec = CanCodec()
     rng = random.Random(210)
     cpm = py.firmware.encoder.counts_per_m1
-    t_us = 0
+    period_us = database().get_message_by_name("HEARTBEAT").cycle_time * 1000
+    t_us = beat_us = 0
     ticks = streamed = 0
+    beats: list[dict] = []
     for n in range(4_000):
         t_us += step_world(rng, track, cpm)
         now = t_us * 1e-6
+        while beat_us <= t_us:
+            for em in (py, c):
+                em.run_stream(beat_us * 1e-6)
+                em.periodic(beat_us * 1e-6)
+            beat_us += period_us
         for em in (py, c):
             em.run_stream(now)
         if rng.random() < 0.01:
@@ -266,8 +275,12 @@ def test_the_c_core_matches_the_python_model_on_random_can_streams() -> None:
                 em.advance(now)
         assert sent[c] == sent[py], f"event {n} at {t_us} µs"
         ticks += sum(fid == codec.ids["TICK_STATUS"] for fid, _ in sent[c])
+        beats += [codec.decode(f, d)[1] for f, d in sent[c] if f == codec.ids["HEARTBEAT"]]
         for em in (py, c):
             sent[em].clear()
         same_state(py.firmware, c.firmware)
         streamed += bool(c.firmware.box.state().stream_us)
     assert ticks > 2000 and streamed > 500
+    assert c.heartbeats == py.heartbeats == len(beats) == t_us // period_us + 1
+    assert {b["Version"] for b in beats} >= {0, 1, 2} and any(b["Streaming"] for b in beats)
+    assert any(b["Enabled"] for b in beats) and any(b["Watchdog"] for b in beats)
