@@ -23,9 +23,9 @@ configs/robust.toml); 0 is the paper's (42).
 
 Live changes (docs/live.md): :meth:`prepare` builds, on the caller's thread, the change to new
 settings of the gains of :data:`LIVE_GAINS` and the setpoint; the loop calls what it returns at
-a tick boundary. A new setpoint moves the observer's (and estimator's) coordinates q = x − xd
-(8) with it, x1d by (9)/(10); the sliding laws then restart the surface integrals as at the
-activation (``s0``), a new step from where the carts are.
+a tick boundary. A new setpoint is a hold of the reference (``Reference.hold``), taken as a
+step of a profile: the observer's (and estimator's) coordinates q = x − xd (8) move with it,
+the integrators keep their state.
 """
 
 from __future__ import annotations
