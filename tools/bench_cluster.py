@@ -4,7 +4,7 @@ the other in one run; wall times, the 1 → 2 worker ratio, and whether every re
 one bit for bit. The cluster start-up is timed apart. Figures vary with the machine's load; only
 the ratios mean something.
 
-    python tools/bench_cluster.py [--scenarios 16] [--duration 2] [--block 2] [--write]
+    python tools/bench_cluster.py [--scenarios 16] [--duration 2] [--block 2] [--no-write]
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=2.0, help="scenario length (s)")
     ap.add_argument("--block", type=int, default=2, help="scenarios per block (default 2)")
     ap.add_argument("--backend", default="runs", choices=("runs", "batch"))
-    ap.add_argument("--write", action="store_true", help="update docs/benchmarks.md")
+    ap.add_argument("--no-write", action="store_true", help="do not edit docs/benchmarks.md")
     args = ap.parse_args()
     cfg = experiment_config(EXPERIMENTS[0], VARIANTS["robust"], args.duration)
     grid = Grid.make((args.scenarios, 1, 1, 1))
@@ -73,7 +73,7 @@ def main() -> int:
     ]
     text = "\n".join(lines)
     print(text)
-    if args.write:
+    if not args.no_write:
         write_section(text)
     return 0 if all(r[3] for r in rows) else 1
 
