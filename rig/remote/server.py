@@ -45,6 +45,12 @@ class _Client:
     seen: float = field(default_factory=time.monotonic)
 
 
+REQUEST_GAP = 2e-4
+"""Pause (s) after each request answered: this thread shares the GIL with the tick, and a burst
+of requests parsed back to back would hold it for up to the switch interval (5 ms); at most
+5,000 requests/s is plenty for a control socket."""
+
+
 class ControlServer:
     """Listens on ``address`` from construction (so a bad or busy address is refused before the
     driver opens); :meth:`serve` starts the thread for a built session, :meth:`close` ends it."""
@@ -195,6 +201,7 @@ class ControlServer:
             if not self._send(c, self._answer(line.rstrip(b"\r"))):
                 self._drop(sel, clients, c)
                 return
+            time.sleep(REQUEST_GAP)  # the GIL back to the tick thread between requests
         if len(c.buf) >= MAX_LINE:
             self.requests += 1
             self.malformed += 1
