@@ -52,7 +52,9 @@ def test_two_sigints_end_every_run_at_zero_newtons_with_a_complete_log(
         rc, err, out = storm(tmp_path, i, clock, rng)
         assert rc == 130, f"run {i}: exit {rc}\n{err}"
         log = ecp210.read_log(out)
-        assert not log.truncated and len(log) > 0, f"run {i}"
+        # complete; a SIGINT that lands before the first tick (the random delay can be ~0 after
+        # the start line) leaves a log of no ticks, which is still closed with its stop event
+        assert not log.truncated, f"run {i}"
         last = [e for e in log.events if e.kind != "telemetry"][-1]  # then its own summary
         assert last.kind == "stop" and last.text.startswith("sigint (exit 130); 0 N written"), \
             f"run {i}: {log.events[-3:]}"
