@@ -7,8 +7,6 @@ run, with either box)."""
 from __future__ import annotations
 
 import itertools
-import subprocess
-import sys
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -18,6 +16,7 @@ import can
 import numpy as np
 import pytest
 from firmware_build import build
+from wire_run import run_through
 
 import ecp210
 from ecp210.drivers import open_driver
@@ -28,7 +27,7 @@ from ecp210.drivers.cfirmware import CCanEmulator, CFirmware
 from ecp210.drivers.emulator import Faults
 from ecp210.errors import DriverInitializationError
 from ecp210.rig.clock import HardwareClock
-from ecp210.rig.config import dump_config, load_config
+from ecp210.rig.config import load_config
 from ecp210.rig.session import build as build_session
 from ecp210.sim.settings import PlantSettings
 
@@ -251,33 +250,15 @@ def test_a_streamed_run_on_the_virtual_bus(serve: Callable, tmp_path: Path) -> N
     assert em.stats.ticks > 0 and em.firmware.trips == 0
 
 
-def run_through(tmp_path: Path, query: str, box: str) -> tuple[Any, str]:
-    cfg = tmp_path / "patient.toml"
-    cfg.write_text(dump_config(patient("sim://")))
-    em = subprocess.Popen([sys.executable, "-m", "ecp210", "emulate", "can", "--firmware", box],
-                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    url = em.stdout.readline().strip()  # type: ignore[union-attr]
-    out = tmp_path / f"can{len(query)}.mcap"
-    try:
-        assert url.startswith("can://slcan/"), em.stderr.read()  # type: ignore[union-attr]
-        run = subprocess.run([sys.executable, "-m", "ecp210", "run", "--driver",
-                              f"{url}&watchdog=1&timeout=0.02&max_errors=20{query}",
-                              "--config", str(cfg), "--duration", "4", "--out", str(out)],
-                             capture_output=True, text=True, timeout=120)
-    finally:
-        em.terminate()
-        em.communicate(timeout=10)
-    assert run.returncode == 0, run.stderr
-    return ecp210.read_log(out), run.stderr + run.stdout
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("box", ["python", "c"])
 def test_a_streamed_slcan_run_beside_a_polled_one(tmp_path: Path, box: str) -> None:
     if box == "c":
         build("host")
-    polled, polled_err = run_through(tmp_path, "", box)
-    streamed, err = run_through(tmp_path, "&stream=1", box)
+    polled_run = run_through(tmp_path, "can", box)
+    streamed_run = run_through(tmp_path, "can", box, "&stream=1")
+    polled, polled_err = polled_run.log, polled_run.output
+    streamed, err = streamed_run.log, streamed_run.output
     assert "hardware clock" in err.splitlines()[0] and "real time" in polled_err.splitlines()[0]
     assert len(polled.ticks["seq"]) > 0
     missed = int(err.split("missed ticks ")[1].split(",")[0])

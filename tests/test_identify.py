@@ -31,10 +31,13 @@ COUNTS = 226_000.0
 
 
 def synthetic(duration: float = 12.0, *, scale: float = 1.0, dm1: float = 0.0,
-              noise: float = 0.0, seed: int = 0, dt: float = 1e-3, **exc: float) -> Record:
+              noise: float = 0.0, seed: int = 0, dt: float = 1e-3,
+              missed: frozenset[int] = frozenset(), **exc: float) -> Record:
     """The excitation in closed loop on the plant of TRUE (masses + ``dm1``): the controller
     commands ``u``, the plant gets ``scale * u``; positions quantised to the encoder (plus
-    Gaussian noise of ``noise`` m). The record holds what a log holds: t, x1, x2, u."""
+    Gaussian noise of ``noise`` m). The record holds what a log holds: t, x1, x2, u. At the
+    ``missed`` ticks the host neither reads nor writes: the box holds the last command and the
+    tick is not in the record."""
     plant = Plant(PlantSettings(**{**TRUE, "m1": TRUE["m1"] + dm1}))
     law = Excitation(ExcitationSettings(duration=duration, seed=seed, **exc))
     rng = np.random.default_rng(seed + 1)
@@ -48,12 +51,15 @@ def synthetic(duration: float = 12.0, *, scale: float = 1.0, dm1: float = 0.0,
         return Sample(k, k * dt, float(p1), float(p2))
 
     law.reset(read(0))
+    held = 0.0
     for k in range(n):
-        s = read(k)
-        out = law.step(s.t, s)
-        t[k], x1[k], x2[k], u[k] = s.t, s.x1, s.x2, out.u
-        plant.step(scale * out.u, dt)
-    return Record(t, x1, x2, u, dm1=dm1, name="synthetic")
+        if k not in missed:
+            s = read(k)
+            held = law.step(s.t, s).u
+            t[k], x1[k], x2[k], u[k] = s.t, s.x1, s.x2, held
+        plant.step(scale * held, dt)
+    keep = np.setdiff1d(np.arange(n), np.fromiter(missed, int, len(missed)))
+    return Record(t[keep], x1[keep], x2[keep], u[keep], dm1=dm1, name="synthetic")
 
 
 def test_kernel_moves_the_derivatives_onto_itself() -> None:
@@ -105,14 +111,22 @@ def test_the_gap_and_the_encoder_offset_are_found() -> None:
     assert rel(f, "k") < 0.01
 
 
-def test_missed_ticks_split_the_record_instead_of_bridging_it(clean: Record) -> None:
-    keep = np.r_[0:4000, 4150:8000, 8003:len(clean.t)]  # 150 ticks lost, then 3
-    gappy = Record(clean.t[keep], clean.x1[keep], clean.x2[keep], clean.u[keep])
+def test_short_runs_of_missed_ticks_are_bridged_and_a_long_gap_splits(clean: Record) -> None:
+    """A busy host misses a few ticks at a time (the box holds the command): 300 runs of 1-5
+    missed ticks in 12 s leave no stretch a kernel window long, so they are bridged; 150
+    missed in a row split the record (a window across them would be an outlier row)."""
+    rng = np.random.default_rng(7)
+    starts = np.sort(rng.choice(np.arange(200, 11_500, 20), 300, replace=False))
+    missed = {int(a) + j for a in starts for j in range(int(rng.integers(1, 6)))}
+    missed |= set(range(6000, 6150))
+    gappy = synthetic(missed=frozenset(missed))
+    assert len(gappy.t) == len(clean.t) - len(missed)
     f, ref = fit([gappy], bootstrap=0), fit([clean], bootstrap=0)
-    for name in ("m1", "m2", "k"):
+    assert min(f.rows) > 0.9 * min(ref.rows)  # only the long gap's windows are lost
+    for name in ("m1", "m2", "k", "sigma01", "sigma02"):
         assert rel(f, name) < 0.01, (name, f.params[name])
-    # a kernel window across a gap would be an outlier row: the residual would triple
-    assert f.rms[0] < 1.1 * ref.rms[0] and f.rms[1] < 1.1 * ref.rms[1]
+    assert abs(f.params["c"].value - TRUE["c"]) < 1e-4
+    assert min(f.r2) > 0.999 and max(f.rms) < 0.02  # as good as a record without a gap
 
 
 def test_intervals_widen_with_encoder_noise_and_measure_the_error() -> None:

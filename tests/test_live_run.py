@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import json
 import random
+import signal
 import socket
 import subprocess
 import sys
@@ -161,8 +162,11 @@ def runs() -> Iterator[Callable[[subprocess.Popen[str]], subprocess.Popen[str]]]
 
 @pytest.mark.slow
 def test_ecp210_set_during_a_realtime_run(tmp_path: Path, runs: Callable) -> None:
+    """The run lasts until the cart has had 3 s on the new setpoint, then a SIGINT ends it (exit
+    130, 0 N): each ``ecp210`` command here is a Python start-up, which a loaded VM may
+    stretch past any fixed duration."""
     cfg, sock, out = patient(tmp_path), str(tmp_path / "rt.sock"), tmp_path / "rt.mcap"
-    proc = runs(start_run(tmp_path, cfg, sock, out, 8.0))
+    proc = runs(start_run(tmp_path, cfg, sock, out, 600.0))
     wait_for(sock, 3000, timeout=90).close()
     rejected = [
         (cli("set", "--control", sock, "controller.beta=0.5", "reference.x2d=0.07"),
@@ -185,8 +189,10 @@ def test_ecp210_set_during_a_realtime_run(tmp_path: Path, runs: Callable) -> Non
     assert done.returncode == 0, done.stderr
     assert "accepted, applied at tick" in done.stdout
     tick = int(done.stdout.split("tick ")[1].split()[0])
+    wait_for(sock, tick + 3000, timeout=90).close()
+    proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=120)
-    assert proc.returncode == 0, stderr
+    assert proc.returncode == 130, stderr
     assert "2 changes accepted" not in stdout and "1 changes accepted, 3 rejected" in stdout
     log = ecp210.read_log(out)
     (event,) = set_events(log)
@@ -195,6 +201,8 @@ def test_ecp210_set_during_a_realtime_run(tmp_path: Path, runs: Callable) -> Non
     check_step(log, tick, 0.02, 0.03)
     kinds = [e.kind for e in log.events]
     assert kinds.count("set-rejected") == 3 and "fault" not in kinds
+    stop = [e for e in log.events if e.kind != "telemetry"][-1]  # then the log's own summary
+    assert stop.kind == "stop" and stop.text.startswith("sigint (exit 130); 0 N written")
 
 
 HOSTILE_KINDS = ("garbage", "half", "connect", "huge", "bad-json", "pipelined")

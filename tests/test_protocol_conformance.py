@@ -514,9 +514,13 @@ def test_a_stream_restarted_counts_from_0_again(stream: RawLink) -> None:
     stream.send(Stream(STREAM_US))
     assert ticks(stream, 20)[-1].seq == 19
     stream.send(Stream(2 * STREAM_US))
-    got = [t for t in ticks(stream, 40) if t.seq < 10]
-    restart = next(i for i, t in enumerate(got) if t.seq == 0)
-    consecutive(got[restart:restart + 5], 2 * STREAM_US)
+    # the first stream's TICKs already on their way arrive first (as many as this host
+    # stalled periods); the restarted count is the first seq 0 (the old one is past 19)
+    old = 0
+    while (first := ticks(stream, 1)[0]).seq != 0:
+        assert first.seq >= 20 and old < 5000, "the stream did not restart"
+        old += 1
+    consecutive([first, *ticks(stream, 5)], 2 * STREAM_US)
 
 
 def test_an_unsupported_period_leaves_a_running_stream_as_it_was(stream: RawLink) -> None:

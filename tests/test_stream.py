@@ -5,8 +5,6 @@ streamed real-time run beside a polled one."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -14,6 +12,7 @@ from typing import Any
 import numpy as np
 import pytest
 from firmware_build import build
+from wire_run import run_through
 
 from ecp210.drivers import open_driver
 from ecp210.drivers.base import RawSample, Status
@@ -22,9 +21,8 @@ from ecp210.drivers.emulator import Faults, SerialEmulator
 from ecp210.drivers.protocol import PROTOCOL_VERSION
 from ecp210.errors import ConfigError, DriverConfigError, DriverInitializationError
 from ecp210.rig.clock import HardwareClock, RealTimeClock
-from ecp210.rig.config import dump_config, load_config
+from ecp210.rig.config import load_config
 from ecp210.rig.session import build as build_session
-from ecp210.rig.telemetry.reader import read_log
 from ecp210.sim.settings import PlantSettings
 
 PERIOD = 1e-3
@@ -218,28 +216,6 @@ def test_a_hardware_clock_the_driver_cannot_pace_is_a_config_error(serve: Callab
 # -- a streamed run beside a polled one -----------------------------------------------------
 
 
-def run_through(tmp_path: Path, query: str, box: str) -> tuple[Any, str]:
-    cfg = tmp_path / "patient.toml"
-    cfg.write_text(dump_config(load_config("paper").with_overrides(
-        loop={"max_missed": 1000}, safety={"stale_ticks": 1000})))
-    em = subprocess.Popen([sys.executable, "-m", "ecp210", "emulate", "serial",
-                           *(["--firmware", "c"] if box == "c" else [])],
-                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    url = em.stdout.readline().strip()  # type: ignore[union-attr]
-    out = tmp_path / f"run{len(query)}.mcap"
-    try:
-        assert url.startswith("serial://"), em.stderr.read()  # type: ignore[union-attr]
-        run = subprocess.run([sys.executable, "-m", "ecp210", "run", "--driver",
-                              f"{url}?watchdog=1&timeout=0.02&max_errors=20{query}",
-                              "--config", str(cfg), "--duration", "4", "--out", str(out)],
-                             capture_output=True, text=True, timeout=120)
-    finally:
-        em.terminate()
-        em.communicate(timeout=10)
-    assert run.returncode == 0, run.stderr
-    return read_log(out), run.stderr + run.stdout
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("box", ["python", "c"])
 def test_a_streamed_run_logs_the_box_clock_one_period_apart_and_reaches_the_setpoint(
@@ -248,8 +224,10 @@ def test_a_streamed_run_logs_the_box_clock_one_period_apart_and_reaches_the_setp
     if box == "c":
         build("host")
     x2d = load_config("paper").controller.x2d
-    polled, polled_err = run_through(tmp_path, "", box)
-    streamed, err = run_through(tmp_path, "&stream=1", box)
+    polled_run = run_through(tmp_path, "serial", box)
+    streamed_run = run_through(tmp_path, "serial", box, "&stream=1")
+    polled, polled_err = polled_run.log, polled_run.output
+    streamed, err = streamed_run.log, streamed_run.output
     assert "hardware clock" in err.splitlines()[0] and "real time" in polled_err.splitlines()[0]
     assert "(hardware clock," in err and "(real time," in polled_err  # the end summary too
     t = streamed.ticks

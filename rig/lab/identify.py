@@ -41,6 +41,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.interpolate
 import scipy.optimize
 import scipy.signal
 
@@ -58,6 +59,9 @@ SG_WINDOW = 21
 """Savitzky–Golay window (samples, quadratic) of the velocity used for the sign and stick test."""
 BLOCK = 0.5
 """Length of a bootstrap block (s)."""
+BRIDGE = 10
+"""Longest run of missed ticks bridged inside a stretch (a real-time run on a busy host misses
+a few ticks at a time; splitting there would lose a kernel window at every gap)."""
 
 
 @dataclass(frozen=True)
@@ -157,24 +161,39 @@ class Segment:
         return self.kernel.apply(dead_zone(self.dx - e, c), 0)
 
 
-def _stretches(t: np.ndarray, name: str) -> tuple[float, list[slice]]:
-    """The median period and the evenly sampled stretches (split at missed ticks)."""
-    d = np.diff(t)
+def _stretches(rec: Record) -> tuple[float, list[tuple[np.ndarray, ...]]]:
+    """The median period and the evenly sampled stretches ``(t, x1, x2, u)`` of ``rec``.
+
+    Runs of up to :data:`BRIDGE` missed ticks are bridged (the box holds the last command, so
+    ``u`` is held over the gap; the positions are a cubic spline through the samples, exact at
+    every sample); longer gaps and uneven steps split the record.
+    """
+    d = np.diff(rec.t)
     dt = float(np.median(d))
     if not (math.isfinite(dt) and dt > 0.0):
-        raise ConfigError(f"{name or 'record'}: tick times do not increase")
-    cuts = np.flatnonzero(np.abs(d - dt) > 0.01 * dt) + 1
-    edges = [0, *cuts.tolist(), len(t)]
-    return dt, [slice(a, b) for a, b in itertools.pairwise(edges)]
+        raise ConfigError(f"{rec.name or 'record'}: tick times do not increase")
+    steps = np.rint(d / dt)
+    bad = (steps < 1) | (steps > BRIDGE + 1) | (np.abs(d - steps * dt) > 0.01 * dt)
+    edges = [0, *(np.flatnonzero(bad) + 1).tolist(), len(rec.t)]
+    out = []
+    for a, b in itertools.pairwise(edges):
+        k = np.concatenate([[0], np.cumsum(steps[a:b - 1])]).astype(int)
+        if b - a < 2 or k[-1] == b - a - 1:  # nothing missed: the samples as they are
+            out.append((rec.t[a:b], rec.x1[a:b], rec.x2[a:b], rec.u[a:b]))
+            continue
+        grid = np.arange(k[-1] + 1)
+        x1, x2 = (scipy.interpolate.CubicSpline(k, x[a:b])(grid) for x in (rec.x1, rec.x2))
+        u = rec.u[a:b][np.searchsorted(k, grid, side="right") - 1]
+        out.append((rec.t[a] + grid * dt, x1, x2, u))
+    return dt, out
 
 
 def segments(rec: Record, window: float, v_stick: float) -> list[Segment]:
     """Filter every evenly sampled stretch of ``rec`` long enough for the kernel."""
-    dt, parts = _stretches(rec.t, rec.name)
+    dt, parts = _stretches(rec)
     ker = Kernel.of(window, dt)
     out = []
-    for sl in parts:
-        x1, x2, u, t = rec.x1[sl], rec.x2[sl], rec.u[sl], rec.t[sl]
+    for t, x1, x2, u in parts:
         if len(t) < max(3 * ker.m, SG_WINDOW + 1):
             continue
         v1 = scipy.signal.savgol_filter(x1, SG_WINDOW, 2, deriv=1, delta=dt)
@@ -377,7 +396,6 @@ def fit(records: Sequence[Record], *, scale: float | None = 1.0, window: float =
     if scale is not None and not (math.isfinite(scale) and scale > 0.0):
         raise ConfigError(f"identification: scale = {scale!r}: must be > 0")
     segs = [s for r in records for s in segments(r, window, v_stick)]
-    prob = Problem(segs, scale)
     need = 2 * len(NAMES)
     n1 = sum(int(s.ok1.sum()) for s in segs)
     n2 = sum(int(s.ok2.sum()) for s in segs)
@@ -387,6 +405,7 @@ def fit(records: Sequence[Record], *, scale: float | None = 1.0, window: float =
                           f"cart sliding; identification needs {50 * need} of each (an "
                           "excitation that keeps both carts moving: ecp210 identify without "
                           "--from)")
+    prob = Problem(segs, scale)
 
     b, eq = prob.b, prob.eq
 
