@@ -15,6 +15,10 @@ second. Compiling all of them takes about half a minute of CPU.
   more that way -- while ``python -m ecp210.rig.lab.warm`` compiles them in the background,
   so the next process finds them cached;
 - ``python``: uncompiled, as ``NUMBA_DISABLE_JIT=1`` (debugging, coverage).
+
+numba's cache is keyed on each kernel module's own source file: a change to the decorators
+below alone (``nogil``, ``parallel``) does not invalidate it. Delete the ``*.nbi``/``*.nbc``
+files of ``__pycache__`` (or ``NUMBA_CACHE_DIR``) after such a change.
 """
 
 from __future__ import annotations
@@ -102,11 +106,16 @@ def _plain(fn: Callable[..., Any]) -> Callable[..., Any]:
     return fn
 
 
-kernel: Any = numba.njit(cache=True, nogil=True) if COMPILED else _plain
-"""Compile a function once (nopython, cached, releases the GIL)."""
+kernel: Any = numba.njit(cache=True) if COMPILED else _plain
+"""Compile a function once (nopython, cached). It keeps the GIL: a single run's tick calls
+these kernels, and releasing the GIL there would hand it to the telemetry thread in the middle
+of the tick (the clock takes the GIL back before each deadline so that the tick runs whole,
+:mod:`ecp210.rig.rt`); with ``nogil`` a real-time paper run missed ~1 % of its ticks here, its
+read p99 0.85 ms instead of 0.08 ms."""
 
 parallel_kernel: Any = numba.njit(cache=True, nogil=True, parallel=True) if COMPILED else _plain
-"""Compile a loop with :data:`prange` over independent scenarios (one thread a core)."""
+"""Compile a loop with :data:`prange` over independent scenarios (one thread a core); it
+releases the GIL (a sweep's progress display and a cluster worker's threads run meanwhile)."""
 
 prange: Any = numba.prange if COMPILED else range
 
