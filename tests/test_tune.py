@@ -93,6 +93,11 @@ def test_objective_is_the_worst_settling_plus_penalties() -> None:
     assert obj.evaluate(metrics(chattering=200.0), 4.0)["f"] == pytest.approx(1.0 + 10.0)
     with pytest.raises(ConfigError, match="u_max"):
         Objective(u_max=0.0)
+    # a tighter steady-error bound fails a scenario the band passes (0.4 mm: 0.3 mm bound)
+    inside = np.concatenate([metrics(settle_time=0.5), metrics(steady_error=4e-4)])
+    assert obj.evaluate(inside, 10.0)["f"] == 1.0
+    tight = Objective(max_error=3e-4, u_max=5.0, chattering=100.0).evaluate(inside, 10.0)
+    assert tight["failed"] == 1 and tight["f"] == pytest.approx(10.0 + 5.0 + 4 / 3 - 1)
 
 
 @pytest.mark.parametrize("argv, what", [
@@ -100,7 +105,11 @@ def test_objective_is_the_worst_settling_plus_penalties() -> None:
     (["--budget", "0"], "--budget"),
     (["--sigma", "2"], "--sigma"),
     (["--popsize", "1"], "--popsize"),
-    (["--grid", "0", "1", "1", "1"], "4 positive integers"),
+    (["--n", "0", "1", "1", "1"], "4 positive integers"),
+    (["--axis", "k=1:2"], "[lo, hi, points]"),
+    (["--axis", "k=a:2:3"], "NAME=LO:HI:N"),
+    (["--axis", "spring=1:2:3"], "unknown axis"),
+    (["--max-error", "0"], "max_error"),
     (["--duration", "-1"], "--duration"),
     (["--u-max", "-1"], "u_max"),
     (["--cluster", "nowhere"], "--cluster"),
@@ -109,7 +118,7 @@ def test_objective_is_the_worst_settling_plus_penalties() -> None:
 ])
 def test_bad_options_exit_2(argv: list[str], what: str, tmp_path: Path,
                             capsys: pytest.CaptureFixture[str]) -> None:
-    rc = main(["tune", "--grid", "1", "1", "1", "1", "--duration", "0.5",
+    rc = main(["tune", "--n", "1", "1", "1", "1", "--duration", "0.5",
                "--out", str(tmp_path / "t.toml"), *argv])
     assert rc == 2
     err = capsys.readouterr().err
@@ -122,7 +131,7 @@ def test_resume_without_a_checkpoint_exits_2(tmp_path: Path,
     assert "checkpoint" in capsys.readouterr().err
 
 
-ARGS = ["--grid", "2", "1", "1", "1", "--duration", "3", "--budget", "19", "--popsize", "6",
+ARGS = ["--n", "2", "1", "1", "1", "--duration", "3", "--budget", "19", "--popsize", "6",
         "--backend", "runs", "--seed", "3"]
 
 
@@ -228,8 +237,20 @@ def test_without_the_optional_package_one_line_says_what_to_install(
         module: str, argv: list[str], extra: str, tmp_path: Path,
         monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
     monkeypatch.setitem(sys.modules, module, None)  # import raises ImportError
-    rc = main(["tune", "--grid", "1", "1", "1", "1", "--duration", "0.5", "--out",
+    rc = main(["tune", "--n", "1", "1", "1", "1", "--duration", "0.5", "--out",
                str(tmp_path / "t.toml"), *argv])
     err = capsys.readouterr().err
     assert rc == 2 and f"pip install '{extra}'" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "t.toml").exists()
+
+
+def test_tune_takes_the_sweep_grid_options(tmp_path: Path,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    """``--n`` and ``--axis`` as ``experiment sweep`` takes them: a fifth axis (encoder noise)
+    and one k point give 2 scenarios, named in the file's provenance."""
+    out = tmp_path / "t.toml"
+    rc = main(["tune", "--n", "1", "1", "1", "1", "--axis", "noise=0:2e-6:2", "--duration",
+               "0.5", "--budget", "3", "--popsize", "2", "--out", str(out)])
+    assert rc == 0, capsys.readouterr().err
+    head = out.read_text(encoding="utf-8")
+    assert "grid 1 x 1 x 1 x 1 x 2 = 2 (k 105-105, fc 1-1, w1 0-0, m2 1-1, noise 0-2e-06)" in head

@@ -27,8 +27,8 @@ import argparse
 import io
 import sys
 from pathlib import Path
-from typing import Any
 
+from ecp210.rig.cli.gridargs import add_grid_options, grid_of
 from ecp210.rig.cli.output import quiet, say
 
 DEFAULT_SWEEP = ("smc-hinf-printed", "pi", "robust")
@@ -55,15 +55,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                          "smc-hinf-synth, hinf, pi, robust) or a TOML file whose [controller] "
                          "[observer] [hinf] are used; repeat for several (default: "
                          f"{', '.join(DEFAULT_SWEEP)})")
-    sp.add_argument("--n", type=int, nargs=4, default=None, metavar=("NK", "NFC", "NW", "NM"),
-                    help="points on the k, Fc factor, w1 amplitude and m2 factor axes "
-                         "(default 10 5 4 5 = 1000 scenarios)")
-    sp.add_argument("--grid", default="", metavar="FILE",
-                    help="a TOML file whose [sweep] section gives the grid (default: 10 k x 5 "
-                         "Fc factors x 4 w1 amplitudes x 5 m2 factors)")
-    sp.add_argument("--axis", action="append", default=[], metavar="NAME=LO:HI:N",
-                    help="set one axis of the grid (k, fc, fc1, fc2, w1, w1_omega, m1, m2, "
-                         "noise: N points over [LO, HI]), or NAME=off to drop it; repeatable")
+    add_grid_options(sp)
     sp.add_argument("--duration", type=float, default=10.0, metavar="S",
                     help="length of each scenario (default 10 s)")
     sp.add_argument("--out", default="runs/sweep", metavar="DIR",
@@ -86,36 +78,6 @@ def register(sub: argparse._SubParsersAction) -> None:
                          "saved in DIR (same grid and duration)")
     _common(sp)
     sp.set_defaults(func=_sweep)
-
-
-def _grid(args: argparse.Namespace) -> Any:
-    """The grid of ``--grid`` FILE's ``[sweep]`` (or the default one), then ``--n`` (points
-    of k, fc, w1, m2) and each ``--axis``; validated like a ``[sweep]`` section."""
-    from ecp210.errors import ConfigError
-    from ecp210.rig.config import Config, load_config
-    from ecp210.rig.lab.sweep import AXES, Grid
-
-    spec = load_config(args.grid).sweep if args.grid else Config().sweep
-    changes: dict[str, Any] = {}
-    if args.n:
-        changes = {a: (*getattr(spec, a)[:2], n) if getattr(spec, a) else ()
-                   for a, n in zip(AXES, args.n, strict=True)}
-    for item in args.axis:
-        name, _, value = item.partition("=")
-        try:
-            changes[name] = () if value == "off" else tuple(
-                float(x) if i < 2 else int(x) for i, x in enumerate(value.split(":", 2)))
-        except ValueError:
-            raise ConfigError(f"--axis {item!r}: expected NAME=LO:HI:N (N a whole number) or "
-                              f"NAME=off") from None
-        if name not in spec.__dataclass_fields__:
-            raise ConfigError(f"--axis {item!r}: unknown axis {name!r}; allowed: "
-                              f"{', '.join(spec.__dataclass_fields__)}")
-    try:
-        spec = spec.replace(**changes)
-    except ConfigError as exc:
-        raise ConfigError(f"[sweep]: {exc}") from None
-    return Grid.from_settings(spec)
 
 
 def _experiment_set_args(p: argparse.ArgumentParser, out: str, variants: str) -> None:
@@ -204,7 +166,7 @@ def _sweep(args: argparse.Namespace) -> int:
     )
 
     variants = _variants(args.config or list(DEFAULT_SWEEP))
-    grid = _grid(args)
+    grid = grid_of(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     if args.cluster:

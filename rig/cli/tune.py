@@ -15,6 +15,8 @@ import argparse
 import shlex
 import sys
 
+from ecp210.rig.cli.gridargs import add_grid_options, grid_of
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("tune", help="search controller settings for the worst case over a grid",
@@ -29,15 +31,16 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="initial step in normalised coordinates (default 0.1)")
     p.add_argument("--popsize", type=int, default=0,
                    help="candidates per generation (default: cma's, 11 for the 13 settings)")
-    p.add_argument("--grid", type=int, nargs=4, default=None, metavar=("NK", "NFC", "NW", "NM"),
-                   help="points on the sweep's k, Fc factor, w1 and m2 axes (default 10 5 4 5, "
-                        "the 1000-scenario sweep grid)")
+    add_grid_options(p)
     p.add_argument("--duration", type=float, default=10.0, metavar="S",
                    help="length of each scenario (default 10 s)")
     p.add_argument("--u-max", type=float, default=5.0, metavar="N",
                    help="peak force bound of the objective (default 5 N)")
     p.add_argument("--chattering", type=float, default=500.0, metavar="N/S",
                    help="chattering bound of the objective (default 500 N/s)")
+    p.add_argument("--max-error", type=float, default=None, metavar="M",
+                   help="steady-error bound of every scenario (default 0.0005 m, the settling "
+                        "band; smaller asks for a margin inside it)")
     p.add_argument("--out", default="runs/tune/tuned.toml", metavar="FILE",
                    help="best configuration so far (default runs/tune/tuned.toml)")
     p.add_argument("--checkpoint", default="", metavar="FILE",
@@ -55,13 +58,15 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _tune(args: argparse.Namespace) -> int:
-    from ecp210.rig.lab.sweep import DEFAULT_N, default_backend, local_executor
+    from ecp210.rig.lab.sweep import default_backend, local_executor
     from ecp210.rig.lab.tune import Objective, Setup, base_config, tune
 
-    setup = Setup(start=args.start, grid=tuple(args.grid or DEFAULT_N), duration=args.duration,
+    setup = Setup(start=args.start, grid=grid_of(args), duration=args.duration,
                   seed=args.seed, sigma=args.sigma, popsize=args.popsize, backend=args.backend,
                   block=args.block,
-                  objective=Objective(u_max=args.u_max, chattering=args.chattering))
+                  objective=Objective(**({} if args.max_error is None
+                                         else {"max_error": args.max_error}),
+                                      u_max=args.u_max, chattering=args.chattering))
     setup.check()
     local = local_executor(args.backend or default_backend(base_config(setup)), args.jobs)
     if args.cluster:

@@ -46,7 +46,8 @@ class Setup:
     """What a search depends on (a resumed search must match it; the budget may grow)."""
 
     start: str = "robust"
-    grid: tuple[int, int, int, int] = (10, 5, 4, 5)
+    grid: Grid = field(default_factory=Grid.make)
+    """The scenarios' plants (default: the sweep's 1000-scenario grid)."""
     duration: float = 10.0
     seed: int = 1
     sigma: float = 0.1
@@ -68,7 +69,6 @@ class Setup:
             raise ConfigError(f"tune --duration {self.duration!r}: must be > 0 s")
         if self.block < 1:
             raise ConfigError(f"tune --block {self.block}: must be >= 1")
-        Grid.make(self.grid)
 
 
 @dataclass
@@ -113,7 +113,7 @@ def evaluate(configs: Sequence[Config | None], setup: Setup, executor: Executor,
              poll: Callable[[float], None] = lambda f: None) -> list[dict[str, float]]:
     """The objective of each configuration over the grid (``None``: :data:`INVALID`), all
     their blocks mapped at once on ``executor``; ``poll(fraction done)``."""
-    grid = Grid.make(setup.grid)
+    grid = setup.grid
     blocks: list[Block] = []
     owner: list[int] = []
     for j, cfg in enumerate(configs):
@@ -233,16 +233,15 @@ def tuned_toml(state: State, budget: int, command: str = "") -> str:
     sections = variant_of(setup.start).sections()
     for name, keys in overrides(base, best.z).items():
         sections.setdefault(name, {}).update(keys)
-    g = Grid.make(setup.grid)
+    g = setup.grid
+    axes = ", ".join(f"{a} {min(v):.3g}-{max(v):.3g}" for a, v in g.axes)  # AXIS_DOC: units
     s = best.score
     head = [
         f"# Tuned by `ecp210 tune` (CMA-ES, cma {cma.__version__}): seed {setup.seed}, budget "
         f"{budget} evaluations ({state.evals} done, {state.generation} generations of "
         f"{state.es.popsize}), sigma0 {setup.sigma:g}, start {setup.start!r}.",
-        f"# Scenarios: grid {' x '.join(map(str, setup.grid))} = {g.size} (k {min(g.k):g}-"
-        f"{max(g.k):g} N/m, fc {min(g.fc):.3g}-{max(g.fc):.3g}, w1 {min(g.w1):g}-"
-        f"{max(g.w1):g} N, m2 x {min(g.m2):g}-{max(g.m2):g}), {setup.duration:g} s each, "
-        f"backend {setup.backend or default_backend(base)}.",
+        f"# Scenarios: grid {' x '.join(map(str, g.shape))} = {g.size} ({axes}), "
+        f"{setup.duration:g} s each, backend {setup.backend or default_backend(base)}.",
         f"# Objective: {setup.objective.doc()}.",
         f"# Best f = {s['f']:.6g} at evaluation {best.evals}: worst settle "
         f"{s['worst_settle']:.4g} s, {s['failed']}/{s['scenarios']} scenarios failed, peak |u| "
