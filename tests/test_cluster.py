@@ -108,7 +108,8 @@ def test_tune_on_dask_is_the_local_search(dask2, tmp_path) -> None:  # type: ign
     from ecp210.rig.lab.tune import Setup, tune
 
     def search(executor: object, name: str):  # type: ignore[no-untyped-def]
-        setup = Setup(grid=Grid.make((2, 1, 1, 1)), duration=1.5, popsize=4, backend="runs", block=1)
+        setup = Setup(grid=Grid.make((2, 1, 1, 1)), duration=1.5, popsize=4, backend="runs",
+                      block=1)
         return tune(setup, 9, tmp_path / f"{name}.toml", executor=executor,  # type: ignore[arg-type]
                     stream=io.StringIO())
 

@@ -18,7 +18,8 @@ import pytest
 import ecp210
 from ecp210.errors import ConfigError
 from ecp210.rig.cli.main import main
-from ecp210.rig.lab.sweep import METRICS
+from ecp210.rig.lab.experiment import EXPERIMENTS, experiment_config, variant_of
+from ecp210.rig.lab.sweep import METRICS, Grid, sweep
 
 pytest.importorskip("cma")
 
@@ -220,13 +221,21 @@ def test_an_interrupted_search_resumes_as_if_never_stopped(reference) -> None:  
     assert r.best.z == a.best.z and r.best.score == a.best.score
 
 
-@pytest.mark.parametrize("k", [105.0, 375.0])
-def test_the_shipped_tuned_config_settles_as_its_header_says(k: float) -> None:
-    """configs/tuned.toml: settled into ±0.5 mm by 1.49 s on both ends of the k range."""
-    cfg = ecp210.load_config("tuned").with_overrides(plant={"k": k}, loop={"clock": "lockstep"})
-    m = ecp210.run(cfg, duration=4.0, out="").metrics()
-    assert m.faults == 0 and m.steady_error <= 5e-4
-    assert m.settle_time <= 1.49
+def test_the_shipped_tuned_config_beats_robust_on_the_corners_it_was_tuned_on() -> None:
+    """configs/tuned.toml (searched from the paper's settings on the 16 corners of the sweep
+    grid, 10 s each): every corner settles, its steady error inside the 0.3 mm it was asked
+    for, and its worst settling time beats robust's by more than 0.2 s (the header: 1.439 s
+    against 1.723 s; robust's worst case of the full grid is on a corner)."""
+    grid = Grid.make((2, 2, 2, 2))
+    worst = {}
+    for name in ("robust", "tuned"):
+        cfg = experiment_config(EXPERIMENTS[0], variant_of(name), 10.0)
+        res = sweep(cfg, grid, name=name)
+        assert res.passed().all(), name
+        worst[name] = float(np.max(res.metric("settle_time")))
+        if name == "tuned":
+            assert float(np.max(res.metric("steady_error"))) <= 3e-4
+    assert worst["tuned"] < worst["robust"] - 0.2
 
 
 @pytest.mark.parametrize("module, argv, extra", [
