@@ -37,24 +37,7 @@ from ecp210.rig.config import dump_config
 from ecp210.rig.remote.change import prepare_change
 from ecp210.rig.session import controller_for
 
-POLL = """
-import sys, time
-import ecp210
-from ecp210.errors import ControlError
-while True:
-    try:
-        rig = ecp210.connect(sys.argv[1], timeout=60.0)
-        break
-    except ControlError:
-        time.sleep(0.005)
-try:
-    while True:
-        rig.request({"op": "get"})
-except ControlError:
-    pass  # the run ended
-"""
-
-CHANGE = """
+CONNECT = """
 import json, sys, time
 import ecp210
 from ecp210.errors import ControlError
@@ -64,6 +47,18 @@ while True:
         break
     except ControlError:
         time.sleep(0.005)
+"""
+"""The client scripts' start: connect to the run's socket once it answers."""
+
+POLL = CONNECT + """
+try:
+    while True:
+        rig.request({"op": "get"})
+except ControlError:
+    pass  # the run ended
+"""
+
+CHANGE = CONNECT + """
 out = []
 try:
     while rig.request({"op": "get"})["tick"] < 500:
