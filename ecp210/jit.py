@@ -3,9 +3,15 @@
 Every kernel of :mod:`ecp210.sim`, :mod:`ecp210.control` and the sweep's loop (plant step,
 observer, surface, reaching law, law, safety clip, sensors, the loop over scenarios) is a
 plain typed function decorated with :data:`kernel`. The first call compiles it and writes the
-machine code to numba's cache (``__pycache__`` next to the source, or ``NUMBA_CACHE_DIR``
-when set, e.g. for a read-only install); later processes load it from there in well under a
-second. Compiling all of them takes about half a minute of CPU.
+machine code to numba's cache, in a folder of its own for this version of the kernels
+(:func:`cache_dir`: ``__pycache__/kernels-<stamp>`` beside this file, under
+``NUMBA_CACHE_DIR`` when set, e.g. for a read-only install; the stamp hashes the source of
+every kernel module, this one's decorators included, and the numba and Python versions).
+numba's own check of a cached kernel looks at its file alone: it would reuse machine code
+that inlined a kernel of another file since changed, or that was compiled under other
+decorator options (a stale ``nogil`` build cost a real-time run 1 % of its ticks here); a
+folder per stamp rules both out. Later processes load the kernels in well under a second;
+compiling all of them takes about half a minute of CPU.
 
 ``ECP210_JIT`` chooses how a process gets its kernels:
 
@@ -16,13 +22,11 @@ second. Compiling all of them takes about half a minute of CPU.
   so the next process finds them cached;
 - ``python``: uncompiled, as ``NUMBA_DISABLE_JIT=1`` (debugging, coverage).
 
-numba's cache is keyed on each kernel module's own source file: a change to the decorators
-below alone (``nogil``, ``parallel``) does not invalidate it. Delete the ``*.nbi``/``*.nbc``
-files of ``__pycache__`` (or ``NUMBA_CACHE_DIR``) after such a change.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib.util
 import os
@@ -38,9 +42,10 @@ import numba
 MODULES = ("ecp210.jit", "ecp210.sim.wave", "ecp210.sim.moreau", "ecp210.sim.gap",
            "ecp210.sim.events", "ecp210.sim.exact", "ecp210.sim.sensors", "ecp210.control.kernel",
            "ecp210.drivers.base", "ecp210.rig.safety", "ecp210.rig.lab.kernel")
-"""The modules that hold kernels (their sources stamp the cache marker)."""
+"""The modules that hold kernels (their sources stamp the cache folder)."""
 
 
+@functools.cache
 def _stamp() -> str:
     """A hash of the kernels' sources and of the numba and Python versions."""
     h = hashlib.sha256(f"{numba.__version__} {sys.version}".encode())
@@ -51,14 +56,19 @@ def _stamp() -> str:
     return h.hexdigest()[:16]
 
 
-def marker() -> Path:
-    """The file that says this version's kernels are in the cache (written by
-    ``ecp210.rig.lab.warm``)."""
+def cache_dir() -> Path:
+    """The folder of this version's compiled kernels (see the module docstring)."""
     base = os.environ.get("NUMBA_CACHE_DIR")
     folder = Path(base) if base else Path(__file__).resolve().parent / "__pycache__"
     if not base and not os.access(folder.parent, os.W_OK):
         folder = Path.home() / ".cache" / "ecp210"
-    return folder / f"ecp210-kernels-{_stamp()}.ok"
+    return folder / f"kernels-{_stamp()}"
+
+
+def marker() -> Path:
+    """The file that says this version's kernels are all in :func:`cache_dir` (written by
+    ``ecp210.rig.lab.warm``)."""
+    return cache_dir() / "complete.ok"
 
 
 def _choose() -> bool:
@@ -100,6 +110,8 @@ def _compile_in_background(done: Path) -> None:
 
 COMPILED = _choose() and not numba.config.DISABLE_JIT
 """Whether the kernels of this process are compiled."""
+if COMPILED:
+    numba.config.CACHE_DIR = str(cache_dir())  # read by each kernel's decorator below
 
 
 def _plain(fn: Callable[..., Any]) -> Callable[..., Any]:
@@ -119,7 +131,8 @@ releases the GIL (a sweep's progress display and a cluster worker's threads run 
 
 prange: Any = numba.prange if COMPILED else range
 
-__all__ = ["COMPILED", "kernel", "larger", "marker", "parallel_kernel", "prange", "smaller"]
+__all__ = ["COMPILED", "cache_dir", "kernel", "larger", "marker", "parallel_kernel", "prange",
+           "smaller"]
 
 
 @kernel
