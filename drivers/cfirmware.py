@@ -60,14 +60,16 @@ class CFirmware(Firmware):
 
     def advance(self, t: float) -> None:
         """Run the plant up to rig time ``t`` in steps of ``quantum``, the C box serviced at
-        every step (its watchdog, at the model's 10 kHz) and its DAC output applied."""
+        every step (its watchdog, at the model's 10 kHz) and its DAC output applied (through the
+        model's :attr:`delay`)."""
         plant, q, box = self.plant, self.quantum, self.box
         st = plant.state
         end = t + 1e-6 * q
         while st.t + q <= end:
             self._inputs(st.t)
             box.service()
-            plant.step(self.actuator.force(box.dac * self.newtons_per_count), q)
+            f = self.actuator.force(box.dac * self.newtons_per_count)
+            plant.step(self.delay(f) if self.delay.steps else f, q)
         self._inputs(t)
         box.service()
         self.trips = box.state().trips

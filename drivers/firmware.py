@@ -11,7 +11,7 @@ import math
 
 from ecp210.drivers.base import RigInfo, Status
 from ecp210.sim.plant import Plant
-from ecp210.sim.sensors import Actuator, Encoder
+from ecp210.sim.sensors import Actuator, Delay, Encoder
 from ecp210.sim.settings import PlantSettings
 
 DAC_FULL_SCALE = 32767
@@ -43,6 +43,9 @@ class Firmware:
         self.plant.prepare(quantum)  # its one-time work now, not at the first command
         self.encoder = Encoder(plant.encoder)
         self.actuator = Actuator(plant.actuator)
+        self.delay = Delay(plant.delay, quantum)
+        """``[plant] delay`` in steps of ``quantum``: the force a step feels is the one held
+        that many steps before (0 N before)."""
         act = plant.actuator
         self.newtons_per_count = act.newtons_per_count or act.force_limit / DAC_FULL_SCALE
         self._force_limit = act.force_limit
@@ -90,15 +93,16 @@ class Firmware:
         self.saturated = False
 
     def advance(self, t: float) -> None:
-        """Run the plant up to rig time ``t`` in steps of ``quantum`` with the held force,
-        tripping the watchdog at the first step past its deadline."""
-        plant, q = self.plant, self.quantum
+        """Run the plant up to rig time ``t`` in steps of ``quantum`` with the held force
+        (as :attr:`delay` lets it through), tripping the watchdog at the first step past its
+        deadline."""
+        plant, q, delay = self.plant, self.quantum, self.delay
         st = plant.state
         end = t + 1e-6 * q
         while st.t + q <= end:
             if self.enabled and not self.latched and st.t > self.last_cmd + self.watchdog:
                 self._trip()
-            plant.step(self.force, q)
+            plant.step(delay(self.force) if delay.steps else self.force, q)
         if self.enabled and not self.latched and t > self.last_cmd + self.watchdog:
             self._trip()
 

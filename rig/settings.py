@@ -18,6 +18,7 @@ from ecp210.settings import (
     real,
     text,
 )
+from ecp210.sim.settings import MAX_DELAY
 
 
 @dataclass(frozen=True)
@@ -144,6 +145,9 @@ class SweepSettings(Settings):
     m1: tuple = param((), axis(1e-3), "factor on the cart-1 mass")
     m2: tuple = param((0.8, 1.2, 5), axis(1e-3), "factor on the cart-2 mass")
     noise: tuple = param((), axis(0.0), "standard deviation of the encoder noise", "m")
+    delay: tuple = param((), axis(0.0, MAX_DELAY), "actuation delay ([plant] delay)", "s")
+    x2d: tuple = param((), axis(-math.inf), "setpoint of cart 2 ([controller] x2d, each "
+                       "checked against [safety] as the scenario's configuration)", "m")
 
     def validate(self) -> None:
         if not any(getattr(self, f) for f in self.__dataclass_fields__):

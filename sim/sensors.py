@@ -6,6 +6,8 @@ import math
 import random
 from typing import Any
 
+import numpy as np
+
 from ecp210.jit import kernel
 from ecp210.sim.settings import ActuatorSettings, EncoderSettings
 
@@ -84,3 +86,37 @@ class Actuator:
         except TypeError:
             return 0.0
         return actuate(float(u), self._limit, self._q, float(self._max_counts))
+
+
+@kernel
+def delayed(ring: np.ndarray, n: int, f: float) -> float:
+    """The force felt at plant step ``n`` under a transport delay of ``d = len(ring)`` steps:
+    the one written at step ``n − d`` (0 N for ``n < d``; ``ring`` zeros at step 0), ``f`` of
+    step ``n`` stored in its place. An empty ring: no delay, ``f``."""
+    d = len(ring)
+    if d == 0:
+        return f
+    i = n % d
+    out = ring[i]
+    ring[i] = f
+    return out
+
+
+class Delay:
+    """The actuation delay of ``[plant] delay`` s on a plant stepped by ``quantum`` s: the
+    nearest whole number of steps (:attr:`steps`), a ring of that many forces
+    (:func:`delayed`); 0 steps: the force passes unchanged."""
+
+    def __init__(self, delay: float, quantum: float) -> None:
+        self.steps = int(nearest(delay / quantum))
+        self.ring = np.zeros(self.steps)
+        self.n = 0
+        delayed(np.zeros(1), 0, 0.0)  # the kernel loaded now, not by the first step
+
+    def __call__(self, f: float) -> float:
+        """The force (N) the plant feels during this step, for ``f`` written now."""
+        if not self.steps:
+            return f
+        out = delayed(self.ring, self.n, f)
+        self.n += 1
+        return out

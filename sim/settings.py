@@ -17,6 +17,9 @@ from ecp210.settings import (
     real,
 )
 
+MAX_DELAY = 0.05
+"""Longest actuation delay ``[plant] delay`` takes (s): 50 control periods at 1 kHz."""
+
 
 @dataclass(frozen=True)
 class Perturbation(Settings):
@@ -76,6 +79,11 @@ class PlantSettings(Mechanics):
     w2: Perturbation = Perturbation()
     encoder: EncoderSettings = EncoderSettings()
     actuator: ActuatorSettings = ActuatorSettings()
+    delay: float = param(
+        0.0, real(0.0, MAX_DELAY),
+        "actuation (transport) delay: the force written is felt this much later, in whole "
+        "plant steps (nearest; a control period in lockstep, 0.1 ms in real time), 0 N before",
+        "s")
 
     def mechanics(self) -> Mechanics:
         """Just the parameters of model (1)-(5)."""

@@ -6,14 +6,18 @@ with the noise the scenario's seeded generator draws), the controller
 (:func:`ecp210.control.kernel.controller_step`), the safety filter
 (:func:`ecp210.rig.safety.check`; a fault ends the scenario at that tick, 0 N), the DAC command
 (:func:`ecp210.drivers.base.dac_counts`), the actuator
-(:func:`ecp210.sim.sensors.actuate`) and one plant period
+(:func:`ecp210.sim.sensors.actuate`), the actuation delay of ``[plant] delay``
+(:func:`ecp210.sim.sensors.delayed`, a ring of its ticks per scenario) and one plant period
 (:func:`ecp210.sim.exact.advance`). Scenarios run in parallel (``prange``), in chunks between
 which the progress callback is told how many scenario-ticks are done.
 
 The controllers written as kernels are :data:`KERNEL_TYPES`; the others (state feedback,
 ``python:`` classes) have only their Python step and go through the per-run path, as does a
 ``[reference]`` profile (the loop follows the constant setpoint the parameters hold; a single
-run updates them per tick, :func:`ecp210.control.kernel.retarget`).
+run updates them per tick, :func:`ecp210.control.kernel.retarget`). The parameters are a row
+per scenario: the configuration's, or with a setpoint ``x2d`` of its own written by the
+controller's live change of the setpoint (``prepare(..., x2d)``: ``Reference.hold`` at t = 0,
+then :func:`~ecp210.control.kernel.retarget`), as the scenario's configuration builds them.
 :func:`evaluate` is the narrow entry point (a block of scenarios in, metrics out) for the
 sweep, the tuner and a cluster's workers.
 """
@@ -35,7 +39,7 @@ from ecp210.rig.lab.metrics import run_metrics
 from ecp210.rig.safety import check
 from ecp210.sim.exact import advance
 from ecp210.sim.params import pack
-from ecp210.sim.sensors import actuate, nearest
+from ecp210.sim.sensors import actuate, delayed, nearest
 from ecp210.sim.settings import PlantSettings
 
 KERNEL_TYPES = ("smc-hinf", "hinf", "smc", "pi", "pd1", "pid1", "pd2")
@@ -47,11 +51,12 @@ CHUNK = 16
 """Scenarios per compiled call (the progress callback runs between calls)."""
 
 (CPM1, CPM2, M1_INV, M2_INV, NPC, COUNTS, ACT_LIMIT, ACT_Q, ACT_TOP, X1_0, V1_0, X2_0, V2_0,
- NOISY) = range(14)
+ NOISY, DELAY) = range(15)
 """Per-scenario sensor, command and start vector: the encoders' counts per metre, the
 driver's metres per count, newtons per DAC count and largest count, the actuator's limit,
-quantum and largest level, the initial state, whether encoder noise is drawn."""
-IO_SIZE = 14
+quantum and largest level, the initial state, whether encoder noise is drawn, the actuation
+delay in plant steps (ticks)."""
+IO_SIZE = 15
 
 
 def refusal(cfg: Config) -> str:
@@ -83,8 +88,8 @@ def _io(cfg: Config, plant: PlantSettings) -> tuple[np.ndarray, np.ndarray]:
         act, enc = fw.actuator, fw.encoder
         return np.array([enc.counts_per_m1, enc.counts_per_m2, drv._m1, drv._m2, drv._npc,
                          drv._max_counts, act._limit, act._q, act._max_counts, plant.x1_0,
-                         plant.v1_0, plant.x2_0, plant.v2_0, plant.encoder.noise > 0.0]
-                        ), fw.plant.prepare(cfg.loop.period)
+                         plant.v1_0, plant.x2_0, plant.v2_0, plant.encoder.noise > 0.0,
+                         fw.delay.steps]), fw.plant.prepare(cfg.loop.period)
     finally:
         drv.close()
 
@@ -104,6 +109,8 @@ def _scenario(p: np.ndarray, fl: np.ndarray, io: np.ndarray, st: np.ndarray, prm
     """One scenario, tick by tick as the lockstep single run; records the measured positions
     and the force written. Returns ``(ticks run, fault code)``."""
     x1, v1, x2, v2 = io[X1_0], io[V1_0], io[X2_0], io[V2_0]
+    ring = np.zeros(int(io[DELAY]))
+    steps = 0
     plant_t = 0.0
     rig_t = 0.0
     sig = np.zeros(ck.SIGNALS)
@@ -130,24 +137,27 @@ def _scenario(p: np.ndarray, fl: np.ndarray, io: np.ndarray, st: np.ndarray, prm
         rig_t += period
         end = rig_t + 1e-6 * period
         while plant_t + period <= end:
-            x1, v1, x2, v2, _ = advance(x1, v1, x2, v2, plant_t, force, period, p, fl)
+            felt = delayed(ring, steps, force)
+            x1, v1, x2, v2, _ = advance(x1, v1, x2, v2, plant_t, felt, period, p, fl)
             plant_t += period
+            steps += 1
     return n, 0
 
 
 @parallel_kernel
-def _run(P: np.ndarray, FL: np.ndarray, IO: np.ndarray, ST: np.ndarray, prm: np.ndarray,
+def _run(P: np.ndarray, FL: np.ndarray, IO: np.ndarray, ST: np.ndarray, PRM: np.ndarray,
          lim: np.ndarray, noise: np.ndarray, period: float, X1: np.ndarray, X2: np.ndarray,
          U: np.ndarray, ends: np.ndarray, codes: np.ndarray) -> None:
     """:func:`_scenario` of every row, in parallel (rows: scenarios)."""
     for i in prange(P.shape[0]):
-        ends[i], codes[i] = _scenario(P[i], FL[i], IO[i], ST[i], prm, lim, noise[i], period,
+        ends[i], codes[i] = _scenario(P[i], FL[i], IO[i], ST[i], PRM[i], lim, noise[i], period,
                                       X1[i], X2[i], U[i])
 
 
 class _Setup:
-    """What every scenario of a configuration shares: the controller's parameters (built once
-    by the session builder, as a single run builds them), the safety limits, the ticks."""
+    """What every scenario of a configuration shares: the controller (built once by the
+    session builder, as a single run builds it) and its parameters, the safety limits, the
+    ticks."""
 
     def __init__(self, cfg: Config, first: PlantSettings) -> None:
         from ecp210.drivers import open_driver
@@ -162,15 +172,32 @@ class _Setup:
                           lockstep=True)
         try:
             session = build(cfg, driver=drv, telemetry=None)
-            self.prm = session.controller.params  # type: ignore[attr-defined]
+            self.controller = session.controller
+            self.prm = session.controller.params.copy()  # type: ignore[attr-defined]
             self.lim = session.safety.limits
         finally:
             drv.close()
+        self._rows: dict[float, np.ndarray] = {}
 
-    def run(self, plants: Sequence[PlantSettings]) -> tuple[np.ndarray, ...]:
-        """``(x1, x2, u, ends, codes)`` of the plants: measured positions and force written per
-        tick (rows: scenarios; valid up to ``ends``), the fault code of each (0 none)."""
+    def params(self, x2d: float) -> np.ndarray:
+        """The controller's parameters for the setpoint ``x2d`` (m): the scenario's
+        configuration validated (ConfigError: one line), the setpoint written by the
+        controller's own change of it, taken at t = 0."""
+        row = self._rows.get(x2d)
+        if row is None:
+            c = self.cfg.with_overrides(controller={"x2d": x2d}).controller
+            self.controller.prepare(c, x2d)(0.0)  # type: ignore[attr-defined]
+            row = self._rows[x2d] = self.controller.params.copy()  # type: ignore[attr-defined]
+        return row
+
+    def run(self, plants: Sequence[PlantSettings], x2d: Sequence[float] | None = None
+            ) -> tuple[np.ndarray, ...]:
+        """``(x1, x2, u, ends, codes)`` of the plants (with their setpoints ``x2d``, m; None:
+        the configuration's): measured positions and force written per tick (rows:
+        scenarios; valid up to ``ends``), the fault code of each (0 none)."""
         m, n_ticks, period = len(plants), self.n_ticks, self.period
+        PRM = (np.tile(self.prm, (m, 1)) if x2d is None
+               else np.stack([self.params(float(x)) for x in x2d]))
         P = np.stack([pack(p) for p in plants])
         io = [_io(self.cfg, p) for p in plants]
         IO = np.stack([v for v, _ in io])
@@ -179,40 +206,47 @@ class _Setup:
                  else np.zeros((m, 1, 2)))
         X1, X2, U = (np.zeros((m, n_ticks)) for _ in range(3))
         ends, codes = np.zeros(m, np.int64), np.zeros(m, np.int64)
-        _run(P, FL, IO, np.zeros((m, ck.STATE)), self.prm, self.lim, noise, period, X1, X2, U,
+        _run(P, FL, IO, np.zeros((m, ck.STATE)), PRM, self.lim, noise, period, X1, X2, U,
              ends, codes)
         return X1, X2, U, ends, codes
 
 
-def trajectories(cfg: Config, plants: Sequence[PlantSettings]) -> tuple[np.ndarray, ...]:
-    """``(x1, x2, u, ends, codes)`` of ``cfg``'s controller on each plant in the compiled loop:
-    per tick the measured positions (m) and the force written (N), valid up to ``ends``
-    ticks, and the fault code of each scenario (``ecp210.rig.safety.FAULT_CODE``, 0 none)."""
+def trajectories(cfg: Config, plants: Sequence[PlantSettings],
+                 x2d: Sequence[float] | None = None) -> tuple[np.ndarray, ...]:
+    """``(x1, x2, u, ends, codes)`` of ``cfg``'s controller on each plant in the compiled loop
+    (with the setpoint ``x2d[i]`` of its own, m, if given): per tick the measured positions
+    (m) and the force written (N), valid up to ``ends`` ticks, and the fault code of each
+    scenario (``ecp210.rig.safety.FAULT_CODE``, 0 none)."""
     if not plants:
         raise ConfigError("compiled sweep: no scenarios")
-    return _Setup(cfg, plants[0]).run(plants)
+    return _Setup(cfg, plants[0]).run(plants, x2d)
 
 
 def evaluate(cfg: Config, plants: Sequence[PlantSettings],
-             progress: Callable[[int], Any] | None = None) -> np.ndarray:
+             progress: Callable[[int], Any] | None = None,
+             x2d: Sequence[float] | None = None) -> np.ndarray:
     """Metrics (rows: the plants, columns: :data:`METRICS`) of ``cfg``'s controller, one
-    lockstep run of ``[loop] duration`` on each plant, in the compiled loop. ``progress`` is
-    called with the scenario-ticks done since its last call. Raises ConfigError for a
-    controller that is not in :data:`KERNEL_TYPES`."""
+    lockstep run of ``[loop] duration`` on each plant, in the compiled loop; with ``x2d``,
+    scenario ``i`` runs to and is measured against the setpoint ``x2d[i]`` (m). ``progress``
+    is called with the scenario-ticks done since its last call. Raises ConfigError for a
+    controller that is not in :data:`KERNEL_TYPES` or a setpoint its configuration refuses."""
     out = np.empty((len(plants), len(METRICS)))
     if not plants:
         return out
+    if x2d is not None and len(x2d) != len(plants):
+        raise ConfigError(f"compiled sweep: {len(x2d)} setpoints for {len(plants)} plants")
     setup = _Setup(cfg, plants[0])
     t = np.arange(setup.n_ticks) * setup.period
     seq = np.arange(setup.n_ticks)
-    x2d = cfg.controller.x2d
+    goals = [cfg.controller.x2d] * len(plants) if x2d is None else [float(x) for x in x2d]
     for a in range(0, len(plants), CHUNK):
-        X1, X2, U, ends, codes = setup.run(plants[a:a + CHUNK])
+        X1, X2, U, ends, codes = setup.run(plants[a:a + CHUNK],
+                                           None if x2d is None else goals[a:a + CHUNK])
         for j, e in enumerate(ends):
             fault = np.zeros(e)
             fault[-1] = codes[j]
             r = run_metrics({"t": t[:e], "x1": X1[j, :e], "x2": X2[j, :e], "u": U[j, :e],
-                             "fault": fault, "seq": seq[:e]}, x2d)
+                             "fault": fault, "seq": seq[:e]}, goals[a + j])
             out[a + j] = [getattr(r, f) for f in METRICS]
         if progress is not None:
             progress(len(ends) * setup.n_ticks)

@@ -1,7 +1,9 @@
 """Robustness map: SIL over a grid of plants, the model fixed (``ecp210 experiment sweep``).
 
-Grid axes (plant side only; the controller's ``[model]`` stays that of its configuration):
-any of :data:`ALL_AXES` (``[sweep]`` section, ``--axis``). The default grid is the spring
+Grid axes (the controller's ``[model]`` stays that of its configuration): any of
+:data:`ALL_AXES` (``[sweep]`` section, ``--axis``); all are the plant's (``[plant]``, e.g.
+``delay`` the actuation delay) but ``x2d``, the setpoint of the scenario's ``[controller]``
+(validated as its configuration, metrics against it). The default grid is the spring
 ``k`` ∈ [105, 375] N/m, a common factor ``fc`` ∈ [0.5, 2] on Fc1 and Fc2 (log-spaced), the
 amplitude ``w1`` ∈ [0, 0.3] N of the sine perturbation (48) (ω = 1 rad/s) and a factor ``m2``
 ∈ [0.8, 1.2] on the cart-2 mass. Scenario ``i`` is the C-order index over the axes.
@@ -45,15 +47,16 @@ from ecp210.sim.settings import Perturbation, PlantSettings
 
 AXES = ("k", "fc", "w1", "m2")
 """The axes of the default grid."""
-ALL_AXES = ("k", "fc", "fc1", "fc2", "w1", "w1_omega", "m1", "m2", "noise")
+ALL_AXES = ("k", "fc", "fc1", "fc2", "w1", "w1_omega", "m1", "m2", "noise", "delay", "x2d")
 """Every axis a grid may have (``[sweep]`` keys), in their C order."""
 AXIS_DOC = {"k": "plant spring k (N/m)", "fc": "Fc1, Fc2 factor", "fc1": "Fc1 factor",
             "fc2": "Fc2 factor", "m1": "m1 factor", "m2": "m2 factor",
             "w1": "w1 amplitude (N)", "w1_omega": "w1 frequency (rad/s)",
-            "noise": "encoder noise (m)"}
+            "noise": "encoder noise (m)", "delay": "actuation delay (s)",
+            "x2d": "setpoint x2d (m)"}
 LOG_AXES = ("fc", "fc1", "fc2")
 """Axes whose points are log-spaced (the others: linear)."""
-NOMINAL = {"fc": 1.0, "fc1": 1.0, "fc2": 1.0, "m1": 1.0, "m2": 1.0, "w1": 0.0}
+NOMINAL = {"fc": 1.0, "fc1": 1.0, "fc2": 1.0, "m1": 1.0, "m2": 1.0, "w1": 0.0, "delay": 0.0}
 """The value of an axis given one point (the others: its lower bound)."""
 DEFAULT_N = (10, 5, 4, 5)
 """Points per axis: 1000 scenarios; every axis but k contains its nominal value."""
@@ -137,11 +140,26 @@ class Grid:
         """The plant of every scenario, from ``base`` (its other keys kept)."""
         return [apply_axes(base, dict(zip(self.names, p, strict=True))) for p in self.points()]
 
+    def setpoints(self, cfg: Config) -> tuple[float, ...]:
+        """The setpoint x2d (m) of every scenario when the grid sweeps ``x2d`` (``()``: it
+        does not, each runs ``cfg``'s), each checked as ``cfg`` with it would be (one line
+        naming the axis otherwise)."""
+        if "x2d" not in self.names:
+            return ()
+        for x in self.x2d:
+            try:
+                cfg.with_overrides(controller={"x2d": x})
+            except ConfigError as exc:
+                raise ConfigError(f"sweep axis x2d: {exc}") from None
+        at = self.names.index("x2d")
+        return tuple(p[at] for p in self.points())
+
 
 def apply_axes(base: PlantSettings, values: dict[str, float]) -> PlantSettings:
     """``base`` at one grid point: ``k`` the spring, ``fc`` / ``fc1`` / ``fc2`` / ``m1`` /
     ``m2`` factors, ``w1`` the amplitude of w1 = ``w1`` sin(ω t) N (ω = ``w1_omega``, 1 rad/s
-    by default; 0 N: no perturbation), ``noise`` the encoder noise (m)."""
+    by default; 0 N: no perturbation), ``noise`` the encoder noise (m), ``delay`` the
+    actuation delay (s). ``x2d`` is the controller's (:meth:`Grid.setpoints`): no change."""
     v = values.get
     change: dict[str, Any] = {
         "k": float(v("k", base.k)),
@@ -156,6 +174,8 @@ def apply_axes(base: PlantSettings, values: dict[str, float]) -> PlantSettings:
         change["w1"] = Perturbation(kind="sine", amplitude=amp, omega=om) if amp else Perturbation()
     if "noise" in values:
         change["encoder"] = base.encoder.replace(noise=float(values["noise"]))
+    if "delay" in values:
+        change["delay"] = float(values["delay"])
     return base.replace(**change)
 
 
@@ -165,15 +185,17 @@ def scenario_plant(base: PlantSettings, k: float, fc: float, w1: float, m2: floa
     return apply_axes(base, {"k": k, "fc": fc, "w1": w1, "m2": m2})
 
 
-def run_single(cfg: Config, plants: Sequence[PlantSettings], progress: Any = None
-               ) -> np.ndarray:
+def run_single(cfg: Config, plants: Sequence[PlantSettings], progress: Any = None,
+               x2d: Sequence[float] | None = None) -> np.ndarray:
     """Metrics (rows: scenarios, columns: :data:`METRICS`) of ``cfg``'s controller on each plant,
-    one :func:`~ecp210.rig.lab.experiment.run_sil` per plant (the per-run path)."""
+    one :func:`~ecp210.rig.lab.experiment.run_sil` per plant (the per-run path); with ``x2d``,
+    scenario ``i``'s configuration has ``[controller] x2d = x2d[i]``."""
     from ecp210.rig.lab.experiment import run_sil
 
     out = np.empty((len(plants), len(METRICS)))
     for i, p in enumerate(plants):
-        m = run_sil(cfg.with_overrides(plant=p.to_dict())).metrics()
+        goal = {} if x2d is None else {"controller": {"x2d": float(x2d[i])}}
+        m = run_sil(cfg.with_overrides(plant=p.to_dict(), **goal)).metrics()
         out[i] = [getattr(m, f) for f in METRICS]
         if progress is not None:
             progress(round(cfg.loop.duration / cfg.loop.period))
@@ -194,6 +216,8 @@ class Block:
     cfg: Config
     first: int
     plants: tuple[PlantSettings, ...]
+    x2d: tuple[float, ...] = ()
+    """The scenarios' setpoints (m) when the grid sweeps them (``()``: ``cfg``'s)."""
 
     @property
     def ticks(self) -> int:
@@ -203,7 +227,8 @@ class Block:
 
 def run_block(block: Block, progress: Any = None) -> np.ndarray:
     """Metrics of the block's scenarios (rows, in order; columns :data:`METRICS`)."""
-    return BACKENDS[block.backend](block.cfg, list(block.plants), progress)
+    return BACKENDS[block.backend](block.cfg, list(block.plants), progress,
+                                   list(block.x2d) if block.x2d else None)
 
 
 def split(cfg: Config, grid: Grid, backend: str, size: int) -> list[Block]:
@@ -212,8 +237,9 @@ def split(cfg: Config, grid: Grid, backend: str, size: int) -> list[Block]:
     backend = check_backend(cfg, backend)
     if size < 1:
         raise ConfigError(f"sweep: block = {size}: must be >= 1")
-    plants = grid.plants(cfg.plant)
-    return [Block(backend, cfg, i, tuple(plants[i:i + size])) for i in range(0, len(plants), size)]
+    plants, x2d = grid.plants(cfg.plant), grid.setpoints(cfg)
+    return [Block(backend, cfg, i, tuple(plants[i:i + size]), x2d[i:i + size])
+            for i in range(0, len(plants), size)]
 
 
 def gather(blocks: Sequence[Block], results: Sequence[np.ndarray], n: int) -> np.ndarray:
