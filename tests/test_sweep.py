@@ -136,3 +136,34 @@ def test_a_bad_sweep_section_is_one_line_and_exit_2(tmp_path: Path, body: str, n
     assert main(["experiment", "sweep", "--grid", str(toml), "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and needle in err
+
+
+def test_delay_and_setpoint_axes_from_the_command_line(tmp_path: Path) -> None:
+    """--axis delay and --axis x2d: each plant carries its delay (the controller's plant
+    keys untouched), each scenario its setpoint; the map labels both with units and the
+    summary's k line is taken at no delay."""
+    from ecp210.rig.cli.main import main
+    from ecp210.rig.lab.sweep import ALL_AXES, AXIS_DOC, load_results
+
+    out = tmp_path / "sw"
+    code = main(["experiment", "sweep", "--config", "robust", "--axis", "k=105:375:2",
+                 "--axis", "fc=off", "--axis", "w1=off", "--axis", "m2=off", "--axis",
+                 "delay=0:0.01:2", "--axis", "x2d=0.005:0.02:2", "--duration", "3",
+                 "--out", str(out)])
+    assert code == 0
+    grid = Grid(k=(105.0, 375.0), delay=(0.0, 0.01), x2d=(0.005, 0.02))
+    (res,) = load_results(out, grid, 3.0)
+    assert res.values.shape == (2, 2, 2, len(METRICS)) and res.backend == "kernel"
+    assert [p.delay for p in grid.plants(PlantSettings())] == [0.0, 0.0, 0.01, 0.01] * 2
+    assert {p.replace(delay=0.0) for p in grid.plants(PlantSettings(k=375.0))} == {
+        PlantSettings(k=105.0), PlantSettings(k=375.0)}
+    # no delay: both setpoints reached within the band (measured against their own x2d)
+    assert res.passed()[:, 0, :].all()
+    row = summary_rows([res])[0]
+    assert row["k line"] == "—"  # x2d has no nominal point: the k line is not defined
+    assert set(AXIS_DOC) == set(ALL_AXES)
+    assert AXIS_DOC["delay"].endswith("(s)") and AXIS_DOC["x2d"].endswith("(m)")
+    assert (out / "sweep-robust.png").stat().st_size > 0
+    two = Grid(k=(105.0, 375.0), delay=(0.0, 0.01))
+    res2 = synthetic({"settle_time": np.array([[1.0, np.nan], [1.5, 1.0]])}, two)
+    assert summary_rows([res2])[0]["k line"] == "2/2"  # at delay 0, both k pass

@@ -65,6 +65,64 @@ def test_every_logged_state_equals_the_single_run(variant: str, experiment: int)
     assert len({x2[i, :ends[i]].tobytes() for i in range(grid_points)}) == grid_points
 
 
+@pytest.mark.parametrize("variant", ["robust", "smc-hinf-printed", "pi", "pd2"])
+def test_delays_and_setpoints_of_their_own_equal_the_single_run(variant: str) -> None:
+    """Scenarios with an actuation delay and a setpoint of their own: every logged state
+    within 1e-9 of the single run of that scenario's configuration ([plant] delay,
+    [controller] x2d); the delay and the setpoint each change the run."""
+    cfg = experiment_config(EXPERIMENTS[1], {**VARIANTS, **CLASSICAL}[variant], 1.5)
+    base = cfg.plant
+    cases = [(base, cfg.controller.x2d), (base.replace(delay=0.004), cfg.controller.x2d),
+             (base.replace(delay=0.01, k=240.0), 0.005), (base, -0.015),
+             (base.replace(delay=0.002), 0.03)]
+    ps, goals = [p for p, _ in cases], [x for _, x in cases]
+    x1, x2, u, ends, codes = trajectories(cfg, ps, goals)
+    for i, (p, goal) in enumerate(cases):
+        ticks = run_sil(cfg.with_overrides(plant=p.to_dict(),
+                                           controller={"x2d": goal})).ticks
+        n = len(ticks["x1"])
+        assert ends[i] == n and codes[i] == int(ticks["fault"][-1]), f"scenario {i}"
+        for name, got in (("x1", x1), ("x2", x2), ("u", u)):
+            err = np.abs(got[i, :n] - ticks[name]).max()
+            assert err <= 1e-9, f"scenario {i}: {name} differs by {err:g}"
+    assert len({u[i, :ends[i]].tobytes() for i in range(len(cases))}) == len(cases)
+    plain = trajectories(cfg, ps[:2])
+    for got, want in zip((x1, x2, u), plain[:3], strict=False):
+        np.testing.assert_array_equal(got[:2], want)  # the configuration's own x2d: same rows
+
+
+def test_a_grid_over_delay_and_x2d_agrees_with_the_per_run_path() -> None:
+    """The sweep's two back ends over delay × x2d, each scenario measured against its own
+    setpoint (robust settles on every one of them without a delay)."""
+    cfg = experiment_config(EXPERIMENTS[0], VARIANTS["robust"], 3.0)
+    grid = Grid(k=(375.0,), delay=(0.0, 0.01), x2d=(0.005, 0.02))
+    got = sweep(cfg, grid, backend="kernel", block=3)
+    want = sweep(cfg, grid, backend="runs", block=3)
+    np.testing.assert_allclose(got.values, want.values, rtol=1e-12, atol=1e-12,
+                               equal_nan=True)
+    assert got.values.shape == (1, 2, 2, len(METRICS))
+    assert got.passed()[0, 0].all()  # no delay: both setpoints reached and held
+    assert (got.metric("steady_error")[0, 0] < 5e-4).all()
+    u = got.metric("u_rms")[0]
+    assert (u[1] > u[0]).all()  # the delay costs force on either setpoint
+
+
+def test_a_setpoint_axis_outside_the_travel_window_is_refused_before_running() -> None:
+    """Each setpoint of the axis is checked as the scenario's [controller] x2d would be: its
+    range, and the [safety] travel windows for both carts (x1d = x2d + c/2 at rest)."""
+    cfg = experiment_config(EXPERIMENTS[0], VARIANTS["robust"], 1.0).with_overrides(
+        safety={"x1_max": 0.03})
+    for points, why in (((0.01, 0.2), r"x2d = 0\.2: must be .*\(m\)"),
+                        ((0.01, 0.028), r"x2d = 0\.028: puts cart 1 at x1d = 0\.033.*travel")):
+        for backend in ("kernel", "runs"):
+            with pytest.raises(ConfigError, match=f"sweep axis x2d: .*{why}") as err:
+                split(cfg, Grid(k=(375.0,), x2d=points), backend, 10)
+            assert "\n" not in str(err.value)
+    with pytest.raises(ConfigError, match="travel"):
+        evaluate(cfg, [cfg.plant], x2d=[0.028])
+    assert len(split(cfg, Grid(k=(375.0,), x2d=(0.01, 0.02)), "kernel", 10)[0].x2d) == 2
+
+
 def test_metrics_equal_the_per_run_path() -> None:
     cfg = experiment_config(EXPERIMENTS[1], VARIANTS["robust"], 2.0)
     grid = Grid(k=(105.0, 375.0), fc=(0.5, 2.0), w1=(0.0, 0.3), m2=(1.0,))

@@ -485,7 +485,8 @@ def _worst(a: np.ndarray, keep: tuple[int, int]) -> np.ndarray:
 def plot_heatmaps(res: SweepResult, path: str | Path, dpi: int = 90) -> Path:
     """Worst-case steady error and settle time over the first axis × each other axis (k ×
     (fc, w1, m2) on the default grid), one figure per variant; each cell also shows how many
-    of its scenarios pass (settle ≤ 2 s, error ≤ 0.5 mm)."""
+    of its scenarios pass (settle ≤ 2 s, error ≤ 0.5 mm). Errors below the scale's 1 µm (0
+    on an x2d = 0 setpoint, where cart 2 never moves) take its lowest colour."""
     from matplotlib import colormaps, colors
     from matplotlib.figure import Figure
 
@@ -505,7 +506,7 @@ def plot_heatmaps(res: SweepResult, path: str | Path, dpi: int = 90) -> Path:
             len(g.axis(x)), len(ys))
         per = math.prod(s for i, s in enumerate(g.shape) if i not in keep)
         for row, (data, label, norm) in enumerate((
-                (_worst(err, keep), "worst steady error (mm)",
+                (np.clip(_worst(err, keep), 1e-3, None), "worst steady error (mm)",
                  colors.LogNorm(vmin=1e-3, vmax=20.0)),
                 (_worst(settle, keep), "worst settle time (s)",
                  colors.Normalize(vmin=0.0, vmax=4.0)))):
