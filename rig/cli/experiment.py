@@ -12,7 +12,8 @@ classical controllers pd1, pid1, pd2, place, lqr (Kalman filter) and lqr-observe
 work) in DIR/metrics.md, overlay figures per experiment in DIR/<experiment>/.
 
 ``sweep``: every controller over a grid of plants (spring k, Coulomb levels, w1 amplitude,
-m2) with the model fixed at Table 1, batched, in local processes or on Dask (``--cluster``,
+m2; or any ``[sweep]`` axis, the actuation delay and the setpoint x2d among them) with the
+model fixed at Table 1, batched, in local processes or on Dask (``--cluster``,
 docs/cluster.md); heat maps DIR/sweep-<controller>.png, metrics DIR/sweep-<controller>.npz,
 summary DIR/sweep.md. The summary lists every controller swept into DIR over the same grid and
 duration (so controllers can be swept one at a time).
@@ -63,7 +64,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                          "Fc factors x 4 w1 amplitudes x 5 m2 factors)")
     sp.add_argument("--axis", action="append", default=[], metavar="NAME=LO:HI:N",
                     help="set one axis of the grid (k, fc, fc1, fc2, w1, w1_omega, m1, m2, "
-                         "noise: N points over [LO, HI]), or NAME=off to drop it; repeatable")
+                         "noise, delay: the actuation delay in s, x2d: the setpoint in m; N "
+                         "points over [LO, HI]), or NAME=off to drop it; repeatable")
     sp.add_argument("--duration", type=float, default=10.0, metavar="S",
                     help="length of each scenario (default 10 s)")
     sp.add_argument("--out", default="runs/sweep", metavar="DIR",
