@@ -80,3 +80,20 @@ def test_a_delay_out_of_range_is_refused_in_one_line(tmp_path: Path) -> None:
     shown = subprocess.run([sys.executable, "-m", "ecp210", "config", "show", str(f)],
                            capture_output=True, text=True, timeout=120, check=True).stdout
     assert "delay = 0.004" in shown.split("[plant.w1]")[0]
+
+
+@pytest.mark.slow
+def test_a_real_time_run_feels_the_delay_too() -> None:
+    """sim://?lockstep=0 with 10 ms: the delay counts the firmware's 0.1 ms plant steps; the
+    robust loop pays for it as in lockstep (RMS force several times the undelayed one)."""
+    import ecp210
+
+    cfg = ecp210.load_config("robust").with_overrides(
+        driver={"url": "sim://?lockstep=0", "watchdog": 0.5},
+        loop={"clock": "realtime", "max_missed": 1000, "duration": 3.0},
+        safety={"stale_ticks": 1000})
+    ok = run_sil(cfg).metrics()  # lockstep, no delay
+    late = ecp210.run(cfg.with_overrides(plant={"delay": 0.01}), out="", handle_signals=False)
+    assert late.exit_code == 0, late.message
+    assert late.metrics().faults == 0
+    assert late.metrics().u_rms > 2.0 * ok.u_rms
