@@ -12,7 +12,8 @@ classical controllers pd1, pid1, pd2, place, lqr (Kalman filter) and lqr-observe
 work) in DIR/metrics.md, overlay figures per experiment in DIR/<experiment>/.
 
 ``sweep``: every controller over a grid of plants (spring k, Coulomb levels, w1 amplitude,
-m2) with the model fixed at Table 1, batched, in local processes or on Dask (``--cluster``,
+m2; or any ``[sweep]`` axis, the actuation delay and the setpoint x2d among them) with the
+model fixed at Table 1, batched, in local processes or on Dask (``--cluster``,
 docs/cluster.md); heat maps DIR/sweep-<controller>.png, metrics DIR/sweep-<controller>.npz,
 summary DIR/sweep.md. The summary lists every controller swept into DIR over the same grid and
 duration (so controllers can be swept one at a time).

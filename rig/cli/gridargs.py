@@ -21,8 +21,9 @@ def add_grid_options(p: argparse.ArgumentParser) -> None:
                         "Fc factors x 4 w1 amplitudes x 5 m2 factors)")
     axes = ", ".join(SweepSettings.__dataclass_fields__)
     p.add_argument("--axis", action="append", default=[], metavar="NAME=LO:HI:N",
-                   help=f"set one axis of the grid ({axes}: N points over [LO, HI]), or "
-                        "NAME=off to drop it; repeatable")
+                   help=f"set one axis of the grid ({axes}; delay: the actuation delay in s, "
+                        "x2d: the setpoint in m; N points over [LO, HI]), or NAME=off to drop "
+                        "it; repeatable")
 
 
 def grid_of(args: argparse.Namespace) -> Any:
