@@ -72,8 +72,16 @@ def check_step(log: Any, tick: int, old: float, new: float) -> None:
     assert np.max(x2) < new + 2e-3
 
 
-# -- lockstep, from the Python API -----------------------------------------------------------
+# -- real time, from the Python API ---------------------------------------------------------
+# In real time: a lockstep run of the compiled loop is over in a fraction of a second, before
+# a client thread has its answer; here the client has seconds of run on either side of its
+# change, and what is asserted is where the change landed (the log's set event).
 
+def realtime(tmp_path: Path, name: str) -> Any:
+    return ecp210.load_config(patient(tmp_path, name)).with_overrides(loop={"clock": "realtime"})
+
+
+@pytest.mark.slow
 def test_a_change_lands_at_one_tick_and_the_cart_follows(tmp_path: Path,
                                                          capsys: pytest.CaptureFixture) -> None:
     sock, out = str(tmp_path / "c.sock"), tmp_path / "run.mcap"
@@ -90,7 +98,7 @@ def test_a_change_lands_at_one_tick_and_the_cart_follows(tmp_path: Path,
 
     th = threading.Thread(target=client)
     th.start()
-    result = ecp210.run("robust", control=sock, out=out, duration=7.0)
+    result = ecp210.run(realtime(tmp_path, "robust"), control=sock, out=out, duration=7.0)
     th.join(10)
     assert result.exit_code == 0, result.message
     assert "beta = -1.0: must be a finite number > 0" in replies["rejected"]
@@ -115,6 +123,7 @@ def test_a_change_lands_at_one_tick_and_the_cart_follows(tmp_path: Path,
             "reference.x2d 0.02 -> 0.03, controller.beta 0.35 -> 0.5") in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_a_tighter_force_limit_clamps_from_its_tick(tmp_path: Path) -> None:
     sock, out = str(tmp_path / "c.sock"), tmp_path / "run.mcap"
 
@@ -124,7 +133,7 @@ def test_a_tighter_force_limit_clamps_from_its_tick(tmp_path: Path) -> None:
 
     th = threading.Thread(target=client)
     th.start()
-    result = ecp210.run("paper", control=sock, out=out, duration=2.0)
+    result = ecp210.run(realtime(tmp_path, "paper"), control=sock, out=out, duration=2.0)
     th.join(10)
     log = ecp210.read_log(out)
     (event,) = set_events(log)
