@@ -150,7 +150,8 @@ class Grid:
             try:
                 cfg.with_overrides(controller={"x2d": x})
             except ConfigError as exc:
-                raise ConfigError(f"sweep axis x2d: {exc}") from None
+                why = str(exc).removeprefix("override: ")
+                raise ConfigError(f"sweep axis x2d: {why}") from None
         at = self.names.index("x2d")
         return tuple(p[at] for p in self.points())
 
