@@ -188,23 +188,35 @@ def _toml_value(v: Any) -> str:
     return str(v)
 
 
-def dump_config(cfg: Settings | dict[str, Any]) -> str:
-    """The configuration as TOML text (round-trips through :func:`load_config`)."""
+def _units(obj: Settings) -> dict[str, Any]:
+    """The unit of every key of ``obj`` (nested like :meth:`Settings.to_dict`; "" for none)."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        out[f.name] = _units(v) if isinstance(v, Settings) else f.metadata.get("unit", "")
+    return out
+
+
+def dump_config(cfg: Settings | dict[str, Any], *, units: bool = False) -> str:
+    """The configuration as TOML text (round-trips through :func:`load_config`); ``units``:
+    each key's unit as a trailing comment (``delay = 0.004  # s``; a Settings object only)."""
     data = cfg.to_dict() if isinstance(cfg, Settings) else cfg
+    unit_of = _units(cfg) if units and isinstance(cfg, Settings) else {}
     lines: list[str] = []
 
-    def table(prefix: str, d: dict[str, Any]) -> None:
+    def table(prefix: str, d: dict[str, Any], u: dict[str, Any]) -> None:
         lines.append(f"[{prefix}]")
         subs = []
         for k, v in d.items():
             if isinstance(v, dict):
                 subs.append((k, v))
             else:
-                lines.append(f"{k} = {_toml_value(v)}")
+                note = u.get(k, "")
+                lines.append(f"{k} = {_toml_value(v)}" + (f"  # {note}" if note else ""))
         lines.append("")
         for k, v in subs:
-            table(f"{prefix}.{k}", v)
+            table(f"{prefix}.{k}", v, u.get(k, {}))
 
     for name, section in data.items():
-        table(name, section)
+        table(name, section, unit_of.get(name, {}))
     return "\n".join(lines)

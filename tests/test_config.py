@@ -150,3 +150,19 @@ def test_beta_violating_the_sliding_condition_is_refused_unless_asked_for(
     assert [e.text for e in log.events if e.kind == "warning"] == [
         ln.removeprefix("WARNING: ") for ln in run.stderr.splitlines()
         if ln.startswith("WARNING: ")]
+
+
+def test_config_show_gives_each_unit_and_its_output_loads_back(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``ecp210 config show``: every key with its unit as a TOML comment, and the text is still
+    a config file that loads to the same configuration."""
+    from ecp210.rig.cli.main import main
+
+    assert main(["config", "show", "paper"]) == 0
+    shown = capsys.readouterr().out
+    for line in ("k = 375.0  # N/m", "delay = 0.0  # s", "force_limit = 10.0  # N",
+                 'integrator = "exact"\n'):
+        assert line in shown
+    f = tmp_path / "shown.toml"
+    f.write_text(shown, encoding="utf-8")
+    assert load_config(f) == load_config("paper")

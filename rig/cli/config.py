@@ -10,7 +10,7 @@ from ecp210.rig.config import dump_config, load_config, shipped
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("config", help="show the effective configuration")
     csub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
-    show = csub.add_parser("show", help="print every key with its effective value")
+    show = csub.add_parser("show", help="print every key with its effective value and unit")
     show.add_argument("file", nargs="?", default=None,
                       help=f"TOML file or shipped name ({', '.join(shipped())}); "
                       "default: the paper's")
@@ -18,5 +18,5 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _show(args: argparse.Namespace) -> int:
-    print(dump_config(load_config(args.file)), end="")
+    print(dump_config(load_config(args.file), units=True), end="")
     return 0
