@@ -68,8 +68,7 @@ class CFirmware(Firmware):
         while st.t + q <= end:
             self._inputs(st.t)
             box.service()
-            f = self.actuator.force(box.dac * self.newtons_per_count)
-            plant.step(self.delay(f) if self.delay.steps else f, q)
+            plant.step(self.delay(self.actuator.force(box.dac * self.newtons_per_count)), q)
         self._inputs(t)
         box.service()
         self.trips = box.state().trips

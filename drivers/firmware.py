@@ -102,7 +102,7 @@ class Firmware:
         while st.t + q <= end:
             if self.enabled and not self.latched and st.t > self.last_cmd + self.watchdog:
                 self._trip()
-            plant.step(delay(self.force) if delay.steps else self.force, q)
+            plant.step(delay(self.force), q)
         if self.enabled and not self.latched and t > self.last_cmd + self.watchdog:
             self._trip()
 

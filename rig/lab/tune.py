@@ -234,7 +234,7 @@ def tuned_toml(state: State, budget: int, command: str = "") -> str:
     for name, keys in overrides(base, best.z).items():
         sections.setdefault(name, {}).update(keys)
     g = setup.grid
-    axes = ", ".join(f"{a} {min(v):.3g}-{max(v):.3g}" for a, v in g.axes)  # AXIS_DOC: units
+    axes = ", ".join(f"{a} {min(v):.3g}-{max(v):.3g}" for a, v in g.axes)
     s = best.score
     head = [
         f"# Tuned by `ecp210 tune` (CMA-ES, cma {cma.__version__}): seed {setup.seed}, budget "
