@@ -47,3 +47,34 @@ def test_importing_ecp210_does_not_import_rig() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.strip()
     assert out == "False"
+
+
+def test_a_bare_checkout_imports_every_subpackage(tmp_path: Path) -> None:
+    """The layout is static (links inside ``ecp210/``): the checkout alone on ``sys.path``
+    imports ``ecp210.rig`` and the others, without the editable install's import hook."""
+    import subprocess
+    import sys
+
+    code = ("import sys; sys.meta_path[:] = [f for f in sys.meta_path "
+            "if 'editable' not in getattr(f, '__module__', '')]; "
+            "import ecp210.rig.loop, ecp210.control.kernel, ecp210.drivers.base, "
+            "ecp210.sim.plant; print(ecp210.rig.loop.__file__)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=ROOT, check=False)
+    assert out.returncode == 0, out.stderr
+    assert Path(out.stdout.strip()).resolve() == ROOT / "rig" / "loop.py"
+
+
+@pytest.mark.slow
+def test_a_type_checker_resolves_every_ecp210_import(tmp_path: Path) -> None:
+    """mypy, as an editor's language server sees the checkout, finds every ``ecp210.*``
+    module (type errors are not this test's business; a missing module is)."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "mypy", "-p", "ecp210", "--cache-dir",
+                          str(tmp_path / "cache")], capture_output=True, text=True, cwd=ROOT,
+                         check=False)
+    assert out.stdout.rstrip().splitlines()[-1].startswith(("Found", "Success")), out.stdout
+    missing = [line for line in out.stdout.splitlines() if 'module named "ecp210' in line]
+    assert not missing, missing
