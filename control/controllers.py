@@ -30,6 +30,7 @@ the integrators keep their state.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -135,16 +136,21 @@ class _Base:
         setpoint's and the time base here, the law's filled in by each controller."""
         self.params[:kernel.OBS_PARAMS] = self.observer.op
         self.observer.op = self.params[:kernel.OBS_PARAMS]
-        self.params[[kernel.PERIOD, kernel.MAX_GAP, kernel.WARMUP, kernel.RIG_TIME]] = (
-            self.period, self.max_gap, self.warmup, self.rig_time)
+        self.params[[kernel.PERIOD, kernel.MAX_GAP, kernel.WARMUP, kernel.RIG_TIME,
+                     kernel.SIDE_BAND, kernel.SIDE_VMAX]] = (
+            self.period, self.max_gap, self.warmup, self.rig_time,
+            controller.side_band if controller.geometry == "state" else math.inf,
+            controller.side_vmax)
         self.state = np.zeros(kernel.STATE)
         """The kernel's state; the observer's estimate is a view of its first entries."""
         self.observer.ob = self.state[:kernel.OBS_STATE]
         kernel.retarget(self.state, self.params, sp.x1d, sp.x2d, sp.v, sp.a)
         self._sig = np.zeros(kernel.SIGNALS)
 
-    x1d = property(lambda self: self.sp.x1d, doc="x1d (m) of this tick's setpoint")
-    x2d = property(lambda self: self.sp.x2d, doc="x2d (m) of this tick's setpoint")
+    x1d = property(lambda self: float(self.params[kernel.X1D]),
+                   doc="x1d (m) of this tick: the reference's, on the side the state chose "
+                       "(:func:`~ecp210.control.kernel.choose_side`)")
+    x2d = property(lambda self: float(self.params[kernel.X2D]), doc="x2d (m) of this tick")
     v = property(lambda self: self.sp.v, doc="the setpoint's velocity (m/s)")
     a = property(lambda self: self.sp.a, doc="the setpoint's acceleration (m/s²)")
 
@@ -190,8 +196,8 @@ class _Base:
     def _observe(self, t: float, sample: Sample) -> tuple[float, float, float]:
         """q1, q3 of this sample and the time since the previous tick (on the timebase);
         advances the observer over that interval (the first step after reset starts the
-        warm-up clock instead): :func:`ecp210.control.kernel.tick`."""
-        self._follow(t)
+        warm-up clock instead): :func:`ecp210.control.kernel.tick`, which may move cart 1's
+        side (the caller follows the reference first)."""
         return kernel.tick(self.state, self.params, t, sample.x1, sample.x2, sample.t)
 
     def retarget(self, sp: Setpoint) -> None:
@@ -367,11 +373,15 @@ class StateFeedbackController(_Base):
 
     def retarget(self, sp: Setpoint) -> None:
         """The estimate ê re-expressed in the new setpoint's coordinates, as the observer."""
-        d1, d3 = self.x1d - sp.x1d, self.x2d - sp.x2d
+        x1d, x2d = self.x1d, self.x2d
         super().retarget(sp)
+        self._shift(x1d, x2d)
+
+    def _shift(self, x1d: float, x2d: float) -> None:
+        """ê re-expressed from the setpoint ``(x1d, x2d)`` (m) to the current one."""
         e = self.estimator.e
-        e[0] += d1
-        e[2] += d3
+        e[0] += x1d - self.x1d
+        e[2] += x2d - self.x2d
 
     def reset(self, sample: Sample) -> None:
         super().reset(sample)
@@ -381,7 +391,10 @@ class StateFeedbackController(_Base):
 
     def step(self, t: float, sample: Sample) -> Output:
         """One estimator correction, feedback and prediction."""
+        self._follow(t)
+        x1d = self.x1d
         q1, q3, h = self._observe(t, sample)
+        self._shift(x1d, self.x2d)
         ob = self.observer
         est = self.estimator
         e1, e2, e3, e4 = est.correct(q1, q3)

@@ -53,7 +53,12 @@ the integral (``umax / ki``), the controlled cart (1/0: cart 1 to x1d, else cart
 a derivative term (1/0)."""
 INTEGRAL, E_PREV, WINDING = 6, 7, 8
 """PI state (in place of the surface's)."""
-PARAMS = A1D + 1
+SIDE_BAND, SIDE_VMAX = A1D + 1, A1D + 2
+"""Setpoint geometry from the state (:func:`choose_side`): how far (m) cart 2 may stand on
+the wrong side of its target before cart 1 goes round the backlash gap (inf: never, the
+planned side of :class:`~ecp210.control.reference.Reference` only), and below which speed
+(m/s) cart 2 counts as stopped there."""
+PARAMS = SIDE_VMAX + 1
 SLIDING_GAINS = (BETA, LAM, DELTA0, ALPHA, POW, S_CUT, S_FLAT, KI3, I3_ZONE, I3_VMAX)
 """The entries of the sliding laws' gains a live change writes (:data:`LIVE_GAINS` of
 :mod:`ecp210.control.controllers`)."""
@@ -206,13 +211,40 @@ def law_terms(prm: np.ndarray, x1: float, x2: float, q1: float, q2: float, s: fl
 
 
 @kernel
+def choose_side(st: np.ndarray, prm: np.ndarray, x2: float, vmax: float) -> None:
+    """Where cart 1 rests, from the state: a setpoint at rest (no velocity, no acceleration)
+    has cart 1 at ``x1d = x2d ± c/2`` (:func:`~ecp210.control.model.x1d_at_rest`), the side
+    that moves cart 2 towards its target. When cart 2 (at ``x2``, m) stands more than
+    ``SIDE_BAND`` from the target on the side cart 1 cannot move it from -- the dead zone (2)
+    leaves it there for good -- and moves slower than ``vmax`` (m/s, cart 2's observed speed
+    q̂4), cart 1 takes the other side: x1d moves by c and the observer is re-expressed in the
+    new coordinates (8) (:func:`observer_retarget`), as for a step of the setpoint. A moving
+    setpoint keeps the side of the force it needs
+    (:func:`~ecp210.control.model.x1d_for_motion`). The integrators keep their state, as at
+    a step of a profile."""
+    if prm[V1D] != 0.0 or prm[A1D] != 0.0:
+        return
+    x1d, x2d = prm[X1D], prm[X2D]
+    e = x2d - x2
+    if -prm[SIDE_BAND] <= e <= prm[SIDE_BAND] or not abs(st[Q4]) < vmax:
+        return
+    side = 1.0 if e > 0.0 else -1.0
+    if (x1d - x2d) * side <= 0.0:
+        observer_retarget(st, prm, x2d + side * 0.5 * prm[MC], x2d, 0.0, 0.0)
+
+
+@kernel
 def retarget(st: np.ndarray, prm: np.ndarray, x1d: float, x2d: float, v: float,
              a: float) -> None:
     """The setpoint ``(x1d, x2d, v, a)`` of the reference from this tick on (``v``, ``a`` of
     x2d, taken for x1d's too): the observer re-expressed in its coordinates
-    (:func:`observer_retarget`), the law's feed-forward (:func:`law_terms`) set."""
+    (:func:`observer_retarget`), the law's feed-forward (:func:`law_terms`) set. Once the
+    run has started, a new setpoint at rest takes cart 1's side from where cart 2 was last
+    measured (:func:`choose_side`, whatever cart 2's speed), not from the plan."""
     observer_retarget(st, prm, x1d, x2d, v, v)
     prm[A1D] = a
+    if st[STARTED]:
+        choose_side(st, prm, st[Y3] + x2d, math.inf)
 
 
 @kernel
@@ -233,7 +265,10 @@ def tick(st: np.ndarray, prm: np.ndarray, t: float, x1: float, x2: float,
     ``ts``: the measured errors (8) and the time since the previous tick (on the tick or the
     rig time base; one that does not advance or jumps by more than ``MAX_GAP`` counts as one
     period), over which the observer (44) advances (the first tick starts the warm-up clock
-    instead)."""
+    instead). Before that, cart 1's side at rest is checked against where cart 2 stands
+    (:func:`choose_side`)."""
+    if st[STARTED]:
+        choose_side(st, prm, x2, prm[SIDE_VMAX])
     q1 = x1 - prm[X1D]
     q3 = x2 - prm[X2D]
     now = ts if prm[RIG_TIME] else t

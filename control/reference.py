@@ -172,7 +172,7 @@ def reference_from_settings(settings: ReferenceSettings, x2d: float,
 
 
 def check_reference(ref: Reference, *, x1: tuple[float, float], x2: tuple[float, float],
-                    v_max: float, a_max: float) -> None:
+                    v_max: float, a_max: float, either_side: bool = False) -> None:
     """Check every segment of a reference against the rig's limits.
 
     Parameters
@@ -185,6 +185,9 @@ def check_reference(ref: Reference, *, x1: tuple[float, float], x2: tuple[float,
         either side of cart 2, pushing with at most ``m2 a + σ02 v + Fc2``.
     v_max, a_max : float
         Largest speed (m/s) and acceleration (m/s²) of :meth:`Segment.peaks`.
+    either_side : bool
+        Cart 1 may rest on either side of cart 2 at a constant segment (x2d ± c/2,
+        ``[controller] geometry = "state"``), not only on the planned one.
 
     Raises
     ------
@@ -205,7 +208,9 @@ def check_reference(ref: Reference, *, x1: tuple[float, float], x2: tuple[float,
         if lo < x2[0] or hi > x2[1]:
             raise ConfigError(f"{where} reaches x2d in [{lo:g}, {hi:g}] m, outside the "
                               f"[safety] travel window of cart 2 [{x2[0]:g}, {x2[1]:g}] m")
-        if seg.constant:
+        if seg.constant and either_side:
+            l1, h1 = lo - 0.5 * m.c, hi + 0.5 * m.c
+        elif seg.constant:
             l1 = h1 = ref.fixed[n - 1].x1d  # type: ignore[union-attr]
         else:
             reach = 0.5 * m.c + ((m.m2 * a + m.sigma02 * v + m.fc2) / m.k if m.k else 0.0)

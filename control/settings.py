@@ -90,6 +90,21 @@ class ControllerSettings(Settings):
                            "the ki3 integral runs only while |q̂4| < i3_vmax (cart 2 at rest: "
                            "it then pushes only against stiction, no wind-up while cart 2 "
                            "moves); 1 m/s = no condition", "m/s")
+    geometry: str = param(
+        "state", choice("state", "plan"),
+        "where cart 1 rests against cart 2 at a setpoint at rest (x1d = x2d ± c/2): 'state' = "
+        "on the side that moves cart 2 towards its target, from where cart 2 is at every "
+        "setpoint change and whenever it stops more than side_band on the wrong side "
+        "(docs/design.md, Setpoints); 'plan' = the side the profile last pushed from, fixed at "
+        "configuration time (the paper's (9)/(10) for its step from rest at 0)")
+    side_band: float = param(
+        0.0005, positive(),
+        "with geometry 'state': how far cart 2 may stand on the wrong side of its target "
+        "before cart 1 goes round the backlash gap (the hysteresis of the side)", "m")
+    side_vmax: float = param(
+        0.005, positive(),
+        "with geometry 'state': cart 2 counts as stopped on the wrong side below this "
+        "observed speed |q̂4| (a setpoint change decides at once, whatever the speed)", "m/s")
     timebase: str = param(
         "tick", choice("tick", "rig"),
         "interval the observer (44), the surface (14) and the PI integrate over: 'tick' = "

@@ -62,7 +62,8 @@ class Config(Settings):
             r = self.reference
             try:
                 check_reference(self.setpoints(), x1=(s.x1_min, s.x1_max),
-                                x2=(s.x2_min, s.x2_max), v_max=r.v_max, a_max=r.a_max)
+                                x2=(s.x2_min, s.x2_max), v_max=r.v_max, a_max=r.a_max,
+                                either_side=c.geometry == "state")
             except ConfigError as exc:
                 raise ConfigError(f"[reference] profile = {r.profile!r}: {exc}") from None
         else:
@@ -72,17 +73,21 @@ class Config(Settings):
                               "sliding_check = \"warn\" to run it anyway")
 
     def check_setpoint(self, x2d: float, where: str = "[controller] x2d") -> None:
-        """A constant setpoint ``x2d`` (m) and its x1d of (9)/(10) inside the [safety] travel
-        windows, else a one-line ConfigError (the config's step, or a live
-        ``Reference.hold`` before it is applied)."""
-        s = self.safety
+        """A constant setpoint ``x2d`` (m) and its x1d inside the [safety] travel windows, else
+        a one-line ConfigError (the config's step, or a live ``Reference.hold`` before it is
+        applied): x1d of (9)/(10), or with ``[controller] geometry = "state"`` both
+        x2d ± c/2 (cart 1 rests on whichever side moves cart 2 to its target)."""
+        s, c = self.safety, self.model.c
         if not s.x2_min <= x2d <= s.x2_max:
             raise ConfigError(f"{where} = {x2d!r}: outside the [safety] travel window of cart "
                               f"2 [{s.x2_min:g}, {s.x2_max:g}] m")
-        x1d = x1d_from_x2d(x2d, self.model.c)
-        if not s.x1_min <= x1d <= s.x1_max:
-            raise ConfigError(f"{where} = {x2d!r}: puts cart 1 at x1d = {x1d:g} m, outside "
-                              f"the [safety] travel window [{s.x1_min:g}, {s.x1_max:g}] m")
+        rests = ((x2d - 0.5 * c, x2d + 0.5 * c) if self.controller.geometry == "state"
+                 else (x1d_from_x2d(x2d, c),))
+        for x1d in rests:
+            if not s.x1_min <= x1d <= s.x1_max:
+                raise ConfigError(f"{where} = {x2d!r}: puts cart 1 at x1d = {x1d:g} m, "
+                                  f"outside the [safety] travel window [{s.x1_min:g}, "
+                                  f"{s.x1_max:g}] m")
 
     def setpoints(self) -> Reference:
         """A fresh :class:`~ecp210.control.reference.Reference` of this run (the profile of

@@ -62,12 +62,19 @@ def test_pd1_brings_cart1_to_x1d_within_friction_and_pushes_cart2_there() -> Non
 
 
 def test_pid1_removes_the_cart1_error_but_cannot_place_cart2_inside_the_gap() -> None:
+    """Cart 1 ends at its x1d = x2d ± c/2; cart 2 wherever the push left it inside the gap,
+    except that past the target by more than ``side_band`` cart 1 goes round and pushes it
+    back (``geometry = "state"``): it ends within that band of the spring's reach."""
     cfg, tk = _run(type="pid1")
     p, c = cfg.plant, cfg.controller
     assert _at_rest(tk)
-    assert abs(tk["x1"][-1] - (c.x2d + 0.5 * p.c)) < 0.05e-3
-    e2 = tk["x2"][-1] - c.x2d
-    assert -p.fc2 / p.k - COUNT <= e2 <= p.c + p.fc2 / p.k + COUNT
+    x1d = tk["x1d"][-1]
+    assert abs(abs(x1d - c.x2d) - 0.5 * p.c) < 1e-12  # at rest against one side of cart 2
+    assert abs(tk["x1"][-1] - x1d) < 0.05e-3
+    e2 = (tk["x2"][-1] - c.x2d) * np.sign(x1d - c.x2d)  # > 0: past the target
+    assert -p.fc2 / p.k - COUNT <= e2 <= c.side_band + COUNT
+    plan = _run(type="pid1", geometry="plan")[1]  # the planned side: cart 2 left in the gap
+    assert 0.5e-3 < plan["x2"][-1] - c.x2d <= p.c + p.fc2 / p.k + COUNT
 
 
 @pytest.mark.parametrize("name", ["place", "lqr", "lqr-observer"])

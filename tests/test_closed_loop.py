@@ -89,6 +89,11 @@ def simulate(cfg: Config, duration: float = 6.0) -> Run:
                cfg.controller.x2d, tripped - t_on)
 
 
+PAPER_GEOMETRY = {"geometry": "plan"}
+"""The paper's law exactly: cart 1 rests where (9)/(10) puts it (the findings below are
+about that law; ``[controller] geometry``)."""
+
+
 def config(name: str, **sections: dict) -> Config:
     return load_config(CONFIGS / f"{name}.toml").with_overrides(**sections)
 
@@ -131,7 +136,8 @@ def test_measured_observer_start_needs_no_warmup() -> None:
 def test_other_readings_of_section_6_stop_about_a_millimetre_off(sections: dict, why: str) -> None:
     """FINDING (design.md #6/#7): the steady error depends on the transient, because cart 2
     sticks wherever the last push leaves it and the H∞ stage holds cart 1 inside the gap."""
-    run = simulate(config("paper", **sections))
+    controller = {**sections.get("controller", {}), **PAPER_GEOMETRY}
+    run = simulate(config("paper", **{**sections, "controller": controller}))
     assert BAND < run.steady < 3 * BAND, f"{why}; got {run.steady * 1e3:.3f} mm"
     assert run.settle == math.inf
 
@@ -142,8 +148,10 @@ def test_synthesized_P_pushes_cart_2_about_4_mm_past_and_leaves_it_there(name: s
     printed), so u∞ barely reacts to q3 and the sliding dynamics (23) are close to
     q̈1 + q̇1 + q1 = 0 (ζ = 0.5): cart 1 overshoots x1d by e^(−π/√3) ≈ 16 % of the 25 mm
     step, pushes cart 2 4.0 mm past x2d (w1: 4.0 mm), returns to x1d inside the gap and cannot
-    pull it back (backlash). x2 never enters ±0.5 mm; the sliding mode itself works."""
-    cfg = config(name, hinf={"P": "synthesized"})
+    pull it back (backlash) where (9)/(10) rests it. x2 never enters ±0.5 mm; the sliding
+    mode itself works. (With ``geometry = "state"`` cart 1 goes round and pulls it back:
+    tests/test_regulate.py.)"""
+    cfg = config(name, hinf={"P": "synthesized"}, controller=PAPER_GEOMETRY)
     run = simulate(cfg, 10.0)
     x1d = run.x2d + cfg.model.c / 2
     assert run.settle == math.inf

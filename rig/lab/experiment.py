@@ -87,13 +87,18 @@ def controller_sections(path: str | Path) -> dict[str, dict[str, Any]]:
     return {s: dict(data[s]) for s in CONTROLLER_SECTIONS if s in data}
 
 
+PAPER_GEOMETRY = {"geometry": "plan"}
+"""The paper's variants rest cart 1 where (9)/(10) puts it, whatever cart 2 does: the paper's
+law exactly (``[controller] geometry``; what the state's choice changes is in docs/report.md,
+"Regulation from anywhere")."""
+
 VARIANTS = {v.name: v for v in (
     Variant("smc-hinf-printed", "sliding mode + H∞, printed P_ε (42)",
-            {"controller": {"type": "smc-hinf"}, "hinf": {"P": "paper"}}),
+            {"controller": {"type": "smc-hinf", **PAPER_GEOMETRY}, "hinf": {"P": "paper"}}),
     Variant("smc-hinf-synth", "sliding mode + H∞, P solved from (41)",
-            {"controller": {"type": "smc-hinf"}, "hinf": {"P": "synthesized"}}),
+            {"controller": {"type": "smc-hinf", **PAPER_GEOMETRY}, "hinf": {"P": "synthesized"}}),
     Variant("hinf", "H∞ stage alone: (15) without the sliding terms",
-            {"controller": {"type": "hinf"}}),
+            {"controller": {"type": "hinf", **PAPER_GEOMETRY}}),
     Variant("pi", "PI baseline on x2", {"controller": {"type": "pi"}}),
     Variant("robust", "configs/robust.toml (beyond the paper)",
             file=str(CONFIG_DIR / "robust.toml")),
