@@ -201,7 +201,7 @@ class CanDriver(DriverBase, BoxStream):
                 return RigInfo(rig, enc["CountsPerM1"], enc["CountsPerM2"],
                                dac["NewtonsPerCount"], dac["ForceLimit"],
                                got["INFO"]["Watchdog"] / 1e6,
-                               self.codec.name_of(got["INFO_NAME"]["Name"]))
+                               self.codec.name_of(got["INFO_NAME"]))
         raise DriverInitializationError(
             f"{self.url}: no INFO from the rig on {self.interface} channel {self.channel} after "
             f"{HANDSHAKE_TRIES} HELLOs ({HANDSHAKE_TIMEOUT:g} s each); is the box powered, "

@@ -160,9 +160,11 @@ class CanCodec:
                                          "CountsPerM2": counts_per_m2}),
                 self.encode("INFO_DAC", {"NewtonsPerCount": newtons_per_count,
                                          "ForceLimit": force_limit}),
-                self.encode("INFO_NAME", {"Name": int.from_bytes(raw, "little")})]
+                self.encode("INFO_NAME", {f"Name{i}": b for i, b in enumerate(raw)})]
 
     @staticmethod
-    def name_of(value: int) -> str:
-        """INFO_NAME's Name signal as text."""
-        return value.to_bytes(8, "little").rstrip(b"\x00").decode("utf-8", "replace")
+    def name_of(signals: dict[str, Any]) -> str:
+        """The name of a decoded INFO_NAME (raw values): its byte signals ``Name0`` ..
+        ``Name7`` (the name's bytes, first character in byte 0) joined, NUL padding dropped."""
+        raw = bytes(signals[f"Name{i}"] for i in range(8))
+        return raw.rstrip(b"\x00").decode("utf-8", "replace")

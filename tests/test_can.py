@@ -91,7 +91,7 @@ def test_info_round_trip() -> None:
     assert got["INFO"] == {"Version": 1, "Watchdog": 10000}
     assert got["INFO_ENC"]["CountsPerM2"] == 1000.5
     assert got["INFO_DAC"]["NewtonsPerCount"] == pytest.approx(0.00061037, rel=1e-6)
-    assert codec.name_of(got["INFO_NAME"]["Name"]) == "box-7"
+    assert codec.name_of(got["INFO_NAME"]) == "box-7"
 
 
 @pytest.fixture

@@ -139,3 +139,29 @@ def test_the_protocol_pages_id_table_is_the_dbc(db: cantools.database.can.Databa
              for off, fid, name, _, dlc in rows}
     base = db.dbc.attributes["BaseId"].value
     assert table == {m.name: (m.frame_id - base, m.frame_id, m.length) for m in db.messages}
+
+
+def test_info_name_decodes_as_text_with_cantools_alone(
+        db: cantools.database.can.Database, serve: Callable) -> None:
+    """The emulator's INFO_NAME, caught on the bus after a HELLO, reads "emulator" through the
+    DBC's value tables (each byte signal's character, NUL the empty string), and its bytes are
+    the name's ASCII bytes, NUL padded, first character in byte 0 (the wire did not change)."""
+    bus = can.Bus(interface="virtual", channel="infoname")
+    em = serve(CanEmulator(PlantSettings(), interface="virtual", channel="infoname"))
+    assert em is not None
+    hello, name = db.get_message_by_name("HELLO"), db.get_message_by_name("INFO_NAME")
+    try:
+        bus.send(can.Message(arbitration_id=hello.frame_id, is_extended_id=False,
+                             data=hello.encode({"Version": 1, "Watchdog": 0.3})))
+        deadline, data = time.monotonic() + 20.0, None
+        while data is None and time.monotonic() < deadline:
+            msg = bus.recv(0.5)
+            if msg is not None and msg.arbitration_id == name.frame_id:
+                data = bytes(msg.data)
+    finally:
+        bus.shutdown()
+    assert data == b"emulator"
+    assert "".join(map(str, name.decode(data).values())) == "emulator"
+    assert "".join(map(str, name.decode(b"box-7\0\0\0").values())) == "box-7"
+    ascii_table = {0: ""} | {c: chr(c) for c in range(0x20, 0x7F) if chr(c) not in '"\\'}
+    assert [dict(s.choices) for s in name.signals] == [ascii_table] * 8

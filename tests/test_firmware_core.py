@@ -133,7 +133,7 @@ def test_the_can_link_answers_in_the_dbc_layout() -> None:
     info = {name: sig for name, sig in (codec.decode(i, d) for i, d in box.sent_can())}
     assert info["INFO"] == {"Version": 1, "Watchdog": 50_000}
     assert info["INFO_ENC"]["CountsPerM1"] == CPM
-    assert codec.name_of(info["INFO_NAME"]["Name"]) == "unit"
+    assert codec.name_of(info["INFO_NAME"]) == "unit"
     fid, data = codec.cmd(7, 300, True)
     box.can(fid, data[:5] + bytes(((data[5] + 1) & 0xFF,)))  # bad check byte: ignored
     box.can(*codec.encode("POLL", {"Seq": 0x1234}))
