@@ -23,6 +23,7 @@ from ecp210.settings import (
     param,
     positive,
     real,
+    rule,
     vector,
 )
 
@@ -45,7 +46,9 @@ def python_class() -> Check:
             return allowed
         return None
 
-    return check
+    ident = r"[A-Za-z_][A-Za-z0-9_]*"
+    return rule(check, allowed, {"type": "string",
+                                 "pattern": f"^python:{ident}(\\.{ident})*:{ident}$"})
 
 
 @dataclass(frozen=True)
@@ -221,7 +224,7 @@ def profile_text() -> Check:
             return f"a profile 'KIND:ARGS@SECONDS, ...' ({exc})"
         return None
 
-    return check
+    return rule(check, "a profile 'KIND:ARGS@SECONDS, ...' or '' (none)", {"type": "string"})
 
 
 @dataclass(frozen=True)

@@ -18,9 +18,42 @@ from typing import Any, TypeVar
 from ecp210.errors import ConfigError
 
 Check = Callable[[Any], str | None]
-"""A check returns ``None`` when the value is allowed, else a description of what is allowed."""
+"""A check returns ``None`` when the value is allowed, else a description of what is allowed.
+
+The checks built here also say what they allow as data (:func:`rule`): the text of
+:func:`allowed` and the JSON Schema fragment of :func:`schema_of`, from which the config's JSON
+Schema and its reference (docs/config.md) are generated."""
 
 S = TypeVar("S", bound="Settings")
+
+
+def rule(check: Check, allowed: str, schema: dict[str, Any]) -> Check:
+    """``check`` carrying what it allows: ``allowed`` (its refusal's text) and the JSON Schema
+    fragment ``schema`` that accepts the same values (as far as JSON Schema can say)."""
+    check.allowed = allowed  # type: ignore[attr-defined]
+    check.schema = schema  # type: ignore[attr-defined]
+    return check
+
+
+def allowed(check: Check) -> str:
+    """What ``check`` allows, as text ("" for a check not made by :func:`rule`)."""
+    return str(getattr(check, "allowed", ""))
+
+
+def schema_of(check: Check) -> dict[str, Any]:
+    """The JSON Schema fragment of ``check`` (``{}``, anything, for one not made by
+    :func:`rule`)."""
+    return dict(getattr(check, "schema", {}))
+
+
+def bounds(lo: float, hi: float, lo_open: bool = False, hi_open: bool = False) -> dict[str, Any]:
+    """JSON Schema bounds of the interval from ``lo`` to ``hi`` (infinite ends: none)."""
+    out: dict[str, Any] = {}
+    if math.isfinite(lo):
+        out["exclusiveMinimum" if lo_open else "minimum"] = lo
+    if math.isfinite(hi):
+        out["exclusiveMaximum" if hi_open else "maximum"] = hi
+    return out
 
 
 def param(default: Any, check: Check, doc: str = "", unit: str = "") -> Any:
@@ -53,7 +86,7 @@ def real(lo: float = -math.inf, hi: float = math.inf, *, lo_open: bool = False,
             return allowed
         return None
 
-    return check
+    return rule(check, allowed, {"type": "number", **bounds(lo, hi, lo_open, hi_open)})
 
 
 def positive() -> Check:
@@ -71,14 +104,17 @@ def integer(lo: int | None = None, hi: int | None = None) -> Check:
     parts = [f">= {lo}" if lo is not None else "", f"<= {hi}" if hi is not None else ""]
     allowed = "an integer " + " and ".join(p for p in parts if p) if any(parts) else "an integer"
 
+    allowed = allowed.strip()
+
     def check(v: Any) -> str | None:
         if not isinstance(v, int) or isinstance(v, bool):
-            return allowed.strip()
+            return allowed
         if (lo is not None and v < lo) or (hi is not None and v > hi):
-            return allowed.strip()
+            return allowed
         return None
 
-    return check
+    return rule(check, allowed, {"type": "integer", **bounds(
+        -math.inf if lo is None else lo, math.inf if hi is None else hi)})
 
 
 def choice(*options: Any) -> Check:
@@ -88,17 +124,19 @@ def choice(*options: Any) -> Check:
     def check(v: Any) -> str | None:
         return None if isinstance(v, type(options[0])) and v in options else allowed
 
-    return check
+    return rule(check, allowed, {"enum": list(options)})
 
 
 def boolean() -> Check:
     """``true`` or ``false``."""
-    return lambda v: None if isinstance(v, bool) else "true or false"
+    return rule(lambda v: None if isinstance(v, bool) else "true or false", "true or false",
+                {"type": "boolean"})
 
 
 def text() -> Check:
     """Any string."""
-    return lambda v: None if isinstance(v, str) else "a string"
+    return rule(lambda v: None if isinstance(v, str) else "a string", "a string",
+                {"type": "string"})
 
 
 def matrix(n: int, m: int) -> Check:
@@ -113,7 +151,8 @@ def matrix(n: int, m: int) -> Check:
                 return allowed
         return None
 
-    return check
+    row = {"type": "array", "items": {"type": "number"}, "minItems": m, "maxItems": m}
+    return rule(check, allowed, {"type": "array", "items": row, "minItems": n, "maxItems": n})
 
 
 def vector(n: int, lo: float = -math.inf, hi: float = math.inf) -> Check:
@@ -127,7 +166,8 @@ def vector(n: int, lo: float = -math.inf, hi: float = math.inf) -> Check:
             return allowed
         return None
 
-    return check
+    return rule(check, allowed, {"type": "array", "items": {"type": "number", **bounds(lo, hi)},
+                                 "minItems": n, "maxItems": n})
 
 
 def either(*checks: Check) -> Check:
@@ -142,7 +182,8 @@ def either(*checks: Check) -> Check:
             reasons.append(r)
         return " or ".join(reasons)
 
-    return check
+    return rule(check, " or ".join(map(allowed, checks)),
+                {"anyOf": [schema_of(c) for c in checks]})
 
 
 def _freeze(v: Any) -> Any:

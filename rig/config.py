@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import textwrap
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ecp210 import schema
 from ecp210.control.model import Mechanics, x1d_from_x2d
 from ecp210.control.reaching import sliding_condition
 from ecp210.control.reference import Reference, check_reference, reference_from_settings
@@ -175,7 +177,8 @@ def load_config(path: str | Path | None = None) -> Config:
     return config_from_dict(data, str(p))
 
 
-def _toml_value(v: Any) -> str:
+def toml_value(v: Any) -> str:
+    """A value as TOML text (``true``, ``"text"``, ``0.02``, ``inf``, ``[1.0, 2.0]``)."""
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, str):
@@ -183,40 +186,37 @@ def _toml_value(v: Any) -> str:
     if isinstance(v, float):
         return repr(v) if math.isfinite(v) else ("nan" if math.isnan(v) else
                                                  ("inf" if v > 0 else "-inf"))
-    if isinstance(v, list):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
     return str(v)
 
 
-def _units(obj: Settings) -> dict[str, Any]:
-    """The unit of every key of ``obj`` (nested like :meth:`Settings.to_dict`; "" for none)."""
-    out: dict[str, Any] = {}
-    for f in dataclasses.fields(obj):
-        v = getattr(obj, f.name)
-        out[f.name] = _units(v) if isinstance(v, Settings) else f.metadata.get("unit", "")
-    return out
-
-
-def dump_config(cfg: Settings | dict[str, Any], *, units: bool = False) -> str:
+def dump_config(cfg: Settings | dict[str, Any], *, units: bool = False,
+                describe: bool = False) -> str:
     """The configuration as TOML text (round-trips through :func:`load_config`); ``units``:
-    each key's unit as a trailing comment (``delay = 0.004  # s``; a Settings object only)."""
+    each key's unit as a trailing comment (``delay = 0.004  # s``); ``describe``: each key's
+    description and allowed values as comment lines above it (a Settings object only)."""
     data = cfg.to_dict() if isinstance(cfg, Settings) else cfg
-    unit_of = _units(cfg) if units and isinstance(cfg, Settings) else {}
+    meta = {k.path: k for k in schema.keys(cfg)} if isinstance(cfg, Settings) else {}
     lines: list[str] = []
 
-    def table(prefix: str, d: dict[str, Any], u: dict[str, Any]) -> None:
-        lines.append(f"[{prefix}]")
+    def table(path: tuple[str, ...], d: dict[str, Any]) -> None:
+        lines.append(f"[{'.'.join(path)}]")
         subs = []
         for k, v in d.items():
             if isinstance(v, dict):
                 subs.append((k, v))
-            else:
-                note = u.get(k, "")
-                lines.append(f"{k} = {_toml_value(v)}" + (f"  # {note}" if note else ""))
+                continue
+            key = meta.get((*path, k))
+            if describe and key is not None:
+                lines.extend(textwrap.wrap(f"{key.doc} (allowed: {key.allowed})", 98,
+                                           initial_indent="# ", subsequent_indent="# "))
+            note = key.unit if units and key is not None else ""
+            lines.append(f"{k} = {toml_value(v)}" + (f"  # {note}" if note else ""))
         lines.append("")
         for k, v in subs:
-            table(f"{prefix}.{k}", v, u.get(k, {}))
+            table((*path, k), v)
 
     for name, section in data.items():
-        table(name, section, unit_of.get(name, {}))
+        table((name,), section)
     return "\n".join(lines)

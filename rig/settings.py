@@ -11,11 +11,13 @@ from ecp210.settings import (
     Check,
     Settings,
     boolean,
+    bounds,
     choice,
     integer,
     param,
     positive,
     real,
+    rule,
     text,
 )
 from ecp210.sim.settings import MAX_DELAY
@@ -125,7 +127,11 @@ def axis(lo_min: float, hi_max: float = math.inf) -> Check:
         ok = lo_min <= lo <= hi <= hi_max and n == int(n) and n >= 1
         return None if ok else allowed
 
-    return check
+    bound = {"type": "number", **bounds(lo_min, hi_max)}
+    points = {"type": "number", "minimum": 1, "multipleOf": 1}
+    return rule(check, allowed, {"anyOf": [
+        {"type": "array", "maxItems": 0},
+        {"type": "array", "items": [bound, bound, points], "minItems": 3, "maxItems": 3}]})
 
 
 @dataclass(frozen=True)
