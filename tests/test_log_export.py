@@ -83,8 +83,10 @@ def test_parquet_loads_back_exactly_with_units_and_config(run: Path, tmp_path: P
     assert table.column("seq").to_pylist() == list(range(N))
     for i, f in enumerate(FIELDS[1:], start=1):
         assert same(table.column(f).to_numpy(), expected[:, i]), f
-    assert table.schema.field("x1").metadata == {b"unit": b"m"}
-    assert table.schema.field("u").metadata == {b"unit": b"N"}
+    assert table.schema.field("x1").metadata[b"unit"] == b"m"
+    assert table.schema.field("u").metadata[b"unit"] == b"N"
+    units = json.loads(table.schema.metadata[b"ecp210.units"])
+    assert (units["x1"], units["u"], units["late_us"]) == ("m", "N", "µs")
     config = json.loads(table.schema.metadata[b"ecp210.config"])
     assert config["controller"]["beta"] == Config().controller.beta
 

@@ -41,6 +41,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     exp.add_argument("--out", metavar="FILE", help="output file; default: RUN with the "
                      "format's suffix")
     exp.add_argument("--force", action="store_true", help="replace an existing output file")
+    exp.add_argument("--excel", action="store_true", help="CSV for a spreadsheet: one header "
+                     "row with the units (late_us [µs]) and a UTF-8 byte order mark")
     exp.set_defaults(func=_export)
 
 
@@ -77,8 +79,10 @@ def _export(args: argparse.Namespace) -> int:
         raise ConfigError(f"--out {str(out)!r}: exists; pass --force to replace it")
     if not out.parent.is_dir():
         raise ConfigError(f"--out {str(out)!r}: folder {str(out.parent)!r} does not exist")
+    if args.excel and args.format != "csv":
+        raise ConfigError(f"--excel: a CSV option; not for --format {args.format}")
     log = _read(args.log)
-    export(log, args.format, out)
+    export(log, args.format, out, excel=args.excel)
     say(args, f"exported {len(log)} ticks x {len(log.fields)} signals of {args.log} to {out}")
     return 0
 

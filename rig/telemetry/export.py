@@ -7,14 +7,21 @@ logs up to the break) with its exact value, one signal per field, and the units 
 - ``csv``: a header row of field names, a second row of units, then one row per tick; floats
   are written as Python's shortest round-trip repr (``nan``, ``inf`` for non-finite values), so
   ``pandas.read_csv(f, skiprows=[1])`` gives back the values bit for bit (pandas >= 3; older
-  pandas needs ``float_precision="round_trip"``).
-- ``parquet``: one column per field (``seq`` int64, the rest float64), each field's unit in its
-  field metadata (``unit``), the configuration and the run's meta as JSON in the schema
-  metadata (``ecp210.config``, ``ecp210.meta``); needs pyarrow (``ecp210[frames]``).
+  pandas needs ``float_precision="round_trip"``). ``excel=True``: for a spreadsheet, one header
+  row with the unit in each name (``late_us [µs]``) and a UTF-8 byte order mark, by which
+  Excel knows the encoding (else it shows ``µs`` as ``Âµs``).
+- ``parquet``: one column per field (``seq`` int64, the rest float64). The units and
+  descriptions are file-level key/value metadata, where DuckDB (``parquet_kv_metadata``) and
+  polars (``read_parquet_metadata``) look: ``ecp210.units`` (JSON, field -> unit) and
+  ``ecp210.columns`` (JSON, field -> ``{"unit", "description"}``), beside the configuration
+  and the run's meta (``ecp210.config``, ``ecp210.meta``); pyarrow also finds each field's
+  ``unit`` and ``description`` in its field metadata. Needs pyarrow (``ecp210[frames]``).
 - ``mat``: one variable per signal (an n-by-1 column; ``seq`` int64, the rest double) and the
   structs ``config`` (the effective configuration), ``meta``, ``units`` (field -> unit) and
   ``events`` (``t`` [s], ``kind``, ``text``), as written by ``scipy.io.savemat`` (MAT 5, long
-  field names, compressed).
+  field names, compressed). Every string is ASCII (:func:`ascii_text`: ``µs`` is ``us``,
+  ``m/s²`` is ``m/s^2``): scipy writes text as UTF-8 with its length counted in characters, so
+  Octave and MATLAB would read a non-ASCII string short.
 """
 
 from __future__ import annotations
@@ -28,29 +35,49 @@ import numpy as np
 
 from ecp210.errors import ConfigError
 from ecp210.rig.telemetry.reader import Log, optional_module
-from ecp210.rig.telemetry.units import units_of
+from ecp210.rig.telemetry.units import description_of, units_of
 
 FORMATS = ("csv", "parquet", "mat")
 """Formats of :func:`export`; each is also the file suffix."""
 _MAT_STRUCTS = ("config", "meta", "units", "events")
+_ASCII = str.maketrans({"µ": "u", "μ": "u", "²": "^2", "³": "^3", "°": "deg", "±": "+/-",
+                        "×": "x", "·": "*", "−": "-", "–": "-", "—": "--", "≤": "<=",
+                        "≥": ">=", "≈": "~", "∞": "inf", "‖": "||"})
 
 
-def export(log: Log, fmt: str, out: str | Path) -> Path:
-    """Write the ticks of ``log`` to ``out`` in format ``fmt`` (see the module docstring)."""
+def ascii_text(text: str) -> str:
+    """``text`` in ASCII, as the ``.mat`` export writes it: the SI prefix µ as ``u``, powers
+    as ``^2`` / ``^3``, a few signs spelled out (``deg``, ``+/-``, ``<=``, ``inf`` ...), any
+    other non-ASCII character as a Python escape (``\\u03bb``)."""
+    return text.translate(_ASCII).encode("ascii", "backslashreplace").decode("ascii")
+
+
+def export(log: Log, fmt: str, out: str | Path, *, excel: bool = False) -> Path:
+    """Write the ticks of ``log`` to ``out`` in format ``fmt`` (see the module docstring);
+    ``excel``: the CSV for a spreadsheet (``csv`` only)."""
     if fmt not in FORMATS:
         raise ConfigError(f"export format {fmt!r}: must be one of {', '.join(FORMATS)}")
+    if excel and fmt != "csv":
+        raise ConfigError(f"excel: a CSV option; not for format {fmt!r}")
     out = Path(out)
-    {"csv": _csv, "parquet": _parquet, "mat": _mat}[fmt](log, out)
+    if fmt == "csv":
+        _csv(log, out, excel)
+    else:
+        {"parquet": _parquet, "mat": _mat}[fmt](log, out)
     return out
 
 
-def _csv(log: Log, out: Path) -> None:
+def _csv(log: Log, out: Path, excel: bool) -> None:
     units = units_of(log.fields)
     columns = [log.ticks[f].tolist() for f in log.fields]
-    with open(out, "w", newline="", encoding="utf-8") as f:
+    with open(out, "w", newline="", encoding="utf-8-sig" if excel else "utf-8") as f:
         w = csv.writer(f)
-        w.writerow(log.fields)
-        w.writerow([units[name] for name in log.fields])
+        if excel:
+            w.writerow([f"{name} [{units[name]}]" if units[name] else name
+                        for name in log.fields])
+        else:
+            w.writerow(log.fields)
+            w.writerow([units[name] for name in log.fields])
         w.writerows(zip(*columns, strict=True))
 
 
@@ -58,9 +85,12 @@ def _parquet(log: Log, out: Path) -> None:
     pa = optional_module("pyarrow", "parquet export")
     pq = optional_module("pyarrow.parquet", "parquet export")
     units = units_of(log.fields)
+    columns = {f: {"unit": units[f], "description": description_of(f)} for f in log.fields}
     schema = pa.schema([pa.field(f, pa.int64() if f == "seq" else pa.float64(),
-                                 metadata={"unit": units[f]}) for f in log.fields],
-                       metadata={"ecp210.config": json.dumps(log.config, default=str),
+                                 metadata=columns[f]) for f in log.fields],
+                       metadata={"ecp210.units": json.dumps(units, ensure_ascii=False),
+                                 "ecp210.columns": json.dumps(columns, ensure_ascii=False),
+                                 "ecp210.config": json.dumps(log.config, default=str),
                                  "ecp210.meta": json.dumps(log.meta, default=str)})
     pq.write_table(pa.table([log.ticks[f] for f in log.fields], schema=schema), out)
 
@@ -75,11 +105,11 @@ def _mat(log: Log, out: Path) -> None:
     variables: dict[str, Any] = {f: log.ticks[f].reshape(-1, 1) for f in log.fields}
     variables["config"] = _mat_value(log.config)
     variables["meta"] = _mat_value(log.meta)
-    variables["units"] = units_of(log.fields)
+    variables["units"] = {f: ascii_text(u) for f, u in units_of(log.fields).items()}
     variables["events"] = {
         "t": np.array([ev.t for ev in log.events], dtype=np.float64).reshape(-1, 1),
-        "kind": _cells([ev.kind for ev in log.events]),
-        "text": _cells([ev.text for ev in log.events])}
+        "kind": _cells([ascii_text(ev.kind) for ev in log.events]),
+        "text": _cells([ascii_text(ev.text) for ev in log.events])}
     savemat(out, variables, long_field_names=True, do_compression=True, oned_as="column")
 
 
@@ -93,15 +123,18 @@ def _cells(items: list[Any]) -> np.ndarray:
 
 def _mat_value(value: Any) -> Any:
     """A configuration value as savemat takes it: dicts -> structs, None -> [], lists of
-    numbers -> arrays, other lists -> cell arrays, anything else unknown -> its str."""
+    numbers -> arrays, other lists -> cell arrays, anything else unknown -> its str; every
+    string ASCII (:func:`ascii_text`)."""
     if isinstance(value, dict):
-        return {str(k): _mat_value(v) for k, v in value.items()}
+        return {ascii_text(str(k)): _mat_value(v) for k, v in value.items()}
     if value is None:
         return np.zeros((0, 0))
-    if isinstance(value, bool | int | float | str):
+    if isinstance(value, str):
+        return ascii_text(value)
+    if isinstance(value, bool | int | float):
         return value
     if isinstance(value, list | tuple):
         if all(isinstance(v, int | float) and not isinstance(v, bool) for v in value):
             return np.array(value, dtype=np.float64)
         return _cells([_mat_value(v) for v in value])
-    return str(value)
+    return ascii_text(str(value))
