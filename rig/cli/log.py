@@ -1,6 +1,8 @@
 """``ecp210 log info RUN.mcap``: what a log holds -- ticks, gaps, faults, overruns, config;
-``ecp210 log export RUN.mcap --format csv|parquet|mat [--out F] [--force]``: the ticks as a file
-for spreadsheets, data frames or MATLAB (:mod:`ecp210.rig.telemetry.export`)."""
+``ecp210 log export RUN.mcap --format csv|parquet|mat [--out F] [--force] [--excel]``: the ticks
+as a file for spreadsheets, data frames or MATLAB (:mod:`ecp210.rig.telemetry.export`);
+``ecp210 log repair RUN.mcap --out F [--force]``: a truncated or damaged log's recoverable ticks
+and events as a complete, indexed MCAP (:mod:`ecp210.rig.telemetry.repair`)."""
 
 from __future__ import annotations
 
@@ -44,6 +46,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     exp.add_argument("--excel", action="store_true", help="CSV for a spreadsheet: one header "
                      "row with the units (late_us [µs]) and a UTF-8 byte order mark")
     exp.set_defaults(func=_export)
+    rep = lsub.add_parser("repair", help="a truncated or damaged log's recoverable ticks and "
+                          "events as a complete, indexed MCAP (for Rerun, Foxglove, mcap)")
+    rep.add_argument("log", metavar="RUN.mcap", help="an ecp210 MCAP log (truncated is fine)")
+    rep.add_argument("--out", metavar="FILE", required=True, help="the repaired MCAP")
+    rep.add_argument("--force", action="store_true", help="replace an existing output file")
+    rep.set_defaults(func=_repair)
 
 
 def _read(path: str) -> Any:
@@ -84,6 +92,23 @@ def _export(args: argparse.Namespace) -> int:
     log = _read(args.log)
     export(log, args.format, out, excel=args.excel)
     say(args, f"exported {len(log)} ticks x {len(log.fields)} signals of {args.log} to {out}")
+    return 0
+
+
+def _repair(args: argparse.Namespace) -> int:
+    from ecp210.rig.telemetry.repair import repair
+
+    out = Path(args.out)
+    if out.exists() and Path(args.log).exists() and os.path.samefile(out, args.log):
+        raise ConfigError(f"--out {str(out)!r}: is the log itself; give another file")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        log = repair(args.log, out, overwrite=args.force)
+    for w in caught:
+        print(f"ecp210: warning: {w.message}", file=sys.stderr)
+    say(args, f"repaired {args.log}: {len(log)} ticks and {len(log.events)} events written to "
+        f"{out} (open it with Rerun: rerun mcap convert {out} --application-id ecp210 -o "
+        f"{out.with_suffix('.rrd')})")
     return 0
 
 
