@@ -118,7 +118,8 @@ def tables(settings: Settings, prefix: str = "") -> dict[str, str]:
 
 def summary(cls: type) -> str:
     """The first paragraph of a class's docstring, on one line."""
-    return " ".join(inspect.getdoc(cls).split("\n\n")[0].split()) if cls.__doc__ else ""
+    doc = inspect.getdoc(cls) or ""
+    return " ".join(doc.split("\n\n")[0].split())
 
 
 def json_schema(settings: Settings, title: str) -> dict[str, Any]:

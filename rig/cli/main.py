@@ -23,7 +23,7 @@ from ecp210.errors import ConfigError, Ecp210Error
 from ecp210.rig.cli import output
 
 COMMANDS: dict[str, tuple[str, str]] = {
-    "config": ("ecp210.rig.cli.config", "show the effective configuration"),
+    "config": ("ecp210.rig.cli.config", "show the configuration, its JSON Schema and reference"),
     "synth": ("ecp210.rig.cli.synth", "H∞ synthesis (41), observer (47) and sliding conditions"),
     "run": ("ecp210.rig.cli.run", "run the 1 kHz loop against a driver (default sim://)"),
     "set": ("ecp210.rig.cli.set", "change live keys of a running loop (run --control)"),
