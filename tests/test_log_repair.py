@@ -97,3 +97,24 @@ def test_repair_refuses_to_overwrite_or_to_write_over_its_input(
     assert "is the log itself" in capsys.readouterr().err
     assert main(["log", "repair", str(tmp_path / "none.mcap"), "--out",
                  str(tmp_path / "o.mcap")]) == 2
+
+
+def test_a_damaged_chunk_stays_out_and_the_rest_is_repaired(tmp_path: Path) -> None:
+    path = tmp_path / "run.mcap"
+    cfg = ecp210.load_config("paper").with_overrides(log={"chunk_size": 16384})
+    ecp210.run(cfg, duration=1.0, out=path)
+    whole = len(_recovered(path))
+    with open(path, "rb") as f:
+        chunks = SeekingReader(f).get_summary().chunk_indexes
+    middle = chunks[len(chunks) // 2]
+    data = bytearray(path.read_bytes())
+    data[middle.chunk_start_offset + middle.chunk_length // 2] ^= 0x10  # its compressed ticks
+    path.write_bytes(data)
+    damaged = _recovered(path)
+    assert damaged.damaged and 0 < len(damaged) < whole
+    out = tmp_path / "fixed.mcap"
+    assert main(["-q", "log", "repair", str(path), "--out", str(out)]) == 0
+    assert _rerun_check(out).returncode == 0
+    with open(out, "rb") as f:
+        ticks = list(SeekingReader(f, validate_crcs=True).iter_messages(topics=["/ecp210/tick"]))
+    assert len(ticks) == len(damaged)
