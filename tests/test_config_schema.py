@@ -7,6 +7,9 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
+import subprocess
+import textwrap
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -137,3 +140,28 @@ def test_config_show_describe_prints_descriptions_and_still_loads(
     assert lines[at - 1].startswith("# cart-2 setpoint (paper: 2.0 cm) (allowed: a finite "
                                     "number in [-0.05, 0.05]")
     assert config_from_dict(tomllib.loads(text)) == load_config("w1")
+
+
+@pytest.mark.skipif(shutil.which("taplo") is None,
+                    reason="taplo not installed (it comes with pip install 'ecp210[dev]')")
+def test_the_editor_setup_of_the_docs_makes_taplo_check_configs(tmp_path: Path) -> None:
+    """The ``.taplo.toml`` of docs/config.md, as written there: taplo (the engine of Even
+    Better TOML) passes every shipped config and flags a broken one where it is broken."""
+    setup = re.search(r"^( *)```toml\n( *\[\[rule\]\].*?)^\1```", DOC.read_text(encoding="utf-8"),
+                      re.S | re.M)
+    assert setup, "docs/config.md has lost its .taplo.toml example"
+    (tmp_path / ".taplo.toml").write_text(textwrap.dedent(setup.group(2)))
+    assert main(["-q", "config", "schema", "--out", str(tmp_path / "ecp210.schema.json")]) == 0
+    (tmp_path / "configs").mkdir()
+    for path in SHIPPED:
+        shutil.copy(path, tmp_path / "configs" / path.name)
+
+    def check(*names: str) -> subprocess.CompletedProcess:
+        return subprocess.run(["taplo", "check", *names], cwd=tmp_path, capture_output=True,
+                              text=True, timeout=120)
+
+    ok = check(*(f"configs/{p.name}" for p in SHIPPED))
+    assert ok.returncode == 0, ok.stderr
+    (tmp_path / "configs" / "bad.toml").write_text("[loop]\nrate = 5.0\n")
+    bad = check("configs/bad.toml")
+    assert bad.returncode != 0 and "bad.toml:2" in bad.stderr + bad.stdout
