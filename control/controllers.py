@@ -21,8 +21,12 @@ as feedback in the controller"). Beyond the paper, ``controller.ki3 > 0`` adds i
 q3 to u∞ (``−ki3 ∫ q3 dt`` while ``|q3| < i3_zone`` and ``|q̂4| < i3_vmax``;
 configs/robust.toml); 0 is the paper's (42).
 
+Each law is declared once, with its settings, signals, live keys, knobs and kernel, in
+:mod:`ecp210.control.laws` (the registry, :mod:`ecp210.control.registry`); the classes here
+are what those declarations build.
+
 Live changes (docs/live.md): :meth:`prepare` builds, on the caller's thread, the change to new
-settings of the gains of :data:`LIVE_GAINS` and the setpoint; the loop calls what it returns at
+settings of the law's live gains (``Law.live``) and the setpoint; the loop calls what it returns at
 a tick boundary. A new setpoint is a hold of the reference (``Reference.hold``), taken as a
 step of a profile: the observer's (and estimator's) coordinates q = x − xd (8) move with it,
 the integrators keep their state.
@@ -38,55 +42,33 @@ import numpy as np
 from ecp210.control import kernel
 from ecp210.control.checks import require
 from ecp210.control.hinf import HinfDesign, hinf_from_settings
+from ecp210.control.layout import (
+    COMMON_FIELDS,
+    PD_FIELDS,
+    PI_FIELDS,
+    PID_LAW,
+    SIG_Q2,
+    SIG_Q4,
+    SIGNALS,
+    SLIDING_FIELDS,
+    SLIDING_LAW,
+    STATE_FIELDS,
+)
 from ecp210.control.model import Mechanics
 from ecp210.control.observer import Observer, ObserverConditions
 from ecp210.control.pi import PI
 from ecp210.control.reaching import SlidingCondition, sliding_condition
 from ecp210.control.reference import Reference, Setpoint
-from ecp210.control.settings import CONTROLLERS, ControllerSettings, HinfSettings, ObserverSettings
+from ecp210.control.registry import law as law_named
+from ecp210.control.settings import ControllerSettings, HinfSettings, ObserverSettings
 from ecp210.control.smc import SlidingLaw
 from ecp210.control.statefb import Estimator, StateFeedbackDesign, state_feedback_design
 from ecp210.control.surface import SlidingSurface
 from ecp210.sample import Controller, Output, Sample
-from ecp210.settings import choice, positive
+from ecp210.settings import positive
 
-COMMON_FIELDS = ("x1d", "x2d", "q1", "q2", "q3", "q4", "qhat1", "qhat2", "qhat3", "qhat4",
-                 "s", "n_s", "uinf")
-"""Signals every controller reports first: setpoints (m), q of (8) as used by the law (q1, q3
-measured, q2, q4 observed), the observer state q̂, s (14), N(s) (16) and u∞ (42)."""
-
-SLIDING_FIELDS: tuple[str, ...] = (*COMMON_FIELDS, "u_visc", "u_spring", "u_lin", "u_hinf",
-                                   "u_lam", "u_disc", "warmup")
-"""Common signals, then the terms of (15) (they sum to u) and the warm-up flag (1.0 while 0 N
-is held)."""
-
-PI_FIELDS: tuple[str, ...] = (*COMMON_FIELDS, "u_p", "u_i", "warmup")
-"""Common signals (s = N(s) = u∞ = 0), then the PI terms and the warm-up flag."""
-
-PD_FIELDS: tuple[str, ...] = (*COMMON_FIELDS, "u_p", "u_i", "u_d", "warmup")
-"""Common signals (s = N(s) = u∞ = 0), then the P, I, D terms (before the limit) and the
-warm-up flag."""
-
-STATE_FIELDS: tuple[str, ...] = (*COMMON_FIELDS, "ehat1", "ehat2", "ehat3", "ehat4", "z",
-                                 "u_fb", "warmup")
-"""Common signals (q̂ of the paper's observer, logged for comparison; s = N(s) = u∞ = 0), the
-state-feedback estimate ê = (x1 − x1d, ẋ1, x2 − x2d, ẋ2), z = ∫ q3 dt, −K [ê, z] before
-the limit and the warm-up flag."""
-
-
-LIVE_GAINS: dict[str, tuple[str, ...]] = {
-    "smc-hinf": ("beta", "lam", "delta0", "alpha", "p", "ki3", "i3_zone", "i3_vmax"),
-    "smc": ("beta", "lam", "delta0", "alpha", "p"),
-    "hinf": ("ki3", "i3_zone", "i3_vmax"),
-    "pi": ("pi_kp", "pi_ki", "pi_umax"),
-    "pd1": ("pd1_kp", "pd1_kd", "pd_umax"),
-    "pid1": ("pd1_kp", "pd1_kd", "pid1_ki", "pd_umax"),
-    "pd2": ("pd2_kp", "pd2_kd", "pd_umax"),
-    "place": ("place_poles", "sf_umax"),
-    "lqr": ("lqr_q", "lqr_r", "sf_umax"),
-}
-"""The ``[controller]`` gains each built-in law takes while it runs (beside ``x2d``)."""
-
+__all__ = ("COMMON_FIELDS", "PD_FIELDS", "PI_FIELDS", "SLIDING_FIELDS", "STATE_FIELDS",
+           "ControllerBase", "make_controller")
 
 class Design(NamedTuple):
     """What was checked when the controller was built (printed by ``ecp210 synth``)."""
@@ -96,7 +78,7 @@ class Design(NamedTuple):
     sliding: SlidingCondition | None
 
 
-class _Base:
+class ControllerBase:
     """Observer, setpoints, elapsed time and warm-up shared by every controller, on the
     kernel's state and parameter vectors (:mod:`ecp210.control.kernel` layout).
 
@@ -141,7 +123,7 @@ class _Base:
         """The kernel's state; the observer's estimate is a view of its first entries."""
         self.observer.ob = self.state[:kernel.OBS_STATE]
         kernel.retarget(self.state, self.params, sp.x1d, sp.x2d, sp.v, sp.a)
-        self._sig = np.zeros(kernel.SIGNALS)
+        self._sig = np.zeros(SIGNALS)
 
     x1d = property(lambda self: self.sp.x1d, doc="x1d (m) of this tick's setpoint")
     x2d = property(lambda self: self.sp.x2d, doc="x2d (m) of this tick's setpoint")
@@ -166,7 +148,7 @@ class _Base:
 
     def prepare(self, controller: ControllerSettings,
                 x2d: float | None = None) -> Callable[[float], None]:
-        """The change to ``controller``'s setpoint and :data:`LIVE_GAINS`, built now; the
+        """The change to ``controller``'s setpoint and live gains (``Law.live``), built now; the
         loop applies it at a tick boundary by calling the result with the tick's time."""
         return self._setpoint(x2d)
 
@@ -201,30 +183,34 @@ class _Base:
         kernel.retarget(self.state, self.params, sp.x1d, sp.x2d, sp.v, sp.a)
 
 
-class SlidingModeController(_Base):
+class SlidingModeController(ControllerBase):
     """``smc-hinf``, ``hinf`` and ``smc``: observer (44), surface (14), law (15), u∞ (42), one
     call a tick of the kernel :func:`ecp210.control.kernel.sliding_step` (the sweep's compiled
-    loop runs the same on :attr:`params` and a copy of the initial :attr:`state`)."""
+    loop runs the same on :attr:`params` and a copy of the initial :attr:`state`).
+    ``sliding``: the λ and discontinuous terms of (15) (``hinf``: without); ``stage``: u∞ of
+    (42) and the q3 integral (``smc``: u∞ ≡ 0)."""
 
     fields = SLIDING_FIELDS
 
     def __init__(self, name: str, controller: ControllerSettings, model: Mechanics,
                  observer: ObserverSettings, hinf: HinfSettings, period: float,
-                 reference: Reference | None = None) -> None:
+                 reference: Reference | None = None, *, sliding: bool = True,
+                 stage: bool = True) -> None:
         super().__init__(name, controller, model, observer, period, reference)
         c = controller
+        self.sliding = sliding
         self.law = SlidingLaw(model, beta=c.beta, lam=c.lam, delta0=c.delta0, alpha=c.alpha,
-                              p=c.p, sliding=name != "hinf")
+                              p=c.p, sliding=sliding)
         surface = SlidingSurface(s0=c.s0)
         hd = hinf_from_settings(model, hinf)
-        gain = (0.0, 0.0, 0.0, 0.0) if name == "smc" else hd.K
-        self.with_i3 = name != "smc" and hinf.enabled
+        gain = hd.K if stage else (0.0, 0.0, 0.0, 0.0)
+        self.with_i3 = stage and hinf.enabled
         self.design = Design(self.observer.conditions, hd, sliding_condition(
             beta=c.beta, delta0=c.delta0, fc1=model.fc1, m1=model.m1, w1_bound=c.w1_bound))
         prm = self._gains(self.law, c, self.params)
         prm[kernel.G1:kernel.G1 + 4] = gain
         prm[[kernel.S0_LITERAL, kernel.LAW]] = (surface.s0 == "paper-literal",
-                                                kernel.SLIDING_LAW)
+                                                SLIDING_LAW)
         self._load()
 
     def _gains(self, law: SlidingLaw, c: ControllerSettings, prm: np.ndarray) -> np.ndarray:
@@ -238,7 +224,7 @@ class SlidingModeController(_Base):
                 x2d: float | None = None) -> Callable[[float], None]:
         c = controller
         law = SlidingLaw(self.model, beta=c.beta, lam=c.lam, delta0=c.delta0, alpha=c.alpha,
-                         p=c.p, sliding=self.name != "hinf")
+                         p=c.p, sliding=self.sliding)
         gains = np.array(kernel.SLIDING_GAINS)
         values = self._gains(law, c, self.params.copy())[gains]
         setpoint = self._setpoint(x2d)
@@ -256,41 +242,39 @@ class SlidingModeController(_Base):
         sig = self._sig
         u = kernel.controller_step(self.state, self.params, t, sample.x1, sample.x2, sample.t,
                                    sig)
-        signals = tuple(sig.tolist())
         v = self.sp.v
-        return Output(u, signals, signals[3] + v, signals[5] + v)
+        return Output(u, tuple(sig.tolist()), sig[SIG_Q2] + v, sig[SIG_Q4] + v)
 
 
-class PIDController(_Base):
+class PIDController(ControllerBase):
     """``pi`` (PI on the cart-2 error), ``pd1`` / ``pid1`` (collocated, cart 1 to x1d) and
     ``pd2`` (non-collocated, cart 2 to x2d): ``u = kp e + ki ∫ e dt − kd v̂`` with v̂ the
     observed velocity of that cart (q̂2 or q̂4 of (44)), limited with the PI's anti-windup.
     The observer runs for that derivative and the logged q̂ only. One call a tick of the
-    kernel :func:`ecp210.control.kernel.pid_step` (the sweep's compiled loop runs the same)."""
+    kernel :func:`ecp210.control.kernel.pid_step` (the sweep's compiled loop runs the same).
+    ``gains``: the ``[controller]`` keys of its kp, ki, kd and output limit (``""``: the term
+    is absent); ``cart1``: the controlled cart is cart 1."""
 
     def __init__(self, name: str, controller: ControllerSettings, model: Mechanics,
                  observer: ObserverSettings, period: float,
-                 reference: Reference | None = None) -> None:
+                 reference: Reference | None = None, *, gains: tuple[str, str, str, str],
+                 cart1: bool) -> None:
         super().__init__(name, controller, model, observer, period, reference)
-        with_d = name != "pi"
+        self.keys = gains
+        with_d = bool(gains[2])
         self.fields = PD_FIELDS if with_d else PI_FIELDS
         self.design = Design(self.observer.conditions, None, None)
         self.pi = self._gains(controller, self.params)
         """The PI core on this controller's vectors (its integral, gains and limit)."""
         self.pi.prm, self.pi.st = self.params, self.state
-        self.params[[kernel.CART1, kernel.WITH_D, kernel.LAW]] = (
-            name in ("pd1", "pid1"), with_d, kernel.PID_LAW)
+        self.params[[kernel.CART1, kernel.WITH_D, kernel.LAW]] = (cart1, with_d,
+                                                                  PID_LAW)
         self._n = len(self.fields)
         self._load()
 
     def _gains(self, c: ControllerSettings, prm: np.ndarray) -> PI:
         """The PI of ``c``'s kp, ki, umax (checked), written into ``prm`` with kd."""
-        kp, ki, kd, umax = {
-            "pi": (c.pi_kp, c.pi_ki, 0.0, c.pi_umax),
-            "pd1": (c.pd1_kp, 0.0, c.pd1_kd, c.pd_umax),
-            "pid1": (c.pd1_kp, c.pid1_ki, c.pd1_kd, c.pd_umax),
-            "pd2": (c.pd2_kp, 0.0, c.pd2_kd, c.pd_umax),
-        }[self.name]
+        kp, ki, kd, umax = (getattr(c, k) if k else 0.0 for k in self.keys)
         pi = PI(kp=kp, ki=ki, umax=umax)
         pi.fill(prm)[kernel.KD] = kd
         return pi
@@ -315,12 +299,12 @@ class PIDController(_Base):
         sig = self._sig
         u = kernel.controller_step(self.state, self.params, t, sample.x1, sample.x2, sample.t,
                                    sig)
-        signals = tuple(sig[:self._n].tolist())
         v = self.sp.v
-        return Output(u, signals, signals[3] + v, signals[5] + v)
+        return Output(u, tuple(sig[:self._n].tolist()), sig[SIG_Q2] + v,
+                      sig[SIG_Q4] + v)
 
 
-class StateFeedbackController(_Base):
+class StateFeedbackController(ControllerBase):
     """``place`` / ``lqr``: u = −K [ê, z], limited to ``sf_umax`` (with a moving setpoint the
     velocities of ê less the setpoint's); z = ∫ q3 dt on the measured
     q3 (forward Euler over the tick interval, held while the output is saturated in its
@@ -408,26 +392,17 @@ class StateFeedbackController(_Base):
                           0.0, 0.0, 0.0, e1, e2, e3, e4, self.z, u_fb, warm), e2, e4)
 
 
-BUILTIN = (SlidingModeController, PIDController, StateFeedbackController)
-"""The classes of the built-in controllers (they follow the Controller contract natively)."""
-
-
 def make_controller(controller: ControllerSettings, model: Mechanics, observer: ObserverSettings,
                     hinf: HinfSettings, period: float,
                     reference: Reference | None = None) -> Controller:
-    """The controller named by ``controller.type`` for the model and the control period (s),
-    following ``reference`` (default: the constant ``controller.x2d``).
+    """The controller of the law ``controller.type`` names (:mod:`ecp210.control.registry`)
+    for the model and the control period (s), following ``reference`` (default: the constant
+    ``controller.x2d``).
 
     Raises :class:`~ecp210.errors.DesignError` when a design condition fails (observer (47) with
     configured Ψ, P not positive definite, no solution of (41), poles or weights that admit no
     state-feedback design). A ``python:`` type is built by the session, not here.
     """
     require("period", period, positive(), "make_controller")
-    require("type", controller.type, choice(*CONTROLLERS), "[controller]")
-    kind = controller.type
-    if kind in ("pi", "pd1", "pid1", "pd2"):
-        return PIDController(kind, controller, model, observer, period, reference)
-    if kind in ("place", "lqr"):
-        return StateFeedbackController(kind, controller, model, observer, period, reference)
-    return SlidingModeController(controller.type, controller, model, observer, hinf, period,
-                                 reference)
+    return law_named(controller.type).build(controller, model, observer, hinf, period,
+                                            reference)

@@ -15,6 +15,35 @@ import math
 
 import numpy as np
 
+from ecp210.control.layout import (
+    PID_LAW,
+    SIG_NS,
+    SIG_PD_WARMUP,
+    SIG_PI_WARMUP,
+    SIG_Q1,
+    SIG_Q2,
+    SIG_Q3,
+    SIG_Q4,
+    SIG_QHAT1,
+    SIG_QHAT2,
+    SIG_QHAT3,
+    SIG_QHAT4,
+    SIG_S,
+    SIG_U_D,
+    SIG_U_DISC,
+    SIG_U_HINF,
+    SIG_U_I,
+    SIG_U_LAM,
+    SIG_U_LIN,
+    SIG_U_P,
+    SIG_U_SPRING,
+    SIG_U_VISC,
+    SIG_UINF,
+    SIG_WARMUP,
+    SIG_X1D,
+    SIG_X2D,
+    SIGNALS,
+)
 from ecp210.jit import kernel
 
 # ---------------------------------------------------------------- observer (44)
@@ -43,8 +72,8 @@ reaching law (16) (δ0, α, p and its two thresholds), the u∞ gains at ``G1 ..
 integral on q3, the period and longest accepted tick interval, the warm-up, the rig time base
 flag and the surface's start."""
 LAW = S0_LITERAL + 1
-"""Which controller the vector is of: :data:`SLIDING_LAW` or :data:`PID_LAW`."""
-SLIDING_LAW, PID_LAW = 0.0, 1.0
+"""Which controller the vector is of: :data:`~ecp210.control.layout.SLIDING_LAW` or
+:data:`~ecp210.control.layout.PID_LAW` (a law's ``Law.kernel``)."""
 A1D = LAW + 1
 """The setpoint's acceleration (m/s², the feed-forward of law (15); 0 for a constant one)."""
 KP, KI, KD, UMAX, I_MAX, CART1, WITH_D = range(OBS_PARAMS, OBS_PARAMS + 7)
@@ -59,8 +88,6 @@ SLIDING_GAINS = (BETA, LAM, DELTA0, ALPHA, POW, S_CUT, S_FLAT, KI3, I3_ZONE, I3_
 :mod:`ecp210.control.controllers`)."""
 PID_GAINS = (KP, KI, KD, UMAX, I_MAX)
 """The entries of the PI / PD / PID gains a live change writes (the integral stays)."""
-SIGNALS = 20
-"""Signals of one tick at most (``SLIDING_FIELDS``; the PI has 16, the PD / PID 17)."""
 
 
 @kernel
@@ -262,15 +289,16 @@ def sliding_step(st: np.ndarray, prm: np.ndarray, t: float, x1: float, x2: float
     q1, q3, h = tick(st, prm, t, x1, x2, ts)
     q2, q4 = st[Q2], st[Q4]
     sig[:SIGNALS] = 0.0
-    sig[0], sig[1], sig[2], sig[3], sig[4], sig[5] = prm[X1D], prm[X2D], q1, q2, q3, q4
-    sig[6], sig[7], sig[8], sig[9] = st[Q1], q2, st[Q3], q4
+    sig[SIG_X1D], sig[SIG_X2D], sig[SIG_Q1], sig[SIG_Q2], sig[SIG_Q3], sig[SIG_Q4] = (
+        prm[X1D], prm[X2D], q1, q2, q3, q4)
+    sig[SIG_QHAT1], sig[SIG_QHAT2], sig[SIG_QHAT3], sig[SIG_QHAT4] = st[Q1], q2, st[Q3], q4
     if st[ACTIVE]:
         surface_advance(st, st[Q1_PREV], st[UINF_PREV], h)
         if -prm[I3_ZONE] < q3 < prm[I3_ZONE] and -prm[I3_VMAX] < q4 < prm[I3_VMAX]:
             st[I3] += h * q3
     elif t < st[T_ON]:
         st[U] = 0.0
-        sig[11] = sig[19] = 1.0
+        sig[SIG_NS] = sig[SIG_WARMUP] = 1.0
         return 0.0
     else:
         st[ACTIVE] = 1.0
@@ -285,9 +313,9 @@ def sliding_step(st: np.ndarray, prm: np.ndarray, t: float, x1: float, x2: float
     st[U] = u
     st[Q1_PREV] = q1
     st[UINF_PREV] = uinf
-    sig[10], sig[11], sig[12] = s, n_s, uinf
-    sig[13], sig[14], sig[15], sig[16], sig[17], sig[18] = (u_visc, u_spring, u_lin, u_hinf,
-                                                            u_lam, u_disc)
+    sig[SIG_S], sig[SIG_NS], sig[SIG_UINF] = s, n_s, uinf
+    sig[SIG_U_VISC], sig[SIG_U_SPRING], sig[SIG_U_LIN] = u_visc, u_spring, u_lin
+    sig[SIG_U_HINF], sig[SIG_U_LAM], sig[SIG_U_DISC] = u_hinf, u_lam, u_disc
     return u
 
 
@@ -329,13 +357,15 @@ def pid_step(st: np.ndarray, prm: np.ndarray, t: float, x1: float, x2: float, ts
         warm = 1.0
     st[U] = u
     sig[:SIGNALS] = 0.0
-    sig[0], sig[1], sig[2], sig[3], sig[4], sig[5] = prm[X1D], prm[X2D], q1, st[Q2], q3, st[Q4]
-    sig[6], sig[7], sig[8], sig[9] = st[Q1], st[Q2], st[Q3], st[Q4]
-    sig[13], sig[14] = u_p, u_i
+    sig[SIG_X1D], sig[SIG_X2D], sig[SIG_Q1], sig[SIG_Q2], sig[SIG_Q3], sig[SIG_Q4] = (
+        prm[X1D], prm[X2D], q1, st[Q2], q3, st[Q4])
+    sig[SIG_QHAT1], sig[SIG_QHAT2], sig[SIG_QHAT3], sig[SIG_QHAT4] = (st[Q1], st[Q2], st[Q3],
+                                                                      st[Q4])
+    sig[SIG_U_P], sig[SIG_U_I] = u_p, u_i
     if prm[WITH_D]:
-        sig[15], sig[16] = u_d, warm
+        sig[SIG_U_D], sig[SIG_PD_WARMUP] = u_d, warm
     else:
-        sig[15] = warm
+        sig[SIG_PI_WARMUP] = warm
     return u
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from ecp210.control.registry import registered
 from ecp210.errors import ConfigError
 from ecp210.settings import (
     Check,
@@ -25,9 +26,6 @@ from ecp210.settings import (
     real,
     vector,
 )
-
-CONTROLLERS = ("smc-hinf", "hinf", "smc", "pi", "pd1", "pid1", "pd2", "place", "lqr")
-"""The built-in laws; ``python:package.module:Class`` names a user class instead."""
 
 PYTHON_PREFIX = "python:"
 
@@ -53,11 +51,13 @@ class ControllerSettings(Settings):
     """Section ``[controller]``: which law, its gains (§6) and the setpoint."""
 
     type: str = param(
-        "smc-hinf", either(choice(*CONTROLLERS), python_class()),
-        "control law: the paper's 'smc-hinf', 'hinf', 'smc'; the classical 'pi' (PI on x2), "
+        "smc-hinf", either(registered(), python_class()),
+        "control law, a registered one (ecp210.control.registry): the paper's 'smc-hinf', "
+        "'hinf', 'smc'; the classical 'pi' (PI on x2), "
         "'pd1' / 'pid1' (collocated PD / PID on cart 1, to x1d), 'pd2' (non-collocated PD on "
         "cart 2), 'place' / 'lqr' (full-state feedback on the engaged-spring linearisation, "
-        "with the estimator of sf_estimator); or 'python:package.module:Class', a user "
+        "with the estimator of sf_estimator), a lab's own law registered in the entry-point "
+        "group 'ecp210.controller'; or 'python:package.module:Class', a user "
         "controller class (the interface of ecp210.run(controller=...)), built with no "
         "arguments or with config=<the Config> when its constructor takes it")
     x2d: float = param(0.02, real(-0.05, 0.05), "cart-2 setpoint (paper: 2.0 cm)", "m")

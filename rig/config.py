@@ -16,8 +16,8 @@ from pathlib import Path
 from typing import Any
 
 from ecp210.control.model import Mechanics, x1d_from_x2d
-from ecp210.control.reaching import sliding_condition
 from ecp210.control.reference import Reference, check_reference, reference_from_settings
+from ecp210.control.registry import find
 from ecp210.control.settings import (
     ControllerSettings,
     HinfSettings,
@@ -29,9 +29,6 @@ from ecp210.errors import ConfigError
 from ecp210.rig.settings import LogSettings, LoopSettings, SafetySettings, SweepSettings
 from ecp210.settings import Settings, from_mapping
 from ecp210.sim.settings import PlantSettings
-
-SLIDING_LAWS = ("smc-hinf", "smc")
-"""Controller types whose discontinuous term must satisfy (18)."""
 
 CONFIG_DIR = Path(__file__).parent / "configs"
 """Configurations shipped with the package (copies of the repository's ``configs/``)."""
@@ -55,8 +52,9 @@ class Config(Settings):
 
     def validate(self) -> None:
         """Checks across sections: the setpoint (or every segment of the reference profile,
-        its speed and acceleration) inside the travel window, and (18) for the sliding laws
-        unless ``[controller] sliding_check = "warn"``."""
+        its speed and acceleration) inside the travel window, and the law's design condition
+        (``Law.design``: (18) for the sliding laws) unless ``[controller] sliding_check =
+        "warn"``."""
         c, s = self.controller, self.safety
         if self.reference.profile.strip():
             r = self.reference
@@ -90,14 +88,10 @@ class Config(Settings):
         return reference_from_settings(self.reference, self.controller.x2d, self.model)
 
     def _sliding_violation(self) -> str:
-        """What is wrong with (18) for a sliding law ('' when it holds or does not apply)."""
-        c, m = self.controller, self.model
-        if c.type not in SLIDING_LAWS:
-            return ""
-        cond = sliding_condition(beta=c.beta, delta0=c.delta0, fc1=m.fc1, m1=m.m1,
-                                 w1_bound=c.w1_bound)
-        return "" if cond.holds else (f"violates the sliding condition (18): beta must exceed "
-                                      f"(Fc1 + M)/m1 = {cond.bound:.4g} m/s²")
+        """What is wrong with the law's design condition, (18) for a sliding law ('' when it
+        holds or the law has none)."""
+        law = find(self.controller.type)
+        return law.design(self.controller, self.model) if law and law.design else ""
 
     def warnings(self) -> list[str]:
         """Conditions the configuration runs with on purpose, for the start line and the log."""

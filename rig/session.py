@@ -166,11 +166,12 @@ class UserController:
 
 
 def as_controller(controller: Any, cfg: Config | None = None) -> Controller:
-    """A built-in controller as it is, any other object through :class:`UserController`
-    (following the reference of ``cfg``)."""
-    from ecp210.control.controllers import BUILTIN
+    """A built-in controller (a :class:`~ecp210.control.controllers.ControllerBase`) as it
+    is, any other object through :class:`UserController` (following the reference of
+    ``cfg``)."""
+    from ecp210.control.controllers import ControllerBase
 
-    if isinstance(controller, BUILTIN):
+    if isinstance(controller, ControllerBase):
         return controller
     if cfg is None:
         return UserController(controller)

@@ -23,7 +23,8 @@ from ecp210.rig.lab.sweep import METRICS, Grid, sweep
 
 pytest.importorskip("cma")
 
-from ecp210.rig.lab.knobs import KNOBS, candidate, knob_values
+from ecp210.control.registry import laws
+from ecp210.rig.lab.knobs import candidate, knob_values, knobs_of
 from ecp210.rig.lab.objective import Objective
 from ecp210.rig.lab.tune import Setup, base_config, load_state
 
@@ -44,7 +45,7 @@ def start_file(tmp: Path) -> Path:
 
 
 def test_knobs_round_trip_through_normalised_coordinates() -> None:
-    for k in KNOBS:
+    for k in (k for law in laws() for k in law.knobs):
         for v in (k.lo, k.hi, k.value(0.37)):
             assert k.value(k.coord(v)) == pytest.approx(v, rel=1e-5)
         assert k.coord(k.hi * 10) == 1.0 and k.coord(k.lo / 10 if k.log else k.lo - 1) == 0.0
@@ -52,7 +53,7 @@ def test_knobs_round_trip_through_normalised_coordinates() -> None:
 
 def test_the_start_is_the_point_the_search_starts_from() -> None:
     base = base_config(Setup(start="robust", duration=1.0))
-    z0 = [k.coord(v) for k, v in zip(KNOBS, knob_values(base), strict=True)]
+    z0 = [k.coord(v) for k, v in zip(knobs_of(base), knob_values(base), strict=True)]
     cfg = candidate(base, z0)
     robust = ecp210.load_config("robust")
     assert cfg.controller == robust.controller
@@ -63,7 +64,7 @@ def test_the_start_is_the_point_the_search_starts_from() -> None:
 
 def test_a_candidate_violating_the_sliding_condition_is_refused(tmp_path: Path) -> None:
     base = base_config(Setup(start=str(start_file(tmp_path)), duration=1.0))
-    z = [k.coord(v) for k, v in zip(KNOBS, knob_values(base), strict=True)]
+    z = [k.coord(v) for k, v in zip(knobs_of(base), knob_values(base), strict=True)]
     z[0] = 0.0  # beta = 0.2 < (Fc1 + M)/m1 = 0.4
     with pytest.raises(ConfigError, match="sliding condition"):
         candidate(base, z)

@@ -53,8 +53,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     sp = esub.add_parser("sweep", help="robustness map over a grid of plants (compiled SIL)")
     sp.add_argument("--config", action="append", default=[], metavar="FILE",
                     help="controller to sweep: a variant name (smc-hinf-printed, "
-                         "smc-hinf-synth, hinf, pi, robust) or a TOML file whose [controller] "
-                         "[observer] [hinf] are used; repeat for several (default: "
+                         "smc-hinf-synth, hinf, pi, robust, pd1, ...) or a TOML file, run as "
+                         "written: its [plant] is the grid's base (the axes applied on top), "
+                         "its [model] the controller's, its [reference] profile followed in "
+                         "every scenario (per-run path); repeat for several (default: "
                          f"{', '.join(DEFAULT_SWEEP)})")
     add_grid_options(sp)
     sp.add_argument("--duration", type=float, default=10.0, metavar="S",
@@ -67,7 +69,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                     help="scenarios per block (default 125)")
     sp.add_argument("--backend", choices=("kernel", "runs"), default="",
                     help="kernel: the compiled loop, parallel over scenarios (default for "
-                         "smc-hinf, hinf, smc, pi, pd1, pid1, pd2 with a constant setpoint); "
+                         "the laws with a kernel, e.g. smc-hinf, pi, pd1, with a constant "
+                         "setpoint); "
                          "runs: one single lockstep run per scenario (the only one for the "
                          "other controllers and [reference] profiles)")
     sp.add_argument("--cluster", default="", metavar="SPEC",
@@ -158,7 +161,7 @@ def _sweep(args: argparse.Namespace) -> int:
     import shutil
     from contextlib import nullcontext
 
-    from ecp210.rig.lab.experiment import EXPERIMENTS, VARIANTS, experiment_config, update_generated
+    from ecp210.rig.lab.experiment import VARIANTS, study_config, update_generated
     from ecp210.rig.lab.sweep import (
         load_results,
         plot_heatmaps,
@@ -176,7 +179,7 @@ def _sweep(args: argparse.Namespace) -> int:
         parse_cluster(args.cluster)
     with connect(args.cluster) if args.cluster and not args.replot else nullcontext() as ex:
         for v in [] if args.replot else variants:
-            cfg = experiment_config(EXPERIMENTS[0], v, args.duration)
+            cfg = study_config(v, args.duration)
             res = sweep(cfg, grid, name=v.name, backend=args.backend, jobs=args.jobs,
                         block=args.block, executor=ex,
                         stream=io.StringIO() if quiet(args) else None)

@@ -15,7 +15,7 @@ import signal
 import sys
 from typing import Any
 
-from ecp210.control.settings import CONTROLLERS
+from ecp210.control.registry import names as laws
 from ecp210.rig.cli.output import print_json, quiet
 from ecp210.rig.config import shipped
 
@@ -27,7 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"TOML file or shipped name ({', '.join(shipped())}); default: paper")
     p.add_argument("--driver", metavar="URL", help="driver URL; default [driver] url (sim://)")
     p.add_argument("--controller", metavar="TYPE",
-                   help=f"control law ([controller] type): {', '.join(CONTROLLERS)} or "
+                   help=f"control law ([controller] type): {', '.join(laws())} or "
                         "python:package.module:Class")
     p.add_argument("--x2d", type=float, metavar="METRES", help="cart-2 setpoint (m)")
     p.add_argument("--reference", metavar="PROFILE",

@@ -1,8 +1,13 @@
-"""``ecp210 tune``: CMA-ES over the controller's settings (β, δ0, α, p, observer gains, the H∞
-gains K1/K2 of P, ki3 and its zone) against the worst case over the sweep's grid of plants.
+"""``ecp210 tune``: CMA-ES over the knobs of the law it starts from (the sliding-mode family:
+β, δ0, α, p, observer gains, the H∞ gains K1/K2 of P, ki3 and its zone; the PID family's
+gains; place's poles; lqr's weights: ``Law.knobs`` of the controller registry) against the
+worst case over the sweep's grid of plants.
 
-The best configuration so far is written to ``--out`` (controller sections only, like
-configs/robust.toml, with the seed, budget, objective and grid in its header), so
+The start runs as its file is written: its ``[plant]`` is the grid's base (the axes applied on
+top), its ``[model]`` the controller's, its ``[reference]`` profile followed in every scenario
+(per-run path). The best configuration so far is written to ``--out`` (the sections the start
+writes, with the knobs changed, like configs/robust.toml, with the seed, budget, objective
+and grid in its header), so
 ``ecp210 run --config OUT`` and ``ecp210 experiment sweep --config OUT`` take it. A checkpoint
 (``OUT.ckpt``) is written after every generation: after an interruption, the same command with
 ``--resume`` continues where it stopped (``--budget`` may be raised). Search space, objective
@@ -24,8 +29,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--budget", type=int, default=200, metavar="N",
                    help="candidate evaluations, the start included (default 200)")
     p.add_argument("--start", default="robust", metavar="FILE",
-                   help="where the search starts and what it leaves alone: a variant name or "
-                        "a TOML file's controller sections (default: robust)")
+                   help="where the search starts and what it leaves alone: a variant name "
+                        "(robust, pd1, lqr, ...) or a TOML file; the knobs searched are its "
+                        "law's (default: robust)")
     p.add_argument("--seed", type=int, default=1, help="CMA-ES seed, >= 1 (default 1)")
     p.add_argument("--sigma", type=float, default=0.1,
                    help="initial step in normalised coordinates (default 0.1)")

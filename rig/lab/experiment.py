@@ -30,7 +30,12 @@ from ecp210.errors import ConfigError
 from ecp210.rig.config import CONFIG_DIR, Config, load_config, resolve_path
 
 CONTROLLER_SECTIONS = ("controller", "observer", "hinf")
-"""What a controller variant may set."""
+"""What a controller variant may set in the experiment set (``paper``, ``compare``)."""
+STUDY_SECTIONS = ("plant", "model", "reference", "controller", "observer", "hinf", "loop",
+                  "safety")
+"""What a swept or tuned file sets (``experiment sweep --config``, ``tune --start``): every
+section but where a run goes (``[driver]``, ``[log]``: SIL, no log) and the grid (``[sweep]``,
+read by ``--grid FILE``)."""
 
 
 @dataclass(frozen=True)
@@ -64,11 +69,12 @@ class Variant:
     overrides: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     file: str = ""
 
-    def sections(self) -> dict[str, dict[str, Any]]:
-        """The overrides this variant applies, file first, then the explicit ones."""
+    def sections(self, which: Sequence[str] = CONTROLLER_SECTIONS) -> dict[str, dict[str, Any]]:
+        """The overrides this variant applies (of the sections ``which``), file first, then
+        the explicit ones."""
         out: dict[str, dict[str, Any]] = {}
         if self.file:
-            out = controller_sections(self.file)
+            out = controller_sections(self.file, which)
         for name, keys in self.overrides.items():
             out.setdefault(name, {}).update(keys)
         return out
@@ -78,13 +84,14 @@ class Variant:
         return cfg.with_overrides(**self.sections())
 
 
-def controller_sections(path: str | Path) -> dict[str, dict[str, Any]]:
-    """The ``[controller] [observer] [hinf]`` keys written in a TOML file (validated by
-    loading the whole file first)."""
+def controller_sections(path: str | Path, which: Sequence[str] = CONTROLLER_SECTIONS
+                        ) -> dict[str, dict[str, Any]]:
+    """The keys of the sections ``which`` (default ``[controller] [observer] [hinf]``)
+    written in a TOML file (validated by loading the whole file first)."""
     load_config(path)
     p = resolve_path(path)
     data = tomllib.loads(p.read_text(encoding="utf-8"))
-    return {s: dict(data[s]) for s in CONTROLLER_SECTIONS if s in data}
+    return {s: dict(data[s]) for s in which if s in data}
 
 
 VARIANTS = {v.name: v for v in (
@@ -132,6 +139,15 @@ def variant_of(spec: str) -> Variant:
 def experiment_config(experiment: Experiment, variant: Variant, duration: float) -> Config:
     """The configuration of one run: experiment, then variant, then the duration."""
     cfg = variant.apply(load_config(experiment.path))
+    return cfg.with_overrides(loop={"duration": duration}, log={"out": ""})
+
+
+def study_config(variant: Variant, duration: float) -> Config:
+    """The configuration a sweep or a tuning of ``variant`` runs: the nominal experiment with
+    every section the variant's file writes (:data:`STUDY_SECTIONS`: its ``[plant]`` is the
+    grid's base, its ``[model]`` the controller's, its ``[reference]`` followed in every
+    scenario), ``duration`` long."""
+    cfg = load_config(EXPERIMENTS[0].path).with_overrides(**variant.sections(STUDY_SECTIONS))
     return cfg.with_overrides(loop={"duration": duration}, log={"out": ""})
 
 

@@ -11,9 +11,10 @@ with the noise the scenario's seeded generator draws), the controller
 (:func:`ecp210.sim.exact.advance`). Scenarios run in parallel (``prange``), in chunks between
 which the progress callback is told how many scenario-ticks are done.
 
-The controllers written as kernels are :data:`KERNEL_TYPES`; the others (state feedback,
-``python:`` classes) have only their Python step and go through the per-run path, as does a
-``[reference]`` profile (the loop follows the constant setpoint the parameters hold; a single
+The controllers written as kernels are the registered laws with a kernel id (``Law.kernel``,
+:func:`kernel_types`); the others (state feedback, a lab's Python law, ``python:`` classes)
+have only their Python step and go through the per-run path, as does a ``[reference]``
+profile (the loop follows the constant setpoint the parameters hold; a single
 run updates them per tick, :func:`ecp210.control.kernel.retarget`). The parameters are a row
 per scenario: the configuration's, or with a setpoint ``x2d`` of its own written by the
 controller's live change of the setpoint (``prepare(..., x2d)``: ``Reference.hold`` at t = 0,
@@ -31,6 +32,8 @@ from typing import Any
 import numpy as np
 
 from ecp210.control import kernel as ck
+from ecp210.control.layout import SIG_Q2, SIG_Q4, SIGNALS
+from ecp210.control.registry import find, laws
 from ecp210.drivers.base import dac_counts
 from ecp210.errors import ConfigError
 from ecp210.jit import kernel, parallel_kernel, prange
@@ -42,8 +45,6 @@ from ecp210.sim.params import pack
 from ecp210.sim.sensors import actuate, delayed, nearest
 from ecp210.sim.settings import PlantSettings
 
-KERNEL_TYPES = ("smc-hinf", "hinf", "smc", "pi", "pd1", "pid1", "pd2")
-"""``[controller] type`` values the compiled loop runs."""
 METRICS = ("settle_time", "steady_error", "overshoot", "u_rms", "u_max", "chattering",
            "time_stuck", "faults")
 """The columns :func:`evaluate` returns, in order."""
@@ -59,12 +60,18 @@ delay in plant steps (ticks)."""
 IO_SIZE = 15
 
 
+def kernel_types() -> tuple[str, ...]:
+    """The ``[controller] type`` values the compiled loop runs (laws with ``Law.kernel``)."""
+    return tuple(law.name for law in laws() if law.kernel is not None)
+
+
 def refusal(cfg: Config) -> str:
     """Why ``cfg`` cannot run in the compiled loop, in one phrase (``""``: it can). The loop
     follows a constant setpoint only: a ``[reference]`` profile takes the per-run path."""
-    if cfg.controller.type not in KERNEL_TYPES:
+    law = find(cfg.controller.type)
+    if law is None or law.kernel is None:
         return (f"[controller] type {cfg.controller.type!r} has no kernel (those with one: "
-                f"{', '.join(KERNEL_TYPES)})")
+                f"{', '.join(kernel_types())})")
     if cfg.reference.profile.strip():
         return "a [reference] profile (the compiled loop follows a constant setpoint only)"
     return ""
@@ -113,7 +120,7 @@ def _scenario(p: np.ndarray, fl: np.ndarray, io: np.ndarray, st: np.ndarray, prm
     steps = 0
     plant_t = 0.0
     rig_t = 0.0
-    sig = np.zeros(ck.SIGNALS)
+    sig = np.zeros(SIGNALS)
     n = len(x1r)
     for k in range(n):
         t = k * period
@@ -126,8 +133,8 @@ def _scenario(p: np.ndarray, fl: np.ndarray, io: np.ndarray, st: np.ndarray, prm
         if k == 0:
             ck.controller_reset(st, prm, m1, m2)
         u_cmd = ck.controller_step(st, prm, t, m1, m2, rig_t, sig)
-        code, u = check(lim, m1, m2, rig_t, False, False, u_cmd, sig.sum(), sig[3], sig[5],
-                        False)
+        code, u = check(lim, m1, m2, rig_t, False, False, u_cmd, sig.sum(), sig[SIG_Q2],
+                        sig[SIG_Q4], False)
         x1r[k], x2r[k], ur[k] = m1, m2, u
         if code:
             return k + 1, code
@@ -229,7 +236,7 @@ def evaluate(cfg: Config, plants: Sequence[PlantSettings],
     lockstep run of ``[loop] duration`` on each plant, in the compiled loop; with ``x2d``,
     scenario ``i`` runs to and is measured against the setpoint ``x2d[i]`` (m). ``progress``
     is called with the scenario-ticks done since its last call. Raises ConfigError for a
-    controller that is not in :data:`KERNEL_TYPES` or a setpoint its configuration refuses."""
+    controller without a kernel (:func:`kernel_types`) or a setpoint its configuration refuses."""
     out = np.empty((len(plants), len(METRICS)))
     if not plants:
         return out

@@ -10,7 +10,7 @@ amplitude ``w1`` ∈ [0, 0.3] N of the sine perturbation (48) (ω = 1 rad/s) and
 
 Back ends:
 
-- ``kernel`` (default for the controllers written as kernels, :data:`KERNEL_TYPES`): a block
+- ``kernel`` (default for the laws written as kernels, ``Law.kernel``): a block
   of scenarios runs in the compiled loop of :mod:`ecp210.rig.lab.kernel`, the very kernels
   of a single run's tick (controller, safety filter, sensors, actuator, plant step), parallel
   over scenarios on ``jobs`` threads, in this process;
@@ -146,6 +146,9 @@ class Grid:
         naming the axis otherwise)."""
         if "x2d" not in self.names:
             return ()
+        if cfg.reference.profile.strip():
+            raise ConfigError("sweep axis x2d: the [reference] profile sets the setpoint; drop "
+                              "the axis or the profile")
         for x in self.x2d:
             try:
                 cfg.with_overrides(controller={"x2d": x})
@@ -368,8 +371,8 @@ class ProcessBlocks:
 
 
 def default_backend(cfg: Config) -> str:
-    """``kernel`` when ``cfg`` runs in the compiled loop (a controller of
-    :data:`KERNEL_TYPES`, a constant setpoint), else ``runs``."""
+    """``kernel`` when ``cfg`` runs in the compiled loop (a law with a kernel, a constant
+    setpoint), else ``runs``."""
     return "kernel" if compiled(cfg) else "runs"
 
 

@@ -25,8 +25,8 @@ import numpy as np
 
 from ecp210.errors import ConfigError
 from ecp210.rig.config import Config, dump_config, load_config
-from ecp210.rig.lab.experiment import EXPERIMENTS, experiment_config, variant_of
-from ecp210.rig.lab.knobs import KNOBS, candidate, knob_values, overrides, settings_of
+from ecp210.rig.lab.experiment import STUDY_SECTIONS, study_config, variant_of
+from ecp210.rig.lab.knobs import candidate, knob_values, knobs_of, overrides, settings_of
 from ecp210.rig.lab.objective import INVALID, Objective
 from ecp210.rig.lab.sweep import (
     Block,
@@ -105,8 +105,10 @@ def _cma() -> Any:
 
 
 def base_config(setup: Setup) -> Config:
-    """The nominal experiment with the start's controller sections, ``duration`` long."""
-    return experiment_config(EXPERIMENTS[0], variant_of(setup.start), setup.duration)
+    """The start's configuration, ``duration`` long: the nominal experiment with what the
+    start's file writes (its plant the grid's base, its model, its reference:
+    :func:`~ecp210.rig.lab.experiment.study_config`)."""
+    return study_config(variant_of(setup.start), setup.duration)
 
 
 def evaluate(configs: Sequence[Config | None], setup: Setup, executor: Executor,
@@ -159,7 +161,7 @@ def start_state(setup: Setup, executor: Executor) -> State:
     cma = _cma()
     setup.check()
     base = base_config(setup)
-    z0 = [k.coord(v) for k, v in zip(KNOBS, knob_values(base), strict=True)]
+    z0 = [k.coord(v) for k, v in zip(knobs_of(base), knob_values(base), strict=True)]
     opts = {"bounds": [0.0, 1.0], "seed": setup.seed, "verbose": -9}
     if setup.popsize:
         opts["popsize"] = setup.popsize
@@ -169,7 +171,7 @@ def start_state(setup: Setup, executor: Executor) -> State:
     except ConfigError:
         cfg0 = None
     score = evaluate([cfg0], setup, executor)[0]
-    best = Best(z0, settings_of(z0), score, 1)
+    best = Best(z0, settings_of(base, z0), score, 1)
     return State(setup, es, np.random.get_state(), 1, 0, score, best,
                  [{"generation": 0, "evals": 1, "best": score["f"], "median": score["f"]}])
 
@@ -211,7 +213,7 @@ def run(state: State, budget: int, executor: Executor, *, checkpoint: Path | Non
         i = int(np.argmin(fs))
         improved = fs[i] < state.best.score["f"]
         if improved:
-            state.best = Best(zs[i], settings_of(zs[i]), scores[i], state.evals)
+            state.best = Best(zs[i], settings_of(base, zs[i]), scores[i], state.evals)
         state.history.append({"generation": state.generation, "evals": state.evals,
                               "best": state.best.score["f"], "median": float(np.median(fs))})
         if checkpoint is not None:
@@ -224,13 +226,14 @@ def run(state: State, budget: int, executor: Executor, *, checkpoint: Path | Non
 
 
 def tuned_toml(state: State, budget: int, command: str = "") -> str:
-    """The best candidate as a config file (controller sections only, like
-    configs/robust.toml) with its provenance in the header comments."""
+    """The best candidate as a config file (the sections the start writes, its controller
+    sections changed on the knobs only, like configs/robust.toml) with its provenance in the
+    header comments."""
     import cma
 
     setup, best = state.setup, state.best
     base = base_config(setup)
-    sections = variant_of(setup.start).sections()
+    sections = variant_of(setup.start).sections(STUDY_SECTIONS)
     for name, keys in overrides(base, best.z).items():
         sections.setdefault(name, {}).update(keys)
     g = setup.grid

@@ -2,7 +2,7 @@
 
 A request ``{"controller.beta": 0.5, "reference.x2d": 0.01}`` becomes a :class:`Change` on the
 control server's thread: the keys must be in :func:`live_keys` (the running law's gains of
-:data:`~ecp210.control.controllers.LIVE_GAINS`, the setpoint, the safety limits), the new
+``Law.live`` of :mod:`ecp210.control.registry`, the setpoint, the safety limits), the new
 configuration is built through :meth:`Config.with_overrides` -- exactly the checks of the file,
 cross-section ones included (the setpoint and its x1d inside the travel window, the sliding
 condition (18)) -- a safety limit may only become tighter, and the controller builds its part
@@ -40,19 +40,17 @@ MAX_KEYS = 64
 """Keys in one request at most."""
 
 
-I3_KEYS = ("ki3", "i3_zone", "i3_vmax")
-
-
 def live_keys(cfg: Config, controller: Any = None) -> tuple[str, ...]:
     """Every key a run of ``cfg`` takes while it runs (canonical names): the safety limits,
-    and for a built-in law (``controller``, when given, must be one: a user's object has no
-    ``prepare``) the setpoint and its gains (the q3 integral's only while ``[hinf]`` is
-    enabled, as u∞ carries it)."""
-    from ecp210.control.controllers import LIVE_GAINS
+    and for a registered law (``controller``, when given, must be one: a user's object has no
+    ``prepare``) the setpoint and its live gains (``Law.live``; those of ``Law.hinf_keys``,
+    the q3 integral's, only while ``[hinf]`` is enabled, as u∞ carries it)."""
+    from ecp210.control.registry import find
 
-    kind = cfg.controller.type
-    builtin = kind in LIVE_GAINS and (controller is None or hasattr(controller, "prepare"))
-    gains = [g for g in LIVE_GAINS.get(kind, ()) if cfg.hinf.enabled or g not in I3_KEYS]
+    law = find(cfg.controller.type)
+    builtin = law is not None and (controller is None or hasattr(controller, "prepare"))
+    live, via_hinf = (law.live, law.hinf_keys) if law else ((), ())
+    gains = [g for g in live if cfg.hinf.enabled or g not in via_hinf]
     own = ((SETPOINT, *(f"controller.{g}" for g in gains)) if builtin else ())
     return own + tuple(f"safety.{k}" for k in SAFETY_TIGHTER)
 
