@@ -58,6 +58,10 @@ HINF_KNOBS = (
     Knob("controller", ("i3_zone",), 5e-4, 1e-2, True, "|q3| below which ki3 integrates (m)"),
     Knob("controller", ("i3_vmax",), 1e-3, 5e-2, True, "|q̂4| below which ki3 integrates (m/s)"),
 )
+PD1_KNOBS = (
+    Knob("controller", ("pd1_kp",), 50.0, 3000.0, True, "gain on x1d − x1 (N/m)"),
+    Knob("controller", ("pd1_kd",), 1.0, 200.0, True, "gain on q̂2 (N s/m)"),
+)
 REACHING = ("beta", "lam", "delta0", "alpha", "p")
 I3 = ("ki3", "i3_zone", "i3_vmax")
 SLIDING_SETTINGS = ("s0", "w1_bound", "sliding_check")
@@ -98,6 +102,16 @@ def _pid(gains: tuple[str, str, str, str], cart1: bool) -> Any:
     return build
 
 
+def _pid_law(name: str, doc: str, gains: tuple[str, str, str, str], cart1: bool,
+             knobs: tuple[Knob, ...]) -> Law:
+    """A law of the PID kernel: its settings and live keys are its gains (kp, kd, ki, the
+    output limit), its signals those of a PI or, with a kd, of a PD."""
+    kp, ki, kd, umax = gains
+    keys = tuple(k for k in (kp, kd, ki, umax) if k)
+    return Law(name, doc, _pid(gains, cart1), signals(PD_FIELDS if kd else PI_FIELDS), keys,
+               keys, knobs, PID_LAW)
+
+
 def _state_feedback(law: Law, c: Any, model: Any, observer: Any, hinf: Any, period: float,
                     reference: Any) -> ControllerBase:
     from ecp210.control.controllers import StateFeedbackController
@@ -118,32 +132,20 @@ LAWS = (
     Law("smc", "law (15) with u∞ ≡ 0 (the plain sliding-mode controller of §3.3)",
         _sliding(True, False), SLIDING, (*REACHING, *SLIDING_SETTINGS), REACHING,
         (*REACHING_KNOBS, *OBSERVER_KNOBS), SLIDING_LAW, _sliding_design),
-    Law("pi", "PI on the cart-2 error x2d − x2 with output limit and anti-windup (the "
-        "classical baseline)", _pid(("pi_kp", "pi_ki", "", "pi_umax"), False),
-        signals(PI_FIELDS), ("pi_kp", "pi_ki", "pi_umax"), ("pi_kp", "pi_ki", "pi_umax"),
-        (Knob("controller", ("pi_kp",), 10.0, 1000.0, True, "PI gain on x2d − x2 (N/m)"),
-         Knob("controller", ("pi_ki",), 5.0, 1000.0, True, "PI integral gain (N/(m s))")),
-        PID_LAW),
-    Law("pd1", "collocated PD on cart 1 to x1d of (9)/(10)",
-        _pid(("pd1_kp", "", "pd1_kd", "pd_umax"), True), signals(PD_FIELDS),
-        ("pd1_kp", "pd1_kd", "pd_umax"), ("pd1_kp", "pd1_kd", "pd_umax"),
-        (Knob("controller", ("pd1_kp",), 50.0, 3000.0, True, "PD gain on x1d − x1 (N/m)"),
-         Knob("controller", ("pd1_kd",), 1.0, 200.0, True, "PD gain on q̂2 (N s/m)")),
-        PID_LAW),
-    Law("pid1", "collocated PID on cart 1 to x1d of (9)/(10)",
-        _pid(("pd1_kp", "pid1_ki", "pd1_kd", "pd_umax"), True),
-        signals(PD_FIELDS), ("pd1_kp", "pd1_kd", "pid1_ki", "pd_umax"),
-        ("pd1_kp", "pd1_kd", "pid1_ki", "pd_umax"),
-        (Knob("controller", ("pd1_kp",), 50.0, 3000.0, True, "PID gain on x1d − x1 (N/m)"),
-         Knob("controller", ("pd1_kd",), 1.0, 200.0, True, "PID gain on q̂2 (N s/m)"),
-         Knob("controller", ("pid1_ki",), 10.0, 3000.0, True, "PID integral gain (N/(m s))")),
-        PID_LAW),
-    Law("pd2", "non-collocated PD on cart 2 to x2d",
-        _pid(("pd2_kp", "", "pd2_kd", "pd_umax"), False), signals(PD_FIELDS),
-        ("pd2_kp", "pd2_kd", "pd_umax"), ("pd2_kp", "pd2_kd", "pd_umax"),
-        (Knob("controller", ("pd2_kp",), 10.0, 1000.0, True, "PD gain on x2d − x2 (N/m)"),
-         Knob("controller", ("pd2_kd",), 0.5, 50.0, True, "PD gain on q̂4 (N s/m)")),
-        PID_LAW),
+    _pid_law("pi", "PI on the cart-2 error x2d − x2 with output limit and anti-windup (the "
+             "classical baseline)", ("pi_kp", "pi_ki", "", "pi_umax"), False,
+             (Knob("controller", ("pi_kp",), 10.0, 1000.0, True, "PI gain on x2d − x2 (N/m)"),
+              Knob("controller", ("pi_ki",), 5.0, 1000.0, True, "PI integral gain (N/(m s))"))),
+    _pid_law("pd1", "collocated PD on cart 1 to x1d of (9)/(10)",
+             ("pd1_kp", "", "pd1_kd", "pd_umax"), True, PD1_KNOBS),
+    _pid_law("pid1", "collocated PID on cart 1 to x1d of (9)/(10)",
+             ("pd1_kp", "pid1_ki", "pd1_kd", "pd_umax"), True,
+             (*PD1_KNOBS, Knob("controller", ("pid1_ki",), 10.0, 3000.0, True,
+                               "integral gain on x1d − x1 (N/(m s))"))),
+    _pid_law("pd2", "non-collocated PD on cart 2 to x2d", ("pd2_kp", "", "pd2_kd", "pd_umax"),
+             False,
+             (Knob("controller", ("pd2_kp",), 10.0, 1000.0, True, "PD gain on x2d − x2 (N/m)"),
+              Knob("controller", ("pd2_kd",), 0.5, 50.0, True, "PD gain on q̂4 (N s/m)"))),
     Law("place", "full-state feedback u = −K [ê, ∫q3] by pole placement on the engaged-spring "
         "linearisation (control/statefb.py)", _state_feedback, signals(STATE_FIELDS),
         ("place_poles", "sf_estimator", "observer_poles", "kf_force", "kf_position",

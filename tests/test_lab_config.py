@@ -16,6 +16,7 @@ import ecp210
 from ecp210.rig.cli.main import main
 from ecp210.rig.lab.experiment import study_config, variant_of
 from ecp210.rig.lab.kernel import trajectories
+from ecp210.rig.lab.knobs import knob_tables
 from ecp210.rig.lab.sweep import load_result
 
 ONE = ["--n", "1", "1", "1", "1", "--axis", "k=off"]
@@ -52,15 +53,16 @@ def test_a_one_scenario_sweep_of_a_file_is_its_single_run(tmp_path: Path) -> Non
     res, x2 = single_run(path, tmp_path)
     nominal = ecp210.run(ecp210.load_config("paper").with_overrides(
         loop={"duration": DURATION, "clock": "lockstep"}), out="")
-    assert np.max(np.abs(nominal.ticks()["x2"] - x2)) > 1e-5  # the file's plant and model act
+    assert np.max(np.abs(nominal.ticks["x2"] - x2)) > 1e-5  # the file's plant and model act
     m = res.metrics()
     for backend in ("kernel", "runs"):
         r = swept(path, tmp_path, "--backend", backend)
         assert r.backend == backend and r.grid.size == 1
         assert float(r.metric("steady_error").flat[0]) == pytest.approx(m.steady_error,
                                                                         abs=1e-9)
-        assert float(r.metric("settle_time").flat[0]) == pytest.approx(m.settle_time,
-                                                                       abs=1e-9)
+        assert float(r.metric("settle_time").flat[0]) == pytest.approx(
+            m.settle_time, abs=1e-9, nan_ok=True)
+        assert float(r.metric("overshoot").flat[0]) == pytest.approx(m.overshoot, abs=1e-9)
     cfg = study_config(variant_of(str(path)), DURATION)
     assert cfg.plant.m1 == 1.1 and cfg.model.m1 == 1.1 and cfg.plant.k == 300.0
     _, X2, _, ends, codes = trajectories(cfg, [cfg.plant])
@@ -107,3 +109,10 @@ def test_tune_changes_only_the_knobs_of_the_law_it_starts_from(
                                                  log={"out": ""}).to_dict()
     changed = {(s, k) for s in was for k in was[s] if was[s][k] != now[s][k]}
     assert {k for _, k in changed} <= knobs and {s for s, _ in changed} <= {"controller"}
+
+
+def test_the_documented_search_spaces_are_the_registry_s() -> None:
+    """docs/report.md's knob tables are generated (``python tools/knob_tables.py``)."""
+    text = (Path(__file__).parents[1] / "docs" / "report.md").read_text(encoding="utf-8")
+    block = text.split("<!-- begin knobs -->\n")[1].split("<!-- end knobs -->")[0]
+    assert block.rstrip("\n") == knob_tables()

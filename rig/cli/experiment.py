@@ -91,7 +91,8 @@ def _experiment_set_args(p: argparse.ArgumentParser, out: str, variants: str) ->
     p.add_argument("--duration", type=float, default=10.0, metavar="S",
                    help="length of each run (default 10 s)")
     p.add_argument("--controllers", metavar="LIST", default="",
-                   help=f"comma-separated variants or config files (default: {variants})")
+                   help=f"comma-separated variants, registered laws (ecp210 run --help "
+                        f"lists them) or config files (default: {variants})")
     p.add_argument("--experiments", metavar="LIST", default="",
                    help="comma-separated subset of nominal,perturbed,k105")
     _common(p)

@@ -124,15 +124,20 @@ baseline and the classical controllers."""
 
 
 def variant_of(spec: str) -> Variant:
-    """A variant by name, or ``FILE`` (a TOML file or shipped name: its controller sections)."""
+    """A variant by name, a registered law by its name (``[controller] type`` = it, the rest
+    the experiment's), or ``FILE`` (a TOML file or shipped name: its controller sections)."""
+    from ecp210.control.registry import find, names
+
     known = {**VARIANTS, **CLASSICAL}
     if spec in known:
         return known[spec]
+    if law := find(spec):
+        return Variant(law.name, law.doc, {"controller": {"type": law.name}})
     try:
         p = resolve_path(spec)
     except ConfigError:
-        raise ConfigError(f"variant {spec!r}: not one of {', '.join(known)} and not a "
-                          "config file") from None
+        raise ConfigError(f"variant {spec!r}: not one of {', '.join(known)}, not a registered "
+                          f"law ({', '.join(names())}) and not a config file") from None
     return Variant(p.stem, f"controller sections of {p}", file=str(p))
 
 

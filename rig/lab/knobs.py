@@ -99,8 +99,16 @@ def settings_of(base: Config, z: Sequence[float]) -> dict[str, float]:
     return {k.name: k.value(v) for k, v in zip(knobs_of(base), z, strict=True)}
 
 
-def knob_table(knobs: Sequence[Knob]) -> str:
-    """A search space as markdown (docs)."""
-    rows = [f"| `[{k.section}] {k.name}` | {k.lo:g} | {k.hi:g} | {'log' if k.log else 'linear'} "
-            f"| {k.doc.replace('|', chr(92) + '|')} |" for k in knobs]
-    return "\n".join(["| setting | low | high | scale | what |", "|---|---|---|---|---|", *rows])
+def knob_tables() -> str:
+    """The search space of every registered law as markdown (docs/report.md, "Tuning",
+    between its ``knobs`` markers: ``python tools/knob_tables.py`` rewrites them)."""
+    from ecp210.control.registry import laws
+
+    out = []
+    for law in laws():
+        rows = [f"| `[{k.section}] {k.name}` | {k.lo:g} | {k.hi:g} | "
+                f"{'log' if k.log else 'linear'} | {k.doc.replace('|', chr(92) + '|')} |"
+                for k in law.knobs]
+        out += [f"`{law.name}`:", "", "| setting | low | high | scale | what |",
+                "|---|---|---|---|---|", *rows, ""]
+    return "\n".join(out).rstrip("\n")
