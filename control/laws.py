@@ -22,9 +22,9 @@ from ecp210.control.layout import (
 from ecp210.control.registry import Knob, Law, register
 
 if TYPE_CHECKING:
-    from ecp210.control.controllers import ControllerBase
     from ecp210.control.model import Mechanics
     from ecp210.control.settings import ControllerSettings
+    from ecp210.sample import Controller
 
 UNITS = {"x1d": "m", "x2d": "m", "q1": "m", "q2": "m/s", "q3": "m", "q4": "m/s",
          "qhat1": "m", "qhat2": "m/s", "qhat3": "m", "qhat4": "m/s", "s": "", "n_s": "",
@@ -79,7 +79,7 @@ def _sliding_design(c: ControllerSettings, m: Mechanics) -> str:
 
 def _sliding(sliding: bool, stage: bool) -> Any:
     def build(law: Law, c: Any, model: Any, observer: Any, hinf: Any, period: float,
-              reference: Any) -> ControllerBase:
+              reference: Any) -> Controller:
         from ecp210.control.controllers import SlidingModeController
 
         return SlidingModeController(law.name, c, model, observer, hinf, period, reference,
@@ -93,7 +93,7 @@ def _pid(gains: tuple[str, str, str, str], cart1: bool) -> Any:
     ``""``: no such term) on cart 1 (``cart1``) or cart 2."""
 
     def build(law: Law, c: Any, model: Any, observer: Any, hinf: Any, period: float,
-              reference: Any) -> ControllerBase:
+              reference: Any) -> Controller:
         from ecp210.control.controllers import PIDController
 
         return PIDController(law.name, c, model, observer, period, reference, gains=gains,
@@ -113,7 +113,7 @@ def _pid_law(name: str, doc: str, gains: tuple[str, str, str, str], cart1: bool,
 
 
 def _state_feedback(law: Law, c: Any, model: Any, observer: Any, hinf: Any, period: float,
-                    reference: Any) -> ControllerBase:
+                    reference: Any) -> Controller:
     from ecp210.control.controllers import StateFeedbackController
 
     return StateFeedbackController(law.name, c, model, observer, period, reference)

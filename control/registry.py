@@ -173,7 +173,7 @@ def _load() -> None:
         if not isinstance(law, Law) or law.name != ep.name:
             raise ConfigError(f"entry point {ep.name} = {ep.value!r} ({GROUP}): must name "
                               f"a Law called {ep.name!r}")
-        register(law, replace=True)
+        register(law)
 
 
 def names() -> tuple[str, ...]:

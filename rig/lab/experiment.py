@@ -26,6 +26,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
+from ecp210.control.layout import SLIDING_LAW
+from ecp210.control.registry import find, laws, names
 from ecp210.errors import ConfigError
 from ecp210.rig.config import CONFIG_DIR, Config, load_config, resolve_path
 
@@ -107,16 +109,26 @@ VARIANTS = {v.name: v for v in (
 )}
 """The controller variants of the experiment set, by name."""
 
+
+
+def law_variant(name: str) -> Variant:
+    """The registered law ``name`` as a variant: ``[controller] type`` = it, the rest the
+    experiment's."""
+    law = find(name)
+    if law is None:
+        raise ConfigError(f"variant {name!r}: no registered law of that name")
+    return Variant(law.name, law.doc, {"controller": {"type": law.name}})
+
+
 CLASSICAL = {v.name: v for v in (
-    Variant("pd1", "collocated PD on cart 1", {"controller": {"type": "pd1"}}),
-    Variant("pid1", "collocated PID on cart 1", {"controller": {"type": "pid1"}}),
-    Variant("pd2", "non-collocated PD on cart 2", {"controller": {"type": "pd2"}}),
-    Variant("place", "pole placement + ∫e3, Kalman filter", {"controller": {"type": "place"}}),
-    Variant("lqr", "LQR + ∫e3, Kalman filter", {"controller": {"type": "lqr"}}),
+    *(law_variant(law.name) for law in laws()
+      if law.kernel != SLIDING_LAW and law.name not in VARIANTS),
     Variant("lqr-observer", "LQR + ∫e3, Luenberger observer",
             {"controller": {"type": "lqr", "sf_estimator": "observer"}}),
 )}
-"""The classical controllers of ``ecp210 experiment compare``, by name."""
+"""The classical controllers of ``ecp210 experiment compare``, by name: every registered law
+outside the sliding-mode kernel's family (whose laws are the variants above) but the PI
+baseline (``pi``, a variant above), then ``lqr`` with the Luenberger observer."""
 
 COMPARE = (VARIANTS["smc-hinf-printed"], VARIANTS["pi"], *CLASSICAL.values())
 """What ``ecp210 experiment compare`` runs by default: the paper's law as printed, the PI
@@ -126,13 +138,11 @@ baseline and the classical controllers."""
 def variant_of(spec: str) -> Variant:
     """A variant by name, a registered law by its name (``[controller] type`` = it, the rest
     the experiment's), or ``FILE`` (a TOML file or shipped name: its controller sections)."""
-    from ecp210.control.registry import find, names
-
     known = {**VARIANTS, **CLASSICAL}
     if spec in known:
         return known[spec]
-    if law := find(spec):
-        return Variant(law.name, law.doc, {"controller": {"type": law.name}})
+    if find(spec):
+        return law_variant(spec)
     try:
         p = resolve_path(spec)
     except ConfigError:

@@ -1,4 +1,4 @@
-"""``ecp210 tune``: CMA-ES over the controller's settings (:mod:`ecp210.rig.lab.knobs`)
+"""``ecp210 tune``: CMA-ES over the knobs of the start's law (:mod:`ecp210.rig.lab.knobs`)
 against a worst case (:mod:`ecp210.rig.lab.objective`) over a grid of plants, the robustness
 sweep's scenarios (:mod:`ecp210.rig.lab.sweep`), on any block executor (local processes or
 Dask).
@@ -7,8 +7,8 @@ Reproducible: CMA-ES is seeded (``seed`` ≥ 1) and every evaluation is determin
 (the optimiser, numpy's global generator cma draws from, the best so far) is checkpointed
 after every generation, so ``resume`` continues as if never interrupted. The budget counts
 candidate evaluations (the start configuration is the first); generations run while a whole
-one fits. The best so far is written as a config file (controller sections only) with its
-provenance in the header comments.
+one fits. The best so far is written as a config file (the start's sections, its knobs
+changed) with its provenance in the header comments.
 """
 
 from __future__ import annotations
