@@ -2,7 +2,8 @@
 
 A law says once what every part of the stack needs to know about it: its name, the
 ``[controller]`` settings it reads (their checks and units are the settings' own,
-:class:`~ecp210.control.settings.ControllerSettings`), the signals it logs with their units,
+:class:`~ecp210.control.settings.ControllerSettings`) and its own settings
+(``[controller.options]``, :attr:`Law.options`), the signals it logs with their units,
 the keys ``ecp210 set`` may change while it runs, the knobs ``ecp210 tune`` searches (with
 their ranges and scaling), the id of its compiled kernel when it has one (the sweep's compiled
 loop runs those; the others sweep through single runs), the factory that builds it and the
@@ -27,6 +28,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from ecp210.errors import ConfigError
+from ecp210.settings import Settings
 
 if TYPE_CHECKING:
     from ecp210.control.model import Mechanics
@@ -115,6 +117,10 @@ class Law:
     """The condition a configuration must meet, checked when it is loaded: '' when it holds,
     else why not (the sliding laws' (18); ``[controller] sliding_check`` says whether that
     refuses the file or warns)."""
+    options: type[Settings] | None = None
+    """The law's own settings (``[controller.options]``: a :class:`~ecp210.settings.Settings`
+    class whose fields carry the checks, descriptions and units); None: it has none. A live
+    key or knob of one is ``options.KEY``."""
     hinf_keys: tuple[str, ...] = ()
     """The live keys that act through the H∞ stage (the q3 integral of u∞): live only while
     ``[hinf]`` is enabled."""
@@ -122,6 +128,19 @@ class Law:
     @property
     def fields(self) -> tuple[str, ...]:
         return tuple(n for n, _ in self.signals)
+
+    def options_of(self, controller: ControllerSettings) -> Any:
+        """The law's own settings of ``controller`` (``[controller.options]`` built into
+        :attr:`options`, validated: ConfigError naming the key); ConfigError when the table
+        is set for a law that has none."""
+        from ecp210.settings import from_mapping
+
+        if self.options is None:
+            if controller.options:
+                raise ConfigError(f"[controller.options]: law {self.name!r} has no settings of "
+                                  f"its own (keys given: {', '.join(controller.options)})")
+            return None
+        return from_mapping(self.options, controller.options, "[controller.options]")
 
     def build(self, controller: ControllerSettings, model: Mechanics,
               observer: ObserverSettings, hinf: HinfSettings, period: float,

@@ -7,8 +7,9 @@ paper (docs/design.md, "The paper, exactly") says so in its description.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NoReturn
 
 from ecp210.control.registry import registered
 from ecp210.errors import ConfigError
@@ -42,6 +43,34 @@ def python_class() -> Check:
         if not sep or not name.isidentifier() or not all(p.isidentifier() for p in parts):
             return allowed
         return None
+
+    return check
+
+
+class Table(dict[str, Any]):
+    """An immutable, hashable TOML table (a frozen settings object may hold it)."""
+
+    def _frozen(self, *args: Any, **kwargs: Any) -> NoReturn:
+        raise TypeError("a settings table is immutable; use with_overrides")
+
+    __setitem__ = __delitem__ = clear = pop = popitem = setdefault = update = _frozen
+
+    def __hash__(self) -> int:  # type: ignore[override]
+        return hash(tuple(sorted((k, repr(v)) for k, v in self.items())))
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (Table, (dict(self),))
+
+
+def table() -> Check:
+    """A TOML table of scalar values or lists (a registered law's own settings, checked by
+    its ``Law.options``)."""
+
+    def check(v: Any) -> str | None:
+        ok = isinstance(v, Mapping) and all(
+            isinstance(k, str) and isinstance(x, int | float | str | bool | list | tuple)
+            for k, x in v.items())
+        return None if ok else "a table of numbers, strings, booleans or lists"
 
     return check
 
@@ -152,6 +181,15 @@ class ControllerSettings(Settings):
                                "sf_estimator = 'kalman': variance of each encoder reading "
                                "(one count of 226 000 /m: 1.6e-12 m² of quantisation)", "m²")
     sf_umax: float = param(5.0, positive(), "place / lqr output limit", "N")
+    options: Mapping[str, Any] = param(
+        Table(), table(),
+        "[controller.options]: the settings of a registered law of its own (a lab's law: "
+        "its Law.options declares the keys, their checks and units); empty for the built-in "
+        "laws")
+
+    def validate(self) -> None:
+        if not isinstance(self.options, Table):
+            object.__setattr__(self, "options", Table(self.options))
 
 
 @dataclass(frozen=True)

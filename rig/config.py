@@ -65,6 +65,11 @@ class Config(Settings):
                 raise ConfigError(f"[reference] profile = {r.profile!r}: {exc}") from None
         else:
             self.check_setpoint(c.x2d)
+        if law := find(c.type):
+            law.options_of(c)
+        elif c.options:
+            raise ConfigError(f"[controller.options]: type {c.type!r} is no registered law; "
+                              "only a registered law has settings of its own")
         if c.sliding_check == "refuse" and (why := self._sliding_violation()):
             raise ConfigError(f"[controller] beta = {c.beta!r}: {why}; set [controller] "
                               "sliding_check = \"warn\" to run it anyway")
@@ -209,7 +214,9 @@ def dump_config(cfg: Settings | dict[str, Any], *, units: bool = False) -> str:
                 lines.append(f"{k} = {_toml_value(v)}" + (f"  # {note}" if note else ""))
         lines.append("")
         for k, v in subs:
-            table(f"{prefix}.{k}", v, u.get(k, {}))
+            sub_units = u.get(k)
+            if v:  # an empty table (a law with no [controller.options]) is no table
+                table(f"{prefix}.{k}", v, sub_units if isinstance(sub_units, dict) else {})
 
     for name, section in data.items():
         table(name, section, unit_of.get(name, {}))

@@ -1,5 +1,6 @@
 """A law of a lab's own, in one module: ``p2``, a proportional law on the cart-2 error
-``u = clip(pd2_kp (x2d − x2), ±pd_umax)`` after the warm-up, declared by :data:`LAW`.
+``u = clip(kp (x2d − x2), ±umax)`` after the warm-up, declared by :data:`LAW`, with settings
+of its own (``[controller.options] kp``, ``umax``: :class:`P2Settings`).
 
 tests/test_registry.py registers it with ``register(LAW)`` and as an entry point of the group
 ``ecp210.controller`` (``p2 = plugin_law:LAW``) of a package made on the fly.
@@ -9,11 +10,21 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 from ecp210.control.reference import Reference
 from ecp210.control.registry import Knob, Law
 from ecp210.sample import Output, Sample
+from ecp210.settings import Settings, param, positive
+
+
+@dataclass(frozen=True)
+class P2Settings(Settings):
+    """``[controller.options]`` of ``p2``."""
+
+    kp: float = param(200.0, positive(), "gain on the cart-2 error x2d − x2", "N/m")
+    umax: float = param(5.0, positive(), "output limit", "N")
 
 
 class P2:
@@ -24,13 +35,15 @@ class P2:
     def __init__(self, name: str, controller: Any, reference: Reference) -> None:
         self.name = name
         self.reference = reference
-        self.kp, self.umax, self.warmup = controller.pd2_kp, controller.pd_umax, controller.warmup
+        own = LAW.options_of(controller)
+        self.kp, self.umax, self.warmup = own.kp, own.umax, controller.warmup
 
     def reset(self, sample: Sample) -> None:
         pass
 
     def prepare(self, controller: Any, x2d: float | None = None) -> Callable[[float], None]:
-        kp, umax = controller.pd2_kp, controller.pd_umax
+        own = LAW.options_of(controller)
+        kp, umax = own.kp, own.umax
 
         def apply(t: float) -> None:
             if x2d is not None:
@@ -53,6 +66,7 @@ def build(law: Law, controller: Any, model: Any, observer: Any, hinf: Any, perio
 
 
 LAW = Law("p2", "proportional law on the cart-2 error (a test's plug-in)", build,
-          (("x2d", "m"), ("e2", "m"), ("u_p", "N")), settings=("pd2_kp", "pd_umax"),
-          live=("pd2_kp", "pd_umax"),
-          knobs=(Knob("controller", ("pd2_kp",), 10.0, 1000.0, True, "gain on x2d − x2 (N/m)"),))
+          (("x2d", "m"), ("e2", "m"), ("u_p", "N")), options=P2Settings,
+          live=("options.kp", "options.umax"),
+          knobs=(Knob("controller", ("options.kp",), 10.0, 1000.0, True,
+                      "gain on x2d − x2 (N/m)"),))

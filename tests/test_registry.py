@@ -45,7 +45,8 @@ def p2() -> Iterator[None]:
 def p2_file(tmp: Path, **keys: float) -> Path:
     p = tmp / "p2.toml"
     extra = "".join(f"{k} = {v!r}\n" for k, v in keys.items())
-    p.write_text(f'[controller]\ntype = "p2"\npd2_kp = 200.0\n{extra}', encoding="utf-8")
+    p.write_text(f'[controller]\ntype = "p2"\n\n[controller.options]\nkp = 200.0\n{extra}',
+                 encoding="utf-8")
     return p
 
 
@@ -81,13 +82,15 @@ def test_a_law_of_an_entry_point_runs_with_ecp210_run(tmp_path: Path) -> None:
 def test_a_registered_law_takes_live_changes_of_its_live_keys(p2: None) -> None:
     cfg = ecp210.load_config(None).with_overrides(controller={"type": "p2"},
                                                   loop={"duration": 0.5})
-    assert {"reference.x2d", "controller.pd2_kp", "controller.pd_umax"} <= set(live_keys(cfg))
-    assert "controller.beta" not in live_keys(cfg)
+    keys = live_keys(cfg)
+    assert {"reference.x2d", "controller.options.kp", "controller.options.umax"} <= set(keys)
+    assert "controller.beta" not in keys and "controller.pd2_kp" not in keys
     session = ecp210.build(cfg.with_overrides(loop={"clock": "lockstep"}), out="")
     try:
         ctrl = session.controller
-        change = prepare_change(cfg, ctrl, {"controller.pd2_kp": 50.0,
+        change = prepare_change(cfg, ctrl, {"controller.options.kp": 50.0,
                                             "reference.x2d": 0.01}, 1)
+        assert change.config.controller.options == {"kp": 50.0}
         assert change.controller is not None
         change.controller(0.4)
         sample = ecp210.Sample(0, 0.5, 0.0, 0.0, 0)
@@ -97,6 +100,8 @@ def test_a_registered_law_takes_live_changes_of_its_live_keys(p2: None) -> None:
         session.close()
     with pytest.raises(Exception, match="not live-settable"):
         prepare_change(cfg, None, {"controller.beta": 1.0}, 2)
+    with pytest.raises(Exception, match="must be a finite number > 0"):
+        prepare_change(cfg, None, {"controller.options.kp": -1.0}, 3)
 
 
 def test_a_registered_law_sweeps_through_single_runs(p2: None) -> None:
@@ -122,8 +127,22 @@ def test_a_registered_law_tunes_its_own_knobs(p2: None, tmp_path: Path,
     assert rc == 0, capsys.readouterr().err
     written = tomllib.loads(out.read_text(encoding="utf-8"))
     assert written.keys() == {"controller"}
-    assert set(written["controller"]) == {"type", "pd2_kp"}
-    assert 10.0 <= written["controller"]["pd2_kp"] <= 1000.0
+    assert set(written["controller"]) == {"type", "options"}
+    assert set(written["controller"]["options"]) == {"kp"}
+    assert 10.0 <= written["controller"]["options"]["kp"] <= 1000.0
+
+
+def test_a_law_s_own_settings_are_checked_with_its_units(p2: None, tmp_path: Path) -> None:
+    cfg = ecp210.load_config(p2_file(tmp_path, umax=2.5))
+    assert cfg.controller.options == {"kp": 200.0, "umax": 2.5}
+    with pytest.raises(ConfigError, match=r"\[controller.options\] kp = -1.0: must be a finite "
+                       r"number > 0 \(N/m\)"):
+        cfg.with_overrides(controller={"options": {"kp": -1.0}})
+    with pytest.raises(ConfigError, match="unknown key 'ki'"):
+        cfg.with_overrides(controller={"options": {"ki": 1.0}})
+    with pytest.raises(ConfigError, match="has no settings of its own"):
+        cfg.with_overrides(controller={"type": "pd1"})
+    assert ecp210.load_config(None).controller.options == {}
 
 
 def test_a_law_is_refused_with_one_line_when_it_is_not_one() -> None:

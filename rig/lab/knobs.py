@@ -44,6 +44,24 @@ def _p_matrix(cfg: Config) -> list[list[float]]:
     return [[float(v) for v in r] for r in d.P]
 
 
+def _setting(cfg: Config, k: Knob) -> Any:
+    """The value of the knob ``k``'s first key in ``cfg`` (``options.KEY``: the law's own
+    setting, its default when the file does not write it)."""
+    key = k.keys[0]
+    if key.startswith("options."):
+        return getattr(find(cfg.controller.type).options_of(cfg.controller),  # type: ignore[union-attr]
+                       key.removeprefix("options."))
+    return getattr(getattr(cfg, k.section), key)
+
+
+def _put(section: dict[str, Any], key: str, v: Any) -> None:
+    """``key`` (``options.KEY``: into the law's own table) set to ``v`` in ``section``."""
+    if key.startswith("options."):
+        section.setdefault("options", {})[key.removeprefix("options.")] = v
+    else:
+        section[key] = v
+
+
 def knob_values(cfg: Config) -> list[float]:
     """The settings of ``cfg`` on its law's knobs (K1, K2 from its P)."""
     P = _p_matrix(cfg) if any(k.section == "hinf" for k in knobs_of(cfg)) else []
@@ -52,7 +70,7 @@ def knob_values(cfg: Config) -> list[float]:
         if k.section == "hinf":
             out.append(P[0][0] if k.keys == ("K1",) else P[0][1])
         else:
-            v = getattr(getattr(cfg, k.section), k.keys[0])
+            v = _setting(cfg, k)
             out.append(float(v if k.index is None else v[k.index]))
     return out
 
@@ -63,6 +81,7 @@ def overrides(base: Config, z: Sequence[float]) -> dict[str, dict[str, Any]]:
     gains among its knobs)."""
     knobs = knobs_of(base)
     out: dict[str, dict[str, Any]] = {}
+    vectors: dict[str, list[float]] = {}
     hinf = any(k.section == "hinf" for k in knobs)
     P = _p_matrix(base) if hinf else []
     for k, zi in zip(knobs, z, strict=True):
@@ -72,11 +91,12 @@ def overrides(base: Config, z: Sequence[float]) -> dict[str, dict[str, Any]]:
         elif k.keys == ("K2",):
             P[0][1] = P[1][0] = v
         elif k.index is not None:
-            sec = out.setdefault(k.section, {})
-            vec = sec.setdefault(k.keys[0], list(getattr(getattr(base, k.section), k.keys[0])))
+            vec = vectors.setdefault(k.name.partition("[")[0], list(_setting(base, k)))
             vec[k.index] = v
+            _put(out.setdefault(k.section, {}), k.keys[0], vec)
         else:
-            out.setdefault(k.section, {}).update(dict.fromkeys(k.keys, v))
+            for key in k.keys:
+                _put(out.setdefault(k.section, {}), key, v)
     if hinf:
         P[1][1] = max(P[1][1], 2.0 * P[0][1] ** 2 / P[0][0])
         out["hinf"] = {"g2": "e1", "P": P}

@@ -235,7 +235,9 @@ def tuned_toml(state: State, budget: int, command: str = "") -> str:
     base = base_config(setup)
     sections = variant_of(setup.start).sections(STUDY_SECTIONS)
     for name, keys in overrides(base, best.z).items():
-        sections.setdefault(name, {}).update(keys)
+        sec = sections.setdefault(name, {})
+        for key, v in keys.items():  # a law's own table keeps its other keys
+            sec[key] = {**sec.get(key, {}), **v} if isinstance(v, dict) else v
     g = setup.grid
     axes = ", ".join(f"{a} {min(v):.3g}-{max(v):.3g}" for a, v in g.axes)
     s = best.score

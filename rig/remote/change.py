@@ -68,13 +68,30 @@ def canonical(key: object) -> str:
 
 
 def value_of(cfg: Config, key: str) -> Any:
-    """The value of ``section.key`` in ``cfg`` (tuples as lists); ChangeRejected if unknown."""
+    """The value of ``section.key`` in ``cfg`` (tuples as lists; ``controller.options.KEY``:
+    a registered law's own setting); ChangeRejected if unknown."""
     section, name = split(key)
     data = getattr(cfg, section, None) if section in _sections() else None
-    if data is None or name not in {f.name for f in dataclasses.fields(data)}:
+    head, _, rest = name.partition(".")
+    if data is None or head not in {f.name for f in dataclasses.fields(data)}:
         raise ChangeRejected(f"{key!r}: no such key (section.key, e.g. controller.beta)")
-    v = getattr(data, name)
+    v = getattr(data, head)
+    if rest:  # controller.options.KEY: the law's own setting, its default if not written
+        from ecp210.control.registry import find
+
+        law = find(cfg.controller.type) if section == "controller" else None
+        own = law.options_of(data) if law is not None and law.options is not None else None
+        if own is None or rest not in {f.name for f in dataclasses.fields(own)}:
+            raise ChangeRejected(f"{key!r}: no such key (section.key, e.g. controller.beta)")
+        v = getattr(own, rest)
     return v.to_dict() if hasattr(v, "to_dict") else _thaw(v)
+
+
+def nested(name: str, value: Any) -> dict[str, Any]:
+    """``{"options": {"kp": v}}`` of ``("options.kp", v)``: a key of a section as the
+    overrides of :meth:`Config.with_overrides` take it."""
+    head, _, rest = name.partition(".")
+    return {head: nested(rest, value) if rest else value}
 
 
 def split(key: str) -> tuple[str, str]:
@@ -137,7 +154,9 @@ def prepare_change(cfg: Config, controller: Any, request: object, change_id: int
     over: dict[str, dict[str, Any]] = {}
     for key, value in values.items():
         section, name = split(key)
-        over.setdefault(section, {})[name] = value
+        head, part = next(iter(nested(name, value).items()))
+        sec = over.setdefault(section, {})
+        sec[head] = {**sec.get(head, {}), **part} if isinstance(part, dict) else part
     try:
         new = cfg.with_overrides(**over)
     except ConfigError as exc:
