@@ -7,9 +7,11 @@ paper (docs/design.md, "The paper, exactly") says so in its description.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NoReturn
 
+from ecp210.control.registry import registered
 from ecp210.errors import ConfigError
 from ecp210.settings import (
     Check,
@@ -26,9 +28,6 @@ from ecp210.settings import (
     rule,
     vector,
 )
-
-CONTROLLERS = ("smc-hinf", "hinf", "smc", "pi", "pd1", "pid1", "pd2", "place", "lqr")
-"""The built-in laws; ``python:package.module:Class`` names a user class instead."""
 
 PYTHON_PREFIX = "python:"
 
@@ -51,16 +50,46 @@ def python_class() -> Check:
                                  "pattern": f"^python:{ident}(\\.{ident})*:{ident}$"})
 
 
+class Table(dict[str, Any]):
+    """An immutable, hashable TOML table (a frozen settings object may hold it)."""
+
+    def _frozen(self, *args: Any, **kwargs: Any) -> NoReturn:
+        raise TypeError("a settings table is immutable; use with_overrides")
+
+    __setitem__ = __delitem__ = clear = pop = popitem = setdefault = update = _frozen
+
+    def __hash__(self) -> int:  # type: ignore[override]
+        return hash(tuple(sorted((k, repr(v)) for k, v in self.items())))
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (Table, (dict(self),))
+
+
+def table() -> Check:
+    """A TOML table of scalar values or lists (a registered law's own settings, checked by
+    its ``Law.options``)."""
+
+    def check(v: Any) -> str | None:
+        ok = isinstance(v, Mapping) and all(
+            isinstance(k, str) and isinstance(x, int | float | str | bool | list | tuple)
+            for k, x in v.items())
+        return None if ok else "a table of numbers, strings, booleans or lists"
+
+    return check
+
+
 @dataclass(frozen=True)
 class ControllerSettings(Settings):
     """Section ``[controller]``: which law, its gains (§6) and the setpoint."""
 
     type: str = param(
-        "smc-hinf", either(choice(*CONTROLLERS), python_class()),
-        "control law: the paper's 'smc-hinf', 'hinf', 'smc'; the classical 'pi' (PI on x2), "
+        "smc-hinf", either(registered(), python_class()),
+        "control law, a registered one (ecp210.control.registry): the paper's 'smc-hinf', "
+        "'hinf', 'smc'; the classical 'pi' (PI on x2), "
         "'pd1' / 'pid1' (collocated PD / PID on cart 1, to x1d), 'pd2' (non-collocated PD on "
         "cart 2), 'place' / 'lqr' (full-state feedback on the engaged-spring linearisation, "
-        "with the estimator of sf_estimator); or 'python:package.module:Class', a user "
+        "with the estimator of sf_estimator), a lab's own law registered in the entry-point "
+        "group 'ecp210.controller'; or 'python:package.module:Class', a user "
         "controller class (the interface of ecp210.run(controller=...)), built with no "
         "arguments or with config=<the Config> when its constructor takes it")
     x2d: float = param(0.02, real(-0.05, 0.05), "cart-2 setpoint (paper: 2.0 cm)", "m")
@@ -170,6 +199,15 @@ class ControllerSettings(Settings):
                                "sf_estimator = 'kalman': variance of each encoder reading "
                                "(one count of 226 000 /m: 1.6e-12 m² of quantisation)", "m²")
     sf_umax: float = param(5.0, positive(), "place / lqr output limit", "N")
+    options: Mapping[str, Any] = param(
+        Table(), table(),
+        "[controller.options]: the settings of a registered law of its own (a lab's law: "
+        "its Law.options declares the keys, their checks and units); empty for the built-in "
+        "laws")
+
+    def validate(self) -> None:
+        if not isinstance(self.options, Table):
+            object.__setattr__(self, "options", Table(self.options))
 
 
 @dataclass(frozen=True)

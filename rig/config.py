@@ -18,8 +18,8 @@ from typing import Any
 
 from ecp210 import schema
 from ecp210.control.model import Mechanics, x1d_from_x2d
-from ecp210.control.reaching import sliding_condition
 from ecp210.control.reference import Reference, check_reference, reference_from_settings
+from ecp210.control.registry import find
 from ecp210.control.settings import (
     ControllerSettings,
     HinfSettings,
@@ -31,9 +31,6 @@ from ecp210.errors import ConfigError
 from ecp210.rig.settings import LogSettings, LoopSettings, SafetySettings, SweepSettings
 from ecp210.settings import Settings, from_mapping
 from ecp210.sim.settings import PlantSettings
-
-SLIDING_LAWS = ("smc-hinf", "smc")
-"""Controller types whose discontinuous term must satisfy (18)."""
 
 CONFIG_DIR = Path(__file__).parent / "configs"
 """Configurations shipped with the package (copies of the repository's ``configs/``)."""
@@ -57,8 +54,9 @@ class Config(Settings):
 
     def validate(self) -> None:
         """Checks across sections: the setpoint (or every segment of the reference profile,
-        its speed and acceleration) inside the travel window, and (18) for the sliding laws
-        unless ``[controller] sliding_check = "warn"``."""
+        its speed and acceleration) inside the travel window, and the law's design condition
+        (``Law.design``: (18) for the sliding laws) unless ``[controller] sliding_check =
+        "warn"``."""
         c, s = self.controller, self.safety
         if self.reference.profile.strip():
             r = self.reference
@@ -70,6 +68,11 @@ class Config(Settings):
                 raise ConfigError(f"[reference] profile = {r.profile!r}: {exc}") from None
         else:
             self.check_setpoint(c.x2d)
+        if law := find(c.type):
+            law.options_of(c)
+        elif c.options:
+            raise ConfigError(f"[controller.options]: type {c.type!r} is no registered law; "
+                              "only a registered law has settings of its own")
         if c.sliding_check == "refuse" and (why := self._sliding_violation()):
             raise ConfigError(f"[controller] beta = {c.beta!r}: {why}; set [controller] "
                               "sliding_check = \"warn\" to run it anyway")
@@ -97,14 +100,10 @@ class Config(Settings):
         return reference_from_settings(self.reference, self.controller.x2d, self.model)
 
     def _sliding_violation(self) -> str:
-        """What is wrong with (18) for a sliding law ('' when it holds or does not apply)."""
-        c, m = self.controller, self.model
-        if c.type not in SLIDING_LAWS:
-            return ""
-        cond = sliding_condition(beta=c.beta, delta0=c.delta0, fc1=m.fc1, m1=m.m1,
-                                 w1_bound=c.w1_bound)
-        return "" if cond.holds else (f"violates the sliding condition (18): beta must exceed "
-                                      f"(Fc1 + M)/m1 = {cond.bound:.4g} m/s²")
+        """What is wrong with the law's design condition, (18) for a sliding law ('' when it
+        holds or the law has none)."""
+        law = find(self.controller.type)
+        return law.design(self.controller, self.model) if law and law.design else ""
 
     def warnings(self) -> list[str]:
         """Conditions the configuration runs with on purpose, for the start line and the log."""
@@ -220,7 +219,8 @@ def dump_config(cfg: Settings | dict[str, Any], *, units: bool = False,
             lines.append(f"{k} = {toml_value(v)}" + (f"  # {note}" if note else ""))
         lines.append("")
         for k, v in subs:
-            table((*path, k), v)
+            if v:  # an empty table (a law with no [controller.options]) is no table
+                table((*path, k), v)
 
     for name, section in data.items():
         table((name,), section)

@@ -26,11 +26,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
+from ecp210.control.layout import SLIDING_LAW
+from ecp210.control.registry import find, laws, names
 from ecp210.errors import ConfigError
 from ecp210.rig.config import CONFIG_DIR, Config, load_config, resolve_path
 
 CONTROLLER_SECTIONS = ("controller", "observer", "hinf")
-"""What a controller variant may set."""
+"""What a controller variant may set in the experiment set (``paper``, ``compare``)."""
+STUDY_SECTIONS = ("plant", "model", "reference", "controller", "observer", "hinf", "loop",
+                  "safety")
+"""What a swept or tuned file sets (``experiment sweep --config``, ``tune --start``): every
+section but where a run goes (``[driver]``, ``[log]``: SIL, no log) and the grid (``[sweep]``,
+read by ``--grid FILE``)."""
 
 
 @dataclass(frozen=True)
@@ -64,11 +71,12 @@ class Variant:
     overrides: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     file: str = ""
 
-    def sections(self) -> dict[str, dict[str, Any]]:
-        """The overrides this variant applies, file first, then the explicit ones."""
+    def sections(self, which: Sequence[str] = CONTROLLER_SECTIONS) -> dict[str, dict[str, Any]]:
+        """The overrides this variant applies (of the sections ``which``), file first, then
+        the explicit ones."""
         out: dict[str, dict[str, Any]] = {}
         if self.file:
-            out = controller_sections(self.file)
+            out = controller_sections(self.file, which)
         for name, keys in self.overrides.items():
             out.setdefault(name, {}).update(keys)
         return out
@@ -78,13 +86,14 @@ class Variant:
         return cfg.with_overrides(**self.sections())
 
 
-def controller_sections(path: str | Path) -> dict[str, dict[str, Any]]:
-    """The ``[controller] [observer] [hinf]`` keys written in a TOML file (validated by
-    loading the whole file first)."""
+def controller_sections(path: str | Path, which: Sequence[str] = CONTROLLER_SECTIONS
+                        ) -> dict[str, dict[str, Any]]:
+    """The keys of the sections ``which`` (default ``[controller] [observer] [hinf]``)
+    written in a TOML file (validated by loading the whole file first)."""
     load_config(path)
     p = resolve_path(path)
     data = tomllib.loads(p.read_text(encoding="utf-8"))
-    return {s: dict(data[s]) for s in CONTROLLER_SECTIONS if s in data}
+    return {s: dict(data[s]) for s in which if s in data}
 
 
 PAPER_GEOMETRY = {"geometry": "plan"}
@@ -105,16 +114,26 @@ VARIANTS = {v.name: v for v in (
 )}
 """The controller variants of the experiment set, by name."""
 
+
+
+def law_variant(name: str) -> Variant:
+    """The registered law ``name`` as a variant: ``[controller] type`` = it, the rest the
+    experiment's."""
+    law = find(name)
+    if law is None:
+        raise ConfigError(f"variant {name!r}: no registered law of that name")
+    return Variant(law.name, law.doc, {"controller": {"type": law.name}})
+
+
 CLASSICAL = {v.name: v for v in (
-    Variant("pd1", "collocated PD on cart 1", {"controller": {"type": "pd1"}}),
-    Variant("pid1", "collocated PID on cart 1", {"controller": {"type": "pid1"}}),
-    Variant("pd2", "non-collocated PD on cart 2", {"controller": {"type": "pd2"}}),
-    Variant("place", "pole placement + ∫e3, Kalman filter", {"controller": {"type": "place"}}),
-    Variant("lqr", "LQR + ∫e3, Kalman filter", {"controller": {"type": "lqr"}}),
+    *(law_variant(law.name) for law in laws()
+      if law.kernel != SLIDING_LAW and law.name not in VARIANTS),
     Variant("lqr-observer", "LQR + ∫e3, Luenberger observer",
             {"controller": {"type": "lqr", "sf_estimator": "observer"}}),
 )}
-"""The classical controllers of ``ecp210 experiment compare``, by name."""
+"""The classical controllers of ``ecp210 experiment compare``, by name: every registered law
+outside the sliding-mode kernel's family (whose laws are the variants above) but the PI
+baseline (``pi``, a variant above), then ``lqr`` with the Luenberger observer."""
 
 COMPARE = (VARIANTS["smc-hinf-printed"], VARIANTS["pi"], *CLASSICAL.values())
 """What ``ecp210 experiment compare`` runs by default: the paper's law as printed, the PI
@@ -122,21 +141,33 @@ baseline and the classical controllers."""
 
 
 def variant_of(spec: str) -> Variant:
-    """A variant by name, or ``FILE`` (a TOML file or shipped name: its controller sections)."""
+    """A variant by name, a registered law by its name (``[controller] type`` = it, the rest
+    the experiment's), or ``FILE`` (a TOML file or shipped name: its controller sections)."""
     known = {**VARIANTS, **CLASSICAL}
     if spec in known:
         return known[spec]
+    if find(spec):
+        return law_variant(spec)
     try:
         p = resolve_path(spec)
     except ConfigError:
-        raise ConfigError(f"variant {spec!r}: not one of {', '.join(known)} and not a "
-                          "config file") from None
+        raise ConfigError(f"variant {spec!r}: not one of {', '.join(known)}, not a registered "
+                          f"law ({', '.join(names())}) and not a config file") from None
     return Variant(p.stem, f"controller sections of {p}", file=str(p))
 
 
 def experiment_config(experiment: Experiment, variant: Variant, duration: float) -> Config:
     """The configuration of one run: experiment, then variant, then the duration."""
     cfg = variant.apply(load_config(experiment.path))
+    return cfg.with_overrides(loop={"duration": duration}, log={"out": ""})
+
+
+def study_config(variant: Variant, duration: float) -> Config:
+    """The configuration a sweep or a tuning of ``variant`` runs: the nominal experiment with
+    every section the variant's file writes (:data:`STUDY_SECTIONS`: its ``[plant]`` is the
+    grid's base, its ``[model]`` the controller's, its ``[reference]`` followed in every
+    scenario), ``duration`` long."""
+    cfg = load_config(EXPERIMENTS[0].path).with_overrides(**variant.sections(STUDY_SECTIONS))
     return cfg.with_overrides(loop={"duration": duration}, log={"out": ""})
 
 

@@ -2,7 +2,7 @@
 
 A request ``{"controller.beta": 0.5, "reference.x2d": 0.01}`` becomes a :class:`Change` on the
 control server's thread: the keys must be in :func:`live_keys` (the running law's gains of
-:data:`~ecp210.control.controllers.LIVE_GAINS`, the setpoint, the safety limits), the new
+``Law.live`` of :mod:`ecp210.control.registry`, the setpoint, the safety limits), the new
 configuration is built through :meth:`Config.with_overrides` -- exactly the checks of the file,
 cross-section ones included (the setpoint and its x1d inside the travel window, the sliding
 condition (18)) -- a safety limit may only become tighter, and the controller builds its part
@@ -40,19 +40,17 @@ MAX_KEYS = 64
 """Keys in one request at most."""
 
 
-I3_KEYS = ("ki3", "i3_zone", "i3_vmax")
-
-
 def live_keys(cfg: Config, controller: Any = None) -> tuple[str, ...]:
     """Every key a run of ``cfg`` takes while it runs (canonical names): the safety limits,
-    and for a built-in law (``controller``, when given, must be one: a user's object has no
-    ``prepare``) the setpoint and its gains (the q3 integral's only while ``[hinf]`` is
-    enabled, as u∞ carries it)."""
-    from ecp210.control.controllers import LIVE_GAINS
+    and for a registered law (``controller``, when given, must be one: a user's object has no
+    ``prepare``) the setpoint and its live gains (``Law.live``; those of ``Law.hinf_keys``,
+    the q3 integral's, only while ``[hinf]`` is enabled, as u∞ carries it)."""
+    from ecp210.control.registry import find
 
-    kind = cfg.controller.type
-    builtin = kind in LIVE_GAINS and (controller is None or hasattr(controller, "prepare"))
-    gains = [g for g in LIVE_GAINS.get(kind, ()) if cfg.hinf.enabled or g not in I3_KEYS]
+    law = find(cfg.controller.type)
+    builtin = law is not None and (controller is None or hasattr(controller, "prepare"))
+    live, via_hinf = (law.live, law.hinf_keys) if law else ((), ())
+    gains = [g for g in live if cfg.hinf.enabled or g not in via_hinf]
     own = ((SETPOINT, *(f"controller.{g}" for g in gains)) if builtin else ())
     return own + tuple(f"safety.{k}" for k in SAFETY_TIGHTER)
 
@@ -70,13 +68,30 @@ def canonical(key: object) -> str:
 
 
 def value_of(cfg: Config, key: str) -> Any:
-    """The value of ``section.key`` in ``cfg`` (tuples as lists); ChangeRejected if unknown."""
+    """The value of ``section.key`` in ``cfg`` (tuples as lists; ``controller.options.KEY``:
+    a registered law's own setting); ChangeRejected if unknown."""
     section, name = split(key)
     data = getattr(cfg, section, None) if section in _sections() else None
-    if data is None or name not in {f.name for f in dataclasses.fields(data)}:
+    head, _, rest = name.partition(".")
+    if data is None or head not in {f.name for f in dataclasses.fields(data)}:
         raise ChangeRejected(f"{key!r}: no such key (section.key, e.g. controller.beta)")
-    v = getattr(data, name)
+    v = getattr(data, head)
+    if rest:  # controller.options.KEY: the law's own setting, its default if not written
+        from ecp210.control.registry import find
+
+        law = find(cfg.controller.type) if section == "controller" else None
+        own = law.options_of(data) if law is not None and law.options is not None else None
+        if own is None or rest not in {f.name for f in dataclasses.fields(own)}:
+            raise ChangeRejected(f"{key!r}: no such key (section.key, e.g. controller.beta)")
+        v = getattr(own, rest)
     return v.to_dict() if hasattr(v, "to_dict") else _thaw(v)
+
+
+def nested(name: str, value: Any) -> dict[str, Any]:
+    """``{"options": {"kp": v}}`` of ``("options.kp", v)``: a key of a section as the
+    overrides of :meth:`Config.with_overrides` take it."""
+    head, _, rest = name.partition(".")
+    return {head: nested(rest, value) if rest else value}
 
 
 def split(key: str) -> tuple[str, str]:
@@ -139,7 +154,9 @@ def prepare_change(cfg: Config, controller: Any, request: object, change_id: int
     over: dict[str, dict[str, Any]] = {}
     for key, value in values.items():
         section, name = split(key)
-        over.setdefault(section, {})[name] = value
+        head, part = next(iter(nested(name, value).items()))
+        sec = over.setdefault(section, {})
+        sec[head] = {**sec.get(head, {}), **part} if isinstance(part, dict) else part
     try:
         new = cfg.with_overrides(**over)
     except ConfigError as exc:
