@@ -31,6 +31,29 @@ CONTROLLERS = ("smc-hinf", "hinf", "smc", "pi", "pd1", "pid1", "pd2", "place", "
 
 PYTHON_PREFIX = "python:"
 
+# Upper bounds of the gains (docs/live.md, "Bounds"): past them a law only saturates the force
+# or asks for more than a 1 kHz loop resolves; the same in a file and in a live change.
+FORCE_MAX = 100.0
+"""N: an output limit (10x the rig's 10 N; [safety] force_limit clamps below it anyway)."""
+BETA_MAX = 100.0
+"""m/s²: m1 β of (15) is 100 N at m1 = 1 kg, 10x the force limit: more only saturates."""
+RATE_MAX = 1000.0
+"""1/s: a surface gain λ of (14)/(15) past the loop rate is not resolved at 1 kHz."""
+KI3_MAX = 1e4
+"""1/s³: the q3 integral then grows at most 0.03 m/s² a tick at |q3| = i3_zone = 3 mm."""
+TRAVEL = 0.1
+"""m: the travel window of the setpoint ([-0.05, 0.05])."""
+KP_MAX = 1e6
+"""N/m: 10 N at 10 µm (about two encoder counts): past it one count of error saturates."""
+KI_MAX = 1e7
+"""N/(m s): one count of error (4.4 µm) then integrates 0.044 N a tick."""
+KD_MAX = 1e4
+"""N s/m: 10 N at 1 mm/s of observed velocity."""
+POLE_MAX = 1e4
+"""rad/s: a pole 10x the loop rate (exp(p T) < 5e-5: already a deadbeat pole)."""
+WEIGHT_MAX = 1e12
+"""LQR weights: 1e12 spans every useful Q/R ratio; past it the Riccati solution loses precision."""
+
 
 def python_class() -> Check:
     """``python:package.module:Class`` (a user controller class, imported by the session)."""
@@ -61,13 +84,13 @@ class ControllerSettings(Settings):
         "controller class (the interface of ecp210.run(controller=...)), built with no "
         "arguments or with config=<the Config> when its constructor takes it")
     x2d: float = param(0.02, real(-0.05, 0.05), "cart-2 setpoint (paper: 2.0 cm)", "m")
-    beta: float = param(0.35, positive(),
+    beta: float = param(0.35, positive(BETA_MAX),
                         "discontinuous gain β of (15); multiplied by m1 in (15), so an "
                         "acceleration (§6 prints 'N', the same number for m1 = 1 kg)", "m/s²")
-    lam: float = param(0.05, nonneg(), "surface gain λ of (15)", "1/s")
+    lam: float = param(0.05, nonneg(RATE_MAX), "surface gain λ of (15)", "1/s")
     delta0: float = param(0.1, real(0.0, 1.0, lo_open=True), "reaching law δ0 of (16), in (0, 1]")
-    alpha: float = param(10.0, positive(), "reaching law α of (16)")
-    p: float = param(10.0, positive(), "reaching law exponent p of (16)")
+    alpha: float = param(10.0, positive(1e12), "reaching law α of (16)")
+    p: float = param(10.0, positive(100.0), "reaching law exponent p of (16)")
     s0: str = param("paper-literal", choice("paper-literal", "zero"),
                     "surface integrator start at activation: 'paper-literal' sets the ∫q1 "
                     "state so that s(0) = 0 as §6 states; 'zero' starts both integrals of (14) "
@@ -79,14 +102,14 @@ class ControllerSettings(Settings):
         "beta violating the sliding condition (18) for the model (smc-hinf, smc): 'refuse' the "
         "configuration (exit 2), or 'warn' in the start line and the log and run it on purpose")
     ki3: float = param(
-        0.0, nonneg(),
+        0.0, nonneg(KI3_MAX),
         "integral action on q3, beyond the paper (configs/robust.toml): u∞ of (42) gets "
         "−ki3 ∫ q3 dt, the integral running only while |q3| < i3_zone and |q̂4| < i3_vmax; it "
         "removes the stall "
         "of cart 2 in the backlash/stiction equilibrium set (design.md #7). 0 = the paper",
         "1/s³")
-    i3_zone: float = param(0.003, positive(), "|q3| below which the ki3 integral runs", "m")
-    i3_vmax: float = param(1.0, positive(),
+    i3_zone: float = param(0.003, positive(TRAVEL), "|q3| below which the ki3 integral runs", "m")
+    i3_vmax: float = param(1.0, positive(10.0),
                            "the ki3 integral runs only while |q̂4| < i3_vmax (cart 2 at rest: "
                            "it then pushes only against stiction, no wind-up while cart 2 "
                            "moves); 1 m/s = no condition", "m/s")
@@ -103,41 +126,41 @@ class ControllerSettings(Settings):
         "the measured settling time of (44) from q̂(0) = 0 (0.21 s) plus margin; with 0 and "
         "q̂(0) = 0 the law acts on a wrong q̂2 and x2 stops ~1 mm off (tests/test_closed_loop.py)",
         "s")
-    pi_kp: float = param(150.0, nonneg(),
+    pi_kp: float = param(150.0, nonneg(KP_MAX),
                          "PI baseline proportional gain on the x2 error; with the carts engaged "
                          "(1.6 kg, 27 kg/s) 150 N/m gives ζ ≈ 0.87, ωn ≈ 9.7 rad/s", "N/m")
-    pi_ki: float = param(120.0, nonneg(),
+    pi_ki: float = param(120.0, nonneg(KI_MAX),
                          "PI baseline integral gain; tuned on configs/paper.toml (grid kp 30-800, "
                          "ki 20-400): settles in 3.5 s, 2 mm overshoot, steady error < 0.01 mm "
                          "(the integral breaks the stiction the paper's law leaves)", "N/(m s)")
-    pi_umax: float = param(5.0, positive(), "PI baseline output limit (anti-windup: no "
+    pi_umax: float = param(5.0, positive(FORCE_MAX), "PI baseline output limit (anti-windup: no "
                            "integration while saturated in the error's direction)", "N")
-    pd1_kp: float = param(400.0, nonneg(),
+    pd1_kp: float = param(400.0, nonneg(KP_MAX),
                           "pd1 / pid1: proportional gain on the cart-1 error x1d − x1 "
                           "(collocated; x1d = x2d + c/2 by (9)/(10))", "N/m")
-    pd1_kd: float = param(20.0, nonneg(),
+    pd1_kd: float = param(20.0, nonneg(KD_MAX),
                           "pd1 / pid1: derivative gain on the observed cart-1 velocity q̂2 "
                           "of (44)", "N s/m")
-    pid1_ki: float = param(400.0, nonneg(),
+    pid1_ki: float = param(400.0, nonneg(KI_MAX),
                            "pid1: integral gain on the cart-1 error (anti-windup as pi_umax)",
                            "N/(m s)")
-    pd2_kp: float = param(150.0, nonneg(),
+    pd2_kp: float = param(150.0, nonneg(KP_MAX),
                           "pd2: proportional gain on the cart-2 error x2d − x2 (non-collocated)",
                           "N/m")
-    pd2_kd: float = param(5.0, nonneg(),
+    pd2_kd: float = param(5.0, nonneg(KD_MAX),
                           "pd2: derivative gain on the observed cart-2 velocity q̂4 of (44)",
                           "N s/m")
-    pd_umax: float = param(5.0, positive(), "pd1 / pid1 / pd2 output limit", "N")
+    pd_umax: float = param(5.0, positive(FORCE_MAX), "pd1 / pid1 / pd2 output limit", "N")
     place_poles: tuple[float, ...] = param(
-        (-8.0, -10.0, -12.0, -20.0, -25.0), vector(5, hi=0.0),
+        (-8.0, -10.0, -12.0, -20.0, -25.0), vector(5, lo=-POLE_MAX, hi=0.0),
         "place: continuous closed-loop poles of the engaged-spring linearisation augmented "
         "with ∫(x2 − x2d) dt (five reals < 0; mapped to exp(p T))", "rad/s")
     lqr_q: tuple[float, ...] = param(
-        (0.0, 0.0, 1e5, 0.0, 1e6), vector(5, lo=0.0),
+        (0.0, 0.0, 1e5, 0.0, 1e6), vector(5, lo=0.0, hi=WEIGHT_MAX),
         "lqr: diagonal state weights on (x1 − x1d, ẋ1, x2 − x2d, ẋ2, ∫(x2 − x2d) dt); the "
         "last must be > 0. Picked on configs/paper.toml from three candidates "
         "(docs/report.md, 'Classical controllers')", "1/m², s²/m², 1/(m s)²")
-    lqr_r: float = param(1.0, positive(), "lqr: weight on u²", "1/N²")
+    lqr_r: float = param(1.0, real(1.0 / WEIGHT_MAX, WEIGHT_MAX), "lqr: weight on u²", "1/N²")
     sf_estimator: str = param(
         "kalman", choice("observer", "kalman"),
         "place / lqr state estimate from the two encoders: 'observer' = Luenberger with "
@@ -151,7 +174,7 @@ class ControllerSettings(Settings):
     kf_position: float = param(1e-10, positive(),
                                "sf_estimator = 'kalman': variance of each encoder reading "
                                "(one count of 226 000 /m: 1.6e-12 m² of quantisation)", "m²")
-    sf_umax: float = param(5.0, positive(), "place / lqr output limit", "N")
+    sf_umax: float = param(5.0, positive(FORCE_MAX), "place / lqr output limit", "N")
 
 
 @dataclass(frozen=True)

@@ -56,14 +56,14 @@ def real(lo: float = -math.inf, hi: float = math.inf, *, lo_open: bool = False,
     return check
 
 
-def positive() -> Check:
-    """A finite number > 0."""
-    return real(0.0, lo_open=True)
+def positive(hi: float = math.inf) -> Check:
+    """A finite number > 0 (and <= ``hi``)."""
+    return real(0.0, hi, lo_open=True)
 
 
-def nonneg() -> Check:
-    """A finite number >= 0."""
-    return real(0.0)
+def nonneg(hi: float = math.inf) -> Check:
+    """A finite number >= 0 (and <= ``hi``)."""
+    return real(0.0, hi)
 
 
 def integer(lo: int | None = None, hi: int | None = None) -> Check:

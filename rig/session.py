@@ -370,21 +370,25 @@ def run(config: Config | str | Path, *, controller: Any = None, driver: Driver |
         out: str | Path | None = None, duration: float | None = None,
         overwrite: bool | None = None, meta: Mapping[str, Any] | None = None,
         live: Live | None = None, handle_signals: bool = True,
-        control: str | None = None) -> RunResult:
+        control: str | None = None, control_token: str | None = None) -> RunResult:
     """Build one run (:func:`build`) and run it; the public :func:`ecp210.run`.
 
     ``out``: the MCAP log (default ``[log] out``; ``""`` for none); ``control``: serve live
     changes on this address while it runs (a Unix socket path or ``tcp://127.0.0.1:PORT``,
-    docs/live.md). Returns the :class:`~ecp210.rig.loop.RunResult` (exit code, message, ticks,
-    counters).
+    docs/live.md), a TCP one with ``control_token`` (default: a new one, written to the token
+    file beside the log, ``RUN.mcap.token``). Returns the :class:`~ecp210.rig.loop.RunResult`
+    (exit code, message, ticks, counters).
     """
     if control is None:
         session = build(config, controller=controller, driver=driver, out=out,
                         duration=duration, overwrite=overwrite, meta=meta)
         return session.run(live=live, handle_signals=handle_signals)
+    from ecp210.rig.remote.auth import token_path
     from ecp210.rig.remote.server import ControlServer
 
-    with ControlServer(control) as server:  # listening before the driver opens
+    log = as_config(config).log.out if out is None else str(out)
+    with ControlServer(control, token=control_token,  # listening before the driver opens
+                       token_file=token_path(log) if log else None) as server:
         session = build(config, controller=controller, driver=driver, out=out,
                         duration=duration, overwrite=overwrite, meta=meta)
         return session.run(live=live, handle_signals=handle_signals,

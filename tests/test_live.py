@@ -48,7 +48,6 @@ def test_addresses_are_loopback_unless_allowed() -> None:
     (b"\xff\xfe garbage", "not UTF-8"),
     (b"{\"op\": \"set\", \"set\": {\"controller.beta\": 0.5", "not JSON"),
     (b"hello", "not JSON"),
-    (b"[1, 2]", "must be a JSON object"),
     (b"{\"op\": \"set\", \"set\": {\"controller.beta\": NaN}}", "not JSON"),
     (b"[" * 100_000, "not JSON"),
 ])
@@ -88,7 +87,7 @@ def test_a_group_is_validated_and_built() -> None:
 
 
 @pytest.mark.parametrize(("request_", "why"), [
-    ({"controller.beta": -1}, r"beta = -1: must be a finite number > 0"),
+    ({"controller.beta": -1}, r"beta = -1: must be a finite number in \(0, 100\]"),
     ({"controller.beta": "fast"}, "beta = 'fast'"),
     ({"controller.beta": 0.05}, r"sliding condition \(18\)"),
     ({"reference.x2d": 0.2}, r"x2d = 0.2: must be a finite number in \[-0.05, 0.05\]"),
@@ -285,12 +284,13 @@ def test_a_tcp_socket_without_a_loop_answers_and_queues(tmp_path: Path) -> None:
     address = f"tcp://127.0.0.1:{port}"
     with ControlServer(address, ack_timeout=0.2) as server:
         queue = server.serve(session)
-        with ecp210.connect(address) as rig:
+        with ecp210.connect(address, token=server.token) as rig:
             assert rig.get("reference.x2d", "loop.rate") == {"reference.x2d": 0.02,
                                                              "loop.rate": 1000.0}
             reply = rig.set(reference__x2d=0.03)
             assert reply["applied"] is False and "queued" in reply["note"]
-            assert rig.request({"op": "jump"})["error"] == "op 'jump': must be 'set' or 'get'"
+            assert rig.request({"op": "jump"})["error"] == ("op 'jump': must be 'set', 'get' or "
+                                                            "'auth'")
             with pytest.raises(ChangeRejected, match="cannot be raised"):
                 rig.set({"safety.force_limit": 11.0})
         (change,) = queue.inbox
@@ -300,8 +300,9 @@ def test_a_tcp_socket_without_a_loop_answers_and_queues(tmp_path: Path) -> None:
             raw.sendall(b"\x00\x01\x02\n")
             assert json.loads(raw.recv(4096)) == {
                 "ok": False, "error": "request is not JSON (one JSON object per line)"}
-    assert server.summary() == (f"control {address}: 5 requests, 1 changes accepted, "
-                                "1 rejected, 2 malformed, 0 connections refused")
+    assert server.summary() == (f"control {address}: 6 requests, 1 changes accepted, "
+                                "1 rejected, 2 malformed, 0 connections refused, "
+                                "0 unauthenticated")
 
 
 def test_a_state_feedback_gain_is_designed_again_and_the_estimate_stays() -> None:

@@ -101,7 +101,7 @@ def test_a_change_lands_at_one_tick_and_the_cart_follows(tmp_path: Path,
     result = ecp210.run(realtime(tmp_path, "robust"), control=sock, out=out, duration=7.0)
     th.join(10)
     assert result.exit_code == 0, result.message
-    assert "beta = -1.0: must be a finite number > 0" in replies["rejected"]
+    assert "beta = -1.0: must be a finite number in (0, 100]" in replies["rejected"]
     reply = replies["set"]
     assert reply["applied"] and reply["values"] == {"reference.x2d": 0.03,
                                                     "controller.beta": 0.5}
@@ -254,15 +254,17 @@ def flood(sock: str, rng: random.Random) -> dict[str, int]:
         raise AssertionError("the control socket served no connection for 2 s")
 
     def ask(s: socket.socket, line: bytes) -> None:
+        """One line on a connection of its own (a line that is not JSON closes it)."""
         s.sendall(line + b"\n")
-        reply = json.loads(s.makefile("rb").readline())
-        sent["errors"] += (reply["ok"] is False and bool(reply["error"]))
+        reply = json.loads(s.makefile("rb").readline())  # a JSON-RPC batch: a list of errors
+        sent["errors"] += all(r.get("error") for r in (reply if isinstance(reply, list)
+                                                        else [reply]))
 
-    with served() as s:
-        for _ in range(300):
-            junk = bytes(rng.randrange(256) for _ in range(rng.randrange(1, 200)))
+    for _ in range(300):
+        junk = bytes(rng.randrange(256) for _ in range(rng.randrange(1, 200)))
+        with served() as s:
             ask(s, junk.replace(b"\n", b" "))
-            sent["garbage"] += 1
+        sent["garbage"] += 1
     for _ in range(150):
         with conn() as s, contextlib.suppress(OSError):  # refused: 16 connections still open
             s.sendall(b'{"op": "set", "set": {"contr')
@@ -279,10 +281,10 @@ def flood(sock: str, rng: random.Random) -> dict[str, int]:
             except OSError:
                 pass  # closed by the server before all of it was sent
         sent["huge"] += 1
-    with served() as s:
-        for i in range(200):
+    for i in range(200):
+        with served() as s:
             ask(s, bad_json[i % len(bad_json)])
-            sent["bad-json"] += 1
+        sent["bad-json"] += 1
     with served() as s:  # 80 requests in one write, replies never read
         s.sendall(b"\x00garbage\n" * 80)
         sent["pipelined"] += 80

@@ -5,7 +5,8 @@ option is a key of the configuration and goes through ``Config.with_overrides`` 
 the file). ``--lockstep`` / ``--realtime`` override ``[loop] clock``; ``auto`` is lockstep for
 ``sim://`` and real time for every other driver. ``--control ADDR`` takes live changes while
 the loop runs (``ecp210 set``, ``ecp210 get``; docs/live.md); only loopback unless
-``--control-remote``.
+``--control-remote``; a TCP socket takes the run's token, printed at the start and written
+(mode 0600) to FILE.mcap.token beside the log.
 """
 
 from __future__ import annotations
@@ -56,8 +57,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "while the loop runs: a Unix socket path or tcp://127.0.0.1:PORT "
                         "(docs/live.md)")
     p.add_argument("--control-remote", action="store_true",
-                   help="let --control listen on a host that is not loopback (anyone who "
-                        "reaches it can change gains and the setpoint)")
+                   help="let a tcp:// --control listen on a host that is not loopback (whoever "
+                        "reaches it and has the run's token can change gains and the setpoint)")
     p.add_argument("--require-rt", action="store_true",
                    help="fail unless every real-time knob is applied")
     p.add_argument("--json", action="store_true",
@@ -98,12 +99,16 @@ def overrides(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
 def main(args: argparse.Namespace) -> int:
     from ecp210.rig.config import load_config
     from ecp210.rig.lab.progress import LiveStatus
+    from ecp210.rig.remote.auth import token_path
     from ecp210.rig.remote.server import ControlServer
     from ecp210.rig.session import build
 
     cfg = load_config(args.config).with_overrides(**overrides(args))
-    server = (ControlServer(args.control, allow_remote=args.control_remote)
+    server = (ControlServer(args.control, allow_remote=args.control_remote,
+                            token_file=token_path(cfg.log.out) if cfg.log.out else None)
               if args.control else None)  # listening (or refused) before the driver opens
+    if server is not None and (line := server.announce()) is not None:
+        print(line, file=sys.stderr, flush=True)
     try:
         session = build(cfg)
         changes = server.serve(session) if server is not None else None

@@ -13,17 +13,15 @@ import sys
 from typing import Any
 
 from ecp210.errors import ChangeRejected
+from ecp210.rig.cli.controlargs import add_control_arguments, connect_to
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("set", help="change live keys of a running loop (ecp210 run --control)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--control", required=True, metavar="ADDR",
-                   help="the run's control socket: a Unix socket path or tcp://127.0.0.1:PORT")
+    add_control_arguments(p)
     p.add_argument("assignments", nargs="+", metavar="KEY=VALUE",
                    help="e.g. controller.beta=0.5 reference.x2d=0.01")
-    p.add_argument("--timeout", type=float, default=5.0, metavar="S",
-                   help="seconds to wait for the reply (default 5)")
     p.set_defaults(func=main)
 
 
@@ -48,11 +46,9 @@ def parse_assignments(items: list[str]) -> dict[str, Any]:
 
 
 def main(args: argparse.Namespace) -> int:
-    from ecp210.rig.remote.client import connect
-
     try:
         change = parse_assignments(args.assignments)
-        with connect(args.control, timeout=args.timeout) as rig:
+        with connect_to(args) as rig:
             reply = rig.set(change)
     except ChangeRejected as exc:
         print(f"ecp210: rejected: {exc}", file=sys.stderr)

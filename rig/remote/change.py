@@ -5,7 +5,8 @@ control server's thread: the keys must be in :func:`live_keys` (the running law'
 :data:`~ecp210.control.controllers.LIVE_GAINS`, the setpoint, the safety limits), the new
 configuration is built through :meth:`Config.with_overrides` -- exactly the checks of the file,
 cross-section ones included (the setpoint and its x1d inside the travel window, the sliding
-condition (18)) -- a safety limit may only become tighter, and the controller builds its part
+condition (18), the gains' upper bounds) -- a gain moves at most :data:`LIVE_FACTOR` times per
+change, a safety limit may only become tighter, and the controller builds its part
 (:meth:`prepare`) there and then. The loop takes the finished, immutable change from a
 :class:`ChangeQueue` at a tick boundary and applies the whole group at once.
 """
@@ -38,6 +39,10 @@ SAFETY_TIGHTER: dict[str, int] = {
 
 MAX_KEYS = 64
 """Keys in one request at most."""
+
+LIVE_FACTOR = 10.0
+"""The step limit of a live change: a nonzero gain (each element of a list) moves at most this
+factor up or down in one change, keeping its sign; from or to 0 only its bounds apply."""
 
 
 I3_KEYS = ("ki3", "i3_zone", "i3_vmax")
@@ -149,6 +154,8 @@ def prepare_change(cfg: Config, controller: Any, request: object, change_id: int
         section, _, name = key.partition(".")
         if section == "safety":
             _tighter(name, was[key], getattr(new.safety, name))
+        elif key != SETPOINT:
+            _step(key, was[key], value_of(new, key))
     x2d = new.controller.x2d if SETPOINT in values else None
     apply = None
     try:
@@ -171,6 +178,14 @@ def _tighter(name: str, old: float, new: float) -> None:
         word = "raised" if way < 0 else "lowered"
         raise ChangeRejected(f"safety.{name} = {new!r}: a running loop's limits only get "
                              f"tighter; it cannot be {word} past {old!r}")
+
+
+def _step(key: str, old: Any, new: Any) -> None:
+    pairs = zip(old, new, strict=True) if isinstance(old, list) else ((old, new),)
+    for a, b in pairs:
+        if a and b and not (a * b > 0 and abs(a) / LIVE_FACTOR <= abs(b) <= abs(a) * LIVE_FACTOR):
+            raise ChangeRejected(f"{key} = {new!r}: a live change moves a gain at most "
+                                 f"{LIVE_FACTOR:g}x from its value {old!r} (set it in steps)")
 
 
 class ChangeQueue:

@@ -7,17 +7,27 @@ the loop's :class:`~ecp210.rig.remote.change.ChangeQueue`; it answers once the l
 applied it (the tick and time), or says it is still queued after ``ack_timeout``. The tick
 never waits on this thread: it only tests the queue.
 
-Hostile input costs the loop nothing but this thread's time: bytes that are not a JSON object
-are answered with the reason; a line past :data:`~ecp210.rig.remote.wire.MAX_LINE` bytes, a
-client that does not read its replies, or one idle for ``idle`` seconds is disconnected; past
-``max_clients`` connections a new one is closed at once. Rejected changes are ``set-rejected``
-events; the counts of requests and malformed lines are one ``control`` event before the
-loop's ``stop``.
+Who may talk to it (:mod:`~ecp210.rig.remote.auth`): on TCP, a connection does nothing but
+``auth`` until it has sent the run's token; a wrong token or any other request first is
+answered and the connection closed. A Unix socket's peer must be the run's user or root.
+Requests are the native ``{"op": ...}`` objects or JSON-RPC 2.0 (:mod:`.jsonrpc`).
+
+Hostile input costs the loop nothing but this thread's time: a line that is not JSON (an HTTP
+request line, a header) is answered with the reason and the connection closed; JSON of the
+wrong shape is answered; a line past :data:`~ecp210.rig.remote.wire.MAX_LINE` bytes, a client
+that does not read its replies, one idle for ``idle`` seconds, or one that has not
+authenticated within ``auth_timeout`` seconds is disconnected. With ``max_clients``
+connections open, a new one takes the slot of the oldest that has not authenticated; when
+every slot is authenticated a new connection is closed at once, unless it is authenticated
+itself (a Unix peer), which takes the slot of the one idle longest. Rejected changes are
+``set-rejected`` events, refused credentials ``auth-refused`` events (the first
+:data:`AUTH_EVENTS`); the counts are one ``control`` event before the loop's ``stop``.
 """
 
 from __future__ import annotations
 
 import contextlib
+import hmac
 import os
 import selectors
 import socket
@@ -25,9 +35,12 @@ import stat
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from ecp210.errors import ChangeRejected, ConfigError
+from ecp210.rig.remote import jsonrpc
+from ecp210.rig.remote.auth import new_token, peer_allowed, write_token
 from ecp210.rig.remote.change import (
     ChangeQueue,
     config_keys,
@@ -35,14 +48,24 @@ from ecp210.rig.remote.change import (
     prepare_change,
     value_of,
 )
-from ecp210.rig.remote.wire import MAX_LINE, Address, decode, encode, parse_address
+from ecp210.rig.remote.wire import MAX_LINE, Address, Refusal, decode, encode, parse_address
 
 
 @dataclass
 class _Client:
     sock: socket.socket
+    authed: bool
     buf: bytearray = field(default_factory=bytearray)
+    born: float = field(default_factory=time.monotonic)
     seen: float = field(default_factory=time.monotonic)
+    """When it last made a request (bytes without one do not count)."""
+
+
+AUTH_EVENTS = 10
+"""``auth-refused`` events logged at most (the rest are counted)."""
+
+NOT_AUTHENTICATED = ('not authenticated: send {"op": "auth", "token": TOKEN} first (the run\'s '
+                     "token, in the file beside its log; docs/live.md); disconnected")
 
 
 REQUEST_GAP = 2e-4
@@ -56,10 +79,19 @@ class ControlServer:
     driver opens); :meth:`serve` starts the thread for a built session, :meth:`close` ends it."""
 
     def __init__(self, address: str, *, allow_remote: bool = False, ack_timeout: float = 2.0,
-                 max_clients: int = 16, idle: float = 30.0) -> None:
+                 max_clients: int = 16, idle: float = 30.0, auth_timeout: float = 5.0,
+                 token: str | None = None, token_file: Path | None = None) -> None:
         self.address: Address = parse_address(address, allow_remote=allow_remote)
+        if allow_remote and self.address.family != "tcp":
+            raise ConfigError(f"control address {self.address}: --control-remote is for a "
+                              "tcp://HOST:PORT address (a Unix socket is local)")
         self.ack_timeout, self.max_clients, self.idle = ack_timeout, max_clients, idle
+        self.auth_timeout = auth_timeout
         self.requests = self.malformed = self.rejected = self.accepted = self.refused = 0
+        self.unauthorized = 0
+        self.token = (token or new_token()) if self.address.family == "tcp" else None
+        """The run's token (TCP only): a client sends it before anything else."""
+        self.token_file = token_file if self.token is not None else None
         self.queue: ChangeQueue | None = None
         self._controller: Any = None
         self._telemetry: Any = None
@@ -70,6 +102,12 @@ class ControlServer:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._sock = self._listen()
+        if self.token_file is not None:
+            try:
+                write_token(self.token_file, str(self.address), self.token or "")
+            except ConfigError:
+                self._sock.close()
+                raise
 
     def _listen(self) -> socket.socket:
         a = self.address
@@ -101,8 +139,9 @@ class ControlServer:
         self._controller = session.controller
         self._telemetry = session.telemetry
         if self._telemetry is not None:
-            self._telemetry.event(0.0, "control", f"listening on {self.address}; live keys: "
-                                  f"{', '.join(live_keys(session.config, self._controller))}")
+            gate = "token required" if self.token is not None else "the run's user or root"
+            self._telemetry.event(0.0, "control", f"listening on {self.address} ({gate}); live "
+                                  f"keys: {', '.join(live_keys(session.config, self._controller))}")
         self._thread = threading.Thread(target=self._run, name="ecp210-control", daemon=True)
         self._thread.start()
         return self.queue
@@ -115,6 +154,9 @@ class ControlServer:
             self._thread = None
         with contextlib.suppress(OSError):
             self._sock.close()
+        if self.token_file is not None:
+            with contextlib.suppress(OSError):
+                self.token_file.unlink()
         if self.address.family == "unix":
             with contextlib.suppress(OSError):
                 os.unlink(self.address.path)
@@ -129,7 +171,16 @@ class ControlServer:
         """What the socket has seen (the ``control`` event before the loop's ``stop``)."""
         return (f"{self.address}: {self.requests} requests, {self.accepted} changes "
                 f"accepted, {self.rejected} rejected, {self.malformed} malformed, "
-                f"{self.refused} connections refused")
+                f"{self.refused} connections refused, {self.unauthorized} unauthenticated")
+
+    def announce(self) -> str | None:
+        """The line the run prints at its start for a TCP socket: where, the token, its file."""
+        if self.token is None:
+            return None
+        where = (f"also in {self.token_file} (mode 0600; ecp210 set/get --log "
+                 f"{str(self.token_file).removesuffix('.token')})" if self.token_file
+                 else "no log, so no token file: ecp210 set/get --token or $ECP210_TOKEN")
+        return f"control {self.address}: token {self.token} ({where})"
 
     def summary(self) -> str:
         return f"control {self.counts()}"
@@ -162,14 +213,32 @@ class ControlServer:
                 return
             except OSError:  # out of file descriptors: the next select tries again
                 return
-            if len(clients) >= self.max_clients:
+            authed = self.token is None
+            if authed and not peer_allowed(sock):
+                self._refused_auth("a Unix peer of another user")
+                sock.close()
+                continue
+            if len(clients) >= self.max_clients and not self._free_slot(sel, clients, authed):
                 self.refused += 1
                 sock.close()
                 continue
             sock.setblocking(False)
-            c = _Client(sock)
+            c = _Client(sock, authed)
             clients[sock.fileno()] = c
             sel.register(sock, selectors.EVENT_READ, c)
+
+    def _free_slot(self, sel: selectors.BaseSelector, clients: dict[int, _Client],
+                   authed: bool) -> bool:
+        """Close the oldest unauthenticated connection (or, for an authenticated newcomer,
+        the one idle longest); False when nothing may be closed for it."""
+        waiting = [c for c in clients.values() if not c.authed]
+        if waiting:
+            self._drop(sel, clients, min(waiting, key=lambda c: c.born))
+            return True
+        if authed and clients:
+            self._drop(sel, clients, min(clients.values(), key=lambda c: c.seen))
+            return True
+        return False
 
     def _drop(self, sel: selectors.BaseSelector, clients: dict[int, _Client], c: _Client) -> None:
         with contextlib.suppress(KeyError, ValueError):
@@ -178,8 +247,9 @@ class ControlServer:
         c.sock.close()
 
     def _expire(self, sel: selectors.BaseSelector, clients: dict[int, _Client]) -> None:
-        old = time.monotonic() - self.idle
-        for c in [c for c in clients.values() if c.seen < old]:
+        now = time.monotonic()
+        for c in [c for c in clients.values() if (c.seen < now - self.idle if c.authed
+                                                  else c.born < now - self.auth_timeout)]:
             self._drop(sel, clients, c)
 
     def _read(self, sel: selectors.BaseSelector, clients: dict[int, _Client],
@@ -193,14 +263,15 @@ class ControlServer:
         if not data:
             self._drop(sel, clients, c)
             return
-        c.seen = time.monotonic()
         c.buf += data
         while (end := c.buf.find(b"\n")) >= 0:
             line = bytes(c.buf[:end])
             del c.buf[:end + 1]
-            if not self._send(c, self._answer(line.rstrip(b"\r"))):
+            reply, close = self._answer(c, line.rstrip(b"\r"))
+            if (reply is not None and not self._send(c, reply)) or close:
                 self._drop(sel, clients, c)
                 return
+            c.seen = time.monotonic()
             time.sleep(REQUEST_GAP)  # the GIL back to the tick thread between requests
         if len(c.buf) >= MAX_LINE:
             self.requests += 1
@@ -209,7 +280,7 @@ class ControlServer:
                            "disconnected"})
             self._drop(sel, clients, c)
 
-    def _send(self, c: _Client, reply: dict[str, Any]) -> bool:
+    def _send(self, c: _Client, reply: dict[str, Any] | list[Any]) -> bool:
         """Write one reply; False when the client does not take it whole (then dropped)."""
         data = encode(reply)
         try:
@@ -219,28 +290,64 @@ class ControlServer:
 
     # -- requests --------------------------------------------------------------------------
 
-    def _answer(self, line: bytes) -> dict[str, Any]:
-        """The reply to one line; a failure of ours is answered too, never fatal to the
-        thread (the run goes on without changes rather than without its socket)."""
+    def _answer(self, c: _Client, line: bytes) -> tuple[Any, bool]:
+        """The reply to one line (None: none) and whether to close the connection after it; a
+        failure of ours is answered too, never fatal to the thread (the run goes on without
+        changes rather than without its socket)."""
         try:
-            return self._reply(line)
+            return self._reply(c, line)
         except Exception as exc:  # a bug here must not end the server thread
-            return {"ok": False, "error": f"internal error: {type(exc).__name__}: {exc}"}
+            return {"ok": False, "error": f"internal error: {type(exc).__name__}: {exc}"}, False
 
-    def _reply(self, line: bytes) -> dict[str, Any]:
-        self.requests += 1
+    def _reply(self, c: _Client, line: bytes) -> tuple[Any, bool]:
         try:
             msg = decode(line)
-        except ChangeRejected as exc:
+        except ChangeRejected as exc:  # not the protocol (an HTTP request line, a header)
+            self.requests += 1
             self.malformed += 1
-            return {"ok": False, "error": str(exc)}
-        op = msg.get("op")
+            return {"ok": False, "error": str(exc)}, True
+        if jsonrpc.is_jsonrpc(msg):
+            return jsonrpc.serve(msg, lambda op, args: self._call(c, op, args))
+        try:
+            if not isinstance(msg, dict):
+                self.requests += 1
+                self.malformed += 1
+                raise Refusal("params", 'request must be a JSON object {"op": "set" | "get" | '
+                              '"auth", ...}')
+            return {"ok": True, **self._call(c, msg.get("op"), msg)}, False
+        except Refusal as r:
+            return {"ok": False, "error": str(r)}, r.close
+
+    def _call(self, c: _Client, op: object, args: dict[str, Any]) -> dict[str, Any]:
+        """One request's result; :class:`Refusal` when it is answered with an error."""
+        self.requests += 1
+        if op == "auth":
+            return self._auth(c, args.get("token"))
+        if not c.authed:
+            self._refused_auth("a request before auth")
+            raise Refusal("unauthorized", NOT_AUTHENTICATED, close=True)
         if op == "get":
-            return self._get(msg.get("keys"))
+            return self._get(args.get("keys"))
         if op == "set":
-            return self._set(msg.get("set"))
+            return self._set(args.get("set"))
         self.malformed += 1
-        return {"ok": False, "error": f"op {op!r}: must be 'set' or 'get'"}
+        raise Refusal("method", f"op {op!r}: must be 'set', 'get' or 'auth'")
+
+    def _auth(self, c: _Client, token: object) -> dict[str, Any]:
+        if not c.authed:
+            good = self.token is not None and isinstance(token, str) and hmac.compare_digest(
+                token.encode(), self.token.encode())
+            if not good:
+                self._refused_auth("a wrong token")
+                raise Refusal("unauthorized", "token refused; disconnected", close=True)
+            c.authed = True
+        return {"auth": True}
+
+    def _refused_auth(self, what: str) -> None:
+        self.unauthorized += 1
+        if self._telemetry is not None and self.unauthorized <= AUTH_EVENTS:
+            self._telemetry.event(self.queue.t if self.queue else 0.0, "auth-refused",
+                                  f"{self.address}: {what}; nothing changed")
 
     def _get(self, keys: object) -> dict[str, Any]:
         assert self.queue is not None
@@ -251,15 +358,14 @@ class ControlServer:
         if (not isinstance(keys, list) or not all(isinstance(k, str) for k in keys)
                 or len(keys) > len(config_keys(cfg))):
             self.malformed += 1
-            return {"ok": False, "error": "'keys' must be a list of 'section.key' strings"}
+            raise Refusal("params", "'keys' must be a list of 'section.key' strings")
         try:
             values = {k: value_of(cfg, k) for k in keys}
         except ChangeRejected as exc:
-            return {"ok": False, "error": str(exc)}
+            raise Refusal("params", str(exc)) from None
         ex = self.queue.executive
         tick = round(ex.t / ex.period) if ex is not None and ex.i else -1  # -1: before tick 0
-        return {"ok": True, "tick": tick, "t": self.queue.t,
-                "values": values, "live": live}
+        return {"tick": tick, "t": self.queue.t, "values": values, "live": live}
 
     def _set(self, request: object) -> dict[str, Any]:
         queue = self.queue
@@ -272,7 +378,7 @@ class ControlServer:
             self.rejected += 1
             if self._telemetry is not None and isinstance(request, dict):
                 self._telemetry.event(queue.t, "set-rejected", str(exc))
-            return {"ok": False, "error": str(exc)}
+            raise Refusal("rejected", str(exc)) from None
         self._next_id += 1
         self._view = change.config
         queue.inbox.append(change)
@@ -285,11 +391,11 @@ class ControlServer:
                 self._acks[cid] = (k, t)
             if change.id in self._acks:
                 k, t = self._acks.pop(change.id)
-                return {"ok": True, "applied": True, "tick": k, "t": t, "values": values}
+                return {"applied": True, "tick": k, "t": t, "values": values}
             if queue.closed:
-                return {"ok": False, "error": "the run ended before the change was applied"}
+                raise Refusal("rejected", "the run ended before the change was applied")
             if time.monotonic() > until:
-                return {"ok": True, "applied": False, "values": values,
+                return {"applied": False, "values": values,
                         "note": f"queued, not applied within {self.ack_timeout:g} s (the loop "
                                 "has not reached a tick boundary yet)"}
             time.sleep(0.0005)

@@ -2,7 +2,9 @@
 
 An address is a Unix socket path (``unix:PATH`` or any path) or ``tcp://HOST:PORT`` with a
 loopback host (``127.0.0.0/8``, ``::1``, ``localhost``) unless the caller allows others. Every
-request and every reply is one JSON object on one line of UTF-8, at most :data:`MAX_LINE` bytes.
+request and every reply is one JSON value on one line of UTF-8, at most :data:`MAX_LINE` bytes:
+an object (the native ``{"op": ...}`` or a JSON-RPC 2.0 request) or an array (a JSON-RPC
+batch). A line that is not JSON at all (an HTTP request line, a header) is not the protocol.
 """
 
 from __future__ import annotations
@@ -77,14 +79,24 @@ def _loopback(host: str) -> bool:
         return False
 
 
-def encode(message: dict[str, Any]) -> bytes:
+class Refusal(Exception):
+    """A request answered with an error: ``kind`` is ``"params"`` (malformed), ``"method"``
+    (unknown op), ``"unauthorized"`` or ``"rejected"`` (a change refused); ``close``: the
+    connection is closed after the reply."""
+
+    def __init__(self, kind: str, text: str, *, close: bool = False) -> None:
+        super().__init__(text)
+        self.kind, self.close = kind, close
+
+
+def encode(message: dict[str, Any] | list[Any]) -> bytes:
     """One JSON line."""
     return json.dumps(message, allow_nan=False, separators=(",", ":")).encode() + b"\n"
 
 
-def decode(line: bytes) -> dict[str, Any]:
-    """The request object of one line (without its newline); ChangeRejected naming what is
-    wrong: not UTF-8, not JSON, not an object."""
+def decode(line: bytes) -> Any:
+    """The JSON value of one line (without its newline); ChangeRejected naming what is wrong:
+    not UTF-8, not JSON (the server closes the connection on either)."""
     try:
         text = line.decode("utf-8")
     except UnicodeDecodeError:
@@ -93,8 +105,6 @@ def decode(line: bytes) -> dict[str, Any]:
         msg = json.loads(text, parse_constant=_no_constant)
     except (ValueError, RecursionError):
         raise ChangeRejected("request is not JSON (one JSON object per line)") from None
-    if not isinstance(msg, dict):
-        raise ChangeRejected("request must be a JSON object {\"op\": \"set\" | \"get\", ...}")
     return msg
 
 
