@@ -9,6 +9,7 @@ import http.client
 import json
 import os
 import re
+import signal
 import socket
 import stat
 import subprocess
@@ -346,3 +347,53 @@ def test_json_rpc_requests_are_answered() -> None:
         assert batch[0]["result"]["values"] == {"loop.rate": 1000.0}
         assert rpc(s, [])["error"]["code"] == -32600
         assert len(server.queue.inbox) == 2
+
+
+# -- end to end: `ecp210 run --control tcp://...` ----------------------------------------------
+
+@pytest.mark.slow
+def test_a_tcp_run_prints_its_token_and_takes_it_from_beside_the_log(tmp_path: Path) -> None:
+    """The token line on stderr, the 0600 file beside the log while the run lives, `ecp210
+    set --log` applying a change, a browser's POST changing nothing, the file gone at the end."""
+    from ecp210.rig.config import dump_config
+
+    cfg, log = tmp_path / "patient.toml", tmp_path / "run.mcap"
+    cfg.write_text(dump_config(ecp210.load_config("paper").with_overrides(
+        driver={"watchdog": 0.5}, loop={"max_missed": 1000}, safety={"stale_ticks": 1000})))
+    address = f"tcp://127.0.0.1:{free_port()}"
+    proc = subprocess.Popen([sys.executable, "-m", "ecp210", "run", "--realtime", "--config",
+                             str(cfg), "--duration", "600", "--control", address, "--out",
+                             str(log)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        line = proc.stderr.readline()
+        assert line.startswith(f"control {address}: token "), line
+        token = line.split("token ")[1].split()[0]
+        token_file = tmp_path / "run.mcap.token"
+        assert json.loads(token_file.read_text())["token"] == token
+        assert stat.S_IMODE(token_file.stat().st_mode) == 0o600
+        cli = [sys.executable, "-m", "ecp210"]
+        for _ in range(600):  # the socket answers once the run is built
+            got = subprocess.run([*cli, "get", "--control", address, "--log", str(log)],
+                                 capture_output=True, text=True, timeout=120)
+            if got.returncode == 0:
+                break
+        assert got.returncode == 0, got.stderr
+        conn = http.client.HTTPConnection("127.0.0.1", int(address.rpartition(":")[2]),
+                                          timeout=30)
+        with pytest.raises((http.client.HTTPException, OSError)):
+            conn.request("POST", "/", body=SET + b"\n")
+            conn.getresponse().read()
+        done = subprocess.run([*cli, "set", "--control", address, "--log", str(log),
+                               "controller.beta=0.5"], capture_output=True, text=True,
+                              timeout=120)
+        assert done.returncode == 0 and "applied at tick" in done.stdout, done.stderr
+    finally:
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr
+    assert not (tmp_path / "run.mcap.token").exists()
+    events = ecp210.read_log(log).events
+    sets = [json.loads(e.text)["set"] for e in events if e.kind == "set"]
+    assert sets == [{"controller.beta": 0.5}]  # the browser's x2d never landed
+    assert token not in "".join(e.text for e in events)  # the log never holds the token

@@ -244,10 +244,15 @@ def cases() -> list[tuple[str, Callable[[Path], str | None]]]:
 
 
 if __name__ == "__main__":
+    import argparse
     import tempfile
 
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("-k", metavar="TEXT", default="", help="only the cases naming TEXT")
+    only = parser.parse_args().k
     failed = 0
-    for name, case in cases():
+    for name, case in (c for c in cases() if only in c[0]):
         with tempfile.TemporaryDirectory() as scratch:
             verdict = case(Path(scratch))
         failed += verdict is not None
