@@ -18,8 +18,7 @@ wrong shape is answered; a line past :data:`~ecp210.rig.remote.wire.MAX_LINE` by
 that does not read its replies, one idle for ``idle`` seconds, or one that has not
 authenticated within ``auth_timeout`` seconds is disconnected. With ``max_clients``
 connections open, a new one takes the slot of the oldest that has not authenticated; when
-every slot is authenticated a new connection is closed at once, unless it is authenticated
-itself (a Unix peer), which takes the slot of the one idle longest. Rejected changes are
+every slot is authenticated a new connection is closed at once. Rejected changes are
 ``set-rejected`` events, refused credentials ``auth-refused`` events (the first
 :data:`AUTH_EVENTS`); the counts are one ``control`` event before the loop's ``stop``.
 """
@@ -218,7 +217,7 @@ class ControlServer:
                 self._refused_auth("a Unix peer of another user")
                 sock.close()
                 continue
-            if len(clients) >= self.max_clients and not self._free_slot(sel, clients, authed):
+            if len(clients) >= self.max_clients and not self._free_slot(sel, clients):
                 self.refused += 1
                 sock.close()
                 continue
@@ -227,18 +226,13 @@ class ControlServer:
             clients[sock.fileno()] = c
             sel.register(sock, selectors.EVENT_READ, c)
 
-    def _free_slot(self, sel: selectors.BaseSelector, clients: dict[int, _Client],
-                   authed: bool) -> bool:
-        """Close the oldest unauthenticated connection (or, for an authenticated newcomer,
-        the one idle longest); False when nothing may be closed for it."""
+    def _free_slot(self, sel: selectors.BaseSelector, clients: dict[int, _Client]) -> bool:
+        """Close the oldest connection that has not authenticated; False when there is none
+        (an authenticated session is never closed for a newcomer)."""
         waiting = [c for c in clients.values() if not c.authed]
         if waiting:
             self._drop(sel, clients, min(waiting, key=lambda c: c.born))
-            return True
-        if authed and clients:
-            self._drop(sel, clients, min(clients.values(), key=lambda c: c.seen))
-            return True
-        return False
+        return bool(waiting)
 
     def _drop(self, sel: selectors.BaseSelector, clients: dict[int, _Client], c: _Client) -> None:
         with contextlib.suppress(KeyError, ValueError):
