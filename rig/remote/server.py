@@ -176,8 +176,8 @@ class ControlServer:
         """The line the run prints at its start for a TCP socket: where, the token, its file."""
         if self.token is None:
             return None
-        where = (f"also in {self.token_file} (mode 0600; ecp210 set/get --log "
-                 f"{str(self.token_file).removesuffix('.token')})" if self.token_file
+        where = (f"in {self.token_file}, mode 0600: ecp210 set/get --log "
+                 f"{str(self.token_file).removesuffix('.token')}" if self.token_file
                  else "no log, so no token file: ecp210 set/get --token or $ECP210_TOKEN")
         return f"control {self.address}: token {self.token} ({where})"
 
