@@ -159,8 +159,8 @@ def as_nobody(path: str, data: bytes) -> bytes:
             s.settimeout(10)
             s.connect(path)
             code = 2  # connected
-            s.sendall(data)
-            with contextlib.suppress(ConnectionResetError):  # closed with the line unread
+            with contextlib.suppress(BrokenPipeError, ConnectionResetError):  # closed before
+                s.sendall(data)                                    # or after the line
                 os.write(write, s.recv(4096) or b"")
             code = 0
         finally:
