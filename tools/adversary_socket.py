@@ -30,8 +30,9 @@ from ecp210.errors import ChangeRejected, ConfigError, ControlError
 from ecp210.rig.config import dump_config
 from ecp210.rig.remote.auth import read_token, token_path
 
-START = 120.0
-"""Seconds a run may take to listen and tick (imports, the JIT, a loaded 2-core VM)."""
+START = 300.0
+"""Seconds a run may take to listen and tick (imports, a first run's uncompiled kernels while
+the JIT cache fills, a loaded 2-core VM)."""
 
 SET = b'{"op": "set", "set": {"reference.x2d": 0.03}}\n'
 """What every attack tries: move the cart-2 setpoint from 0.02 to 0.03 m."""
@@ -96,11 +97,13 @@ def _token(proc: subprocess.Popen[str], log: Path) -> str:
 def _ticking(run: Run) -> None:
     deadline = time.monotonic() + START
     while time.monotonic() < deadline:
+        if run.proc.poll() is not None:
+            raise RuntimeError(f"the run ended before it ticked (exit {run.proc.returncode})")
         with contextlib.suppress(ControlError, ConfigError), run.client() as rig:
             if rig.request({"op": "get"}).get("tick", -1) >= 200:
                 return
         time.sleep(0.1)
-    raise RuntimeError("the run did not tick")
+    raise RuntimeError(f"the run did not reach tick 200 in {START:g} s")
 
 
 def _stop(proc: subprocess.Popen[str], log: Path) -> list[str]:
