@@ -89,8 +89,8 @@ planned side of :class:`~ecp210.control.reference.Reference` only), and below wh
 (m/s) cart 2 counts as stopped there."""
 PARAMS = SIDE_VMAX + 1
 SLIDING_GAINS = (BETA, LAM, DELTA0, ALPHA, POW, S_CUT, S_FLAT, KI3, I3_ZONE, I3_VMAX)
-"""The entries of the sliding laws' gains a live change writes (:data:`LIVE_GAINS` of
-:mod:`ecp210.control.controllers`)."""
+"""The entries of the sliding laws' gains a live change writes (their live keys are declared
+in :mod:`ecp210.control.laws`)."""
 PID_GAINS = (KP, KI, KD, UMAX, I_MAX)
 """The entries of the PI / PD / PID gains a live change writes (the integral stays)."""
 

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from ecp210.errors import ConfigError
-from ecp210.settings import Settings
+from ecp210.settings import Deferred, Settings
 
 if TYPE_CHECKING:
     from ecp210.control.model import Mechanics
@@ -224,10 +224,14 @@ def law(name: str, where: str = "[controller] type") -> Law:
 
 
 def registered() -> Any:
-    """A settings check: the name of a registered law."""
+    """A settings check: the name of a registered law (its ``allowed`` text and schema are
+    the names registered when they are read)."""
+    def text() -> str:
+        return "one of " + ", ".join(repr(n) for n in names())
 
     def check(v: Any) -> str | None:
-        return None if isinstance(v, str) and find(v) is not None else (
-            "one of " + ", ".join(repr(n) for n in names()))
+        return None if isinstance(v, str) and find(v) is not None else text()
 
+    check.allowed = Deferred(text)  # type: ignore[attr-defined]
+    check.schema = Deferred(lambda: {"enum": list(names())})  # type: ignore[attr-defined]
     return check

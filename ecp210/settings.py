@@ -12,7 +12,7 @@ import dataclasses
 import functools
 import math
 import typing
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from typing import Any, TypeVar
 
 from ecp210.errors import ConfigError
@@ -89,14 +89,14 @@ def real(lo: float = -math.inf, hi: float = math.inf, *, lo_open: bool = False,
     return rule(check, allowed, {"type": "number", **bounds(lo, hi, lo_open, hi_open)})
 
 
-def positive() -> Check:
-    """A finite number > 0."""
-    return real(0.0, lo_open=True)
+def positive(hi: float = math.inf) -> Check:
+    """A finite number > 0 (and <= ``hi``)."""
+    return real(0.0, hi, lo_open=True)
 
 
-def nonneg() -> Check:
-    """A finite number >= 0."""
-    return real(0.0)
+def nonneg(hi: float = math.inf) -> Check:
+    """A finite number >= 0 (and <= ``hi``)."""
+    return real(0.0, hi)
 
 
 def integer(lo: int | None = None, hi: int | None = None) -> Check:
@@ -182,8 +182,30 @@ def either(*checks: Check) -> Check:
             reasons.append(r)
         return " or ".join(reasons)
 
-    return rule(check, " or ".join(map(allowed, checks)),
-                {"anyOf": [schema_of(c) for c in checks]})
+    check.allowed = Deferred(lambda: " or ".join(map(allowed, checks)))  # type: ignore[attr-defined]
+    check.schema = Deferred(lambda: {"anyOf": [schema_of(c) for c in checks]})  # type: ignore[attr-defined]
+    return check
+
+
+class Deferred(Mapping[str, Any]):
+    """A check's ``allowed`` text or ``schema`` fragment computed when it is read, for a check
+    whose values are known only then (the registered control laws: a lab's entry points load
+    on first use, not when the settings are declared)."""
+
+    def __init__(self, make: Callable[[], Any]) -> None:
+        self._make = make
+
+    def __getitem__(self, key: str) -> Any:
+        return self._make()[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._make())
+
+    def __len__(self) -> int:
+        return len(self._make())
+
+    def __str__(self) -> str:
+        return str(self._make())
 
 
 def _freeze(v: Any) -> Any:

@@ -36,9 +36,11 @@ def validator(tmp_path_factory: pytest.TempPathFactory) -> jsonschema.Draft7Vali
 
 
 def _keys(data: dict[str, Any], prefix: str = "") -> set[str]:
+    """The dotted keys of a config's values; an empty table (``[controller] options`` of a
+    built-in law) is a key of its own."""
     out = set()
     for k, v in data.items():
-        out |= _keys(v, f"{prefix}{k}.") if isinstance(v, dict) else {prefix + k}
+        out |= _keys(v, f"{prefix}{k}.") if isinstance(v, dict) and v else {prefix + k}
     return out
 
 
