@@ -22,9 +22,10 @@ summary: memory is bounded whatever the run's length (the log has every tick).
 
 0 N: written before the first tick (real drivers; a lockstep plant starts at rest with no
 command, and a write would advance its virtual time), in the tick of any fault, and on every
-way out -- normal end, exception, SIGINT (exit 130), SIGTERM (exit 143). Overruns are recorded
-as ``overrun`` events, faults as ``fault`` events, the start (with the real-time knobs) and the
-stop as ``start``/``stop`` events.
+way out -- normal end, exception, a stop signal (SIGINT, SIGTERM, SIGHUP -- the SSH session that
+started the run closed -- and SIGQUIT, :mod:`ecp210.rig.signals`; exit 128 + N). Overruns are
+recorded as ``overrun`` events, faults as ``fault`` events, the start (with the real-time knobs)
+and the stop as ``start``/``stop`` events.
 
 Live changes (``ecp210 run --control``, docs/live.md): a
 :class:`~ecp210.rig.remote.change.ChangeQueue` hands finished changes over without a lock; each
@@ -52,6 +53,7 @@ from ecp210.rig.config import Config
 from ecp210.rig.lab.metrics import RunMetrics, percentiles, run_metrics
 from ecp210.rig.rt import RtState, apply_rt
 from ecp210.rig.safety import SafetySupervisor
+from ecp210.rig.signals import STOP_SIGNALS
 from ecp210.rig.telemetry.handoff import TICK_BASE_FIELDS, TelemetryPort, TelemetryStats, TickBase
 from ecp210.sample import Controller
 
@@ -68,7 +70,8 @@ CLOCK_WORDS = {"lockstep": "lockstep", "realtime": "real time",
                "hardware": "hardware clock"}
 """How the start line names each clock (``[loop] clock``)."""
 
-EXIT_OK, EXIT_FAULT, EXIT_SIGINT, EXIT_SIGTERM = 0, 1, 130, 143
+EXIT_OK, EXIT_FAULT = 0, 1
+
 
 
 class Live(Protocol):
@@ -88,7 +91,8 @@ class RunResult:
 
     exit_code: int
     status: str
-    """``completed``, ``fault``, ``sigint`` or ``sigterm``."""
+    """``completed``, ``fault`` or the stop signal's name (``sigint``, ``sigterm``, ``sighup``,
+    ``sigquit``)."""
     message: str
     fields: tuple[str, ...]
     data: np.ndarray
@@ -236,7 +240,7 @@ class Executive:
         self.i = 0
         self.t = 0.0
         self.signal = 0
-        """The first SIGINT/SIGTERM received (0: none)."""
+        """The first stop signal received (``ecp210.rig.signals.STOP_SIGNALS``; 0: none)."""
         self.stopping = False
         self._last_push_us = math.nan
         self.overruns = self.missed = 0
@@ -246,7 +250,7 @@ class Executive:
     # -- signals -------------------------------------------------------------------------------
 
     def _on_signal(self, signum: int, frame: object) -> None:
-        """The first SIGINT/SIGTERM ends the run at the next tick; a second one during the
+        """The first stop signal ends the run at the next tick; a second one during the
         ticks leaves them at once (the loop may be stuck in a read); during the shutdown every
         signal is ignored: 0 N, the telemetry thread's last chunk and the file's end are
         written in one uninterrupted sequence, however many signals arrive."""
@@ -258,7 +262,7 @@ class Executive:
 
     def _install_signals(self) -> None:
         if self.handle_signals and threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
+            for sig in STOP_SIGNALS:
                 self._old_handlers[sig] = signal.signal(sig, self._on_signal)
 
     def _restore_signals(self) -> None:
@@ -273,8 +277,8 @@ class Executive:
         tel, rt = self.telemetry, RtState()
         wall = 0.0
         error = ""
-        self._install_signals()
         try:
+            self._install_signals()
             if tel is not None:
                 tel.start()
             if self.live is not None:
@@ -463,10 +467,8 @@ class Executive:
     def _status(self) -> tuple[str, int]:
         if self.safety.faulted:
             return "fault", EXIT_FAULT
-        if self.signal == signal.SIGINT:
-            return "sigint", EXIT_SIGINT
-        if self.signal == signal.SIGTERM:
-            return "sigterm", EXIT_SIGTERM
+        if self.signal:
+            return signal.Signals(self.signal).name.lower(), 128 + self.signal
         return "completed", EXIT_OK
 
     def _result(self, rt: RtState, wall: float, error: str) -> RunResult:

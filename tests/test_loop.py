@@ -102,13 +102,15 @@ def test_exception_in_the_controller_writes_zero_closes_and_propagates() -> None
     assert "error" in tel.kinds()
 
 
-@pytest.mark.parametrize(("signum", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_signal_stops_the_run_with_zero_written(signum: int, code: int) -> None:
+@pytest.mark.parametrize(("signum", "code", "status"), [
+    (signal.SIGINT, 130, "sigint"), (signal.SIGTERM, 143, "sigterm"),
+    (signal.SIGHUP, 129, "sighup"), (signal.SIGQUIT, 131, "sigquit")])
+def test_signal_stops_the_run_with_zero_written(signum: int, code: int, status: str) -> None:
     before = signal.getsignal(signum)
     drv, tel = FakeDriver(signal_at=30, signum=signum), FakeTelemetry()
     cfg = config(1.0)
     res = build(cfg, driver=drv, controller=FakeController(), telemetry=tel).run()
-    assert res.exit_code == code and res.status in ("sigint", "sigterm")
+    assert res.exit_code == code and res.status == status
     assert len(res.data) == 31  # the tick that was running finishes, no other starts
     assert drv.writes[-2:] == [(31, 0.0), (31, "close")] and tel.closed
     assert signal.getsignal(signum) is before  # handlers restored

@@ -19,8 +19,7 @@ import traceback
 from collections.abc import Sequence
 
 from ecp210 import __version__
-from ecp210.errors import ConfigError, Ecp210Error
-from ecp210.rig.cli import output
+from ecp210.rig import signals
 
 COMMANDS: dict[str, tuple[str, str]] = {
     "config": ("ecp210.rig.cli.config", "show the effective configuration"),
@@ -42,6 +41,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 def build_parser(command: str | None) -> argparse.ArgumentParser:
     """The parser with every command listed and, when given, ``command`` fully registered."""
+    from ecp210.rig.cli import output
+
     parser = argparse.ArgumentParser(
         prog="ecp210",
         description="Sliding-mode + H∞ control stack for the ECP Model 210 rectilinear rig.",
@@ -77,6 +78,20 @@ def _command(words: list[str]) -> str | None:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the process exit code."""
     args_list = list(sys.argv[1:] if argv is None else argv)
+    command = _command(args_list)
+    if command == "run" and argv is None:  # the program itself (not a caller's in-process run)
+        signals.guard_startup()  # before the heavy imports: a signal gets one line, 128 + N
+    try:
+        return _main(args_list, command)
+    except signals.Interrupted as exc:
+        print(f"ecp210: {exc}", file=sys.stderr)
+        return exc.exit_code
+
+
+def _main(args_list: list[str], command: str | None) -> int:
+    from ecp210.errors import ConfigError, Ecp210Error
+    from ecp210.rig.cli import output
+
     if "_ARGCOMPLETE" in os.environ:  # the shell completes a partial line: register its command
         line = os.environ.get("COMP_LINE", "")[:int(os.environ.get("COMP_POINT", "0") or 0)]
         skip = int(os.environ["_ARGCOMPLETE"] or 1)  # words before the arguments (the program)
@@ -85,7 +100,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         except ValueError:  # an open quote
             words = line.split()[skip:]
         _complete(build_parser(_command(words[:-1] if line[-1:] != " " else words)))
-    command = _command(args_list)
     if command == "run" and not any(a == "--realtime" or "lockstep=0" in a for a in args_list):
         # a single run never waits for the kernels to compile (ecp210.jit); a real-time SIL
         # plant needs them compiled (uncompiled, its 0.1 ms steps take most of the period)
@@ -116,6 +130,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _trace(args: argparse.Namespace) -> None:
     """The traceback of the error being handled, with ``--verbose``."""
+    from ecp210.rig.cli import output
+
     if output.verbose(args):
         traceback.print_exc(file=sys.stderr)
 

@@ -1,6 +1,8 @@
 """``ecp210 run``: the 1 kHz loop against a driver (default ``sim://``), logged to MCAP.
 
-Exit codes: 0 ok, 1 fault (or driver error), 2 config error, 130 SIGINT, 143 SIGTERM. Every
+Exit codes: 0 ok, 1 fault (or driver error), 2 config error, 128 + N for a stop signal N
+(130 SIGINT, 143 SIGTERM, 129 SIGHUP, 131 SIGQUIT; also during the start-up, before anything
+moved: one line, and no log file left behind). Every
 option is a key of the configuration and goes through ``Config.with_overrides`` (validated like
 the file). ``--lockstep`` / ``--realtime`` override ``[loop] clock``; ``auto`` is lockstep for
 ``sim://`` and real time for every other driver. ``--control ADDR`` takes live changes while
@@ -11,13 +13,14 @@ the loop runs (``ecp210 set``, ``ecp210 get``; docs/live.md); only loopback unle
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
+from pathlib import Path
 from typing import Any
 
 from ecp210.control.settings import CONTROLLERS
 from ecp210.rig.cli.output import print_json, quiet
 from ecp210.rig.config import shipped
+from ecp210.rig.signals import Interrupted, ignore_stops
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -104,16 +107,22 @@ def main(args: argparse.Namespace) -> int:
     cfg = load_config(args.config).with_overrides(**overrides(args))
     server = (ControlServer(args.control, allow_remote=args.control_remote)
               if args.control else None)  # listening (or refused) before the driver opens
+    log = Path(cfg.log.out) if cfg.log.out else None
+    fresh = log is not None and not log.exists()
     try:
         session = build(cfg)
         changes = server.serve(session) if server is not None else None
         reference = session.reference
         result = session.run(live=None if quiet(args) else LiveStatus(), changes=changes)
+    except Interrupted:  # before the loop started: the log of a run that never ran is ours
+        if fresh and log is not None:
+            log.unlink(missing_ok=True)
+        raise
     finally:
         if server is not None:
             server.close()
-    for sig in (signal.SIGINT, signal.SIGTERM):  # the run is over: a late signal (the second
-        signal.signal(sig, signal.SIG_IGN)       # of two) must not cut the summary short
+    ignore_stops()  # the run is over: a late signal (the second of two) must not cut the
+    # summary short
     if args.json:
         print_json({**result.summary_data(), "log": cfg.log.out or None,
                     **({"control": server.summary()} if server is not None else {})})
