@@ -11,17 +11,21 @@ from typing import TypeVar
 
 import numpy as np
 
-from ecp210.settings import Settings, nonneg, param, positive
+from ecp210.settings import Settings, nonneg, param, real
 
 T = TypeVar("T", float, np.ndarray)
+
+MIN_MASS, MAX_MASS = 1e-3, 1e3
+"""Cart masses allowed (kg): the rig's carts weigh ~1 kg; (1) divides by them, and a lighter
+"cart" makes 1/m and the plant's step overflow."""
 
 
 @dataclass(frozen=True)
 class Mechanics(Settings):
     """Mechanical parameters of model (1)-(5); defaults are Table 1 of the paper."""
 
-    m1: float = param(1.0, positive(), "first (actuated) cart mass", "kg")
-    m2: float = param(0.6, positive(), "second (unactuated) cart mass", "kg")
+    m1: float = param(1.0, real(MIN_MASS, MAX_MASS), "first (actuated) cart mass", "kg")
+    m2: float = param(0.6, real(MIN_MASS, MAX_MASS), "second (unactuated) cart mass", "kg")
     c: float = param(0.01, nonneg(), "backlash clearance", "m")
     sigma01: float = param(10.0, nonneg(), "viscous friction of cart 1", "kg/s")
     sigma02: float = param(17.0, nonneg(), "viscous friction of cart 2", "kg/s")

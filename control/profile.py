@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ecp210.errors import ConfigError
+from ecp210.textfile import read_text_file
 
 MOVING = ("ramp", "cubic", "minjerk", "sine", "chirp", "csv")
 """Kinds whose metric is tracking (RMS and peak error); steps and holds settle instead."""
@@ -38,6 +39,13 @@ MOVING = ("ramp", "cubic", "minjerk", "sine", "chirp", "csv")
 SHAPES = ("ramp", "cubic", "minjerk")
 """Point-to-point kinds: ``x0 + (target − x0) s(τ/T)`` for a shape s."""
 KINDS = ("step", "hold", *SHAPES, "sine", "chirp", "csv")
+
+F_MAX = 10_000.0
+"""Highest sine/chirp frequency (Hz): half the highest ``[loop] rate`` (20 kHz); a faster one
+cannot be sampled by any run (and 2πF·t leaves the range of ``math.sin``)."""
+
+CSV_LIMIT = 16 << 20
+"""Largest reference CSV (bytes): ~500 000 waypoint rows, 8 minutes of 1 kHz samples."""
 
 
 @dataclass(frozen=True)
@@ -183,8 +191,9 @@ def parse_item(item: str) -> tuple[str, tuple[float, ...], float, str]:
         form = {0: "hold@T", 1: f"{kind}:X@T", 2: "sine:A/F@T", 3: "chirp:A/F0/F1@T"}
         raise ConfigError(f"reference segment {item!r}: expected {form[want[kind]]} (m, Hz, s)")
     nums = tuple(_number(p.strip(), "value", item) for p in parts)
-    if kind in ("sine", "chirp") and any(f <= 0.0 for f in nums[1:]):
-        raise ConfigError(f"reference segment {item!r}: frequencies must be > 0 Hz")
+    if kind in ("sine", "chirp") and not all(0.0 < f <= F_MAX for f in nums[1:]):
+        raise ConfigError(f"reference segment {item!r}: frequencies must be in (0, {F_MAX:g}] "
+                          "Hz")
     return kind, nums, seconds, ""
 
 
@@ -216,12 +225,7 @@ def read_waypoints(path: str | Path) -> tuple[list[float], list[float]]:
         One line naming the file and the row: unreadable, not two finite numbers, a first
         time other than 0, a time that does not increase, fewer than two rows.
     """
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"reference csv {str(path)!r}: cannot read "
-                          f"({getattr(exc, 'strerror', None) or exc})") from None
+    text = read_text_file(path, f"reference csv {str(path)!r}", CSV_LIMIT)
     ts: list[float] = []
     xs: list[float] = []
     for n, row in enumerate(csv.reader(text.splitlines()), start=1):

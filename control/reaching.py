@@ -2,17 +2,33 @@
 
 from __future__ import annotations
 
+import math
+import sys
 from typing import NamedTuple
 
 from ecp210.control import kernel
 from ecp210.control.checks import require
+from ecp210.errors import DesignError
 from ecp210.settings import nonneg, positive, real
 
 _EXP_CUTOFF = 746.0
 """``exp(-x) == 0.0`` in double precision for every ``x >= 746``: beyond it N(s) is exactly δ0."""
+_LN_MAX = math.log(sys.float_info.max)
+"""``exp(x)`` of a larger ``x`` overflows a double."""
 _EXP_FLAT = 2.0 ** -60
 """``exp(-x) == 1.0`` in double precision for every ``0 <= x <= 2**-60`` (``1 - x`` is far closer
 to 1 than to the next double below, ``1 - 2**-53``): below it N(s) is exactly 1."""
+
+
+def reaching_refusal(alpha: float, p: float) -> str | None:
+    """Why (16) cannot be evaluated in double precision with these α and p, else None: its
+    cut-off ``(746/α)^(1/p)`` (where the exponential reaches 0) must be a finite float, i.e.
+    ``ln(746/α)/p < ln(max float)``."""
+    ln = math.log(_EXP_CUTOFF / alpha)
+    if ln > 0.0 and ln / p >= _LN_MAX:
+        return (f"with alpha = {alpha:g}, the cut-off (746/alpha)^(1/p) of (16) overflows a "
+                f"double; need p > {ln / _LN_MAX:.3g}")
+    return None
 
 
 class ReachingLaw:
@@ -32,6 +48,8 @@ class ReachingLaw:
         require("delta0", delta0, real(0.0, 1.0, lo_open=True), "reaching law (16)")
         require("alpha", alpha, positive(), "reaching law (16)")
         require("p", p, positive(), "reaching law (16)")
+        if why := reaching_refusal(alpha, p):
+            raise DesignError(f"reaching law (16): p = {p!r}: {why}")
         self.delta0 = float(delta0)
         self.alpha = float(alpha)
         self.p = float(p)

@@ -129,7 +129,7 @@ class ControllerSettings(Settings):
                           "N s/m")
     pd_umax: float = param(5.0, positive(), "pd1 / pid1 / pd2 output limit", "N")
     place_poles: tuple[float, ...] = param(
-        (-8.0, -10.0, -12.0, -20.0, -25.0), vector(5, hi=0.0),
+        (-8.0, -10.0, -12.0, -20.0, -25.0), vector(5, hi=0.0, hi_open=True),
         "place: continuous closed-loop poles of the engaged-spring linearisation augmented "
         "with ∫(x2 − x2d) dt (five reals < 0; mapped to exp(p T))", "rad/s")
     lqr_q: tuple[float, ...] = param(
@@ -143,7 +143,7 @@ class ControllerSettings(Settings):
         "place / lqr state estimate from the two encoders: 'observer' = Luenberger with "
         "observer_poles, 'kalman' = steady-state Kalman filter (kf_force, kf_position)")
     observer_poles: tuple[float, ...] = param(
-        (-40.0, -45.0, -50.0, -55.0), vector(4, hi=0.0),
+        (-40.0, -45.0, -50.0, -55.0), vector(4, hi=0.0, hi_open=True),
         "sf_estimator = 'observer': continuous estimator poles (real, < 0)", "rad/s")
     kf_force: float = param(0.1, positive(),
                             "sf_estimator = 'kalman': variance of the unmodelled force on cart "
@@ -152,6 +152,12 @@ class ControllerSettings(Settings):
                                "sf_estimator = 'kalman': variance of each encoder reading "
                                "(one count of 226 000 /m: 1.6e-12 m² of quantisation)", "m²")
     sf_umax: float = param(5.0, positive(), "place / lqr output limit", "N")
+
+    def validate(self) -> None:
+        from ecp210.control.reaching import reaching_refusal
+
+        if why := reaching_refusal(self.alpha, self.p):
+            raise ConfigError(f"p = {self.p!r}: {why}")
 
 
 @dataclass(frozen=True)

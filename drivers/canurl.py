@@ -4,6 +4,7 @@ the URL asks for it (``can.util.load_config``), and one line for a missing vendo
 
 from __future__ import annotations
 
+import configparser
 import contextlib
 import inspect
 import logging
@@ -139,6 +140,9 @@ def file_config(url: str, source: str, section: str, given: dict[str, Any]) -> d
             f"[{section}]; expected {URL_FORMS['can']}") from None
     except (ValueError, TypeError) as exc:
         raise DriverConfigError(f"driver URL {url!r}: config={source!r}: {exc}") from None
+    except (configparser.Error, UnicodeDecodeError):  # its text would quote the file's lines
+        raise DriverConfigError(f"driver URL {url!r}: config={source!r}: not a python-can "
+                                "config file (INI sections such as [default])") from None
 
 
 def parse_can_url(url: str, location: str, options: dict[str, str], period: float,

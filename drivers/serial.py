@@ -40,6 +40,7 @@ import select
 import socket
 import stat
 import time
+import urllib.parse
 from typing import Any, ClassVar
 
 import serial
@@ -145,6 +146,21 @@ def check_handler(url: str, port: str) -> None:
         f"(serial:///dev/ttyUSB0) or serial:// + one of {', '.join(k + '://' for k in known)}")
 
 
+def check_address(url: str, port: str) -> None:
+    """A one-line DriverConfigError for a ``socket://`` or ``rfc2217://`` port that is not
+    ``HOST:PORT`` with a port number in 1..65535 (pyserial's own message for it is garbled)."""
+    name, _, rest = port.partition("://")
+    if name.lower() not in ("socket", "rfc2217"):
+        return
+    try:
+        number = urllib.parse.urlsplit(f"//{rest}").port
+    except ValueError:
+        number = None
+    if not number:
+        raise DriverConfigError(f"driver URL {url!r}: {port!r}: expected {name}://HOST:PORT "
+                                "with PORT a number in 1..65535")
+
+
 def raw_fd(ser: serial.SerialBase) -> int:
     """The file descriptor to move bytes on directly: a device's or a ``socket://``'s (with
     Nagle's algorithm off: a CMD must not wait for the ACK of the POLL before it); -1 for the
@@ -200,6 +216,7 @@ class SerialDriver(DriverBase, BoxStream):
                 f"driver URL {url!r}: no port; expected {cls.url_form}")
         if "://" in location:
             check_handler(url, location)
+            check_address(url, location)
         line = {}
         for key, (default, typ, text) in LINE_OPTIONS.items():
             value = parse_option(url, key, options.get(key, default), typ)

@@ -97,8 +97,8 @@ def boolean() -> Check:
 
 
 def text() -> Check:
-    """Any string."""
-    return lambda v: None if isinstance(v, str) else "a string"
+    """Any string without a NUL character (none can reach a path, a URL or a log)."""
+    return lambda v: None if isinstance(v, str) and "\0" not in v else "a string without NUL"
 
 
 def matrix(n: int, m: int) -> Check:
@@ -116,14 +116,17 @@ def matrix(n: int, m: int) -> Check:
     return check
 
 
-def vector(n: int, lo: float = -math.inf, hi: float = math.inf) -> Check:
-    """A list of ``n`` finite numbers, each in ``[lo, hi]``."""
+def vector(n: int, lo: float = -math.inf, hi: float = math.inf, *,
+           hi_open: bool = False) -> Check:
+    """A list of ``n`` finite numbers, each in ``[lo, hi]`` (``hi_open``: ``[lo, hi)``)."""
+    rb = ")" if hi_open else "]"
     allowed = f"a list of {n} finite numbers" + (
-        f" in [{lo:g}, {hi:g}]" if math.isfinite(lo) or math.isfinite(hi) else "")
+        f" in [{lo:g}, {hi:g}{rb}" if math.isfinite(lo) or math.isfinite(hi) else "")
 
     def check(v: Any) -> str | None:
         if (not isinstance(v, list | tuple) or len(v) != n
-                or not all(_finite(x) and lo <= x <= hi for x in v)):
+                or not all(_finite(x) and lo <= x and (x < hi if hi_open else x <= hi)
+                           for x in v)):
             return allowed
         return None
 

@@ -29,9 +29,13 @@ from ecp210.errors import ConfigError
 from ecp210.rig.settings import LogSettings, LoopSettings, SafetySettings, SweepSettings
 from ecp210.settings import Settings, from_mapping
 from ecp210.sim.settings import PlantSettings
+from ecp210.textfile import read_text_file
 
 SLIDING_LAWS = ("smc-hinf", "smc")
 """Controller types whose discontinuous term must satisfy (18)."""
+
+CONFIG_LIMIT = 1 << 20
+"""Largest configuration file (bytes): a full configuration is ~5 kB."""
 
 CONFIG_DIR = Path(__file__).parent / "configs"
 """Configurations shipped with the package (copies of the repository's ``configs/``)."""
@@ -166,12 +170,13 @@ def load_config(path: str | Path | None = None) -> Config:
     if path is None:
         return Config()
     p = resolve_path(path)
+    text = read_text_file(p, str(p), CONFIG_LIMIT)
     try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: not valid TOML: {exc}") from None
-    except OSError as exc:
-        raise ConfigError(f"{p}: cannot read: {exc.strerror}") from None
+    except RecursionError:
+        raise ConfigError(f"{p}: not valid TOML: arrays or tables nested too deep") from None
     return config_from_dict(data, str(p))
 
 

@@ -20,13 +20,20 @@ from ecp210.settings import (
 )
 from ecp210.sim.settings import MAX_DELAY
 
+MAX_DURATION = 1e9
+"""Longest run (s, ~32 years): tick times ``k * period`` keep sub-µs resolution in float64."""
+
+MAX_QUEUE = 1 << 22
+"""Largest telemetry buffer (records): 4 M rows of ~40 float64 fields map ~1.3 GB."""
+
 
 @dataclass(frozen=True)
 class LoopSettings(Settings):
     """Section ``[loop]``: rate, clock and real-time knobs of the executive."""
 
     rate: float = param(1000.0, real(10.0, 20_000.0), "control rate", "Hz")
-    duration: float = param(10.0, positive(), "run length", "s")
+    duration: float = param(10.0, real(0.0, MAX_DURATION, lo_open=True),
+                            "run length (at least one period)", "s")
     clock: str = param("auto", choice("auto", "lockstep", "realtime", "hardware"),
                        "auto = lockstep for sim://, the hardware's sample clock for a driver "
                        "that offers one (serial://...?stream=1), else real time")
@@ -62,6 +69,9 @@ class LoopSettings(Settings):
         return 1.0 / self.rate
 
     def validate(self) -> None:
+        if self.duration < self.period:
+            raise ConfigError(f"duration = {self.duration!r}: must be at least one period "
+                              f"({self.period:g} s)")
         if self.spin >= self.period:
             raise ConfigError(f"spin = {self.spin!r}: must be < the period {self.period:g} s")
         if self.hold and not self.spin <= self.hold < self.period:
@@ -97,7 +107,7 @@ class LogSettings(Settings):
     overwrite: bool = param(False, boolean(), "replace an existing log file (else the run is "
                             "refused before anything moves)")
     flush: float = param(0.25, real(0.01, 0.25), "close a chunk at least this often", "s")
-    queue: int = param(1 << 16, integer(256), "telemetry hand-off buffer, records")
+    queue: int = param(1 << 16, integer(256, MAX_QUEUE), "telemetry hand-off buffer, records")
     batch: int = param(100, integer(1), "records per Rerun send_columns batch")
     rerun: str = param("off", choice("off", "spawn", "connect", "save"), "live Rerun sink")
     rerun_addr: str = param("", text(), "rerun+http://host:port/proxy for 'connect', "

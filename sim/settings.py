@@ -20,6 +20,16 @@ from ecp210.settings import (
 MAX_DELAY = 0.05
 """Longest actuation delay ``[plant] delay`` takes (s): 50 control periods at 1 kHz."""
 
+MAX_X = 1.0
+"""Largest initial position and encoder noise (m): the rig travels ~10 cm; at the finest
+resolution (:data:`MAX_CPM`) 1 m is 1e9 counts, inside the 32-bit counters of the box."""
+
+MAX_V = 10.0
+"""Largest initial velocity (m/s): ten times ``[safety] v_limit``'s default."""
+
+MAX_CPM = 1e9
+"""Finest encoder resolution (counts/m): one count per nanometre."""
+
 
 @dataclass(frozen=True)
 class Perturbation(Settings):
@@ -48,9 +58,12 @@ class Perturbation(Settings):
 class EncoderSettings(Settings):
     """Quadrature encoders of both carts."""
 
-    counts_per_m1: float = param(226_000.0, positive(), "cart 1 encoder resolution", "counts/m")
-    counts_per_m2: float = param(226_000.0, positive(), "cart 2 encoder resolution", "counts/m")
-    noise: float = param(0.0, nonneg(), "standard deviation of added Gaussian noise", "m")
+    counts_per_m1: float = param(226_000.0, real(0.0, MAX_CPM, lo_open=True),
+                                 "cart 1 encoder resolution", "counts/m")
+    counts_per_m2: float = param(226_000.0, real(0.0, MAX_CPM, lo_open=True),
+                                 "cart 2 encoder resolution", "counts/m")
+    noise: float = param(0.0, real(0.0, MAX_X), "standard deviation of added Gaussian noise",
+                         "m")
     seed: int = param(0, integer(0), "seed of the noise generator")
 
 
@@ -71,10 +84,10 @@ class PlantSettings(Mechanics):
         "exact: event-driven per-mode exact propagation (fast); substep: the Moreau–Jean "
         "reference stepper with steps of `substep` (also the exact path's fallback)")
     substep: float = param(1e-5, real(1e-7, 1e-3), "integrator substep inside a period", "s")
-    x1_0: float = param(0.0, real(), "initial cart 1 position", "m")
-    x2_0: float = param(0.0, real(), "initial cart 2 position", "m")
-    v1_0: float = param(0.0, real(), "initial cart 1 velocity", "m/s")
-    v2_0: float = param(0.0, real(), "initial cart 2 velocity", "m/s")
+    x1_0: float = param(0.0, real(-MAX_X, MAX_X), "initial cart 1 position", "m")
+    x2_0: float = param(0.0, real(-MAX_X, MAX_X), "initial cart 2 position", "m")
+    v1_0: float = param(0.0, real(-MAX_V, MAX_V), "initial cart 1 velocity", "m/s")
+    v2_0: float = param(0.0, real(-MAX_V, MAX_V), "initial cart 2 velocity", "m/s")
     w1: Perturbation = Perturbation()
     w2: Perturbation = Perturbation()
     encoder: EncoderSettings = EncoderSettings()

@@ -13,6 +13,7 @@ the loop runs (``ecp210 set``, ``ecp210 get``; docs/live.md); only loopback unle
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -32,7 +33,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--controller", metavar="TYPE",
                    help=f"control law ([controller] type): {', '.join(CONTROLLERS)} or "
                         "python:package.module:Class")
-    p.add_argument("--x2d", type=float, metavar="METRES", help="cart-2 setpoint (m)")
+    p.add_argument("--x2d", type=exact_float, metavar="METRES", help="cart-2 setpoint (m)")
     p.add_argument("--reference", metavar="PROFILE",
                    help="setpoint profile ([reference] profile), segments KIND:ARGS@SECONDS "
                         "separated by commas, e.g. '0.01@4,0.02@4,0.03@4' (steps), "
@@ -40,7 +41,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "'chirp:0.002/0.2/2@10', 'csv:waypoints.csv'")
     p.add_argument("--repeat", type=int, metavar="N",
                    help="run the profile N times ([reference] repeat)")
-    p.add_argument("--duration", type=float, metavar="S", help="run length (s)")
+    p.add_argument("--duration", type=exact_float, metavar="S",
+                   help="run length (s; at least one period)")
     clock = p.add_mutually_exclusive_group()
     clock.add_argument("--lockstep", dest="clock", action="store_const", const="lockstep",
                        help="virtual time, as fast as the CPU allows (default for sim://)")
@@ -67,6 +69,21 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="print the summary as one JSON object (SI units, timing in µs, null "
                         "where undefined) instead of the text")
     p.set_defaults(func=main, clock=None)
+
+
+def exact_float(text: str) -> float:
+    """A finite number as written: one that a double cannot hold (``1e308 * 10``, or
+    ``1e-1000``, which would become 0) is refused, not rounded."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{text!r}: must be a finite number")
+    if v == 0.0 and any(d in "123456789" for d in text.lower().partition("e")[0]):
+        raise argparse.ArgumentTypeError(f"{text!r} is below the resolution of a double (it "
+                                         "would be 0)")
+    return v
 
 
 def overrides(args: argparse.Namespace) -> dict[str, dict[str, Any]]:

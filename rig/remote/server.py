@@ -310,7 +310,12 @@ def _clear_stale(path: str) -> None:
         probe.settimeout(0.5)
         probe.connect(path)
     except OSError:
-        os.unlink(path)  # nobody listens: a stale socket file
+        try:
+            os.unlink(path)  # nobody listens: a stale socket file
+        except OSError as exc:
+            raise ConfigError(f"control address unix:{path}: a stale socket file that cannot "
+                              f"be removed ({exc.strerror}); remove it or pick another "
+                              "path") from None
         return
     finally:
         probe.close()
