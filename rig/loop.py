@@ -478,7 +478,7 @@ class Executive:
             rig = self.driver.rig_fault if s.reason == "rig-tripped" else ""
             why = f" (the rig says: {rig})" if rig else ""
             message = (f"fault {s.reason} at t = {self.t:.3f} s: {s.detail}{why}; "
-                       f"{self.zero_note}")
+                       f"{self.zero_note}{self._watchdog_hint()}")
         elif status == "completed":
             message = f"{self.i} ticks, {self.i * self.period:.3f} s"
         else:
@@ -489,6 +489,9 @@ class Executive:
         st = self._stats
         if st is not None and st.failed and s.reason != "log":  # failed while finishing
             message += f"; the log failed: {st.failed}"
+            code = code or EXIT_FAULT
+        elif st is not None and st.sink_errors and not st.failed:  # a live view, say: the run
+            message += "".join(f"; sink failed: {e}" for e in st.sink_errors)  # went on
             code = code or EXIT_FAULT
         x2d = self.config.controller.x2d
         ref = getattr(self.controller, "reference", None)
@@ -501,6 +504,28 @@ class Executive:
             fault_detail=s.detail, overruns=self.overruns, missed=self.missed, clamped=s.clamped,
             last_push_us=self._last_push_us, wall=wall, rt=[str(k) for k in rt.knobs],
             telemetry=self._stats, n_ticks=self.i)
+
+    def _watchdog_hint(self) -> str:
+        """For a trip of the rig's watchdog: how long the host stalled before it (the gap
+        between the reads of the last two ticks), against which limit, and what to set."""
+        last = self.last()
+        if (self.safety.reason != "rig-tripped" or "WATCHDOG" not in self.safety.detail
+                or last is None or self.i < 2):
+            return ""
+        host, seq = self.fields.index("host_us"), self.fields.index("seq")
+        prev = self.data[(self.i - 2) % self.kept]
+        stall = (last[host] - prev[host]) * 1e-3
+        limit = self.config.driver.watchdog * 1e3
+        if self.driver.url.startswith("sim:"):
+            todo = ("a real-time SIL run on a busy PC: raise [driver] watchdog (e.g. 0.5 s), "
+                    "[loop] max_missed and [safety] stale_ticks (docs/live.md, 'Limits')")
+        else:
+            todo = ("on hardware the watchdog is what stops the rig when the host stops: find "
+                    "the stall (docs/hardware.md, 'Limits'); raise [driver] watchdog only "
+                    "within what the rig can travel at full force in that time")
+        return (f"; the host stalled {stall:.0f} ms between ticks {prev[seq]:.0f} and "
+                f"{last[seq]:.0f} against the rig's watchdog of {limit:g} ms ([driver] "
+                f"watchdog); {todo}")
 
     def recent(self) -> np.ndarray:
         """The kept records in tick order (a copy once the ring has wrapped)."""

@@ -110,7 +110,7 @@ class SafetySupervisor:
         seq, t, x1, x2, status = sample
         return {
             "nan-input": f"sample seq {seq}: x1 = {x1}, x2 = {x2}, t = {t}",
-            "rig-tripped": f"sample seq {seq}: rig status {Status(status)!r}",
+            "rig-tripped": f"sample seq {seq}: the rig reports {status_words(status)}",
             "stale": f"sample seq {seq} unchanged for {self._same} ticks (limit "
                      f"{s.stale_ticks})",
             "travel-x1": f"x1 = {x1:.6f} m outside [{s.x1_min:g}, {s.x1_max:g}] m",
@@ -122,6 +122,15 @@ class SafetySupervisor:
                         f"{s.v_limit:g} m/s",
             "overrun": f"{behind} ticks behind schedule (limit {self.max_missed})",
         }[FAULT_REASONS[code - 1]]
+
+
+def status_words(status: int) -> str:
+    """The set status bits of a sample by name, the tripping ones first with what they mean
+    (``WATCHDOG (no command within its watchdog period), ENABLED``)."""
+    meaning = {Status.WATCHDOG: "no command within its watchdog period"}
+    bits = sorted((b for b in Status if b & status), key=lambda b: not b & TRIPPED)
+    return ", ".join(f"{b.name} ({meaning[b]})" if b in meaning else str(b.name)
+                     for b in bits) or "no status bits"
 
 
 X1_MIN, X1_MAX, X2_MIN, X2_MAX, DX_LIMIT, V_LIMIT, FORCE_LIMIT = range(7)

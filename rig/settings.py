@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from ecp210.errors import ConfigError
@@ -19,6 +20,9 @@ from ecp210.settings import (
     text,
 )
 from ecp210.sim.settings import MAX_DELAY
+
+RERUN_SCHEMES = ("rerun://", "rerun+http://", "rerun+https://")
+"""The address forms of a Rerun server (``[log] rerun = "connect"``)."""
 
 MAX_DURATION = 1e9
 """Longest run (s, ~32 years): tick times ``k * period`` keep sub-µs resolution in float64."""
@@ -114,6 +118,21 @@ class LogSettings(Settings):
                             "or the .rrd path for 'save'")
     zstd: bool = param(True, boolean(), "zstd chunk compression")
     chunk_size: int = param(1 << 20, integer(1024), "MCAP chunk size", "bytes")
+
+    def validate(self) -> None:
+        addr = self.rerun_addr
+        if self.rerun == "save" and addr:
+            p = Path(addr)
+            if p.is_dir():
+                raise ConfigError(f"rerun_addr = {addr!r}: a folder; 'save' needs the .rrd "
+                                  "file's path")
+            if not p.parent.is_dir():
+                raise ConfigError(f"rerun_addr = {addr!r}: no folder {str(p.parent)!r} to "
+                                  "save the .rrd in")
+        if self.rerun == "connect" and addr and not addr.startswith(RERUN_SCHEMES):
+            raise ConfigError(f"rerun_addr = {addr!r}: 'connect' needs a Rerun address "
+                              f"starting with {', '.join(RERUN_SCHEMES)} "
+                              "(rerun+http://127.0.0.1:9876/proxy)")
 
 
 

@@ -133,7 +133,8 @@ def info_lines(log: Any) -> list[str]:
     (:func:`info_data` as text)."""
     d = info_data(log)
     lines = [f"file:        {d['file']} ({d['size_bytes'] / 1e6:.1f} MB"
-             f"{', TRUNCATED' if d['truncated'] else ', complete'})",
+             f"{', TRUNCATED' if d['truncated'] else ', DAMAGED' if d['damaged'] else ''}"
+             f"{'' if d['truncated'] or d['damaged'] else ', complete'})",
              f"written by:  ecp210 {d['version'] or '?'}, driver {d['driver_url'] or '?'}, "
              f"controller {d['controller'] or '?'}, clock {d['clock'] or '?'}"]
     if d["damaged"]:

@@ -31,7 +31,7 @@ import numpy as np
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile
 from mcap.opcode import Opcode
-from mcap.records import Channel, Chunk, Schema
+from mcap.records import Channel, Chunk, Schema, Statistics
 from mcap.stream_reader import get_chunk_data_stream
 from mcap.writer import MCAP0_MAGIC
 
@@ -203,6 +203,10 @@ class _Reader:
         self.schemas: dict[int, Schema] = {}
         self.topics: dict[int, tuple[str, int]] = {}
         self._classes: dict[int, Any] = {}
+        self.counts: dict[int, int] = {}
+        """Messages read per channel id (cross-checked against the summary's statistics)."""
+        self.statistics: tuple[int, Statistics] | None = None
+        """The summary's Statistics record and its offset (a complete log has one)."""
 
     def record(self, opcode: int, content: bytes, offset: int = 0) -> None:
         """One top-level record; a chunk is unpacked, checked against the CRC the writer stored
@@ -225,6 +229,8 @@ class _Reader:
             self._walk(data)
         elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE):
             self._walk(_HEAD.pack(opcode, len(content)) + content)
+        elif opcode == Opcode.STATISTICS:
+            self.statistics = (offset, Statistics.read(_stream(content)))
 
     def _walk(self, buf: bytes) -> None:
         """Schema, channel and message records of a chunk (or one top-level record)."""
@@ -236,8 +242,12 @@ class _Reader:
             if opcode == Opcode.MESSAGE:
                 channel, _, _, pub_ns = _MSG.unpack_from(buf, body)
                 if channel == self.tick_channel:
-                    off = self._ticks(arr, off, 9 + length)
+                    after = self._ticks(arr, off, 9 + length)
+                    self.counts[channel] = self.counts.get(channel, 0) + (after - off) // (
+                        9 + length)
+                    off = after
                     continue
+                self.counts[channel] = self.counts.get(channel, 0) + 1
                 self._message(channel, pub_ns, buf[body + _MSG.size:body + length])
             elif opcode == Opcode.SCHEMA:
                 schema = Schema.read(_stream(buf[body:body + length]))
@@ -250,6 +260,29 @@ class _Reader:
                     self.codec = TickCodec(tick_fields_of(sc.data, sc.name))
                     self.tick_channel = ch.id
             off = body + length
+
+    def _check_statistics(self) -> None:
+        """A log whose summary counts other messages per channel than were read lost some
+        without a CRC saying so (a chunk whose opcode was damaged is skipped as an unknown
+        record): noted as damaged, never complete."""
+        if self.statistics is None or self.damaged:  # no summary, or already damaged
+            return
+        offset, st = self.statistics
+        lost = []
+        for ch, want in sorted(st.channel_message_counts.items()):
+            got = self.counts.get(ch, 0)
+            if got != want:
+                topic = self.topics.get(ch, (f"channel {ch}", 0))[0]
+                lost.append(f"{topic}: {got} of {want}")
+        extra = sorted(set(self.counts) - set(st.channel_message_counts))
+        lost += [f"{self.topics.get(ch, (f'channel {ch}', 0))[0]}: {self.counts[ch]} not in "
+                 "the summary" for ch in extra]
+        if lost:
+            epoch = int(self.meta.get("epoch_ns", 0))
+            self.damaged.append(Damage(offset, (st.message_start_time - epoch) * 1e-9,
+                                       (st.message_end_time - epoch) * 1e-9,
+                                       "messages read do not match the summary's statistics ("
+                                       + "; ".join(lost) + ")"))
 
     def _damaged(self, offset: int, chunk: Chunk, why: str) -> None:
         epoch = int(self.meta.get("epoch_ns", 0))
@@ -297,6 +330,7 @@ class _Reader:
         return self._classes[schema.id].FromString(data)
 
     def finish(self) -> Log:
+        self._check_statistics()
         fields = self.codec.fields if self.codec is not None else ()
         columns = np.empty((len(fields), sum(len(b) for b in self.blocks)), dtype=np.float64)
         at = 0

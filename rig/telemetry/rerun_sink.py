@@ -101,10 +101,9 @@ class RerunSink:
         status = _read_status(proc, 120.0)
         if not status.get("enabled"):
             self.enabled = False
-            if "why" in status:
-                disable(self, status["why"])
             _end(proc)
-            return
+            # the recording asked for cannot be made: a sink failure (the run's exit says so)
+            raise RuntimeError(status.get("why", "the Rerun writer could not start"))
         fd = proc.stdin.fileno()
         with contextlib.suppress(OSError):
             fcntl.fcntl(fd, _F_SETPIPE_SZ, _PIPE_SIZE)
@@ -267,7 +266,7 @@ def serve() -> None:
     fields = tuple(opts.pop("fields"))
     writer = RerunWriter(**opts)
     writer.open(fields)
-    report(enabled=writer.enabled)
+    report(enabled=writer.enabled, **({} if writer.enabled else {"why": writer.why}))
     if not writer.enabled:
         return
     ncols = len(fields)

@@ -59,6 +59,8 @@ class RerunWriter:
         self.mode, self.addr, self.batch, self.max_delay, self.name = (
             mode, addr, batch, max_delay, name)
         self.enabled = True
+        self.why = ""
+        """Why it was turned off (:func:`disable`); "" while it runs."""
         self.sent = 0
         """Tick rows sent so far."""
         self._rec: Any = None
@@ -194,6 +196,7 @@ NO_DISPLAY = ("no display (DISPLAY and WAYLAND_DISPLAY unset), so no viewer can 
 
 
 def disable(sink: Any, why: str) -> None:
-    """Turn a writer or sink off, saying why once."""
+    """Turn a writer or sink off, saying why once (kept as its ``why``)."""
     sink.enabled = False
+    sink.why = why
     log.warning("ecp210: Rerun sink disabled: %s", why)
