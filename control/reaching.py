@@ -26,8 +26,8 @@ def reaching_refusal(alpha: float, p: float) -> str | None:
     ``ln(746/α)/p < ln(max float)``."""
     ln = math.log(_EXP_CUTOFF / alpha)
     if ln > 0.0 and ln / p >= _LN_MAX:
-        return (f"with alpha = {alpha:g}, the cut-off (746/alpha)^(1/p) of (16) overflows a "
-                f"double; need p > {ln / _LN_MAX:.3g}")
+        return (f"must be > {ln / _LN_MAX:.3g} with alpha = {alpha:g} (below it the cut-off "
+                "(746/alpha)^(1/p) of (16) overflows a double)")
     return None
 
 
