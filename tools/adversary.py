@@ -461,7 +461,7 @@ def log_cases() -> list[Case]:
                          for b in range(8)]
     cases += [(f"log: chunk {b}, a byte of its data flipped", flip("data", b))
               for b in range(8)]
-    cases += [(f"log: cut at {f:.0%}", cut(f)) for f in (0.0, 0.01, 0.1, 0.5, 0.9, 0.99, 0.999)]
+    cases += [(f"log: cut at {f:.1%}", cut(f)) for f in (0.0, 0.01, 0.1, 0.5, 0.9, 0.99, 0.999)]
     return cases
 
 
