@@ -4,7 +4,11 @@ silent rounding, no hang, no file content echoed."""
 
 from __future__ import annotations
 
+import contextlib
 import os
+import resource
+import threading
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -93,6 +97,35 @@ def test_a_can_config_that_is_no_ini_file_is_refused_without_its_content(
     assert "root" not in line
 
 
+@contextlib.contextmanager
+def bounded(fifo: Path | None) -> Iterator[None]:
+    """Fail, not hang or exhaust the machine, when the refusal regresses: the address space
+    capped 1 GB above its size now (reading /dev/zero raises MemoryError), and a FIFO that a
+    thread opens and closes after 30 s (a blocked reader then gets its end)."""
+    with open("/proc/self/status") as f:
+        vm = next(int(ln.split()[1]) for ln in f if ln.startswith("VmSize:")) * 1024
+    soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+    resource.setrlimit(resource.RLIMIT_AS, (vm + (1 << 30), hard))
+    stop = threading.Event()
+
+    def unblock() -> None:
+        if fifo is None or stop.wait(30.0):
+            return
+        while not stop.is_set():
+            with contextlib.suppress(OSError):
+                os.close(os.open(fifo, os.O_WRONLY | os.O_NONBLOCK))
+            stop.wait(0.1)
+
+    th = threading.Thread(target=unblock, daemon=True)
+    th.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        th.join()
+        resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
+
+
 @pytest.mark.parametrize("kind", ["zero", "fifo", "folder", "big"])
 def test_a_reference_csv_that_is_no_small_regular_file_is_refused(
         tmp_path: Path, capsys: pytest.CaptureFixture, kind: str) -> None:
@@ -103,7 +136,8 @@ def test_a_reference_csv_that_is_no_small_regular_file_is_refused(
     if kind == "big":
         with open(path, "wb") as f:
             f.truncate(64 << 20)  # sparse: 64 MB of nothing
-    line = refused(capsys, "--reference", f"csv:{path}")
+    with bounded(path if kind == "fifo" else None):
+        line = refused(capsys, "--reference", f"csv:{path}")
     assert str(path) in line
     assert ("too big" if kind == "big" else "not a regular file") in line
 

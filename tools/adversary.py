@@ -38,6 +38,7 @@ import importlib.util
 import io
 import os
 import random
+import resource
 import signal
 import subprocess
 import sys
@@ -111,7 +112,9 @@ def toml_case(text: str | bytes, named: str) -> Callable[[Path], str | None]:
 
 
 def csv_case(kind: str) -> Callable[[Path], str | None]:
-    """A case: ``--reference csv:PATH`` with PATH a device, a FIFO, a folder or too big."""
+    """A case: ``--reference csv:PATH`` with PATH a device, a FIFO, a folder or too big -- in
+    a child process with its address space capped at 4 GB and a timeout, so that a regression
+    (reading /dev/zero to the end, waiting on the FIFO) fails the case, not the machine."""
 
     def case(scratch: Path) -> str | None:
         path = {"zero": Path("/dev/zero"), "fifo": scratch / "pipe", "folder": scratch,
@@ -122,7 +125,22 @@ def csv_case(kind: str) -> Callable[[Path], str | None]:
             with open(path, "wb") as f:
                 f.truncate(1 << 30)
         want = "too big" if kind == "big" else "not a regular file"
-        return refusal(["--reference", f"csv:{path}"], want)(scratch)
+
+        def cap() -> None:
+            resource.setrlimit(resource.RLIMIT_AS, (4 << 30, 4 << 30))
+
+        try:
+            run = subprocess.run([sys.executable, "-m", "ecp210", "run", "--out", "", "-q",
+                                  "--reference", f"csv:{path}"], capture_output=True,
+                                 text=True, timeout=CHILD_TIMEOUT, preexec_fn=cap)
+        except subprocess.TimeoutExpired:
+            return f"silent: csv:{path} still not refused after {CHILD_TIMEOUT:g} s"
+        last = (run.stderr.strip().splitlines() or [""])[-1]
+        if "Traceback" in run.stderr:
+            return f"traceback: {last}"
+        if run.returncode != 2 or want not in last:
+            return f"silent: exit {run.returncode}: {last}"
+        return None
 
     return case
 
