@@ -246,6 +246,8 @@ class Executive:
         self.overruns = self.missed = 0
         self._stats: TelemetryStats | None = None
         self._old_handlers: dict[int, object] = {}
+        self._in_order = False
+        """The wrapped ring has been rotated into tick order (:meth:`recent`, after the run)."""
 
     # -- signals -------------------------------------------------------------------------------
 
@@ -508,12 +510,11 @@ class Executive:
     def _watchdog_hint(self) -> str:
         """For a trip of the rig's watchdog: how long the host stalled before it (the gap
         between the reads of the last two ticks), against which limit, and what to set."""
-        last = self.last()
         if (self.safety.reason != "rig-tripped" or "WATCHDOG" not in self.safety.detail
-                or last is None or self.i < 2):
+                or self.i < 2):
             return ""
+        prev, last = self.recent()[-2:]
         host, seq = self.fields.index("host_us"), self.fields.index("seq")
-        prev = self.data[(self.i - 2) % self.kept]
         stall = (last[host] - prev[host]) * 1e-3
         limit = self.config.driver.watchdog * 1e3
         if self.driver.url.startswith("sim:"):
@@ -528,16 +529,48 @@ class Executive:
                 f"watchdog); {todo}")
 
     def recent(self) -> np.ndarray:
-        """The kept records in tick order (a copy once the ring has wrapped)."""
+        """The kept records in tick order: once the ring has wrapped, it is rotated in place
+        (the run is over: no tick writes it any more), so the summary costs no second copy
+        of the window (77 MB for the default 300 s)."""
         i, kept = self.i, self.kept
         if i <= kept:
             return self.data[:i]
-        j = i % kept
-        return np.concatenate((self.data[j:], self.data[:j]))
+        if not self._in_order:
+            rotate_rows(self.data, i % kept)
+            self._in_order = True
+        return self.data
 
     def last(self) -> np.ndarray | None:
         """The latest record (a view), None before the first tick."""
-        return self.data[(self.i - 1) % self.kept] if self.i else None
+        if not self.i:
+            return None
+        return self.data[-1] if self._in_order else self.data[(self.i - 1) % self.kept]
+
+
+def rotate_rows(a: np.ndarray, d: int, chunk: int = 4096) -> None:
+    """Rotate the rows of ``a`` in place so that row ``d`` comes first (``a[d:]`` then
+    ``a[:d]``), by block swaps (Gries-Mills) through a buffer of at most ``chunk`` rows."""
+    n = len(a)
+    d %= n
+    if not d:
+        return
+    left, right = d, n - d  # the two blocks still to put in order: a[d-left:d], a[d:d+right]
+
+    def swap(p: int, q: int, m: int) -> None:
+        for k in range(0, m, chunk):
+            c = min(chunk, m - k)
+            tmp = a[p + k:p + k + c].copy()
+            a[p + k:p + k + c] = a[q + k:q + k + c]
+            a[q + k:q + k + c] = tmp
+
+    while left != right:
+        if left < right:
+            swap(d - left, d + right - left, left)
+            right -= left
+        else:
+            swap(d - left, d, right)
+            left -= right
+    swap(d - left, d, left)
 
 
 def _discard(*args: object) -> None:

@@ -5,10 +5,12 @@ exit."""
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -25,10 +27,18 @@ def patient(tmp_path: Path) -> Path:
     return cfg
 
 
-def start(tmp_path: Path, *args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen([sys.executable, "-m", "ecp210", "run", "--config",
+@contextlib.contextmanager
+def start(tmp_path: Path, *args: str) -> Iterator[subprocess.Popen[str]]:
+    """``python -m ecp210 run ARGS`` with the patient config; killed if a test leaves it."""
+    proc = subprocess.Popen([sys.executable, "-m", "ecp210", "run", "--config",
                              str(patient(tmp_path)), *args],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
 
 
 def catches(pid: int, signum: int) -> bool:
@@ -43,13 +53,13 @@ def catches(pid: int, signum: int) -> bool:
 def test_a_stop_signal_mid_run_ends_it_at_zero_newtons_with_a_closed_log(
         tmp_path: Path, signum: int) -> None:
     out = tmp_path / "run.mcap"
-    proc = start(tmp_path, "--duration", "3600", "--out", str(out))
-    assert proc.stderr is not None
-    line = proc.stderr.readline()
-    assert line.startswith("start: "), line
-    time.sleep(0.2)
-    proc.send_signal(signum)
-    _, err = proc.communicate(timeout=300)
+    with start(tmp_path, "--duration", "3600", "--out", str(out)) as proc:
+        assert proc.stderr is not None
+        line = proc.stderr.readline()
+        assert line.startswith("start: "), line
+        time.sleep(0.2)
+        proc.send_signal(signum)
+        _, err = proc.communicate(timeout=300)
     name = signal.Signals(signum).name
     assert proc.returncode == 128 + signum, err
     assert f"stopped by {name}" in err and "0 N written" in err
@@ -64,13 +74,13 @@ def test_a_stop_signal_mid_run_ends_it_at_zero_newtons_with_a_closed_log(
 def test_a_stop_signal_during_the_start_up_is_one_line_and_leaves_no_log(
         tmp_path: Path, signum: int) -> None:
     out = tmp_path / "run.mcap"
-    proc = start(tmp_path, "--duration", "3600", "--out", str(out))
-    deadline = time.monotonic() + 120
-    while not catches(proc.pid, signal.SIGHUP):  # the start-up answers signals from here on
-        assert proc.poll() is None and time.monotonic() < deadline, "no start-up handler"
-        time.sleep(0.001)
-    proc.send_signal(signum)
-    _, err = proc.communicate(timeout=300)
+    with start(tmp_path, "--duration", "3600", "--out", str(out)) as proc:
+        deadline = time.monotonic() + 120
+        while not catches(proc.pid, signal.SIGHUP):  # the start-up answers signals from here
+            assert proc.poll() is None and time.monotonic() < deadline, "no start-up handler"
+            time.sleep(0.001)
+        proc.send_signal(signum)
+        _, err = proc.communicate(timeout=300)
     name = signal.Signals(signum).name
     lines = err.strip().splitlines()
     assert proc.returncode == 128 + signum, err
@@ -84,8 +94,8 @@ def test_a_stop_signal_during_the_start_up_is_one_line_and_leaves_no_log(
 
 
 def test_a_recording_onto_a_full_disk_is_a_non_zero_exit(tmp_path: Path) -> None:
-    proc = start(tmp_path, "--duration", "0.5", "--out", "", "--rerun-save", "/dev/full")
-    _, err = proc.communicate(timeout=300)
+    with start(tmp_path, "--duration", "0.5", "--out", "", "--rerun-save", "/dev/full") as proc:
+        _, err = proc.communicate(timeout=300)
     assert proc.returncode == 1, err
     assert "No space left on device" in err.strip().splitlines()[-1]
 

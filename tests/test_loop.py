@@ -223,6 +223,17 @@ def test_a_run_longer_than_the_kept_window_keeps_its_end_in_bounded_memory() -> 
     assert "last 1000 ticks kept in memory" in summary[1]
 
 
+@pytest.mark.parametrize("duration", [2.5, 2.001, 1.999])
+def test_a_wrapped_window_is_returned_in_tick_order(duration: float) -> None:
+    """The ring is rotated in place at the end (no second copy of the window, issue 23)."""
+    cfg = config(duration, loop={"keep": 1.0})
+    res = build(cfg, driver=FakeDriver(), controller=FakeController(), telemetry=None).run()
+    n = round(duration * 1000)
+    assert res.exit_code == 0 and res.n_ticks == n and len(res.data) == 1000
+    assert np.array_equal(res.ticks["seq"], np.arange(n - 1000, n))
+    assert np.array_equal(res.ticks["t"], np.arange(n - 1000, n) * 1e-3)
+
+
 def test_a_day_long_run_starts_and_stops_cleanly(tmp_path) -> None:
     """``--duration 1e5`` (28 h) allocated the whole run's records up front (ENOMEM)."""
     import subprocess
