@@ -50,7 +50,7 @@ def test_shipped_names_resolve() -> None:
 @pytest.mark.parametrize(
     ("text", "needle"),
     [
-        ("[plant]\nm1 = 0.0\n", "[plant] m1 = 0.0: must be a finite number > 0"),
+        ("[plant]\nm1 = 0.0\n", "[plant] m1 = 0.0: must be a finite number in [0.001, 1000] (kg)"),
         ("[model]\nk = -1.0\n", "[model] k = -1.0: must be a finite number >= 0"),
         ("[model]\nsigma01 = -0.5\n", "[model] sigma01 = -0.5"),
         ("[plant]\nm2 = nan\n", "[plant] m2 = nan"),
