@@ -199,7 +199,7 @@ class ControllerSettings(Settings):
                           "N s/m")
     pd_umax: float = param(5.0, positive(FORCE_MAX), "pd1 / pid1 / pd2 output limit", "N")
     place_poles: tuple[float, ...] = param(
-        (-8.0, -10.0, -12.0, -20.0, -25.0), vector(5, lo=-POLE_MAX, hi=0.0),
+        (-8.0, -10.0, -12.0, -20.0, -25.0), vector(5, lo=-POLE_MAX, hi=0.0, hi_open=True),
         "place: continuous closed-loop poles of the engaged-spring linearisation augmented "
         "with ∫(x2 − x2d) dt (five reals < 0; mapped to exp(p T))", "rad/s")
     lqr_q: tuple[float, ...] = param(
@@ -213,7 +213,7 @@ class ControllerSettings(Settings):
         "place / lqr state estimate from the two encoders: 'observer' = Luenberger with "
         "observer_poles, 'kalman' = steady-state Kalman filter (kf_force, kf_position)")
     observer_poles: tuple[float, ...] = param(
-        (-40.0, -45.0, -50.0, -55.0), vector(4, hi=0.0),
+        (-40.0, -45.0, -50.0, -55.0), vector(4, hi=0.0, hi_open=True),
         "sf_estimator = 'observer': continuous estimator poles (real, < 0)", "rad/s")
     kf_force: float = param(0.1, positive(),
                             "sf_estimator = 'kalman': variance of the unmodelled force on cart "
@@ -229,8 +229,12 @@ class ControllerSettings(Settings):
         "laws")
 
     def validate(self) -> None:
+        from ecp210.control.reaching import reaching_refusal
+
         if not isinstance(self.options, Table):
             object.__setattr__(self, "options", Table(self.options))
+        if why := reaching_refusal(self.alpha, self.p):
+            raise ConfigError(f"p = {self.p!r}: {why}")
 
 
 @dataclass(frozen=True)

@@ -22,9 +22,10 @@ summary: memory is bounded whatever the run's length (the log has every tick).
 
 0 N: written before the first tick (real drivers; a lockstep plant starts at rest with no
 command, and a write would advance its virtual time), in the tick of any fault, and on every
-way out -- normal end, exception, SIGINT (exit 130), SIGTERM (exit 143). Overruns are recorded
-as ``overrun`` events, faults as ``fault`` events, the start (with the real-time knobs) and the
-stop as ``start``/``stop`` events.
+way out -- normal end, exception, a stop signal (SIGINT, SIGTERM, SIGHUP -- the SSH session that
+started the run closed -- and SIGQUIT, :mod:`ecp210.rig.signals`; exit 128 + N). Overruns are
+recorded as ``overrun`` events, faults as ``fault`` events, the start (with the real-time knobs)
+and the stop as ``start``/``stop`` events.
 
 Live changes (``ecp210 run --control``, docs/live.md): a
 :class:`~ecp210.rig.remote.change.ChangeQueue` hands finished changes over without a lock; each
@@ -52,6 +53,7 @@ from ecp210.rig.config import Config
 from ecp210.rig.lab.metrics import RunMetrics, percentiles, run_metrics
 from ecp210.rig.rt import RtState, apply_rt
 from ecp210.rig.safety import SafetySupervisor
+from ecp210.rig.signals import STOP_SIGNALS
 from ecp210.rig.telemetry.handoff import TICK_BASE_FIELDS, TelemetryPort, TelemetryStats, TickBase
 from ecp210.sample import Controller
 
@@ -68,7 +70,8 @@ CLOCK_WORDS = {"lockstep": "lockstep", "realtime": "real time",
                "hardware": "hardware clock"}
 """How the start line names each clock (``[loop] clock``)."""
 
-EXIT_OK, EXIT_FAULT, EXIT_SIGINT, EXIT_SIGTERM = 0, 1, 130, 143
+EXIT_OK, EXIT_FAULT = 0, 1
+
 
 
 class Live(Protocol):
@@ -88,7 +91,8 @@ class RunResult:
 
     exit_code: int
     status: str
-    """``completed``, ``fault``, ``sigint`` or ``sigterm``."""
+    """``completed``, ``fault`` or the stop signal's name (``sigint``, ``sigterm``, ``sighup``,
+    ``sigquit``)."""
     message: str
     fields: tuple[str, ...]
     data: np.ndarray
@@ -236,17 +240,19 @@ class Executive:
         self.i = 0
         self.t = 0.0
         self.signal = 0
-        """The first SIGINT/SIGTERM received (0: none)."""
+        """The first stop signal received (``ecp210.rig.signals.STOP_SIGNALS``; 0: none)."""
         self.stopping = False
         self._last_push_us = math.nan
         self.overruns = self.missed = 0
         self._stats: TelemetryStats | None = None
         self._old_handlers: dict[int, object] = {}
+        self._in_order = False
+        """The wrapped ring has been rotated into tick order (:meth:`recent`, after the run)."""
 
     # -- signals -------------------------------------------------------------------------------
 
     def _on_signal(self, signum: int, frame: object) -> None:
-        """The first SIGINT/SIGTERM ends the run at the next tick; a second one during the
+        """The first stop signal ends the run at the next tick; a second one during the
         ticks leaves them at once (the loop may be stuck in a read); during the shutdown every
         signal is ignored: 0 N, the telemetry thread's last chunk and the file's end are
         written in one uninterrupted sequence, however many signals arrive."""
@@ -258,7 +264,7 @@ class Executive:
 
     def _install_signals(self) -> None:
         if self.handle_signals and threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
+            for sig in STOP_SIGNALS:
                 self._old_handlers[sig] = signal.signal(sig, self._on_signal)
 
     def _restore_signals(self) -> None:
@@ -273,8 +279,8 @@ class Executive:
         tel, rt = self.telemetry, RtState()
         wall = 0.0
         error = ""
-        self._install_signals()
         try:
+            self._install_signals()
             if tel is not None:
                 tel.start()
             if self.live is not None:
@@ -463,10 +469,8 @@ class Executive:
     def _status(self) -> tuple[str, int]:
         if self.safety.faulted:
             return "fault", EXIT_FAULT
-        if self.signal == signal.SIGINT:
-            return "sigint", EXIT_SIGINT
-        if self.signal == signal.SIGTERM:
-            return "sigterm", EXIT_SIGTERM
+        if self.signal:
+            return signal.Signals(self.signal).name.lower(), 128 + self.signal
         return "completed", EXIT_OK
 
     def _result(self, rt: RtState, wall: float, error: str) -> RunResult:
@@ -476,7 +480,7 @@ class Executive:
             rig = self.driver.rig_fault if s.reason == "rig-tripped" else ""
             why = f" (the rig says: {rig})" if rig else ""
             message = (f"fault {s.reason} at t = {self.t:.3f} s: {s.detail}{why}; "
-                       f"{self.zero_note}")
+                       f"{self.zero_note}{self._watchdog_hint()}")
         elif status == "completed":
             message = f"{self.i} ticks, {self.i * self.period:.3f} s"
         else:
@@ -487,6 +491,9 @@ class Executive:
         st = self._stats
         if st is not None and st.failed and s.reason != "log":  # failed while finishing
             message += f"; the log failed: {st.failed}"
+            code = code or EXIT_FAULT
+        elif st is not None and st.sink_errors and not st.failed:  # a live view, say: the run
+            message += "".join(f"; sink failed: {e}" for e in st.sink_errors)  # went on
             code = code or EXIT_FAULT
         x2d = self.config.controller.x2d
         ref = getattr(self.controller, "reference", None)
@@ -500,17 +507,70 @@ class Executive:
             last_push_us=self._last_push_us, wall=wall, rt=[str(k) for k in rt.knobs],
             telemetry=self._stats, n_ticks=self.i)
 
+    def _watchdog_hint(self) -> str:
+        """For a trip of the rig's watchdog: how long the host stalled before it (the gap
+        between the reads of the last two ticks), against which limit, and what to set."""
+        if (self.safety.reason != "rig-tripped" or "WATCHDOG" not in self.safety.detail
+                or self.i < 2):
+            return ""
+        prev, last = self.recent()[-2:]
+        host, seq = self.fields.index("host_us"), self.fields.index("seq")
+        stall = (last[host] - prev[host]) * 1e-3
+        limit = self.config.driver.watchdog * 1e3
+        if self.driver.url.startswith("sim:"):
+            todo = ("a real-time SIL run on a busy PC: raise [driver] watchdog (e.g. 0.5 s), "
+                    "[loop] max_missed and [safety] stale_ticks (docs/live.md, 'Limits')")
+        else:
+            todo = ("on hardware the watchdog is what stops the rig when the host stops: find "
+                    "the stall (docs/hardware.md, 'Limits'); raise [driver] watchdog only "
+                    "within what the rig can travel at full force in that time")
+        return (f"; the host stalled {stall:.0f} ms between ticks {prev[seq]:.0f} and "
+                f"{last[seq]:.0f} against the rig's watchdog of {limit:g} ms ([driver] "
+                f"watchdog); {todo}")
+
     def recent(self) -> np.ndarray:
-        """The kept records in tick order (a copy once the ring has wrapped)."""
+        """The kept records in tick order: once the ring has wrapped, it is rotated in place
+        (the run is over: no tick writes it any more), so the summary costs no second copy
+        of the window (77 MB for the default 300 s)."""
         i, kept = self.i, self.kept
         if i <= kept:
             return self.data[:i]
-        j = i % kept
-        return np.concatenate((self.data[j:], self.data[:j]))
+        if not self._in_order:
+            rotate_rows(self.data, i % kept)
+            self._in_order = True
+        return self.data
 
     def last(self) -> np.ndarray | None:
         """The latest record (a view), None before the first tick."""
-        return self.data[(self.i - 1) % self.kept] if self.i else None
+        if not self.i:
+            return None
+        return self.data[-1] if self._in_order else self.data[(self.i - 1) % self.kept]
+
+
+def rotate_rows(a: np.ndarray, d: int, chunk: int = 4096) -> None:
+    """Rotate the rows of ``a`` in place so that row ``d`` comes first (``a[d:]`` then
+    ``a[:d]``), by block swaps (Gries-Mills) through a buffer of at most ``chunk`` rows."""
+    n = len(a)
+    d %= n
+    if not d:
+        return
+    left, right = d, n - d  # the two blocks still to put in order: a[d-left:d], a[d:d+right]
+
+    def swap(p: int, q: int, m: int) -> None:
+        for k in range(0, m, chunk):
+            c = min(chunk, m - k)
+            tmp = a[p + k:p + k + c].copy()
+            a[p + k:p + k + c] = a[q + k:q + k + c]
+            a[q + k:q + k + c] = tmp
+
+    while left != right:
+        if left < right:
+            swap(d - left, d + right - left, left)
+            right -= left
+        else:
+            swap(d - left, d, right)
+            left -= right
+    swap(d - left, d, left)
 
 
 def _discard(*args: object) -> None:

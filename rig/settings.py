@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from ecp210.errors import ConfigError
@@ -22,13 +23,23 @@ from ecp210.settings import (
 )
 from ecp210.sim.settings import MAX_DELAY
 
+RERUN_SCHEMES = ("rerun://", "rerun+http://", "rerun+https://")
+"""The address forms of a Rerun server (``[log] rerun = "connect"``)."""
+
+MAX_DURATION = 1e9
+"""Longest run (s, ~32 years): tick times ``k * period`` keep sub-µs resolution in float64."""
+
+MAX_QUEUE = 1 << 22
+"""Largest telemetry buffer (records): 4 M rows of ~40 float64 fields map ~1.3 GB."""
+
 
 @dataclass(frozen=True)
 class LoopSettings(Settings):
     """Section ``[loop]``: rate, clock and real-time knobs of the executive."""
 
     rate: float = param(1000.0, real(10.0, 20_000.0), "control rate", "Hz")
-    duration: float = param(10.0, positive(), "run length", "s")
+    duration: float = param(10.0, real(0.0, MAX_DURATION, lo_open=True),
+                            "run length (at least one period)", "s")
     clock: str = param("auto", choice("auto", "lockstep", "realtime", "hardware"),
                        "auto = lockstep for sim://, the hardware's sample clock for a driver "
                        "that offers one (serial://...?stream=1), else real time")
@@ -64,6 +75,9 @@ class LoopSettings(Settings):
         return 1.0 / self.rate
 
     def validate(self) -> None:
+        if self.duration < self.period:
+            raise ConfigError(f"duration = {self.duration!r}: must be at least one period "
+                              f"({self.period:g} s)")
         if self.spin >= self.period:
             raise ConfigError(f"spin = {self.spin!r}: must be < the period {self.period:g} s")
         if self.hold and not self.spin <= self.hold < self.period:
@@ -99,13 +113,28 @@ class LogSettings(Settings):
     overwrite: bool = param(False, boolean(), "replace an existing log file (else the run is "
                             "refused before anything moves)")
     flush: float = param(0.25, real(0.01, 0.25), "close a chunk at least this often", "s")
-    queue: int = param(1 << 16, integer(256), "telemetry hand-off buffer, records")
+    queue: int = param(1 << 16, integer(256, MAX_QUEUE), "telemetry hand-off buffer, records")
     batch: int = param(100, integer(1), "records per Rerun send_columns batch")
     rerun: str = param("off", choice("off", "spawn", "connect", "save"), "live Rerun sink")
     rerun_addr: str = param("", text(), "rerun+http://host:port/proxy for 'connect', "
                             "or the .rrd path for 'save'")
     zstd: bool = param(True, boolean(), "zstd chunk compression")
     chunk_size: int = param(1 << 20, integer(1024), "MCAP chunk size", "bytes")
+
+    def validate(self) -> None:
+        addr = self.rerun_addr
+        if self.rerun == "save" and addr:
+            p = Path(addr)
+            if p.is_dir():
+                raise ConfigError(f"rerun_addr = {addr!r}: a folder; 'save' needs the .rrd "
+                                  "file's path")
+            if not p.parent.is_dir():
+                raise ConfigError(f"rerun_addr = {addr!r}: no folder {str(p.parent)!r} to "
+                                  "save the .rrd in")
+        if self.rerun == "connect" and addr and not addr.startswith(RERUN_SCHEMES):
+            raise ConfigError(f"rerun_addr = {addr!r}: 'connect' needs a Rerun address "
+                              f"starting with {', '.join(RERUN_SCHEMES)} "
+                              "(rerun+http://127.0.0.1:9876/proxy)")
 
 
 

@@ -102,13 +102,15 @@ def test_exception_in_the_controller_writes_zero_closes_and_propagates() -> None
     assert "error" in tel.kinds()
 
 
-@pytest.mark.parametrize(("signum", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_signal_stops_the_run_with_zero_written(signum: int, code: int) -> None:
+@pytest.mark.parametrize(("signum", "code", "status"), [
+    (signal.SIGINT, 130, "sigint"), (signal.SIGTERM, 143, "sigterm"),
+    (signal.SIGHUP, 129, "sighup"), (signal.SIGQUIT, 131, "sigquit")])
+def test_signal_stops_the_run_with_zero_written(signum: int, code: int, status: str) -> None:
     before = signal.getsignal(signum)
     drv, tel = FakeDriver(signal_at=30, signum=signum), FakeTelemetry()
     cfg = config(1.0)
     res = build(cfg, driver=drv, controller=FakeController(), telemetry=tel).run()
-    assert res.exit_code == code and res.status in ("sigint", "sigterm")
+    assert res.exit_code == code and res.status == status
     assert len(res.data) == 31  # the tick that was running finishes, no other starts
     assert drv.writes[-2:] == [(31, 0.0), (31, "close")] and tel.closed
     assert signal.getsignal(signum) is before  # handlers restored
@@ -219,6 +221,17 @@ def test_a_run_longer_than_the_kept_window_keeps_its_end_in_bounded_memory() -> 
     summary = res.summary()
     assert res.duration == pytest.approx(3.0) and any("3000 ticks in" in ln for ln in summary)
     assert "last 1000 ticks kept in memory" in summary[1]
+
+
+@pytest.mark.parametrize("duration", [2.5, 2.001, 1.999])
+def test_a_wrapped_window_is_returned_in_tick_order(duration: float) -> None:
+    """The ring is rotated in place at the end (no second copy of the window, issue 23)."""
+    cfg = config(duration, loop={"keep": 1.0})
+    res = build(cfg, driver=FakeDriver(), controller=FakeController(), telemetry=None).run()
+    n = round(duration * 1000)
+    assert res.exit_code == 0 and res.n_ticks == n and len(res.data) == 1000
+    assert np.array_equal(res.ticks["seq"], np.arange(n - 1000, n))
+    assert np.array_equal(res.ticks["t"], np.arange(n - 1000, n) * 1e-3)
 
 
 def test_a_day_long_run_starts_and_stops_cleanly(tmp_path) -> None:

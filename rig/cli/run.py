@@ -1,6 +1,8 @@
 """``ecp210 run``: the 1 kHz loop against a driver (default ``sim://``), logged to MCAP.
 
-Exit codes: 0 ok, 1 fault (or driver error), 2 config error, 130 SIGINT, 143 SIGTERM. Every
+Exit codes: 0 ok, 1 fault (or driver error), 2 config error, 128 + N for a stop signal N
+(130 SIGINT, 143 SIGTERM, 129 SIGHUP, 131 SIGQUIT; also during the start-up, before anything
+moved: one line, and no log file left behind). Every
 option is a key of the configuration and goes through ``Config.with_overrides`` (validated like
 the file). ``--lockstep`` / ``--realtime`` override ``[loop] clock``; ``auto`` is lockstep for
 ``sim://`` and real time for every other driver. ``--control ADDR`` takes live changes while
@@ -12,13 +14,15 @@ the loop runs (``ecp210 set``, ``ecp210 get``; docs/live.md); only loopback unle
 from __future__ import annotations
 
 import argparse
-import signal
+import math
 import sys
+from pathlib import Path
 from typing import Any
 
 from ecp210.control.registry import names as laws
 from ecp210.rig.cli.output import print_json, quiet
 from ecp210.rig.config import shipped
+from ecp210.rig.signals import Interrupted, ignore_stops
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -30,7 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--controller", metavar="TYPE",
                    help=f"control law ([controller] type): {', '.join(laws())} or "
                         "python:package.module:Class")
-    p.add_argument("--x2d", type=float, metavar="METRES", help="cart-2 setpoint (m)")
+    p.add_argument("--x2d", type=exact_float, metavar="METRES", help="cart-2 setpoint (m)")
     p.add_argument("--reference", metavar="PROFILE",
                    help="setpoint profile ([reference] profile), segments KIND:ARGS@SECONDS "
                         "separated by commas, e.g. '0.01@4,0.02@4,0.03@4' (steps), "
@@ -38,7 +42,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "'chirp:0.002/0.2/2@10', 'csv:waypoints.csv'")
     p.add_argument("--repeat", type=int, metavar="N",
                    help="run the profile N times ([reference] repeat)")
-    p.add_argument("--duration", type=float, metavar="S", help="run length (s)")
+    p.add_argument("--duration", type=exact_float, metavar="S",
+                   help="run length (s; at least one period)")
     clock = p.add_mutually_exclusive_group()
     clock.add_argument("--lockstep", dest="clock", action="store_const", const="lockstep",
                        help="virtual time, as fast as the CPU allows (default for sim://)")
@@ -65,6 +70,21 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="print the summary as one JSON object (SI units, timing in µs, null "
                         "where undefined) instead of the text")
     p.set_defaults(func=main, clock=None)
+
+
+def exact_float(text: str) -> float:
+    """A finite number as written: one that a double cannot hold (``1e308 * 10``, or
+    ``1e-1000``, which would become 0) is refused, not rounded."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{text!r}: must be a finite number")
+    if v == 0.0 and any(d in "123456789" for d in text.lower().partition("e")[0]):
+        raise argparse.ArgumentTypeError(f"{text!r} is below the resolution of a double (it "
+                                         "would be 0)")
+    return v
 
 
 def overrides(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
@@ -109,16 +129,22 @@ def main(args: argparse.Namespace) -> int:
               if args.control else None)  # listening (or refused) before the driver opens
     if server is not None and (line := server.announce()) is not None:
         print(line, file=sys.stderr, flush=True)
+    log = Path(cfg.log.out) if cfg.log.out else None
+    fresh = log is not None and not log.exists()
     try:
         session = build(cfg)
         changes = server.serve(session) if server is not None else None
         reference = session.reference
         result = session.run(live=None if quiet(args) else LiveStatus(), changes=changes)
+    except Interrupted:  # before the loop started: the log of a run that never ran is ours
+        if fresh and log is not None:
+            log.unlink(missing_ok=True)
+        raise
     finally:
         if server is not None:
             server.close()
-    for sig in (signal.SIGINT, signal.SIGTERM):  # the run is over: a late signal (the second
-        signal.signal(sig, signal.SIG_IGN)       # of two) must not cut the summary short
+    ignore_stops()  # the run is over: a late signal (the second of two) must not cut the
+    # summary short
     if args.json:
         print_json({**result.summary_data(), "log": cfg.log.out or None,
                     **({"control": server.summary()} if server is not None else {})})
