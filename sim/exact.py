@@ -44,7 +44,6 @@ from ecp210.sim.params import (
     FC1,
     FC2,
     HC,
-    KIND,
     LAM1,
     LAM2,
     M1,
@@ -63,7 +62,7 @@ from ecp210.sim.params import (
     W2,
     K,
 )
-from ecp210.sim.wave import constant_part, rate, wave
+from ecp210.sim.wave import constant_part, next_switch, rate, wave
 
 BOUNDARY = 1e-13
 """Distance (m) from ``±c/2`` within which the spring piece is chosen by the direction of motion."""
@@ -140,27 +139,21 @@ def advance(x1: float, v1: float, x2: float, v2: float, t: float, u: float, dt: 
     mc = p[MAX_CHUNK]
     n = 1 if dt <= mc else math.ceil(dt / mc - 1e-9)
     T = dt / n
-    s1 = p[W1 + T0] if p[W1 + KIND] != 0 and p[W1 + T0] > 0.0 else math.inf
-    s2 = p[W2 + T0] if p[W2 + KIND] != 0 and p[W2 + T0] > 0.0 else math.inf
-    lo, hi = smaller(s1, s2), larger(s1, s2)
-    if hi == lo:
-        hi = math.inf
     for i in range(n):
         t0 = t + i * T
         t1 = t + (i + 1) * T
-        a = t0
-        cut = False
-        for s in (lo, hi):  # the perturbations' switch times inside the chunk, in order
-            if t0 < s < t1:
-                x1, v1, x2, v2 = events_path(select(x1, v1, x2, v2, a, u, p), x1, v1, x2, v2,
-                                             a, u, s - a, p)
-                a = s
-                cut = True
-        if cut:
-            x1, v1, x2, v2 = events_path(select(x1, v1, x2, v2, a, u, p), x1, v1, x2, v2, a, u,
-                                         t1 - a, p)
-        else:
+        s = next_switch(p, t0, t1)
+        if s == math.inf:
             x1, v1, x2, v2 = chunk(x1, v1, x2, v2, t0, u, T, p, fl)
+            continue
+        a = t0
+        while True:  # up to each perturbation switch inside the chunk, in order, then its end
+            x1, v1, x2, v2 = events_path(select(x1, v1, x2, v2, a, u, p), x1, v1, x2, v2, a, u,
+                                         smaller(s, t1) - a, p)
+            if s == math.inf:
+                break
+            a = s
+            s = next_switch(p, a, t1)
     return x1, v1, x2, v2, False
 
 
@@ -196,10 +189,8 @@ def decoupled(x1: float, v1: float, x2: float, v2: float, t: float, u: float, dt
         return x1, v1, x2, v2, False
     f1, f2, a1, a2, sp1, cp1, sp2, cp2 = u, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0
     if p[PERTURBED]:
-        te = t + dt
-        for w in (W1, W2):
-            if p[w + KIND] != 0 and p[w + T0] > 0.0 and t < p[w + T0] < te:
-                return x1, v1, x2, v2, False
+        if next_switch(p, t, t + dt) != math.inf:
+            return x1, v1, x2, v2, False
         f1 += constant_part(p, W1, t)
         f2 = constant_part(p, W2, t)
         a1, sp1, cp1 = _sine_phase(p, W1, p[SINE1], t)

@@ -19,16 +19,17 @@ PIECES, SUBSTEP, EXACT, MAX_CHUNK, DECOUPLES, PERTURBED, SINE1, SINE2 = range(8,
 """Flags (1.0 / 0.0) and lengths: the spring has pieces (c > 0 and k > 0), the Moreau–Jean
 substep, the exact integrator, the longest exponential chunk (``ρ T <= 0.1``), the spring can
 be slack (closed forms of :mod:`ecp210.sim.gap`), any perturbation, each sine acting."""
-W1, W2 = 16, 21
-"""Offsets of the perturbations, each ``(kind, amplitude, ω, phase, t0)``."""
-KIND, AMP, OM, PH, T0 = range(5)
-LAM1, DEN1, LAM2, DEN2 = 26, 27, 28, 29
+W1, W2 = 16, 22
+"""Offsets of the perturbations, each ``(kind, amplitude, ω, phase, t0, t1)``: ``t1`` the end
+of a pulse (``t0 + duration``), ``inf`` for the other kinds."""
+KIND, AMP, OM, PH, T0, T1 = range(6)
+LAM1, DEN1, LAM2, DEN2 = 28, 29, 30, 31
 """Per cart ``λ = σ/m`` and ``λ² + ω²`` (the closed forms of :mod:`ecp210.sim.gap`)."""
-SIZE = 30
+SIZE = 32
 
-SINE = 3
-"""Code of a sine perturbation (``kind``)."""
-KINDS = {"none": 0, "constant": 1, "step": 2, "sine": SINE}
+SINE, PULSE = 3, 4
+"""Codes of a sine and a pulse perturbation (``kind``)."""
+KINDS = {"none": 0, "constant": 1, "step": 2, "sine": SINE, "pulse": PULSE}
 
 RHO_CHUNK = 0.1
 """Chunks are short enough that ``ρ T <= RHO_CHUNK`` (ρ bounds the mode's rates)."""
@@ -39,6 +40,12 @@ MODES: list[tuple[int, int, int]] = [(c1, c2, pc) for c1 in (-1, 0, 1) for c2 in
 
 def _sine(w: Perturbation) -> bool:
     return w.kind == "sine" and w.amplitude != 0.0
+
+
+def pack_wave(w: Perturbation) -> np.ndarray:
+    """The six entries of one perturbation in a parameter vector (offset ``W1`` or ``W2``)."""
+    end = w.t0 + w.duration if w.kind == "pulse" else math.inf
+    return np.array([KINDS[w.kind], w.amplitude, w.omega, w.phase, w.t0, end])
 
 
 def pack(p: PlantSettings, out: np.ndarray | None = None) -> np.ndarray:
@@ -52,7 +59,7 @@ def pack(p: PlantSettings, out: np.ndarray | None = None) -> np.ndarray:
               p.substep, p.integrator == "exact", RHO_CHUNK / rho if rho > 0.0 else math.inf,
               pieces or p.k == 0.0, p.w1.kind != "none" or p.w2.kind != "none", sine1, sine2)
     for at, w in ((W1, p.w1), (W2, p.w2)):
-        v[at:at + 5] = KINDS[w.kind], w.amplitude, w.omega, w.phase, w.t0
+        v[at:at + 6] = pack_wave(w)
     for at, m, sigma, w in ((LAM1, p.m1, p.sigma01, p.w1), (LAM2, p.m2, p.sigma02, p.w2)):
         lam = sigma / m
         v[at:at + 2] = lam, lam ** 2 + w.omega ** 2

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
 from ecp210.control.model import Mechanics
 from ecp210.settings import (
     Settings,
@@ -23,13 +21,18 @@ MAX_DELAY = 0.05
 
 @dataclass(frozen=True)
 class Perturbation(Settings):
-    """A perturbation force w(t) of (1): none, constant, step or sine (e.g. (48))."""
+    """A perturbation force w(t) of (1): none, constant, step, sine (e.g. (48)) or pulse (a
+    push: ``amplitude`` from ``t0`` for ``duration``)."""
 
-    kind: str = param("none", choice("none", "constant", "step", "sine"), "shape of w(t)")
-    amplitude: float = param(0.0, real(), "amplitude (constant value, step height)", "N")
+    kind: str = param("none", choice("none", "constant", "step", "sine", "pulse"),
+                      "shape of w(t)")
+    amplitude: float = param(0.0, real(), "amplitude (constant value, step or pulse height)",
+                             "N")
     omega: float = param(1.0, nonneg(), "angular frequency of the sine", "rad/s")
     phase: float = param(0.0, real(), "phase of the sine", "rad")
     t0: float = param(0.0, nonneg(), "time the step (or any kind) switches on", "s")
+    duration: float = param(0.05, positive(), "length of a pulse (it ends at t0 + duration)",
+                            "s")
 
     def bound(self) -> float:
         """sup |w(t)|, the M of (7)."""
@@ -37,11 +40,10 @@ class Perturbation(Settings):
 
     def __call__(self, t: float) -> float:
         """w(t) (N), by the plant's own kernel (:func:`ecp210.sim.wave.wave`)."""
-        from ecp210.sim.params import KINDS
+        from ecp210.sim.params import pack_wave
         from ecp210.sim.wave import wave
 
-        return wave(np.array([KINDS[self.kind], self.amplitude, self.omega, self.phase,
-                              self.t0]), 0, t)
+        return wave(pack_wave(self), 0, t)
 
 
 @dataclass(frozen=True)

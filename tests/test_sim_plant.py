@@ -204,3 +204,31 @@ def test_exact_path_splits_long_periods() -> None:
         for _ in range(20):
             b.step(0.3, 1e-3)
     assert abs(a.state.x1 - b.state.x1) < 1e-12 and abs(a.state.x2 - b.state.x2) < 1e-12
+
+
+def pulse_displacement(F: float, tau: float, m: float, sigma: float, fc: float) -> float:
+    """Where a free cart at rest ends after a force ``F`` (> fc) held for ``tau``: by hand,
+    m v' = F − fc − σ v while pushed, m v' = −fc − σ v after, until v = 0 (then it sticks)."""
+    lam = sigma / m
+    vi = (F - fc) / sigma                 # the velocity the push tends to
+    v1 = vi * (1.0 - math.exp(-lam * tau))
+    x1 = vi * (tau - (1.0 - math.exp(-lam * tau)) / lam)
+    vs = -fc / sigma                      # the velocity friction alone tends to
+    ts = math.log((v1 - vs) / -vs) / lam  # v(ts) = 0
+    return x1 + vs * ts + (v1 - vs) * (1.0 - math.exp(-lam * ts)) / lam
+
+
+@pytest.mark.parametrize(("integrator", "tol"), [("exact", 1e-9), ("substep", 2e-6)])
+def test_a_w2_pulse_gives_cart_2_its_hand_computed_push(integrator: str, tol: float) -> None:
+    """A 1.5 N, 50.3 ms [plant.w2] pulse from t = 0.1004 s (switching inside periods) on the
+    Table 1 plant at rest, no control: cart 2 alone moves (the push stays inside the backlash
+    gap, the spring slack), from t0 on, and stops where the impulse response says."""
+    p = PlantSettings(integrator=integrator,
+                      w2=Perturbation(kind="pulse", amplitude=1.5, t0=0.1004, duration=0.0503))
+    want = pulse_displacement(1.5, 0.0503, p.m2, p.sigma02, p.fc2)
+    assert 2e-3 < want < p.c / 2  # it moves, but not across the gap
+    y = trajectory(p, [0.0] * 400)
+    assert np.all(y[:100, 2] == 0.0) and y[100, 2] > 0.0  # nothing before t0
+    assert np.all(y[:, 0] == 0.0) and np.all(y[:, 1] == 0.0)  # cart 1 never moves
+    assert abs(y[-1, 2] - want) < tol and y[-1, 3] == 0.0  # stopped where it must
+    assert p.w2(0.1004) == 1.5 and p.w2(0.1003) == 0.0 and p.w2(0.1508) == 0.0

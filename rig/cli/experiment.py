@@ -6,10 +6,11 @@ plant with the 375 N/m model (configs/k105.toml), each with the controllers smc-
 P), smc-hinf (synthesized P), hinf, pi and robust (configs/robust.toml); lockstep, one MCAP log
 per run in DIR, figures per experiment in DIR/<experiment>/, the table in DIR/metrics.md.
 
-``compare``: the same experiments with the paper's law (printed P), the PI baseline and the
-classical controllers pd1, pid1, pd2, place, lqr (Kalman filter) and lqr-observer
-(Luenberger); table (settling, steady error, overshoot, peak force, chattering, actuator
-work) in DIR/metrics.md, overlay figures per experiment in DIR/<experiment>/.
+``compare``: the same experiments and ``push`` (configs/push.toml: at 5 s a [plant.w2] pulse
+pushes the settled cart 2 about 10 mm past x2d) with the paper's law (printed P), the PI
+baseline and the classical controllers pd1, pid1, pd2, place, lqr (Kalman filter) and
+lqr-observer (Luenberger); table (settling, steady error, overshoot, peak force, chattering,
+actuator work) in DIR/metrics.md, overlay figures per experiment in DIR/<experiment>/.
 
 ``sweep``: every controller over a grid of plants (spring k, Coulomb levels, w1 amplitude,
 m2; or any ``[sweep]`` axis, the actuation delay and the setpoint x2d among them) with the
@@ -41,13 +42,16 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     esub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
 
+    from ecp210.rig.lab.experiment import COMPARE_EXPERIMENTS, EXPERIMENTS
+
     pp = esub.add_parser("paper", help="the experiment set of §6 in SIL (lockstep)")
-    _experiment_set_args(pp, "runs/paper", "all five")
+    _experiment_set_args(pp, "runs/paper", "all five", EXPERIMENTS)
     pp.set_defaults(func=_paper)
 
-    cp = esub.add_parser("compare", help="the classical controllers on the §6 experiments")
+    cp = esub.add_parser("compare", help="the classical controllers on the §6 experiments "
+                         "and the push")
     _experiment_set_args(cp, "runs/compare", "smc-hinf-printed, pi, pd1, pid1, pd2, place, "
-                                             "lqr, lqr-observer")
+                                             "lqr, lqr-observer", COMPARE_EXPERIMENTS)
     cp.set_defaults(func=_compare)
 
     sp = esub.add_parser("sweep", help="robustness map over a grid of plants (compiled SIL)")
@@ -81,8 +85,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     sp.set_defaults(func=_sweep)
 
 
-def _experiment_set_args(p: argparse.ArgumentParser, out: str, variants: str) -> None:
-    """The options of ``paper`` and ``compare``: output folder, duration, subsets, docs."""
+def _experiment_set_args(p: argparse.ArgumentParser, out: str, variants: str,
+                         experiments: tuple) -> None:
+    """The options of ``paper`` and ``compare``: output folder, duration, subsets (of
+    ``experiments``, the default), docs."""
     p.add_argument("--out", default=out, metavar="DIR",
                    help=f"logs, figures and table (default: {out})")
     p.add_argument("--duration", type=float, default=10.0, metavar="S",
@@ -90,7 +96,9 @@ def _experiment_set_args(p: argparse.ArgumentParser, out: str, variants: str) ->
     p.add_argument("--controllers", metavar="LIST", default="",
                    help=f"comma-separated variants or config files (default: {variants})")
     p.add_argument("--experiments", metavar="LIST", default="",
-                   help="comma-separated subset of nominal,perturbed,k105")
+                   help="comma-separated subset of "
+                        f"{','.join(e.name for e in experiments)} (default: all)")
+    p.set_defaults(experiment_set=experiments)
     _common(p)
 
 
@@ -126,21 +134,15 @@ def _experiment_set(args: argparse.Namespace, default: list, marker: str, prefix
     table and, with ``--docs``, write it between the ``marker`` markers and copy the figures
     as ``figures/<prefix>-<experiment>-<name>.png``."""
     from ecp210.errors import ConfigError
-    from ecp210.rig.lab.experiment import (
-        EXPERIMENTS,
-        copy_figures,
-        report_paper,
-        run_paper,
-        update_generated,
-    )
+    from ecp210.rig.lab.experiment import copy_figures, report_paper, run_paper, update_generated
 
     variants = _variants(args.controllers.split(",")) or default
     names = [s.strip() for s in args.experiments.split(",") if s.strip()]
-    known = {e.name: e for e in EXPERIMENTS}
+    known = {e.name: e for e in args.experiment_set}
     bad = [n for n in names if n not in known]
     if bad:
         raise ConfigError(f"--experiments {bad[0]!r}: allowed {', '.join(known)}")
-    experiments = [known[n] for n in names] or list(EXPERIMENTS)
+    experiments = [known[n] for n in names] or list(args.experiment_set)
     runs = run_paper(args.out, duration=args.duration, experiments=experiments,
                      variants=variants, live=sys.stderr.isatty() and not quiet(args))
     table, figures = report_paper(runs, args.out, dpi=args.dpi, columns=columns)

@@ -4,7 +4,10 @@ Experiments (plant side, each a shipped configuration):
 
 - ``nominal``: ``configs/paper.toml`` (Figs. 5, 7);
 - ``perturbed``: ``configs/w1.toml``, the matched perturbation (48) (Figs. 6, 8);
-- ``k105``: ``configs/k105.toml``, a 105 N/m plant spring, model 375 N/m (Figs. 9, 10).
+- ``k105``: ``configs/k105.toml``, a 105 N/m plant spring, model 375 N/m (Figs. 9, 10);
+- ``push`` (``ecp210 experiment compare`` only, beyond the paper): ``configs/push.toml``, the
+  nominal set-up and at 5 s a ``[plant.w2]`` pulse that pushes the settled cart 2 about 10 mm
+  past x2d (:data:`PUSH`).
 
 Controller variants (controller side, applied on top of the experiment's configuration):
 ``smc-hinf-printed`` (the paper's law with the printed P_ε), ``smc-hinf-synth`` (P solved from
@@ -52,6 +55,14 @@ EXPERIMENTS = (
     Experiment("perturbed", "w1", "perturbation (48) w1 = 0.03 sin(t) N (Figs. 6, 8)"),
     Experiment("k105", "k105", "plant spring 105 N/m, model 375 N/m (Figs. 9, 10)"),
 )
+"""The experiments of §6 (``ecp210 experiment paper``)."""
+
+PUSH = Experiment("push", "push", "nominal, then at 5 s a 50 ms push of 3.75 N on cart 2 "
+                  "([plant.w2]), about 10 mm past x2d")
+"""Disturbance rejection: the pulse starts at ``[plant.w2] t0``."""
+
+COMPARE_EXPERIMENTS = (*EXPERIMENTS, PUSH)
+"""The experiments of ``ecp210 experiment compare``: §6's and the push."""
 
 
 @dataclass(frozen=True)
