@@ -86,7 +86,7 @@ def test_report_writes_figures_and_a_table_matching_the_logs(logs: dict[str, Pat
     md = (out / "metrics.md").read_text()
     assert parse_table(md) == parse_table(printed)
     rows = parse_table(md)
-    assert [r["run"] for r in rows] == ["smc-hinf P=paper", "pi", "k105"]
+    assert [r["run"] for r in rows] == ["smc-hinf", "pi", "k105"]
     for row, path in zip(rows, paths, strict=True):
         want = direct(Path(path))
         for key, digits in DIGITS.items():
@@ -115,7 +115,7 @@ def test_report_as_svg_or_pdf_at_a_given_size(logs: dict[str, Path], tmp_path: P
                 "--size", "6x4"]) == 0
     names = sorted(f.name for f in svg.iterdir())
     assert names == ["control.svg", "error.svg", "metrics.json", "metrics.md",
-                     "positions.svg", "terms-pi.svg", "terms-smc-hinf_P_paper.svg"]
+                     "positions.svg", "terms-pi.svg", "terms-smc-hinf.svg"]
     assert not any("=" in n for n in names)  # no shell- or URL-hostile file names
     for f in svg.glob("*.svg"):  # 6 x 4 inches = 432 x 288 pt
         assert re.search(r'<svg [^>]*width="432pt" height="288pt"', f.read_text()), f
@@ -143,7 +143,7 @@ def test_terms_figure_has_a_panel_per_term_and_a_zoomed_window(logs: dict[str, P
                                                               tmp_path: Path) -> None:
     assert cli(["report", "-q", str(logs["smc"]), "--out", str(tmp_path), "--format",
                 "svg"]) == 0
-    text = (tmp_path / "terms-smc-hinf_P_paper.svg").read_text()
+    text = (tmp_path / "terms-smc-hinf.svg").read_text()
     fields = [f for f in read_log(logs["smc"]).fields if f.startswith("u_") and f != "u_cmd"]
     assert len(fields) >= 4
     for f in fields:  # each term names its own panel
@@ -164,12 +164,24 @@ def test_bad_figure_options_are_one_line_errors(logs: dict[str, Path], tmp_path:
     assert len(err.splitlines()) == 1 and all(w in err for w in words)
 
 
-def test_labels_come_from_the_config_message() -> None:
+def test_labels_are_short_and_come_from_the_config_message() -> None:
     k105 = load_config("k105").to_dict()
-    assert run_label(k105, {}) == "smc-hinf P=paper k=105/375"
-    w1 = load_config("w1").with_overrides(controller={"type": "pi"}).to_dict()
-    assert run_label(w1, {}) == "pi w1=0.03"
-    assert run_label(w1, {"label": "mine"}) == "mine"
+    assert run_label(k105, {}) == "smc-hinf"
+    assert run_label(k105, {"argv": ["run", "--config", "configs/k105.toml"]}) == \
+        "smc-hinf (k105)"
+    assert run_label(k105, {"argv": ["run", "--config=robust", "--duration", "3"]}) == \
+        "smc-hinf (robust)"
+    lqr = load_config("robust").with_overrides(controller={"type": "lqr"}).to_dict()
+    assert run_label(lqr, {"argv": ["run", "--config", "/tmp/lqr.toml"]}) == "lqr"
+    assert run_label(lqr, {"label": "mine"}) == "mine"
+
+
+def test_two_runs_of_one_label_are_told_apart_by_their_logs(logs: dict[str, Path]) -> None:
+    from ecp210.rig.lab.report import load_runs
+
+    runs = load_runs([logs["smc"], logs["pi"], logs["smc"]])
+    assert [r.label for r in runs] == ["smc-hinf [smc]", "pi", "smc-hinf [smc]"]
+    assert [r.label for r in load_runs([logs["smc"], logs["pi"]], ["a", "b"])] == ["a", "b"]
 
 
 def test_missing_ticks_or_fields_are_one_line_errors(tmp_path: Path, logs: dict[str, Path]

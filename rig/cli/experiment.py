@@ -105,7 +105,9 @@ def _experiment_set_args(p: argparse.ArgumentParser, out: str, variants: str,
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--docs", metavar="FILE", default="",
                    help="also update the generated tables of FILE and copy its figures")
-    p.add_argument("--dpi", type=int, default=90, help="figure resolution (default 90)")
+    from ecp210.rig.lab.figures import DPI
+
+    p.add_argument("--dpi", type=int, default=DPI, help=f"figure resolution (default {DPI})")
 
 
 def _variants(specs: list[str]) -> list:

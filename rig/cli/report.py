@@ -14,7 +14,7 @@ import math
 
 from ecp210.errors import ConfigError
 from ecp210.rig.cli.output import say
-from ecp210.rig.lab.figures import FORMATS
+from ecp210.rig.lab.figures import DPI, FORMATS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -30,8 +30,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="figure file format (default png)")
     p.add_argument("--size", metavar="WxH", default=None,
                    help="figure size in inches, e.g. 8x5 (default: each figure's own)")
-    p.add_argument("--dpi", type=int, default=90,
-                   help="figure resolution (default 90; png, and the images inside pdf/svg)")
+    p.add_argument("--dpi", type=int, default=DPI,
+                   help=f"figure resolution (default {DPI}; png, and the images inside pdf/svg)")
     p.add_argument("--no-terms", dest="terms", action="store_false",
                    help="skip the per-run figures of the terms of u")
     p.set_defaults(func=main)

@@ -206,7 +206,7 @@ def run_paper(out: str | Path, *, duration: float = 10.0,
     return done
 
 
-def report_paper(runs: Sequence[PaperRun], out: str | Path, *, dpi: int = 90,
+def report_paper(runs: Sequence[PaperRun], out: str | Path, *, dpi: int | None = None,
                  columns: Sequence[tuple[str, str]] | None = None
                  ) -> tuple[str, dict[str, list[Path]]]:
     """Figures of each experiment (its variants overlaid) in ``out/<experiment>/`` and the

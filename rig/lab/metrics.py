@@ -1,6 +1,8 @@
 """Run metrics: pure functions on numpy arrays of a run (from ``RunResult`` or an MCAP log).
 
 Positions in m, force in N, time in s. The setpoint band of the paper's comparison is ±0.5 mm.
+The setpoint ``x2d`` of the error metrics is a number or the per-tick setpoint (an array the
+length of the run: a profile, live changes), the error of each tick taken against its own.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from ecp210.control.profile import MOVING
 
@@ -19,12 +22,15 @@ BAND = 5e-4
 SETTLE_LIMIT = 2.0
 """A step of a reference profile settles when it enters the band this soon (s) and stays."""
 
+Goal = float | npt.NDArray[np.float64]
+"""A setpoint: one value, or one per tick."""
+
 
 def _dt(t: np.ndarray) -> float:
     return float(np.median(np.diff(t))) if len(t) > 1 else 0.0
 
 
-def settle_time(t: np.ndarray, x2: np.ndarray, x2d: float, band: float = BAND) -> float:
+def settle_time(t: np.ndarray, x2: np.ndarray, x2d: Goal, band: float = BAND) -> float:
     """Time of the last entry of x2 into ``x2d ± band`` after which it stays (s since ``t[0]``);
     ``nan`` when the last sample is outside the band."""
     out = np.flatnonzero(np.abs(np.asarray(x2) - x2d) > band)
@@ -34,20 +40,21 @@ def settle_time(t: np.ndarray, x2: np.ndarray, x2d: float, band: float = BAND) -
     return float(t[i] - t[0]) if i < len(t) else math.nan
 
 
-def steady_error(t: np.ndarray, x2: np.ndarray, x2d: float, window: float = 1.0) -> float:
+def steady_error(t: np.ndarray, x2: np.ndarray, x2d: Goal, window: float = 1.0) -> float:
     """Mean |x2 − x2d| over the last ``window`` seconds (m)."""
     if len(t) == 0:
         return math.nan
     sel = t >= t[-1] - window + 0.5 * _dt(t)
-    return float(np.mean(np.abs(np.asarray(x2)[sel] - x2d)))
+    return float(np.mean(np.abs(np.asarray(x2)[sel] - np.broadcast_to(x2d, len(t))[sel])))
 
 
-def overshoot(x2: np.ndarray, x2d: float) -> float:
-    """Largest excursion of x2 past x2d, in the direction of the step from ``x2[0]`` (m, >= 0)."""
+def overshoot(x2: np.ndarray, x2d: Goal) -> float:
+    """Largest excursion of x2 past x2d, in the direction of the step from ``x2[0]`` to the
+    last setpoint (m, >= 0)."""
     x2 = np.asarray(x2)
     if len(x2) == 0:
         return math.nan
-    direction = 1.0 if x2d >= x2[0] else -1.0
+    direction = 1.0 if np.broadcast_to(x2d, len(x2))[-1] >= x2[0] else -1.0
     return float(max(0.0, np.max(direction * (x2 - x2d))))
 
 
@@ -124,12 +131,13 @@ class RunMetrics:
         return asdict(self)
 
 
-def run_metrics(ticks: Mapping[str, np.ndarray], x2d: float | None = None,
+def run_metrics(ticks: Mapping[str, np.ndarray], x2d: Goal | None = None,
                 band: float = BAND) -> RunMetrics:
-    """All metrics from the tick columns (``t x1 x2 u fault seq``; ``x2d`` column if present)."""
+    """All metrics from the tick columns (``t x1 x2 u fault seq``); ``x2d`` default: the
+    per-tick ``x2d`` column."""
     t, x1, x2, u = (np.asarray(ticks[k], dtype=float) for k in ("t", "x1", "x2", "u"))
     if x2d is None:
-        x2d = float(ticks["x2d"][-1])
+        x2d = np.asarray(ticks["x2d"], dtype=float)
     fault = np.asarray(ticks.get("fault", np.zeros(len(t))))
     return RunMetrics(
         settle_time=settle_time(t, x2, x2d, band),
@@ -191,8 +199,9 @@ class SegmentMetrics:
 def segment_metrics(ticks: Mapping[str, np.ndarray], segments: Sequence[Mapping[str, object]],
                     band: float = BAND) -> list[SegmentMetrics]:
     """The metrics of each reference segment (``kind``, ``t0``, ``t1``, ``target`` as the
-    log's ``reference`` entry holds them) from the tick columns ``t``, ``x2`` and ``x2d``;
-    segments the run did not reach are left out."""
+    log's ``reference`` entry holds them) from the tick columns ``t``, ``x2`` and ``x2d`` (a
+    step is measured against ``target`` where the log has no ``x2d``); segments the run did
+    not reach are left out."""
     t = np.asarray(ticks["t"], dtype=float)
     x2 = np.asarray(ticks["x2"], dtype=float)
     x2d = np.asarray(ticks["x2d"], dtype=float) if "x2d" in ticks else None
@@ -213,8 +222,9 @@ def segment_metrics(ticks: Mapping[str, np.ndarray], segments: Sequence[Mapping[
                                       rms_error=float(np.sqrt(np.mean(e * e))),
                                       peak_error=float(np.max(np.abs(e)))))
         else:
+            goal = target if x2d is None else x2d[sel]
             out.append(SegmentMetrics(n, kind, t0, end, target,
-                                      settle_time=settle_time(ts, xs, target, band),
-                                      steady_error=steady_error(ts, xs, target),
-                                      overshoot=overshoot(xs, target)))
+                                      settle_time=settle_time(ts, xs, goal, band),
+                                      steady_error=steady_error(ts, xs, goal),
+                                      overshoot=overshoot(xs, goal)))
     return out

@@ -11,9 +11,13 @@ against their setpoints, q1, q3, q̂2, q̂4), ``control`` (Figs. 7, 8, 10), ``er
 
 The metrics are :func:`ecp210.rig.lab.metrics.run_metrics` (settle time into ±0.5 mm, steady error
 over the last second, overshoot, u rms, max |u|, chattering, time stuck, faults, missed ticks)
-plus the overrun events of the log; a run with a ``[reference]`` profile adds one row per
-segment (:func:`ecp210.rig.lab.metrics.segment_metrics`: settling per step, tracking RMS and
-peak error per moving segment).
+plus the overrun events of the log, every error taken against the setpoint of its own tick (the
+log's ``x2d`` column). The setpoint's segments (:meth:`Run.segments`) are the ``[reference]``
+profile's, as the configuration message places them, cut by each live setpoint change (a
+``set`` event of the log: a ``set`` segment from its tick on). A run with more than one
+segment is measured per segment (:func:`ecp210.rig.lab.metrics.segment_metrics`: settling per
+step, hold or change, tracking RMS and peak error per moving segment); its whole-run row says
+``per segment`` for settling and overshoot instead of scoring the last setpoint.
 """
 
 from __future__ import annotations
@@ -37,11 +41,16 @@ from ecp210.rig.lab.metrics import (
     run_metrics,
     segment_metrics,
 )
+from ecp210.rig.remote.change import SETPOINT
 from ecp210.rig.safety import fault_reason
 from ecp210.rig.telemetry.reader import Log, read_log
 
 REQUIRED = ("t", "x1", "x2", "u")
 """Tick fields every report needs."""
+PER_SEGMENT = "per segment"
+"""The whole-run settling and overshoot of a run with several setpoint segments."""
+SATURATION_TOL = 1e-6
+"""A written force further than this from what the law's terms ask is limited (N)."""
 
 COLUMNS = (
     ("run", "run"),
@@ -80,6 +89,7 @@ class Run:
     log: Log
     metrics: RunMetrics
     x2d: float
+    """The last setpoint (m)."""
     overruns: int
     status: str
     """``ok``, ``fault <reason> at <t> s``, plus ``truncated`` when the log was cut."""
@@ -88,6 +98,11 @@ class Run:
     def ticks(self) -> dict[str, np.ndarray]:
         return self.log.ticks
 
+    def setpoint(self) -> np.ndarray:
+        """x2d of every tick (m): the log's column, or the one setpoint of a log without it."""
+        t = self.ticks
+        return t["x2d"] if "x2d" in t else np.full(len(t["t"]), self.x2d)
+
     def q(self, name: str) -> np.ndarray:
         """A q of (8) from the controller's fields, or from x1/x2 and the setpoints for q1,
         q3 (NaN where the log has neither)."""
@@ -95,16 +110,72 @@ class Run:
         if name in t:
             return t[name]
         if name == "q3":
-            return t["x2"] - self.x2d
+            return t["x2"] - self.setpoint()
         if name == "q1" and "x1d" in t:
             return t["x1"] - t["x1d"]
         return np.full(len(t["t"]), np.nan)
 
+    def sets(self) -> list[dict[str, Any]]:
+        """The live changes applied during the run (``set`` events: ``t`` s, ``set`` the new
+        values, ``was`` the old ones)."""
+        return [{"t": e.t, **json.loads(e.text)} for e in self.log.events if e.kind == "set"]
+
+    def segments(self) -> list[dict[str, Any]]:
+        """The setpoint's segments (``kind``, ``t0``, ``t1`` s, ``target`` m): the
+        ``[reference]`` profile's (else the one step to the first x2d), the last value held
+        to the end of the run, each cut by a live setpoint change, which starts a ``set``
+        segment."""
+        table = self.log.meta.get("reference")
+        segs = ([dict(s) for s in table] if isinstance(table, list) and table else
+                [{"kind": "step", "t0": 0.0, "t1": math.inf,
+                  "target": float(self.setpoint()[0])}])
+        if segs[-1]["kind"] in MOVING_KINDS:
+            segs.append({"kind": "hold", "t0": segs[-1]["t1"], "t1": math.inf,
+                         "target": segs[-1]["target"]})
+        segs[-1]["t1"] = math.inf
+        for change in self.sets():
+            if SETPOINT not in change["set"]:
+                continue
+            t = float(change["t"])
+            segs = [s for s in segs if s["t0"] < t] or segs[:1]
+            segs[-1]["t1"] = t
+            segs.append({"kind": "set", "t0": t, "t1": math.inf,
+                         "target": float(change["set"][SETPOINT])})
+        return segs
+
+    @property
+    def per_segment(self) -> bool:
+        """Whether the setpoint changed during the run (a profile, live changes)."""
+        return len(self.segments()) > 1
+
+    @property
+    def terms(self) -> list[str]:
+        """The logged terms of u: the controller's ``u_*`` fields (those of (15), or PI's)."""
+        return [f for f in self.log.fields if f.startswith("u_") and f != "u_cmd"]
+
+    def saturated(self) -> np.ndarray:
+        """Ticks whose written force is limited: not the sum of the law's logged terms (its
+        own output limit) or not its command (clipped by the safety supervisor); the
+        warm-up's 0 N excluded."""
+        t = self.ticks
+        u = t["u"]
+        asked = sum((t[f] for f in self.terms), np.zeros(len(u))) if self.terms else u
+        sat = np.abs(asked - u) > SATURATION_TOL
+        if "u_cmd" in t:
+            sat |= np.abs(t["u_cmd"] - u) > SATURATION_TOL
+        if "warmup" in t:
+            sat &= t["warmup"] == 0
+        return sat
+
     def row(self) -> dict[str, Any]:
-        """The table row: SI values converted to the table's units (mm for positions)."""
+        """The table row: SI values converted to the table's units (mm for positions); a run
+        with several setpoint segments says :data:`PER_SEGMENT` for settle and overshoot."""
         m = self.metrics
-        return {"run": self.label, "status": self.status, "settle": m.settle_time,
-                "steady": m.steady_error * 1e3, "overshoot": m.overshoot * 1e3,
+        whole = not self.per_segment
+        return {"run": self.label, "status": self.status,
+                "settle": m.settle_time if whole else PER_SEGMENT,
+                "steady": m.steady_error * 1e3,
+                "overshoot": m.overshoot * 1e3 if whole else PER_SEGMENT,
                 "u_rms": m.u_rms, "u_max": m.u_max, "chattering": m.chattering,
                 "stuck": m.time_stuck, "faults": m.faults, "overruns": self.overruns,
                 "missed": m.missed, "energy": m.energy * 1e3}
@@ -112,23 +183,33 @@ class Run:
 
 def run_label(config: dict[str, Any], meta: dict[str, Any]) -> str:
     """A short name of a run from its configuration message: ``meta["label"]`` when the run
-    set one, else the controller that ran (a user's controller by its name), the P of (42) for
-    the H∞ laws, and the plant differences that define the paper's experiments (spring,
-    perturbation w1)."""
+    set one, else the controller that ran (a user's controller by its name) and, when the run
+    was started with ``--config FILE`` of another name, that file's stem: ``lqr``,
+    ``smc-hinf (robust)``."""
     if meta.get("label"):
         return str(meta["label"])
     kind = str(meta.get("controller") or config.get("controller", {}).get("type", "?"))
-    parts = [kind]
-    P = config.get("hinf", {}).get("P")
-    if kind in ("smc-hinf", "hinf") and P is not None:
-        parts.append(f"P={P}" if isinstance(P, str) else "P=explicit")
-    plant, model = config.get("plant", {}), config.get("model", {})
-    if plant.get("k") is not None and plant.get("k") != model.get("k"):
-        parts.append(f"k={plant['k']:g}/{model.get('k', float('nan')):g}")
-    w1 = plant.get("w1", {})
-    if w1.get("kind", "none") != "none" and w1.get("amplitude", 0.0):
-        parts.append(f"w1={w1['amplitude']:g}")
-    return " ".join(parts)
+    stem = _config_stem(meta.get("argv"))
+    return f"{kind} ({stem})" if stem and stem != kind else kind
+
+
+def _config_stem(argv: Any) -> str:
+    """The stem of the ``--config`` file of a command line (``""`` if none)."""
+    if not isinstance(argv, list):
+        return ""
+    args = [str(a) for a in argv]
+    for i, a in enumerate(args):
+        if a == "--config" and i + 1 < len(args):
+            return Path(args[i + 1]).stem
+        if a.startswith("--config="):
+            return Path(a.split("=", 1)[1]).stem
+    return ""
+
+
+def unique_labels(labels: Sequence[str], paths: Sequence[str | Path]) -> list[str]:
+    """``labels`` with each one that is not unique followed by its log's file stem."""
+    return [f"{lab} [{Path(p).stem}]" if labels.count(lab) > 1 else lab
+            for lab, p in zip(labels, paths, strict=True)]
 
 
 SEGMENT_COLUMNS = (
@@ -146,10 +227,9 @@ SEGMENT_COLUMNS = (
 
 
 def run_segments(run: Run) -> list[SegmentMetrics]:
-    """The per-segment metrics of a run whose log names its reference segments (the
-    ``reference`` entry of the configuration message); [] for the constant step."""
-    table = run.log.meta.get("reference")
-    return segment_metrics(run.ticks, table) if isinstance(table, list) else []
+    """The per-segment metrics of a run whose setpoint changed (:meth:`Run.segments`); []
+    for the constant step."""
+    return segment_metrics(run.ticks, run.segments()) if run.per_segment else []
 
 
 def segment_rows(runs: Sequence[Run]) -> list[dict[str, Any]]:
@@ -188,7 +268,7 @@ def load_run(path: str | Path, label: str | None = None) -> Run:
     if len(log) == 0:
         raise ConfigError(f"log {str(path)!r}: no ticks")
     x2d = _x2d(log)
-    m = run_metrics(log.ticks, x2d)
+    m = run_metrics(log.ticks, log.ticks.get("x2d", x2d))
     overruns = sum(1 for e in log.events if e.kind == "overrun")
     status = "ok"
     fault = log.ticks.get("fault")
@@ -204,7 +284,10 @@ def load_runs(paths: Sequence[str | Path], labels: Sequence[str] = ()) -> list[R
     """:func:`load_run` of each path; ``labels`` (if given) name them in order."""
     if labels and len(labels) != len(paths):
         raise ConfigError(f"{len(labels)} labels for {len(paths)} logs: give one per log")
-    return [load_run(p, labels[i] if labels else None) for i, p in enumerate(paths)]
+    runs = [load_run(p, labels[i] if labels else None) for i, p in enumerate(paths)]
+    for r, lab in zip(runs, unique_labels([r.label for r in runs], paths), strict=True):
+        r.label = lab
+    return runs
 
 
 def _fmt(v: Any, digits: int) -> str:
@@ -239,13 +322,21 @@ def slug(label: str) -> str:
     return re.sub(r"[^A-Za-z0-9.-]+", "_", label).strip("_") or "run"
 
 
-def write_report(runs: Sequence[Run], out: str | Path, *, dpi: int = 90,
+def write_report(runs: Sequence[Run], out: str | Path, *, dpi: int | None = None,
                  terms: bool = True, title: str = "", fmt: str = "png",
                  size: tuple[float, float] | None = None) -> tuple[str, list[Path]]:
     """All figures (:mod:`ecp210.rig.lab.figures`, as ``fmt``, ``size`` inches or their
-    defaults) and ``metrics.md`` / ``metrics.json`` into ``out``; returns the markdown table
-    and the files written."""
-    from ecp210.rig.lab.figures import FORMATS, plot_control, plot_error, plot_positions, plot_terms
+    defaults, ``dpi`` or :data:`~ecp210.rig.lab.figures.DPI`) and ``metrics.md`` /
+    ``metrics.json`` into ``out``; returns the markdown table and the files written."""
+    from ecp210.rig.lab.figures import (
+        DPI,
+        FORMATS,
+        control_figure,
+        error_figure,
+        positions_figure,
+        save,
+        terms_figure,
+    )
 
     if not runs:
         raise ConfigError("report: no runs")
@@ -256,18 +347,20 @@ def write_report(runs: Sequence[Run], out: str | Path, *, dpi: int = 90,
                           "in (0, 100)")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    files = [plot_positions(runs, out / f"positions.{fmt}", dpi, size),
-             plot_control(runs, out / f"control.{fmt}", dpi, size),
-             plot_error(runs, out / f"error.{fmt}", dpi, size)]
+    dpi = dpi or DPI
+    files = [save(positions_figure(runs, size), out / f"positions.{fmt}", dpi),
+             save(control_figure(runs, size), out / f"control.{fmt}", dpi),
+             save(error_figure(runs, size), out / f"error.{fmt}", dpi)]
     if terms:
-        files += [plot_terms(r, out / f"terms-{slug(r.label)}.{fmt}", dpi, size)
+        files += [save(terms_figure(r, size), out / f"terms-{slug(r.label)}.{fmt}", dpi)
                   for r in runs]
     rows = [r.row() for r in runs]
     table = markdown_table(rows)
     seg_rows = segment_rows(runs)
     if seg_rows:
-        table += ("\n\nPer reference segment (settle into ±0.5 mm, steps and holds; tracking "
-                  "error x2 − x2d, moving segments):\n\n"
+        table += ("\n\nPer setpoint segment (the profile's, each live change `set`: settle "
+                  "into ±0.5 mm, steps, holds and changes; tracking error x2 − x2d, moving "
+                  "segments):\n\n"
                   + markdown_table(seg_rows, SEGMENT_COLUMNS))
     md = out / "metrics.md"
     md.write_text((f"# {title}\n\n" if title else "") + table + "\n", encoding="utf-8")
