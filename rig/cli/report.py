@@ -3,8 +3,10 @@ figures in the style of Figs. 5–10 and a metrics table, from the MCAP logs alo
 real rig).
 
 Several logs are overlaid in each figure and listed in one table, labelled by the controller
-and configuration found in each log's config message (or ``--label``). The table is printed
-and saved as ``DIR/metrics.md`` (and ``metrics.json``).
+(and the ``--config`` file it ran with) found in each log (or ``--label``). Errors are taken
+against the setpoint of each tick; a run whose setpoint changed (a profile, a live ``set``) is
+measured per segment, and its segment edges and live changes are marked on every time axis.
+The table is printed and saved as ``DIR/metrics.md`` (and ``metrics.json``).
 """
 
 from __future__ import annotations
