@@ -3,7 +3,6 @@ controller of ``ecp210 experiment compare``; the compiled sweep feels it as the 
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
@@ -21,20 +20,10 @@ from ecp210.rig.lab.experiment import (
 )
 from ecp210.rig.lab.kernel import trajectories
 from ecp210.rig.lab.metrics import BAND, settle_time
+from ecp210.sim.plant import Plant
 
 REJECT_WITHIN = 2.5
 """Issue 21: back in the ±0.5 mm band this soon after the push starts (s)."""
-
-
-def free_push(F: float, tau: float, m: float, sigma: float, fc: float) -> float:
-    """How far a force ``F`` held for ``tau`` carries a free cart from rest, by hand:
-    m v' = F − fc − σ v while pushed, then m v' = −fc − σ v until it stops."""
-    lam = sigma / m
-    vi, vs = (F - fc) / sigma, -fc / sigma
-    v1 = vi * (1.0 - math.exp(-lam * tau))
-    ts = math.log((v1 - vs) / -vs) / lam
-    return (vi * (tau - (1.0 - math.exp(-lam * tau)) / lam)
-            + vs * ts + (v1 - vs) * (1.0 - math.exp(-lam * ts)) / lam)
 
 
 def after_push(ticks: dict[str, np.ndarray], t0: float, x2d: float) -> tuple[float, float]:
@@ -47,12 +36,15 @@ def after_push(ticks: dict[str, np.ndarray], t0: float, x2d: float) -> tuple[flo
 
 
 def test_the_push_is_in_compare_only_and_carries_a_free_cart_10_mm() -> None:
+    """On its own (no control, the spring cut: k = 0) the push's pulse carries cart 2 10 mm;
+    tests/test_sim_plant.py checks the plant's push against the impulse response by hand."""
     assert PUSH in COMPARE_EXPERIMENTS and PUSH not in EXPERIMENTS
-    w2 = experiment_config(PUSH, COMPARE[0], 10.0).plant.w2
     p = experiment_config(PUSH, COMPARE[0], 10.0).plant
-    assert w2.kind == "pulse" and w2.t0 == 5.0
-    assert free_push(w2.amplitude, w2.duration, p.m2, p.sigma02, p.fc2) == pytest.approx(
-        0.010, abs=3e-4)
+    assert p.w2.kind == "pulse" and p.w2.t0 == 5.0
+    plant = Plant(p.replace(k=0.0, w2=p.w2.replace(t0=0.0)))
+    for _ in range(400):
+        plant.step(0.0, 1e-3)
+    assert plant.state.v2 == 0.0 and plant.state.x2 == pytest.approx(0.010, abs=3e-4)
 
 
 @pytest.mark.parametrize("name", ["robust", "lqr"])
