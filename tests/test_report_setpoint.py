@@ -165,7 +165,8 @@ def test_panels_show_only_the_signals_the_law_has(tmp_path: Path) -> None:
     assert "s (14)" in ylabels and len(ylabels) == 4
     ylabels = {a.get_ylabel() for a in control_figure([pi]).axes}
     assert "s (14)" not in ylabels and ylabels == {"u (N)", "q̂2 (mm/s)", "q̂4 (mm/s)"}
-    assert "s (14)" in {a.get_ylabel() for a in control_figure([smc, pi]).axes}
+    (s,) = [a for a in control_figure([smc, pi]).axes if a.get_ylabel() == "s (14)"]
+    assert [ln.get_label() for ln in s.get_lines()] == ["smc-hinf"]  # not the PI
 
 
 def test_a_limited_force_is_marked_and_figures_are_150_dpi(tmp_path: Path) -> None:

@@ -169,12 +169,11 @@ def control_figure(runs: Sequence[Run], size: Size = None) -> Figure:
     fig = _figure(size or SIZES["control"])
     ax = fig.subplot_mosaic(layout)
     marks = mark_times(runs)
-    for r in runs:
+    for n, r in enumerate(runs):
         t = r.ticks
         ax["u"].plot(t["t"], t["u"], lw=0.5, label=r.label)
-        if sliding:
-            ax["s"].plot(t["t"], t["s"] if "s" in t else np.zeros(len(t["t"])), lw=0.7,
-                         label=r.label)
+        if _has([r], "s"):  # only the laws with a sliding variable, in their own colours
+            ax["s"].plot(t["t"], t["s"], lw=0.7, label=r.label, color=f"C{n % 10}")
         if phase:
             ax["p1"].plot(1e3 * r.q("q1"), 1e3 * r.q("q2"), lw=0.6, label=r.label)
             ax["p2"].plot(1e3 * r.q("q3"), 1e3 * r.q("q4"), lw=0.6, label=r.label)
