@@ -243,7 +243,7 @@ def test_sine_and_minimum_jerk_move_are_tracked_and_reported(
         rms, peak = float(rows[kind][8]), float(rows[kind][9])
         assert rms == pytest.approx(1e3 * np.sqrt(np.mean(e * e)), abs=1.5e-3)
         assert peak == pytest.approx(1e3 * np.max(np.abs(e)), abs=1.5e-3)
-    assert "Per reference segment" in (tmp_path / "rep" / "metrics.md").read_text()
+    assert "Per setpoint segment" in (tmp_path / "rep" / "metrics.md").read_text()
 
 
 def test_user_controller_gets_the_setpoint_and_the_log_carries_it(tmp_path: Path) -> None:
