@@ -165,7 +165,9 @@ def control_figure(runs: Sequence[Run], size: Size = None) -> Figure:
     portraits of both carts where the log has the observed velocities; runs overlaid."""
     sliding = _has(runs, "s")
     phase = _has(runs, "q2") or _has(runs, "q4")
-    layout = [["u", "s"] if sliding else ["u", "u"]] + ([["p1", "p2"]] if phase else [])
+    layout: list[Any] = [["u", "s"] if sliding else ["u", "u"]]
+    if phase:
+        layout.append(["p1", "p2"])
     fig = _figure(size or SIZES["control"])
     ax = fig.subplot_mosaic(layout)
     marks = mark_times(runs)

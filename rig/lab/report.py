@@ -126,9 +126,10 @@ class Run:
         to the end of the run, each cut by a live setpoint change, which starts a ``set``
         segment."""
         table = self.log.meta.get("reference")
-        segs = ([dict(s) for s in table] if isinstance(table, list) and table else
-                [{"kind": "step", "t0": 0.0, "t1": math.inf,
-                  "target": float(self.setpoint()[0])}])
+        segs: list[dict[str, Any]] = (
+            [dict(s) for s in table] if isinstance(table, list) and table else
+            [{"kind": "step", "t0": 0.0, "t1": math.inf,
+              "target": float(self.setpoint()[0])}])
         if segs[-1]["kind"] in MOVING_KINDS:
             segs.append({"kind": "hold", "t0": segs[-1]["t1"], "t1": math.inf,
                          "target": segs[-1]["target"]})
