@@ -18,8 +18,10 @@ from ecp210.rig.lab.experiment import (
     run_sil,
     variant_of,
 )
+from ecp210.rig.lab.figures import error_figure
 from ecp210.rig.lab.kernel import trajectories
 from ecp210.rig.lab.metrics import BAND, settle_time
+from ecp210.rig.lab.report import load_run
 from ecp210.sim.plant import Plant
 
 REJECT_WITHIN = 2.5
@@ -89,5 +91,9 @@ def test_the_compare_table_has_the_push_row(tmp_path: Path, capsys: pytest.Captu
     table = (out / "metrics.md").read_text(encoding="utf-8")
     assert "| push | lqr |" in table
     assert "| push | lqr |" in capsys.readouterr().out
+    run = load_run(out / "push-lqr.mcap")  # the report shades the push on its time axes
+    assert run.pulses() == [("w2", 5.0, pytest.approx(5.05))]
+    ax = error_figure([run]).axes[0]
+    assert [a.get_gid() for a in ax.patches].count("pulse") == 1
     assert main(["experiment", "paper", "--experiments", "push", "--out", str(out)]) == 2
     assert "--experiments 'push': allowed nominal, perturbed, k105" in capsys.readouterr().err

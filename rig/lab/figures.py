@@ -14,9 +14,10 @@ told; the size is given in inches or each figure's default (:data:`SIZES`).
 
 A panel is drawn only for a signal some run has (the s panel only for a law with a sliding
 variable, the observer's panels only where the log has them). Every time axis marks the
-setpoint's segment edges (dotted grey) and the live ``set`` changes (dash-dot red) of the
-runs; every u panel marks the ticks whose force was limited (:meth:`Run.saturated`, red
-dots). Every panel holding more than one curve, or curves of named runs, has a legend.
+setpoint's segment edges (dotted grey), the live ``set`` changes (dash-dot red) of the runs and
+their plants' perturbation pulses (a push, shaded green); every u panel marks the ticks whose
+force was limited (:meth:`Run.saturated`, red dots). Every panel holding more than one curve,
+or curves of named runs, has a legend.
 """
 
 from __future__ import annotations
@@ -51,7 +52,7 @@ LIVE = {"color": "tab:red", "ls": "-.", "lw": 1.0, "gid": "live-set"}
 """How a segment edge and a live change are drawn (``gid`` names them in the figure)."""
 
 Size = tuple[float, float] | None
-Marks = tuple[list[float], list[float]]
+Marks = tuple[list[float], list[float], list[tuple[str, float, float]]]
 
 
 def _figure(size: tuple[float, float]) -> Figure:
@@ -82,11 +83,12 @@ def _has(runs: Sequence[Run], name: str) -> bool:
 
 
 def mark_times(runs: Sequence[Run]) -> Marks:
-    """``(edges, sets)``: the start times of the runs' setpoint segments after the first
-    (live changes aside) and the times of their live changes (s), each once, sorted."""
+    """``(edges, sets, pulses)``: the start times of the runs' setpoint segments after the
+    first (live changes aside), the times of their live changes (s) and their plants'
+    perturbation pulses (:meth:`Run.pulses`), each once, sorted."""
     edges = {float(s["t0"]) for r in runs for s in r.segments()[1:] if s["kind"] != "set"}
     sets = {float(c["t"]) for r in runs for c in r.sets()}
-    return sorted(edges), sorted(sets)
+    return sorted(edges), sorted(sets), sorted({p for r in runs for p in r.pulses()})
 
 
 def _marks(a: Any, marks: Marks, lo: float = -math.inf, hi: float = math.inf,
@@ -96,6 +98,10 @@ def _marks(a: Any, marks: Marks, lo: float = -math.inf, hi: float = math.inf,
     for times, style, label in ((marks[0], EDGE, "segment edge"), (marks[1], LIVE, "live set")):
         for n, t in enumerate(t for t in times if lo <= t <= hi):
             a.axvline(t, label=label if named and n == 0 else f"_{label}", zorder=1, **style)
+    for name, t0, t1 in marks[2]:
+        if t0 <= hi and t1 >= lo:
+            a.axvspan(max(t0, lo), min(t1, hi), color="tab:green", alpha=0.3, lw=0, zorder=0,
+                      gid="pulse", label=f"{name} pulse" if named else f"_{name} pulse")
 
 
 def _saturation(a: Any, runs: Sequence[Run], near: np.ndarray | None = None) -> None:

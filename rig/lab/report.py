@@ -144,6 +144,13 @@ class Run:
                          "target": float(change["set"][SETPOINT])})
         return segs
 
+    def pulses(self) -> list[tuple[str, float, float]]:
+        """The ``[plant.w1]`` / ``[plant.w2]`` pulses of the run's plant (a SIL push):
+        ``(name, start, end)`` in s."""
+        plant = self.log.config.get("plant", {})
+        return [(w, float(plant[w]["t0"]), float(plant[w]["t0"]) + float(plant[w]["duration"]))
+                for w in ("w1", "w2") if plant.get(w, {}).get("kind") == "pulse"]
+
     @property
     def per_segment(self) -> bool:
         """Whether the setpoint changed during the run (a profile, live changes)."""
