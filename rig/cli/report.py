@@ -3,8 +3,10 @@ figures in the style of Figs. 5–10 and a metrics table, from the MCAP logs alo
 real rig).
 
 Several logs are overlaid in each figure and listed in one table, labelled by the controller
-and configuration found in each log's config message (or ``--label``). The table is printed
-and saved as ``DIR/metrics.md`` (and ``metrics.json``).
+(and the ``--config`` file it ran with) found in each log (or ``--label``). Errors are taken
+against the setpoint of each tick; a run whose setpoint changed (a profile, a live ``set``) is
+measured per segment, and its segment edges and live changes are marked on every time axis.
+The table is printed and saved as ``DIR/metrics.md`` (and ``metrics.json``).
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import math
 
 from ecp210.errors import ConfigError
 from ecp210.rig.cli.output import say
-from ecp210.rig.lab.figures import FORMATS
+from ecp210.rig.lab.figures import DPI, FORMATS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -30,8 +32,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="figure file format (default png)")
     p.add_argument("--size", metavar="WxH", default=None,
                    help="figure size in inches, e.g. 8x5 (default: each figure's own)")
-    p.add_argument("--dpi", type=int, default=90,
-                   help="figure resolution (default 90; png, and the images inside pdf/svg)")
+    p.add_argument("--dpi", type=int, default=DPI,
+                   help=f"figure resolution (default {DPI}; png, and the images inside pdf/svg)")
     p.add_argument("--no-terms", dest="terms", action="store_false",
                    help="skip the per-run figures of the terms of u")
     p.set_defaults(func=main)
