@@ -194,6 +194,9 @@ class DriverStats:
     lost: int = 0
     """Box-timed samples (v2 stream) that never reached the loop: gaps in the box's counter
     plus queued ones skipped to catch up."""
+    cmd_repeats: int = 0
+    """Commands not sent in stream mode: the box's sample they would answer had been answered
+    already (a read found no new sample; ``ecp210.drivers.boxsession``)."""
     consecutive: int = 0
     """Current run of failed reads."""
     read_max: float = 0.0
@@ -225,6 +228,9 @@ class Driver(Protocol):
 
     def close(self) -> None:
         """Command 0 N, disable, release the connection; safe to call twice."""
+
+    # optional: ``notes() -> list[str]``, lines for the run's log and summary
+    # (:meth:`DriverBase.notes`)
 
     def __enter__(self) -> Driver: ...
 
@@ -413,6 +419,16 @@ class DriverBase(ABC):
         if not abs(force_n / self._npc) < self._max_counts + 0.5:
             self.stats.clipped += 1
         self._write_internal(int(counts), True)
+
+    def notes(self) -> list[str]:
+        """What the run's log and summary should say about this session (one line each; the
+        loop asks at the end of a run)."""
+        n = self.stats.cmd_repeats
+        if not n:
+            return []
+        return [f"{n} commands not sent: the box's sample each would answer had its command "
+                "already (no new sample came in time: the host stalled or the box fell "
+                "silent); the box held its force"]
 
     def rearm(self) -> None:
         """Clear a latched watchdog/fault: send 0 N with ``enable = 0``; the next write enables."""

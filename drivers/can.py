@@ -5,6 +5,10 @@ Any python-can interface: ``can://socketcan/can0``, ``can://virtual/rig`` (in-pr
 ``can://slcan//dev/ttyACM0`` (the channel is everything after the interface's slash; slcan uses
 :class:`~ecp210.drivers.slcan.BufferedSlcanBus`, python-can's slcan with a faster reader).
 
+The session (handshake, sequence numbers, stream; ``ecp210.drivers.boxsession``) is the one
+``serial://`` has too; this module is its transport: the protocol's frames as the DBC's
+messages (a SAMPLE or TICK is a pair with its STATUS, INFO four messages).
+
 Polled (``stream=0``, the default, protocol 1): :meth:`read` sends POLL and waits for SAMPLE +
 STATUS echoing its seq; :meth:`write` sends CMD. Streamed (``stream=1``, protocol 2): after the
 handshake the box is sent STREAM at the control period and sends TICK + TICK_STATUS on its own
@@ -32,13 +36,11 @@ from typing import Any, ClassVar
 import can
 from can.exceptions import CanInterfaceNotImplementedError
 
-from ecp210.drivers import URL_FORMS
-from ecp210.drivers.base import DriverBase, RawSample, RigInfo, Status
-from ecp210.drivers.boxstream import BoxStream, TickFields
+from ecp210.drivers import URL_FORMS, protocol
+from ecp210.drivers.boxsession import BoxSession
 from ecp210.drivers.canmsg import CanCodec
 from ecp210.drivers.canurl import OWN_OPTIONS, missing_sdk, parse_can_url, quiet_python_can
-from ecp210.drivers.protocol import FAULT_CODES, PROTOCOL_STREAM, PROTOCOL_VERSION, Unwrap
-from ecp210.drivers.serial import HANDSHAKE_TIMEOUT, HANDSHAKE_TRIES, check_port
+from ecp210.drivers.serial import check_port
 from ecp210.drivers.settings import DriverSettings
 from ecp210.drivers.slcan import BufferedSlcanBus
 from ecp210.errors import (
@@ -49,9 +51,15 @@ from ecp210.errors import (
     ProtocolError,
 )
 
+INFO_PARTS = ("INFO", "INFO_ENC", "INFO_DAC", "INFO_NAME")
+"""The messages of one INFO (a HELLO's answer)."""
+PAIRS = {"STATUS": ("SAMPLE", protocol.SampleFrame),
+         "TICK_STATUS": ("TICK", protocol.Tick)}
+"""The second message of a sample pair -> its first message and the frame they make."""
 
-class CanDriver(DriverBase, BoxStream):
-    """Host side of the CAN protocol; see the module docstring."""
+
+class CanDriver(BoxSession):
+    """The box session over a CAN bus; see the module docstring."""
 
     scheme = "can"
     url_form = URL_FORMS["can"]
@@ -60,33 +68,25 @@ class CanDriver(DriverBase, BoxStream):
         "data_bitrate": "CAN FD data phase bit rate (bit/s)", "fd": "CAN FD (0/1)",
         "receive_own_messages": "python-can: also receive what this bus sends (0/1)"}
     checks_options = True
+    clock_bits = 24
 
     def __init__(self, url: str, settings: DriverSettings | None = None, period: float = 1e-3,
                  interface: str = "virtual", channel: str = "rig",
                  bus_kwargs: dict[str, Any] | None = None, *, stream: bool = False,
                  base_id: int | None = None) -> None:
-        super().__init__(url, settings, period)
+        super().__init__(url, settings, period, stream=stream)
         self.interface = interface
         self.channel = channel
         self.bus_kwargs = bus_kwargs or {}
-        self.stream = stream
-        self.version = PROTOCOL_STREAM if stream else PROTOCOL_VERSION
-        """The protocol version asked for in HELLO."""
-        self.clocks = ("hardware", "realtime") if stream else ("realtime",)
         try:
             self.codec = CanCodec(base_id)
         except ConfigError as exc:
             raise DriverConfigError(f"driver URL {url!r}: {exc}") from None
         self._bus: can.BusABC | None = None
-        self._poll_seq = 0
-        self._cmd_seq = 0
-        self._time = Unwrap(24)
-        self._stream_init()
-        self._half: tuple[dict[str, Any], bytes] | None = None
-        """A TICK whose TICK_STATUS has not come yet."""
-        ids = self.codec.ids
-        self._id_sample, self._id_status, self._id_fault = (ids["SAMPLE"], ids["STATUS"],
-                                                            ids["FAULT"])
+        self._half: tuple[str, dict[str, Any], bytes] | None = None
+        """A SAMPLE or TICK whose STATUS has not come yet."""
+        self._info: dict[str, dict[str, Any]] = {}
+        """The INFO messages come so far."""
 
     @classmethod
     def from_url(cls, url: str, location: str, options: dict[str, str], *,
@@ -96,13 +96,61 @@ class CanDriver(DriverBase, BoxStream):
         return cls(url, settings, period, interface, channel, kwargs, stream=stream,
                    base_id=base_id)
 
-    def _send(self, frame: tuple[int, bytes]) -> None:
-        fid, data = frame
+    # -- the transport (BoxSession) ------------------------------------------------------------
+
+    def _send(self, frame: protocol.Frame) -> bool:
+        codec = self.codec
+        match frame:
+            case protocol.Cmd(seq, counts, enable):
+                fid, data = codec.cmd(seq, counts, enable)
+            case protocol.Poll(seq):
+                fid, data = codec.encode("POLL", {"Seq": seq})
+            case protocol.Stream(period_us):
+                fid, data = codec.encode("STREAM", {"Period": period_us})
+            case protocol.Hello(version, watchdog_us):
+                fid, data = codec.encode("HELLO", {"Version": version, "Watchdog": watchdog_us})
+            case _:
+                raise TypeError(f"not a host frame: {frame!r}")
         try:
             self._bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
-        except can.CanOperationError as exc:
+        except (can.CanError, OSError) as exc:
             raise DriverError(f"{self.url}: cannot send on {self.interface} channel "
                               f"{self.channel}: {exc}") from None
+        return True
+
+    def _receive(self, deadline: float) -> protocol.Frame | None:
+        """The next frame the box's messages make; a pair whose check byte fails is a CRC
+        error."""
+        while (m := self._recv(deadline)) is not None:
+            name, sig, data = m
+            if name in PAIRS:
+                first, kind = PAIRS[name]
+                half, self._half = self._half, None
+                if half is None or half[0] != first or half[1]["Seq8"] != sig["Seq"] & 0xFF \
+                        or not self.codec.pair_ok(half[2], data):
+                    self.note_error("crc")
+                    continue
+                self._rx_ns = time.monotonic_ns()
+                s = half[1]
+                return kind(sig["Seq"], sig["CmdSeq"], sig["RigTime"], s["Enc1"], s["Enc2"],
+                            self.codec.flags(s))
+            if name in ("SAMPLE", "TICK"):
+                self._half = (name, sig, data)
+            elif name == "FAULT":
+                code, info = sig["Code"], sig["Info"]
+                speaks = protocol.FAULT_CODES.get(code) == "version"
+                return protocol.Fault(code, f"it speaks {info}" if speaks else
+                                      f"info {info}")
+            elif name in INFO_PARTS:
+                self._info[name] = sig
+                if len(self._info) == len(INFO_PARTS):
+                    got, self._info = self._info, {}
+                    enc, dac = got["INFO_ENC"], got["INFO_DAC"]
+                    return protocol.Info(
+                        got["INFO"]["Version"], enc["CountsPerM1"], enc["CountsPerM2"],
+                        dac["NewtonsPerCount"], dac["ForceLimit"], got["INFO"]["Watchdog"],
+                        self.codec.name_of(got["INFO_NAME"]["Name"]))
+        return None
 
     def _recv(self, deadline: float) -> tuple[str, dict[str, Any], bytes] | None:
         """The next message of ours, None at the deadline; malformed input is counted."""
@@ -136,7 +184,7 @@ class CanDriver(DriverBase, BoxStream):
         if isinstance(buf, bytearray):
             buf.clear()
 
-    def _open_internal(self) -> RigInfo:
+    def _connect(self) -> None:
         names = ["FAULT", "SAMPLE", "STATUS", "INFO", "INFO_ENC", "INFO_DAC", "INFO_NAME"]
         if self.stream:
             names += ["TICK", "TICK_STATUS"]
@@ -163,124 +211,20 @@ class CanDriver(DriverBase, BoxStream):
             raise DriverInitializationError(
                 f"{self.url}: cannot open {self.interface} channel {self.channel}: {exc}"
             ) from None
-        try:
-            info = self._handshake()
-            if self.stream:
-                self._send(self.codec.encode("STREAM", {"Period": round(self.period * 1e6)}))
-            return info
-        except BaseException:
-            self._close_internal()
-            raise
+        self._half, self._info = None, {}
 
-    def _handshake(self) -> RigInfo:
-        version = self.version
-        hello = self.codec.encode("HELLO", {"Version": version,
-                                            "Watchdog": round(self.settings.watchdog * 1e6)})
-        for _ in range(HANDSHAKE_TRIES):
-            self._send(hello)
-            got: dict[str, dict[str, Any]] = {}
-            deadline = time.monotonic() + HANDSHAKE_TIMEOUT
-            while len(got) < 4 and (m := self._recv(deadline)) is not None:
-                name, sig, _ = m
-                if name == "FAULT":
-                    if self._note_fault(sig) == "version":
-                        hint = ("; it cannot stream: use stream=0 to poll it (protocol 1)"
-                                if self.stream else "")
-                        raise DriverInitializationError(
-                            f"{self.url}: rig rejected protocol version {version} "
-                            f"(it speaks {sig['Info']}){hint}")
-                elif name.startswith("INFO"):
-                    got[name] = sig
-            if len(got) == 4:
-                rig = got["INFO"]["Version"]
-                if rig != version:
-                    raise DriverInitializationError(
-                        f"{self.url}: protocol version mismatch: rig speaks {rig}, host "
-                        f"speaks {version}")
-                enc, dac = got["INFO_ENC"], got["INFO_DAC"]
-                return RigInfo(rig, enc["CountsPerM1"], enc["CountsPerM2"],
-                               dac["NewtonsPerCount"], dac["ForceLimit"],
-                               got["INFO"]["Watchdog"] / 1e6,
-                               self.codec.name_of(got["INFO_NAME"]["Name"]))
-        raise DriverInitializationError(
-            f"{self.url}: no INFO from the rig on {self.interface} channel {self.channel} after "
-            f"{HANDSHAKE_TRIES} HELLOs ({HANDSHAKE_TIMEOUT:g} s each); is the box powered, "
-            f"the bus terminated, the bit rate right and its base id 0x{self.codec.base_id:03x}?")
+    @property
+    def connected(self) -> bool:
+        return self._bus is not None
 
-    def _read_internal(self, timeout: float) -> RawSample | None:
-        if self.stream:
-            return self._read_stream(timeout)
-        self._poll_seq += 1
-        want = self._poll_seq & 0xFFFF
-        deadline = time.monotonic() + timeout
-        self._send(self.codec.encode("POLL", {"Seq": want}))
-        sample: tuple[dict[str, Any], bytes] | None = None
-        while (m := self._recv(deadline)) is not None:
-            name, sig, data = m
-            if name == "SAMPLE":
-                if sig["Seq8"] == want & 0xFF:
-                    sample = (sig, data)
-                else:
-                    self.note_error("gap")
-            elif name == "STATUS":
-                if sig["Seq"] != want:
-                    continue  # the second half of a late answer, already counted
-                if sample is None or not self.codec.pair_ok(sample[1], data):
-                    self.note_error("crc")
-                    sample = None
-                    continue
-                t_us = self._time(sig["RigTime"])
-                if t_us is None:  # older than the last sample: out of order, not fresh
-                    self.note_error("gap")
-                    return None
-                s = sample[0]
-                status = self.codec.flags(s)
-                if sig["CmdSeq"] != self._cmd_seq & 0xFFFF:
-                    self.note_error("gap")
-                    status |= Status.CMD_LOST
-                return RawSample(self._poll_seq, t_us * 1e-6, s["Enc1"], s["Enc2"], status)
-            elif name == "FAULT":
-                self._note_fault(sig)
-        self.note_error("timeout")
-        return None
+    def _where(self) -> tuple[str, str]:
+        return (f"{self.interface} channel {self.channel}",
+                "is the box powered, the bus terminated, the bit rate right and its base id "
+                f"0x{self.codec.base_id:03x}?")
 
-    def _next_frame(self, deadline: float) -> TickFields | None:
-        """The next TICK + TICK_STATUS pair whose check byte holds (``BoxStream``)."""
-        while (m := self._recv(deadline)) is not None:
-            name, sig, data = m
-            if name == "TICK":
-                self._half = (sig, data)
-            elif name == "TICK_STATUS":
-                tick, self._half = self._half, None
-                if tick is None or tick[0]["Seq8"] != sig["Seq"] & 0xFF \
-                        or not self.codec.pair_ok(tick[1], data):
-                    self.note_error("crc")
-                    continue
-                s = tick[0]
-                return (sig["Seq"], sig["CmdSeq"], sig["RigTime"], s["Enc1"], s["Enc2"],
-                        self.codec.flags(s), time.monotonic_ns())
-            elif name == "FAULT":
-                self._note_fault(sig)
-        return None
-
-    def _note_fault(self, sig: dict[str, Any]) -> str:
-        """Keep a FAULT message's reason; returns its name."""
-        name = FAULT_CODES.get(sig["Code"], "other")
-        self.rig_fault = f"{name} (info {sig['Info']})"
-        return name
-
-    def _write_internal(self, counts: int, enable: bool) -> None:
-        self._cmd_seq = self._tick_seq if self.stream else self._cmd_seq + 1
-        self._send(self.codec.cmd(self._cmd_seq & 0xFFFF, counts, enable))
-
-    def _close_internal(self) -> None:
+    def _disconnect(self) -> None:
         bus, self._bus = self._bus, None
-        if bus is None:
-            return
-        if self.stream:
-            with contextlib.suppress(can.CanError, OSError):  # the CMD 0 N went out before
-                bus.send(can.Message(arbitration_id=self.codec.ids["STREAM"],
-                                     data=self.codec.encode("STREAM", {"Period": 0})[1],
-                                     is_extended_id=False))
-        with contextlib.suppress(can.CanError, OSError):
-            bus.shutdown()
+        if bus is not None:
+            with contextlib.suppress(can.CanError, OSError):
+                bus.shutdown()
+

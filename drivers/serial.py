@@ -9,6 +9,9 @@ or one of its URL handlers (``serial://socket://HOST:PORT`` -- e.g. ``ecp210 emu
 ``xonxoff`` is not offered, as software flow control would eat the 0x11/0x13 bytes of the
 binary frames. The query is ecp210's: a handler's own options (``?logging=``) cannot be given.
 
+The session (handshake, sequence numbers, stream; ``ecp210.drivers.boxsession``) is the one
+``can://`` has too; this module is its transport: COBS frames on the line.
+
 Polled (``stream=0``, the default, protocol v1): :meth:`read` sends POLL and waits for the
 SAMPLE echoing its seq (the encoders are latched when the POLL arrives, so the sample is fresh,
 about half a round trip old); :meth:`write` sends CMD and does not wait.
@@ -46,33 +49,12 @@ import serial
 from serial.urlhandler import protocol_socket
 
 from ecp210.drivers import URL_FORMS, parse_option
-from ecp210.drivers.base import DriverBase, RawSample, RigInfo, Status
-from ecp210.drivers.boxstream import BoxStream, TickFields, stream_period_us
-from ecp210.drivers.protocol import (
-    DELIMITER,
-    FAULT_CODES,
-    PROTOCOL_STREAM,
-    PROTOCOL_VERSION,
-    CrcError,
-    Deframer,
-    Fault,
-    Info,
-    Poll,
-    SampleFrame,
-    Stream,
-    Tick,
-    Unwrap,
-    decode,
-    encode,
-)
-from ecp210.drivers.protocol import Cmd as CmdFrame
-from ecp210.drivers.protocol import Hello as HelloFrame
+from ecp210.drivers.boxsession import BoxSession
+from ecp210.drivers.boxstream import stream_period_us
+from ecp210.drivers.protocol import DELIMITER, CrcError, Deframer, Frame, decode, encode
 from ecp210.drivers.settings import DriverSettings
 from ecp210.errors import DriverConfigError, DriverError, DriverInitializationError, ProtocolError
 
-HANDSHAKE_TIMEOUT = 0.5
-"""Seconds to wait for INFO after each HELLO."""
-HANDSHAKE_TRIES = 3
 POLL = 2e-4
 """Read timeout (s) of the handlers without a usable file descriptor (``loop://``...)."""
 
@@ -159,8 +141,8 @@ def raw_fd(ser: serial.SerialBase) -> int:
     return -1
 
 
-class SerialDriver(DriverBase, BoxStream):
-    """Host side of the serial protocol; see the module docstring."""
+class SerialDriver(BoxSession):
+    """The box session over a serial line (COBS frames); see the module docstring."""
 
     scheme = "serial"
     url_form = URL_FORMS["serial"]
@@ -168,29 +150,20 @@ class SerialDriver(DriverBase, BoxStream):
         **{key: text for key, (_, _, text) in LINE_OPTIONS.items()},
         "stream": "1 = the box streams samples on its timer (protocol v2, hardware clock); "
                   "0 = poll every tick (v1, the default: every box serves it)"}
+    clock_bits = 32
 
     def __init__(self, url: str, settings: DriverSettings | None = None, period: float = 1e-3,
                  port: str = "", line: dict[str, Any] | None = None,
                  stream: bool = False) -> None:
-        super().__init__(url, settings, period)
+        super().__init__(url, settings, period, stream=stream)
         self.port = port
         self.line = {key: typ(default) if typ is not bool else default == "1"
                      for key, (default, typ, _) in LINE_OPTIONS.items()} | (line or {})
         """pyserial's keywords for the port (:data:`LINE_OPTIONS`)."""
-        self.stream = stream
-        self.version = PROTOCOL_STREAM if stream else PROTOCOL_VERSION
-        """The protocol version asked for in HELLO."""
-        self.clocks = ("hardware", "realtime") if stream else ("realtime",)
         self._ser: serial.Serial | None = None
         self._fd = -1
         self._deframer = Deframer()
         self._chunks: list[bytes] = []
-        self._rx_ns = 0
-        """When the bytes of the chunks in ``_chunks`` arrived (monotonic ns)."""
-        self._poll_seq = 0
-        self._cmd_seq = 0
-        self._time = Unwrap(32)
-        self._stream_init()
 
     @classmethod
     def from_url(cls, url: str, location: str, options: dict[str, str], *,
@@ -217,9 +190,9 @@ class SerialDriver(DriverBase, BoxStream):
             stream_period_us(url, period)
         return cls(url, settings, period, location, line, stream)
 
-    # -- byte level --------------------------------------------------------------------------
+    # -- the transport (BoxSession) ------------------------------------------------------------
 
-    def _send(self, frame: Any) -> bool:
+    def _send(self, frame: Frame) -> bool:
         """Write one frame (with a leading delimiter); False when the port buffer is full."""
         data = DELIMITER + encode(frame)
         try:
@@ -230,7 +203,7 @@ class SerialDriver(DriverBase, BoxStream):
             raise DriverError(f"{self.url}: port {self.port} disconnected ({exc})") from None
         return n == len(data)
 
-    def _frames(self, deadline: float) -> Any:
+    def _receive(self, deadline: float) -> Frame | None:
         """The next decoded frame, ``None`` at the deadline; bad frames are counted."""
         while True:
             while self._chunks:
@@ -273,9 +246,7 @@ class SerialDriver(DriverBase, BoxStream):
             self._rx_ns = time.monotonic_ns()
         return data
 
-    # -- DriverBase --------------------------------------------------------------------------
-
-    def _open_internal(self) -> RigInfo:
+    def _connect(self) -> None:
         device = "://" not in self.port
         if device:
             check_port(self.url, self.port)
@@ -291,104 +262,19 @@ class SerialDriver(DriverBase, BoxStream):
         if self._fd < 0:
             self._ser.timeout = POLL
         self._ser.reset_input_buffer()
-        try:
-            info = self._handshake()
-            if self.stream:
-                self._send(Stream(round(self.period * 1e6)))
-        except BaseException:
-            self._close_internal()
-            raise
-        return RigInfo(info.version, info.counts_per_m1, info.counts_per_m2,
-                       info.newtons_per_count, info.force_limit, info.watchdog_us / 1e6,
-                       info.name)
 
-    def _handshake(self) -> Info:
-        version = self.version
-        hello = HelloFrame(version, round(self.settings.watchdog * 1e6))
-        echoes = 0
-        for _ in range(HANDSHAKE_TRIES):
-            self._send(hello)
-            deadline = time.monotonic() + HANDSHAKE_TIMEOUT
-            while (frame := self._frames(deadline)) is not None:
-                if isinstance(frame, Fault):
-                    self._note_fault(frame)
-                    if FAULT_CODES.get(frame.code) == "version":
-                        hint = ("; it cannot stream: use stream=0 to poll it (protocol 1)"
-                                if self.stream else "")
-                        raise DriverInitializationError(
-                            f"{self.url}: rig rejected protocol version {version}: "
-                            f"{frame.detail}{hint}")
-                elif isinstance(frame, Info):
-                    if frame.version != version:
-                        raise DriverInitializationError(
-                            f"{self.url}: protocol version mismatch: rig speaks "
-                            f"{frame.version}, host speaks {version}")
-                    return frame
-                elif isinstance(frame, HelloFrame):
-                    echoes += 1
-        if echoes:
-            raise DriverInitializationError(
-                f"{self.url}: no box answering on {self.port}: only the host's own "
-                f"{echoes} HELLOs came back (a loopback such as loop://, not a rig)")
-        raise DriverInitializationError(
-            f"{self.url}: no INFO from the rig on {self.port} after {HANDSHAKE_TRIES} HELLOs "
-            f"({HANDSHAKE_TIMEOUT:g} s each); is the box powered and the line at "
-            f"baudrate={self.line['baudrate']}?")
+    @property
+    def connected(self) -> bool:
+        return self._ser is not None or self._fd >= 0
 
-    def _read_internal(self, timeout: float) -> RawSample | None:
-        if self.stream:
-            return self._read_stream(timeout)
-        self._poll_seq += 1
-        want = self._poll_seq & 0xFFFF
-        deadline = time.monotonic() + timeout
-        if not self._send(Poll(want)):
-            self.note_error("write")
-        while (frame := self._frames(deadline)) is not None:
-            if isinstance(frame, SampleFrame):
-                if frame.seq != want:
-                    self.note_error("gap")  # a late answer to an earlier POLL
-                    continue
-                t_us = self._time(frame.t_us)
-                if t_us is None:  # older than the last sample: out of order, not fresh
-                    self.note_error("gap")
-                    return None
-                status = frame.status
-                if frame.cmd_seq != self._cmd_seq & 0xFFFF:
-                    self.note_error("gap")
-                    status |= Status.CMD_LOST
-                return RawSample(self._poll_seq, t_us * 1e-6, frame.enc1, frame.enc2, status)
-            if isinstance(frame, Fault):
-                self._note_fault(frame)
-            elif not isinstance(frame, Info):
-                self.note_error("protocol")  # a host-to-rig frame echoed back
-        self.note_error("timeout")
-        return None
+    def _where(self) -> tuple[str, str]:
+        return self.port, (f"is the box powered and the line at "
+                           f"baudrate={self.line['baudrate']}?")
 
-    def _next_frame(self, deadline: float) -> TickFields | None:
-        while (frame := self._frames(deadline)) is not None:
-            if isinstance(frame, Tick):
-                return (frame.seq, frame.cmd_seq, frame.t_us, frame.enc1, frame.enc2,
-                        frame.status, self._rx_ns)
-            if isinstance(frame, Fault):
-                self._note_fault(frame)
-            elif not isinstance(frame, Info):
-                self.note_error("protocol")
-        return None
-
-    def _note_fault(self, frame: Fault) -> None:
-        self.rig_fault = f"{FAULT_CODES.get(frame.code, 'other')}: {frame.detail}"
-
-    def _write_internal(self, counts: int, enable: bool) -> None:
-        self._cmd_seq = self._tick_seq if self.stream else self._cmd_seq + 1
-        if not self._send(CmdFrame(self._cmd_seq & 0xFFFF, counts, enable)):
-            self.note_error("write")
-
-    def _close_internal(self) -> None:
-        if self.stream and self._fd >= 0:
-            with contextlib.suppress(DriverError):  # the box's CMD 0 N went out before this
-                self._send(Stream(0))
+    def _disconnect(self) -> None:
         ser, self._ser = self._ser, None
         self._fd = -1
         if ser is not None:
             with contextlib.suppress(OSError, serial.SerialException):
                 ser.close()
+

@@ -112,6 +112,8 @@ class RunResult:
     telemetry: TelemetryStats | None = None
     n_ticks: int = -1
     """Ticks executed (``len(data)`` unless the run outgrew the kept window; -1: the same)."""
+    driver_notes: list[str] = field(default_factory=list)
+    """What the driver says about the run (its ``notes()``, e.g. stream commands not sent)."""
 
     def __post_init__(self) -> None:
         if self.n_ticks < 0:
@@ -172,6 +174,7 @@ class RunResult:
         for name, p in self.timing().items():
             lines.append(f"  {name:<11} p50 {p['p50']:8.1f}  p99 {p['p99']:8.1f}  "
                          f"p99.9 {p['p99.9']:8.1f}  max {p['max']:8.1f} µs")
+        lines += [f"driver: {note}" for note in self.driver_notes]
         if self.telemetry is not None:
             lines.append(self.telemetry.summary())
         return lines
@@ -189,6 +192,7 @@ class RunResult:
             "clamped": self.clamped, "window": len(self.data) if self.window else None,
             "metrics": self.metrics().to_dict() if len(self.data) else None,
             "timing_us": self.timing(), "rt": list(self.rt),
+            "driver_notes": list(self.driver_notes),
             "telemetry": None if self.telemetry is None else {
                 "written": self.telemetry.written, "dropped": self.telemetry.dropped,
                 "events": self.telemetry.events, "sink_errors": list(self.telemetry.sink_errors),
@@ -215,6 +219,8 @@ class Executive:
         self.clock = clock
         self.live = live
         self.zero_note = "0 N written"
+        self.driver_notes: list[str] = []
+        """What the driver said at the end of the run (``notes()``)."""
         self.fault_logged = False
         """The latched fault has its ``fault`` event (a tick's trip logs it at once; a driver
         error or an exception out of the tick is logged once 0 N has been tried)."""
@@ -441,6 +447,8 @@ class Executive:
         except Exception as exc:  # reported in the result
             problems.append(f"closing {driver.url} failed: {exc}")
         self.zero_note = "0 N written" if zero else "0 N could NOT be written"
+        notes = getattr(driver, "notes", None)  # optional in the Driver protocol
+        self.driver_notes = notes() if notes is not None else []
         rt.restore()
         if self.live is not None:
             self.live.stop()
@@ -453,6 +461,8 @@ class Executive:
             report = self.changes.report if self.changes is not None else None
             if report is not None:
                 self.telemetry.event(self.t, "control", report())
+            for note in self.driver_notes:
+                self.telemetry.event(self.t, "warning", f"driver: {note}")
             status, code = self._status()
             self.telemetry.event(self.t, "stop", f"{status} (exit {code}); {self.zero_note}"
                                  + "".join(f"; {p}" for p in problems))
@@ -498,7 +508,7 @@ class Executive:
             realtime=self.clock.realtime, clock=clock_name(self.clock), fault_reason=s.reason,
             fault_detail=s.detail, overruns=self.overruns, missed=self.missed, clamped=s.clamped,
             last_push_us=self._last_push_us, wall=wall, rt=[str(k) for k in rt.knobs],
-            telemetry=self._stats, n_ticks=self.i)
+            telemetry=self._stats, n_ticks=self.i, driver_notes=self.driver_notes)
 
     def recent(self) -> np.ndarray:
         """The kept records in tick order (a copy once the ring has wrapped)."""

@@ -136,7 +136,7 @@ def test_virtual_bus_watchdog_trips_and_rearms(virtual_rig: callable, host_loop:
 def test_virtual_bus_emergency_stop(virtual_rig: callable, estop_check: callable) -> None:
     em = virtual_rig("estop", faults=Faults(estop_at=0.4), trace=[])
     with open_driver(with_opts(em.url)) as d:
-        estop_check(d, em, "estop (info 0)")
+        estop_check(d, em, "estop: info 0")
 
 
 def test_virtual_bus_version_mismatch_rejected(virtual_rig: callable) -> None:
