@@ -7,7 +7,8 @@ or one of its URL handlers (``serial://socket://HOST:PORT`` -- e.g. ``ecp210 emu
 ``serial://loop://``). The line options are pyserial's names (:data:`LINE_OPTIONS`:
 ``baudrate``, ``bytesize``, ``parity``, ``stopbits``, ``rtscts``, ``dsrdtr``, ``exclusive``);
 ``xonxoff`` is not offered, as software flow control would eat the 0x11/0x13 bytes of the
-binary frames. The query is ecp210's: a handler's own options (``?logging=``) cannot be given.
+binary frames. A handler's own options (:data:`HANDLER_OPTIONS`: ``spy://...?file=PATH``,
+``rfc2217://...?ign_set_control``) are passed on to it; anything else is refused.
 
 The session (handshake, sequence numbers, stream; ``ecp210.drivers.boxsession``) is the one
 ``can://`` has too; this module is its transport: COBS frames on the line.
@@ -44,11 +45,12 @@ import socket
 import stat
 import time
 from typing import Any, ClassVar
+from urllib.parse import urlencode
 
 import serial
 from serial.urlhandler import protocol_socket
 
-from ecp210.drivers import URL_FORMS, parse_option
+from ecp210.drivers import COMMON_OPTIONS, URL_FORMS, parse_option
 from ecp210.drivers.boxsession import BoxSession
 from ecp210.drivers.boxstream import stream_period_us
 from ecp210.drivers.protocol import DELIMITER, CrcError, Deframer, Frame, decode, encode
@@ -69,6 +71,18 @@ LINE_OPTIONS: dict[str, tuple[str, Any, str]] = {
                   "devices only)"),
 }
 """pyserial's ``Serial`` keywords a URL may set -> (default, type, help)."""
+HANDLER_OPTIONS: dict[str, dict[str, str]] = {
+    "spy": {"file": "spy://: where the hexdump goes (default: stderr, a line per frame)",
+            "color": "spy://: colour the hexdump", "raw": "spy://: the bytes only, no hexdump",
+            "all": "spy://: also the control lines' calls"},
+    "socket": {"logging": "socket://: pyserial's log level (debug, info, warning, error)"},
+    "rfc2217": {"logging": "rfc2217://: pyserial's log level (debug, info, warning, error)",
+                "ign_set_control": "rfc2217://: do not wait for the server's answers to "
+                                   "control settings",
+                "poll_modem": "rfc2217://: poll the modem lines"},
+}
+"""pyserial URL handlers' own query options (pyserial 3.5), passed through to the handler
+(rfc2217's ``timeout`` is not: ``timeout`` is ecp210's read timeout)."""
 LINE_CHOICES: dict[str, tuple[Any, ...]] = {
     "bytesize": serial.Serial.BYTESIZES, "parity": serial.Serial.PARITIES,
     "stopbits": serial.Serial.STOPBITS}
@@ -151,6 +165,7 @@ class SerialDriver(BoxSession):
         "stream": "1 = the box streams samples on its timer (protocol v2, hardware clock); "
                   "0 = poll every tick (v1, the default: every box serves it)"}
     clock_bits = 32
+    checks_options = True
 
     def __init__(self, url: str, settings: DriverSettings | None = None, period: float = 1e-3,
                  port: str = "", line: dict[str, Any] | None = None,
@@ -171,8 +186,17 @@ class SerialDriver(BoxSession):
         if not location:
             raise DriverConfigError(
                 f"driver URL {url!r}: no port; expected {cls.url_form}")
-        if "://" in location:
+        handler = location.split("://", 1)[0].lower() if "://" in location else ""
+        if handler:
             check_handler(url, location)
+        own = HANDLER_OPTIONS.get(handler, {})
+        allowed = {*COMMON_OPTIONS, *cls.options, *own}
+        if unknown := sorted(set(options) - allowed):
+            raise DriverConfigError(
+                f"driver URL {url!r}: unknown option {unknown[0]!r}; allowed: "
+                f"{', '.join(sorted(allowed))} (expected {cls.url_form})")
+        if passed := {key: options[key] for key in own if key in options}:
+            location += "?" + urlencode(passed, safe="/")
         line = {}
         for key, (default, typ, text) in LINE_OPTIONS.items():
             value = parse_option(url, key, options.get(key, default), typ)

@@ -130,12 +130,27 @@ def test_socket_url_without_a_listener_names_the_port() -> None:
     ("serial:///dev/ttyUSB0?baudrate=0", ("baudrate=0", "> 0")),
     ("serial:///dev/ttyUSB0?xonxoff=1", ("unknown option 'xonxoff'",)),
     ("serial://nosuch://x", ("no 'nosuch://' handler", "socket://", "rfc2217://")),
+    ("serial:///dev/ttyUSB0?file=x", ("unknown option 'file'",)),  # spy://'s, not a device's
+    ("serial://spy:///dev/ttyUSB0?bogus=1", ("unknown option 'bogus'", "file", "color")),
 ])
 def test_bad_serial_urls_are_config_errors_naming_what_is_allowed(
         url: str, words: tuple[str, ...]) -> None:
     with pytest.raises(DriverConfigError) as exc:
         open_driver(url)
     assert all(w in str(exc.value) for w in words), exc.value
+
+
+def test_spy_options_reach_the_handler_and_its_hexdump_goes_to_the_file(
+        serve: Any, tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    em = serve(SerialEmulator(PlantSettings()))
+    dump = tmp_path / "spy.txt"
+    with open_driver(f"serial://spy://{em.port}{OPTS}&file={dump}") as d:
+        for _ in range(5):
+            d.read()
+            d.write(0.0)
+    lines = dump.read_text().splitlines()
+    assert sum(" TX " in ln for ln in lines) >= 6 and sum(" RX " in ln for ln in lines) >= 5
+    assert " TX " not in capfd.readouterr().err
 
 
 def test_pyserial_line_options_reach_the_port() -> None:
