@@ -3,18 +3,15 @@
 
 from __future__ import annotations
 
-import contextlib
 import os
 import socket
 import subprocess
 import sys
 import termios
-import threading
 from pathlib import Path
 from typing import Any
 
 import pytest
-import serial
 
 from ecp210.drivers import open_driver
 from ecp210.drivers.emulator import SerialEmulator
@@ -22,6 +19,9 @@ from ecp210.errors import DriverConfigError, DriverInitializationError
 from ecp210.rig.config import dump_config, load_config
 from ecp210.rig.telemetry.reader import read_log
 from ecp210.sim.settings import PlantSettings
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+from rfc2217_pty import Rfc2217Server  # a tool: pyserial's server in front of the pty
 
 OPTS = "?watchdog=1&timeout=0.02&max_errors=20"
 CLI = [sys.executable, "-m", "ecp210.rig.cli.main"]
@@ -178,75 +178,6 @@ def test_a_bad_listen_address_is_one_line_and_exit_2(bad: str) -> None:
     assert run.returncode == 2
     lines = run.stderr.strip().splitlines()
     assert len(lines) == 1 and "--listen" in lines[0] and "tcp://HOST:PORT" in lines[0], lines
-
-
-class PtyPort(serial.Serial):
-    """A pty as the server's serial port: no modem lines to report or set (a pty has none)."""
-
-    cts = dsr = ri = cd = False
-
-    def _update_dtr_state(self) -> None:
-        pass
-
-    def _update_rts_state(self) -> None:
-        pass
-
-
-class Rfc2217Server:
-    """pyserial's RFC 2217 port manager in front of the emulator's pty: a serial server as an
-    ``rfc2217://`` client meets it (telnet escaping, option negotiation), one client."""
-
-    def __init__(self, port: str) -> None:
-        import serial.rfc2217
-
-        self.ser = PtyPort(port, timeout=0.01)
-        self.listener = socket.create_server(("127.0.0.1", 0))
-        self.port = self.listener.getsockname()[1]
-        self.alive = True
-        self.conn: socket.socket | None = None
-        self.manager: Any = None
-        self._rfc2217 = serial.rfc2217
-        self.threads = [threading.Thread(target=self._accept, daemon=True)]
-        self.threads[0].start()
-
-    def write(self, data: bytes) -> None:  # the manager's connection (telnet answers)
-        if self.conn is not None:
-            self.conn.sendall(data)
-
-    def _accept(self) -> None:
-        self.conn, _ = self.listener.accept()
-        self.conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self.conn.settimeout(0.05)
-        self.manager = self._rfc2217.PortManager(self.ser, self)
-        reader = threading.Thread(target=self._to_host, daemon=True)
-        reader.start()
-        self.threads.append(reader)
-        while self.alive:
-            try:
-                data = self.conn.recv(1024)
-            except TimeoutError:
-                continue
-            except OSError:
-                break
-            if not data:
-                break
-            self.ser.write(b"".join(self.manager.filter(data)))
-
-    def _to_host(self) -> None:
-        while self.alive:
-            data = self.ser.read(self.ser.in_waiting or 1)
-            if data and self.conn is not None:
-                with contextlib.suppress(OSError):
-                    self.conn.sendall(b"".join(self.manager.escape(data)))
-
-    def close(self) -> None:
-        self.alive = False
-        for th in self.threads:
-            th.join(2)
-        for thing in (self.conn, self.listener, self.ser):
-            if thing is not None:
-                with contextlib.suppress(OSError):
-                    thing.close()
 
 
 def test_rfc2217_url_reaches_the_box_through_a_serial_server(serve: Any,

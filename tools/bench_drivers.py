@@ -12,7 +12,12 @@ host``), on the serial wire and on the CAN wire (slcan on a pty):
 one emulator process per box, the paper's loop run by the executive for ``--ticks`` ticks on
 each path in turn (real-time clock vs hardware clock).
 
+Then the pyserial URL handlers behind ``serial://`` (a device, ``spy://``, ``socket://``,
+``rfc2217://`` through pyserial's ``PortManager`` in its own process, ``tools/rfc2217_pty.py``),
+each paced at 1 kHz against the Python emulator, beside the same pty reference.
+
     python tools/bench_drivers.py [--ticks 3000] [--rounds 3] [--no-write] [--stream-only]
+                                  [--urls-only]
 
 Writes the ``## drivers`` section of docs/benchmarks.md (unless ``--no-write``).
 """
@@ -110,6 +115,8 @@ def main() -> int:
     ap.add_argument("--no-write", action="store_true", help="do not edit docs/benchmarks.md")
     ap.add_argument("--stream-only", action="store_true",
                     help="only the polled / streamed comparison (implies --no-write)")
+    ap.add_argument("--urls-only", action="store_true",
+                    help="only the pyserial URL handlers (implies --no-write)")
     ap.add_argument("--rounds", type=int, default=3,
                     help="rounds of the polled / streamed comparison (a shared machine's stalls "
                          "vary from run to run)")
@@ -117,9 +124,13 @@ def main() -> int:
     if args.stream_only:
         polled_vs_streamed(args.ticks, args.rounds)
         return 0
+    if args.urls_only:
+        url_handlers(args.ticks)
+        return 0
     with printed_section("drivers", not args.no_write):
         measure(args.ticks)
         polled_vs_streamed(args.ticks, args.rounds)
+        url_handlers(args.ticks)
     return 0
 
 
@@ -167,6 +178,45 @@ def polled_vs_streamed(n: int, rounds: int) -> None:
           "firmware's emulator is Python driving the C core through ctypes: its own loop is "
           f"slower than the Python box's. Load average {load:.1f} before these runs "
           f"({os.cpu_count()} CPUs, shared).")
+
+
+def url_handlers(n: int) -> None:
+    """``serial://`` through each pyserial URL handler, paced at 1 kHz against the Python
+    emulator (one process per handler), and the pty reference; prints the table."""
+    opts = "watchdog=1&timeout=0.02&max_errors=1000"
+    ref = statistics.median(pty_reference(n))
+    rows = []
+    for name in ("device (the pty)", "spy:// (?file=/dev/null)", "socket://", "rfc2217://"):
+        options = ("serial", "--listen", "tcp://127.0.0.1:0") if name == "socket://" else \
+            ("serial",)
+        proc, url = subprocess_emulator(*options)
+        server = None
+        try:
+            pty = url.removeprefix("serial://")
+            if name.startswith("spy"):
+                url = f"serial://spy://{pty}?file=/dev/null&{opts}"
+            elif name == "rfc2217://":
+                server = subprocess.Popen([sys.executable, str(Path(__file__).with_name(
+                    "rfc2217_pty.py")), pty], stdout=subprocess.PIPE, text=True)
+                url = f"serial://{server.stdout.readline().strip()}?{opts}"
+            else:
+                url = f"{url}?{opts}"
+            xs, stats = paced(url, n)
+        finally:
+            for p in (server, proc):
+                if p is not None:
+                    p.terminate()
+                    p.communicate(timeout=10)
+        fresh = n - stats["timeouts"]
+        rows.append((name, fresh, statistics.median(xs) * 1e6, pctl(xs, 0.99) * 1e6,
+                     statistics.median(xs) / ref))
+    print(f"\n| serial:// + pyserial handler ({n} ticks paced at 1 kHz, polled) | fresh samples "
+          "| read+write p50 µs | p99 µs | p50 / pty reference |\n|---|---|---|---|---|")
+    for name, fresh, p50, p99, r in rows:
+        print(f"| {name} | {fresh} | {p50:.0f} | {p99:.0f} | {r:.2f} |")
+    print(f"\nA fresh sample is a read that got its SAMPLE within the 20 ms timeout (the rest "
+          f"are timeouts). Reference: the pty ping-pong, p50 {ref * 1e6:.0f} µs. Load average "
+          f"{os.getloadavg()[0]:.1f} ({os.cpu_count()} CPUs, shared).")
 
 
 def measure(n: int) -> None:
