@@ -17,8 +17,10 @@ Stream mode answers each sample with at most one CMD: a read that finds no new s
 host stalled, or the box's samples stopped) repeats the last sample to the loop, and the command
 the loop then writes is not sent -- the box holds the force it has, its watchdog watches the
 silence -- but counted (``stats.cmd_repeats``; the run's log and summary say how many:
-:meth:`~ecp210.drivers.base.DriverBase.notes`). The 0 N with the
-amplifier disabled (``close``, ``rearm``) is always sent.
+:meth:`~ecp210.drivers.base.DriverBase.notes`). Safety comes first: the 0 N with the amplifier
+disabled (``close``, ``rearm``) is always sent, and so is a 0 N while the box holds another
+force (the end of a run, a safety trip); a repeated 0 N while it holds 0 N is dropped
+uncounted, as it changes nothing.
 """
 
 from __future__ import annotations
@@ -57,6 +59,8 @@ class BoxSession(DriverBase, BoxStream):
         self._cmd_seq = 0
         self._answered = -1
         """Stream mode: the box's seq of the last sample a CMD answered."""
+        self._held = 0
+        """Stream mode: the force (DAC counts) of the last CMD sent."""
         self._rx_ns = 0
         """When the transport received the frame it returned last (monotonic ns)."""
         self._time = protocol.Unwrap(self.clock_bits)
@@ -188,10 +192,12 @@ class BoxSession(DriverBase, BoxStream):
 
     def _write_internal(self, counts: int, enable: bool) -> None:
         if self.stream:
-            if enable and self._answered == self._tick_seq:
-                self.stats.cmd_repeats += 1  # its sample has its CMD: never a second one
-                return
+            if enable and self._answered == self._tick_seq and (counts or not self._held):
+                if counts:  # a repeated 0 N, the box holding 0 N already, changes nothing
+                    self.stats.cmd_repeats += 1
+                return  # its sample has its CMD: never a second one
             self._answered = self._cmd_seq = self._tick_seq
+            self._held = counts
         else:
             self._cmd_seq += 1
         if not self._send(protocol.Cmd(self._cmd_seq & 0xFFFF, counts, enable)):

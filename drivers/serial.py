@@ -21,8 +21,9 @@ Streamed (``stream=1``, protocol v2, section 7 of the doc): after the handshake 
 STREAM at the control period and sends TICK frames on its own timer; :meth:`read` returns the
 newest TICK not returned yet (waiting for one if none is queued; older queued ones are skipped
 and, like gaps in the box's counter, counted in ``stats.lost``), and :meth:`write` sends CMD
-with the seq of the TICK it answers, so the next TICK's ``cmd_seq`` says whether it came in
-time. The driver offers the hardware clock (:attr:`clocks`, :meth:`wait_sample`).
+with the seq of the TICK it answers (at most one per TICK: ``ecp210.drivers.boxsession``), so
+the next TICK's ``cmd_seq`` says whether it came in time. The driver offers the hardware
+clock (:attr:`clocks`, :meth:`wait_sample`).
 
 Garbage, bad CRCs, late samples and timeouts are counted in ``stats``; the stream
 resynchronises at the next 0x00.

@@ -1,6 +1,7 @@
 """Stream mode answers each box sample with at most one CMD (issue 23 item 13): a read that
 finds no new sample (a host stall, a silent box) repeats the last sample to the loop, and the
-command written on it is counted, not sent; the run's log and summary say how many.
+command written on it is counted, not sent (a 0 N while the box holds another force is always
+sent); the run's log and summary say how many.
 
 The box streams slowly (every 50 ms) while the host reads with a 2 ms timeout, so most reads
 find nothing new, as every read after a host stall does; a spy on python-can's virtual bus sees
@@ -49,15 +50,17 @@ def test_a_sample_is_answered_by_at_most_one_cmd(serve: Callable) -> None:
                 s = drv.read(0.002)
                 stale += bool(s.status & Status.STALE)
                 drv.write(0.5)
+            drv.write(0.0)  # 0 N while the box holds 0.5 N: sent, whatever it repeats
         cmds = host_cmds(spy)
     finally:
         spy.shutdown()
-    enabled = [c["Seq"] for c in cmds if c["Enable"]]
+    assert [c["Force"] for c in cmds if c["Enable"]][-1] == 0
+    enabled = [c["Seq"] for c in cmds if c["Enable"] and c["Force"]]
     assert stale > 0  # the reads the test is about happened
     twice = {seq: n for seq, n in collections.Counter(enabled).items() if n > 1}
     assert not twice, f"samples answered by more than one CMD: {twice}"
     writes, repeats, notes = drv.stats.writes, drv.stats.cmd_repeats, drv.notes()
-    assert len(enabled) + repeats == writes and repeats >= stale
+    assert len(enabled) + repeats + 1 == writes and repeats >= stale
     assert len(notes) == 1 and f"{repeats} commands not sent" in notes[0]
     assert not cmds[-1]["Enable"] and cmds[-1]["Force"] == 0  # close: 0 N, always sent
 
