@@ -5,7 +5,7 @@ sent); the run's log and summary say how many.
 
 The box streams slowly (every 50 ms) while the host reads with a 2 ms timeout, so most reads
 find nothing new, as every read after a host stall does; a spy on python-can's virtual bus sees
-every CMD the host sends."""
+every CMD the host sends. In a whole run the box freezes for 100 ms (``Faults.stall``)."""
 
 from __future__ import annotations
 
@@ -14,12 +14,14 @@ from collections.abc import Callable
 from pathlib import Path
 
 import can
+import pytest
 
 import ecp210
 from ecp210.drivers import open_driver
 from ecp210.drivers.base import Status
 from ecp210.drivers.can_emulator import CanEmulator
 from ecp210.drivers.canmsg import CanCodec
+from ecp210.drivers.emulator import Faults
 from ecp210.rig.config import load_config
 from ecp210.sim.settings import PlantSettings
 
@@ -60,20 +62,24 @@ def test_a_sample_is_answered_by_at_most_one_cmd(serve: Callable) -> None:
     twice = {seq: n for seq, n in collections.Counter(enabled).items() if n > 1}
     assert not twice, f"samples answered by more than one CMD: {twice}"
     writes, repeats, notes = drv.stats.writes, drv.stats.cmd_repeats, drv.notes()
-    assert len(enabled) + repeats + 1 == writes and repeats >= stale
+    assert len(enabled) + repeats + 1 == writes and repeats >= stale - 1  # 1st: read(1.0)'s
     assert len(notes) == 1 and f"{repeats} commands not sent" in notes[0]
     assert not cmds[-1]["Enable"] and cmds[-1]["Force"] == 0  # close: 0 N, always sent
 
 
+@pytest.mark.slow  # a real-time run: the box's freeze must fall after the run's set-up
 def test_commands_not_sent_are_in_the_log_and_the_summary(serve: Callable,
                                                            tmp_path: Path) -> None:
-    em = serve(CanEmulator(PlantSettings(), interface="virtual", channel="answers-run"))
+    # the box freezes for 100 ms (3 s after it starts: within the run, after the set-up): the
+    # ticks meanwhile run on the last sample
+    em = serve(CanEmulator(PlantSettings(), interface="virtual", channel="answers-run",
+                           faults=Faults(stall=0.1, stall_at=3.0)))
     cfg = load_config("paper").with_overrides(
-        driver={"url": f"{em.url}?stream=1&watchdog=2&timeout=0.002&max_errors=1000"},
-        loop={"rate": 1.0 / SLOW, "clock": "realtime", "max_missed": 1000},
+        driver={"url": f"{em.url}?stream=1&watchdog=2&timeout=0.005&max_errors=1000"},
+        loop={"clock": "realtime", "max_missed": 1000},
         safety={"stale_ticks": 1000})
     out = tmp_path / "answers.mcap"
-    result = ecp210.run(cfg, duration=1.0, out=out, handle_signals=False)
+    result = ecp210.run(cfg, duration=6.0, out=out, handle_signals=False)
     assert result.exit_code == 0, result.message
     assert len(result.driver_notes) == 1 and "commands not sent" in result.driver_notes[0]
     assert f"driver: {result.driver_notes[0]}" in result.summary()
