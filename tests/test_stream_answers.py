@@ -5,7 +5,7 @@ sent); the run's log and summary say how many.
 
 The box streams slowly (every 50 ms) while the host reads with a 2 ms timeout, so most reads
 find nothing new, as every read after a host stall does; a spy on python-can's virtual bus sees
-every CMD the host sends. In a whole run the box freezes for 100 ms (``Faults.stall``)."""
+every CMD the host sends. In a whole run the box falls silent (``Faults.disconnect_after``)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,6 @@ from collections.abc import Callable
 from pathlib import Path
 
 import can
-import pytest
 
 import ecp210
 from ecp210.drivers import open_driver
@@ -67,19 +66,18 @@ def test_a_sample_is_answered_by_at_most_one_cmd(serve: Callable) -> None:
     assert not cmds[-1]["Enable"] and cmds[-1]["Force"] == 0  # close: 0 N, always sent
 
 
-@pytest.mark.slow  # a real-time run: the box's freeze must fall after the run's set-up
 def test_commands_not_sent_are_in_the_log_and_the_summary(serve: Callable,
                                                            tmp_path: Path) -> None:
-    # the box freezes for 100 ms (3 s after it starts: within the run, after the set-up): the
-    # ticks meanwhile run on the last sample
+    # the box falls silent 1 s after the run's first command: the ticks after it run on the
+    # last sample
     em = serve(CanEmulator(PlantSettings(), interface="virtual", channel="answers-run",
-                           faults=Faults(stall=0.1, stall_at=3.0)))
+                           faults=Faults(disconnect_after=1.0)))
     cfg = load_config("paper").with_overrides(
         driver={"url": f"{em.url}?stream=1&watchdog=2&timeout=0.005&max_errors=1000"},
         loop={"clock": "realtime", "max_missed": 1000},
         safety={"stale_ticks": 1000})
     out = tmp_path / "answers.mcap"
-    result = ecp210.run(cfg, duration=6.0, out=out, handle_signals=False)
+    result = ecp210.run(cfg, duration=2.0, out=out, handle_signals=False)
     assert result.exit_code == 0, result.message
     assert len(result.driver_notes) == 1 and "commands not sent" in result.driver_notes[0]
     assert f"driver: {result.driver_notes[0]}" in result.summary()
