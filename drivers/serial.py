@@ -7,7 +7,11 @@ or one of its URL handlers (``serial://socket://HOST:PORT`` -- e.g. ``ecp210 emu
 ``serial://loop://``). The line options are pyserial's names (:data:`LINE_OPTIONS`:
 ``baudrate``, ``bytesize``, ``parity``, ``stopbits``, ``rtscts``, ``dsrdtr``, ``exclusive``);
 ``xonxoff`` is not offered, as software flow control would eat the 0x11/0x13 bytes of the
-binary frames. The query is ecp210's: a handler's own options (``?logging=``) cannot be given.
+binary frames. A handler's own options (:data:`HANDLER_OPTIONS`: ``spy://...?file=PATH``,
+``rfc2217://...?ign_set_control``) are passed on to it; anything else is refused.
+
+The session (handshake, sequence numbers, stream; ``ecp210.drivers.boxsession``) is the one
+``can://`` has too; this module is its transport: COBS frames on the line.
 
 Polled (``stream=0``, the default, protocol v1): :meth:`read` sends POLL and waits for the
 SAMPLE echoing its seq (the encoders are latched when the POLL arrives, so the sample is fresh,
@@ -17,8 +21,9 @@ Streamed (``stream=1``, protocol v2, section 7 of the doc): after the handshake 
 STREAM at the control period and sends TICK frames on its own timer; :meth:`read` returns the
 newest TICK not returned yet (waiting for one if none is queued; older queued ones are skipped
 and, like gaps in the box's counter, counted in ``stats.lost``), and :meth:`write` sends CMD
-with the seq of the TICK it answers, so the next TICK's ``cmd_seq`` says whether it came in
-time. The driver offers the hardware clock (:attr:`clocks`, :meth:`wait_sample`).
+with the seq of the TICK it answers (at most one per TICK: ``ecp210.drivers.boxsession``), so
+the next TICK's ``cmd_seq`` says whether it came in time. The driver offers the hardware
+clock (:attr:`clocks`, :meth:`wait_sample`).
 
 Garbage, bad CRCs, late samples and timeouts are counted in ``stats``; the stream
 resynchronises at the next 0x00.
@@ -42,38 +47,18 @@ import stat
 import time
 import urllib.parse
 from typing import Any, ClassVar
+from urllib.parse import urlencode
 
 import serial
 from serial.urlhandler import protocol_socket
 
-from ecp210.drivers import URL_FORMS, parse_option
-from ecp210.drivers.base import DriverBase, RawSample, RigInfo, Status
-from ecp210.drivers.boxstream import BoxStream, TickFields, stream_period_us
-from ecp210.drivers.protocol import (
-    DELIMITER,
-    FAULT_CODES,
-    PROTOCOL_STREAM,
-    PROTOCOL_VERSION,
-    CrcError,
-    Deframer,
-    Fault,
-    Info,
-    Poll,
-    SampleFrame,
-    Stream,
-    Tick,
-    Unwrap,
-    decode,
-    encode,
-)
-from ecp210.drivers.protocol import Cmd as CmdFrame
-from ecp210.drivers.protocol import Hello as HelloFrame
+from ecp210.drivers import COMMON_OPTIONS, URL_FORMS, parse_option
+from ecp210.drivers.boxsession import BoxSession
+from ecp210.drivers.boxstream import stream_period_us
+from ecp210.drivers.protocol import DELIMITER, CrcError, Deframer, Frame, decode, encode
 from ecp210.drivers.settings import DriverSettings
 from ecp210.errors import DriverConfigError, DriverError, DriverInitializationError, ProtocolError
 
-HANDSHAKE_TIMEOUT = 0.5
-"""Seconds to wait for INFO after each HELLO."""
-HANDSHAKE_TRIES = 3
 POLL = 2e-4
 """Read timeout (s) of the handlers without a usable file descriptor (``loop://``...)."""
 
@@ -88,6 +73,18 @@ LINE_OPTIONS: dict[str, tuple[str, Any, str]] = {
                   "devices only)"),
 }
 """pyserial's ``Serial`` keywords a URL may set -> (default, type, help)."""
+HANDLER_OPTIONS: dict[str, dict[str, str]] = {
+    "spy": {"file": "spy://: where the hexdump goes (default: stderr, a line per frame)",
+            "color": "spy://: colour the hexdump", "raw": "spy://: the bytes only, no hexdump",
+            "all": "spy://: also the control lines' calls"},
+    "socket": {"logging": "socket://: pyserial's log level (debug, info, warning, error)"},
+    "rfc2217": {"logging": "rfc2217://: pyserial's log level (debug, info, warning, error)",
+                "ign_set_control": "rfc2217://: do not wait for the server's answers to "
+                                   "control settings",
+                "poll_modem": "rfc2217://: poll the modem lines"},
+}
+"""pyserial URL handlers' own query options (pyserial 3.5), passed through to the handler
+(rfc2217's ``timeout`` is not: ``timeout`` is ecp210's read timeout)."""
 LINE_CHOICES: dict[str, tuple[Any, ...]] = {
     "bytesize": serial.Serial.BYTESIZES, "parity": serial.Serial.PARITIES,
     "stopbits": serial.Serial.STOPBITS}
@@ -175,8 +172,8 @@ def raw_fd(ser: serial.SerialBase) -> int:
     return -1
 
 
-class SerialDriver(DriverBase, BoxStream):
-    """Host side of the serial protocol; see the module docstring."""
+class SerialDriver(BoxSession):
+    """The box session over a serial line (COBS frames); see the module docstring."""
 
     scheme = "serial"
     url_form = URL_FORMS["serial"]
@@ -184,29 +181,21 @@ class SerialDriver(DriverBase, BoxStream):
         **{key: text for key, (_, _, text) in LINE_OPTIONS.items()},
         "stream": "1 = the box streams samples on its timer (protocol v2, hardware clock); "
                   "0 = poll every tick (v1, the default: every box serves it)"}
+    clock_bits = 32
+    checks_options = True
 
     def __init__(self, url: str, settings: DriverSettings | None = None, period: float = 1e-3,
                  port: str = "", line: dict[str, Any] | None = None,
                  stream: bool = False) -> None:
-        super().__init__(url, settings, period)
+        super().__init__(url, settings, period, stream=stream)
         self.port = port
         self.line = {key: typ(default) if typ is not bool else default == "1"
                      for key, (default, typ, _) in LINE_OPTIONS.items()} | (line or {})
         """pyserial's keywords for the port (:data:`LINE_OPTIONS`)."""
-        self.stream = stream
-        self.version = PROTOCOL_STREAM if stream else PROTOCOL_VERSION
-        """The protocol version asked for in HELLO."""
-        self.clocks = ("hardware", "realtime") if stream else ("realtime",)
         self._ser: serial.Serial | None = None
         self._fd = -1
         self._deframer = Deframer()
         self._chunks: list[bytes] = []
-        self._rx_ns = 0
-        """When the bytes of the chunks in ``_chunks`` arrived (monotonic ns)."""
-        self._poll_seq = 0
-        self._cmd_seq = 0
-        self._time = Unwrap(32)
-        self._stream_init()
 
     @classmethod
     def from_url(cls, url: str, location: str, options: dict[str, str], *,
@@ -214,9 +203,18 @@ class SerialDriver(DriverBase, BoxStream):
         if not location:
             raise DriverConfigError(
                 f"driver URL {url!r}: no port; expected {cls.url_form}")
-        if "://" in location:
+        handler = location.split("://", 1)[0].lower() if "://" in location else ""
+        if handler:
             check_handler(url, location)
             check_address(url, location)
+        own = HANDLER_OPTIONS.get(handler, {})
+        allowed = {*COMMON_OPTIONS, *cls.options, *own}
+        if unknown := sorted(set(options) - allowed):
+            raise DriverConfigError(
+                f"driver URL {url!r}: unknown option {unknown[0]!r}; allowed: "
+                f"{', '.join(sorted(allowed))} (expected {cls.url_form})")
+        if passed := {key: options[key] for key in own if key in options}:
+            location += "?" + urlencode(passed, safe="/")
         line = {}
         for key, (default, typ, text) in LINE_OPTIONS.items():
             value = parse_option(url, key, options.get(key, default), typ)
@@ -234,9 +232,9 @@ class SerialDriver(DriverBase, BoxStream):
             stream_period_us(url, period)
         return cls(url, settings, period, location, line, stream)
 
-    # -- byte level --------------------------------------------------------------------------
+    # -- the transport (BoxSession) ------------------------------------------------------------
 
-    def _send(self, frame: Any) -> bool:
+    def _send(self, frame: Frame) -> bool:
         """Write one frame (with a leading delimiter); False when the port buffer is full."""
         data = DELIMITER + encode(frame)
         try:
@@ -247,7 +245,7 @@ class SerialDriver(DriverBase, BoxStream):
             raise DriverError(f"{self.url}: port {self.port} disconnected ({exc})") from None
         return n == len(data)
 
-    def _frames(self, deadline: float) -> Any:
+    def _receive(self, deadline: float) -> Frame | None:
         """The next decoded frame, ``None`` at the deadline; bad frames are counted."""
         while True:
             while self._chunks:
@@ -290,9 +288,7 @@ class SerialDriver(DriverBase, BoxStream):
             self._rx_ns = time.monotonic_ns()
         return data
 
-    # -- DriverBase --------------------------------------------------------------------------
-
-    def _open_internal(self) -> RigInfo:
+    def _connect(self) -> None:
         device = "://" not in self.port
         if device:
             check_port(self.url, self.port)
@@ -308,104 +304,19 @@ class SerialDriver(DriverBase, BoxStream):
         if self._fd < 0:
             self._ser.timeout = POLL
         self._ser.reset_input_buffer()
-        try:
-            info = self._handshake()
-            if self.stream:
-                self._send(Stream(round(self.period * 1e6)))
-        except BaseException:
-            self._close_internal()
-            raise
-        return RigInfo(info.version, info.counts_per_m1, info.counts_per_m2,
-                       info.newtons_per_count, info.force_limit, info.watchdog_us / 1e6,
-                       info.name)
 
-    def _handshake(self) -> Info:
-        version = self.version
-        hello = HelloFrame(version, round(self.settings.watchdog * 1e6))
-        echoes = 0
-        for _ in range(HANDSHAKE_TRIES):
-            self._send(hello)
-            deadline = time.monotonic() + HANDSHAKE_TIMEOUT
-            while (frame := self._frames(deadline)) is not None:
-                if isinstance(frame, Fault):
-                    self._note_fault(frame)
-                    if FAULT_CODES.get(frame.code) == "version":
-                        hint = ("; it cannot stream: use stream=0 to poll it (protocol 1)"
-                                if self.stream else "")
-                        raise DriverInitializationError(
-                            f"{self.url}: rig rejected protocol version {version}: "
-                            f"{frame.detail}{hint}")
-                elif isinstance(frame, Info):
-                    if frame.version != version:
-                        raise DriverInitializationError(
-                            f"{self.url}: protocol version mismatch: rig speaks "
-                            f"{frame.version}, host speaks {version}")
-                    return frame
-                elif isinstance(frame, HelloFrame):
-                    echoes += 1
-        if echoes:
-            raise DriverInitializationError(
-                f"{self.url}: no box answering on {self.port}: only the host's own "
-                f"{echoes} HELLOs came back (a loopback such as loop://, not a rig)")
-        raise DriverInitializationError(
-            f"{self.url}: no INFO from the rig on {self.port} after {HANDSHAKE_TRIES} HELLOs "
-            f"({HANDSHAKE_TIMEOUT:g} s each); is the box powered and the line at "
-            f"baudrate={self.line['baudrate']}?")
+    @property
+    def connected(self) -> bool:
+        return self._ser is not None or self._fd >= 0
 
-    def _read_internal(self, timeout: float) -> RawSample | None:
-        if self.stream:
-            return self._read_stream(timeout)
-        self._poll_seq += 1
-        want = self._poll_seq & 0xFFFF
-        deadline = time.monotonic() + timeout
-        if not self._send(Poll(want)):
-            self.note_error("write")
-        while (frame := self._frames(deadline)) is not None:
-            if isinstance(frame, SampleFrame):
-                if frame.seq != want:
-                    self.note_error("gap")  # a late answer to an earlier POLL
-                    continue
-                t_us = self._time(frame.t_us)
-                if t_us is None:  # older than the last sample: out of order, not fresh
-                    self.note_error("gap")
-                    return None
-                status = frame.status
-                if frame.cmd_seq != self._cmd_seq & 0xFFFF:
-                    self.note_error("gap")
-                    status |= Status.CMD_LOST
-                return RawSample(self._poll_seq, t_us * 1e-6, frame.enc1, frame.enc2, status)
-            if isinstance(frame, Fault):
-                self._note_fault(frame)
-            elif not isinstance(frame, Info):
-                self.note_error("protocol")  # a host-to-rig frame echoed back
-        self.note_error("timeout")
-        return None
+    def _where(self) -> tuple[str, str]:
+        return self.port, (f"is the box powered and the line at "
+                           f"baudrate={self.line['baudrate']}?")
 
-    def _next_frame(self, deadline: float) -> TickFields | None:
-        while (frame := self._frames(deadline)) is not None:
-            if isinstance(frame, Tick):
-                return (frame.seq, frame.cmd_seq, frame.t_us, frame.enc1, frame.enc2,
-                        frame.status, self._rx_ns)
-            if isinstance(frame, Fault):
-                self._note_fault(frame)
-            elif not isinstance(frame, Info):
-                self.note_error("protocol")
-        return None
-
-    def _note_fault(self, frame: Fault) -> None:
-        self.rig_fault = f"{FAULT_CODES.get(frame.code, 'other')}: {frame.detail}"
-
-    def _write_internal(self, counts: int, enable: bool) -> None:
-        self._cmd_seq = self._tick_seq if self.stream else self._cmd_seq + 1
-        if not self._send(CmdFrame(self._cmd_seq & 0xFFFF, counts, enable)):
-            self.note_error("write")
-
-    def _close_internal(self) -> None:
-        if self.stream and self._fd >= 0:
-            with contextlib.suppress(DriverError):  # the box's CMD 0 N went out before this
-                self._send(Stream(0))
+    def _disconnect(self) -> None:
         ser, self._ser = self._ser, None
         self._fd = -1
         if ser is not None:
             with contextlib.suppress(OSError, serial.SerialException):
                 ser.close()
+
