@@ -151,6 +151,7 @@ class CanEmulator(EmulatorBase):
 
     def handle(self, fid: int, data: bytes, now: float) -> None:
         """One received frame: decode, obey, answer."""
+        self.advance(now)
         try:
             decoded = self.codec.decode(fid, data)
         except ProtocolError:
@@ -208,6 +209,7 @@ class CanEmulator(EmulatorBase):
         """The HEARTBEAT timer: every 100 ms (the DBC's cycle time) from power-up, stamped with
         the timer's instant (a late pass sends once and stays on the grid); without the
         configured latency or drops."""
+        self.advance(now)
         now_us = round(now * 1e6)
         due = self._next_heartbeat_us
         if now_us < due:

@@ -194,6 +194,11 @@ class CBox:
         """The DAC output now (counts)."""
         return int(self.io.dac)
 
+    @property
+    def amp_enabled(self) -> bool:
+        """The amplifier enable output now."""
+        return bool(self.io.amp_enabled)
+
     def sent(self) -> bytes:
         """Serial bytes sent since the last call."""
         io = self.io

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from ecp210.drivers.emulator_line import PtyLine, TcpLine
-from ecp210.drivers.firmware import Firmware
+from ecp210.drivers.firmware import FAULT_LIMIT, Firmware
 from ecp210.drivers.protocol import (
     DELIMITER,
     PROTOCOL_STREAM,
@@ -44,6 +44,8 @@ from ecp210.sim.settings import PlantSettings
 
 TICK = 1e-3
 """The emulator's plant/watchdog update period when no frame arrives (s)."""
+FAULT_TEXT = {FAULT_LIMIT: "limit switch active"}
+"""The detail of a FAULT the box raises on its own input (the C box's text)."""
 
 
 @dataclass(frozen=True)
@@ -181,8 +183,7 @@ class EmulatorBase:
                 if estop and self.session_start is not None \
                         and now >= self.session_start + f.estop_at:
                     estop = False
-                    self.firmware.rig_fault(now, 2)
-                    self.send_fault(2, "emergency stop pressed")
+                    self.press_estop(now)
                 self.run_stream(now)
                 self.periodic(now)
                 while self._outbox and self._outbox[0][0] <= now:
@@ -198,6 +199,13 @@ class EmulatorBase:
             self.close()
         return self.stats
 
+    def press_estop(self, now: float) -> None:
+        """The emergency stop pressed (and released) at rig time ``now``: the box's work up to
+        then, 0 N, FAULT | ESTOP latched, one FAULT(2) frame."""
+        self.advance(now)
+        self.firmware.rig_fault(now, 2)
+        self.send_fault(2, "emergency stop pressed")
+
     def open_session(self, version: int, now: float) -> bool:
         """A HELLO at rig time ``now``: whether its protocol version opens a session."""
         ok = version in self.versions
@@ -208,8 +216,13 @@ class EmulatorBase:
         return ok
 
     def advance(self, now: float) -> None:
-        """The box's own work between frames up to rig time ``now`` (plant, watchdog)."""
-        self.firmware.advance(now)
+        """The box's own work up to rig time ``now`` (plant, limit input, watchdog), before
+        every frame it handles: a fault it latched on its own sends its FAULT frame first."""
+        fw = self.firmware
+        fw.advance(now)
+        while fw.raised:
+            code = fw.raised.pop(0)
+            self.send_fault(code, FAULT_TEXT[code])
 
     def run_stream(self, now: float) -> None:
         """Every TICK whose latch instant is due by rig time ``now``, oldest first: none is
@@ -230,6 +243,7 @@ class EmulatorBase:
         t_us = self._next_us
         self._next_us += self.stream_us
         fw = self.firmware
+        self.advance(t_us * 1e-6)
         enc1, enc2, status = fw.sample(t_us * 1e-6)
         self.stats.ticks += 1
         self.send_tick(self._tick_seq, fw.cmd_seq, t_us, enc1, enc2, status)
@@ -301,6 +315,7 @@ class SerialEmulator(EmulatorBase):
 
     def handle(self, chunk: bytes, now: float) -> None:
         """One received chunk: decode, obey, answer."""
+        self.advance(now)
         try:
             frame = decode(chunk)
         except CrcError:

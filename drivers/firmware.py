@@ -25,11 +25,16 @@ _ESTOP, _FAULT = int(Status.ESTOP), int(Status.FAULT)
 """The status bits as plain ints: IntFlag operators cost ~1 µs a tick on the hot path."""
 
 
+FAULT_ESTOP, FAULT_LIMIT = 2, 4
+"""The FAULT codes of the rig's own inputs (``docs/protocol.md``, Faults)."""
+
+
 class Firmware:
     """Rig-side state machine: disabled -> enabled by a CMD with ``enable = 1``; no valid CMD for
-    the watchdog period -> 0 N and :attr:`Status.WATCHDOG`, and a fault of the rig's own
-    (:meth:`rig_fault`) -> 0 N and :attr:`Status.FAULT`, each latched until a CMD with
-    ``enable = 0``."""
+    the watchdog period -> 0 N and :attr:`Status.WATCHDOG`, and a fault of the rig's own (the
+    E-stop, :meth:`rig_fault`; a limit switch becoming active, :meth:`at_limit`) -> 0 N and
+    :attr:`Status.FAULT`, each latched until a CMD with ``enable = 0`` (a fault only once its
+    cause is gone)."""
 
     def __init__(self, plant: PlantSettings, *, watchdog: float = 0.010,
                  protocol: int = 0, name: str = "ecp210-sil", travel: float = 0.06,
@@ -68,6 +73,11 @@ class Firmware:
         self.rig_faults = 0
         self.fault_time = math.nan
         """Rig time of the last :meth:`rig_fault` (s)."""
+        self.limit_active = False
+        """The limit input at the last internal sample (its edge latches FAULT | LIMIT)."""
+        self.raised: list[int] = []
+        """FAULT codes the box latched on its own inputs in :meth:`advance` (the limit), for
+        the wire to send as FAULT frames and clear."""
 
     def info(self) -> RigInfo:
         """What INFO reports."""
@@ -91,18 +101,37 @@ class Firmware:
         self.latched = 0
         self.force = 0.0
         self.saturated = False
+        if self.limit_active:  # re-armed only once the cause is gone
+            self._latch_fault(_LIMIT)
+
+    def _latch_fault(self, cause: int) -> None:
+        """0 N and FAULT | ``cause`` latched (it replaces a WATCHDOG latch)."""
+        self.latched = (self.latched & ~_WATCHDOG) | _FAULT | cause
+        self.force = 0.0
+
+    def _limit(self) -> None:
+        """The limit input, sampled: active now and not before -> FAULT | LIMIT latched and
+        FAULT(4) raised."""
+        st = self.plant.state
+        active = self.at_limit(st.x1, st.x2)
+        if active and not self.limit_active:
+            self._latch_fault(_LIMIT)
+            self.raised.append(FAULT_LIMIT)
+        self.limit_active = active
 
     def advance(self, t: float) -> None:
         """Run the plant up to rig time ``t`` in steps of ``quantum`` with the held force
-        (as :attr:`delay` lets it through), tripping the watchdog at the first step past its
-        deadline."""
+        (as :attr:`delay` lets it through), sampling the limit input and then tripping the
+        watchdog at the first step past its deadline."""
         plant, q, delay = self.plant, self.quantum, self.delay
         st = plant.state
         end = t + 1e-6 * q
         while st.t + q <= end:
+            self._limit()
             if self.enabled and not self.latched and st.t > self.last_cmd + self.watchdog:
                 self._trip()
             plant.step(delay(self.force), q)
+        self._limit()
         if self.enabled and not self.latched and t > self.last_cmd + self.watchdog:
             self._trip()
 
@@ -116,8 +145,7 @@ class Firmware:
         2 = emergency stop, pressed and released): 0 N at once, FAULT (and ESTOP) latched until
         re-armed. The caller sends the FAULT frame."""
         self.advance(t)
-        self.latched = _FAULT | (_ESTOP if code == 2 else 0)
-        self.force = 0.0
+        self._latch_fault(_ESTOP if code == FAULT_ESTOP else 0)
         self.rig_faults += 1
         self.fault_time = t
 
@@ -149,11 +177,12 @@ class Firmware:
             status |= _ENABLED
         if self.saturated:
             status |= _SATURATED
-        if self.at_limit(x1, x2):
+        if self.limit_active:
             status |= _LIMIT
         return enc1, enc2, status
 
     def at_limit(self, x1: float, x2: float) -> bool:
-        """The travel limit switch of either cart is active (or a position is not finite)."""
+        """The travel limit switch of either cart is active (or a position is not finite): the
+        box's limit input, sampled at every internal step."""
         travel = self.travel
         return abs(x1) > travel or abs(x2) > travel or not math.isfinite(x1 + x2)

@@ -114,6 +114,32 @@ def test_a_held_estop_keeps_the_latch_until_released() -> None:
     assert box.dac == 500
 
 
+def test_a_limit_input_trips_to_0_n_and_stays_latched_while_active() -> None:
+    """docs/protocol.md section 2, rule 6: FAULT(4) once, 0 N, FAULT | LIMIT latched like the
+    E-stop; a re-arm while the switch is still active is refused."""
+    box = make_box()
+    send(box, Hello(1, 100_000))
+    send(box, Cmd(1, 500, True))
+    assert box.dac == 500 and box.amp_enabled
+    box.inputs(10, 0, 0, limit=True)
+    box.service()
+    (fault,) = frames(box)
+    assert fault == Fault(4, "limit switch active")
+    assert box.dac == 0 and not box.amp_enabled
+    send(box, Cmd(2, 500, True))  # latched: not obeyed
+    assert box.dac == 0
+    send(box, Cmd(3, 0, False))  # still active: the latch stays, no second FAULT
+    status = sample(box).status
+    assert status & (Status.FAULT | Status.LIMIT | Status.ENABLED) == Status.FAULT | Status.LIMIT
+    box.inputs(20, 0, 0)
+    box.service()
+    assert frames(box) == [] and sample(box).status & Status.FAULT  # released: still latched
+    send(box, Cmd(4, 0, False))
+    send(box, Cmd(5, 500, True))
+    assert sample(box).status & (Status.ENABLED | Status.FAULT | Status.LIMIT) == Status.ENABLED
+    assert box.dac == 500
+
+
 def test_commands_are_clipped_to_the_box_limit_and_flagged() -> None:
     box = CBox(counts_per_m1=CPM, counts_per_m2=CPM, newtons_per_count=1.6e-3,
                force_limit=5.0, max_counts=3125, watchdog_us=10_000, name="clip")
@@ -141,8 +167,8 @@ def test_the_can_link_answers_in_the_dbc_layout() -> None:
     assert codec.pair_ok(s, st)
     sig = codec.decode(s_id, s)[1]
     status = codec.decode(st_id, st)[1]
-    assert (sig["Enc1"], sig["Enc2"], sig["Seq8"], codec.flags(sig)) == (-7_000, 5, 0x34,
-                                                                         Status.LIMIT)
+    assert (sig["Enc1"], sig["Enc2"], sig["Seq8"], codec.flags(sig)) == (
+        -7_000, 5, 0x34, Status.FAULT | Status.LIMIT)  # the limit's fault: latched
     assert (status["Seq"], status["CmdSeq"], status["RigTime"]) == (0x1234, 0, 1234)
     box.can(*codec.encode("HELLO", {"Version": 3, "Watchdog": 0}))
     first = box.sent_can()[0]

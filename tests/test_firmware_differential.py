@@ -49,10 +49,14 @@ def host_library() -> None:
 
 @dataclass
 class Track:
-    """Cart positions both plants report (m)."""
+    """Cart positions both plants report (m), and the limit switch both boxes read."""
 
     x1: float = 0.0
     x2: float = 0.0
+    limit: bool = False
+    switch: random.Random = field(default_factory=lambda: random.Random(4))
+    """When the limit switch changes (its own generator: the streams of events stay as they
+    were)."""
 
 
 @dataclass
@@ -145,10 +149,13 @@ def garbage(rng: random.Random) -> bytes:
 
 
 def step_world(rng: random.Random, track: Track, cpm: float) -> int:
-    """Move the carts (each by less than half a 16-bit counter) and return the time step."""
+    """Move the carts (each by less than half a 16-bit counter), now and then press or release
+    the limit switch, and return the time step."""
     for name in ("x1", "x2"):
         counts = round(getattr(track, name) * cpm) + rng.randint(-20_000, 20_000)
         setattr(track, name, counts / cpm)
+    if track.switch.random() < 0.02:
+        track.limit = not track.limit
     big = rng.random() < 0.08
     return 2 * rng.randint(0, 40_000 if big else 1_500)
 
@@ -161,6 +168,7 @@ def pair(kind: type, **kwargs: object) -> tuple[object, object, Track]:
     ems = (kind[0](plant, **kwargs), kind[1](plant, **kwargs))  # type: ignore[index]
     for em in ems:
         em.firmware.plant = StandInPlant(StandInState(track))
+        em.firmware.at_limit = lambda x1, x2: track.limit  # type: ignore[method-assign]
         em.reply = em.transmit
     return ems[0], ems[1], track
 
@@ -193,8 +201,7 @@ def test_the_c_core_matches_the_python_model_on_random_serial_streams() -> None:
         until(now)
         if rng.random() < 0.01:
             for em in (py, c):
-                em.firmware.rig_fault(now, 2)
-                em.send_fault(2, "emergency stop pressed")
+                em.press_estop(now)
         else:
             data = serial_event(rng)
             frames += data.count(DELIMITER)
@@ -214,7 +221,8 @@ def test_the_c_core_matches_the_python_model_on_random_serial_streams() -> None:
         trips, ticks = state.trips, state.ticks
         streamed += bool(state.stream_us)
     assert frames >= 10_000 and wraps > 1000 and trips > 50
-    assert ticks > 5000 and streamed > 1000 and Tick.TYPE in lines[c]
+    limit_faults = lines[c].count(encode(Fault(4, "limit switch active")))
+    assert ticks > 5000 and streamed > 1000 and Tick.TYPE in lines[c] and limit_faults > 50
 
 
 def can_event(rng: random.Random, codec: CanCodec) -> tuple[int, bytes]:
@@ -252,7 +260,7 @@ def test_the_c_core_matches_the_python_model_on_random_can_streams() -> None:
     cpm = py.firmware.encoder.counts_per_m1
     period_us = database().get_message_by_name("HEARTBEAT").cycle_time * 1000
     t_us = beat_us = 0
-    ticks = streamed = 0
+    ticks = streamed = limit_faults = 0
     beats: list[dict] = []
     for n in range(4_000):
         t_us += step_world(rng, track, cpm)
@@ -266,8 +274,7 @@ def test_the_c_core_matches_the_python_model_on_random_can_streams() -> None:
             em.run_stream(now)
         if rng.random() < 0.01:
             for em in (py, c):
-                em.firmware.rig_fault(now, 2)
-                em.send_fault(2, "emergency stop pressed")
+                em.press_estop(now)
         else:
             fid, data = can_event(rng, codec)
             for em in (py, c):
@@ -275,12 +282,13 @@ def test_the_c_core_matches_the_python_model_on_random_can_streams() -> None:
                 em.advance(now)
         assert sent[c] == sent[py], f"event {n} at {t_us} µs"
         ticks += sum(fid == codec.ids["TICK_STATUS"] for fid, _ in sent[c])
+        limit_faults += sent[c].count(codec.encode("FAULT", {"Code": 4, "Info": 0}))
         beats += [codec.decode(f, d)[1] for f, d in sent[c] if f == codec.ids["HEARTBEAT"]]
         for em in (py, c):
             sent[em].clear()
         same_state(py.firmware, c.firmware)
         streamed += bool(c.firmware.box.state().stream_us)
-    assert ticks > 2000 and streamed > 500
+    assert ticks > 2000 and streamed > 500 and limit_faults > 20
     assert c.heartbeats == py.heartbeats == len(beats) == t_us // period_us + 1
     assert {b["Version"] for b in beats} >= {0, 1, 2} and any(b["Streaming"] for b in beats)
     assert any(b["Enabled"] for b in beats) and any(b["Watchdog"] for b in beats)

@@ -450,6 +450,62 @@ def estop_on_its_own_emulator(kind: str) -> None:
         proc.communicate(timeout=10)
 
 
+def test_a_limit_switch_trips_to_0_n_and_latches_like_the_estop(box: Box, link: RawLink) -> None:
+    """Section 2, rule 6: a limit input becoming active -> 0 N, FAULT | LIMIT latched, one
+    FAULT(4); a re-arm while it is still active is refused."""
+    moving(box)
+    if box.kind != "qemu":
+        limit_on_its_own_emulator(box.kind)
+        return
+    link.hello()
+    link.send(Cmd(1, 100, True))
+    assert link.poll(1).status & Status.ENABLED
+    box.stim(0, 0, limit=True)
+    fault = link.expect(Fault)
+    assert FAULT_CODES[fault.code] == "limit"  # type: ignore[attr-defined]
+    link.send(Cmd(2, 100, True))  # latched: not obeyed
+    link.send(Cmd(3, 0, False))  # still active: the latch stays
+    s = link.poll(2)
+    assert s.status & (Status.FAULT | Status.LIMIT | Status.ENABLED) == Status.FAULT | Status.LIMIT
+    box.stim(0, 0)
+    link.send(Cmd(4, 0, False))
+    link.send(Cmd(5, 0, True))
+    assert link.poll(3).status & (Status.FAULT | Status.LIMIT | Status.ENABLED) == Status.ENABLED
+
+
+def limit_on_its_own_emulator(kind: str) -> None:
+    """The emulators' limit switches close beyond the carts' travel: cart 1 pushed onto one
+    (the plant has no restoring force, so it stays there) on a fresh emulator."""
+    proc, port = start_emulator(*(["--firmware", "c"] if kind == "c" else []))
+    link = RawLink(port, 1_000_000)
+    try:
+        info = link.hello()
+        push = round(0.5 * info.force_limit / info.newtons_per_count)
+        deadline = time.monotonic() + 20.0
+        seq = 1
+        fault = None
+        while fault is None and time.monotonic() < deadline:
+            link.send(Cmd(seq, push, True))
+            seq += 1
+            time.sleep(0.01)
+            link.chunks += link.deframer.feed(link.ser.read(link.ser.in_waiting))
+            found = [f for f in map(decode, link.chunks) if isinstance(f, Fault)]
+            fault = found[0] if found else None
+        assert fault is not None, "no FAULT while pushing cart 1 for 20 s"
+        assert FAULT_CODES[fault.code] == "limit"
+        link.chunks.clear()
+        s = link.poll(1)
+        assert s.status & (Status.FAULT | Status.LIMIT | Status.ENABLED) == \
+            Status.FAULT | Status.LIMIT
+        link.send(Cmd(seq, 0, False))  # the cart is still on the switch: the latch stays
+        link.send(Cmd(seq + 1, push, True))
+        assert link.poll(2).status & (Status.FAULT | Status.ENABLED) == Status.FAULT
+    finally:
+        link.close()
+        proc.terminate()
+        proc.communicate(timeout=10)
+
+
 # -- version 2: box-timed streaming (docs/protocol.md, section 7) ------------------------------
 
 STREAM_US = 1000

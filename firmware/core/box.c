@@ -9,11 +9,22 @@ static void apply(const box_t *b)
     hal_amp_enable(on);
 }
 
-static void latch_estop_if_open(box_t *b)
+/* A fault of the rig's own (`cause` = ST_ESTOP or ST_LIMIT): 0 N, latched; it replaces a
+ * WATCHDOG latch and joins another fault's. */
+static void latch_fault(box_t *b, uint8_t cause)
+{
+    b->latched = (uint8_t)((b->latched & ~ST_WATCHDOG) | ST_FAULT | cause);
+    b->dac = 0;
+}
+
+/* The causes still present latch again at once (protocol section 2, rule 6). */
+static void latch_present_causes(box_t *b)
 {
     if (b->estop_was_open) {
-        b->latched = ST_FAULT | ST_ESTOP;
-        b->dac = 0;
+        latch_fault(b, ST_ESTOP);
+    }
+    if (b->limit_was_active) {
+        latch_fault(b, ST_LIMIT);
     }
 }
 
@@ -23,7 +34,7 @@ static void disable(box_t *b)
     b->latched = 0;
     b->dac = 0;
     b->saturated = false;
-    latch_estop_if_open(b); /* re-armed only once the cause is gone (protocol section 2.6) */
+    latch_present_causes(b); /* re-armed only once the cause is gone (section 2, rule 6) */
 }
 
 void box_init(box_t *b, const box_config_t *cfg)
@@ -36,6 +47,7 @@ void box_init(box_t *b, const box_config_t *cfg)
     b->tick_seq = 0;
     b->ticks = 0;
     b->estop_was_open = false;
+    b->limit_was_active = false;
     b->watchdog_us = cfg->watchdog_us;
     b->cmd_seq = 0;
     b->last_cmd_us = hal_now_us();
@@ -52,18 +64,23 @@ void box_init(box_t *b, const box_config_t *cfg)
 
 uint8_t box_service(box_t *b)
 {
-    uint8_t fault = 0;
+    uint8_t raised = 0;
     uint32_t now = hal_now_us();
     bool estop = hal_estop_open();
+    bool limit = hal_limit_active();
     for (unsigned ch = 0; ch < 2; ch++) {
         encoder_update(&b->enc[ch], hal_encoder_raw(ch));
     }
     if (estop && !b->estop_was_open) {
-        b->latched = ST_FAULT | ST_ESTOP;
-        b->dac = 0;
-        fault = FAULT_ESTOP;
+        latch_fault(b, ST_ESTOP);
+        raised |= BOX_RAISED(FAULT_ESTOP);
+    }
+    if (limit && !b->limit_was_active) {
+        latch_fault(b, ST_LIMIT);
+        raised |= BOX_RAISED(FAULT_LIMIT);
     }
     b->estop_was_open = estop;
+    b->limit_was_active = limit;
     /* signed: a clock read that lags the last command's stamp is not a timeout */
     if (b->enabled && !b->latched
         && (int32_t)(now - b->last_cmd_us) > (int32_t)b->watchdog_us) {
@@ -72,7 +89,7 @@ uint8_t box_service(box_t *b)
         b->trips++;
     }
     apply(b);
-    return fault;
+    return raised;
 }
 
 bool box_open(box_t *b, uint16_t version, uint16_t max_version, uint32_t watchdog_us)
@@ -143,8 +160,8 @@ uint8_t box_status(const box_t *b)
     if (b->saturated) {
         status |= ST_SATURATED;
     }
-    if (hal_limit_active()) {
-        status |= ST_LIMIT;
+    if (b->limit_was_active) {
+        status |= ST_LIMIT; /* the input now (or its latched fault, above) */
     }
     return status;
 }

@@ -57,7 +57,9 @@ typedef struct {
     bool enabled;         /* a CMD with enable = 1 was obeyed since the last disable */
     bool saturated;       /* the last obeyed command was clipped */
     bool estop_was_open;  /* E-stop input at the previous service call (edge detection) */
-    uint8_t latched;      /* ST_WATCHDOG or ST_FAULT | ST_ESTOP; 0 = not latched */
+    bool limit_was_active; /* limit input at the previous service call (edge detection) */
+    uint8_t latched;      /* ST_WATCHDOG, or ST_FAULT with ST_ESTOP and/or ST_LIMIT; 0 = not
+                             latched */
     int16_t dac;          /* held command (counts) */
     uint16_t cmd_seq;     /* seq of the last valid CMD */
     uint32_t last_cmd_us; /* time of the last valid CMD (or HELLO) */
@@ -76,8 +78,13 @@ typedef struct {
 /* Power-up: 0 N, disabled, no session, the default watchdog, encoders at 0. */
 void box_init(box_t *b, const box_config_t *cfg);
 
-/* Read the clock, encoders and E-stop, run the watchdog; call at >= 10 kHz and before every
- * received frame. Returns the FAULT code of a fault latched by this call (0 = none). */
+/* The bit of FAULT code `code` (FAULT_ESTOP, FAULT_LIMIT) in box_service's answer. */
+#define BOX_RAISED(code) (1u << (code))
+
+/* Read the clock, encoders, E-stop and limit inputs, run the watchdog; call at >= 10 kHz and
+ * before every received frame. An E-stop loop that opens or a limit input that becomes active
+ * latches FAULT | ESTOP or FAULT | LIMIT (0 N, protocol section 2, rule 6). Returns
+ * BOX_RAISED(code) for each fault latched by this call, or-ed (0 = none). */
 uint8_t box_service(box_t *b);
 
 /* A HELLO on a wire that serves versions 1 to `max_version`: stop the stream, disable, adopt

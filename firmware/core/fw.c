@@ -15,16 +15,25 @@ void fw_init(const box_config_t *cfg, unsigned wire_mask)
     can_link_init();
 }
 
+/* One FAULT frame of the box's own on every wire it serves (on CAN, Info = 0). */
+static void send_fault(uint8_t code, const char *detail)
+{
+    if (wires & FW_WIRE_SERIAL) {
+        serial_link_send_fault(code, detail);
+    }
+    if (wires & FW_WIRE_CAN) {
+        can_link_send_fault(code, 0);
+    }
+}
+
 void fw_service(void)
 {
-    uint8_t fault = box_service(&box);
-    if (fault == FAULT_ESTOP) {
-        if (wires & FW_WIRE_SERIAL) {
-            serial_link_send_fault(FAULT_ESTOP, "emergency stop pressed");
-        }
-        if (wires & FW_WIRE_CAN) {
-            can_link_send_fault(FAULT_ESTOP, 0);
-        }
+    uint8_t raised = box_service(&box);
+    if (raised & BOX_RAISED(FAULT_ESTOP)) {
+        send_fault(FAULT_ESTOP, "emergency stop pressed");
+    }
+    if (raised & BOX_RAISED(FAULT_LIMIT)) {
+        send_fault(FAULT_LIMIT, "limit switch active");
     }
     uint16_t seq;
     box_sample_t smp;
