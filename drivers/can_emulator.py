@@ -129,7 +129,6 @@ class CanEmulator(EmulatorBase):
             self.wire: BusWire | SlcanWire = SlcanWire(self.inject, query)
         else:
             self.wire = BusWire(interface, channel or "ecp210", bitrate, self.inject, query)
-        self._session = False
         self._heartbeat_us = database().get_message_by_name("HEARTBEAT").cycle_time * 1000
         """HEARTBEAT period (µs): the DBC's ``GenMsgCycleTime``."""
         self.heartbeats = 0
@@ -150,8 +149,10 @@ class CanEmulator(EmulatorBase):
             self.handle(fid, data, now)
 
     def handle(self, fid: int, data: bytes, now: float) -> None:
-        """One received frame: decode, obey, answer."""
+        """One received frame: decode, obey, answer (nothing while the box hangs)."""
         self.advance(now)
+        if self.firmware.hung:
+            return
         try:
             decoded = self.codec.decode(fid, data)
         except ProtocolError:
@@ -212,7 +213,7 @@ class CanEmulator(EmulatorBase):
         self.advance(now)
         now_us = round(now * 1e6)
         due = self._next_heartbeat_us
-        if now_us < due:
+        if now_us < due or self.firmware.hung:
             return
         period = self._heartbeat_us
         self._next_heartbeat_us = due + period * ((now_us - due) // period + 1)

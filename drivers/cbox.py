@@ -41,7 +41,8 @@ class _Io(ctypes.Structure):
                 ("dac", ctypes.c_int16), ("amp_enabled", ctypes.c_uint8),
                 ("pad", ctypes.c_uint8 * 3), ("tx_len", ctypes.c_uint32),
                 ("can_len", ctypes.c_uint32), ("overflow", ctypes.c_uint32),
-                ("tx", ctypes.c_uint8 * 8192), ("can", _CanFrame * 64)]
+                ("tx", ctypes.c_uint8 * 8192), ("can", _CanFrame * 64),
+                ("watchdog_resets", ctypes.c_uint32)]
 
 
 class _State(ctypes.Structure):
@@ -55,7 +56,7 @@ class _State(ctypes.Structure):
                 ("bad_frames", ctypes.c_uint32), ("enc", ctypes.c_int32 * 2),
                 ("version", ctypes.c_uint16), ("tick_seq", ctypes.c_uint16),
                 ("stream_us", ctypes.c_uint32), ("next_us", ctypes.c_uint32),
-                ("ticks", ctypes.c_uint32)]
+                ("ticks", ctypes.c_uint32), ("tx_dropped", ctypes.c_uint32)]
 
 
 @dataclass(frozen=True)
@@ -95,6 +96,8 @@ class BoxState:
     """Latch instant of the next TICK (rig clock, µs, wraps at 2^32)."""
     ticks: int
     """TICKs sent since power-up."""
+    tx_dropped: int
+    """Serial frames that did not fit the transmit queue (each dropped whole, then reported)."""
 
 
 _lib: ctypes.CDLL | None = None
@@ -109,11 +112,13 @@ def library() -> ctypes.CDLL:
             raise ConfigError(f"C firmware: {path} not found; build it with "
                               f"`make -C firmware host`")
         lib = ctypes.CDLL(str(path))
-        lib.fw_init.argtypes = (ctypes.POINTER(_Config), ctypes.c_uint)
+        lib.host_power_up.argtypes = (ctypes.POINTER(_Config), ctypes.c_uint)
+        lib.host_hardware.restype = ctypes.c_bool
         lib.fw_serial_rx.argtypes = (ctypes.c_char_p, ctypes.c_size_t)
         lib.fw_can_rx.argtypes = (ctypes.c_uint16, ctypes.c_char_p, ctypes.c_uint8)
         lib.host_state.argtypes = (ctypes.POINTER(_State),)
-        for f in (lib.fw_init, lib.fw_service, lib.fw_serial_rx, lib.fw_can_rx, lib.host_state):
+        for f in (lib.host_power_up, lib.fw_service, lib.fw_serial_rx, lib.fw_can_rx,
+                  lib.host_state):
             f.restype = None
         lib.can_link_set_base.argtypes = (ctypes.c_uint16,)
         lib.can_link_set_base.restype = ctypes.c_bool
@@ -161,7 +166,7 @@ class CBox:
         self.io.now_us = now_us & 0xFFFFFFFF
         cfg = _Config(counts_per_m1, counts_per_m2, newtons_per_count, force_limit,
                       max_counts, watchdog_us, enc_bits, raw)
-        self._lib.fw_init(ctypes.byref(cfg), wires)
+        self._lib.host_power_up(ctypes.byref(cfg), wires)
         base = default_base_id() if can_base is None else can_base
         if not self._lib.can_link_set_base(base):
             raise ConfigError(f"C firmware: CAN base id 0x{base:x} refused (ids beyond 0x7ff)")
@@ -180,6 +185,18 @@ class CBox:
     def service(self) -> None:
         """One pass of the box's main loop (encoders, E-stop, watchdog)."""
         self._lib.fw_service()
+
+    def hardware(self) -> bool:
+        """The box's independent hardware at the clock of :meth:`inputs`, whether or not its
+        main loop runs: its hardware watchdog, past its period since the last completed
+        :meth:`service`, resets the box (enable low, zero code, the firmware started again,
+        which reports the reset). Returns whether it fired."""
+        return bool(self._lib.host_hardware())
+
+    @property
+    def watchdog_resets(self) -> int:
+        """Resets by the hardware watchdog since this box was made."""
+        return int(self.io.watchdog_resets)
 
     def serial(self, data: bytes) -> None:
         """Bytes arriving on the serial line."""
@@ -220,4 +237,4 @@ class CBox:
         return BoxState(bool(s.session), bool(s.enabled), bool(s.saturated), s.latched, s.dac,
                         s.cmd_seq, s.watchdog_us, s.trips, s.commands, s.ignored, s.samples,
                         s.frames, s.crc_errors, s.bad_frames, (s.enc[0], s.enc[1]), s.version,
-                        s.tick_seq, s.stream_us, s.next_us, s.ticks)
+                        s.tick_seq, s.stream_us, s.next_us, s.ticks, s.tx_dropped)

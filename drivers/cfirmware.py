@@ -66,12 +66,20 @@ class CFirmware(Firmware):
         st = plant.state
         end = t + 1e-6 * q
         while st.t + q <= end:
-            self._inputs(st.t)
-            box.service()
+            self._pass(st.t)
             plant.step(self.delay(self.actuator.force(box.dac * self.newtons_per_count)), q)
-        self._inputs(t)
-        box.service()
+        self._pass(t)
         self.trips = box.state().trips
+
+    def _pass(self, t: float) -> None:
+        """The C box at rig time ``t``: a pass of its main loop, or while it hangs only its
+        hardware (the watchdog that resets it and so ends the hang)."""
+        self._inputs(t)
+        if not self.hung:
+            self.box.service()
+        elif self.box.hardware():
+            self.hung_at = math.nan
+            self.resets += 1
 
     def rig_fault(self, t: float, code: int) -> None:
         """Press and release the E-stop at rig time ``t``: the C box latches and queues its
@@ -88,9 +96,11 @@ class CFirmware(Firmware):
         self.fault_time = t
 
     def serial(self, t: float, data: bytes) -> bytes:
-        """Bytes that arrived at rig time ``t``; returns what the box sent in answer."""
+        """Bytes that arrived at rig time ``t``; returns what the box sent in answer (nothing
+        while it hangs: the bytes are lost)."""
         self.advance(t)
-        self.box.serial(data)
+        if not self.hung:
+            self.box.serial(data)
         return self.box.sent()
 
     def sent(self) -> bytes:
@@ -184,7 +194,8 @@ class CCanEmulator(CanEmulator):
 
     def handle(self, fid: int, data: bytes, now: float) -> None:
         self.firmware.advance(now)
-        self.firmware.box.can(fid, data)
+        if not self.firmware.hung:  # a hung box reads nothing
+            self.firmware.box.can(fid, data)
         self._collect(now)
 
     def advance(self, now: float) -> None:

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from ecp210.drivers.emulator_line import PtyLine, TcpLine
-from ecp210.drivers.firmware import FAULT_LIMIT, Firmware
+from ecp210.drivers.firmware import FAULT_LIMIT, FAULT_OTHER, Firmware
 from ecp210.drivers.protocol import (
     DELIMITER,
     PROTOCOL_STREAM,
@@ -44,8 +44,8 @@ from ecp210.sim.settings import PlantSettings
 
 TICK = 1e-3
 """The emulator's plant/watchdog update period when no frame arrives (s)."""
-FAULT_TEXT = {FAULT_LIMIT: "limit switch active"}
-"""The detail of a FAULT the box raises on its own input (the C box's text)."""
+FAULT_TEXT = {FAULT_LIMIT: "limit switch active", FAULT_OTHER: "watchdog reset"}
+"""The detail of a FAULT the box raises on its own (the C box's text)."""
 
 
 @dataclass(frozen=True)
@@ -65,6 +65,9 @@ class Faults(Settings):
     estop_at: float = param(0.0, nonneg(), "press the emergency stop this long after the "
                             "host's first handshake (0 = never): 0 N, ESTOP|FAULT latched, a "
                             "FAULT frame", "s")
+    hang_at: float = param(0.0, nonneg(), "the box's main loop hangs this long after the "
+                           "host's first handshake (0 = never): its hardware watchdog resets "
+                           "it (0 N, no session, a FAULT(255) frame)", "s")
     seed: int = param(0, integer(0), "seed of the fault generator")
 
 
@@ -144,6 +147,8 @@ class EmulatorBase:
         """Rig time of the first HELLO that opened a session."""
         self.first_command: float | None = None
         """Rig time of the first command obeyed (the injected disconnect counts from it)."""
+        self._session = False
+        """A HELLO with a supported version opened a session (the wire's part of the box)."""
         self.stream_us = 0
         """Stream period in force (µs; 0: not streaming)."""
         self._next_us = 0
@@ -167,6 +172,7 @@ class EmulatorBase:
         f = self.faults
         stalled = f.stall == 0.0
         estop = f.estop_at > 0.0
+        hang = f.hang_at > 0.0
         try:
             while not self._stop.is_set():
                 now = self.now()
@@ -184,6 +190,10 @@ class EmulatorBase:
                         and now >= self.session_start + f.estop_at:
                     estop = False
                     self.press_estop(now)
+                if hang and self.session_start is not None \
+                        and now >= self.session_start + f.hang_at:
+                    hang = False
+                    self.firmware.hang(now)
                 self.run_stream(now)
                 self.periodic(now)
                 while self._outbox and self._outbox[0][0] <= now:
@@ -222,12 +232,16 @@ class EmulatorBase:
         fw.advance(now)
         while fw.raised:
             code = fw.raised.pop(0)
+            if code == FAULT_OTHER:  # the hardware watchdog reset the box: no session
+                self._session = False
+                self.stream_us = 0
+                fw.protocol = PROTOCOL_VERSION
             self.send_fault(code, FAULT_TEXT[code])
 
     def run_stream(self, now: float) -> None:
         """Every TICK whose latch instant is due by rig time ``now``, oldest first: none is
         skipped (``docs/protocol.md`` section 7, rule 8)."""
-        while self.stream_us and self._next_us <= round(now * 1e6):
+        while self.stream_us and not self.firmware.hung and self._next_us <= round(now * 1e6):
             self.stream_tick()
 
     def start_stream(self, period_us: int, now: float) -> None:
@@ -296,7 +310,6 @@ class SerialEmulator(EmulatorBase):
         listener the host reaches as ``serial://socket://HOST:PORT``."""
         self.port = self.line.port
         self._deframer = Deframer()
-        self._session = False
 
     @property
     def url(self) -> str:
@@ -314,8 +327,10 @@ class SerialEmulator(EmulatorBase):
             self.handle(chunk, now)
 
     def handle(self, chunk: bytes, now: float) -> None:
-        """One received chunk: decode, obey, answer."""
+        """One received chunk: decode, obey, answer (nothing while the box hangs)."""
         self.advance(now)
+        if self.firmware.hung:
+            return
         try:
             frame = decode(chunk)
         except CrcError:

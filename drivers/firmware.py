@@ -25,8 +25,11 @@ _ESTOP, _FAULT = int(Status.ESTOP), int(Status.FAULT)
 """The status bits as plain ints: IntFlag operators cost ~1 µs a tick on the hot path."""
 
 
-FAULT_ESTOP, FAULT_LIMIT = 2, 4
-"""The FAULT codes of the rig's own inputs (``docs/protocol.md``, Faults)."""
+FAULT_ESTOP, FAULT_LIMIT, FAULT_OTHER = 2, 4, 255
+"""The FAULT codes of the rig's own inputs and of its watchdog reset (``docs/protocol.md``,
+Faults)."""
+HW_WATCHDOG = 0.005
+"""Period of the box's hardware watchdog (s): the C firmware's ``HAL_WATCHDOG_US``."""
 
 
 class Firmware:
@@ -73,6 +76,10 @@ class Firmware:
         self.rig_faults = 0
         self.fault_time = math.nan
         """Rig time of the last :meth:`rig_fault` (s)."""
+        self.hung_at = math.nan
+        """Rig time the box's main loop stopped (:meth:`hang`); NaN while it runs."""
+        self.resets = 0
+        """Resets by the hardware watchdog."""
         self.limit_active = False
         """The limit input at the last internal sample (its edge latches FAULT | LIMIT)."""
         self.raised: list[int] = []
@@ -127,13 +134,44 @@ class Firmware:
         st = plant.state
         end = t + 1e-6 * q
         while st.t + q <= end:
-            self._limit()
-            if self.enabled and not self.latched and st.t > self.last_cmd + self.watchdog:
-                self._trip()
+            if self.hung_at == self.hung_at:  # not NaN: only the hardware watchdog runs
+                self._hardware(st.t)
+            else:
+                self._limit()
+                if self.enabled and not self.latched and st.t > self.last_cmd + self.watchdog:
+                    self._trip()
             plant.step(delay(self.force), q)
+        if self.hung_at == self.hung_at:
+            self._hardware(t)
+            return
         self._limit()
         if self.enabled and not self.latched and t > self.last_cmd + self.watchdog:
             self._trip()
+
+    @property
+    def hung(self) -> bool:
+        """The main loop is stopped (:meth:`hang`): nothing is answered or sent."""
+        return not math.isnan(self.hung_at)
+
+    def hang(self, t: float) -> None:
+        """The box's main loop stops at rig time ``t`` (a firmware hang): the held force stays
+        on, nothing is sampled or answered, until the hardware watchdog resets the box."""
+        self.advance(t)
+        self.hung_at = t
+
+    def _hardware(self, t: float) -> None:
+        """The hardware watchdog at rig time ``t`` of a hung box: past :data:`HW_WATCHDOG` it
+        resets the box to its power-up state (0 N, disabled, the default watchdog, no
+        session: the wire's part) and raises FAULT(255) for the wire to send."""
+        if t > self.hung_at + HW_WATCHDOG:
+            self.hung_at = math.nan
+            self.resets += 1
+            self.watchdog = self.default_watchdog
+            self.cmd_seq = 0
+            self.last_cmd = t
+            self.limit_active = False  # sampled again from power-up: still active -> trips
+            self._disable()
+            self.raised.append(FAULT_OTHER)
 
     def _trip(self) -> None:
         self.latched = _WATCHDOG

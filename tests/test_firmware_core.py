@@ -140,6 +140,31 @@ def test_a_limit_input_trips_to_0_n_and_stays_latched_while_active() -> None:
     assert box.dac == 500
 
 
+def test_the_hardware_watchdog_resets_a_stopped_main_loop_to_0_n_and_says_so() -> None:
+    """docs/protocol.md section 2, rule 7: the host port's modelled hardware watchdog
+    (HAL_WATCHDOG_US = 5 ms) fires once the main loop has not completed a pass for longer."""
+    box = make_box()
+    send(box, Hello(1, 1_000_000))
+    send(box, Cmd(1, 500, True))
+    assert box.dac == 500 and box.amp_enabled
+    for t in range(0, 5_001, 100):  # the main loop stopped at 0: only the hardware runs
+        box.inputs(t, 0, 0)
+        assert not box.hardware()
+    assert box.dac == 500  # the core's own watchdog (1 s) is not the one that acts
+    box.inputs(5_001, 0, 0)
+    assert box.hardware() and box.watchdog_resets == 1
+    assert box.dac == 0 and not box.amp_enabled
+    assert frames(box) == [Fault(255, "watchdog reset")]
+    state = box.state()
+    assert not state.session and not state.enabled and state.stream_us == 0
+    send(box, Cmd(2, 500, True))  # no session after the reset: ignored
+    assert box.dac == 0
+    for t in range(5_001, 20_000, 100):  # a running main loop keeps it quiet
+        box.inputs(t, 0, 0)
+        box.service()
+        assert not box.hardware()
+
+
 def test_commands_are_clipped_to_the_box_limit_and_flagged() -> None:
     box = CBox(counts_per_m1=CPM, counts_per_m2=CPM, newtons_per_count=1.6e-3,
                force_limit=5.0, max_counts=3125, watchdog_us=10_000, name="clip")

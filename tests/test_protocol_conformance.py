@@ -506,6 +506,33 @@ def limit_on_its_own_emulator(kind: str) -> None:
         proc.communicate(timeout=10)
 
 
+def test_a_hung_main_loop_is_reset_by_the_hardware_watchdog(box: Box) -> None:
+    """Section 2, rule 7: the emulators' ``--hang-at`` stops the box's main loop; its hardware
+    watchdog resets it: FAULT(255, "watchdog reset"), 0 N, no session (a CMD is ignored)."""
+    moving(box)
+    if box.kind == "qemu":
+        pytest.skip("QEMU's netduinoplus2 models no IWDG: the host port's model and the "
+                    "harness check the ports")
+    proc, port = start_emulator("--hang-at", "0.3",
+                                *(["--firmware", "c"] if box.kind == "c" else []))
+    link = RawLink(port, 1_000_000)
+    try:
+        link.hello(watchdog_us=1_000_000)
+        seq = link.hold(100, 0.6)
+        fault = link.expect(Fault)
+        assert (fault.code, fault.detail) == (255, "watchdog reset")  # type: ignore[attr-defined]
+        link.send(Cmd(seq, 100, True))  # no session any more: ignored
+        s = link.poll(1)
+        assert not s.status & Status.ENABLED and s.cmd_seq == 0
+        assert link.hello().version == PROTOCOL_VERSION  # a new session: served again
+        link.send(Cmd(seq + 1, 0, True))
+        assert link.poll(2).status & Status.ENABLED
+    finally:
+        link.close()
+        proc.terminate()
+        proc.communicate(timeout=10)
+
+
 # -- version 2: box-timed streaming (docs/protocol.md, section 7) ------------------------------
 
 STREAM_US = 1000

@@ -28,8 +28,20 @@ bool hal_estop_open(void);
 /* A travel limit switch is active (false when the box has none). */
 bool hal_limit_active(void);
 
-/* Queue bytes on the serial line (USB CDC or UART). */
-void hal_serial_write(const uint8_t *data, size_t len);
+/* Queue one whole frame's bytes on the serial line: true when all of them were queued, false
+ * (and none queued) when they do not fit the transmit queue. */
+bool hal_serial_write(const uint8_t *data, size_t len);
+
+/* The independent hardware watchdog (docs/protocol.md, section 2, rule 7): start it with a
+ * period of HAL_WATCHDOG_US nominal (from then on only a reset stops it). */
+#define HAL_WATCHDOG_US 5000u
+void hal_watchdog_start(void);
+
+/* Reload it: once per completed service pass of the main loop. */
+void hal_watchdog_kick(void);
+
+/* Whether the last reset was the hardware watchdog's (asked once, at start-up). */
+bool hal_watchdog_reset(void);
 
 /* Queue one classical CAN frame with an 11-bit identifier. */
 void hal_can_write(uint16_t id, const uint8_t *data, uint8_t dlc);

@@ -13,6 +13,9 @@ enum { T_HELLO = 0x01, T_CMD = 0x02, T_POLL = 0x03, T_STREAM = 0x04, T_INFO = 0x
 #define DETAIL_LEN 32u
 #define BODY_MAX (1u + 38u + 2u) /* the longest frame: INFO */
 
+static uint32_t tx_dropped;  /* frames that did not fit the transmit queue */
+static uint32_t tx_reported; /* tx_dropped when the last overflow FAULT went out */
+
 /* type | payload, then CRC, COBS, delimiters; one hal_serial_write per frame. */
 static void send(uint8_t *body, size_t len)
 {
@@ -22,7 +25,9 @@ static void send(uint8_t *body, size_t len)
     wire[0] = 0; /* a leading delimiter resynchronises the host at once */
     size_t n = cobs_encode(body, len + 2u, wire + 1);
     wire[1 + n] = 0;
-    hal_serial_write(wire, n + 2u);
+    if (!hal_serial_write(wire, n + 2u)) {
+        tx_dropped++; /* whole frames only: the host sees a lost sample, never a torn frame */
+    }
 }
 
 static void send_info(const box_t *b)
@@ -180,8 +185,26 @@ static void frame_end(serial_link_t *s, box_t *b)
     s->overlong = false;
 }
 
+uint32_t serial_link_tx_dropped(void)
+{
+    return tx_dropped;
+}
+
+void serial_link_report(void)
+{
+    uint32_t dropped = tx_dropped;
+    if (dropped != tx_reported) {
+        send_number_fault(FAULT_OTHER, "tx overflow: ", dropped, " frames lost");
+        if (tx_dropped == dropped) { /* it went out */
+            tx_reported = dropped;
+        }
+    }
+}
+
 void serial_link_init(serial_link_t *s)
 {
+    tx_dropped = 0;
+    tx_reported = 0;
     s->len = 0;
     s->overlong = false;
     s->frames = 0;

@@ -37,6 +37,13 @@ void serial_link_send_tick(uint16_t seq, const box_sample_t *smp);
  * default takes none. */
 bool port_serial_frame(uint8_t type, const uint8_t *payload, size_t len);
 
+/* Frames that did not fit the transmit queue since serial_link_init (each dropped whole). */
+uint32_t serial_link_tx_dropped(void);
+
+/* Once per service pass: frames dropped since the last report -> one FAULT(255, "tx overflow:
+ * N frames lost"), N the count since power-up (it goes out once the queue has room). */
+void serial_link_report(void);
+
 /* Send FAULT(code) with up to 32 bytes of detail text. */
 void serial_link_send_fault(uint8_t code, const char *detail);
 

@@ -79,6 +79,9 @@ def _common(p: argparse.ArgumentParser, corrupt: str) -> None:
     f.add_argument("--estop-at", type=float, default=0.0,
                    help="press the emergency stop this many s after the host's handshake "
                    "(0 = never)")
+    f.add_argument("--hang-at", type=float, default=0.0,
+                   help="the box's main loop hangs this many s after the host's handshake: "
+                   "its hardware watchdog resets it (0 = never)")
     f.add_argument("--seed", type=int, default=0, help="seed of the fault generator")
 
 
@@ -97,7 +100,8 @@ def _run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     faults = Faults(drop=args.drop, corrupt=args.corrupt, latency=args.latency * 1e-3,
                     disconnect_after=args.disconnect_after, stall=args.stall * 1e-3,
-                    stall_at=args.stall_at, estop_at=args.estop_at, seed=args.seed)
+                    stall_at=args.stall_at, estop_at=args.estop_at, hang_at=args.hang_at,
+                    seed=args.seed)
     watchdog = cfg.driver.watchdog if args.watchdog is None else args.watchdog
     if args.wire == "serial":
         from ecp210.drivers.emulator import SerialEmulator

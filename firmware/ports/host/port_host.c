@@ -25,9 +25,10 @@ typedef struct {
     uint8_t pad[3];
     uint32_t tx_len;
     uint32_t can_len;
-    uint32_t overflow; /* bytes or frames lost because the caller did not drain */
+    uint32_t overflow; /* frames lost because the caller did not drain */
     uint8_t tx[TX_MAX];
     host_can_frame_t can[CAN_MAX];
+    uint32_t watchdog_resets; /* resets by the modelled hardware watchdog (host_hardware) */
 } host_io_t;
 
 host_io_t host_io;
@@ -42,6 +43,7 @@ typedef struct {
     int32_t enc[2];
     uint16_t version, tick_seq;
     uint32_t stream_us, next_us, ticks;
+    uint32_t tx_dropped;
 } host_state_t;
 
 uint32_t hal_now_us(void) { return host_io.now_us; }
@@ -56,14 +58,64 @@ bool hal_estop_open(void) { return host_io.estop_open != 0; }
 
 bool hal_limit_active(void) { return host_io.limit != 0; }
 
-void hal_serial_write(const uint8_t *data, size_t len)
+bool hal_serial_write(const uint8_t *data, size_t len)
 {
     if (host_io.tx_len + len > TX_MAX) {
         host_io.overflow++;
-        return;
+        return false;
     }
     memcpy(host_io.tx + host_io.tx_len, data, len);
     host_io.tx_len += (uint32_t)len;
+    return true;
+}
+
+/* The hardware watchdog, modelled: a counter on its own clock (the caller's time steps) that
+ * only hal_watchdog_kick reloads. */
+static struct {
+    bool running, fired;
+    uint32_t kick_us;
+} wdg;
+
+void hal_watchdog_start(void)
+{
+    wdg.running = true;
+    wdg.kick_us = host_io.now_us;
+}
+
+void hal_watchdog_kick(void) { wdg.kick_us = host_io.now_us; }
+
+bool hal_watchdog_reset(void)
+{
+    bool fired = wdg.fired;
+    wdg.fired = false;
+    return fired;
+}
+
+/* The independent hardware at the caller's time now, whether or not the main loop runs: past
+ * HAL_WATCHDOG_US since the last reload the watchdog resets the box -- the enable pin low and
+ * the DAC at the zero code, then the firmware starts again (fw_init reports the reset).
+ * Returns whether it fired. */
+bool host_hardware(void)
+{
+    if (!wdg.running || (int32_t)(host_io.now_us - wdg.kick_us) <= (int32_t)HAL_WATCHDOG_US) {
+        return false;
+    }
+    host_io.amp_enabled = 0;
+    host_io.dac = 0;
+    host_io.watchdog_resets++;
+    wdg.running = false;
+    wdg.fired = true;
+    box_config_t cfg = fw_box()->cfg;
+    fw_init(&cfg, fw_wires());
+    return true;
+}
+
+/* Power-up of the host port: a cold start (not a watchdog reset), then fw_init. */
+void host_power_up(const box_config_t *cfg, unsigned wires)
+{
+    wdg.running = false;
+    wdg.fired = false;
+    fw_init(cfg, wires);
 }
 
 void hal_can_write(uint16_t id, const uint8_t *data, uint8_t dlc)
@@ -104,4 +156,5 @@ void host_state(host_state_t *out)
     out->stream_us = b->stream_us;
     out->next_us = b->next_us;
     out->ticks = b->ticks;
+    out->tx_dropped = serial_link_tx_dropped();
 }
