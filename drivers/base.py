@@ -33,6 +33,7 @@ from typing import Any, ClassVar, NamedTuple, Protocol
 
 import numpy as np
 
+from ecp210.drivers.protocol import COUNTS_MAX, clip_counts
 from ecp210.drivers.settings import DriverSettings
 from ecp210.errors import (
     DriverConfigError,
@@ -97,8 +98,6 @@ class RigInfo:
         return dataclasses.asdict(self)
 
 
-COUNTS_MAX = 0x7FFF
-"""Largest magnitude of a force command in DAC counts (an int16 on both wires)."""
 COUNTS_PER_M_RANGE = (1e3, 1e9)
 """Encoder scales accepted from a rig (counts/m; 0 = not calibrated): coarser than 1 mm or
 finer than 1 nm per count is a corrupt INFO, not an encoder."""
@@ -319,7 +318,7 @@ class DriverBase(ABC):
         self._m2 = 1.0 / info.counts_per_m2
         self._npc = info.newtons_per_count
         self._limit = info.force_limit
-        self._max_counts = min(COUNTS_MAX, math.floor(info.force_limit / self._npc))
+        self._max_counts = clip_counts(info.force_limit, self._npc)  # the box's own clip
         dac_counts(0.0, self._npc, self._max_counts)  # loaded now, not by the first write
         self.info = info
         return info

@@ -176,6 +176,8 @@ class CanEmulator(EmulatorBase):
         elif name == "CMD":
             if not self.codec.cmd_ok(data):
                 self.stats.crc_errors += 1
+            elif data[4] & 0xFE:  # reserved flag bits set: invalid, as on serial
+                self.stats.protocol_errors += 1
             elif not self._session:
                 self.stats.ignored += 1
             else:

@@ -19,7 +19,7 @@ from typing import Any
 from ecp210.drivers.can_emulator import CanEmulator
 from ecp210.drivers.cbox import WIRE_CAN, WIRE_SERIAL, CBox
 from ecp210.drivers.emulator import EmulatorBase, SerialEmulator
-from ecp210.drivers.firmware import DAC_FULL_SCALE, Firmware
+from ecp210.drivers.firmware import Firmware
 from ecp210.drivers.protocol import PROTOCOL_STREAM, PROTOCOL_VERSION
 from ecp210.errors import ConfigError
 from ecp210.sim.settings import PlantSettings
@@ -41,8 +41,7 @@ class CFirmware(Firmware):
         self.box = CBox(counts_per_m1=c * self.encoder.counts_per_m1,
                         counts_per_m2=c * self.encoder.counts_per_m2,
                         newtons_per_count=c * self.newtons_per_count, force_limit=limit,
-                        max_counts=min(DAC_FULL_SCALE,
-                                       math.floor(limit / self.newtons_per_count * (1 + 1e-12))),
+                        max_counts=self.max_counts,
                         watchdog_us=round(self.watchdog * 1e6), name=self.name,
                         wires=self.wires)
         self.now_us = 0

@@ -367,7 +367,7 @@ class SerialEmulator(EmulatorBase):
         elif isinstance(frame, Hello):
             self._session = self.open_session(frame.version, now)
             if not self._session:
-                self.send_fault(1, f"version {frame.version} unsupported; rig "
+                self.send_fault(1, f"version {frame.version} refused; rig "
                                 f"{'/'.join(map(str, self.versions))}")
             info = fw.hello(now, frame.watchdog_us / 1e6)
             self.reply(Info(info.protocol, info.counts_per_m1, info.counts_per_m2,

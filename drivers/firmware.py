@@ -10,12 +10,11 @@ from __future__ import annotations
 import math
 
 from ecp210.drivers.base import RigInfo, Status
+from ecp210.drivers.protocol import COUNTS_MAX, WATCHDOG_MIN_US, clip_counts
 from ecp210.sim.plant import Plant
 from ecp210.sim.sensors import Actuator, Delay, Encoder
 from ecp210.sim.settings import PlantSettings
 
-DAC_FULL_SCALE = 32767
-"""Largest magnitude of a force command in DAC counts (int16)."""
 WATCHDOG_MAX = 60.0
 """Longest watchdog period a HELLO gets (s); a longer request is capped (INFO says so)."""
 
@@ -55,8 +54,9 @@ class Firmware:
         """``[plant] delay`` in steps of ``quantum``: the force a step feels is the one held
         that many steps before (0 N before)."""
         act = plant.actuator
-        self.newtons_per_count = act.newtons_per_count or act.force_limit / DAC_FULL_SCALE
-        self._force_limit = act.force_limit
+        self.newtons_per_count = act.newtons_per_count or act.force_limit / COUNTS_MAX
+        self.max_counts = clip_counts(act.force_limit, self.newtons_per_count)
+        """The clip in DAC counts (``docs/protocol.md`` section 2, rule 3)."""
         self.default_watchdog = watchdog
         self.watchdog = watchdog
         self.protocol = protocol
@@ -94,10 +94,11 @@ class Firmware:
                        self.settings.actuator.force_limit, self.watchdog, self.name)
 
     def hello(self, t: float, watchdog: float) -> RigInfo:
-        """A handshake: disable, adopt the requested watchdog period (0 = the rig's default,
-        at most :data:`WATCHDOG_MAX`)."""
+        """A handshake: disable, adopt the requested watchdog period (0 = the rig's default;
+        at least 1 ms, at most :data:`WATCHDOG_MAX`)."""
         self.advance(t)
-        self.watchdog = min(watchdog, WATCHDOG_MAX) if watchdog > 0.0 else self.default_watchdog
+        self.watchdog = (min(max(watchdog, WATCHDOG_MIN_US * 1e-6), WATCHDOG_MAX)
+                         if watchdog > 0.0 else self.default_watchdog)
         self.cmd_seq = 0
         self.last_cmd = t
         self._disable()
@@ -198,9 +199,9 @@ class Firmware:
         if self.latched:
             return
         self.enabled = True
-        u = counts * self.newtons_per_count
-        self.force = self.actuator.force(u)
-        self.saturated = abs(u) > self._force_limit
+        top = self.max_counts
+        self.saturated = abs(counts) > top
+        self.force = self.actuator.force(max(-top, min(top, counts)) * self.newtons_per_count)
         if self.trace is not None:
             self.trace.append((t, counts))
 

@@ -9,6 +9,7 @@ Malformed input raises a :class:`~ecp210.errors.ProtocolError` subclass, nothing
 from __future__ import annotations
 
 import binascii
+import math
 import struct
 from typing import NamedTuple
 
@@ -22,11 +23,28 @@ PROTOCOL_STREAM = 2
 """Version 2: v1 plus box-timed streaming (STREAM, TICK); a v2 box also serves v1."""
 STREAM_PERIOD_US = (100, 1_000_000)
 """Stream periods a v2 box accepts (µs, inclusive); 0 stops the stream."""
+WATCHDOG_MIN_US = 1000
+"""The shortest watchdog period a box runs (µs): a HELLO asking for less (not 0) gets this."""
+COUNTS_MAX = 0x7FFF
+"""Largest magnitude of a force command in DAC counts (an int16 on both wires)."""
 DELIMITER = b"\x00"
 MAX_FRAME = 64
 """Longest encoded frame (bytes, without the delimiter); longer runs are garbage."""
 NAME_LEN = 16
 DETAIL_LEN = 32
+
+
+def clip_counts(force_limit: float, newtons_per_count: float) -> int:
+    """A box's clip ``N_max`` (``docs/protocol.md`` section 2, rule 3): ``min(32767,
+    floor(force_limit / newtons_per_count · (1 + 2⁻²⁰)))`` in binary64 of the two float32
+    values INFO reports (the factor absorbs their rounding, so a ratio that is a whole number
+    gives it on every box); 0 for an uncalibrated ``newtons_per_count`` of 0."""
+    f32 = struct.Struct("<f")
+    limit = f32.unpack(f32.pack(force_limit))[0]
+    npc = f32.unpack(f32.pack(newtons_per_count))[0]
+    if not npc > 0.0:
+        return 0
+    return min(COUNTS_MAX, math.floor(limit / npc * (1.0 + 2.0**-20)))
 STATUS_BITS = 0x3F
 """The status bits a SAMPLE may set (0-5); bits 6-7 are reserved: a SAMPLE setting them is
 malformed."""

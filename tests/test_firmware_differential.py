@@ -85,8 +85,10 @@ class StandInPlant:
 
 
 def odd_watchdog(rng: random.Random) -> int:
-    """0 (the default), an odd period, or one beyond the cap (both cap it at 60 s)."""
-    return rng.choice((0, 2 * rng.randint(500, 50_000) + 1, 2 * rng.randint(0, 500) + 1,
+    """0 (the default), an odd period, one just above the 1 ms floor, or one beyond the cap
+    (both cap it at 60 s). A request below the floor is raised to an even 1000 µs, which an
+    event could meet exactly: the unit tests check that floor."""
+    return rng.choice((0, 2 * rng.randint(500, 50_000) + 1, 2 * rng.randint(500, 600) + 1,
                        2 * rng.randint(30_000_000, 2**31 - 1) + 1))
 
 
@@ -235,6 +237,9 @@ def can_event(rng: random.Random, codec: CanCodec) -> tuple[int, bytes]:
         fid, data = codec.cmd(seq, command_counts(rng), rng.random() < 0.8)
         if rng.random() < 0.1:
             data = data[:5] + bytes(((data[5] + 1) & 0xFF,))
+        elif rng.random() < 0.05:  # reserved flag bits, a valid check byte: invalid
+            flags = bytes((data[4] | rng.randrange(1, 128) << 1,))
+            data = data[:4] + flags + bytes((binascii.crc_hqx(data[:4] + flags, 0xFFFF) & 0xFF,))
         return fid, data
     if r < 0.8:
         return codec.encode("HELLO", {"Version": rng.choice((1, 2, 2, 2, 9)),

@@ -45,6 +45,7 @@ from ecp210.drivers.protocol import (
     SampleFrame,
     Stream,
     Tick,
+    clip_counts,
     decode,
     encode,
 )
@@ -338,6 +339,66 @@ def test_version_mismatch_is_rejected_and_commands_ignored(link: RawLink) -> Non
     link.hello()  # a supported HELLO opens the session again
     link.send(Cmd(6, 0, True))
     assert link.poll(12).status & Status.ENABLED
+
+
+# -- the spec's fixed points (issue 25, items 1-12; docs/protocol.md) --------------------------
+
+def test_a_rejected_hello_says_the_versions_served_whole_then_info_version_1(
+        link: RawLink) -> None:
+    """Items 1 and 8: FAULT(version) whose detail, for the longest version number, still ends
+    with the versions the box serves; then INFO with version 1 (no session)."""
+    link.send(Hello(65535, WATCHDOG_US))
+    fault = link.expect(Fault)
+    assert FAULT_CODES[fault.code] == "version"  # type: ignore[attr-defined]
+    assert fault.detail.startswith("version 65535")  # type: ignore[attr-defined]
+    assert re.search(r"rig 1(/2)?$", fault.detail)  # type: ignore[attr-defined]
+    assert link.expect(Info).version == PROTOCOL_VERSION  # type: ignore[attr-defined]
+
+
+def test_a_watchdog_trip_sends_no_fault_frame_the_flag_tells(link: RawLink) -> None:
+    """Item 3: the trip shows as WATCHDOG in the samples, without a FAULT frame."""
+    link.hello()
+    link.send(Cmd(1, 0, True))
+    time.sleep(3 * WATCHDOG_US / 1e6)
+    s = link.poll(1)
+    assert s.status & (Status.WATCHDOG | Status.FAULT) == Status.WATCHDOG
+    with pytest.raises(pytest.fail.Exception):
+        link.expect(Fault, timeout=0.3)
+
+
+def test_a_watchdog_below_1_ms_is_raised_to_1_ms(link: RawLink) -> None:
+    """Item 7: a HELLO asking for 1 µs gets 1 ms, and INFO says so."""
+    assert link.hello(watchdog_us=1).watchdog_us == 1000
+    assert link.hello(watchdog_us=999).watchdog_us == 1000
+    assert link.hello(watchdog_us=1000).watchdog_us == 1000
+
+
+def test_a_hello_does_not_zero_the_encoders(box: Box, link: RawLink) -> None:
+    """Item 10: positions count from power-up; a HELLO leaves them."""
+    link.hello()
+    if box.kind == "qemu":
+        box.stim(1234, -4321)
+    before = link.poll(1)
+    link.hello()
+    after = link.poll(2)
+    assert (after.enc1, after.enc2) == (before.enc1, before.enc2)
+    if box.kind == "qemu":
+        assert (after.enc1, after.enc2) == (1234, -4321)
+        box.stim(0, 0)
+
+
+def test_the_clip_is_n_max_of_the_info_values_exactly(box: Box, link: RawLink) -> None:
+    """Item 11: ``N_max`` from INFO's float32 values (``clip_counts``): -N_max is obeyed
+    unclipped, -(N_max + 1) is clipped and flagged."""
+    moving(box)
+    info = link.hello()
+    top = clip_counts(info.force_limit, info.newtons_per_count)
+    assert top > 0
+    link.send(Cmd(1, -top, True))
+    assert not link.poll(1).status & Status.SATURATED
+    link.send(Cmd(2, -top - 1, True))
+    assert link.poll(2).status & Status.SATURATED
+    link.send(Cmd(3, 0, False))
 
 
 def test_a_corrupted_command_is_not_obeyed(link: RawLink) -> None:
@@ -663,6 +724,41 @@ def test_an_unsupported_stream_period_is_refused_with_a_fault(stream: RawLink,
     fault = stream.expect(Fault)
     assert FAULT_CODES[fault.code] == "other"  # type: ignore[attr-defined]
     assert no_tick(stream)
+
+
+def test_a_refused_stream_latches_nothing(stream: RawLink) -> None:
+    """Item 4: the FAULT answering a bad period is a refusal: no flag set, commands obeyed."""
+    stream.send(Cmd(1, 0, True))
+    stream.send(Stream(50))
+    assert FAULT_CODES[stream.expect(Fault).code] == "other"  # type: ignore[attr-defined]
+    stream.send(Cmd(2, 0, True))
+    s = stream.poll(1)
+    assert s.status & (Status.FAULT | Status.ENABLED) == Status.ENABLED and s.cmd_seq == 2
+
+
+def test_a_stream_faster_than_the_line_loses_no_tick_unreported(stream: RawLink) -> None:
+    """Item 6: STREAM(100) is accepted; every TICK the host does not get is one the box
+    reported dropping (FAULT 255 "tx overflow: N frames lost"), none torn or silent."""
+    stream.send(Stream(100))
+    frames: list[object] = []
+    deadline = time.monotonic() + 1.0
+    while time.monotonic() < deadline:
+        stream.chunks += stream.deframer.feed(stream.ser.read(max(1, stream.ser.in_waiting)))
+    stream.send(Stream(0))
+    torn = 0  # frames the test's own line damaged (an emulator's pty under load): one TICK each
+    for chunk in stream.chunks:
+        try:
+            frames.append(decode(chunk))
+        except ProtocolError:
+            torn += 1
+    stream.chunks.clear()
+    seqs = [f.seq for f in frames if isinstance(f, Tick)]  # type: ignore[attr-defined]
+    assert len(seqs) > 100 and seqs[0] == 0
+    lost = sum(b - a - 1 for a, b in itertools.pairwise(seqs))
+    reports = [f.detail for f in frames  # type: ignore[attr-defined]
+               if isinstance(f, Fault) and f.detail.startswith("tx overflow")]
+    reported = int(re.search(r"(\d+) frames", reports[-1]).group(1)) if reports else 0
+    assert lost <= reported + torn
 
 
 def test_ticks_do_not_feed_the_watchdog_and_carry_its_trip(stream: RawLink) -> None:

@@ -17,12 +17,18 @@
 #endif
 #define BOX_DEFAULT_WATCHDOG_US 10000u
 
+/* The clip in DAC counts, as docs/protocol.md section 2 rule 3 defines it: min(32767,
+ * floor(force_limit / newtons_per_count x (1 + 2^-20))) in binary64 of the float32 values. */
+#define BOX_CLIP_RATIO \
+    ((double)BOX_FORCE_LIMIT / (double)BOX_NEWTONS_PER_COUNT * (1.0 + 1.0 / 1048576.0))
+#define BOX_MAX_COUNTS ((int16_t)(BOX_CLIP_RATIO > 32767.0 ? 32767.0 : BOX_CLIP_RATIO))
+
 /* A box_config_t initialiser for a board whose encoder counters have `bits` bits. */
 #define BOARD_CONFIG(bits, box_name)                                                       \
     {                                                                                       \
         .counts_per_m1 = BOX_COUNTS_PER_M, .counts_per_m2 = BOX_COUNTS_PER_M,               \
         .newtons_per_count = BOX_NEWTONS_PER_COUNT, .force_limit = BOX_FORCE_LIMIT,         \
-        .max_counts = (int16_t)(BOX_FORCE_LIMIT / BOX_NEWTONS_PER_COUNT),                   \
+        .max_counts = BOX_MAX_COUNTS,                                                       \
         .watchdog_us = BOX_DEFAULT_WATCHDOG_US, .enc_bits = (bits), .name = box_name,        \
     }
 

@@ -97,8 +97,13 @@ bool box_open(box_t *b, uint16_t version, uint16_t max_version, uint32_t watchdo
     b->session = version >= BOX_PROTOCOL_VERSION && version <= max_version;
     b->version = b->session ? version : (uint16_t)BOX_PROTOCOL_VERSION;
     b->stream_us = 0; /* every HELLO stops the stream (section 7, rule 9) */
-    b->watchdog_us = !watchdog_us ? b->cfg.watchdog_us
-                     : (watchdog_us > BOX_WATCHDOG_MAX_US ? BOX_WATCHDOG_MAX_US : watchdog_us);
+    if (!watchdog_us) {
+        b->watchdog_us = b->cfg.watchdog_us;
+    } else if (watchdog_us < BOX_WATCHDOG_MIN_US) {
+        b->watchdog_us = BOX_WATCHDOG_MIN_US;
+    } else {
+        b->watchdog_us = watchdog_us > BOX_WATCHDOG_MAX_US ? BOX_WATCHDOG_MAX_US : watchdog_us;
+    }
     b->cmd_seq = 0;
     b->last_cmd_us = hal_now_us();
     disable(b);

@@ -15,6 +15,7 @@
 #define BOX_STREAM_MAX_US 1000000u
 #define BOX_NAME_LEN 16u
 #define BOX_WATCHDOG_MAX_US 60000000u /* a HELLO asking for more gets this (reported in INFO) */
+#define BOX_WATCHDOG_MIN_US 1000u     /* ... and one asking for less (not 0) gets this */
 
 /* Status flags (docs/protocol.md, "Status flags"). */
 enum {
@@ -88,7 +89,7 @@ void box_init(box_t *b, const box_config_t *cfg);
 uint8_t box_service(box_t *b);
 
 /* A HELLO on a wire that serves versions 1 to `max_version`: stop the stream, disable, adopt
- * `watchdog_us` (0 = the default, capped at BOX_WATCHDOG_MAX_US), clear the latch. Returns
+ * `watchdog_us` (0 = the default; at least BOX_WATCHDOG_MIN_US, at most BOX_WATCHDOG_MAX_US), clear the latch. Returns
  * whether `version` is supported (it opens a session of that version; otherwise the session
  * ends). */
 bool box_open(box_t *b, uint16_t version, uint16_t max_version, uint32_t watchdog_us);

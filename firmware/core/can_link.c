@@ -120,7 +120,8 @@ void can_link_rx(box_t *b, uint16_t id, const uint8_t *data, uint8_t dlc)
         }
         break;
     case CAN_CMD:
-        if (dlc == 6u && data[5] == (uint8_t)crc16(data, 5)) {
+        /* flag bits 1-7 reserved: a CMD setting one is invalid, as on serial */
+        if (dlc == 6u && data[5] == (uint8_t)crc16(data, 5) && !(data[4] & ~1u)) {
             fw_service();
             box_command(b, get_u16(data), (int16_t)get_u16(data + 2), data[4] & 1u);
         }

@@ -9,7 +9,7 @@
 
 #include "box.h"
 
-/* Default base id: the DBC's BaseId, inside the range 0x101-0x17F that CANopen (CiA 301) leaves
+/* Default base id: the DBC's BaseId, inside the range 0x101-0x180 that CANopen (CiA 301) leaves
  * unused. A build may define another (-DBOX_CAN_BASE_ID=0x300); a port may set one at run time
  * (DIP switches, flash) with can_link_set_base before it serves the bus. */
 #ifndef BOX_CAN_BASE_ID

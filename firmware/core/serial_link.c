@@ -114,7 +114,7 @@ static bool serve(box_t *b, const uint8_t *f, size_t len)
         }
         uint16_t version = get_u16(p);
         if (!box_open(b, version, BOX_PROTOCOL_STREAM, get_u32(p + 2))) {
-            send_number_fault(FAULT_VERSION, "version ", version, " unsupported; rig 1/2");
+            send_number_fault(FAULT_VERSION, "version ", version, " refused; rig 1/2");
         }
         send_info(b);
         return true;

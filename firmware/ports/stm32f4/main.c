@@ -26,6 +26,7 @@
 #define USART1_IRQ 37u
 #define CAN1_RX0_IRQ 20u
 #define NVIC_ISER(n) REG(0xE000E100u + 4u * (n))
+#define NVIC_ISPR(n) REG(0xE000E200u + 4u * (n))
 
 static volatile uint32_t ticks;
 
@@ -73,9 +74,14 @@ uint32_t hal_now_us(void)
 }
 #endif
 
-/* ---- serial: bytes in through an interrupt-fed ring, out through a ring pumped by main ---- */
+/* ---- serial: both ways through rings served by the USART1 interrupt ----------------------
+ * RX: RXNE fills `rx`, the main loop drains it. TX: the main loop queues whole frames in `tx`
+ * (one producer), the TXE interrupt moves them to the UART (one consumer), so the line is kept
+ * busy between the main loop's wake-ups: at 1 Mbit/s a byte leaves every 10 us, 100 kB/s, and a
+ * 1 kHz TICK stream needs 23 kB/s (docs/protocol.md section 7). A frame that does not fit is
+ * not queued (hal_serial_write says so; the core counts and reports it). */
 
-#define RING 512u
+#define RING 1024u
 typedef struct {
     uint8_t buf[RING];
     volatile uint16_t head, tail;
@@ -83,29 +89,43 @@ typedef struct {
 
 static ring_t rx, tx;
 
-static bool ring_put(ring_t *r, uint8_t b)
+static uint16_t ring_free(const ring_t *r)
 {
-    uint16_t next = (uint16_t)((r->head + 1u) % RING);
-    if (next == r->tail) {
-        return false; /* full: the byte is lost, the frame's CRC will tell */
-    }
-    r->buf[r->head] = b;
-    r->head = next;
-    return true;
+    return (uint16_t)((r->tail + RING - r->head - 1u) % RING);
 }
 
 void USART1_IRQHandler(void)
 {
     while (USART_SR & (USART_SR_RXNE | USART_SR_ORE)) {
-        ring_put(&rx, (uint8_t)USART_DR);
+        uint8_t b = (uint8_t)USART_DR;
+        if (ring_free(&rx)) { /* full: the byte is lost, the frame's CRC will tell */
+            rx.buf[rx.head] = b;
+            rx.head = (uint16_t)((rx.head + 1u) % RING);
+        }
+    }
+    while ((USART_SR & USART_SR_TXE) && tx.tail != tx.head) {
+        USART_DR = tx.buf[tx.tail];
+        tx.tail = (uint16_t)((tx.tail + 1u) % RING);
+    }
+    if (tx.tail == tx.head) {
+        USART_TXEIE_BB = 0u; /* nothing left: no TXE interrupts until the next frame */
     }
 }
 
-void hal_serial_write(const uint8_t *data, size_t len)
+bool hal_serial_write(const uint8_t *data, size_t len)
 {
-    for (size_t i = 0; i < len; i++) {
-        ring_put(&tx, data[i]);
+    if (len > ring_free(&tx)) {
+        return false;
     }
+    uint16_t head = tx.head;
+    for (size_t i = 0; i < len; i++) {
+        tx.buf[head] = data[i];
+        head = (uint16_t)((head + 1u) % RING);
+    }
+    tx.head = head; /* the frame is visible to the interrupt whole */
+    USART_TXEIE_BB = 1u;
+    NVIC_ISPR(USART1_IRQ / 32u) = 1u << (USART1_IRQ % 32u); /* start at once (QEMU too) */
+    return true;
 }
 
 static void serial_pump(void)
@@ -119,15 +139,11 @@ static void serial_pump(void)
     if (n) {
         fw_serial_rx(chunk, n);
     }
-    while (tx.tail != tx.head && (USART_SR & USART_SR_TXE)) {
-        USART_DR = tx.buf[tx.tail];
-        tx.tail = (uint16_t)((tx.tail + 1u) % RING);
-    }
 }
 
 static void usart_init(void)
 {
-    USART_BRR = 84u; /* APB2 84 MHz / 1 Mbit/s, 16x oversampling */
+    USART_BRR = 84u; /* APB2 84 MHz / 1 Mbit/s, 16x oversampling: 84 = 0x54, RM0090 30.6.3 */
     USART_CR1 = (1u << 13) | (1u << 5) | (1u << 3) | (1u << 2); /* UE, RXNEIE, TE, RE */
     NVIC_ISER(USART1_IRQ / 32u) = 1u << (USART1_IRQ % 32u);
 }
@@ -162,6 +178,10 @@ bool hal_limit_active(void) { return (stand_in_inputs & 2u) != 0; }
 void hal_can_write(uint16_t id, const uint8_t *data, uint8_t dlc) { (void)id; (void)data; (void)dlc; }
 
 void CAN1_RX0_IRQHandler(void) {}
+/* QEMU's netduinoplus2 models no IWDG: the watchdog is the host harness's to check */
+void hal_watchdog_start(void) {}
+void hal_watchdog_kick(void) {}
+bool hal_watchdog_reset(void) { return false; }
 static void board_init(void) {}
 static void can_pump(void) {}
 #define ENC_BITS 16u
@@ -254,6 +274,29 @@ static void board_init(void)
 }
 
 uint32_t hal_encoder_raw(unsigned channel) { return channel ? TIM_CNT(TIM5) : TIM_CNT(TIM2); }
+
+/* IWDG: LSI 32 kHz / 4 = 8 kHz, reload 39: 40 counts = 5 ms nominal (HAL_WATCHDOG_US), 3.4 to
+ * 9.4 ms over the LSI's 17-47 kHz (datasheet DS8626, table 39). Once started only a reset
+ * stops it; it runs on in a debugger halt unless DBGMCU says otherwise. */
+void hal_watchdog_start(void)
+{
+    IWDG_KR = 0xCCCCu; /* start (and the LSI with it) */
+    IWDG_KR = 0x5555u; /* unlock PR and RLR */
+    IWDG_PR = 0u;      /* /4 */
+    IWDG_RLR = 39u;
+    while (IWDG_SR & 3u) { /* PVU, RVU: the values reached the LSI domain */
+    }
+    IWDG_KR = 0xAAAAu;
+}
+
+void hal_watchdog_kick(void) { IWDG_KR = 0xAAAAu; }
+
+bool hal_watchdog_reset(void)
+{
+    bool by_watchdog = (RCC_CSR >> 29) & 1u; /* IWDGRSTF */
+    RCC_CSR |= 1u << 24;                     /* RMVF: clear the reset flags */
+    return by_watchdog;
+}
 
 void hal_dac_write(int16_t counts)
 {

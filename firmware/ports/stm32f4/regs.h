@@ -21,6 +21,13 @@
 #define RCC_AHB1ENR REG(RCC + 0x30u)
 #define RCC_APB1ENR REG(RCC + 0x40u)
 #define RCC_APB2ENR REG(RCC + 0x44u)
+#define RCC_CSR REG(RCC + 0x74u) /* bit 29 IWDGRSTF, bit 24 RMVF (RM0090 7.3.21) */
+
+/* IWDG, the independent watchdog on the 32 kHz LSI (RM0090 section 19) */
+#define IWDG_KR REG(0x40003000u)
+#define IWDG_PR REG(0x40003004u)
+#define IWDG_RLR REG(0x40003008u)
+#define IWDG_SR REG(0x4000300Cu)
 #define FLASH_ACR REG(0x40023C00u)
 
 /* GPIO ports */
@@ -60,6 +67,10 @@
 #define USART_SR_RXNE (1u << 5)
 #define USART_SR_TXE (1u << 7)
 #define USART_SR_ORE (1u << 3)
+#define USART_CR1_TXEIE (1u << 7)
+/* CR1 bit 7 (TXEIE) through the peripheral bit-band alias (RM0090 2.3.3): a single-bit write,
+ * atomic between the main loop and the interrupt */
+#define USART_TXEIE_BB REG(0x42000000u + (USART1 + 0x0Cu - 0x40000000u) * 32u + 7u * 4u)
 
 /* bxCAN1 (the CAN wire) */
 #define CAN1 0x40006400u

@@ -97,7 +97,8 @@ static void peripherals_init(void)
 
     LPUART_BAUD = (23u << 24) | 1u;           /* 24 MHz / (24 x 1) = 1 Mbit/s */
     LPUART_FIFO |= (1u << 7) | (1u << 3);     /* TX and RX FIFOs */
-    LPUART_CTRL = (1u << 19) | (1u << 18);    /* TE, RE */
+    LPUART_CTRL = (1u << 19) | (1u << 18);    /* TE, RE; TIE while frames are queued */
+    NVIC_ISER(LPUART6_IRQ / 32u) = 1u << (LPUART6_IRQ % 32u);
 
     LPSPI_CR = 0u;
     LPSPI_CFGR1 = 1u;                          /* master */
@@ -155,13 +156,67 @@ void hal_amp_enable(bool on)
 bool hal_estop_open(void) { return (GPIO2_PSR & ESTOP) != 0; }
 bool hal_limit_active(void) { return (GPIO2_PSR & LIMIT) != 0; }
 
-void hal_serial_write(const uint8_t *data, size_t len)
+/* Serial transmit: the main loop queues whole frames in a ring (one producer), the LPUART6
+ * interrupt (TIE: the TX FIFO has room) moves them into the FIFO (one consumer), so the main
+ * loop never waits for the line. A frame that does not fit is not queued (the core counts and
+ * reports it). */
+#define TX_RING 1024u
+#define TIE (1u << 23)
+#define TDRE (1u << 23)
+static uint8_t tx_buf[TX_RING];
+static volatile uint16_t tx_head, tx_tail;
+
+void LPUART6_IRQHandler(void);
+void LPUART6_IRQHandler(void)
 {
-    for (size_t i = 0; i < len; i++) { /* a frame is <= 46 bytes: the FIFO plus 0.4 ms */
-        while (!(LPUART_STAT & (1u << 23))) {
-        }
-        LPUART_DATA = data[i];
+    while ((LPUART_STAT & TDRE) && tx_tail != tx_head) {
+        LPUART_DATA = tx_buf[tx_tail];
+        tx_tail = (uint16_t)((tx_tail + 1u) % TX_RING);
     }
+    if (tx_tail == tx_head) {
+        LPUART_CTRL &= ~TIE; /* nothing left (the main loop sets it with interrupts off) */
+    }
+}
+
+bool hal_serial_write(const uint8_t *data, size_t len)
+{
+    uint16_t head = tx_head;
+    if (len > (uint16_t)((tx_tail + TX_RING - head - 1u) % TX_RING)) {
+        return false;
+    }
+    for (size_t i = 0; i < len; i++) {
+        tx_buf[head] = data[i];
+        head = (uint16_t)((head + 1u) % TX_RING);
+    }
+    __asm volatile("cpsid i" ::: "memory");
+    tx_head = head; /* the frame is visible to the interrupt whole */
+    LPUART_CTRL |= TIE;
+    __asm volatile("cpsie i" ::: "memory");
+    return true;
+}
+
+/* RTWDOG on the 32 kHz LPO: TOVAL 164 = 5.0 ms (HAL_WATCHDOG_US). Unlocked, then reconfigured
+ * within its 255-bus-clock window; UPDATE stays set, so only this code configures it. */
+void hal_watchdog_start(void)
+{
+    __asm volatile("cpsid i" ::: "memory");
+    RTWDOG_CNT = RTWDOG_UNLOCK;
+    while (!(RTWDOG_CS & (1u << 11))) { /* ULK */
+    }
+    RTWDOG_TOVAL = 164u;
+    RTWDOG_CS = (1u << 13) | (1u << 8) | (1u << 7) | (1u << 5); /* CMD32EN, LPO, EN, UPDATE */
+    while (!(RTWDOG_CS & (1u << 10))) { /* RCS: the new configuration took */
+    }
+    __asm volatile("cpsie i" ::: "memory");
+}
+
+void hal_watchdog_kick(void) { RTWDOG_CNT = RTWDOG_REFRESH; }
+
+bool hal_watchdog_reset(void)
+{
+    bool by_watchdog = (SRC_SRSR >> 7) & 1u;
+    SRC_SRSR = 1u << 7; /* write 1 to clear */
+    return by_watchdog;
 }
 
 static uint32_t be_word(const uint8_t *p)

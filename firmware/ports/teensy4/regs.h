@@ -9,6 +9,7 @@
 
 #define SCB_VTOR REG(0xE000ED08u)
 #define SCB_CPACR REG(0xE000ED88u)
+#define NVIC_ISER(n) REG(0xE000E100u + 4u * (n))
 
 /* CCM: clock roots and gates */
 #define CCM 0x400FC000u
@@ -74,6 +75,17 @@
 #define LPUART_CTRL REG(LPUART6 + 0x18u)
 #define LPUART_DATA REG(LPUART6 + 0x1Cu)
 #define LPUART_FIFO REG(LPUART6 + 0x28u)
+
+#define LPUART6_IRQ 25u /* i.MX RT1060 RM, table 4-2 */
+
+/* RTWDOG (WDOG3), on the 32 kHz LPO clock (i.MX RT1060 RM, chapter "RTWDOG") */
+#define RTWDOG 0x400BC000u
+#define RTWDOG_CS REG(RTWDOG + 0x00u)
+#define RTWDOG_CNT REG(RTWDOG + 0x04u)
+#define RTWDOG_TOVAL REG(RTWDOG + 0x08u)
+#define RTWDOG_UNLOCK 0xD928C520u
+#define RTWDOG_REFRESH 0xB480A602u
+#define SRC_SRSR REG(0x400F8008u) /* bit 7 wdog3_rst_b: the RTWDOG reset the chip */
 
 /* LPSPI4: the 16-bit DAC */
 #define LPSPI4 0x403A0000u

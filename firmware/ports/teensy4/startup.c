@@ -86,7 +86,8 @@ __attribute__((section(".ivt"), used)) static const uint32_t image_vector_table[
 };
 
 typedef void (*vector_t)(void);
-__attribute__((section(".isr_vector"), used, aligned(1024))) static const vector_t vectors[16] = {
+void LPUART6_IRQHandler(void);
+__attribute__((section(".isr_vector"), used, aligned(1024))) static const vector_t vectors[16 + 26] = {
     [0] = (vector_t)(uintptr_t)&_estack,
     [1] = Reset_Handler,
     [2] = Default_Handler,
@@ -98,6 +99,7 @@ __attribute__((section(".isr_vector"), used, aligned(1024))) static const vector
     [12] = Default_Handler,
     [14] = Default_Handler,
     [15] = Default_Handler,
+    [16 + 25] = LPUART6_IRQHandler, /* LPUART6 (IRQ 25): the serial wire's transmitter */
 };
 
 /* The ROM jumps here on its own stack (in OCRAM): move to ours before touching RAM. */
