@@ -6,6 +6,7 @@ run, with either box)."""
 
 from __future__ import annotations
 
+import binascii
 import itertools
 import time
 from collections.abc import Callable, Iterator
@@ -125,6 +126,26 @@ def test_the_box_streams_on_its_timer_exactly_one_period_apart(raw: tuple) -> No
     host.send("STREAM", {"Period": 0})
     host.ticks(0.1)  # what was in flight
     assert host.ticks(0.2) == []
+
+
+def test_a_cmd_with_reserved_flag_bits_is_ignored_as_on_serial(raw: tuple) -> None:
+    """docs/protocol.md section 4 (issue 25, item 9): bits 33-39 of CMD are reserved; a CMD
+    setting one, with a valid check byte, is invalid: not obeyed, no watchdog feed, no
+    CmdSeq."""
+    em, host = raw
+    host.hello(1)
+    fid, data = codec.cmd(7, 625, True)
+    flags = bytes((data[4] | 0x02,))
+    bad = data[:4] + flags + bytes((binascii.crc_hqx(data[:4] + flags, 0xFFFF) & 0xFF,))
+    host.bus.send(can.Message(arbitration_id=fid, data=bad, is_extended_id=False))
+    host.send("POLL", {"Seq": 1})
+    status = next(sig for name, sig, _ in host.frames(2.0) if name == "STATUS")
+    assert status["CmdSeq"] == 0 and force(em) == 0.0
+    host.send("CMD", {"Seq": 8, "Force": 625, "Enable": 1})  # the same CMD, flags clean
+    host.send("POLL", {"Seq": 2})
+    status = next(sig for name, sig, _ in host.frames(2.0) if name == "STATUS")
+    assert status["CmdSeq"] == 8 and force(em) == pytest.approx(625 * em.firmware.newtons_per_count)
+    host.send("CMD", {"Seq": 9, "Force": 0, "Enable": 0})
 
 
 def test_a_hello_stops_the_stream_and_a_v1_session_ignores_stream(raw: tuple) -> None:

@@ -369,6 +369,6 @@ int main(void)
         can_pump();
         fw_service();
         serial_pump();
-        __asm volatile("wfi"); /* until the next SysTick (100 us), byte or CAN frame */
+        WAIT_FOR_INTERRUPT(); /* until the next SysTick (100 us), byte or CAN frame */
     }
 }

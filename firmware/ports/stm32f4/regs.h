@@ -4,7 +4,12 @@
 
 #include <stdint.h>
 
+#ifndef REG /* the modelled board (firmware/harness) maps registers onto its register file */
 #define REG(addr) (*(volatile uint32_t *)(addr))
+#endif
+#ifndef WAIT_FOR_INTERRUPT
+#define WAIT_FOR_INTERRUPT() __asm volatile("wfi")
+#endif
 
 /* Cortex-M4 core */
 #define SYST_CSR REG(0xE000E010u)
