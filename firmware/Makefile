@@ -2,7 +2,7 @@
 #   make host    the core + host port as a shared library (build/host/libecp210box.so)
 #   make cross   every board port with arm-none-eabi-gcc, then their code/RAM sizes
 #   make qemu    the STM32F4 port for qemu-system-arm -M netduinoplus2 (build/qemu/box.elf)
-#   make harness the STM32F4 port on a modelled board, for the host (build/harness/)
+#   make harness the STM32F4 and Teensy 4 ports on modelled boards, for the host (build/harness/)
 #   make clean
 # Options: BOX_DEFS="-DBOX_COUNTS_PER_M=226637.0f -DBOX_NEWTONS_PER_COUNT=1.6e-3f
 #          -DBOX_FORCE_LIMIT=5.0f" (the scales INFO reports, per port), FLASH_SIZE=0x00800000
@@ -24,10 +24,16 @@ $(B)/host/libecp210box.so: $(CORE_SRC) ports/host/port_host.c $(wildcard core/*.
 
 # The modelled board: a port compiled for the host against a simulated register file
 # (harness/*_board.c, tests/test_firmware_harness.py).
-harness: $(B)/harness/libstm32f4board.so
-$(B)/harness/libstm32f4board.so: $(CORE_SRC) harness/stm32f4_board.c $(wildcard core/*.h ports/stm32f4/*)
+harness: $(B)/harness/libstm32f4board.so $(B)/harness/libteensy4board.so
+HARNESS_CC = $(CC) -std=c11 -Wall -Wextra -Werror -O2 -fPIC -shared -Icore -o $@ $(CORE_SRC)
+$(B)/harness/libstm32f4board.so: $(CORE_SRC) harness/stm32f4_board.c harness/regfile.h \
+		$(wildcard core/*.h ports/stm32f4/*)
 	@mkdir -p $(@D)
-	$(CC) -std=c11 -Wall -Wextra -Werror -O2 -fPIC -shared -Icore -o $@ $(CORE_SRC) harness/stm32f4_board.c
+	$(HARNESS_CC) harness/stm32f4_board.c
+$(B)/harness/libteensy4board.so: $(CORE_SRC) harness/teensy4_board.c harness/regfile.h \
+		$(wildcard core/*.h ports/teensy4/*)
+	@mkdir -p $(@D)
+	$(HARNESS_CC) harness/teensy4_board.c
 
 ARM_CC := arm-none-eabi-gcc
 ARM_SIZE := arm-none-eabi-size

@@ -1,12 +1,14 @@
-"""The STM32F4 port on a modelled board (``firmware/harness/stm32f4_board.c``): the port's own
-code, compiled for the host against a simulated register file with the timing that matters
-(SysTick at 10 kHz, USART1 shifting 10 bits a byte at the baud its BRR gives, TXE and its
-interrupt, the IWDG counting at LSI 32 kHz, the E-stop and limit inputs on GPIOB).
+"""Both board ports on modelled boards (``firmware/harness/<port>_board.c``): each port's own
+code, compiled for the host against a simulated register file with the timing that matters --
+STM32F4: SysTick at 10 kHz, USART1 shifting 10 bits a byte at the baud its BRR gives, TXE and
+its interrupt, the IWDG at LSI 32 kHz, E-stop and limit on GPIOB; Teensy 4: GPT1 at 1 MHz, the
+free-running main loop, LPUART6's 4-word TX FIFO, TDRE and its interrupt at the baud BAUD gives,
+the RTWDOG at the 32.768 kHz LPO, E-stop and limit on GPIO2.
 
-Checked: the register values the port writes against RM0090 (STM32F405/407 reference manual,
-rev 19), a 10 s streamed session at 1 kHz and 1 Mbit/s that loses no byte and no TICK with its
-SAMPLE latency, the hardware watchdog catching a stopped main loop, a limit input tripping
-within one service period. The Teensy 4 port has no modelled board yet.
+Checked on both: the register values the port writes against the reference manuals (RM0090
+rev 19 for the STM32F405/407, the i.MX RT1060 RM rev 3), a 10 s streamed session at 1 kHz and 1
+Mbit/s that loses no byte and no TICK with its SAMPLE latency, the hardware watchdog catching a
+stopped main loop, a limit input tripping within one service period.
 """
 
 from __future__ import annotations
@@ -30,7 +32,9 @@ from ecp210.drivers.protocol import (
     encode,
 )
 
-LIB = FIRMWARE / "build" / "harness" / "libstm32f4board.so"
+PINS = {"stm32f4": (0x40020414, 1 << 0, 0x4001300C), "teensy4": (0x401BC000, 1 << 10, 0x403A0064)}
+"""Per port: the enable output's data register and bit (STM32 GPIOB ODR PB0, i.MX GPIO2 DR
+bit 10 = pin 6), and the register the DAC's word goes to (SPI1 DR, LPSPI4 TDR)."""
 RCC, GPIOA, GPIOB, USART1, SPI1, CAN1, TIM2, TIM5, IWDG = (
     0x40023800, 0x40020000, 0x40020400, 0x40011000, 0x40013000, 0x40006400, 0x40000000,
     0x40000C00, 0x40003000)
@@ -39,9 +43,10 @@ RCC, GPIOA, GPIOB, USART1, SPI1, CAN1, TIM2, TIM5, IWDG = (
 class Board:
     """The modelled board through ctypes: inputs, time, what left the UART and when."""
 
-    def __init__(self) -> None:
+    def __init__(self, port: str) -> None:
         build("harness")
-        self.lib = ctypes.CDLL(str(LIB))
+        self.lib = ctypes.CDLL(str(FIRMWARE / "build" / "harness" / f"lib{port}board.so"))
+        self.pins = PINS[port]
         self.lib.harness_reg.restype = ctypes.c_uint32
         self.lib.harness_reg.argtypes = (ctypes.c_uint32,)
         self.lib.harness_now.restype = ctypes.c_uint64
@@ -84,21 +89,22 @@ class Board:
 
     @property
     def enable(self) -> bool:
-        """PB0, the amplifier enable (GPIOB ODR bit 0)."""
-        return bool(self.reg(GPIOB + 0x14) & 1)
+        """The amplifier enable output."""
+        return bool(self.reg(self.pins[0]) & self.pins[1])
 
     @property
     def dac_word(self) -> int:
-        """The last word the port wrote to SPI1 DR (the DAC's code)."""
-        return self.reg(SPI1 + 0x0C)
+        """The last word the port wrote to its SPI transmit register (the DAC's code)."""
+        return self.reg(self.pins[2]) & 0xFFFF
 
 
-@pytest.fixture
-def board() -> Board:
-    return Board()
+@pytest.fixture(params=list(PINS))
+def board(request: pytest.FixtureRequest) -> Board:
+    return Board(request.param)
 
 
-def test_the_port_writes_the_reference_manuals_register_values(board: Board) -> None:
+def test_the_stm32f4_port_writes_the_reference_manuals_register_values() -> None:
+    board = Board("stm32f4")
     pll = board.reg(RCC + 0x04)
     # RM0090 6.3.2 RCC_PLLCFGR: f = HSE 8 MHz / M x N / P; M = bits 5:0, N = 14:6, P = 17:16
     # (0 = /2), PLLSRC = bit 22 (HSE), Q = 27:24 (48 MHz for USB/SDIO)
@@ -135,7 +141,37 @@ def test_the_port_writes_the_reference_manuals_register_values(board: Board) -> 
     assert board.dac_word == 0x8000 and not board.enable
 
 
+def test_the_teensy4_port_writes_the_reference_manuals_register_values() -> None:
+    board = Board("teensy4")
+    ccm = 0x400FC000
+    # RT1060 RM 14.7.7 CSCDR1: UART_CLK_SEL (bit 6) = OSC 24 MHz, UART_CLK_PODF (5:0) = /1
+    assert (board.reg(ccm + 0x24) >> 6) & 1 == 1 and board.reg(ccm + 0x24) & 0x3F == 0
+    # 14.7.5 CSCMR1: PERCLK_CLK_SEL (bit 6) = OSC, PERCLK_PODF (5:0) = /24: GPT1 at 1 MHz
+    assert (board.reg(ccm + 0x1C) >> 6) & 1 == 1 and board.reg(ccm + 0x1C) & 0x3F == 23
+    gpt = board.reg(0x401EC000)  # 52.7.1 GPT_CR: EN, ENMOD, CLKSRC = 001 (peripheral), FRR
+    assert gpt & 3 == 3 and (gpt >> 6) & 7 == 1 and gpt >> 9 & 1
+    baud = board.reg(0x40198010)  # 49.4.1.2 LPUART BAUD: 24 MHz / ((OSR + 1) x SBR)
+    assert 24e6 / ((((baud >> 24) & 0x1F) + 1) * (baud & 0x1FFF)) == 1e6
+    ctrl = board.reg(0x40198018)  # 49.4.1.4 CTRL: TE, RE; 8 data bits, no parity
+    assert ctrl >> 19 & 1 and ctrl >> 18 & 1 and not ctrl & 0b10011
+    assert board.reg(0x40198028) & ((1 << 7) | (1 << 3)) == (1 << 7) | (1 << 3)  # TXFE, RXFE
+    ctrl1 = board.reg(0x401D0004)  # 44.6.2.2 FlexCAN CTRL1: 24 MHz / (PRESDIV + 1) per tq
+    presdiv, pseg1, pseg2, propseg = ctrl1 >> 24, (ctrl1 >> 19) & 7, (ctrl1 >> 16) & 7, ctrl1 & 7
+    tq = 1 + (propseg + 1) + (pseg1 + 1) + (pseg2 + 1)
+    assert 24e6 / (presdiv + 1) / tq == 1e6 and (tq - pseg2 - 1) / tq == 0.75
+    tcr = board.reg(0x403A0060)  # 48.5.1.14 LPSPI TCR: CPOL = CPHA = 0, FRAMESZ = 16 - 1
+    assert tcr >> 30 == 0 and tcr & 0xFFF == 15
+    assert board.reg(0x403A0040) & 0xFF == 4  # CCR SCKDIV: SCK = root / (SCKDIV + 2)
+    cs, toval = board.reg(0x400BC000), board.reg(0x400BC008)  # 57.6.1.2 RTWDOG CS, TOVAL
+    assert cs >> 7 & 1 and (cs >> 8) & 3 == 1 and cs >> 13 & 1  # EN, CLK = LPO, CMD32EN
+    assert toval / 32768 == pytest.approx(5e-3, rel=2e-3)  # 5 ms on the 32.768 kHz LPO
+    assert board.dac_word == 0x8000 and not board.enable  # offset binary 0 N, disabled
+
+
 def test_a_10_s_1_khz_stream_loses_no_byte_and_no_tick(board: Board) -> None:
+    """A v2 session at the default 1 Mbit/s: every byte (every frame decodes), every TICK
+    (consecutive seq, t_us exactly 1 ms apart), no transmit overflow, the bytes per second, and
+    the SAMPLE latency from a POLL's arrival to its answer's last byte."""
     board.send(Hello(2, 100_000))
     board.run(1000)
     board.send(Stream(1000))

@@ -96,13 +96,17 @@ def test_the_heartbeat_carries_session_status_cmd_seq_and_stream() -> None:
     box.can(*CanCodec().cmd(77, 5000, True))  # beyond the 2000-count limit: clipped
     box.can(*encode("STREAM", Period=10_000))
     box.sent_can()
-    box.inputs(PERIOD_US, 0, 0, limit=True)
+    box.inputs(PERIOD_US, 0, 0)
     box.service()
     (on,) = beats(box)
     assert (on["Version"], on["Enabled"], on["Saturated"], on["Limit"], on["Streaming"],
-            on["CmdSeq"], on["Watchdog"]) == (2, 1, 1, 1, 1, 77, 0)
+            on["CmdSeq"], on["Watchdog"]) == (2, 1, 1, 0, 1, 77, 0)
     got = run(box, 2 * PERIOD_US, 3 * PERIOD_US + 1, 1000)  # no CMD for 250 ms: the watchdog
     assert (got[-1]["Watchdog"], got[-1]["Enabled"], got[-1]["CmdSeq"]) == (1, 0, 77)
+    box.inputs(4 * PERIOD_US, 0, 0, limit=True)  # a limit switch: its fault replaces the trip
+    box.service()
+    (limit,) = beats(box)
+    assert (limit["Limit"], limit["Fault"], limit["Watchdog"], limit["Enabled"]) == (1, 1, 0, 0)
 
 
 def test_a_box_serving_the_serial_wire_only_sends_no_heartbeat() -> None:

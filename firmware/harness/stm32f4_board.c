@@ -20,17 +20,12 @@ static uint32_t *sim_reg(uint32_t addr);
 #define main stm32_main
 
 #include "../ports/stm32f4/main.c"
+#include "regfile.h"
 
 #undef main
 
-#define CELLS 512u
 #define DR_EMPTY 0xFFFFFFFFu /* USART_DR's cell when the port has not written a byte */
 #define SHIFT_BITS 10u       /* 8N1 */
-
-static struct {
-    uint32_t addr[CELLS], value[CELLS];
-    unsigned used;
-} file;
 
 static struct {
     uint64_t now_us;
@@ -48,16 +43,9 @@ static struct {
     uint8_t estop, limit;
 } hw;
 
-static uint32_t *cell(uint32_t addr)
+static uint32_t reset_value(uint32_t addr)
 {
-    for (unsigned i = 0; i < file.used; i++) {
-        if (file.addr[i] == addr) {
-            return &file.value[i];
-        }
-    }
-    file.addr[file.used] = addr;
-    file.value[file.used] = addr == USART1 + 0x04u ? DR_EMPTY : 0u;
-    return &file.value[file.used++];
+    return addr == USART1 + 0x04u ? DR_EMPTY : 0u;
 }
 
 static uint32_t baud(void)
@@ -188,7 +176,7 @@ static void power_up(void)
 
 void harness_init(void)
 {
-    memset(&file, 0, sizeof file);
+    regfile_reset();
     memset(&hw, 0, sizeof hw);
     memset(&rx, 0, sizeof rx);
     memset(&tx, 0, sizeof tx);
@@ -253,7 +241,7 @@ void harness_run(uint32_t us, uint8_t loop)
                 hw.resets++;
                 uint32_t keep_out = hw.out_len;
                 uint64_t now = hw.now_us;
-                memset(&file, 0, sizeof file);
+                regfile_reset();
                 *cell(RCC + 0x74u) = 1u << 29; /* IWDGRSTF */
                 memset(&rx, 0, sizeof rx);
                 memset(&tx, 0, sizeof tx);

@@ -188,10 +188,10 @@ bool hal_serial_write(const uint8_t *data, size_t len)
         tx_buf[head] = data[i];
         head = (uint16_t)((head + 1u) % TX_RING);
     }
-    __asm volatile("cpsid i" ::: "memory");
+    IRQ_OFF();
     tx_head = head; /* the frame is visible to the interrupt whole */
     LPUART_CTRL |= TIE;
-    __asm volatile("cpsie i" ::: "memory");
+    IRQ_ON();
     return true;
 }
 
@@ -199,7 +199,7 @@ bool hal_serial_write(const uint8_t *data, size_t len)
  * within its 255-bus-clock window; UPDATE stays set, so only this code configures it. */
 void hal_watchdog_start(void)
 {
-    __asm volatile("cpsid i" ::: "memory");
+    IRQ_OFF();
     RTWDOG_CNT = RTWDOG_UNLOCK;
     while (!(RTWDOG_CS & (1u << 11))) { /* ULK */
     }
@@ -207,7 +207,7 @@ void hal_watchdog_start(void)
     RTWDOG_CS = (1u << 13) | (1u << 8) | (1u << 7) | (1u << 5); /* CMD32EN, LPO, EN, UPDATE */
     while (!(RTWDOG_CS & (1u << 10))) { /* RCS: the new configuration took */
     }
-    __asm volatile("cpsie i" ::: "memory");
+    IRQ_ON();
 }
 
 void hal_watchdog_kick(void) { RTWDOG_CNT = RTWDOG_REFRESH; }

@@ -4,8 +4,14 @@
 
 #include <stdint.h>
 
+#ifndef REG /* the modelled board (firmware/harness) maps registers onto its register file */
 #define REG(addr) (*(volatile uint32_t *)(addr))
 #define REG16(addr) (*(volatile uint16_t *)(addr))
+#endif
+#ifndef IRQ_OFF
+#define IRQ_OFF() __asm volatile("cpsid i" ::: "memory")
+#define IRQ_ON() __asm volatile("cpsie i" ::: "memory")
+#endif
 
 #define SCB_VTOR REG(0xE000ED08u)
 #define SCB_CPACR REG(0xE000ED88u)
