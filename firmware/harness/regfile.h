@@ -1,5 +1,6 @@
-/* The simulated register file of a modelled board: one 32-bit cell per address the port
- * touches, created on first use with its reset value. Included by each harness/<port>_board.c
+/* The simulated register file of a modelled board (one 32-bit cell per address the port
+ * touches, created on first use with its reset value) and what every board shares: time,
+ * inputs, resets, the line's capture. Included by each harness/<port>_board.c after its port
  * (one board per shared library). */
 #ifndef ECP210_HARNESS_REGFILE_H
 #define ECP210_HARNESS_REGFILE_H
@@ -42,5 +43,46 @@ static void regfile_reset(void)
 {
     memset(&file, 0, sizeof file);
 }
+
+/* What every modelled board shares: its time, the inputs, the resets, and the line -- each byte
+ * that left the UART and when its stop bit did. */
+static struct {
+    uint64_t now_us;
+    uint32_t resets;
+    uint8_t estop, limit;
+    uint8_t out[1u << 20];
+    uint64_t out_end_us[1u << 20];
+    uint32_t out_len;
+} board;
+
+/* A byte whose stop bit left the line now. */
+static void line_byte(uint8_t b)
+{
+    if (board.out_len < sizeof board.out) {
+        board.out_end_us[board.out_len] = board.now_us;
+        board.out[board.out_len++] = b;
+    }
+}
+
+void harness_inputs(uint8_t estop, uint8_t limit)
+{
+    board.estop = estop;
+    board.limit = limit;
+}
+
+uint64_t harness_now(void) { return board.now_us; }
+uint32_t harness_resets(void) { return board.resets; }
+
+/* The line's bytes and their times since the last call (at most `max`). */
+uint32_t harness_out(uint8_t *buf, uint64_t *end_us, uint32_t max)
+{
+    uint32_t n = board.out_len < max ? board.out_len : max;
+    memcpy(buf, board.out, n);
+    memcpy(end_us, board.out_end_us, n * sizeof *end_us);
+    board.out_len = 0;
+    return n;
+}
+
+uint32_t harness_tx_dropped(void) { return serial_link_tx_dropped(); }
 
 #endif

@@ -28,19 +28,13 @@ static uint32_t *sim_reg(uint32_t addr);
 #define SHIFT_BITS 10u       /* 8N1 */
 
 static struct {
-    uint64_t now_us;
     uint32_t systick_phase_us; /* us since the last SysTick reload */
     int32_t tdr;               /* byte waiting in the transmit data register, -1 = none */
     uint64_t shift_end_us;     /* the shift register is busy until then */
     int32_t shifting;          /* byte in the shift register, -1 = none */
     uint32_t iwdg_count;       /* IWDG down-counter, in LSI counts x 1e6 / LSI (us) */
     uint8_t iwdg_running;
-    uint32_t resets;
     uint32_t passes;
-    uint8_t out[1u << 20];
-    uint32_t out_len;
-    uint64_t out_end_us[1u << 20]; /* when each byte's stop bit left the line */
-    uint8_t estop, limit;
 } hw;
 
 static uint32_t reset_value(uint32_t addr)
@@ -65,7 +59,7 @@ static void shift_next(void)
     if (hw.shifting < 0 && hw.tdr >= 0) {
         hw.shifting = hw.tdr;
         hw.tdr = -1;
-        hw.shift_end_us = hw.now_us + (SHIFT_BITS * bit_time_us_x1000() + 999u) / 1000u;
+        hw.shift_end_us = board.now_us + (SHIFT_BITS * bit_time_us_x1000() + 999u) / 1000u;
     }
 }
 
@@ -115,7 +109,7 @@ static uint32_t *sim_reg(uint32_t addr)
         break;
     default:
         if (addr == GPIOB + 0x10u) { /* IDR: E-stop PB1, limit PB2 */
-            *c = (uint32_t)hw.estop << 1 | (uint32_t)hw.limit << 2;
+            *c = (uint32_t)board.estop << 1 | (uint32_t)board.limit << 2;
         } else if (addr == GPIOA + 0x18u || addr == GPIOB + 0x18u) { /* BSRR -> ODR */
             uint32_t *odr = cell(addr - 0x18u + 0x14u);
             *odr = (*odr | (*c & 0xFFFFu)) & ~(*c >> 16);
@@ -178,6 +172,7 @@ void harness_init(void)
 {
     regfile_reset();
     memset(&hw, 0, sizeof hw);
+    memset(&board, 0, sizeof board);
     memset(&rx, 0, sizeof rx);
     memset(&tx, 0, sizeof tx);
     ticks = 0;
@@ -189,12 +184,6 @@ uint32_t harness_reg(uint32_t addr)
 {
     settle_writes();
     return *cell(addr);
-}
-
-void harness_inputs(uint8_t estop, uint8_t limit)
-{
-    hw.estop = estop;
-    hw.limit = limit;
 }
 
 /* Bytes arriving from the host (through the RX ring, as the RXNE interrupt would). */
@@ -211,7 +200,7 @@ void harness_rx(const uint8_t *data, uint32_t len)
 void harness_run(uint32_t us, uint8_t loop)
 {
     for (uint32_t k = 0; k < us; k++) {
-        hw.now_us++;
+        board.now_us++;
         hw.systick_phase_us++;
         bool wake = false;
         if (hw.systick_phase_us == 1000000u / SERVICE_HZ) {
@@ -219,11 +208,8 @@ void harness_run(uint32_t us, uint8_t loop)
             SysTick_Handler();
             wake = true;
         }
-        if (hw.shifting >= 0 && hw.now_us >= hw.shift_end_us) { /* stop bit out */
-            if (hw.out_len < sizeof hw.out) {
-                hw.out_end_us[hw.out_len] = hw.now_us;
-                hw.out[hw.out_len++] = (uint8_t)hw.shifting;
-            }
+        if (hw.shifting >= 0 && board.now_us >= hw.shift_end_us) { /* stop bit out */
+            line_byte((uint8_t)hw.shifting);
             hw.shifting = -1;
             shift_next();
         }
@@ -238,9 +224,7 @@ void harness_run(uint32_t us, uint8_t loop)
         settle_writes();
         if (hw.iwdg_running) {
             if (--hw.iwdg_count == 0u) { /* reset: pins float (enable pulled low), restart */
-                hw.resets++;
-                uint32_t keep_out = hw.out_len;
-                uint64_t now = hw.now_us;
+                board.resets++;
                 regfile_reset();
                 *cell(RCC + 0x74u) = 1u << 29; /* IWDGRSTF */
                 memset(&rx, 0, sizeof rx);
@@ -248,8 +232,6 @@ void harness_run(uint32_t us, uint8_t loop)
                 ticks = 0;
                 hw.iwdg_running = 0;
                 hw.tdr = hw.shifting = -1;
-                hw.out_len = keep_out;
-                hw.now_us = now;
                 power_up();
                 continue;
             }
@@ -260,14 +242,4 @@ void harness_run(uint32_t us, uint8_t loop)
     }
 }
 
-uint64_t harness_now(void) { return hw.now_us; }
-uint32_t harness_resets(void) { return hw.resets; }
-uint32_t harness_out(uint8_t *buf, uint64_t *end_us, uint32_t max)
-{
-    uint32_t n = hw.out_len < max ? hw.out_len : max;
-    memcpy(buf, hw.out, n);
-    memcpy(end_us, hw.out_end_us, n * sizeof *end_us);
-    hw.out_len = 0;
-    return n;
-}
-uint32_t harness_tx_dropped(void) { return serial_link_tx_dropped(); }
+

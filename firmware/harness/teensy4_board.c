@@ -31,18 +31,12 @@ static uint32_t *sim_reg(uint32_t addr);
 #define LPO_HZ 32768u
 
 static struct {
-    uint64_t now_us;
     uint8_t fifo[FIFO];
     unsigned fifo_len;
     int32_t shifting;
     uint64_t shift_end_us;
     uint8_t wdog_running;
     uint64_t wdog_end_us; /* the RTWDOG resets the chip then */
-    uint32_t resets;
-    uint8_t estop, limit;
-    uint8_t out[1u << 20];
-    uint64_t out_end_us[1u << 20];
-    uint32_t out_len;
 } hw;
 
 static uint32_t reset_value(uint32_t addr)
@@ -62,7 +56,7 @@ static void shift_next(void)
     if (hw.shifting < 0 && hw.fifo_len) {
         hw.shifting = hw.fifo[0];
         memmove(hw.fifo, hw.fifo + 1, --hw.fifo_len);
-        hw.shift_end_us = hw.now_us + (SHIFT_BITS * bit_ns() + 999u) / 1000u;
+        hw.shift_end_us = board.now_us + (SHIFT_BITS * bit_ns() + 999u) / 1000u;
     }
 }
 
@@ -80,7 +74,7 @@ static void take_data(void)
 
 static void wdog_reload(void)
 {
-    hw.wdog_end_us = hw.now_us + (uint64_t)*cell(RTWDOG + 0x08u) * 1000000u / LPO_HZ;
+    hw.wdog_end_us = board.now_us + (uint64_t)*cell(RTWDOG + 0x08u) * 1000000u / LPO_HZ;
 }
 
 /* A key the port wrote to CNT: the unlock sets ULK, the refresh reloads the counter. */
@@ -107,10 +101,10 @@ static uint32_t *sim_reg(uint32_t addr)
         *c |= 1u;
         break;
     case GPT1 + 0x24u:
-        *c = (uint32_t)hw.now_us;
+        *c = (uint32_t)board.now_us;
         break;
     case GPIO2 + 0x08u: /* PSR */
-        *c = (uint32_t)hw.estop << 17 | (uint32_t)hw.limit << 16;
+        *c = (uint32_t)board.estop << 17 | (uint32_t)board.limit << 16;
         break;
     case GPIO2 + 0x84u:
     case GPIO2 + 0x88u: {
@@ -181,6 +175,7 @@ static void power_up(bool by_watchdog)
 void harness_init(void)
 {
     memset(&hw, 0, sizeof hw);
+    memset(&board, 0, sizeof board);
     power_up(false);
 }
 
@@ -188,12 +183,6 @@ uint32_t harness_reg(uint32_t addr)
 {
     settle_writes();
     return *cell(addr);
-}
-
-void harness_inputs(uint8_t estop, uint8_t limit)
-{
-    hw.estop = estop;
-    hw.limit = limit;
 }
 
 void harness_rx(const uint8_t *data, uint32_t len)
@@ -205,12 +194,9 @@ void harness_rx(const uint8_t *data, uint32_t len)
 void harness_run(uint32_t us, uint8_t loop)
 {
     for (uint32_t k = 0; k < us; k++) {
-        hw.now_us++;
-        if (hw.shifting >= 0 && hw.now_us >= hw.shift_end_us) {
-            if (hw.out_len < sizeof hw.out) {
-                hw.out_end_us[hw.out_len] = hw.now_us;
-                hw.out[hw.out_len++] = (uint8_t)hw.shifting;
-            }
+        board.now_us++;
+        if (hw.shifting >= 0 && board.now_us >= hw.shift_end_us) {
+            line_byte((uint8_t)hw.shifting);
             hw.shifting = -1;
             shift_next();
         }
@@ -219,25 +205,15 @@ void harness_run(uint32_t us, uint8_t loop)
             settle_writes();
         }
         settle_writes();
-        if (hw.wdog_running && hw.now_us >= hw.wdog_end_us) {
-            hw.resets++;
+        if (hw.wdog_running && board.now_us >= hw.wdog_end_us) {
+            board.resets++;
             power_up(true);
             continue;
         }
-        if (loop && hw.now_us % PASS_US == 0u) {
+        if (loop && board.now_us % PASS_US == 0u) {
             pass();
         }
     }
 }
 
-uint64_t harness_now(void) { return hw.now_us; }
-uint32_t harness_resets(void) { return hw.resets; }
-uint32_t harness_out(uint8_t *buf, uint64_t *end_us, uint32_t max)
-{
-    uint32_t n = hw.out_len < max ? hw.out_len : max;
-    memcpy(buf, hw.out, n);
-    memcpy(end_us, hw.out_end_us, n * sizeof *end_us);
-    hw.out_len = 0;
-    return n;
-}
-uint32_t harness_tx_dropped(void) { return serial_link_tx_dropped(); }
+
