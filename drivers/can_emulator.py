@@ -129,7 +129,6 @@ class CanEmulator(EmulatorBase):
             self.wire: BusWire | SlcanWire = SlcanWire(self.inject, query)
         else:
             self.wire = BusWire(interface, channel or "ecp210", bitrate, self.inject, query)
-        self._session = False
         self._heartbeat_us = database().get_message_by_name("HEARTBEAT").cycle_time * 1000
         """HEARTBEAT period (µs): the DBC's ``GenMsgCycleTime``."""
         self.heartbeats = 0
@@ -150,7 +149,10 @@ class CanEmulator(EmulatorBase):
             self.handle(fid, data, now)
 
     def handle(self, fid: int, data: bytes, now: float) -> None:
-        """One received frame: decode, obey, answer."""
+        """One received frame: decode, obey, answer (nothing while the box hangs)."""
+        self.advance(now)
+        if self.firmware.hung:
+            return
         try:
             decoded = self.codec.decode(fid, data)
         except ProtocolError:
@@ -174,6 +176,8 @@ class CanEmulator(EmulatorBase):
         elif name == "CMD":
             if not self.codec.cmd_ok(data):
                 self.stats.crc_errors += 1
+            elif data[4] & 0xFE:  # reserved flag bits set: invalid, as on serial
+                self.stats.protocol_errors += 1
             elif not self._session:
                 self.stats.ignored += 1
             else:
@@ -208,9 +212,10 @@ class CanEmulator(EmulatorBase):
         """The HEARTBEAT timer: every 100 ms (the DBC's cycle time) from power-up, stamped with
         the timer's instant (a late pass sends once and stays on the grid); without the
         configured latency or drops."""
+        self.advance(now)
         now_us = round(now * 1e6)
         due = self._next_heartbeat_us
-        if now_us < due:
+        if now_us < due or self.firmware.hung:
             return
         period = self._heartbeat_us
         self._next_heartbeat_us = due + period * ((now_us - due) // period + 1)

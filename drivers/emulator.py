@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from ecp210.drivers.emulator_line import PtyLine, TcpLine
-from ecp210.drivers.firmware import Firmware
+from ecp210.drivers.firmware import FAULT_LIMIT, FAULT_OTHER, Firmware
 from ecp210.drivers.protocol import (
     DELIMITER,
     PROTOCOL_STREAM,
@@ -44,6 +44,8 @@ from ecp210.sim.settings import PlantSettings
 
 TICK = 1e-3
 """The emulator's plant/watchdog update period when no frame arrives (s)."""
+FAULT_TEXT = {FAULT_LIMIT: "limit switch active", FAULT_OTHER: "watchdog reset"}
+"""The detail of a FAULT the box raises on its own (the C box's text)."""
 
 
 @dataclass(frozen=True)
@@ -63,6 +65,9 @@ class Faults(Settings):
     estop_at: float = param(0.0, nonneg(), "press the emergency stop this long after the "
                             "host's first handshake (0 = never): 0 N, ESTOP|FAULT latched, a "
                             "FAULT frame", "s")
+    hang_at: float = param(0.0, nonneg(), "the box's main loop hangs this long after the "
+                           "host's first handshake (0 = never): its hardware watchdog resets "
+                           "it (0 N, no session, a FAULT(255) frame)", "s")
     seed: int = param(0, integer(0), "seed of the fault generator")
 
 
@@ -142,6 +147,8 @@ class EmulatorBase:
         """Rig time of the first HELLO that opened a session."""
         self.first_command: float | None = None
         """Rig time of the first command obeyed (the injected disconnect counts from it)."""
+        self._session = False
+        """A HELLO with a supported version opened a session (the wire's part of the box)."""
         self.stream_us = 0
         """Stream period in force (µs; 0: not streaming)."""
         self._next_us = 0
@@ -165,6 +172,7 @@ class EmulatorBase:
         f = self.faults
         stalled = f.stall == 0.0
         estop = f.estop_at > 0.0
+        hang = f.hang_at > 0.0
         try:
             while not self._stop.is_set():
                 now = self.now()
@@ -181,8 +189,11 @@ class EmulatorBase:
                 if estop and self.session_start is not None \
                         and now >= self.session_start + f.estop_at:
                     estop = False
-                    self.firmware.rig_fault(now, 2)
-                    self.send_fault(2, "emergency stop pressed")
+                    self.press_estop(now)
+                if hang and self.session_start is not None \
+                        and now >= self.session_start + f.hang_at:
+                    hang = False
+                    self.firmware.hang(now)
                 self.run_stream(now)
                 self.periodic(now)
                 while self._outbox and self._outbox[0][0] <= now:
@@ -198,6 +209,13 @@ class EmulatorBase:
             self.close()
         return self.stats
 
+    def press_estop(self, now: float) -> None:
+        """The emergency stop pressed (and released) at rig time ``now``: the box's work up to
+        then, 0 N, FAULT | ESTOP latched, one FAULT(2) frame."""
+        self.advance(now)
+        self.firmware.rig_fault(now, 2)
+        self.send_fault(2, "emergency stop pressed")
+
     def open_session(self, version: int, now: float) -> bool:
         """A HELLO at rig time ``now``: whether its protocol version opens a session."""
         ok = version in self.versions
@@ -208,13 +226,22 @@ class EmulatorBase:
         return ok
 
     def advance(self, now: float) -> None:
-        """The box's own work between frames up to rig time ``now`` (plant, watchdog)."""
-        self.firmware.advance(now)
+        """The box's own work up to rig time ``now`` (plant, limit input, watchdog), before
+        every frame it handles: a fault it latched on its own sends its FAULT frame first."""
+        fw = self.firmware
+        fw.advance(now)
+        while fw.raised:
+            code = fw.raised.pop(0)
+            if code == FAULT_OTHER:  # the hardware watchdog reset the box: no session
+                self._session = False
+                self.stream_us = 0
+                fw.protocol = PROTOCOL_VERSION
+            self.send_fault(code, FAULT_TEXT[code])
 
     def run_stream(self, now: float) -> None:
         """Every TICK whose latch instant is due by rig time ``now``, oldest first: none is
         skipped (``docs/protocol.md`` section 7, rule 8)."""
-        while self.stream_us and self._next_us <= round(now * 1e6):
+        while self.stream_us and not self.firmware.hung and self._next_us <= round(now * 1e6):
             self.stream_tick()
 
     def start_stream(self, period_us: int, now: float) -> None:
@@ -230,6 +257,7 @@ class EmulatorBase:
         t_us = self._next_us
         self._next_us += self.stream_us
         fw = self.firmware
+        self.advance(t_us * 1e-6)
         enc1, enc2, status = fw.sample(t_us * 1e-6)
         self.stats.ticks += 1
         self.send_tick(self._tick_seq, fw.cmd_seq, t_us, enc1, enc2, status)
@@ -282,7 +310,6 @@ class SerialEmulator(EmulatorBase):
         listener the host reaches as ``serial://socket://HOST:PORT``."""
         self.port = self.line.port
         self._deframer = Deframer()
-        self._session = False
 
     @property
     def url(self) -> str:
@@ -300,7 +327,10 @@ class SerialEmulator(EmulatorBase):
             self.handle(chunk, now)
 
     def handle(self, chunk: bytes, now: float) -> None:
-        """One received chunk: decode, obey, answer."""
+        """One received chunk: decode, obey, answer (nothing while the box hangs)."""
+        self.advance(now)
+        if self.firmware.hung:
+            return
         try:
             frame = decode(chunk)
         except CrcError:
@@ -337,7 +367,7 @@ class SerialEmulator(EmulatorBase):
         elif isinstance(frame, Hello):
             self._session = self.open_session(frame.version, now)
             if not self._session:
-                self.send_fault(1, f"version {frame.version} unsupported; rig "
+                self.send_fault(1, f"version {frame.version} refused; rig "
                                 f"{'/'.join(map(str, self.versions))}")
             info = fw.hello(now, frame.watchdog_us / 1e6)
             self.reply(Info(info.protocol, info.counts_per_m1, info.counts_per_m2,

@@ -10,12 +10,11 @@ from __future__ import annotations
 import math
 
 from ecp210.drivers.base import RigInfo, Status
+from ecp210.drivers.protocol import COUNTS_MAX, WATCHDOG_MIN_US, clip_counts
 from ecp210.sim.plant import Plant
 from ecp210.sim.sensors import Actuator, Delay, Encoder
 from ecp210.sim.settings import PlantSettings
 
-DAC_FULL_SCALE = 32767
-"""Largest magnitude of a force command in DAC counts (int16)."""
 WATCHDOG_MAX = 60.0
 """Longest watchdog period a HELLO gets (s); a longer request is capped (INFO says so)."""
 
@@ -25,11 +24,19 @@ _ESTOP, _FAULT = int(Status.ESTOP), int(Status.FAULT)
 """The status bits as plain ints: IntFlag operators cost ~1 µs a tick on the hot path."""
 
 
+FAULT_ESTOP, FAULT_LIMIT, FAULT_OTHER = 2, 4, 255
+"""The FAULT codes of the rig's own inputs and of its watchdog reset (``docs/protocol.md``,
+Faults)."""
+HW_WATCHDOG = 0.005
+"""Period of the box's hardware watchdog (s): the C firmware's ``HAL_WATCHDOG_US``."""
+
+
 class Firmware:
     """Rig-side state machine: disabled -> enabled by a CMD with ``enable = 1``; no valid CMD for
-    the watchdog period -> 0 N and :attr:`Status.WATCHDOG`, and a fault of the rig's own
-    (:meth:`rig_fault`) -> 0 N and :attr:`Status.FAULT`, each latched until a CMD with
-    ``enable = 0``."""
+    the watchdog period -> 0 N and :attr:`Status.WATCHDOG`, and a fault of the rig's own (the
+    E-stop, :meth:`rig_fault`; a limit switch becoming active, :meth:`at_limit`) -> 0 N and
+    :attr:`Status.FAULT`, each latched until a CMD with ``enable = 0`` (a fault only once its
+    cause is gone)."""
 
     def __init__(self, plant: PlantSettings, *, watchdog: float = 0.010,
                  protocol: int = 0, name: str = "ecp210-sil", travel: float = 0.06,
@@ -47,8 +54,9 @@ class Firmware:
         """``[plant] delay`` in steps of ``quantum``: the force a step feels is the one held
         that many steps before (0 N before)."""
         act = plant.actuator
-        self.newtons_per_count = act.newtons_per_count or act.force_limit / DAC_FULL_SCALE
-        self._force_limit = act.force_limit
+        self.newtons_per_count = act.newtons_per_count or act.force_limit / COUNTS_MAX
+        self.max_counts = clip_counts(act.force_limit, self.newtons_per_count)
+        """The clip in DAC counts (``docs/protocol.md`` section 2, rule 3)."""
         self.default_watchdog = watchdog
         self.watchdog = watchdog
         self.protocol = protocol
@@ -68,6 +76,15 @@ class Firmware:
         self.rig_faults = 0
         self.fault_time = math.nan
         """Rig time of the last :meth:`rig_fault` (s)."""
+        self.hung_at = math.nan
+        """Rig time the box's main loop stopped (:meth:`hang`); NaN while it runs."""
+        self.resets = 0
+        """Resets by the hardware watchdog."""
+        self.limit_active = False
+        """The limit input at the last internal sample (its edge latches FAULT | LIMIT)."""
+        self.raised: list[int] = []
+        """FAULT codes the box latched on its own inputs in :meth:`advance` (the limit), for
+        the wire to send as FAULT frames and clear."""
 
     def info(self) -> RigInfo:
         """What INFO reports."""
@@ -77,10 +94,11 @@ class Firmware:
                        self.settings.actuator.force_limit, self.watchdog, self.name)
 
     def hello(self, t: float, watchdog: float) -> RigInfo:
-        """A handshake: disable, adopt the requested watchdog period (0 = the rig's default,
-        at most :data:`WATCHDOG_MAX`)."""
+        """A handshake: disable, adopt the requested watchdog period (0 = the rig's default;
+        at least 1 ms, at most :data:`WATCHDOG_MAX`)."""
         self.advance(t)
-        self.watchdog = min(watchdog, WATCHDOG_MAX) if watchdog > 0.0 else self.default_watchdog
+        self.watchdog = (min(max(watchdog, WATCHDOG_MIN_US * 1e-6), WATCHDOG_MAX)
+                         if watchdog > 0.0 else self.default_watchdog)
         self.cmd_seq = 0
         self.last_cmd = t
         self._disable()
@@ -91,20 +109,70 @@ class Firmware:
         self.latched = 0
         self.force = 0.0
         self.saturated = False
+        if self.limit_active:  # re-armed only once the cause is gone
+            self._latch_fault(_LIMIT)
+
+    def _latch_fault(self, cause: int) -> None:
+        """0 N and FAULT | ``cause`` latched (it replaces a WATCHDOG latch)."""
+        self.latched = (self.latched & ~_WATCHDOG) | _FAULT | cause
+        self.force = 0.0
+
+    def _limit(self) -> None:
+        """The limit input, sampled: active now and not before -> FAULT | LIMIT latched and
+        FAULT(4) raised."""
+        st = self.plant.state
+        active = self.at_limit(st.x1, st.x2)
+        if active and not self.limit_active:
+            self._latch_fault(_LIMIT)
+            self.raised.append(FAULT_LIMIT)
+        self.limit_active = active
 
     def advance(self, t: float) -> None:
         """Run the plant up to rig time ``t`` in steps of ``quantum`` with the held force
-        (as :attr:`delay` lets it through), tripping the watchdog at the first step past its
-        deadline."""
+        (as :attr:`delay` lets it through), sampling the limit input and then tripping the
+        watchdog at the first step past its deadline."""
         plant, q, delay = self.plant, self.quantum, self.delay
         st = plant.state
         end = t + 1e-6 * q
         while st.t + q <= end:
-            if self.enabled and not self.latched and st.t > self.last_cmd + self.watchdog:
-                self._trip()
+            if self.hung_at == self.hung_at:  # not NaN: only the hardware watchdog runs
+                self._hardware(st.t)
+            else:
+                self._limit()
+                if self.enabled and not self.latched and st.t > self.last_cmd + self.watchdog:
+                    self._trip()
             plant.step(delay(self.force), q)
+        if self.hung_at == self.hung_at:
+            self._hardware(t)
+            return
+        self._limit()
         if self.enabled and not self.latched and t > self.last_cmd + self.watchdog:
             self._trip()
+
+    @property
+    def hung(self) -> bool:
+        """The main loop is stopped (:meth:`hang`): nothing is answered or sent."""
+        return not math.isnan(self.hung_at)
+
+    def hang(self, t: float) -> None:
+        """The box's main loop stops at rig time ``t`` (a firmware hang): the held force stays
+        on, nothing is sampled or answered, until the hardware watchdog resets the box."""
+        self.advance(t)
+        self.hung_at = t
+
+    def _hardware(self, t: float) -> None:
+        """The hardware watchdog at rig time ``t`` of a hung box: past :data:`HW_WATCHDOG` it
+        resets the box to its power-up state (0 N, disabled, the default watchdog, no
+        session: the wire's part) and raises FAULT(255) for the wire to send."""
+        if t > self.hung_at + HW_WATCHDOG:
+            self.hung_at = math.nan
+            self.resets += 1
+            self.watchdog = self.default_watchdog
+            self.cmd_seq = 0
+            self.last_cmd = t
+            self.limit_active = False  # sampled again from power-up: still active -> trips
+            self._disable()
+            self.raised.append(FAULT_OTHER)
 
     def _trip(self) -> None:
         self.latched = _WATCHDOG
@@ -116,8 +184,7 @@ class Firmware:
         2 = emergency stop, pressed and released): 0 N at once, FAULT (and ESTOP) latched until
         re-armed. The caller sends the FAULT frame."""
         self.advance(t)
-        self.latched = _FAULT | (_ESTOP if code == 2 else 0)
-        self.force = 0.0
+        self._latch_fault(_ESTOP if code == FAULT_ESTOP else 0)
         self.rig_faults += 1
         self.fault_time = t
 
@@ -132,9 +199,9 @@ class Firmware:
         if self.latched:
             return
         self.enabled = True
-        u = counts * self.newtons_per_count
-        self.force = self.actuator.force(u)
-        self.saturated = abs(u) > self._force_limit
+        top = self.max_counts
+        self.saturated = abs(counts) > top
+        self.force = self.actuator.force(max(-top, min(top, counts)) * self.newtons_per_count)
         if self.trace is not None:
             self.trace.append((t, counts))
 
@@ -149,11 +216,12 @@ class Firmware:
             status |= _ENABLED
         if self.saturated:
             status |= _SATURATED
-        if self.at_limit(x1, x2):
+        if self.limit_active:
             status |= _LIMIT
         return enc1, enc2, status
 
     def at_limit(self, x1: float, x2: float) -> bool:
-        """The travel limit switch of either cart is active (or a position is not finite)."""
+        """The travel limit switch of either cart is active (or a position is not finite): the
+        box's limit input, sampled at every internal step."""
         travel = self.travel
         return abs(x1) > travel or abs(x2) > travel or not math.isfinite(x1 + x2)

@@ -114,6 +114,57 @@ def test_a_held_estop_keeps_the_latch_until_released() -> None:
     assert box.dac == 500
 
 
+def test_a_limit_input_trips_to_0_n_and_stays_latched_while_active() -> None:
+    """docs/protocol.md section 2, rule 6: FAULT(4) once, 0 N, FAULT | LIMIT latched like the
+    E-stop; a re-arm while the switch is still active is refused."""
+    box = make_box()
+    send(box, Hello(1, 100_000))
+    send(box, Cmd(1, 500, True))
+    assert box.dac == 500 and box.amp_enabled
+    box.inputs(10, 0, 0, limit=True)
+    box.service()
+    (fault,) = frames(box)
+    assert fault == Fault(4, "limit switch active")
+    assert box.dac == 0 and not box.amp_enabled
+    send(box, Cmd(2, 500, True))  # latched: not obeyed
+    assert box.dac == 0
+    send(box, Cmd(3, 0, False))  # still active: the latch stays, no second FAULT
+    status = sample(box).status
+    assert status & (Status.FAULT | Status.LIMIT | Status.ENABLED) == Status.FAULT | Status.LIMIT
+    box.inputs(20, 0, 0)
+    box.service()
+    assert frames(box) == [] and sample(box).status & Status.FAULT  # released: still latched
+    send(box, Cmd(4, 0, False))
+    send(box, Cmd(5, 500, True))
+    assert sample(box).status & (Status.ENABLED | Status.FAULT | Status.LIMIT) == Status.ENABLED
+    assert box.dac == 500
+
+
+def test_the_hardware_watchdog_resets_a_stopped_main_loop_to_0_n_and_says_so() -> None:
+    """docs/protocol.md section 2, rule 7: the host port's modelled hardware watchdog
+    (HAL_WATCHDOG_US = 5 ms) fires once the main loop has not completed a pass for longer."""
+    box = make_box()
+    send(box, Hello(1, 1_000_000))
+    send(box, Cmd(1, 500, True))
+    assert box.dac == 500 and box.amp_enabled
+    for t in range(0, 5_001, 100):  # the main loop stopped at 0: only the hardware runs
+        box.inputs(t, 0, 0)
+        assert not box.hardware()
+    assert box.dac == 500  # the core's own watchdog (1 s) is not the one that acts
+    box.inputs(5_001, 0, 0)
+    assert box.hardware() and box.watchdog_resets == 1
+    assert box.dac == 0 and not box.amp_enabled
+    assert frames(box) == [Fault(255, "watchdog reset")]
+    state = box.state()
+    assert not state.session and not state.enabled and state.stream_us == 0
+    send(box, Cmd(2, 500, True))  # no session after the reset: ignored
+    assert box.dac == 0
+    for t in range(5_001, 20_000, 100):  # a running main loop keeps it quiet
+        box.inputs(t, 0, 0)
+        box.service()
+        assert not box.hardware()
+
+
 def test_commands_are_clipped_to_the_box_limit_and_flagged() -> None:
     box = CBox(counts_per_m1=CPM, counts_per_m2=CPM, newtons_per_count=1.6e-3,
                force_limit=5.0, max_counts=3125, watchdog_us=10_000, name="clip")
@@ -141,8 +192,8 @@ def test_the_can_link_answers_in_the_dbc_layout() -> None:
     assert codec.pair_ok(s, st)
     sig = codec.decode(s_id, s)[1]
     status = codec.decode(st_id, st)[1]
-    assert (sig["Enc1"], sig["Enc2"], sig["Seq8"], codec.flags(sig)) == (-7_000, 5, 0x34,
-                                                                         Status.LIMIT)
+    assert (sig["Enc1"], sig["Enc2"], sig["Seq8"], codec.flags(sig)) == (
+        -7_000, 5, 0x34, Status.FAULT | Status.LIMIT)  # the limit's fault: latched
     assert (status["Seq"], status["CmdSeq"], status["RigTime"]) == (0x1234, 0, 1234)
     box.can(*codec.encode("HELLO", {"Version": 3, "Watchdog": 0}))
     first = box.sent_can()[0]

@@ -15,6 +15,7 @@
 #define BOX_STREAM_MAX_US 1000000u
 #define BOX_NAME_LEN 16u
 #define BOX_WATCHDOG_MAX_US 60000000u /* a HELLO asking for more gets this (reported in INFO) */
+#define BOX_WATCHDOG_MIN_US 1000u     /* ... and one asking for less (not 0) gets this */
 
 /* Status flags (docs/protocol.md, "Status flags"). */
 enum {
@@ -57,7 +58,9 @@ typedef struct {
     bool enabled;         /* a CMD with enable = 1 was obeyed since the last disable */
     bool saturated;       /* the last obeyed command was clipped */
     bool estop_was_open;  /* E-stop input at the previous service call (edge detection) */
-    uint8_t latched;      /* ST_WATCHDOG or ST_FAULT | ST_ESTOP; 0 = not latched */
+    bool limit_was_active; /* limit input at the previous service call (edge detection) */
+    uint8_t latched;      /* ST_WATCHDOG, or ST_FAULT with ST_ESTOP and/or ST_LIMIT; 0 = not
+                             latched */
     int16_t dac;          /* held command (counts) */
     uint16_t cmd_seq;     /* seq of the last valid CMD */
     uint32_t last_cmd_us; /* time of the last valid CMD (or HELLO) */
@@ -76,12 +79,17 @@ typedef struct {
 /* Power-up: 0 N, disabled, no session, the default watchdog, encoders at 0. */
 void box_init(box_t *b, const box_config_t *cfg);
 
-/* Read the clock, encoders and E-stop, run the watchdog; call at >= 10 kHz and before every
- * received frame. Returns the FAULT code of a fault latched by this call (0 = none). */
+/* The bit of FAULT code `code` (FAULT_ESTOP, FAULT_LIMIT) in box_service's answer. */
+#define BOX_RAISED(code) (1u << (code))
+
+/* Read the clock, encoders, E-stop and limit inputs, run the watchdog; call at >= 10 kHz and
+ * before every received frame. An E-stop loop that opens or a limit input that becomes active
+ * latches FAULT | ESTOP or FAULT | LIMIT (0 N, protocol section 2, rule 6). Returns
+ * BOX_RAISED(code) for each fault latched by this call, or-ed (0 = none). */
 uint8_t box_service(box_t *b);
 
 /* A HELLO on a wire that serves versions 1 to `max_version`: stop the stream, disable, adopt
- * `watchdog_us` (0 = the default, capped at BOX_WATCHDOG_MAX_US), clear the latch. Returns
+ * `watchdog_us` (0 = the default; at least BOX_WATCHDOG_MIN_US, at most BOX_WATCHDOG_MAX_US), clear the latch. Returns
  * whether `version` is supported (it opens a session of that version; otherwise the session
  * ends). */
 bool box_open(box_t *b, uint16_t version, uint16_t max_version, uint32_t watchdog_us);
