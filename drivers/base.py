@@ -241,6 +241,14 @@ def dac_counts(force_n: float, npc: float, lim: float) -> float:
     return lim if x > 0 else -lim
 
 
+def host_scales(info: RigInfo) -> tuple[float, float, float, int]:
+    """The host's scales for a rig that reported ``info``: metres per count of each encoder,
+    newtons per DAC count, and the largest DAC count written (at most :data:`COUNTS_MAX`)."""
+    npc = info.newtons_per_count
+    return (1.0 / info.counts_per_m1, 1.0 / info.counts_per_m2, npc,
+            min(COUNTS_MAX, math.floor(info.force_limit / npc)))
+
+
 class DriverBase(ABC):
     """Base of every backend: checking, error counting, timing and units around the internals."""
 
@@ -315,11 +323,8 @@ class DriverBase(ABC):
             with contextlib.suppress(DriverError):  # the reason to report is the first one
                 self.close()
             raise
-        self._m1 = 1.0 / info.counts_per_m1
-        self._m2 = 1.0 / info.counts_per_m2
-        self._npc = info.newtons_per_count
+        self._m1, self._m2, self._npc, self._max_counts = host_scales(info)
         self._limit = info.force_limit
-        self._max_counts = min(COUNTS_MAX, math.floor(info.force_limit / self._npc))
         dac_counts(0.0, self._npc, self._max_counts)  # loaded now, not by the first write
         self.info = info
         return info

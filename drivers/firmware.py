@@ -94,15 +94,17 @@ class Firmware:
 
     def advance(self, t: float) -> None:
         """Run the plant up to rig time ``t`` in steps of ``quantum`` with the held force
-        (as :attr:`delay` lets it through), tripping the watchdog at the first step past its
-        deadline."""
-        plant, q, delay = self.plant, self.quantum, self.delay
-        st = plant.state
-        end = t + 1e-6 * q
-        while st.t + q <= end:
-            if self.enabled and not self.latched and st.t > self.last_cmd + self.watchdog:
-                self._trip()
-            plant.step(delay(self.force), q)
+        (as :attr:`delay` lets it through; :meth:`ecp210.sim.plant.Plant.hold`), tripping the
+        watchdog at the first step past its deadline."""
+        plant, delay = self.plant, self.delay
+        while True:
+            armed = self.enabled and not self.latched
+            steps, stopped = plant.hold(self.force, self.quantum, t, delay.ring, delay.n,
+                                        self.last_cmd + self.watchdog if armed else math.inf)
+            delay.n += steps
+            if not stopped:
+                break
+            self._trip()
         if self.enabled and not self.latched and t > self.last_cmd + self.watchdog:
             self._trip()
 

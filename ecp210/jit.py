@@ -40,8 +40,9 @@ from typing import Any
 import numba
 
 MODULES = ("ecp210.jit", "ecp210.sim.wave", "ecp210.sim.moreau", "ecp210.sim.gap",
-           "ecp210.sim.events", "ecp210.sim.exact", "ecp210.sim.sensors", "ecp210.control.kernel",
-           "ecp210.drivers.base", "ecp210.rig.safety", "ecp210.rig.lab.kernel")
+           "ecp210.sim.events", "ecp210.sim.exact", "ecp210.sim.sensors", "ecp210.sim.rig",
+           "ecp210.control.kernel", "ecp210.drivers.base", "ecp210.rig.safety",
+           "ecp210.rig.lab.kernel")
 """The modules that hold kernels (their sources stamp the cache folder)."""
 
 

@@ -10,28 +10,51 @@ is within ``Fc``) and the plant never chatters by itself.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
 from ecp210.control.model import spring_energy
-from ecp210.sim.exact import advance
 from ecp210.sim.params import flows, pack
+from ecp210.sim.rig import V1, V2, X1, X2, T, run
 from ecp210.sim.settings import PlantSettings
 
 _NO_FLOWS = np.zeros((27, 4, 11))
 """The flow table of the substep integrator (which has none)."""
+_NO_DELAY = np.zeros(0)
+"""The ring of no actuation delay."""
 
 
-@dataclass
+class _Component:
+    """One entry of :class:`PlantState`'s vector, as a float attribute."""
+
+    def __init__(self, i: int) -> None:
+        self.i = i
+
+    def __get__(self, state: PlantState, owner: type | None = None) -> float:
+        return float(state.vector[self.i])
+
+    def __set__(self, state: PlantState, value: float) -> None:
+        state.vector[self.i] = value
+
+
 class PlantState:
-    """Positions (m), velocities (m/s) and time (s) of both carts."""
+    """Positions (m), velocities (m/s) and time (s) of both carts: views of the state vector
+    :attr:`vector` (layout :data:`ecp210.sim.rig.T` ... :data:`~ecp210.sim.rig.V2`)."""
 
-    t: float = 0.0
-    x1: float = 0.0
-    v1: float = 0.0
-    x2: float = 0.0
-    v2: float = 0.0
+    __slots__ = ("vector",)
+    t = _Component(T)
+    x1 = _Component(X1)
+    v1 = _Component(V1)
+    x2 = _Component(X2)
+    v2 = _Component(V2)
+
+    def __init__(self, t: float = 0.0, x1: float = 0.0, v1: float = 0.0, x2: float = 0.0,
+                 v2: float = 0.0) -> None:
+        self.vector = np.array([t, x1, v1, x2, v2])
+
+    def __repr__(self) -> str:
+        return (f"PlantState(t={self.t!r}, x1={self.x1!r}, v1={self.v1!r}, x2={self.x2!r}, "
+                f"v2={self.v2!r})")
 
 
 def check_step(u: float, dt: float) -> None:
@@ -70,8 +93,8 @@ class Plant:
         if fl is None:
             exact = self.settings.integrator == "exact"
             fl = self._flows[dt] = flows(self.params, dt) if exact else _NO_FLOWS
-            st = self.state  # and the kernel loaded (or compiled) now, not at the first step
-            advance(st.x1, st.v1, st.x2, st.v2, st.t, 0.0, dt, self.params, fl)
+            # and the kernel loaded (or compiled) now, not at the first step
+            run(self.state.vector.copy(), _NO_DELAY, 0, self.params, fl, 0.0, dt, 0.0, -1.0)
         return fl
 
     def step(self, u: float, dt: float) -> None:
@@ -81,11 +104,22 @@ class Plant:
         fl = self._flows.get(dt)
         if fl is None:
             fl = self.prepare(dt)
-        st = self.state
-        st.x1, st.v1, st.x2, st.v2, closed = advance(st.x1, st.v1, st.x2, st.v2, st.t, u, dt,
-                                                     self.params, fl)
+        v = self.state.vector
+        self.closed += run(v, _NO_DELAY, 0, self.params, fl, u, dt, v[T] + dt, math.inf)[1]
+
+    def hold(self, force: float, q: float, end: float, ring: np.ndarray, n: int,
+             deadline: float = math.inf) -> tuple[int, bool]:
+        """Advance in steps of ``q`` (s) up to time ``end`` with ``force`` (N) held through the
+        actuation delay ``ring`` (``n`` its steps so far), stopping before a step that starts
+        past ``deadline`` (:func:`ecp210.sim.rig.run`). Returns the steps taken and whether
+        it stopped at the deadline."""
+        fl = self._flows.get(q)
+        if fl is None:
+            fl = self.prepare(q)
+        steps, closed, stopped = run(self.state.vector, ring, n, self.params, fl, force, q, end,
+                                     deadline)
         self.closed += closed
-        st.t += dt
+        return steps, stopped
 
     def energy(self) -> float:
         """Kinetic plus spring energy (J)."""

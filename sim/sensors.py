@@ -25,7 +25,7 @@ class Encoder:
         self.counts_per_m2 = settings.counts_per_m2
         self._noise = settings.noise
         self._rng = random.Random(settings.seed)
-        nearest(0.0)  # the kernel loaded now, not by the first sample
+        sense(0.0, 0.0, 1.0, 1.0, 0.0, 0.0)  # the kernel loaded now, not by the first sample
 
     def reset(self) -> None:
         """Restart the noise sequence from the seed."""
@@ -33,14 +33,17 @@ class Encoder:
 
     def counts(self, x1: float, x2: float) -> tuple[int, int]:
         """Encoder counts of positions ``x1``, ``x2`` (m)."""
+        n1 = n2 = 0.0
         if self._noise > 0.0:
             g = self._rng.gauss
-            x1 += g(0.0, self._noise)
-            x2 += g(0.0, self._noise)
-        c1, c2 = x1 * self.counts_per_m1, x2 * self.counts_per_m2
-        if not (math.isfinite(c1) and math.isfinite(c2)):
-            raise ValueError(f"encoder: position x1 = {x1!r} or x2 = {x2!r} m is not finite")
-        return int(nearest(c1)), int(nearest(c2))
+            n1 = g(0.0, self._noise)
+            n2 = g(0.0, self._noise)
+        if not (math.isfinite((x1 + n1) * self.counts_per_m1)
+                and math.isfinite((x2 + n2) * self.counts_per_m2)):
+            raise ValueError(f"encoder: position x1 = {x1 + n1!r} or x2 = {x2 + n2!r} m is "
+                             "not finite")
+        c1, c2 = sense(x1, x2, self.counts_per_m1, self.counts_per_m2, n1, n2)
+        return int(c1), int(c2)
 
 
 @kernel
@@ -48,6 +51,14 @@ def nearest(c: float) -> float:
     """``c`` rounded to the nearest integer, ties away from zero (a finite ``c``)."""
     n = math.floor(abs(c) + 0.5)
     return n if c >= 0.0 else -n
+
+
+@kernel
+def sense(x1: float, x2: float, cpm1: float, cpm2: float, n1: float, n2: float
+          ) -> tuple[float, float]:
+    """Encoder counts of positions ``x1``, ``x2`` (m) read with the noise ``n1``, ``n2`` (m),
+    rounded to the nearest count (ties away from zero); finite positions."""
+    return nearest((x1 + n1) * cpm1), nearest((x2 + n2) * cpm2)
 
 
 @kernel
@@ -72,11 +83,14 @@ class Actuator:
 
     def __init__(self, settings: ActuatorSettings) -> None:
         self.settings = settings
-        self._limit = settings.force_limit
-        self._q = settings.newtons_per_count
-        self._max_counts = (math.floor(settings.force_limit / self._q * (1.0 + 1e-12))
-                            if self._q > 0.0 else 0)
-        actuate(0.0, self._limit, self._q, float(self._max_counts))  # loaded now
+        self.limit = settings.force_limit
+        """Saturation of the force (N)."""
+        self.quantum = settings.newtons_per_count
+        """The DAC's step (N; 0: none)."""
+        self.max_counts = (math.floor(settings.force_limit / self.quantum * (1.0 + 1e-12))
+                           if self.quantum > 0.0 else 0)
+        """The largest DAC level within the limit (counts)."""
+        actuate(0.0, self.limit, self.quantum, float(self.max_counts))  # loaded now
 
     def force(self, u: Any) -> float:
         """Force (N) actually applied for the command ``u`` (N)."""
@@ -85,7 +99,7 @@ class Actuator:
                 return 0.0
         except TypeError:
             return 0.0
-        return actuate(float(u), self._limit, self._q, float(self._max_counts))
+        return actuate(float(u), self.limit, self.quantum, float(self.max_counts))
 
 
 @kernel
@@ -110,7 +124,9 @@ class Delay:
     def __init__(self, delay: float, quantum: float) -> None:
         self.steps = int(nearest(delay / quantum))
         self.ring = np.zeros(self.steps)
+        """The forces of the last :attr:`steps` steps."""
         self.n = 0
+        """Plant steps so far (where the ring stands)."""
         delayed(np.zeros(1), 0, 0.0)  # the kernel loaded now, not by the first step
 
     def __call__(self, f: float) -> float:

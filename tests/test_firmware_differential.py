@@ -11,6 +11,7 @@ on a watchdog deadline (the model compares float seconds, the box integer µs).
 from __future__ import annotations
 
 import binascii
+import math
 import random
 from dataclasses import dataclass, field
 
@@ -78,6 +79,17 @@ class StandInPlant:
 
     def step(self, u: float, dt: float) -> None:
         self.state.t += dt
+
+    def hold(self, force: float, q: float, end: float, ring: object, n: int,
+             deadline: float = math.inf) -> tuple[int, bool]:
+        """Time alone runs, in steps of ``q`` (as :meth:`ecp210.sim.plant.Plant.hold`)."""
+        steps = 0
+        while self.state.t + q <= end + 1e-6 * q:
+            if self.state.t > deadline:
+                return steps, True
+            self.step(force, q)
+            steps += 1
+        return steps, False
 
 
 def odd_watchdog(rng: random.Random) -> int:

@@ -30,7 +30,7 @@ def test_reaching_law_near_the_surface_is_the_formula_bit_for_bit(alpha: float, 
 
 def test_actuator_clamp_is_min_max_of_the_dac_levels() -> None:
     act = Actuator(ActuatorSettings(force_limit=5.0, newtons_per_count=5.0 / 2047))
-    q, top, lim = act._q, act._max_counts, act._limit
+    q, top, lim = act.quantum, act.max_counts, act.limit
     assert q > 0.0
     rng = np.random.default_rng(1)
     for u in np.concatenate([rng.normal(0.0, lim, 5000), [lim, -lim, lim * 2, -lim * 2, 0.0,

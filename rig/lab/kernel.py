@@ -1,15 +1,15 @@
 """The sweep's compiled loop: N scenarios × T ticks of the single run's lockstep tick.
 
 Each tick of each scenario is what ``ecp210 run --lockstep`` does on ``sim://``, by the same
-kernels: the encoder counts of the plant's positions (:func:`ecp210.sim.sensors.nearest`,
-with the noise the scenario's seeded generator draws), the controller
+kernels: the host's measured positions (the encoder counts times the driver's scales,
+:func:`ecp210.drivers.base.host_scales`), the controller
 (:func:`ecp210.control.kernel.controller_step`), the safety filter
 (:func:`ecp210.rig.safety.check`; a fault ends the scenario at that tick, 0 N), the DAC command
-(:func:`ecp210.drivers.base.dac_counts`), the actuator
-(:func:`ecp210.sim.sensors.actuate`), the actuation delay of ``[plant] delay``
-(:func:`ecp210.sim.sensors.delayed`, a ring of its ticks per scenario) and one plant period
-(:func:`ecp210.sim.exact.advance`). Scenarios run in parallel (``prange``), in chunks between
-which the progress callback is told how many scenario-ticks are done.
+(:func:`ecp210.drivers.base.dac_counts`), and the SIL rig's tick
+(:func:`ecp210.sim.rig.tick`: actuator, the actuation delay of ``[plant] delay``, one plant
+period, the encoders' counts with the noise the scenario's seeded generator draws), the very
+function whose steps the ``sim://`` firmware runs. Scenarios run in parallel (``prange``), in
+chunks between which the progress callback is told how many scenario-ticks are done.
 
 The controllers written as kernels are :data:`KERNEL_TYPES`; the others (state feedback,
 ``python:`` classes) have only their Python step and go through the per-run path, as does a
@@ -31,15 +31,15 @@ from typing import Any
 import numpy as np
 
 from ecp210.control import kernel as ck
-from ecp210.drivers.base import dac_counts
+from ecp210.drivers.base import dac_counts, host_scales
 from ecp210.errors import ConfigError
 from ecp210.jit import kernel, parallel_kernel, prange
 from ecp210.rig.config import Config
 from ecp210.rig.lab.metrics import run_metrics
 from ecp210.rig.safety import check
-from ecp210.sim.exact import advance
+from ecp210.sim import rig
 from ecp210.sim.params import pack
-from ecp210.sim.sensors import actuate, delayed, nearest
+from ecp210.sim.sensors import sense
 from ecp210.sim.settings import PlantSettings
 
 KERNEL_TYPES = ("smc-hinf", "hinf", "smc", "pi", "pd1", "pid1", "pd2")
@@ -50,13 +50,11 @@ METRICS = ("settle_time", "steady_error", "overshoot", "u_rms", "u_max", "chatte
 CHUNK = 16
 """Scenarios per compiled call (the progress callback runs between calls)."""
 
-(CPM1, CPM2, M1_INV, M2_INV, NPC, COUNTS, ACT_LIMIT, ACT_Q, ACT_TOP, X1_0, V1_0, X2_0, V2_0,
- NOISY, DELAY) = range(15)
-"""Per-scenario sensor, command and start vector: the encoders' counts per metre, the
-driver's metres per count, newtons per DAC count and largest count, the actuator's limit,
-quantum and largest level, the initial state, whether encoder noise is drawn, the actuation
-delay in plant steps (ticks)."""
-IO_SIZE = 15
+(M1_INV, M2_INV, NPC, COUNTS, NOISY, DELAY) = range(6)
+"""Per-scenario host scales and options: the driver's metres per count, newtons per DAC count
+and largest count, whether encoder noise is drawn, the actuation delay in plant steps
+(ticks)."""
+IO_SIZE = 6
 
 
 def refusal(cfg: Config) -> str:
@@ -75,21 +73,21 @@ def compiled(cfg: Config) -> bool:
     return not refusal(cfg)
 
 
-def _io(cfg: Config, plant: PlantSettings) -> tuple[np.ndarray, np.ndarray]:
-    """The sensor/command vector of a scenario, read off its opened ``sim://`` driver (the
-    very scales a single run uses), and its plant's flow table for the period."""
+def _io(cfg: Config, plant: PlantSettings) -> tuple[np.ndarray, ...]:
+    """A scenario read off its opened ``sim://`` driver (the very scales a single run uses):
+    the host's scales and options (:data:`IO_SIZE`), the rig's
+    (:func:`ecp210.sim.rig.rig_vector`), the plant's start state and flow table of the
+    period."""
     from ecp210.drivers import open_driver
 
     drv = open_driver("sim://", settings=cfg.driver, period=cfg.loop.period, plant=plant,
                       lockstep=True)
-    drv.open()
+    info = drv.open()
     try:
         fw = drv.firmware  # type: ignore[attr-defined]
-        act, enc = fw.actuator, fw.encoder
-        return np.array([enc.counts_per_m1, enc.counts_per_m2, drv._m1, drv._m2, drv._npc,
-                         drv._max_counts, act._limit, act._q, act._max_counts, plant.x1_0,
-                         plant.v1_0, plant.x2_0, plant.v2_0, plant.encoder.noise > 0.0,
-                         fw.delay.steps]), fw.plant.prepare(cfg.loop.period)
+        return (np.array([*host_scales(info), plant.encoder.noise > 0.0, fw.delay.steps]),
+                rig.rig_vector(fw.encoder, fw.actuator, fw.newtons_per_count),
+                fw.plant.state.vector.copy(), fw.plant.prepare(cfg.loop.period))
     finally:
         drv.close()
 
@@ -103,26 +101,25 @@ def _noise(plant: PlantSettings, n_ticks: int) -> np.ndarray:
 
 
 @kernel
-def _scenario(p: np.ndarray, fl: np.ndarray, io: np.ndarray, st: np.ndarray, prm: np.ndarray,
-              lim: np.ndarray, noise: np.ndarray, period: float, x1r: np.ndarray,
-              x2r: np.ndarray, ur: np.ndarray) -> tuple[int, int]:
-    """One scenario, tick by tick as the lockstep single run; records the measured positions
-    and the force written. Returns ``(ticks run, fault code)``."""
-    x1, v1, x2, v2 = io[X1_0], io[V1_0], io[X2_0], io[V2_0]
+def _scenario(p: np.ndarray, fl: np.ndarray, io: np.ndarray, r: np.ndarray, s: np.ndarray,
+              st: np.ndarray, prm: np.ndarray, lim: np.ndarray, noise: np.ndarray,
+              period: float, x1r: np.ndarray, x2r: np.ndarray, ur: np.ndarray
+              ) -> tuple[int, int]:
+    """One scenario, tick by tick as the lockstep single run, from the plant state ``s`` (the
+    rig's scales ``r``); records the measured positions and the force written. Returns
+    ``(ticks run, fault code)``."""
     ring = np.zeros(int(io[DELAY]))
     steps = 0
-    plant_t = 0.0
     rig_t = 0.0
     sig = np.zeros(ck.SIGNALS)
     n = len(x1r)
+    noisy = io[NOISY] > 0.0
+    c1, c2 = sense(s[rig.X1], s[rig.X2], r[rig.CPM1], r[rig.CPM2],
+                   noise[0, 0] if noisy else 0.0, noise[0, 1] if noisy else 0.0)
     for k in range(n):
         t = k * period
-        y1, y2 = x1, x2
-        if io[NOISY]:
-            y1 += noise[k, 0]
-            y2 += noise[k, 1]
-        m1 = nearest(y1 * io[CPM1]) * io[M1_INV]
-        m2 = nearest(y2 * io[CPM2]) * io[M2_INV]
+        m1 = c1 * io[M1_INV]
+        m2 = c2 * io[M2_INV]
         if k == 0:
             ck.controller_reset(st, prm, m1, m2)
         u_cmd = ck.controller_step(st, prm, t, m1, m2, rig_t, sig)
@@ -131,27 +128,24 @@ def _scenario(p: np.ndarray, fl: np.ndarray, io: np.ndarray, st: np.ndarray, prm
         x1r[k], x2r[k], ur[k] = m1, m2, u
         if code:
             return k + 1, code
-        npc = io[NPC]
-        force = actuate(dac_counts(u, npc, io[COUNTS]) * npc, io[ACT_LIMIT], io[ACT_Q],
-                        io[ACT_TOP])
         rig_t += period
-        end = rig_t + 1e-6 * period
-        while plant_t + period <= end:
-            felt = delayed(ring, steps, force)
-            x1, v1, x2, v2, _ = advance(x1, v1, x2, v2, plant_t, felt, period, p, fl)
-            plant_t += period
-            steps += 1
+        j = k + 1 if noisy and k + 1 < n else 0
+        c1, c2, taken = rig.tick(s, ring, steps, r, p, fl, dac_counts(u, io[NPC], io[COUNTS]),
+                                 period, rig_t, noise[j, 0] if noisy else 0.0,
+                                 noise[j, 1] if noisy else 0.0)
+        steps += taken
     return n, 0
 
 
 @parallel_kernel
-def _run(P: np.ndarray, FL: np.ndarray, IO: np.ndarray, ST: np.ndarray, PRM: np.ndarray,
-         lim: np.ndarray, noise: np.ndarray, period: float, X1: np.ndarray, X2: np.ndarray,
-         U: np.ndarray, ends: np.ndarray, codes: np.ndarray) -> None:
+def _run(P: np.ndarray, FL: np.ndarray, IO: np.ndarray, R: np.ndarray, S: np.ndarray,
+         ST: np.ndarray, PRM: np.ndarray, lim: np.ndarray, noise: np.ndarray, period: float,
+         X1: np.ndarray, X2: np.ndarray, U: np.ndarray, ends: np.ndarray, codes: np.ndarray
+         ) -> None:
     """:func:`_scenario` of every row, in parallel (rows: scenarios)."""
     for i in prange(P.shape[0]):
-        ends[i], codes[i] = _scenario(P[i], FL[i], IO[i], ST[i], PRM[i], lim, noise[i], period,
-                                      X1[i], X2[i], U[i])
+        ends[i], codes[i] = _scenario(P[i], FL[i], IO[i], R[i], S[i], ST[i], PRM[i], lim,
+                                      noise[i], period, X1[i], X2[i], U[i])
 
 
 class _Setup:
@@ -199,15 +193,14 @@ class _Setup:
         PRM = (np.tile(self.prm, (m, 1)) if x2d is None
                else np.stack([self.params(float(x)) for x in x2d]))
         P = np.stack([pack(p) for p in plants])
-        io = [_io(self.cfg, p) for p in plants]
-        IO = np.stack([v for v, _ in io])
-        FL = np.stack([f for _, f in io])
+        IO, R, S, FL = (np.stack(rows) for rows in zip(*(_io(self.cfg, p) for p in plants),
+                                                        strict=True))
         noise = (np.stack([_noise(p, n_ticks) for p in plants]) if (IO[:, NOISY] > 0.0).any()
                  else np.zeros((m, 1, 2)))
         X1, X2, U = (np.zeros((m, n_ticks)) for _ in range(3))
         ends, codes = np.zeros(m, np.int64), np.zeros(m, np.int64)
-        _run(P, FL, IO, np.zeros((m, ck.STATE)), PRM, self.lim, noise, period, X1, X2, U,
-             ends, codes)
+        _run(P, FL, IO, R, S, np.zeros((m, ck.STATE)), PRM, self.lim, noise, period, X1, X2,
+             U, ends, codes)
         return X1, X2, U, ends, codes
 
 
