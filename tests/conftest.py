@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Generator, Iterator
+from pathlib import Path
 from typing import Any, TypeVar
 
 import pytest
@@ -16,6 +20,87 @@ settings.register_profile("ecp210", deadline=None)
 settings.load_profile("ecp210")
 """No per-example deadline: the first call of a compiled kernel loads (or, after a change of
 its source, compiles) it, which takes seconds once; timing is never a test's verdict here."""
+
+
+def pytest_xdist_auto_num_workers(config: pytest.Config) -> int | None:
+    """``-n auto`` (pyproject's addopts): one worker per CPU for the suite or a folder; a run
+    of named test files or tests stays in this process (its workers would each import what
+    the whole run imports, for a few tests)."""
+    if any(Path(arg.split("::")[0]).is_file() for arg in config.args):
+        return 0
+    return None
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    """Before the workers start (``-n``, pyproject's addopts): compile every kernel once into
+    numba's cache (``python -m ecp210.rig.lab.warm``) if this version's kernels are not all
+    there, so that the workers load them rather than each compiling them (half a minute of CPU
+    each on a fresh clone)."""
+    config = session.config
+    if hasattr(config, "workerinput") or not config.getoption("numprocesses", None):
+        return
+    from ecp210.jit import COMPILED, WARM, marker
+
+    if COMPILED and not marker().exists():
+        subprocess.run([sys.executable, "-m", WARM], check=True, stdout=subprocess.DEVNULL)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Tests marked ``realtime`` (they run on the wall clock) form one xdist group: they run
+    one after another on one worker, never beside each other (the other workers' tests still
+    keep a core busy, which every test outside ``slow`` must bear)."""
+    for item in items:
+        if item.get_closest_marker("realtime"):
+            item.add_marker(pytest.mark.xdist_group("realtime"))
+
+
+STALL_PROBE = 0.02
+"""The sleep (s) of :func:`stall_probe`'s thread; what it overshoots by is a stall."""
+
+
+@pytest.fixture(autouse=True)
+def stall_probe(request: pytest.FixtureRequest) -> Iterator[None]:
+    """During a ``slow`` test (one that needs a quiet machine), a thread measures the longest
+    time this process went unscheduled (how far a 20 ms sleep overshoots); a failure's report
+    says it and the load average (:func:`pytest_runtest_makereport`)."""
+    if request.node.get_closest_marker("slow") is None:
+        yield
+        return
+    worst = [0.0]
+    done = threading.Event()
+
+    def probe() -> None:
+        while not done.is_set():
+            t = time.monotonic()
+            time.sleep(STALL_PROBE)
+            worst[0] = max(worst[0], time.monotonic() - t - STALL_PROBE)
+
+    th = threading.Thread(target=probe, daemon=True)
+    th.start()
+    request.node.stash[_STALL] = worst
+    yield
+    done.set()
+    th.join(1.0)
+
+
+_STALL = pytest.StashKey[list[float]]()
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]
+                              ) -> Generator[None, Any, None]:
+    """A failed ``slow`` test's report says whether the machine stalled meanwhile."""
+    outcome = yield
+    report = outcome.get_result()
+    worst = item.stash.get(_STALL, None)
+    if worst is None or not report.failed:
+        return
+    load = " / ".join(f"{x:.1f}" for x in os.getloadavg())
+    verdict = ("the machine stalled: rerun it on a quiet one before suspecting the code"
+               if worst[0] > 0.05 else "no stall over 50 ms: the machine is not the likely cause")
+    report.sections.append(("machine", f"longest stall of this process during the test "
+                            f"{worst[0] * 1e3:.0f} ms, load average {load} "
+                            f"({os.cpu_count()} CPUs): {verdict}"))
 
 
 @pytest.fixture

@@ -21,6 +21,8 @@ from ecp210.drivers.canmsg import CanCodec
 from ecp210.errors import ConfigError, DriverConfigError, DriverInitializationError
 from ecp210.sim.settings import PlantSettings
 
+pytestmark = pytest.mark.realtime
+
 DBC = Path(ecp210.drivers.__file__).with_name("ecp210.dbc")
 CANOPEN_UNUSED = range(0x101, 0x180)
 """CiA 301's reserved COB-IDs 0x101-0x180 (no predefined object, no configurable PDO/SDO)."""

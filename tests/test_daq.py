@@ -33,6 +33,8 @@ from ecp210.rig.config import dump_config, load_config
 from ecp210.rig.session import controller_for
 from ecp210.sim.settings import EncoderSettings, PlantSettings
 
+pytestmark = pytest.mark.realtime
+
 FAKES = Path(__file__).resolve().parent / "fakes"
 SDK_MODULES = ("quanser", "nidaqmx", "daq_bench")
 OPTS = "watchdog=1"

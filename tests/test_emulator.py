@@ -26,6 +26,8 @@ from ecp210.rig.config import load_config
 from ecp210.rig.session import controller_for
 from ecp210.sim.settings import PlantSettings
 
+pytestmark = pytest.mark.realtime
+
 OPTS = "?watchdog=1&timeout=0.02&max_errors=20"
 """Tests that are not about the watchdog: 1 s, so no VM stall trips it."""
 WD_OPTS = "?watchdog=0.2&timeout=0.02&max_errors=20"

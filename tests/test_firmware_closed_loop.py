@@ -13,6 +13,8 @@ from wire_run import run_through
 
 from ecp210 import load_config
 
+pytestmark = pytest.mark.realtime
+
 
 @pytest.mark.slow
 def test_the_paper_loop_reaches_the_setpoint_through_the_c_firmware_as_through_python(

@@ -19,6 +19,8 @@ from ecp210.drivers.cbox import WIRE_CAN, WIRE_SERIAL, CBox
 from ecp210.drivers.cfirmware import CCanEmulator
 from ecp210.sim.settings import PlantSettings
 
+pytestmark = pytest.mark.realtime
+
 DB = cantools.database.load_file(str(Path(ecp210.drivers.__file__).with_name("ecp210.dbc")),
                                  strict=True)
 HEARTBEAT = DB.get_message_by_name("HEARTBEAT")

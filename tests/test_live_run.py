@@ -24,6 +24,8 @@ from ecp210.errors import ChangeRejected, ControlError
 from ecp210.rig.cli.main import main
 from ecp210.rig.config import dump_config
 
+pytestmark = pytest.mark.realtime
+
 BAND = 0.5e-3
 """The settling band of docs/report.md (m)."""
 

@@ -50,6 +50,8 @@ from ecp210.drivers.protocol import (
 )
 from ecp210.errors import ProtocolError
 
+pytestmark = pytest.mark.realtime
+
 WATCHDOG_US = 100_000
 """Requested watchdog period (100 ms: a stalled test VM must not trip it by accident)."""
 PATIENCE = 2.0

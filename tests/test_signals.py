@@ -17,6 +17,8 @@ import pytest
 import ecp210
 from ecp210.rig.config import dump_config, load_config
 
+pytestmark = pytest.mark.realtime
+
 RUNS = int(os.environ.get("ECP210_SIGNAL_RUNS", "6"))
 """Runs per clock (the campaign of docs/reliability.md sets 50: 100 runs)."""
 

@@ -25,6 +25,8 @@ from ecp210.rig.config import load_config
 from ecp210.rig.session import build as build_session
 from ecp210.sim.settings import PlantSettings
 
+pytestmark = pytest.mark.realtime
+
 PERIOD = 1e-3
 MS = 1_000_000  # ns
 

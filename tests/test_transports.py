@@ -23,6 +23,8 @@ from ecp210.rig.config import dump_config, load_config
 from ecp210.rig.telemetry.reader import read_log
 from ecp210.sim.settings import PlantSettings
 
+pytestmark = pytest.mark.realtime
+
 OPTS = "?watchdog=1&timeout=0.02&max_errors=20"
 CLI = [sys.executable, "-m", "ecp210.rig.cli.main"]
 
