@@ -21,6 +21,9 @@ distributed = pytest.importorskip("distributed")
 
 from ecp210.rig.lab.cluster import DaskBlocks, connect, parse_cluster  # noqa: E402
 
+pytestmark = pytest.mark.xdist_group("test_cluster")
+"""The module's fixtures are built once: its tests run on one worker (pytest-xdist)."""
+
 GRID = Grid(k=(105.0, 200.0, 290.0, 375.0), fc=(0.5, 2.0), w1=(0.0,), m2=(1.0,))
 
 

@@ -54,6 +54,7 @@ def test_an_existing_log_is_kept_unless_forced(tmp_path: Path) -> None:
     assert forced.returncode == 0 and len(ecp210.read_log(out)) == 200
 
 
+@pytest.mark.realtime
 def test_a_log_being_written_is_locked_against_a_second_run(tmp_path: Path) -> None:
     out = tmp_path / "run.mcap"
     patient = tmp_path / "patient.toml"  # no VM stall may end the first run before the second
@@ -81,6 +82,7 @@ def _small_disk() -> None:
     resource.setrlimit(resource.RLIMIT_FSIZE, (200_000, 200_000))
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("clock", ["lockstep", "realtime"])
 def test_a_log_that_fails_mid_run_is_a_failed_run_and_says_so(tmp_path: Path,
                                                               clock: str) -> None:

@@ -28,6 +28,9 @@ from ecp210.rig.telemetry.proto import (
 )
 from ecp210.rig.telemetry.reader import read_log
 
+pytestmark = pytest.mark.xdist_group("test_mcap_native")
+"""The module's fixtures are built once: its tests run on one worker (pytest-xdist)."""
+
 FIELDS = (*TICK_BASE_FIELDS, "x1d", "x2d", "u_lam")
 EPOCH = 1_700_000_000_000_000_000
 

@@ -17,6 +17,9 @@ from ecp210.rig.lab.experiment import run_sil
 from ecp210.rig.lab.report import load_run, markdown_table, run_label
 from ecp210.rig.telemetry.reader import read_log
 
+pytestmark = pytest.mark.xdist_group("test_report")
+"""The module's fixtures are built once: its tests run on one worker (pytest-xdist)."""
+
 PNG = b"\x89PNG\r\n\x1a\n"
 
 

@@ -113,6 +113,7 @@ SCRIPT = textwrap.dedent("""
 """)
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 @pytest.mark.parametrize(("signum", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_realtime_run_stopped_by_a_signal(tmp_path: Path, signum: int, code: int) -> None:

@@ -82,6 +82,7 @@ def test_a_delay_out_of_range_is_refused_in_one_line(tmp_path: Path) -> None:
     assert "delay = 0.004" in shown.split("[plant.w1]")[0]
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_a_real_time_run_feels_the_delay_too() -> None:
     """sim://?lockstep=0 with 10 ms: the delay counts the firmware's 0.1 ms plant steps; the

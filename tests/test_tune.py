@@ -27,6 +27,9 @@ from ecp210.rig.lab.knobs import KNOBS, candidate, knob_values
 from ecp210.rig.lab.objective import Objective
 from ecp210.rig.lab.tune import Setup, base_config, load_state
 
+pytestmark = pytest.mark.xdist_group("test_tune")
+"""The module's fixtures are built once: its tests run on one worker (pytest-xdist)."""
+
 ROBUST = Path(__file__).parents[1] / "configs" / "robust.toml"
 
 
