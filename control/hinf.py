@@ -13,7 +13,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import scipy.linalg
 
 from ecp210.control.checks import require
 from ecp210.control.model import Mechanics
@@ -92,13 +91,15 @@ def relative_residual(P: np.ndarray, plant: Plant39, *, gamma: float, eps: float
 
 def solve_riccati(plant: Plant39, *, gamma: float, eps: float) -> np.ndarray:
     """The stabilising solution of (41) (scipy, indefinite R); DesignError when none exists."""
+    from scipy.linalg import solve_continuous_are  # loaded by a synthesis, not by every import
+
     require("gamma", gamma, positive(), "Riccati equation (41)")
     require("eps", eps, nonneg(), "Riccati equation (41)")
     B = np.hstack([plant.B2, plant.B1])
     R = np.diag([1.0] * plant.B2.shape[1] + [-gamma**2] * plant.B1.shape[1])
     Q = plant.C1.T @ plant.C1 + eps * np.eye(4)
     try:
-        P = scipy.linalg.solve_continuous_are(plant.A, B, Q, R)
+        P = solve_continuous_are(plant.A, B, Q, R)
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise DesignError(f"Riccati equation (41): no stabilising solution for gamma = {gamma!r}"
                           f" ({exc})") from None

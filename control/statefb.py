@@ -30,8 +30,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
-import scipy.signal
 
 from ecp210.control.checks import require
 from ecp210.control.model import Mechanics
@@ -58,8 +56,10 @@ def engaged_model(model: Mechanics) -> tuple[np.ndarray, np.ndarray]:
 def discretise(model: Mechanics, period: float) -> tuple[np.ndarray, np.ndarray]:
     """Zero-order-hold ``(Ad, Bd)`` of :func:`engaged_model` at ``period`` s."""
     require("period", period, positive(), "state-feedback design")
+    from scipy.signal import cont2discrete  # scipy.signal (and scipy.stats): loaded by a design
+
     A, B = engaged_model(model)
-    Ad, Bd, *_ = scipy.signal.cont2discrete((A, B, C_POS, np.zeros((2, 1))), period, "zoh")
+    Ad, Bd, *_ = cont2discrete((A, B, C_POS, np.zeros((2, 1))), period, "zoh")
     return np.asarray(Ad), np.asarray(Bd)
 
 
@@ -80,9 +80,11 @@ def _check_poles(what: str, poles: np.ndarray) -> None:
 
 def place_gain(Ad: np.ndarray, Bd: np.ndarray, poles: np.ndarray, period: float) -> np.ndarray:
     """The K placing eig(Ad − Bd K) at exp(p T) for the continuous poles ``p`` (rad/s)."""
+    from scipy.signal import place_poles
+
     _check_poles("[controller] place_poles:", poles)
     try:
-        res = scipy.signal.place_poles(Ad, Bd, np.exp(poles * period))
+        res = place_poles(Ad, Bd, np.exp(poles * period))
     except ValueError as exc:
         raise DesignError(f"[controller] place_poles = {poles.tolist()}: {exc}") from None
     return np.asarray(res.gain_matrix)
@@ -90,8 +92,10 @@ def place_gain(Ad: np.ndarray, Bd: np.ndarray, poles: np.ndarray, period: float)
 
 def lqr_gain(Ad: np.ndarray, Bd: np.ndarray, q: np.ndarray, r: float) -> np.ndarray:
     """The discrete LQR gain minimising Σ eᵀ diag(q) e + r u² (``solve_discrete_are``)."""
+    from scipy.linalg import solve_discrete_are
+
     try:
-        X = scipy.linalg.solve_discrete_are(Ad, Bd, np.diag(q), np.array([[r]]))
+        X = solve_discrete_are(Ad, Bd, np.diag(q), np.array([[r]]))
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise DesignError(f"[controller] lqr_q = {q.tolist()}, lqr_r = {r!r}: no stabilising "
                           f"solution ({exc})") from None
@@ -106,9 +110,11 @@ def lqr_gain(Ad: np.ndarray, Bd: np.ndarray, q: np.ndarray, r: float) -> np.ndar
 
 def observer_gain(Ad: np.ndarray, poles: np.ndarray, period: float) -> np.ndarray:
     """The 4x2 current-estimator L placing eig(Ad − L C Ad) at exp(p T) (Luenberger)."""
+    from scipy.signal import place_poles
+
     _check_poles("[controller] observer_poles:", poles)
     try:
-        res = scipy.signal.place_poles(Ad.T, (C_POS @ Ad).T, np.exp(poles * period))
+        res = place_poles(Ad.T, (C_POS @ Ad).T, np.exp(poles * period))
     except ValueError as exc:
         raise DesignError(f"[controller] observer_poles = {poles.tolist()}: {exc}") from None
     return np.asarray(res.gain_matrix).T
@@ -118,10 +124,12 @@ def kalman_gain(Ad: np.ndarray, Bd: np.ndarray, force_noise: float, position_noi
                 ) -> np.ndarray:
     """The steady-state 4x2 Kalman gain (current form) for a white force disturbance of
     variance ``force_noise`` (N², entering like u) and position noise ``position_noise`` (m²)."""
+    from scipy.linalg import solve_discrete_are
+
     Qw = force_noise * (Bd @ Bd.T) + 1e-18 * np.eye(4)
     Rv = position_noise * np.eye(2)
     try:
-        P = scipy.linalg.solve_discrete_are(Ad.T, C_POS.T, Qw, Rv)
+        P = solve_discrete_are(Ad.T, C_POS.T, Qw, Rv)
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise DesignError(f"Kalman filter: no stabilising solution ({exc})") from None
     return P @ C_POS.T @ np.linalg.inv(C_POS @ P @ C_POS.T + Rv)
