@@ -39,7 +39,7 @@ class Firmware:
     cause is gone)."""
 
     def __init__(self, plant: PlantSettings, *, watchdog: float = 0.010,
-                 protocol: int = 0, name: str = "ecp210-sil", travel: float = 0.06,
+                 protocol: int = 0, name: str = "ecp210-sil", travel: float = 0.065,
                  quantum: float = 1e-4, calibrated: bool = True,
                  trace: list[tuple[float, int]] | None = None) -> None:
         self.settings = plant

@@ -23,6 +23,8 @@ from ecp210.sim.settings import PlantSettings
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
 from rfc2217_pty import Rfc2217Server  # a tool: pyserial's server in front of the pty
 
+pytestmark = pytest.mark.realtime
+
 OPTS = "?watchdog=1&timeout=0.02&max_errors=20"
 CLI = [sys.executable, "-m", "ecp210.rig.cli.main"]
 
