@@ -60,9 +60,10 @@ def test_the_push_moves_the_settled_cart_about_10_mm_past_the_target(name: str) 
     assert 0.005 < peak < 0.012
 
 
-@pytest.mark.xfail(reason="needs issue 21 item 1", strict=False)
 @pytest.mark.parametrize("name", ["robust", "tuned"])
 def test_push_is_rejected(name: str) -> None:
+    """Pushed 10 mm past the target, cart 2 stops on the side cart 1 cannot move it from:
+    cart 1 goes round the gap (``geometry = "state"``) and brings it back into the band."""
     cfg = experiment_config(PUSH, variant_of(name), 10.0)
     ticks = run_sil(cfg).ticks
     peak, back = after_push(ticks, cfg.plant.w2.t0, cfg.controller.x2d)
