@@ -18,9 +18,10 @@ from typing import Any
 
 import numpy as np
 import pytest
+from live_client import wait_for
 
 import ecp210
-from ecp210.errors import ChangeRejected, ControlError
+from ecp210.errors import ChangeRejected
 from ecp210.rig.cli.main import main
 from ecp210.rig.config import dump_config
 
@@ -36,23 +37,6 @@ def patient(tmp_path: Path, name: str = "robust") -> Path:
     cfg.write_text(dump_config(ecp210.load_config(name).with_overrides(
         driver={"watchdog": 0.5}, loop={"max_missed": 1000}, safety={"stale_ticks": 1000})))
     return cfg
-
-
-def wait_for(address: str, tick: int, timeout: float = 60.0) -> ecp210.rig.remote.client.Client:
-    """A client of the run on ``address`` once its loop has passed ``tick``."""
-    deadline = time.monotonic() + timeout
-    while True:
-        try:
-            rig = ecp210.connect(address, timeout=timeout)  # the socket listens from before
-            break                                            # the setup, answers after it
-        except ControlError:
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.02)
-    while rig.request({"op": "get"})["tick"] < tick:
-        assert time.monotonic() < deadline, "the loop did not reach the tick"
-        time.sleep(0.01)
-    return rig
 
 
 def set_events(log: Any) -> list[dict[str, Any]]:

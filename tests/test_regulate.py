@@ -13,15 +13,14 @@ has arrived (3 s). The pass line is docs/report.md's settling band, ±0.5 mm, re
 from __future__ import annotations
 
 import threading
-import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from live_client import wait_for
 
 import ecp210
-from ecp210.errors import ControlError
 
 BAND = 0.5e-3
 """The settling band of docs/report.md (m)."""
@@ -147,15 +146,7 @@ def test_a_live_set_early_in_a_realtime_run_is_followed(tmp_path: Path) -> None:
     replies: dict[str, Any] = {}
 
     def client() -> None:
-        deadline = time.monotonic() + 60.0
-        while True:
-            try:
-                rig = ecp210.connect(sock, timeout=60.0)
-                break
-            except ControlError:
-                assert time.monotonic() < deadline
-                time.sleep(0.005)
-        with rig:
+        with wait_for(sock) as rig:
             replies["set"] = rig.set({"reference.x2d": 0.01})
 
     cfg = ecp210.load_config("robust").with_overrides(

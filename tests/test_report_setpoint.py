@@ -6,15 +6,14 @@ the signals the law has and a limited force is marked."""
 from __future__ import annotations
 
 import threading
-import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from live_client import wait_for
 
 import ecp210
-from ecp210.errors import ControlError
 from ecp210.rig.cli.main import main as cli
 from ecp210.rig.config import load_config
 from ecp210.rig.lab.experiment import run_sil
@@ -66,17 +65,7 @@ def live_log(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, 
     reply: dict[str, Any] = {}
 
     def client() -> None:
-        deadline = time.monotonic() + 120.0
-        while True:
-            try:
-                rig = ecp210.connect(sock, timeout=60.0)
-                break
-            except ControlError:
-                assert time.monotonic() < deadline
-                time.sleep(0.02)
-        with rig:
-            while rig.request({"op": "get"})["tick"] < LIVE_AFTER:
-                time.sleep(0.01)
+        with wait_for(sock, LIVE_AFTER, timeout=120.0) as rig:
             reply.update(rig.set({"reference.x2d": LIVE_X2D}))
 
     th = threading.Thread(target=client)
