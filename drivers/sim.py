@@ -13,7 +13,7 @@ from typing import ClassVar
 
 from ecp210.drivers import URL_FORMS, parse_option
 from ecp210.drivers.base import DriverBase, RawSample, RigInfo
-from ecp210.drivers.firmware import Firmware
+from ecp210.drivers.box.firmware import Firmware
 from ecp210.drivers.settings import DriverSettings
 from ecp210.errors import DriverConfigError
 from ecp210.sim.settings import PlantSettings

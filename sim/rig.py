@@ -4,7 +4,7 @@ The plant's state is a public vector (:data:`T`, :data:`X1`, :data:`V1`, :data:`
 :data:`V2`: s, m, m/s; :attr:`ecp210.sim.plant.Plant.vector`), the rig's sensor and command
 scales another (:func:`rig_vector`). :func:`run` holds a force through the actuation delay
 while the plant (1)-(5) advances in steps of the rig's quantum (:func:`ecp210.sim.exact.advance`);
-the single run's ``sim://`` firmware runs its plant with it (``ecp210.drivers.firmware``) and
+the single run's ``sim://`` firmware runs its plant with it (``ecp210.drivers.box.firmware``) and
 :func:`tick` -- the DAC's counts as the actuator's force, :func:`run` to the next tick, the
 encoders' counts there -- is the lockstep tick the sweep's compiled loop calls
 (``ecp210.rig.lab.kernel``), so both run the same steps.

@@ -14,9 +14,9 @@ from hypothesis import strategies as st
 
 from ecp210.drivers import open_driver
 from ecp210.drivers.base import DriverBase, Status
-from ecp210.drivers.can_emulator import CanEmulator
+from ecp210.drivers.box.can_emulator import CanEmulator
+from ecp210.drivers.box.emulator import Faults
 from ecp210.drivers.canmsg import CanCodec, database
-from ecp210.drivers.emulator import Faults
 from ecp210.errors import DriverInitializationError, ProtocolError
 from ecp210.rig.config import load_config
 from ecp210.rig.session import controller_for

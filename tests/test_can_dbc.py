@@ -16,7 +16,7 @@ import pytest
 
 import ecp210.drivers
 from ecp210.drivers import open_driver
-from ecp210.drivers.can_emulator import CanEmulator
+from ecp210.drivers.box.can_emulator import CanEmulator
 from ecp210.drivers.canmsg import CanCodec
 from ecp210.errors import ConfigError, DriverConfigError, DriverInitializationError
 from ecp210.sim.settings import PlantSettings

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from ecp210.drivers import open_driver
-from ecp210.drivers.can_emulator import CanEmulator
+from ecp210.drivers.box.can_emulator import CanEmulator
 from ecp210.errors import DriverConfigError
 from ecp210.sim.settings import PlantSettings
 

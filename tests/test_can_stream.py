@@ -22,10 +22,10 @@ from wire_run import run_through
 import ecp210
 from ecp210.drivers import open_driver
 from ecp210.drivers.base import Status
-from ecp210.drivers.can_emulator import CanEmulator
+from ecp210.drivers.box.can_emulator import CanEmulator
+from ecp210.drivers.box.cfirmware import CCanEmulator, CFirmware
+from ecp210.drivers.box.emulator import Faults
 from ecp210.drivers.canmsg import CanCodec
-from ecp210.drivers.cfirmware import CCanEmulator, CFirmware
-from ecp210.drivers.emulator import Faults
 from ecp210.errors import DriverInitializationError
 from ecp210.rig.clock import HardwareClock
 from ecp210.rig.config import load_config

@@ -20,7 +20,7 @@ import pytest
 
 from ecp210.drivers import open_driver
 from ecp210.drivers.base import Status
-from ecp210.drivers.emulator import Faults, SerialEmulator
+from ecp210.drivers.box.emulator import Faults, SerialEmulator
 from ecp210.errors import DriverError, DriverInitializationError, DriverTimeoutError
 from ecp210.rig.config import load_config
 from ecp210.rig.session import controller_for

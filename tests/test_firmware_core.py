@@ -11,8 +11,8 @@ import pytest
 from firmware_build import build
 
 from ecp210.drivers.base import Status
+from ecp210.drivers.box.cbox import WIRE_CAN, WIRE_SERIAL, CBox
 from ecp210.drivers.canmsg import CanCodec, default_base_id
-from ecp210.drivers.cbox import WIRE_CAN, WIRE_SERIAL, CBox
 from ecp210.drivers.protocol import (
     DELIMITER,
     Cmd,
@@ -202,7 +202,7 @@ def test_the_can_link_answers_in_the_dbc_layout() -> None:
 
 def test_the_c_can_link_moves_every_id_to_its_base() -> None:
     """The build's default base is the DBC's; on another base the box answers there only."""
-    out = subprocess.run([sys.executable, "-c", "from ecp210.drivers.cbox import library; "
+    out = subprocess.run([sys.executable, "-c", "from ecp210.drivers.box.cbox import library; "
                           "print(library().can_link_base())"], capture_output=True, text=True,
                          check=True)
     assert int(out.stdout) == default_base_id() == 0x110

@@ -1,5 +1,5 @@
-"""The C core (``firmware/``, host port) against the Python box model (``drivers/firmware.py`` +
-``drivers/emulator.py``): the same seeded random streams of frames, garbage, time steps, cart
+"""The C core (``firmware/``, host port) against the Python box model (``drivers/box/firmware.py`` +
+``drivers/box/emulator.py``): the same seeded random streams of frames, garbage, time steps, cart
 positions and E-stop pulses go into both, and every output byte and the state after every event
 must be equal -- versions 1 and 2 of the serial and the CAN wire, the stream timer's TICKs
 included.
@@ -19,11 +19,11 @@ import pytest
 from cobs import cobs
 from firmware_build import build
 
-from ecp210.drivers.can_emulator import CanEmulator
+from ecp210.drivers.box.can_emulator import CanEmulator
+from ecp210.drivers.box.cfirmware import CCanEmulator, CFirmware, CSerialEmulator
+from ecp210.drivers.box.emulator import SerialEmulator
+from ecp210.drivers.box.firmware import Firmware
 from ecp210.drivers.canmsg import CanCodec, database
-from ecp210.drivers.cfirmware import CCanEmulator, CFirmware, CSerialEmulator
-from ecp210.drivers.emulator import SerialEmulator
-from ecp210.drivers.firmware import Firmware
 from ecp210.drivers.protocol import (
     DELIMITER,
     Cmd,

@@ -14,9 +14,9 @@ import pytest
 from firmware_build import build
 
 import ecp210.drivers
+from ecp210.drivers.box.cbox import WIRE_CAN, WIRE_SERIAL, CBox
+from ecp210.drivers.box.cfirmware import CCanEmulator
 from ecp210.drivers.canmsg import CanCodec
-from ecp210.drivers.cbox import WIRE_CAN, WIRE_SERIAL, CBox
-from ecp210.drivers.cfirmware import CCanEmulator
 from ecp210.sim.settings import PlantSettings
 
 pytestmark = pytest.mark.realtime

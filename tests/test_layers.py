@@ -10,7 +10,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-CORE = {"ecp210.errors", "ecp210.sample", "ecp210.settings", "ecp210.jit", "ecp210"}
+CORE = {"ecp210.errors", "ecp210.sample", "ecp210.settings", "ecp210.jit", "ecp210.textfile",
+        "ecp210"}
 
 ALLOWED = {
     "control": lambda m: m in CORE or m.startswith("ecp210.control"),

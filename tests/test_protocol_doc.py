@@ -13,7 +13,7 @@ from cobs import cobs
 from firmware_build import build
 
 from ecp210.drivers.base import Status
-from ecp210.drivers.cbox import CBox
+from ecp210.drivers.box.cbox import CBox
 from ecp210.drivers.protocol import DELIMITER, FRAMES, Cmd, Deframer, Hello, decode, encode
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "protocol.md"

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from ecp210.drivers import open_driver
-from ecp210.drivers.firmware import Firmware
+from ecp210.drivers.box.firmware import Firmware
 from ecp210.errors import ConfigError
 from ecp210.rig.lab.experiment import EXPERIMENTS, VARIANTS, experiment_config, run_sil
 from ecp210.sim.settings import PlantSettings

@@ -16,8 +16,8 @@ from wire_run import run_through
 
 from ecp210.drivers import open_driver
 from ecp210.drivers.base import RawSample, Status
-from ecp210.drivers.cfirmware import CSerialEmulator
-from ecp210.drivers.emulator import Faults, SerialEmulator
+from ecp210.drivers.box.cfirmware import CSerialEmulator
+from ecp210.drivers.box.emulator import Faults, SerialEmulator
 from ecp210.drivers.protocol import PROTOCOL_VERSION
 from ecp210.errors import ConfigError, DriverConfigError, DriverInitializationError
 from ecp210.rig.clock import HardwareClock, RealTimeClock

@@ -18,9 +18,9 @@ import can
 import ecp210
 from ecp210.drivers import open_driver
 from ecp210.drivers.base import Status
-from ecp210.drivers.can_emulator import CanEmulator
+from ecp210.drivers.box.can_emulator import CanEmulator
+from ecp210.drivers.box.emulator import Faults
 from ecp210.drivers.canmsg import CanCodec
-from ecp210.drivers.emulator import Faults
 from ecp210.rig.config import load_config
 from ecp210.sim.settings import PlantSettings
 

@@ -14,7 +14,7 @@ from typing import Any
 import pytest
 
 from ecp210.drivers import open_driver
-from ecp210.drivers.emulator import SerialEmulator
+from ecp210.drivers.box.emulator import SerialEmulator
 from ecp210.errors import DriverConfigError, DriverInitializationError
 from ecp210.rig.config import dump_config, load_config
 from ecp210.rig.telemetry.reader import read_log

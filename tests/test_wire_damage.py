@@ -25,10 +25,10 @@ from hypothesis import strategies as st
 from test_protocol import FRAME_OF, body_of, damaged, oracle, received
 
 from ecp210.drivers.base import RigInfo, Status
+from ecp210.drivers.box.can_emulator import CanEmulator
+from ecp210.drivers.box.emulator import SerialEmulator
 from ecp210.drivers.can import CanDriver
-from ecp210.drivers.can_emulator import CanEmulator
 from ecp210.drivers.canmsg import CanCodec
-from ecp210.drivers.emulator import SerialEmulator
 from ecp210.drivers.protocol import PROTOCOL_VERSION, Cmd, Hello, SampleFrame, encode
 from ecp210.drivers.serial import SerialDriver
 from ecp210.drivers.settings import DriverSettings

@@ -39,7 +39,7 @@ import numpy as np
 from benchdoc import printed_section  # tools/ is on the path of a script in it
 
 from ecp210.drivers import open_driver
-from ecp210.drivers.can_emulator import CanEmulator
+from ecp210.drivers.box.can_emulator import CanEmulator
 from ecp210.rig.config import load_config
 from ecp210.rig.session import build
 from ecp210.sim.settings import PlantSettings

@@ -94,7 +94,7 @@ def _realtime(priority: int) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from ecp210.drivers.emulator import Faults
+    from ecp210.drivers.box.emulator import Faults
     from ecp210.rig.config import load_config
 
     cfg = load_config(args.config)
@@ -104,19 +104,19 @@ def _run(args: argparse.Namespace) -> int:
                     seed=args.seed)
     watchdog = cfg.driver.watchdog if args.watchdog is None else args.watchdog
     if args.wire == "serial":
-        from ecp210.drivers.emulator import SerialEmulator
+        from ecp210.drivers.box.emulator import SerialEmulator
 
         kind = SerialEmulator
         if args.firmware == "c":
-            from ecp210.drivers.cfirmware import CSerialEmulator as kind
+            from ecp210.drivers.box.cfirmware import CSerialEmulator as kind
         em = kind(cfg.plant, watchdog=watchdog, faults=faults, calibrated=not args.uncalibrated,
                   listen=args.listen)
     else:
-        from ecp210.drivers.can_emulator import CanEmulator
+        from ecp210.drivers.box.can_emulator import CanEmulator
 
         kind = CanEmulator
         if args.firmware == "c":
-            from ecp210.drivers.cfirmware import CCanEmulator as kind
+            from ecp210.drivers.box.cfirmware import CCanEmulator as kind
         em = kind(cfg.plant, interface=args.interface, channel=args.channel,
                   bitrate=args.bitrate, base_id=args.base_id, watchdog=watchdog, faults=faults,
                   calibrated=not args.uncalibrated)

@@ -1,5 +1,5 @@
 /* Host port: the core built as a shared library for Linux. The HAL is a plain struct the
- * caller (Python through ctypes, drivers/cfirmware.py) fills with the plant's encoder counts,
+ * caller (Python through ctypes, drivers/box/cfirmware.py) fills with the plant's encoder counts,
  * the clock and the E-stop input before each call, and drains of the bytes/frames sent. */
 #include <string.h>
 

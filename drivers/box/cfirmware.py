@@ -1,7 +1,7 @@
 """The C firmware (``firmware/``, host port) in front of the SIL plant: ``ecp210 emulate serial
 --firmware c`` and ``ecp210 emulate can --firmware c``.
 
-:class:`CFirmware` is the Python box model (:class:`~ecp210.drivers.firmware.Firmware`) with its
+:class:`CFirmware` is the Python box model (:class:`~ecp210.drivers.box.firmware.Firmware`) with its
 protocol logic replaced by the C core: it keeps the model's plant, encoders and actuator, hands
 the C box the plant's encoder counts through the HAL (as 16-bit counters, so the core's wrap
 handling runs on every negative position) and applies the DAC counts the box writes.
@@ -16,10 +16,10 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from ecp210.drivers.can_emulator import CanEmulator
-from ecp210.drivers.cbox import WIRE_CAN, WIRE_SERIAL, CBox
-from ecp210.drivers.emulator import EmulatorBase, SerialEmulator
-from ecp210.drivers.firmware import Firmware
+from ecp210.drivers.box.can_emulator import CanEmulator
+from ecp210.drivers.box.cbox import WIRE_CAN, WIRE_SERIAL, CBox
+from ecp210.drivers.box.emulator import EmulatorBase, SerialEmulator
+from ecp210.drivers.box.firmware import Firmware
 from ecp210.drivers.protocol import PROTOCOL_STREAM, PROTOCOL_VERSION
 from ecp210.errors import ConfigError
 from ecp210.sim.settings import PlantSettings

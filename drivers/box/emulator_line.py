@@ -4,7 +4,7 @@
 ``/dev/pts/N``); :class:`TcpLine` listens on ``tcp://HOST:PORT`` and serves one host at a
 time (the host opens pyserial's ``socket://HOST:PORT``), so the emulated rig can sit on
 another machine. Both move raw bytes only: framing, faults and the protocol are the
-emulator's (:mod:`ecp210.drivers.emulator`).
+emulator's (:mod:`ecp210.drivers.box.emulator`).
 """
 
 from __future__ import annotations

@@ -17,7 +17,7 @@ from pathlib import Path
 from ecp210.drivers.canmsg import default_base_id
 from ecp210.errors import ConfigError
 
-LIBRARY = Path(__file__).resolve().parents[1] / "firmware" / "build" / "host" / "libecp210box.so"
+LIBRARY = Path(__file__).resolve().parents[2] / "firmware" / "build" / "host" / "libecp210box.so"
 """Where ``make -C firmware host`` puts the library (``ECP210_BOX_LIB`` overrides it)."""
 WIRE_SERIAL, WIRE_CAN = 1, 2
 NAME_LEN = 16

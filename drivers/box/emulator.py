@@ -2,8 +2,8 @@
 
 :class:`SerialEmulator` serves ``docs/protocol.md`` on the master side of a pseudo-terminal pair
 or on a TCP listener (the host opens :attr:`SerialEmulator.port`);
-:class:`ecp210.drivers.can_emulator.CanEmulator` serves the DBC over python-can or slcan.
-Both drive :class:`~ecp210.drivers.firmware.Firmware` on the wall clock, and apply the
+:class:`ecp210.drivers.box.can_emulator.CanEmulator` serves the DBC over python-can or slcan.
+Both drive :class:`~ecp210.drivers.box.firmware.Firmware` on the wall clock, and apply the
 :class:`Faults` injected for testing the host. The serial box speaks versions 1 and 2: after a
 STREAM it sends TICK frames unasked on its own timer.
 """
@@ -18,8 +18,8 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-from ecp210.drivers.emulator_line import PtyLine, TcpLine
-from ecp210.drivers.firmware import FAULT_LIMIT, FAULT_OTHER, Firmware
+from ecp210.drivers.box.emulator_line import PtyLine, TcpLine
+from ecp210.drivers.box.firmware import FAULT_LIMIT, FAULT_OTHER, Firmware
 from ecp210.drivers.protocol import (
     DELIMITER,
     PROTOCOL_STREAM,
@@ -298,7 +298,7 @@ class EmulatorBase:
 
 class SerialEmulator(EmulatorBase):
     """The serial protocol on a pseudo-terminal or a TCP listener
-    (:mod:`ecp210.drivers.emulator_line`); the host opens ``serial://`` + :attr:`port`."""
+    (:mod:`ecp210.drivers.box.emulator_line`); the host opens ``serial://`` + :attr:`port`."""
 
     versions = (PROTOCOL_VERSION, PROTOCOL_STREAM)
 

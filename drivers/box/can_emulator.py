@@ -17,8 +17,8 @@ from typing import Any
 
 import can
 
+from ecp210.drivers.box.emulator import EmulatorBase, FaultInjector
 from ecp210.drivers.canmsg import CanCodec, database, default_base_id
-from ecp210.drivers.emulator import EmulatorBase, FaultInjector
 from ecp210.drivers.protocol import PROTOCOL_STREAM, PROTOCOL_VERSION, STREAM_PERIOD_US
 from ecp210.errors import ConfigError, ProtocolError
 from ecp210.sim.settings import PlantSettings
