@@ -83,9 +83,11 @@ def test_replay_save_writes_every_tick_with_the_blueprint(tmp_path: Path, capsys
     tick, x2 = column(entities["position"], pos.fields.index("x2"))
     log = read_log(log_path)
     assert np.array_equal(tick, log.ticks["seq"])
-    assert np.array_equal(x2, log.ticks["x2"]) and np.array_equal(x2, rows[:, 3])
+    assert pos.unit == "mm"
+    assert np.array_equal(x2, log.ticks["x2"] * 1e3) and np.array_equal(x2, rows[:, 3] * 1e3)
     assert {g.entity for g in groups} | {p.entity for p in phases} <= set(entities)
-    assert set(views) == {g.title for g in groups} | {p.title for p in phases} | {"events"}
+    assert set(views) == ({f"{g.title} ({g.unit})" for g in groups} | {p.title for p in phases}
+                          | {"events"})
     assert any("travel limit x2" in t for t in texts)
 
 

@@ -48,7 +48,8 @@ def test_every_field_is_plotted_once() -> None:
     groups, phases = layout(FIELDS)
     plotted = [f for g in groups for f in g.fields]
     assert len(plotted) == len(set(plotted))
-    assert set(FIELDS) - {"seq", "t"} <= set(plotted)
+    assert set(FIELDS) - {"seq", "t", "fault", "warmup", "rig_t", "host_us"} <= set(plotted)
+    assert {"rig_off", "host_off"} <= set(plotted)  # the clocks against the schedule
     assert {"v1_fd", "v2_fd"} <= set(plotted)  # velocity estimates to judge q̂2, q̂4 by
     assert {(p.x, p.y) for p in phases} == {("q1", "qhat2"), ("q3", "qhat4")}
     terms = next(g for g in groups if g.entity == "terms").fields
@@ -88,8 +89,9 @@ def test_save_sink_streams_every_tick_in_batches(tmp_path: Path) -> None:
     tel.close()
     tick, values = scalar_rows(out, "position")
     assert np.array_equal(tick, np.arange(len(rows)))
-    x2 = next(g.fields for g in layout(FIELDS)[0] if g.entity == "position").index("x2")
-    assert np.array_equal(values[:, x2], rows[:, FIELDS.index("x2")])
+    pos = next(g for g in layout(FIELDS)[0] if g.entity == "position")
+    assert pos.unit == "mm" and pos.scale == 1e3
+    assert np.array_equal(values[:, pos.fields.index("x2")], rows[:, FIELDS.index("x2")] * 1e3)
 
 
 def _rerun_binary() -> str | None:
@@ -150,7 +152,8 @@ def test_live_stream_into_a_headless_rerun_server(tmp_path: Path) -> None:
             server.kill()
             server.wait()
     assert np.array_equal(tick, np.arange(len(rows)))
-    assert np.array_equal(values[:, 1], rows[:, fields.index("x2")])
+    x2 = next(g for g in layout(fields)[0] if g.entity == "position").fields.index("x2")
+    assert np.array_equal(values[:, x2], rows[:, fields.index("x2")] * 1e3)  # in mm
 
 
 @pytest.mark.skipif(_rerun_binary() is None, reason="no rerun binary")

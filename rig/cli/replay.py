@@ -31,7 +31,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _replay(args: argparse.Namespace) -> int:
     from ecp210.rig.telemetry.reader import read_log
-    from ecp210.rig.telemetry.rerun_writer import RerunWriter
+    from ecp210.rig.telemetry.rerun_writer import RerunWriter, limits_of
 
     started = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
@@ -45,7 +45,8 @@ def _replay(args: argparse.Namespace) -> int:
         mode, addr, where = "connect", args.connect, args.connect or "the local viewer"
     else:
         mode, addr, where = "spawn", "", "a new viewer"
-    sink = RerunWriter(mode, addr, batch=_BLOCK, name=log.path.name)
+    sink = RerunWriter(mode, addr, batch=_BLOCK, name=log.path.name,
+                       limits=limits_of(log.config))
     sink.open(log.fields)
     if not sink.enabled:
         print(f"ecp210: error: nothing replayed (Rerun {mode} failed, see above); "

@@ -2,94 +2,183 @@
 
 Live (``RerunSink``) and replayed (``ecp210 replay``) runs use the same :func:`layout` and
 :func:`blueprint`, so a log from the rig and one from SIL look the same. Each group of tick
-fields is one entity holding a multi-scalar series (one ``send_columns`` per group and batch,
-design.md, Telemetry); the phase portraits are 2D points; events are a text log.
+fields is one entity holding a multi-scalar series in one unit (one ``send_columns`` per group
+and batch, design.md, Telemetry); the phase portraits are 2D points; events are a text log.
+
+The layout is made for people watching a 1 kHz run: the positions x2 vs x2d and x1 vs x1d are
+the large main view with the tracking error beside it, every other quantity has a plot of its
+own unit (s of (14) apart from N(s) of (16), u∞ of (42) in m/s²), the force has its ±limit
+lines and the lateness the period budget. Every view follows the playhead on the one timeline
+the viewer opens on (``time``) and shows the last :data:`WINDOW` seconds; the colours are fixed
+and the legends off (each title names its lines and their colours).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, NamedTuple
 
 if TYPE_CHECKING:
     import rerun.blueprint as rrb
 
 EVENTS = "events"
-"""Entity of the text log (faults, overruns, start/stop, dropped records)."""
+"""Entity of the text log (faults, overruns, start/stop, sets, dropped records)."""
+
+TIMELINE = "time"
+"""The timeline the viewer opens on (duration = the tick's scheduled t); ``tick`` is the other."""
+
+WINDOW = 8.0
+"""Seconds of the past every view shows behind the playhead (live: a scrolling window)."""
 
 
 class Group(NamedTuple):
-    """One time-series entity: a title and the tick fields (or derived signals) it plots."""
+    """One time-series entity: a title, its unit, the tick fields (or derived signals) it plots
+    and the factor from their SI unit to ``unit`` (1e3: m -> mm)."""
 
     entity: str
     title: str
+    unit: str
     fields: tuple[str, ...]
+    scale: float = 1.0
+    cap: tuple[float, float] | None = None
+    """A fixed y range (in ``unit``) where rare spikes would hide the rest; else auto."""
 
 
 class Phase(NamedTuple):
-    """One phase portrait: a 2D point (x field, y field) per tick."""
+    """One phase portrait: a 2D point (x field, y field) per tick, each scaled to its unit."""
 
     entity: str
     title: str
     x: str
     y: str
+    x_scale: float
+    y_scale: float
 
 
 GROUPS: tuple[Group, ...] = (
-    Group("position", "positions x1, x2 vs setpoints x1d, x2d (m)", ("x1", "x2", "x1d", "x2d")),
-    Group("error", "errors q1, q3 and observer q̂1, q̂3 (m)", ("q1", "qhat1", "q3", "qhat3")),
-    Group("velocity", "velocities: observer q̂2, q̂4, law q2, q4, finite differences (m/s)",
-          ("qhat2", "q2", "v1_fd", "qhat4", "q4", "v2_fd")),
-    Group("surface", "sliding surface s (14) and reaching law N(s) (16)", ("s", "n_s")),
-    Group("force", "force: u_cmd (controller), u (after safety), u∞ (42) (N)",
-          ("u_cmd", "u", "uinf")),
-    Group("timing", "timing (µs)", ("late_us", "read_us", "compute_us", "write_us", "push_us")),
-    Group("flags", "fault / warm-up", ("fault", "warmup")),
+    Group("position", "positions: x2 (blue) vs x2d (light blue), x1 (orange) vs x1d (yellow)",
+          "mm", ("x2", "x2d", "x1", "x1d"), 1e3),
+    Group("tracking", "tracking error x2 − x2d (blue), x1 − x1d (orange)", "mm",
+          ("e2", "e1"), 1e3),
+    Group("force", "force: u (after safety, blue), u_cmd (controller, orange), ±limit (red)",
+          "N", ("u", "u_cmd", "u_max", "u_min")),
+    Group("error", "errors of (8): q3 (blue), q̂3 (light blue), q1 (orange), q̂1 (yellow)",
+          "mm", ("q3", "qhat3", "q1", "qhat1"), 1e3),
+    Group("velocity", "velocities: q̂4, q4, finite diff. of x2; q̂2, q2, of x1", "m/s",
+          ("qhat4", "q4", "v2_fd", "qhat2", "q2", "v1_fd")),
+    Group("surface", "sliding surface s of (14)", "m/s", ("s",)),
+    Group("reaching", "reaching law N(s) of (16)", "1", ("n_s",)),
+    Group("uinf", "H∞ term u∞ of (42)", "m/s²", ("uinf",)),
+    Group("late", "start lateness late_us (blue), period budget (red)", "µs",
+          ("late_us", "period_us"), 1.0, (0.0, 1200.0)),
+    Group("timing", "timing: read, compute, write, push (capped at 100 µs)", "µs",
+          ("read_us", "compute_us", "write_us", "push_us"), 1.0, (0.0, 100.0)),
+    Group("clock", "clocks against the schedule t: rig_t − t, host − t", "ms",
+          ("rig_off", "host_off"), 1e3),
 )
 """Fixed groups; a field absent from a run is left out of its group."""
 
 DERIVED = {"v1_fd": "x1", "v2_fd": "x2"}
 """Derived signals: backward difference of a position over t (a velocity estimate)."""
 
+LINEAR: dict[str, tuple[tuple[str, float], tuple[str, float]]] = {
+    "e2": (("x2", 1.0), ("x2d", -1.0)),
+    "e1": (("x1", 1.0), ("x1d", -1.0)),
+    "rig_off": (("rig_t", 1.0), ("t", -1.0)),
+    "host_off": (("host_us", 1e-6), ("t", -1.0)),
+}
+"""Derived signals: a weighted sum of two fields, in SI units."""
+
+CONSTANTS: dict[str, tuple[str, float]] = {
+    "u_max": ("force_limit", 1.0),
+    "u_min": ("force_limit", -1.0),
+    "period_us": ("period_us", 1.0),
+}
+"""Lines drawn at a limit: signal -> (key of the run's limits, sign)."""
+
+COLORS: dict[str, tuple[int, int, int]] = {
+    "x2": (31, 119, 230), "x2d": (140, 190, 255), "x1": (240, 130, 20), "x1d": (240, 210, 60),
+    "e2": (31, 119, 230), "e1": (240, 130, 20),
+    "u": (31, 119, 230), "u_cmd": (240, 130, 20), "u_max": (220, 40, 40), "u_min": (220, 40, 40),
+    "q3": (31, 119, 230), "qhat3": (140, 190, 255), "q1": (240, 130, 20), "qhat1": (240, 210, 60),
+    "qhat4": (31, 119, 230), "q4": (140, 190, 255), "v2_fd": (120, 120, 200),
+    "qhat2": (240, 130, 20), "q2": (240, 210, 60), "v1_fd": (200, 150, 100),
+    "s": (40, 180, 120), "n_s": (180, 90, 200), "uinf": (200, 60, 140),
+    "late_us": (31, 119, 230), "period_us": (220, 40, 40),
+    "read_us": (31, 119, 230), "compute_us": (240, 130, 20), "write_us": (40, 180, 120),
+    "push_us": (180, 90, 200), "rig_off": (31, 119, 230), "host_off": (240, 130, 20),
+}
+"""Fixed colour of each signal (pairs x vs xd: dark vs light of one hue; limits red)."""
+
 PHASES: tuple[Phase, ...] = (
-    Phase("phase/cart1", "phase portrait q1 vs q̂2 (2D view: y axis down)", "q1", "qhat2"),
-    Phase("phase/cart2", "phase portrait q3 vs q̂4 (2D view: y axis down)", "q3", "qhat4"),
+    Phase("phase/cart2", "phase portrait q3 (mm, right) vs q̂4 (cm/s, down)", "q3", "qhat4",
+          1e3, 1e2),
+    Phase("phase/cart1", "phase portrait q1 (mm, right) vs q̂2 (cm/s, down)", "q1", "qhat2",
+          1e3, 1e2),
 )
 
-_UNPLOTTED = ("seq", "t")
+_UNPLOTTED = ("seq", "t", "fault", "warmup")
+"""Fields no plot shows: the indexes, and the flags (faults and warm-up are events)."""
 
 
-def layout(fields: Sequence[str]) -> tuple[list[Group], list[Phase]]:
-    """The groups and phase portraits for a run with these tick fields; every field not in a
-    fixed group goes to ``terms`` (the controller's terms of u) or ``other``."""
+def have_signals(fields: Sequence[str], limits: Mapping[str, float] = ()) -> set[str]:
+    """The fields and the derived signals and limit lines a run with these fields can plot."""
     have = set(fields) | {d for d, src in DERIVED.items() if src in fields and "t" in fields}
-    groups = [Group(g.entity, g.title, tuple(f for f in g.fields if f in have)) for g in GROUPS]
-    groups = [g for g in groups if g.fields]
+    have |= {d for d, terms in LINEAR.items() if all(f in fields for f, _ in terms)}
+    return have | {c for c, (key, _) in CONSTANTS.items() if key in limits}
+
+
+def layout(fields: Sequence[str], limits: Mapping[str, float] = ()) -> tuple[
+        list[Group], list[Phase]]:
+    """The groups and phase portraits for a run with these tick fields (and ``limits``:
+    ``force_limit`` in N, ``period_us``); every field not in a fixed group goes to ``terms``
+    (the controller's terms of u, N) or to a plot of its own unit."""
+    from ecp210.rig.telemetry.units import unit_of
+
+    have = have_signals(fields, limits)
+    groups = [g._replace(fields=tuple(f for f in g.fields if f in have)) for g in GROUPS]
+    groups = [g for g in groups if g.fields and not set(g.fields) <= set(CONSTANTS)]
     placed = {f for g in groups for f in g.fields} | set(_UNPLOTTED)
+    placed |= {f for d in placed & set(LINEAR) for f, _ in LINEAR[d]}  # rig_t, host_us
     rest = [f for f in fields if f not in placed]
     terms = tuple(f for f in rest if f.startswith("u_"))
-    other = tuple(f for f in rest if not f.startswith("u_"))
     if terms:
-        groups.insert(5, Group("terms", "terms of the control law (N)", terms))
-    if other:
-        groups.append(Group("other", "other signals", other))
+        groups.insert(3, Group("terms", "terms of the control law", "N", terms))
+    for f in (f for f in rest if not f.startswith("u_")):
+        groups.append(Group(f"other/{f}", f, unit_of(f) or "1", (f,)))
     phases = [p for p in PHASES if p.x in have and p.y in have]
     return groups, phases
 
 
-def blueprint(fields: Sequence[str]) -> rrb.Blueprint:
-    """Time series in a grid, phase portraits and the event log beside them (Rerun is imported
-    here, not with the module: the loop's process never loads it)."""
+def blueprint(fields: Sequence[str], limits: Mapping[str, float] = ()) -> rrb.Blueprint:
+    """The positions as the large main view with the tracking error and the force beside it,
+    the other plots in a grid below, phase portraits at the side and the events as a wide
+    strip at the bottom; the viewer opens on :data:`TIMELINE` (Rerun is imported here, not
+    with the module: the loop's process never loads it)."""
     import rerun.blueprint as rrb
 
-    groups, phases = layout(fields)
-    series = [rrb.TimeSeriesView(origin=g.entity, name=g.title) for g in groups]
-    history = rrb.VisibleTimeRange("tick", start=rrb.TimeRangeBoundary.infinite(),
-                                   end=rrb.TimeRangeBoundary.cursor_relative())
-    portraits = [rrb.Spatial2DView(origin=p.entity, name=p.title, time_ranges=history)
-                 for p in phases]
-    side = rrb.Vertical(*portraits, rrb.TextLogView(origin=EVENTS, name="events"))
+    groups, phases = layout(fields, limits)
+    window = rrb.VisibleTimeRange(TIMELINE, start=rrb.TimeRangeBoundary.cursor_relative(
+        seconds=-WINDOW), end=rrb.TimeRangeBoundary.cursor_relative())
+
+    def series(g: Group) -> rrb.TimeSeriesView:
+        return rrb.TimeSeriesView(
+            origin=g.entity, name=f"{g.title} ({g.unit})", time_ranges=window,
+            plot_legend=rrb.PlotLegend(visible=False),
+            axis_y=rrb.ScalarAxis(range=g.cap) if g.cap else None)
+
+    views = {g.entity: series(g) for g in groups}
+    main = [views.pop(e) for e in ("position",) if e in views]
+    beside = [views.pop(e) for e in ("tracking", "force") if e in views]
+    portraits = [rrb.Spatial2DView(origin=p.entity, name=p.title, time_ranges=window,
+                                   rulers=True) for p in phases]
+    top = rrb.Horizontal(*main, rrb.Vertical(*beside), column_shares=[2, 1]) if beside else main[0]
+    body = rrb.Grid(*views.values(), grid_columns=3)
+    left = rrb.Vertical(top, body, row_shares=[3, 2])
+    side = rrb.Vertical(*portraits) if portraits else None
+    upper = rrb.Horizontal(left, side, column_shares=[4, 1]) if side else left
     return rrb.Blueprint(
-        rrb.Horizontal(rrb.Grid(*series, grid_columns=2), side, column_shares=[3, 1]),
+        rrb.Vertical(upper, rrb.TextLogView(origin=EVENTS, name="events"), row_shares=[6, 1]),
+        rrb.TimePanel(timeline=TIMELINE),
         collapse_panels=True,
     )

@@ -53,7 +53,8 @@ class RerunSink:
     dropped from the live view."""
 
     def __init__(self, mode: str, addr: str = "", *, batch: int = 100, max_delay: float = 0.1,
-                 name: str = "ecp210", backlog: int = 16 << 20, avoid_cpu: int = -1) -> None:
+                 name: str = "ecp210", backlog: int = 16 << 20, avoid_cpu: int = -1,
+                 limits: dict[str, float] | None = None) -> None:
         check_options(mode, addr, batch, max_delay)
         self.essential = mode == "save"
         """A saved ``.rrd`` is a record (its failure stops the run); a live view is not."""
@@ -64,7 +65,7 @@ class RerunSink:
         Rerun's SDK run on the other CPUs (measured: Rerun's gRPC work beside the tick on its
         CPU costs overruns with ``--rerun-connect``)."""
         self._opts = {"mode": mode, "addr": addr, "batch": batch, "max_delay": max_delay,
-                      "name": name}
+                      "name": name, "limits": dict(limits or {})}
         self.enabled = True
         self.sent = 0
         """Tick rows the writer process sent to Rerun (known once closed)."""
@@ -247,6 +248,7 @@ def serve() -> None:
     """The writer process: frames from stdin into a :class:`RerunWriter`, status lines on the
     original stdout (anything else the SDK prints goes to stderr)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is for the loop; EOF ends us
+    os.environ.setdefault("RUST_LOG", "warn")  # a spawned viewer's INFO lines stay out of the run
     with contextlib.suppress(OSError, AttributeError):
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     status = os.fdopen(os.dup(1), "w")

@@ -24,7 +24,16 @@ from typing import Any
 import numpy as np
 
 from ecp210.errors import ConfigError
-from ecp210.rig.telemetry.blueprint import DERIVED, EVENTS, blueprint, layout
+from ecp210.rig.telemetry.blueprint import (
+    COLORS,
+    CONSTANTS,
+    DERIVED,
+    EVENTS,
+    LINEAR,
+    TIMELINE,
+    blueprint,
+    layout,
+)
 
 log = logging.getLogger("ecp210.telemetry")
 
@@ -54,10 +63,12 @@ class RerunWriter:
     """The Rerun calls, in the calling process (see the module docstring)."""
 
     def __init__(self, mode: str, addr: str = "", *, batch: int = 100, max_delay: float = 0.1,
-                 name: str = "ecp210") -> None:
+                 name: str = "ecp210", limits: dict[str, float] | None = None) -> None:
         check_options(mode, addr, batch, max_delay)
         self.mode, self.addr, self.batch, self.max_delay, self.name = (
             mode, addr, batch, max_delay, name)
+        self.limits = dict(limits or {})
+        """Lines to draw (``force_limit`` in N, ``period_us``; :func:`limits_of`)."""
         self.enabled = True
         self.sent = 0
         """Tick rows sent so far."""
@@ -78,9 +89,9 @@ class RerunWriter:
             return
         self.fields = fields
         self._col = {f: i for i, f in enumerate(fields)}
-        self._groups, self._phases = layout(fields)
+        self._groups, self._phases = layout(fields, self.limits)
         rec = rr.RecordingStream("ecp210")
-        bp = blueprint(fields)
+        bp = blueprint(fields, self.limits)
         try:
             if self.mode == "spawn":
                 rec.spawn(default_blueprint=bp)
@@ -93,9 +104,12 @@ class RerunWriter:
             return
         rec.send_recording_name(self.name)
         for g in self._groups:
-            rec.log(g.entity, rr.SeriesLines(names=list(g.fields)), static=True)
+            rec.log(g.entity, rr.SeriesLines(names=list(g.fields),
+                                             colors=[COLORS.get(f, (160, 160, 160))
+                                                     for f in g.fields]), static=True)
         for p in self._phases:
-            rec.log(p.entity, rr.Points2D.from_fields(radii=[-1.5]), static=True)
+            rec.log(p.entity, rr.Points2D.from_fields(radii=[-1.5], colors=[COLORS[p.x]]),
+                    static=True)
         self._rec = rec
 
     def write_ticks(self, rows: np.ndarray) -> None:
@@ -116,7 +130,7 @@ class RerunWriter:
             return
         import rerun as rr
 
-        self._rec.set_time("time", duration=float(t) if np.isfinite(t) else 0.0)
+        self._rec.set_time(TIMELINE, duration=float(t) if np.isfinite(t) else 0.0)
         self._rec.set_time("tick", sequence=self._tick_at(t))
         self._rec.log(EVENTS, rr.TextLog(f"{kind}: {text}", level=_LEVELS.get(kind, "INFO")))
 
@@ -159,23 +173,29 @@ class RerunWriter:
         seq, t = rows[:, 0], rows[:, 1]
         cols = self._columns(rows)
         index = [rr.TimeColumn("tick", sequence=seq.astype(np.int64)),
-                 rr.TimeColumn("time", duration=t)]
+                 rr.TimeColumn(TIMELINE, duration=t)]
         for g in self._groups:
-            values = np.column_stack([cols(f) for f in g.fields])
+            values = np.column_stack([cols(f) for f in g.fields]) * g.scale
             self._rec.send_columns(g.entity, indexes=index,
                                    columns=rr.Scalars.columns(scalars=values))
         for p in self._phases:
-            xy = np.column_stack([cols(p.x), cols(p.y)])
+            xy = np.column_stack([cols(p.x) * p.x_scale, cols(p.y) * p.y_scale])
             self._rec.send_columns(p.entity, indexes=index,
                                    columns=rr.Points2D.columns(positions=xy))
         self.sent += len(rows)
         self._prev = rows[-1]
 
     def _columns(self, rows: np.ndarray) -> Any:
-        """Column getter for fields and derived signals (finite differences over t)."""
+        """Column getter for fields and derived signals (finite differences over t, the
+        sums of :data:`LINEAR`, the limit lines of :data:`CONSTANTS`)."""
         col, prev = self._col, self._prev
 
         def get(name: str) -> np.ndarray:
+            if name in LINEAR:
+                return sum(w * rows[:, col[f]] for f, w in LINEAR[name])
+            if name in CONSTANTS:
+                key, sign = CONSTANTS[name]
+                return np.full(len(rows), sign * self.limits[key])
             if name not in DERIVED:
                 return rows[:, col[name]]
             x, t = rows[:, col[DERIVED[name]]], rows[:, col["t"]]
@@ -187,6 +207,17 @@ class RerunWriter:
             return np.where(np.isfinite(v), v, np.nan)
 
         return get
+
+
+def limits_of(config: dict[str, Any]) -> dict[str, float]:
+    """The lines a run's view draws, from its configuration (a ``Config.to_dict()``): the
+    safety filter's force limit (N) and the tick period (µs)."""
+    limits = {}
+    if "force_limit" in config.get("safety", {}):
+        limits["force_limit"] = float(config["safety"]["force_limit"])
+    if config.get("loop", {}).get("rate"):
+        limits["period_us"] = 1e6 / float(config["loop"]["rate"])
+    return limits
 
 
 NO_DISPLAY = ("no display (DISPLAY and WAYLAND_DISPLAY unset), so no viewer can be spawned; "
