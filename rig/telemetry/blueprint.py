@@ -58,22 +58,22 @@ class Phase(NamedTuple):
 GROUPS: tuple[Group, ...] = (
     Group("position", "positions: x2 (blue) vs x2d (light blue), x1 (orange) vs x1d (yellow)",
           "mm", ("x2", "x2d", "x1", "x1d"), 1e3),
-    Group("tracking", "tracking error x2 − x2d (blue), x1 − x1d (orange)", "mm",
+    Group("tracking", "tracking error x2−x2d (blue), x1−x1d (orange)", "mm",
           ("e2", "e1"), 1e3),
-    Group("force", "force: u (after safety, blue), u_cmd (controller, orange), ±limit (red)",
+    Group("force", "force u (blue), u_cmd (orange), ±limit (red)",
           "N", ("u", "u_cmd", "u_max", "u_min")),
-    Group("error", "errors of (8): q3 (blue), q̂3 (light blue), q1 (orange), q̂1 (yellow)",
+    Group("error", "errors (8) q3, q̂3 (blues), q1, q̂1 (oranges)",
           "mm", ("q3", "qhat3", "q1", "qhat1"), 1e3),
-    Group("velocity", "velocities: q̂4, q4, finite diff. of x2; q̂2, q2, of x1", "m/s",
+    Group("velocity", "velocities q̂4, q4, Δx2/Δt; q̂2, q2, Δx1/Δt", "m/s",
           ("qhat4", "q4", "v2_fd", "qhat2", "q2", "v1_fd")),
     Group("surface", "sliding surface s of (14)", "m/s", ("s",)),
     Group("reaching", "reaching law N(s) of (16)", "1", ("n_s",)),
     Group("uinf", "H∞ term u∞ of (42)", "m/s²", ("uinf",)),
-    Group("late", "start lateness late_us (blue), period budget (red)", "µs",
+    Group("late", "lateness (blue), period (red)", "µs",
           ("late_us", "period_us"), 1.0, (0.0, 1200.0)),
-    Group("timing", "timing: read, compute, write, push (capped at 100 µs)", "µs",
+    Group("timing", "read, compute, write, push (≤100)", "µs",
           ("read_us", "compute_us", "write_us", "push_us"), 1.0, (0.0, 100.0)),
-    Group("clock", "clocks against the schedule t: rig_t − t, host − t", "ms",
+    Group("clock", "rig_t − t (blue), host − t (orange)", "ms",
           ("rig_off", "host_off"), 1e3),
 )
 """Fixed groups; a field absent from a run is left out of its group."""
@@ -177,8 +177,11 @@ def blueprint(fields: Sequence[str], limits: Mapping[str, float] = ()) -> rrb.Bl
     left = rrb.Vertical(top, body, row_shares=[3, 2])
     side = rrb.Vertical(*portraits) if portraits else None
     upper = rrb.Horizontal(left, side, column_shares=[4, 1]) if side else left
+    events = rrb.TextLogView(origin=EVENTS, name="events", columns=rrb.TextLogColumns(
+        timeline_columns=[rrb.encodings.TimelineColumn(TIMELINE)],
+        text_log_columns=[rrb.encodings.TextLogColumn(k) for k in ("LogLevel", "Body")]))
     return rrb.Blueprint(
-        rrb.Vertical(upper, rrb.TextLogView(origin=EVENTS, name="events"), row_shares=[6, 1]),
+        rrb.Vertical(upper, events, row_shares=[6, 1]),
         rrb.TimePanel(timeline=TIMELINE),
         collapse_panels=True,
     )
