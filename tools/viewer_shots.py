@@ -8,7 +8,7 @@ A log is replayed to a ``.rrd`` with ``ecp210 replay --save`` and opened in a sp
 tool sets the playhead and saves the viewer's own screenshot (``save_screenshot``), of the
 whole window and, with ``--views``, of each view. ``--live ARGS`` runs ``ecp210 run --realtime
 --rerun-connect`` with those arguments into the viewer instead and takes the screenshots at
-those seconds of wall time after the run's start, the viewer following the data.
+those seconds of the run (as far as the viewer has received it), the viewer following.
 
 Without a display the tool starts ``Xvfb`` on a free display number; the viewer renders with
 Mesa's software Vulkan (``apt-get install xvfb mesa-vulkan-drivers``). The viewer's INFO logs
@@ -80,9 +80,11 @@ def retry(what: str, call: Any, timeout: float) -> Any:
             time.sleep(0.5)
 
 
-def shoot(viewer: Any, out: Path, stem: str, views: bool, timeout: float) -> list[Path]:
-    """The whole window and, with ``views``, each view, as PNGs named after ``stem``."""
-    time.sleep(2.0)  # let the frame at the new time render
+def shoot(viewer: Any, out: Path, stem: str, views: bool, timeout: float,
+          settle: float = 8.0) -> list[Path]:
+    """The whole window and, with ``views``, each view, as PNGs named after ``stem``, after
+    ``settle`` s for the frame at a new time to render."""
+    time.sleep(settle)
     files = [out / f"{stem}.png"]
     retry("screenshot", lambda: viewer.save_screenshot(str(files[0])), timeout)
     if views:
@@ -127,21 +129,32 @@ def replayed(args: argparse.Namespace, tmp: Path) -> list[Path]:
     return files
 
 
+def run_time(viewer: Any) -> float:
+    """Seconds of the run the viewer has received so far (0 before its recording arrives)."""
+    with contextlib.suppress(ConnectionError, TimeoutError):
+        for rec in viewer.get_state().recordings:
+            for tl in rec.timelines:
+                if tl.name == TIMELINE:
+                    return float(tl.end) / 1e9
+    return 0.0
+
+
 def live(args: argparse.Namespace) -> list[Path]:
     port = free_port()
     viewer = spawn(args.size, None, port)
     cmd = [sys.executable, "-m", "ecp210", "run", "--realtime", "-q", "--rerun-connect",
            f"rerun+http://127.0.0.1:{port}/proxy", *shlex.split(args.live)]
     files: list[Path] = []
-    started = time.monotonic()
     run = subprocess.Popen(cmd, stdout=subprocess.DEVNULL)
     try:
         for t in sorted(args.at or [5.0]):
-            time.sleep(max(0.0, started + t - time.monotonic()))
+            # the screenshot at t s of the run as the viewer received it, the viewer following
+            while run_time(viewer) < t and run.poll() is None:
+                time.sleep(0.05)
             with contextlib.suppress(ConnectionError):
                 viewer.set_time(play_state="following")
             files += shoot(viewer, args.out, f"{args.prefix or 'live'}-{t:g}s", args.views,
-                           args.timeout)
+                           args.timeout, settle=0.0)
         run.wait(timeout=600)
     finally:
         if run.poll() is None:
@@ -169,6 +182,7 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--at: times must be >= 0 s")
     args.out.mkdir(parents=True, exist_ok=True)
     os.environ.setdefault("RUST_LOG", "warn")
+    os.environ.setdefault("WINIT_X11_SCALE_FACTOR", "1")  # software rendering: 1 px per point
     with tempfile.TemporaryDirectory() as tmp, display():
         os.environ.setdefault("XDG_RUNTIME_DIR", tmp)
         files = live(args) if args.live else replayed(args, Path(tmp))
