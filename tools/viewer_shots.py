@@ -81,7 +81,7 @@ def retry(what: str, call: Any, timeout: float) -> Any:
 
 
 def shoot(viewer: Any, out: Path, stem: str, views: bool, timeout: float,
-          settle: float = 8.0) -> list[Path]:
+          settle: float = 5.0) -> list[Path]:
     """The whole window and, with ``views``, each view, as PNGs named after ``stem``, after
     ``settle`` s for the frame at a new time to render."""
     time.sleep(settle)
@@ -104,6 +104,17 @@ def spawn(size: str, rrd: Path | None, port: int) -> Any:
                            extra_args=[*extra, "--window-size", size])
 
 
+def loaded(viewer: Any, timeout: float) -> None:
+    """Wait until the viewer has the recording and is loading nothing more."""
+
+    def done() -> None:
+        state = viewer.get_state()
+        if state.loading or not state.recordings or not state.recordings[0].timelines:
+            raise RuntimeError("still loading")
+
+    retry("load", done, timeout)
+
+
 def replayed(args: argparse.Namespace, tmp: Path) -> list[Path]:
     path = Path(args.log)
     if path.suffix == ".mcap":
@@ -115,11 +126,11 @@ def replayed(args: argparse.Namespace, tmp: Path) -> list[Path]:
     viewer = spawn(args.size, rrd, free_port())
     files = []
     try:
+        loaded(viewer, args.timeout)
         for t in args.at or [None]:
             if t is None:
-                state = retry("load", lambda: viewer.get_state().recordings[0], args.timeout)
-                end = next(tl.end for tl in state.timelines if tl.name == TIMELINE) / 1e9
-                t = end
+                rec = viewer.get_state().recordings[0]
+                t = next(tl.end for tl in rec.timelines if tl.name == TIMELINE) / 1e9
             retry("set time", lambda t=t: viewer.set_time(TIMELINE, duration=t,
                                                           play_state="paused"), args.timeout)
             files += shoot(viewer, args.out, f"{args.prefix or path.stem}-{t:g}s", args.views,
@@ -151,7 +162,7 @@ def live(args: argparse.Namespace) -> list[Path]:
             # the screenshot at t s of the run as the viewer received it, the viewer following
             while run_time(viewer) < t and run.poll() is None:
                 time.sleep(0.05)
-            with contextlib.suppress(ConnectionError):
+            with contextlib.suppress(ConnectionError, TimeoutError):  # it follows by default
                 viewer.set_time(play_state="following")
             files += shoot(viewer, args.out, f"{args.prefix or 'live'}-{t:g}s", args.views,
                            args.timeout, settle=0.0)

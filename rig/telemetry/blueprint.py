@@ -110,6 +110,17 @@ COLORS: dict[str, tuple[int, int, int]] = {
 }
 """Fixed colour of each signal (pairs x vs xd: dark vs light of one hue; limits red)."""
 
+PALETTE: tuple[tuple[int, int, int], ...] = (
+    (31, 119, 230), (240, 130, 20), (40, 180, 120), (180, 90, 200), (220, 40, 40),
+    (240, 210, 60), (0, 190, 200), (200, 60, 140))
+"""Colours of the signals :data:`COLORS` does not name (the controller's terms, others), in
+the order of their plot."""
+
+
+def color_of(field: str, index: int) -> tuple[int, int, int]:
+    """The colour of signal ``field``, the ``index``-th line of its plot."""
+    return COLORS.get(field, PALETTE[index % len(PALETTE)])
+
 PHASES: tuple[Phase, ...] = (
     Phase("phase/cart2", "phase portrait q3 (mm, right) vs q̂4 (cm/s, down)", "q3", "qhat4",
           1e3, 1e2),

@@ -32,6 +32,7 @@ from ecp210.rig.telemetry.blueprint import (
     LINEAR,
     TIMELINE,
     blueprint,
+    color_of,
     layout,
 )
 
@@ -104,9 +105,8 @@ class RerunWriter:
             return
         rec.send_recording_name(self.name)
         for g in self._groups:
-            rec.log(g.entity, rr.SeriesLines(names=list(g.fields),
-                                             colors=[COLORS.get(f, (160, 160, 160))
-                                                     for f in g.fields]), static=True)
+            rec.log(g.entity, rr.SeriesLines(names=list(g.fields), colors=[
+                color_of(f, i) for i, f in enumerate(g.fields)]), static=True)
         for p in self._phases:
             rec.log(p.entity, rr.Points2D.from_fields(radii=[-1.5], colors=[COLORS[p.x]]),
                     static=True)
