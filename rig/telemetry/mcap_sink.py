@@ -128,10 +128,11 @@ def _json(value: Any) -> str:
 
 
 def _flat(config: dict[str, Any], prefix: str = "") -> dict[str, str]:
-    """A nested configuration as ``section.key`` -> value as JSON (a Metadata record)."""
+    """A nested configuration as ``section.key`` -> value as JSON (a Metadata record); an
+    empty table (``[controller] options`` of a built-in law) is a key whose value is ``{}``."""
     out: dict[str, str] = {}
     for key, value in config.items():
-        if isinstance(value, dict):
+        if isinstance(value, dict) and value:
             out.update(_flat(value, f"{prefix}{key}."))
         else:
             out[f"{prefix}{key}"] = _json(value)
