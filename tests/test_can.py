@@ -107,7 +107,10 @@ def virtual_rig(serve: callable) -> callable:
 
 
 def paper_law(d: DriverBase) -> callable:
-    cfg = load_config("paper")
+    # the paper's law exactly (geometry "plan"): these tests are about the wire; with the
+    # state's geometry a stall that changes the transient can send cart 1 round the gap,
+    # which the paper's gains overshoot (docs/report.md, "Regulation from anywhere")
+    cfg = load_config("paper").with_overrides(controller={"geometry": "plan"})
     ctl = controller_for(cfg)
     ctl.reset(d.read())
     lim = cfg.safety.force_limit

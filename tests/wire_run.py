@@ -32,8 +32,9 @@ def run_through(tmp_path: Path, wire: str, box: str, query: str = "",
     """Run the paper config for ``duration`` s through ``emulate wire --firmware box``, the
     driver URL the emulator printed plus :data:`OPTS` and ``query`` (``&key=value...``)."""
     cfg = tmp_path / "patient.toml"
-    cfg.write_text(dump_config(load_config("paper").with_overrides(
-        loop={"max_missed": 1000}, safety={"stale_ticks": 1000})))
+    cfg.write_text(dump_config(load_config("paper").with_overrides(  # the paper's law exactly
+        loop={"max_missed": 1000}, safety={"stale_ticks": 1000},  # (test_can.py: paper_law)
+        controller={"geometry": "plan"})))
     em = subprocess.Popen([sys.executable, "-m", "ecp210", "emulate", wire, "--firmware", box],
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     url = em.stdout.readline().strip()  # type: ignore[union-attr]
