@@ -17,12 +17,14 @@ import pytest
 from test_rerun import rows_of, scalar_rows
 
 from ecp210.control.controllers import SLIDING_FIELDS
+from ecp210.rig.telemetry.blueprint import layout
 from ecp210.rig.telemetry.handoff import TICK_BASE_FIELDS, Telemetry
 from ecp210.rig.telemetry.rerun_sink import RerunSink
 from ecp210.rig.telemetry.rerun_writer import RerunWriter
 
 FIELDS = TICK_BASE_FIELDS + SLIDING_FIELDS
-X2 = ("x1", "x2", "x1d", "x2d").index("x2")
+POSITION = next(g for g in layout(FIELDS)[0] if g.entity == "position")
+X2 = POSITION.fields.index("x2")
 
 
 def _threads() -> set[int]:
@@ -70,7 +72,7 @@ def test_rerun_runs_in_a_writer_process_and_costs_the_caller_little(tmp_path: Pa
     for name in ("inproc.rrd", "proc.rrd"):
         tick, values = scalar_rows(tmp_path / name, "position")
         assert np.array_equal(tick, np.arange(len(rows)))
-        assert np.array_equal(values[:, X2], rows[:, FIELDS.index("x2")])
+        assert np.array_equal(values[:, X2], rows[:, FIELDS.index("x2")] * POSITION.scale)
 
 
 def test_a_stalled_writer_never_blocks_the_caller_and_drops_are_exact(tmp_path: Path) -> None:
@@ -91,7 +93,8 @@ def test_a_stalled_writer_never_blocks_the_caller_and_drops_are_exact(tmp_path: 
     assert sink.sent + sink.dropped == len(rows)
     tick, values = scalar_rows(out, "position")
     assert len(tick) == sink.sent and len(np.unique(tick)) == len(tick)
-    assert np.array_equal(values[:, X2], rows[tick.astype(int), FIELDS.index("x2")])
+    assert np.array_equal(values[:, X2],
+                          rows[tick.astype(int), FIELDS.index("x2")] * POSITION.scale)
 
 
 def test_a_dead_writer_disables_the_sink_and_the_run_goes_on(tmp_path: Path) -> None:
@@ -114,6 +117,7 @@ _CRASH = """
 import os, sys
 import numpy as np
 from ecp210.control.controllers import SLIDING_FIELDS
+from ecp210.rig.telemetry.blueprint import layout
 from ecp210.rig.telemetry.rerun_sink import RerunSink
 from ecp210.rig.telemetry.handoff import TICK_BASE_FIELDS
 fields = TICK_BASE_FIELDS + SLIDING_FIELDS
