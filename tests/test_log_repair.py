@@ -21,10 +21,12 @@ from ecp210.rig.cli.main import main
 @pytest.fixture(scope="module")
 def cut(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """A 3 s run and a copy of its first 60 % (as SIGKILL leaves a log: no summary, no
-    footer, a chunk cut in the middle)."""
+    footer, a chunk cut in the middle). Chunks of 16 kB, so the cut keeps whole chunks however
+    fast the run was (a chunk is also closed every ``[log] flush`` s of wall time)."""
     d = tmp_path_factory.mktemp("repair")
     full = d / "run.mcap"
-    ecp210.run("paper", duration=3.0, out=full)
+    cfg = ecp210.load_config("paper").with_overrides(log={"chunk_size": 16384})
+    ecp210.run(cfg, duration=3.0, out=full)
     data = full.read_bytes()
     truncated = d / "cut.mcap"
     truncated.write_bytes(data[:len(data) * 6 // 10])
