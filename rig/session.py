@@ -230,11 +230,13 @@ def telemetry_for(cfg: Config, fields: tuple[str, ...], meta: Mapping[str, Any],
         sinks.append(McapSink(log.out, cfg.to_dict(), dict(meta), log.flush, zstd=log.zstd,
                               chunk_size=log.chunk_size, overwrite=log.overwrite))
     if log.rerun != "off":
+        from ecp210.rig.telemetry.marks import segment_edges
         from ecp210.rig.telemetry.rerun_sink import RerunSink
         from ecp210.rig.telemetry.rerun_writer import limits_of
 
         sinks.append(RerunSink(log.rerun, log.rerun_addr, batch=log.batch,
-                               avoid_cpu=cfg.loop.cpu, limits=limits_of(cfg.to_dict())))
+                               avoid_cpu=cfg.loop.cpu, limits=limits_of(cfg.to_dict()),
+                               edges=segment_edges(meta.get("reference"))))
     if not sinks:
         return None
     return Telemetry(fields, sinks, capacity=log.queue, realtime=realtime)

@@ -11,8 +11,9 @@ import pytest
 from ecp210.control.controllers import SLIDING_FIELDS
 from ecp210.rig.cli.main import main
 from ecp210.rig.config import Config
-from ecp210.rig.telemetry.blueprint import layout
+from ecp210.rig.telemetry.blueprint import COUNT, layout
 from ecp210.rig.telemetry.handoff import TICK_BASE_FIELDS, Telemetry
+from ecp210.rig.telemetry.marks import strip_title
 from ecp210.rig.telemetry.mcap_sink import McapSink
 from ecp210.rig.telemetry.reader import TruncatedLogWarning, read_log
 
@@ -86,8 +87,8 @@ def test_replay_save_writes_every_tick_with_the_blueprint(tmp_path: Path, capsys
     assert pos.unit == "mm"
     assert np.array_equal(x2, log.ticks["x2"] * 1e3) and np.array_equal(x2, rows[:, 3] * 1e3)
     assert {g.entity for g in groups} | {p.entity for p in phases} <= set(entities)
-    assert set(views) == ({f"{g.title} ({g.unit})" for g in groups} | {p.title for p in phases}
-                          | {"events"})
+    assert set(views) == ({f"{g.title} ({g.unit})" for g in [*groups, COUNT]}
+                          | {p.title for p in phases} | {strip_title(), "events"})
     assert any("travel limit x2" in t for t in texts)
 
 

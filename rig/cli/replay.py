@@ -30,6 +30,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _replay(args: argparse.Namespace) -> int:
+    from ecp210.rig.telemetry.marks import segment_edges
     from ecp210.rig.telemetry.reader import read_log
     from ecp210.rig.telemetry.rerun_writer import RerunWriter, limits_of
 
@@ -46,7 +47,8 @@ def _replay(args: argparse.Namespace) -> int:
     else:
         mode, addr, where = "spawn", "", "a new viewer"
     sink = RerunWriter(mode, addr, batch=_BLOCK, name=log.path.name,
-                       limits=limits_of(log.config))
+                       limits=limits_of(log.config), edges=segment_edges(log.meta.get("reference")),
+                       live=False)
     sink.open(log.fields)
     if not sink.enabled:
         print(f"ecp210: error: nothing replayed (Rerun {mode} failed, see above); "

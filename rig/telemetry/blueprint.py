@@ -7,10 +7,13 @@ and batch, design.md, Telemetry); the phase portraits are 2D points; events are 
 
 The layout is made for people watching a 1 kHz run: the positions x2 vs x2d and x1 vs x1d are
 the large main view with the tracking error beside it, every other quantity has a plot of its
-own unit (s of (14) apart from N(s) of (16), u∞ of (42) in m/s²), the force has its ±limit
-lines and the lateness the period budget. Every view follows the playhead on the one timeline
-the viewer opens on (``time``) and shows the last :data:`WINDOW` seconds; the colours are fixed
-and the legends off (each title names its lines and their colours).
+own unit (s of (14) apart from N(s) of (16), u∞ of (42) in m/s²), the positions have the
+travel limits as lines, the force its ±limit and the lateness the period budget, its trailing
+p99 and, beside it, the overrun count (:data:`COUNT`). Faults, overruns, live sets and the
+profile's segment edges are marked on the time axes and in a strip of their own
+(:mod:`~.marks`). Every view follows the playhead on the one timeline the viewer opens on
+(``time``) and shows the last :data:`WINDOW` seconds; the colours are fixed and the legends off
+(each title names its lines and their colours).
 """
 
 from __future__ import annotations
@@ -56,8 +59,9 @@ class Phase(NamedTuple):
 
 
 GROUPS: tuple[Group, ...] = (
-    Group("position", "positions: x2 (blue) vs x2d (light blue), x1 (orange) vs x1d (yellow)",
-          "mm", ("x2", "x2d", "x1", "x1d"), 1e3),
+    Group("position", "positions: x2 (blue) vs x2d (light blue), x1 (orange) vs x1d (yellow), "
+          "travel limits (red)", "mm", ("x2", "x2d", "x1", "x1d", "x2_lo", "x2_hi", "x1_lo",
+                                        "x1_hi"), 1e3),
     Group("tracking", "tracking error x2−x2d (blue), x1−x1d (orange)", "mm",
           ("e2", "e1"), 1e3),
     Group("force", "force u (blue), u_cmd (orange), ±limit (red)",
@@ -69,8 +73,8 @@ GROUPS: tuple[Group, ...] = (
     Group("surface", "sliding surface s of (14)", "m/s", ("s",)),
     Group("reaching", "reaching law N(s) of (16)", "1", ("n_s",)),
     Group("uinf", "H∞ term u∞ of (42)", "m/s²", ("uinf",)),
-    Group("late", "lateness (blue), period (red)", "µs",
-          ("late_us", "period_us"), 1.0, (0.0, 1200.0)),
+    Group("late", "lateness (blue), p99 of the last 1000 ticks (light blue), period (red)", "µs",
+          ("late_us", "late_p99", "period_us"), 1.0, (0.0, 1200.0)),
     Group("timing", "read, compute, write, push (≤100)", "µs",
           ("read_us", "compute_us", "write_us", "push_us"), 1.0, (0.0, 100.0)),
     Group("clock", "rig_t − t (blue), host − t (orange)", "ms",
@@ -80,6 +84,9 @@ GROUPS: tuple[Group, ...] = (
 
 DERIVED = {"v1_fd": "x1", "v2_fd": "x2"}
 """Derived signals: backward difference of a position over t (a velocity estimate)."""
+
+RUNNING = {"late_p99": "late_us"}
+"""Derived signals: the trailing p99 of a timing (:class:`~.running.Trailing`)."""
 
 LINEAR: dict[str, tuple[tuple[str, float], tuple[str, float]]] = {
     "e2": (("x2", 1.0), ("x2d", -1.0)),
@@ -93,6 +100,8 @@ CONSTANTS: dict[str, tuple[str, float]] = {
     "u_max": ("force_limit", 1.0),
     "u_min": ("force_limit", -1.0),
     "period_us": ("period_us", 1.0),
+    "x2_lo": ("x2_min", 1.0), "x2_hi": ("x2_max", 1.0),
+    "x1_lo": ("x1_min", 1.0), "x1_hi": ("x1_max", 1.0),
 }
 """Lines drawn at a limit: signal -> (key of the run's limits, sign)."""
 
@@ -104,9 +113,11 @@ COLORS: dict[str, tuple[int, int, int]] = {
     "qhat4": (31, 119, 230), "q4": (140, 190, 255), "v2_fd": (120, 120, 200),
     "qhat2": (240, 130, 20), "q2": (240, 210, 60), "v1_fd": (200, 150, 100),
     "s": (40, 180, 120), "n_s": (180, 90, 200), "uinf": (200, 60, 140),
-    "late_us": (31, 119, 230), "period_us": (220, 40, 40),
+    "x2_lo": (220, 40, 40), "x2_hi": (220, 40, 40), "x1_lo": (160, 30, 30), "x1_hi": (160, 30, 30),
+    "late_us": (31, 119, 230), "late_p99": (140, 190, 255), "period_us": (220, 40, 40),
     "read_us": (31, 119, 230), "compute_us": (240, 130, 20), "write_us": (40, 180, 120),
-    "push_us": (180, 90, 200), "rig_off": (31, 119, 230), "host_off": (240, 130, 20),
+    "push_us": (180, 90, 200), "overruns": (255, 200, 0), "rig_off": (31, 119, 230),
+    "host_off": (240, 130, 20),
 }
 """Fixed colour of each signal (pairs x vs xd: dark vs light of one hue; limits red)."""
 
@@ -120,6 +131,17 @@ the order of their plot."""
 def color_of(field: str, index: int) -> tuple[int, int, int]:
     """The colour of signal ``field``, the ``index``-th line of its plot."""
     return COLORS.get(field, PALETTE[index % len(PALETTE)])
+
+
+COUNT = Group("overruns", "overruns so far", "1", ("overruns",))
+"""The running count of overruns (:class:`~.running.Count` of the overrun events), a plot of
+its own beside the timings in a run with them (:func:`counts_overruns`)."""
+
+
+def counts_overruns(fields: Sequence[str]) -> bool:
+    """Whether a run with these tick fields gets the plot :data:`COUNT` (it has tick timings)."""
+    return "late_us" in fields
+
 
 PHASES: tuple[Phase, ...] = (
     Phase("phase/cart2", "phase portrait q3 (mm, right) vs q̂4 (cm/s, down)", "q3", "qhat4",
@@ -135,6 +157,7 @@ _UNPLOTTED = ("seq", "t", "fault", "warmup")
 def have_signals(fields: Sequence[str], limits: Mapping[str, float] = ()) -> set[str]:
     """The fields and the derived signals and limit lines a run with these fields can plot."""
     have = set(fields) | {d for d, src in DERIVED.items() if src in fields and "t" in fields}
+    have |= {d for d, src in RUNNING.items() if src in fields}
     have |= {d for d, terms in LINEAR.items() if all(f in fields for f, _ in terms)}
     return have | {c for c, (key, _) in CONSTANTS.items() if key in limits}
 
@@ -142,8 +165,9 @@ def have_signals(fields: Sequence[str], limits: Mapping[str, float] = ()) -> set
 def layout(fields: Sequence[str], limits: Mapping[str, float] = ()) -> tuple[
         list[Group], list[Phase]]:
     """The groups and phase portraits for a run with these tick fields (and ``limits``:
-    ``force_limit`` in N, ``period_us``); every field not in a fixed group goes to ``terms``
-    (the controller's terms of u, N) or to a plot of its own unit."""
+    ``force_limit`` in N, ``period_us``, the travel windows ``x1_min`` ... in m); every field
+    not in a fixed group goes to ``terms`` (the controller's terms of u, N) or to a plot of its
+    own unit."""
     from ecp210.rig.telemetry.units import unit_of
 
     have = have_signals(fields, limits)
@@ -163,10 +187,12 @@ def layout(fields: Sequence[str], limits: Mapping[str, float] = ()) -> tuple[
 
 def blueprint(fields: Sequence[str], limits: Mapping[str, float] = ()) -> rrb.Blueprint:
     """The positions as the large main view with the tracking error and the force beside it,
-    the other plots in a grid below, phase portraits at the side and the events as a wide
-    strip at the bottom; the viewer opens on :data:`TIMELINE` (Rerun is imported here, not
-    with the module: the loop's process never loads it)."""
+    the strip of marks under them, the other plots in a grid below, phase portraits at the side
+    and the events as a wide text log at the bottom; the viewer opens on :data:`TIMELINE`
+    (Rerun is imported here, not with the module: the loop's process never loads it)."""
     import rerun.blueprint as rrb
+
+    from ecp210.rig.telemetry.marks import KINDS, STRIP, strip_title
 
     groups, phases = layout(fields, limits)
     window = rrb.VisibleTimeRange(TIMELINE, start=rrb.TimeRangeBoundary.cursor_relative(
@@ -178,14 +204,21 @@ def blueprint(fields: Sequence[str], limits: Mapping[str, float] = ()) -> rrb.Bl
             plot_legend=rrb.PlotLegend(visible=False),
             axis_y=rrb.ScalarAxis(range=g.cap) if g.cap else None)
 
-    views = {g.entity: series(g) for g in groups}
+    shown = list(groups)
+    if counts_overruns(fields):  # after the timings
+        shown.insert(max((i + 1 for i, g in enumerate(shown) if g.entity in ("late", "timing")),
+                         default=len(shown)), COUNT)
+    views = {g.entity: series(g) for g in shown}
     main = [views.pop(e) for e in ("position",) if e in views]
     beside = [views.pop(e) for e in ("tracking", "force") if e in views]
     portraits = [rrb.Spatial2DView(origin=p.entity, name=p.title, time_ranges=window,
                                    rulers=True) for p in phases]
     top = rrb.Horizontal(*main, rrb.Vertical(*beside), column_shares=[2, 1]) if beside else main[0]
     body = rrb.Grid(*views.values(), grid_columns=3)
-    left = rrb.Vertical(top, body, row_shares=[3, 2])
+    strip = rrb.TimeSeriesView(origin=STRIP, name=strip_title(), time_ranges=window,
+                               plot_legend=rrb.PlotLegend(visible=False),
+                               axis_y=rrb.ScalarAxis(range=(0.0, float(len(KINDS)))))
+    left = rrb.Vertical(top, strip, body, row_shares=[3, 0.6, 2])
     side = rrb.Vertical(*portraits) if portraits else None
     upper = rrb.Horizontal(left, side, column_shares=[4, 1]) if side else left
     events = rrb.TextLogView(origin=EVENTS, name="events", columns=rrb.TextLogColumns(

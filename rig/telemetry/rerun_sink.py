@@ -27,6 +27,7 @@ import subprocess
 import sys
 import time
 from collections import deque
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -54,7 +55,8 @@ class RerunSink:
 
     def __init__(self, mode: str, addr: str = "", *, batch: int = 100, max_delay: float = 0.1,
                  name: str = "ecp210", backlog: int = 16 << 20, avoid_cpu: int = -1,
-                 limits: dict[str, float] | None = None) -> None:
+                 limits: dict[str, float] | None = None,
+                 edges: Sequence[float] = ()) -> None:
         check_options(mode, addr, batch, max_delay)
         self.essential = mode == "save"
         """A saved ``.rrd`` is a record (its failure stops the run); a live view is not."""
@@ -65,7 +67,8 @@ class RerunSink:
         Rerun's SDK run on the other CPUs (measured: Rerun's gRPC work beside the tick on its
         CPU costs overruns with ``--rerun-connect``)."""
         self._opts = {"mode": mode, "addr": addr, "batch": batch, "max_delay": max_delay,
-                      "name": name, "limits": dict(limits or {})}
+                      "name": name, "limits": dict(limits or {}),
+                      "edges": [float(t) for t in edges]}
         self.enabled = True
         self.sent = 0
         """Tick rows the writer process sent to Rerun (known once closed)."""

@@ -19,6 +19,7 @@ import logging
 import os
 import sys
 import time
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -27,14 +28,19 @@ from ecp210.errors import ConfigError
 from ecp210.rig.telemetry.blueprint import (
     COLORS,
     CONSTANTS,
+    COUNT,
     DERIVED,
     EVENTS,
     LINEAR,
+    RUNNING,
     TIMELINE,
     blueprint,
     color_of,
+    counts_overruns,
     layout,
 )
+from ecp210.rig.telemetry.marks import AFTER, MarkLog
+from ecp210.rig.telemetry.running import Count, Trailing
 
 log = logging.getLogger("ecp210.telemetry")
 
@@ -64,12 +70,21 @@ class RerunWriter:
     """The Rerun calls, in the calling process (see the module docstring)."""
 
     def __init__(self, mode: str, addr: str = "", *, batch: int = 100, max_delay: float = 0.1,
-                 name: str = "ecp210", limits: dict[str, float] | None = None) -> None:
+                 name: str = "ecp210", limits: dict[str, float] | None = None,
+                 edges: Sequence[float] = (), live: bool = True) -> None:
         check_options(mode, addr, batch, max_delay)
         self.mode, self.addr, self.batch, self.max_delay, self.name = (
             mode, addr, batch, max_delay, name)
         self.limits = dict(limits or {})
-        """Lines to draw (``force_limit`` in N, ``period_us``; :func:`limits_of`)."""
+        """Lines to draw (``force_limit`` in N, ``period_us``, the travel windows in m;
+        :func:`limits_of`)."""
+        self.edges = [float(t) for t in edges]
+        """Times (s) of the reference profile's segment edges, marked on the time axes
+        (:func:`~.marks.segment_edges`)."""
+        self.live = live
+        """A live run: each event arrives right after its tick, so the overrun count is
+        written as the data passes (a replay sends the events after all ticks: then only at
+        the events and the end)."""
         self.enabled = True
         self.why = ""
         """Why it was turned off (:func:`disable`); "" while it runs."""
@@ -82,6 +97,9 @@ class RerunWriter:
         self._prev: np.ndarray | None = None
         self._first: tuple[float, float] | None = None
         self._last: tuple[float, float] | None = None
+        self._marks: MarkLog | None = None
+        self._running: dict[str, Trailing] = {}
+        self._count: Count | None = None
 
     def open(self, fields: tuple[str, ...]) -> None:
         """Start the recording, send the blueprint and the series names."""
@@ -112,6 +130,17 @@ class RerunWriter:
         for p in self._phases:
             rec.log(p.entity, rr.Points2D.from_fields(radii=[-1.5], colors=[COLORS[p.x]]),
                     static=True)
+        self._marks = MarkLog(rec, [g.entity for g in self._groups],
+                              {g.entity: g.cap for g in self._groups if g.cap}, self._tick_at,
+                              TIMELINE)
+        for t in self.edges:
+            self._marks.add(t, "segment")
+        self._running = {d: Trailing() for d in RUNNING
+                         if any(d in g.fields for g in self._groups)}
+        if counts_overruns(fields):
+            self._count = Count()
+            rec.log(COUNT.entity, rr.SeriesLines(names=list(COUNT.fields), colors=[
+                color_of(f, i) for i, f in enumerate(COUNT.fields)]), static=True)
         self._rec = rec
 
     def write_ticks(self, rows: np.ndarray) -> None:
@@ -135,6 +164,10 @@ class RerunWriter:
         self._rec.set_time(TIMELINE, duration=float(t) if np.isfinite(t) else 0.0)
         self._rec.set_time("tick", sequence=self._tick_at(t))
         self._rec.log(EVENTS, rr.TextLog(f"{kind}: {text}", level=_LEVELS.get(kind, "INFO")))
+        if self._marks is not None:
+            self._marks.event(t, kind)
+        if kind == "overrun" and self._count is not None and np.isfinite(t):
+            self._log_count(self._count.event(t))
 
     def flush(self) -> None:
         """Send pending rows that have waited ``max_delay``."""
@@ -147,6 +180,10 @@ class RerunWriter:
         if rec is None:
             return
         self._send()
+        if self._marks is not None:
+            self._marks.close()
+        if self._count is not None and self._last is not None:
+            self._log_count(self._count.at(self._last[1], force=True))
         self._rec = None
         try:
             rec.flush(timeout_sec=10.0)
@@ -176,16 +213,38 @@ class RerunWriter:
         cols = self._columns(rows)
         index = [rr.TimeColumn("tick", sequence=seq.astype(np.int64)),
                  rr.TimeColumn(TIMELINE, duration=t)]
+        spans = []
         for g in self._groups:
             values = np.column_stack([cols(f) for f in g.fields]) * g.scale
             self._rec.send_columns(g.entity, indexes=index,
                                    columns=rr.Scalars.columns(scalars=values))
+            spans.append(values)
         for p in self._phases:
             xy = np.column_stack([cols(p.x) * p.x_scale, cols(p.y) * p.y_scale])
             self._rec.send_columns(p.entity, indexes=index,
                                    columns=rr.Points2D.columns(positions=xy))
         self.sent += len(rows)
         self._prev = rows[-1]
+        if self._marks is not None:
+            self._marks.ticks(t, spans)
+        if self._count is not None:
+            first = self._count.last == -np.inf
+            if first or self.live:
+                self._log_count(self._count.at(float(t[0]) if first else float(t[-1]) - AFTER))
+
+    def _log_count(self, points: list[tuple[float, int]]) -> None:
+        """Points (time, count) of the overrun count."""
+        if not points or self._rec is None:
+            return
+        import rerun as rr
+
+        t = np.array([p[0] for p in points])
+        self._rec.send_columns(
+            COUNT.entity, indexes=[
+                rr.TimeColumn("tick", sequence=np.array([self._tick_at(x) for x in t],
+                                                        dtype=np.int64)),
+                rr.TimeColumn(TIMELINE, duration=t)],
+            columns=rr.Scalars.columns(scalars=np.array([float(p[1]) for p in points])))
 
     def _columns(self, rows: np.ndarray) -> Any:
         """Column getter for fields and derived signals (finite differences over t, the
@@ -198,6 +257,8 @@ class RerunWriter:
             if name in CONSTANTS:
                 key, sign = CONSTANTS[name]
                 return np.full(len(rows), sign * self.limits[key])
+            if name in self._running:
+                return self._running[name](rows[:, col[RUNNING[name]]])
             if name not in DERIVED:
                 return rows[:, col[name]]
             x, t = rows[:, col[DERIVED[name]]], rows[:, col["t"]]
@@ -213,10 +274,13 @@ class RerunWriter:
 
 def limits_of(config: dict[str, Any]) -> dict[str, float]:
     """The lines a run's view draws, from its configuration (a ``Config.to_dict()``): the
-    safety filter's force limit (N) and the tick period (µs)."""
+    safety filter's force limit (N), the travel windows of the carts (m) and the tick period
+    (µs)."""
     limits = {}
-    if "force_limit" in config.get("safety", {}):
-        limits["force_limit"] = float(config["safety"]["force_limit"])
+    safety = config.get("safety", {})
+    for key in ("force_limit", "x1_min", "x1_max", "x2_min", "x2_max"):
+        if key in safety:
+            limits[key] = float(safety[key])
     if config.get("loop", {}).get("rate"):
         limits["period_us"] = 1e6 / float(config["loop"]["rate"])
     return limits
