@@ -11,8 +11,10 @@ empty value); its aggregation is off, or the viewer would average the values at 
 The height of a line is the range of its view's data from :data:`BEFORE` s before to
 :data:`AFTER` s after the mark (:class:`Spans`: the low and high end per block of
 :data:`BLOCK` rows), the fixed range of a capped view, or its lane in the strip; so a mark is
-written once the data has reached :data:`AFTER` s past it, or when the recording closes. All
-of it runs in the Rerun writer (its process, for a run), never in a tick.
+written once the data has reached :data:`AFTER` s past it, or when the recording closes. The
+marks ready are written together, at most once per :data:`PACE` s of data (one
+``send_columns`` per entity and kind: a burst of overruns costs a few calls, not a few per
+overrun). All of it runs in the Rerun writer (its process, for a run), never in a tick.
 """
 
 from __future__ import annotations
@@ -59,6 +61,9 @@ BEFORE, AFTER = 1.0, 0.5
 
 BLOCK = 100
 """Rows per block of :class:`Spans`."""
+
+PACE = 0.5
+"""Seconds of data between two writes of the marks ready."""
 
 _KIND = {k.name: k for k in KINDS}
 
@@ -135,13 +140,14 @@ class MarkLog:
         """The duration timeline of the tick times (``tick`` is the sequence one)."""
         self.spans = Spans(len(self.views))
         self.pending: list[tuple[float, str]] = []
+        self._due = -math.inf
+        """Data time of the next write of the marks ready."""
         self._styled: set[str] = set()
 
     def add(self, t: float, kind: str) -> None:
         """A mark of ``kind`` (:data:`KINDS`) at tick time ``t`` (s)."""
         if kind in _KIND and math.isfinite(t):
             self.pending.append((float(t), kind))
-            self._write(closing=False)
 
     def event(self, t: float, kind: str) -> None:
         """The mark of an event of this kind (:data:`EVENT_KINDS`), if it has one."""
@@ -151,7 +157,9 @@ class MarkLog:
     def ticks(self, t: np.ndarray, values: Sequence[np.ndarray]) -> None:
         """A batch sent: the tick times and each view's values (in ``views`` order)."""
         self.spans.add(t, values)
-        self._write(closing=False)
+        if self.spans.end >= self._due:
+            self._due = self.spans.end + PACE
+            self._write(closing=False)
 
     def close(self) -> None:
         """Write every mark still pending but those past the data's end (the segment edges

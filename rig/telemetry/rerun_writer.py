@@ -100,6 +100,8 @@ class RerunWriter:
         self._marks: MarkLog | None = None
         self._running: dict[str, Trailing] = {}
         self._count: Count | None = None
+        self._counted: list[tuple[float, int]] = []
+        """Points of the overrun count not sent yet (sent with the next batch of rows)."""
 
     def open(self, fields: tuple[str, ...]) -> None:
         """Start the recording, send the blueprint and the series names."""
@@ -167,7 +169,7 @@ class RerunWriter:
         if self._marks is not None:
             self._marks.event(t, kind)
         if kind == "overrun" and self._count is not None and np.isfinite(t):
-            self._log_count(self._count.event(t))
+            self._counted += self._count.event(t)
 
     def flush(self) -> None:
         """Send pending rows that have waited ``max_delay``."""
@@ -233,7 +235,8 @@ class RerunWriter:
                 self._log_count(self._count.at(float(t[0]) if first else float(t[-1]) - AFTER))
 
     def _log_count(self, points: list[tuple[float, int]]) -> None:
-        """Points (time, count) of the overrun count."""
+        """Points (time, count) of the overrun count, after those the events left."""
+        points, self._counted = self._counted + points, []
         if not points or self._rec is None:
             return
         import rerun as rr

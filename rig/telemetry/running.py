@@ -49,7 +49,7 @@ class Count:
     """The count of events so far as (time, count) points that never go back in time: two at
     each event (the count before and after, a step), and ``at(t)`` between them."""
 
-    def __init__(self, every: float = 0.1) -> None:
+    def __init__(self, every: float = 0.5) -> None:
         self.n = 0
         self.every = every
         """Least time (s) between two points written by ``at``."""
