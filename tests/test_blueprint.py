@@ -100,3 +100,12 @@ def test_the_event_strip_lies_under_the_main_row_with_a_lane_per_kind_of_mark() 
     for v in views(bp.root_container):
         if isinstance(v, rrb.TimeSeriesView):
             assert v.contents == "$origin/**", v.name
+
+
+def test_the_overrun_count_has_a_plot_of_its_own_after_the_timings() -> None:
+    grid = blueprint(FIELDS, LIMITS).root_container.contents[0].contents[0].contents[2]
+    origins = [v.origin for v in views(grid)]
+    assert origins.index("overruns") == origins.index("timing") + 1, origins
+    assert isinstance(grid, rrb.Grid)
+    no_timings = tuple(f for f in FIELDS if not f.endswith("_us"))
+    assert "overruns" not in [v.origin for v in views(blueprint(no_timings).root_container)]
