@@ -176,13 +176,13 @@ def test_a_live_set_and_the_fault_it_causes_are_marked_live_and_in_replay(
     live, replay = tmp_path / "live.rrd", tmp_path / "replay.rrd"
     cfg = ecp210.load_config("paper").with_overrides(
         driver={"watchdog": 0.5}, loop={"max_missed": 1000, "clock": "realtime"},
-        safety={"stale_ticks": 1000}, reference={"profile": "0.01@0.5,minjerk:0.02@0.5,hold@1"},
+        safety={"stale_ticks": 1000}, reference={"profile": "0.01@1,minjerk:0.02@0.5,hold@1"},
         log={"rerun": "save", "rerun_addr": str(live)})
 
     def client() -> None:
         with wait_for(sock, 300) as rig:
             rig.set({"controller.beta": 0.5})
-        with wait_for(sock, 400) as rig:  # cart 2 at rest: the profile's next ramp trips it
+        with wait_for(sock, 450) as rig:  # the carts at rest: the profile's ramp at 1 s trips it
             rig.set({"safety.v_limit": 0.03})
 
     th = threading.Thread(target=client)
@@ -194,14 +194,14 @@ def test_a_live_set_and_the_fault_it_causes_are_marked_live_and_in_replay(
     log = ecp210.read_log(out)
     sets = [round(e.t, 6) for e in log.events if e.kind == "set"]
     (fault,) = [round(e.t, 6) for e in log.events if e.kind == "fault"]
-    assert len(sets) == 2 and sets[1] < fault and 0.5 < fault < 1.0
+    assert len(sets) == 2 and sets[1] < fault and 1.0 < fault < 1.5
     for path in (live, replay):
         rec = recorded(path)
         for view in (STRIP, "position/marks", "force/marks", "late/marks"):
             assert times(rec, f"{view}/set") == sets, (path.name, view)
             assert times(rec, f"{view}/fault") == [fault], (path.name, view)
-            # the edges the run reached: not the profile's 1 s and 2 s
-            assert times(rec, f"{view}/segment") == [0.0, 0.5], (path.name, view)
+            # the edges the run reached: not the profile's 1.5 s and 2.5 s
+            assert times(rec, f"{view}/segment") == [0.0, 1.0], (path.name, view)
         overruns = [round(e.t, 6) for e in log.events if e.kind in ("overrun", "missed")]
         assert times(rec, f"{STRIP}/overrun") == overruns, path.name
         check_views(rec, log, cfg)

@@ -6,7 +6,9 @@ process.
 ``max_delay`` s have passed. Timelines: ``tick`` (sequence = seq) and ``time`` (duration = scheduled
 t). ``ecp210 replay`` uses it directly; a run's telemetry uses it through the writer process of
 :mod:`ecp210.rig.telemetry.rerun_sink` (the Rerun calls hold the GIL for milliseconds per batch).
-Rerun itself is imported only when a writer opens.
+Rerun itself is imported only when a writer opens. The writer also draws what is computed from
+the rows and events as they pass: the marks (:mod:`~.marks`), the lateness's trailing p99 and
+the overrun count (:mod:`~.running`), so a run and its replay show the same.
 
 Modes: ``spawn`` a viewer, ``connect`` to ``addr`` (``rerun+http://host:port/proxy``, default
 the local viewer), ``save`` to the ``.rrd`` file ``addr``. Without a display no viewer can be
