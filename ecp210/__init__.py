@@ -21,21 +21,15 @@ The public Python API (the command line is ``ecp210`` or ``python -m ecp210``)::
 
 Layers (``docs/design.md``): ``ecp210.control`` (pure math), ``ecp210.sim`` (plant),
 ``ecp210.drivers`` (I/O), ``ecp210.rig`` (executive, telemetry, CLI, lab). The names above are
-imported on first use, so ``import ecp210`` stays light.
+imported, and ``__version__`` read, on first use, so ``import ecp210`` stays light.
 """
 
 from __future__ import annotations
 
 import importlib
-from importlib.metadata import PackageNotFoundError, version
 from typing import Any
 
 from ecp210.sample import Sample
-
-try:
-    __version__ = version("ecp210")
-except PackageNotFoundError:  # pragma: no cover - running from a bare checkout
-    __version__ = "0.0.0"
 
 _LAZY = {
     "run": ("ecp210.rig.session", "run"),
@@ -48,7 +42,21 @@ _LAZY = {
 __all__ = ["Sample", "__version__", "build", "connect", "load_config", "read_log", "run"]
 
 
+def _version() -> str:
+    """The installed distribution's version (its metadata read on first use of
+    ``__version__``: ``importlib.metadata`` is not imported by ``import ecp210``)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("ecp210")
+    except PackageNotFoundError:  # pragma: no cover - running from a bare checkout
+        return "0.0.0"
+
+
 def __getattr__(name: str) -> Any:
+    if name == "__version__":
+        globals()[name] = found = _version()  # read once
+        return found
     if name in _LAZY:
         module, attr = _LAZY[name]
         return getattr(importlib.import_module(module), attr)

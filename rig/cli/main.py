@@ -10,15 +10,17 @@ Each command module defines ``register(subparsers)`` that adds its parser and se
 from __future__ import annotations
 
 import argparse
+import atexit
+import contextlib
 import importlib
 import logging
 import os
 import shlex
 import sys
+import threading
 import traceback
 from collections.abc import Sequence
 
-from ecp210 import __version__
 from ecp210.rig import signals
 
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -41,6 +43,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 def build_parser(command: str | None) -> argparse.ArgumentParser:
     """The parser with every command listed and, when given, ``command`` fully registered."""
+    from ecp210 import __version__
     from ecp210.rig.cli import output
 
     parser = argparse.ArgumentParser(
@@ -76,16 +79,44 @@ def _command(words: list[str]) -> str | None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the console script; returns the process exit code."""
+    """Entry point of the console script; returns the process exit code (the program ``ecp210
+    run`` itself ends in :func:`_end` instead)."""
     args_list = list(sys.argv[1:] if argv is None else argv)
     command = _command(args_list)
-    if command == "run" and argv is None:  # the program itself (not a caller's in-process run)
+    program = command == "run" and argv is None  # not a caller's in-process run
+    if program:
         signals.guard_startup()  # before the heavy imports: a signal gets one line, 128 + N
     try:
-        return _main(args_list, command)
+        code = _main(args_list, command)
     except signals.Interrupted as exc:
         print(f"ecp210: {exc}", file=sys.stderr)
-        return exc.exit_code
+        code = exc.exit_code
+    if program:
+        _end(code)
+    return code
+
+
+def _end(code: int) -> None:
+    """End the process now with exit status ``code``: the exit handlers run (``atexit``: logging,
+    coverage, numba's own) and the output is flushed, but the interpreter's teardown of every
+    module and object is skipped -- with numba's kernels loaded it takes about 0.5 s, a quarter
+    of a 10 s lockstep run's whole process (docs/benchmarks.md, ``## startup``). The run's log
+    is closed by then. A thread still running, or output that cannot be flushed (a closed
+    pipe): returns, and the interpreter exits as usual."""
+    main_thread = threading.main_thread()
+    if any(t.is_alive() and not t.daemon and t is not main_thread
+           for t in threading.enumerate()):
+        return
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except (OSError, ValueError):
+        return
+    atexit._run_exitfuncs()
+    with contextlib.suppress(OSError, ValueError):  # what the handlers printed
+        sys.stdout.flush()
+        sys.stderr.flush()
+    os._exit(code)
 
 
 def _main(args_list: list[str], command: str | None) -> int:

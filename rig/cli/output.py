@@ -18,8 +18,6 @@ import sys
 from collections.abc import Iterator, Mapping
 from typing import Any
 
-import numpy as np
-
 _ROLE = re.compile(r":(?:class|mod|func|meth|attr|data|exc|obj|ref):`(~?)([^`]+)`")
 _LITERAL = re.compile(r"``([^`]+)``|`([^`]+)`")
 
@@ -86,6 +84,8 @@ def say(args: argparse.Namespace, text: str) -> None:
 def jsonable(value: Any) -> Any:
     """``value`` as plain JSON types: numpy scalars and arrays as numbers and lists, non-finite
     floats as null (JSON has no NaN), tuples as lists, dataclass-like objects by ``to_dict``."""
+    import numpy as np  # here: the parser (``ecp210 --version``, ``--help``) does not load it
+
     if isinstance(value, Mapping):
         return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple, np.ndarray)):
