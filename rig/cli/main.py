@@ -99,10 +99,11 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _end(code: int) -> None:
     """End the process now with exit status ``code``: the exit handlers run (``atexit``: logging,
     coverage, numba's own) and the output is flushed, but the interpreter's teardown of every
-    module and object is skipped -- with numba's kernels loaded it takes about 0.5 s, a quarter
-    of a 10 s lockstep run's whole process (docs/benchmarks.md, ``## startup``). The run's log
-    is closed by then. A thread still running, or output that cannot be flushed (a closed
-    pipe): returns, and the interpreter exits as usual."""
+    module and object is skipped -- with numba's kernels loaded it takes 0.2 s here on a quiet
+    machine (0.5 s and more under load), of a 10 s lockstep run's 1.5 s whole process
+    (docs/benchmarks.md, ``## startup``). The run's log is closed by then. A thread still
+    running, or output that cannot be flushed (a closed pipe): returns, and the interpreter
+    exits as usual."""
     main_thread = threading.main_thread()
     if any(t.is_alive() and not t.daemon and t is not main_thread
            for t in threading.enumerate()):
