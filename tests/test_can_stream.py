@@ -241,8 +241,10 @@ def test_the_session_runs_the_hardware_clock_for_a_streaming_can_box(serve: Call
 
 
 def patient(url: str) -> Any:
+    """The paper config on ``url``, patient with this VM: the box and the stream are under test,
+    not the host's stalls (a full CI run at load 8 once held this process 1.1 s)."""
     return load_config("paper").with_overrides(
-        driver={"url": url}, loop={"max_missed": 1000}, safety={"stale_ticks": 1000})
+        driver={"url": url}, loop={"max_missed": 5000}, safety={"stale_ticks": 1000})
 
 
 def check_streamed_log(log: Any, missed: int) -> None:

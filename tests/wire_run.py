@@ -10,12 +10,28 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from ecp210 import load_config, read_log
 from ecp210.rig.config import dump_config
 from ecp210.rig.telemetry.reader import Log
 
 OPTS = "watchdog=1&timeout=0.02&max_errors=20"
 """The driver options of every run (patient: a 1 s watchdog, 20 bad frames tolerated)."""
+
+
+STALL = 0.02
+"""A host stall (s) long enough to change the paper loop's transient: the box holds the last
+force through it (the watchdog is 1 s), and the paper's law in its plan geometry does not bring
+cart 2 back from past its target (issue 21)."""
+
+
+def stall(log: Log) -> float:
+    """The longest the host's loop was away from the rig in ``log`` (s): the widest gap in its
+    ticks' schedule slots (``seq``), or its latest tick (``late_us``)."""
+    t = log.ticks
+    gap = float(np.max(np.diff(t["seq"]), initial=1) - 1) / float(log.config["loop"]["rate"])
+    return max(gap, float(np.max(t["late_us"], initial=0.0)) * 1e-6)
 
 
 @dataclass(frozen=True)
