@@ -141,6 +141,9 @@ def open_driver(url: str, *, settings: DriverSettings | None = None, period: flo
         settings = settings.replace(url=url, **changes)
     except ConfigError as exc:
         raise DriverConfigError(f"driver URL {url!r}: {exc}") from None
+    if settings.zero_on_open and not cls.zeroes:
+        raise DriverConfigError(f"driver URL {url!r}: [driver] zero_on_open: {scheme}:// "
+                                "cannot zero its encoders (serial://, can:// and sim:// can)")
     return cls.from_url(url, location, options, settings=settings, period=period,
                         **backend_options)
 

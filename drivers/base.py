@@ -269,6 +269,9 @@ class DriverBase(ABC):
     backend_options: ClassVar[tuple[str, ...]] = ()
     """Keywords of ``open_driver`` that only this backend takes (``sim://``: plant, lockstep)."""
     lockstep: bool = False
+    zeroes: ClassVar[bool] = False
+    """The backend can zero the encoders at open (``[driver] zero_on_open``); ``open_driver``
+    refuses the setting for one that cannot."""
     clocks: tuple[str, ...] = ("realtime",)
     """Loop clocks this driver can pace (``[loop] clock``): ``"hardware"`` when it offers
     ``wait_sample(timeout, newest) -> (RawSample, arrival ns) | None``, blocking until the
@@ -291,6 +294,9 @@ class DriverBase(ABC):
         self._npc = 1.0
         self._limit = 0.0
         self._max_counts = 0
+        self.zeroed: tuple[int, int] | None = None
+        """The counts the box took off each encoder at open (``[driver] zero_on_open``: the
+        carts' positions from its previous zero); None when it did not zero."""
 
     def __repr__(self) -> str:
         return f"<{type(self).__name__} {self.url} {'closed' if self._closed else 'open'}>"
@@ -428,12 +434,17 @@ class DriverBase(ABC):
     def notes(self) -> list[str]:
         """What the run's log and summary should say about this session (one line each; the
         loop asks at the end of a run)."""
+        out = []
+        if self.zeroed is not None:
+            z1, z2 = self.zeroed
+            out.append(f"encoders zeroed at open: cart 1 was at {z1 * self._m1:.6g} m, cart 2 "
+                       f"at {z2 * self._m2:.6g} m from the box's previous zero")
         n = self.stats.cmd_repeats
-        if not n:
-            return []
-        return [f"{n} commands not sent: the box's sample each would answer had its command "
-                "already (no new sample came in time: the host stalled or the box fell "
-                "silent); the box held its force"]
+        if n:
+            out.append(f"{n} commands not sent: the box's sample each would answer had its "
+                       "command already (no new sample came in time: the host stalled or the "
+                       "box fell silent); the box held its force")
+        return out
 
     def rearm(self) -> None:
         """Clear a latched watchdog/fault: send 0 N with ``enable = 0``; the next write enables."""

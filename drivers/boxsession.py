@@ -45,6 +45,7 @@ class BoxSession(DriverBase, BoxStream):
     """A session with the box over a frame transport; see the module docstring. A wire
     subclass sets :attr:`clock_bits` and implements the transport methods."""
 
+    zeroes = True
     clock_bits: ClassVar[int] = 32
     """Width of the box's clock on this wire (bits; it wraps)."""
 
@@ -52,8 +53,10 @@ class BoxSession(DriverBase, BoxStream):
                  *, stream: bool = False) -> None:
         super().__init__(url, settings, period)
         self.stream = stream
-        self.version = protocol.PROTOCOL_STREAM if stream else protocol.PROTOCOL_VERSION
-        """The protocol version asked for in HELLO."""
+        self.version = (protocol.PROTOCOL_ZERO if self.settings.zero_on_open else
+                        protocol.PROTOCOL_STREAM if stream else protocol.PROTOCOL_VERSION)
+        """The protocol version asked for in HELLO: 3 to zero the encoders, else 2 to stream,
+        else 1."""
         self.clocks = ("hardware", "realtime") if stream else ("realtime",)
         self._poll_seq = 0
         self._cmd_seq = 0
@@ -102,6 +105,8 @@ class BoxSession(DriverBase, BoxStream):
         self._connect()
         try:
             info = self._handshake()
+            if self.settings.zero_on_open:
+                self._zero()
             if self.stream:
                 self._send(protocol.Stream(round(self.period * 1e6)))
         except BaseException:
@@ -121,7 +126,10 @@ class BoxSession(DriverBase, BoxStream):
                 if isinstance(frame, protocol.Fault):
                     self._note_fault(frame)
                     if protocol.FAULT_CODES.get(frame.code) == "version":
-                        hint = ("; it cannot stream: use stream=0 to poll it (protocol 1)"
+                        hint = ("; it cannot zero its encoders: set [driver] zero_on_open = "
+                                "false (positions then count from its power-up)"
+                                if self.settings.zero_on_open else
+                                "; it cannot stream: use stream=0 to poll it (protocol 1)"
                                 if self.stream else "")
                         raise DriverInitializationError(
                             f"{self.url}: rig rejected protocol version {version}: "
@@ -144,6 +152,27 @@ class BoxSession(DriverBase, BoxStream):
         raise DriverInitializationError(
             f"{self.url}: no INFO from the rig on {where} after {HANDSHAKE_TRIES} HELLOs "
             f"({HANDSHAKE_TIMEOUT:g} s each); {check}")
+
+    def _zero(self) -> None:
+        """ZERO (section 8), up to :data:`HANDSHAKE_TRIES` times, until its ZEROED comes: both
+        encoders count from here (:attr:`zeroed` = the counts taken off). Right after the
+        HELLO the box is disabled, so a refusal is a box out of spec: one line naming it."""
+        for seq in range(1, HANDSHAKE_TRIES + 1):
+            self._send(protocol.Zero(seq))
+            deadline = time.monotonic() + HANDSHAKE_TIMEOUT
+            while (frame := self._receive(deadline)) is not None:
+                if not isinstance(frame, protocol.Zeroed) or frame.seq & 0xFF != seq:
+                    self._other(frame)  # CAN's ZEROED carries the seq's low byte
+                    continue
+                if frame.result:
+                    why = protocol.ZERO_RESULTS.get(frame.result, f"result {frame.result}")
+                    raise DriverInitializationError(
+                        f"{self.url}: rig did not zero its encoders: {why}")
+                self.zeroed = (frame.enc1, frame.enc2)
+                return
+        raise DriverInitializationError(
+            f"{self.url}: no ZEROED from the rig after {HANDSHAKE_TRIES} ZEROs "
+            f"({HANDSHAKE_TIMEOUT:g} s each), though it accepted protocol {self.version}")
 
     def _read_internal(self, timeout: float) -> RawSample | None:
         if self.stream:

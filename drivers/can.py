@@ -107,6 +107,8 @@ class CanDriver(BoxSession):
                 fid, data = codec.encode("POLL", {"Seq": seq})
             case protocol.Stream(period_us):
                 fid, data = codec.encode("STREAM", {"Period": period_us})
+            case protocol.Zero(seq):
+                fid, data = codec.zero(seq)
             case protocol.Hello(version, watchdog_us):
                 fid, data = codec.encode("HELLO", {"Version": version, "Watchdog": watchdog_us})
             case _:
@@ -136,6 +138,8 @@ class CanDriver(BoxSession):
                             self.codec.flags(s))
             if name in ("SAMPLE", "TICK"):
                 self._half = (name, sig, data)
+            elif name == "ZEROED":
+                return protocol.Zeroed(sig["Seq8"], sig["Result"], sig["Enc1"], sig["Enc2"])
             elif name == "FAULT":
                 code, info = sig["Code"], sig["Info"]
                 speaks = protocol.FAULT_CODES.get(code) == "version"
@@ -188,6 +192,8 @@ class CanDriver(BoxSession):
         names = ["FAULT", "SAMPLE", "STATUS", "INFO", "INFO_ENC", "INFO_DAC", "INFO_NAME"]
         if self.stream:
             names += ["TICK", "TICK_STATUS"]
+        if self.settings.zero_on_open:
+            names.append("ZEROED")
         filters = [{"can_id": self.codec.ids[n], "can_mask": 0x7FF, "extended": False}
                    for n in names]
         slcan = self.interface == "slcan"

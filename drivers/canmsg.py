@@ -6,7 +6,8 @@ base (its ``BaseId`` attribute, 0x110: CANopen's unused range 0x101-0x17F), and
 :class:`CanCodec` moves them all to another base (``can://...?base_id=``).
 
 The check byte is the low byte of CRC-16/CCITT-FALSE (as on the serial line): CAN's own CRC
-covers the bus, but not an slcan adapter's serial link, where a byte can change unnoticed.
+covers the bus, but not an slcan adapter's serial link, where a byte can change unnoticed. CMD
+and ZERO (protocol 3) carry one, so a garbled line neither moves the carts nor zeroes them.
 """
 
 from __future__ import annotations
@@ -57,6 +58,11 @@ def check_byte(data: bytes) -> int:
     return binascii.crc_hqx(data, 0xFFFF) & 0xFF
 
 
+def low24(counts: int) -> int:
+    """The low 24 bits of a 32-bit count, signed: what a CAN ``Enc`` signal carries."""
+    return (counts + 0x80_0000) % 0x100_0000 - 0x80_0000
+
+
 def reserved_mask(message: Any) -> int:
     """The data bits (little-endian integer of the payload) that no signal of ``message``
     covers: reserved, sent as 0. Little-endian (Intel) signals only, as in ``ecp210.dbc``."""
@@ -79,6 +85,7 @@ class CanCodec:
         self.ids = {m.name: m.frame_id + shift for m in db.messages}
         self.by_id = {m.frame_id + shift: m for m in db.messages}
         self._cmd_check = self.by_name["CMD"].get_signal_by_name("Check").start // 8
+        self._zero_check = self.by_name["ZERO"].get_signal_by_name("Check").start // 8
         self._status_check = self.by_name["STATUS"].get_signal_by_name("Check").start // 8
         self._reserved = {self.ids[n]: reserved_mask(self.by_name[n])
                           for n in ("SAMPLE", "TICK")}
@@ -116,7 +123,22 @@ class CanCodec:
         """The CMD's check byte matches."""
         return data[self._cmd_check] == check_byte(data[:self._cmd_check])
 
+    def zero(self, seq: int) -> tuple[int, bytes]:
+        """ZERO (protocol 3) with its check byte."""
+        fid, data = self.encode("ZERO", {"Seq": seq, "Check": 0})
+        n = self._zero_check
+        return fid, data[:n] + bytes((check_byte(data[:n]),)) + data[n + 1:]
+
+    def zero_ok(self, data: bytes) -> bool:
+        """The ZERO's check byte matches."""
+        return data[self._zero_check] == check_byte(data[:self._zero_check])
+
     # -- rig to host -------------------------------------------------------------------------
+
+    def zeroed(self, seq: int, result: int, enc1: int, enc2: int) -> tuple[int, bytes]:
+        """ZEROED answering the ZERO ``seq`` (positions as the 24-bit wire carries them)."""
+        return self.encode("ZEROED", {"Seq8": seq & 0xFF, "Result": result,
+                                      "Enc1": low24(enc1), "Enc2": low24(enc2)})
 
     def sample(self, seq: int, cmd_seq: int, t_us: int, enc1: int, enc2: int,
                status: int, names: tuple[str, str] = ("SAMPLE", "STATUS"),

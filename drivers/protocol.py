@@ -1,5 +1,6 @@
-"""Serial wire protocol of the interface box, versions 1 and 2 (``docs/protocol.md``): pure
-encode/decode. Version 2 adds STREAM (host -> rig) and TICK (rig -> host, box-timed samples).
+"""Serial wire protocol of the interface box, versions 1 to 3 (``docs/protocol.md``): pure
+encode/decode. Version 2 adds STREAM (host -> rig) and TICK (rig -> host, box-timed samples);
+version 3 adds ZERO (host -> rig) and its answer ZEROED (the encoders' zeroing).
 
 A frame on the wire is ``COBS(type | payload | crc16) 0x00``; ``crc16`` is CRC-16/CCITT-FALSE
 (``binascii.crc_hqx(type | payload, 0xFFFF)``, little-endian); every field is little-endian.
@@ -21,6 +22,8 @@ PROTOCOL_VERSION = 1
 """The polled protocol (v1): what the host asks for unless it streams."""
 PROTOCOL_STREAM = 2
 """Version 2: v1 plus box-timed streaming (STREAM, TICK); a v2 box also serves v1."""
+PROTOCOL_ZERO = 3
+"""Version 3: v2 plus zeroing the encoders (ZERO, ZEROED); a v3 box also serves v1 and v2."""
 STREAM_PERIOD_US = (100, 1_000_000)
 """Stream periods a v2 box accepts (µs, inclusive); 0 stops the stream."""
 WATCHDOG_MIN_US = 1000
@@ -99,6 +102,15 @@ class Stream(NamedTuple):
     FMT = struct.Struct("<I")
 
 
+class Zero(NamedTuple):
+    """Host -> rig (v3): take both encoders' counts now as their zero; answered by ZEROED."""
+
+    seq: int
+    """Chosen by the host, echoed in ZEROED."""
+    TYPE = 0x05
+    FMT = struct.Struct("<H")
+
+
 class Info(NamedTuple):
     """Rig -> host: answer to HELLO. A scale of 0 means "not calibrated in the box"."""
 
@@ -148,12 +160,29 @@ class Fault(NamedTuple):
     FMT = struct.Struct("<B")
 
 
+class Zeroed(NamedTuple):
+    """Rig -> host (v3): the answer to ZERO. ``result`` 0: both encoders were zeroed together
+    and ``enc1``, ``enc2`` are the counts taken off (the positions just before); otherwise the
+    ZERO was refused (:data:`ZERO_RESULTS`) and they are the positions, unchanged."""
+
+    seq: int
+    """The ZERO's seq, echoed."""
+    result: int
+    enc1: int
+    enc2: int
+    TYPE = 0x85
+    FMT = struct.Struct("<HBii")
+
+
+ZERO_RESULTS = {0: "zeroed", 1: "refused: amplifier enabled"}
+"""ZEROED results -> what they mean."""
+
 FAULT_CODES = {1: "version", 2: "estop", 3: "amplifier", 4: "limit", 5: "encoder", 255: "other"}
 """FAULT codes -> names."""
 
-Frame = Hello | Cmd | Poll | Stream | Info | SampleFrame | Tick | Fault
-FRAMES: dict[int, type] = {f.TYPE: f for f in (Hello, Cmd, Poll, Stream, Info, SampleFrame,
-                                               Tick, Fault)}
+Frame = Hello | Cmd | Poll | Stream | Zero | Info | SampleFrame | Tick | Fault | Zeroed
+FRAMES: dict[int, type] = {f.TYPE: f for f in (Hello, Cmd, Poll, Stream, Zero, Info,
+                                               SampleFrame, Tick, Fault, Zeroed)}
 
 
 def _text(raw: bytes) -> str:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ecp210.settings import Settings, integer, param, positive, real, text
+from ecp210.settings import Settings, boolean, integer, param, positive, real, text
 
 
 @dataclass(frozen=True)
@@ -19,3 +19,6 @@ class DriverSettings(Settings):
                                  "does not report it", "counts/m")
     counts_per_m2: float = param(226_000.0, positive(), "cart 2 encoder scale", "counts/m")
     newtons_per_count: float = param(20.0 / 32767, positive(), "DAC scale if not reported", "N")
+    zero_on_open: bool = param(False, boolean(), "zero both encoders at open (the box's ZERO, "
+                               "protocol 3): positions count from where the carts rest then, "
+                               "not from the box's power-up; a box that cannot zero is refused")

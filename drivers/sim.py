@@ -30,6 +30,7 @@ class SimDriver(DriverBase):
     options: ClassVar[dict[str, str]] = {
         "lockstep": "1 = virtual clock advanced by each write, 0 = wall clock"}
     backend_options = ("plant", "lockstep")
+    zeroes = True
 
     def __init__(self, url: str = "sim://", settings: DriverSettings | None = None,
                  period: float = 1e-3, plant: PlantSettings | None = None,
@@ -71,7 +72,10 @@ class SimDriver(DriverBase):
         self._t0 = time.monotonic() - fw.plant.state.t
         self._t = fw.plant.state.t
         self._seq = 0
-        return fw.hello(self._now(), self.settings.watchdog)
+        info = fw.hello(self._now(), self.settings.watchdog)
+        if self.settings.zero_on_open:  # the box's ZERO: disabled after the HELLO, so done
+            self.zeroed = fw.zero_encoders(self._now())[1:]
+        return info
 
     def _read_internal(self, timeout: float) -> RawSample:
         fw = self.firmware

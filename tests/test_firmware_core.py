@@ -1,6 +1,7 @@
 """Unit tests of the C core (``firmware/core``) through its host port: encoder extension over
 16-bit counter wrap, the µs clock wrap, a held E-stop, clipping, the CAN link, the stream timer
-of version 2 (late service passes, the clock wrap, CAN HELLOs)."""
+of version 2 (late service passes, the clock wrap, CAN HELLOs), the ZERO of version 3 (both
+encoders together, across the counters' wrap, ZEROED on either wire)."""
 
 from __future__ import annotations
 
@@ -23,6 +24,8 @@ from ecp210.drivers.protocol import (
     SampleFrame,
     Stream,
     Tick,
+    Zero,
+    Zeroed,
     decode,
     encode,
 )
@@ -195,9 +198,9 @@ def test_the_can_link_answers_in_the_dbc_layout() -> None:
     assert (sig["Enc1"], sig["Enc2"], sig["Seq8"], codec.flags(sig)) == (
         -7_000, 5, 0x34, Status.FAULT | Status.LIMIT)  # the limit's fault: latched
     assert (status["Seq"], status["CmdSeq"], status["RigTime"]) == (0x1234, 0, 1234)
-    box.can(*codec.encode("HELLO", {"Version": 3, "Watchdog": 0}))
+    box.can(*codec.encode("HELLO", {"Version": 4, "Watchdog": 0}))
     first = box.sent_can()[0]
-    assert codec.decode(*first) == ("FAULT", {"Code": 1, "Info": 2})  # it speaks up to 2
+    assert codec.decode(*first) == ("FAULT", {"Code": 1, "Info": 3})  # it speaks up to 3
 
 
 def test_the_c_can_link_moves_every_id_to_its_base() -> None:
@@ -268,7 +271,7 @@ def test_a_can_hello_stops_the_serial_stream_and_opens_version_2_on_can() -> Non
     box.sent_can()  # the TICK pair on the CAN wire, too
     codec = CanCodec()
     box.can(*codec.encode("HELLO", {"Version": 9, "Watchdog": 100_000}))
-    assert codec.decode(*box.sent_can()[0]) == ("FAULT", {"Code": 1, "Info": 2})  # it speaks 2
+    assert codec.decode(*box.sent_can()[0]) == ("FAULT", {"Code": 1, "Info": 3})  # up to 3
     assert serviced(box, 5_000) == [] and box.state().stream_us == 0
     box.can(*codec.encode("HELLO", {"Version": 2, "Watchdog": 100_000}))
     assert codec.decode(*box.sent_can()[0])[1]["Version"] == 2
@@ -320,3 +323,56 @@ def test_an_estop_press_is_reported_before_the_tick_carrying_it_and_the_stream_g
     assert tick.status & (Status.FAULT | Status.ESTOP) == Status.FAULT | Status.ESTOP
     (later,) = serviced(box, 2_000)  # released, still latched: the stream goes on
     assert later.seq == 1 and later.status & Status.FAULT
+
+
+@pytest.mark.parametrize("bits", [16, 32])
+def test_a_zero_takes_both_encoders_off_together_and_they_count_on_across_the_wrap(
+        bits: int) -> None:
+    """Section 8, rules 12 and 13: ZEROED carries the positions taken off; later positions
+    count from there through the counters' wrap; a HELLO keeps the zero, a refused ZERO
+    (enabled) and one outside version 3 change nothing."""
+    box = make_box(bits)
+    send(box, Hello(2, 0))
+    box.inputs(100, 70_000, -50_000)  # beyond a 16-bit counter: the extension carries it
+    for step in range(1, 5):
+        box.inputs(100 * step, 70_000 * step // 4, -50_000 * step // 4)
+        box.service()
+    assert send(box, Zero(1)) == []  # a version 2 session: ignored
+    send(box, Hello(3, 0))
+    send(box, Cmd(1, 0, True))
+    assert send(box, Zero(2)) == [Zeroed(2, 1, 70_000, -50_000)]  # enabled: refused
+    send(box, Cmd(2, 0, False))
+    assert send(box, Zero(0xBEEF)) == [Zeroed(0xBEEF, 0, 70_000, -50_000)]
+    assert (sample(box).enc1, sample(box).enc2) == (0, 0)
+    for i, pos in enumerate(range(0, -120_001, -30_000)):  # back past the power-up origin
+        box.inputs(1000 + i, 70_000 + pos, -50_000 - pos)
+        box.service()
+        send(box, Hello(1 + i % 3, 0))  # no HELLO zeroes
+        s = sample(box, i)
+        assert (s.enc1, s.enc2) == (pos, -pos)
+
+
+def test_the_can_link_zeroes_with_a_checked_zero_and_answers_24_bits() -> None:
+    """ZERO (+14) with a wrong check byte is ignored; ZEROED (+15) carries the low byte of its
+    Seq and the positions' low 24 bits (a count beyond 2^23 wraps, as SAMPLE's)."""
+    codec = CanCodec()
+    box = make_box(wires=WIRE_CAN)
+    far = 2**23 + 5
+    for step in range(0, far + 1, 30_000):  # the counters read often enough to follow
+        box.inputs(step // 100, step, -7)
+        box.service()
+    box.inputs(far // 100, far, -7)
+    box.service()
+    box.sent_can()  # the heartbeats so far
+    box.can(*codec.encode("HELLO", {"Version": 3, "Watchdog": 50_000}))
+    assert box.sent_can()[0] == codec.encode("INFO", {"Version": 3, "Watchdog": 50_000})
+    fid, data = codec.zero(0x1234)
+    box.can(fid, data[:2] + bytes(((data[2] + 1) & 0xFF,)))
+    assert box.sent_can() == []
+    box.can(fid, data)
+    ((z_id, z),) = box.sent_can()
+    assert codec.decode(z_id, z) == ("ZEROED", {"Seq8": 0x34, "Result": 0,
+                                                "Enc1": -2**23 + 5, "Enc2": -7})
+    box.can(*codec.encode("POLL", {"Seq": 1}))
+    sig = codec.decode(*box.sent_can()[0])[1]
+    assert (sig["Enc1"], sig["Enc2"]) == (0, 0)

@@ -1,8 +1,8 @@
 """The C core (``firmware/``, host port) against the Python box model (``drivers/box/firmware.py`` +
 ``drivers/box/emulator.py``): the same seeded random streams of frames, garbage, time steps, cart
 positions and E-stop pulses go into both, and every output byte and the state after every event
-must be equal -- versions 1 and 2 of the serial and the CAN wire, the stream timer's TICKs
-included.
+must be equal -- versions 1 to 3 of the serial and the CAN wire, the stream timer's TICKs
+and the ZEROs included.
 
 Times advance in even microseconds and every watchdog period is odd, so no event falls exactly
 on a watchdog deadline (the model compares float seconds, the box integer µs).
@@ -27,6 +27,7 @@ from ecp210.drivers.canmsg import CanCodec, database
 from ecp210.drivers.protocol import (
     DELIMITER,
     Cmd,
+    Deframer,
     Fault,
     Hello,
     Info,
@@ -34,6 +35,9 @@ from ecp210.drivers.protocol import (
     SampleFrame,
     Stream,
     Tick,
+    Zero,
+    Zeroed,
+    decode,
     encode,
 )
 from ecp210.sim.settings import PlantSettings
@@ -124,14 +128,16 @@ def serial_event(rng: random.Random) -> bytes:
     elif r < 0.62:
         frame = Cmd(seq, command_counts(rng), rng.random() < 0.8)
     elif r < 0.68:
-        frame = Hello(rng.choice((1, 2)) if rng.random() < 0.85 else rng.randrange(65536),
+        frame = Hello(rng.choice((1, 2, 3)) if rng.random() < 0.85 else rng.randrange(65536),
                       odd_watchdog(rng))
     elif r < 0.71:
         frame = rng.choice((Info(1, 1.0, 2.0, 3.0, 4.0, 5, "x"),
                             SampleFrame(seq, 1, 2, 3, 4, 5), Fault(2, "e"),
-                            Tick(seq, 1, 2, 3, 4, 5)))
+                            Tick(seq, 1, 2, 3, 4, 5), Zeroed(seq, 0, 1, 2)))
     elif r < 0.74:
         frame = Stream(stream_period(rng))
+    elif r < 0.77:
+        frame = Zero(seq)
     else:
         return garbage(rng)
     wire = DELIMITER + encode(frame)  # type: ignore[arg-type]
@@ -154,7 +160,7 @@ def garbage(rng: random.Random) -> bytes:
         return bytes(rng.randrange(1, 256) for _ in range(rng.randint(60, 140))) + DELIMITER
     if r < 0.65:
         return DELIMITER * rng.randint(1, 3)
-    kind = rng.choice((0x01, 0x02, 0x03, 0x04, 0x7F, 0x80, 0x84, 0xFF))
+    kind = rng.choice((0x01, 0x02, 0x03, 0x04, 0x05, 0x7F, 0x80, 0x84, 0x85, 0xFF))
     body = bytes((kind,)) + bytes(rng.randrange(256) for _ in range(rng.randint(0, 12)))
     if kind == 0x02 and rng.random() < 0.5:  # hand-made bodies with a valid CRC
         body = bytes((2, 1, 0, 5, 0, rng.randrange(2, 256)))  # CMD flags beyond bit 0
@@ -237,6 +243,9 @@ def test_the_c_core_matches_the_python_model_on_random_serial_streams() -> None:
     assert frames >= 10_000 and wraps > 1000 and trips > 50
     limit_faults = lines[c].count(encode(Fault(4, "limit switch active")))
     assert ticks > 5000 and streamed > 1000 and Tick.TYPE in lines[c] and limit_faults > 50
+    results = [f.result for f in map(decode, Deframer().feed(bytes(lines[c])))
+               if isinstance(f, Zeroed)]
+    assert results.count(0) > 50 and results.count(1) > 10  # zeroed, and refused: enabled
 
 
 def can_event(rng: random.Random, codec: CanCodec) -> tuple[int, bytes]:
@@ -254,17 +263,23 @@ def can_event(rng: random.Random, codec: CanCodec) -> tuple[int, bytes]:
             data = data[:4] + flags + bytes((binascii.crc_hqx(data[:4] + flags, 0xFFFF) & 0xFF,))
         return fid, data
     if r < 0.8:
-        return codec.encode("HELLO", {"Version": rng.choice((1, 2, 2, 2, 9)),
+        return codec.encode("HELLO", {"Version": rng.choice((1, 2, 2, 2, 3, 3, 9)),
                                       "Watchdog": odd_watchdog(rng)})
     if r < 0.88:
         return codec.encode("STREAM", {"Period": stream_period(rng)})
+    if r < 0.92:
+        fid, data = codec.zero(rng.randrange(65536))
+        if rng.random() < 0.2:
+            data = data[:2] + bytes(((data[2] + 1) & 0xFF,))
+        return fid, data
     fid = rng.choice((*(codec.ids[n] for n in ("CMD", "POLL", "HELLO", "SAMPLE", "INFO",
-                                               "STREAM", "TICK", "HEARTBEAT")), 0x100, 0x123))
+                                               "STREAM", "TICK", "HEARTBEAT", "ZERO",
+                                               "ZEROED")), 0x100, 0x123))
     return fid, bytes(rng.randrange(256) for _ in range(rng.randint(0, 8)))
 
 
 def test_the_c_core_matches_the_python_model_on_random_can_streams() -> None:
-    """Versions 1 and 2 of the CAN wire, the stream timer's TICK pairs and the HEARTBEATs
+    """Versions 1 to 3 of the CAN wire, the stream timer's TICK pairs and the HEARTBEATs
     included (each box's heartbeat timer served at its instants, as the serve loop would,
     between the stream's)."""
     py, c, track = pair((CanEmulator, CCanEmulator), watchdog=DEFAULT_WATCHDOG, name=NAME)
@@ -279,6 +294,7 @@ def test_the_c_core_matches_the_python_model_on_random_can_streams() -> None:
     t_us = beat_us = 0
     ticks = streamed = limit_faults = 0
     beats: list[dict] = []
+    zeroed: list[int] = []
     for n in range(4_000):
         t_us += step_world(rng, track, cpm)
         now = t_us * 1e-6
@@ -300,12 +316,14 @@ def test_the_c_core_matches_the_python_model_on_random_can_streams() -> None:
         assert sent[c] == sent[py], f"event {n} at {t_us} µs"
         ticks += sum(fid == codec.ids["TICK_STATUS"] for fid, _ in sent[c])
         limit_faults += sent[c].count(codec.encode("FAULT", {"Code": 4, "Info": 0}))
+        zeroed += [d[1] for f, d in sent[c] if f == codec.ids["ZEROED"]]
         beats += [codec.decode(f, d)[1] for f, d in sent[c] if f == codec.ids["HEARTBEAT"]]
         for em in (py, c):
             sent[em].clear()
         same_state(py.firmware, c.firmware)
         streamed += bool(c.firmware.box.state().stream_us)
     assert ticks > 2000 and streamed > 500 and limit_faults > 20
+    assert zeroed.count(0) > 10 and zeroed.count(1) > 3  # zeroed, and refused: enabled
     assert c.heartbeats == py.heartbeats == len(beats) == t_us // period_us + 1
     assert {b["Version"] for b in beats} >= {0, 1, 2} and any(b["Streaming"] for b in beats)
     assert any(b["Enabled"] for b in beats) and any(b["Watchdog"] for b in beats)

@@ -9,8 +9,9 @@ pytest tests/test_protocol_conformance.py`` -- every command sent is 0 N, so the
 move (the cases that need moving carts or an E-stop press are skipped there; ``ecp210 rig check``
 covers them).
 
-The version 2 cases (box-timed streaming, ``docs/protocol.md`` section 7) run against the same
-three boxes (or the real box, which must then speak version 2).
+The version 2 cases (box-timed streaming, ``docs/protocol.md`` section 7) and the version 3
+ones (zeroing the encoders, section 8) run against the same three boxes (or the real box, which
+must then speak that version).
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ from ecp210.drivers.protocol import (
     FAULT_CODES,
     PROTOCOL_STREAM,
     PROTOCOL_VERSION,
+    PROTOCOL_ZERO,
     Cmd,
     Deframer,
     Fault,
@@ -45,6 +47,8 @@ from ecp210.drivers.protocol import (
     SampleFrame,
     Stream,
     Tick,
+    Zero,
+    Zeroed,
     clip_counts,
     decode,
     encode,
@@ -140,9 +144,12 @@ class Box:
     kind: str
     """python, c, qemu or rig."""
     link: RawLink
+    counters: tuple[int, int] = (0, 0)
+    """The QEMU build's stand-in counters, as last set."""
 
     def stim(self, enc1: int, enc2: int, estop: bool = False, limit: bool = False) -> None:
         """Set the QEMU build's stand-in counters (positions modulo 2^16) and inputs."""
+        self.counters = (enc1, enc2)
         self.link.send_body(bytes((STIM,)) + struct.pack("<IIB", enc1 & 0xFFFF, enc2 & 0xFFFF,
                                                          estop | limit << 1))
 
@@ -353,7 +360,7 @@ def test_a_rejected_hello_says_the_versions_served_whole_then_info_version_1(
     fault = link.expect(Fault)
     assert FAULT_CODES[fault.code] == "version"  # type: ignore[attr-defined]
     assert fault.detail.startswith("version 65535")  # type: ignore[attr-defined]
-    assert re.search(r"rig 1(/2)?$", fault.detail)  # type: ignore[attr-defined]
+    assert re.search(r"rig 1(/2(/3)?)?$", fault.detail)  # type: ignore[attr-defined]
     assert link.expect(Info).version == PROTOCOL_VERSION  # type: ignore[attr-defined]
 
 
@@ -775,3 +782,128 @@ def test_ticks_do_not_feed_the_watchdog_and_carry_its_trip(stream: RawLink) -> N
     stream.drain()
     t = stream.expect(Tick)
     assert t.status & Status.WATCHDOG and not t.status & Status.ENABLED  # type: ignore[attr-defined]
+
+
+# -- version 3: zeroing the encoders (docs/protocol.md section 8) -------------------------------
+
+@pytest.fixture(scope="module")
+def zeroing(box: Box) -> Iterator[Box]:
+    """A box whose zero the version 3 cases move: the emulators' own process (the shared box's
+    origin stays where the other cases expect it), else the shared box (:func:`zlink` sets
+    the QEMU box's zero back after each case)."""
+    if box.kind not in ("python", "c"):
+        yield box
+        return
+    proc, port = start_emulator(*(["--firmware", "c"] if box.kind == "c" else []))
+    own = Box(box.kind, RawLink(port, 1_000_000))
+    yield own
+    release(own.link, proc)
+
+
+@pytest.fixture
+def zlink(zeroing: Box) -> Iterator[RawLink]:
+    """A version 3 session on :func:`zeroing`'s box, disabled. The QEMU box is zeroed at
+    counters 0 at the end: its positions are its counters again, as the other cases expect."""
+    link = zeroing.link
+    link.drain()
+    assert link.hello(PROTOCOL_ZERO).version == PROTOCOL_ZERO
+    yield link
+    link.send(Cmd(0xFFFF, 0, False))
+    if zeroing.kind == "qemu":
+        zeroing.stim(0, 0)
+        link.hello(PROTOCOL_ZERO)
+        link.send(Zero(0))
+        link.expect(Zeroed)
+
+
+def displace(box: Box, link: RawLink, seq: int = 1) -> SampleFrame:
+    """Carts at rest away from the box's zero (QEMU: its counters set; the emulators: cart 1
+    pushed, then left to stop; a real box: where it is), disabled; their sample."""
+    if box.kind == "qemu":
+        box.stim(box.counters[0] + 1234, box.counters[1] - 4321)
+    elif box.kind != "rig":
+        info = link.hello(PROTOCOL_ZERO)
+        link.hold(round(1.0 / info.newtons_per_count), 0.2)
+        link.send(Cmd(1, 0, False))
+    last = link.poll(seq)
+    deadline = time.monotonic() + 10 * PATIENCE
+    while time.monotonic() < deadline:  # the plant's friction stops the cart
+        time.sleep(0.1)
+        s = link.poll(seq)
+        if (s.enc1, s.enc2) == (last.enc1, last.enc2):
+            break
+        last = s
+    if box.kind in ("python", "c", "qemu"):
+        assert (last.enc1, last.enc2) != (0, 0)
+    return last
+
+
+def test_v3_box_negotiates_version_3_and_still_serves_versions_1_and_2(link: RawLink) -> None:
+    assert link.hello(PROTOCOL_ZERO).version == PROTOCOL_ZERO
+    assert link.hello(PROTOCOL_STREAM).version == PROTOCOL_STREAM
+    assert link.hello(PROTOCOL_VERSION).version == PROTOCOL_VERSION
+    link.send(Hello(PROTOCOL_ZERO + 1, WATCHDOG_US))
+    assert link.expect(Fault).detail.endswith("rig 1/2/3")  # type: ignore[attr-defined]
+
+
+def test_zero_answers_the_positions_before_and_samples_count_from_there(zeroing: Box,
+                                                                         zlink: RawLink) -> None:
+    """Rules 12 and 13: both encoders zeroed together, ZEROED carries the counts taken off;
+    later samples count from there, across a HELLO of any version."""
+    at = displace(zeroing, zlink)
+    zlink.send(Zero(0x1207))
+    z = zlink.expect(Zeroed)
+    assert (z.seq, z.result, z.enc1, z.enc2) == (0x1207, 0, at.enc1, at.enc2)  # type: ignore[attr-defined]
+    assert (zlink.poll(2).enc1, zlink.poll(3).enc2) == (0, 0)
+    for version in (PROTOCOL_VERSION, PROTOCOL_STREAM, PROTOCOL_ZERO):
+        zlink.hello(version)
+        s = zlink.poll(4)
+        assert (s.enc1, s.enc2) == (0, 0)
+    if zeroing.kind == "qemu":  # both count on from the zero, each by its own counter
+        zeroing.stim(zeroing.counters[0] + 100, zeroing.counters[1] - 7)
+        s = zlink.poll(5)
+        assert (s.enc1, s.enc2) == (100, -7)
+
+
+def test_zero_is_refused_while_enabled_and_changes_nothing(zeroing: Box,
+                                                           zlink: RawLink) -> None:
+    at = displace(zeroing, zlink)
+    zlink.send(Cmd(31, 0, True))
+    assert zlink.poll(6).status & Status.ENABLED
+    zlink.send(Zero(8))
+    z = zlink.expect(Zeroed)
+    assert (z.seq, z.result, z.enc1, z.enc2) == (8, 1, at.enc1, at.enc2)  # type: ignore[attr-defined]
+    s = zlink.poll(7)
+    assert (s.enc1, s.enc2, s.cmd_seq) == (at.enc1, at.enc2, 31) and s.status & Status.ENABLED
+
+
+def test_zero_is_ignored_outside_a_version_3_session(zeroing: Box, zlink: RawLink) -> None:
+    """Like STREAM outside version 2: no answer, positions unchanged; so is a corrupted ZERO
+    in a version 3 session."""
+    at = displace(zeroing, zlink)
+    for version in (PROTOCOL_VERSION, PROTOCOL_STREAM):
+        zlink.hello(version)
+        zlink.send(Zero(9))
+        with pytest.raises(pytest.fail.Exception):
+            zlink.expect(Zeroed, timeout=0.3)
+    zlink.hello(PROTOCOL_ZERO)
+    zlink.send(Zero(10), flip=3)  # one byte of the frame altered
+    with pytest.raises(pytest.fail.Exception):
+        zlink.expect(Zeroed, timeout=0.3)
+    s = zlink.poll(8)
+    assert (s.enc1, s.enc2) == (at.enc1, at.enc2)
+
+
+def test_zero_does_not_feed_the_watchdog_and_works_while_latched(zlink: RawLink) -> None:
+    zlink.send(Cmd(41, 0, True))
+    deadline = time.monotonic() + 3 * WATCHDOG_US / 1e6
+    while time.monotonic() < deadline:  # ZEROs only (refused: enabled), no CMD
+        zlink.send(Zero(11))
+        time.sleep(0.01)
+    s = zlink.poll(9)
+    assert s.status & Status.WATCHDOG and not s.status & Status.ENABLED
+    zlink.drain()
+    zlink.send(Zero(12))
+    z = zlink.expect(Zeroed)
+    assert (z.seq, z.result) == (12, 0)  # type: ignore[attr-defined]
+    assert zlink.poll(10).status & Status.WATCHDOG  # the latch is left as it was

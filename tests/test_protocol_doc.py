@@ -1,6 +1,7 @@
-"""The example frames of ``docs/protocol.md`` (section 3, "Example bytes", and section 7, the
-version 2 examples), byte for byte: the fields written in the doc against the host's decoder and
-encoder, the CRC against ``binascii``, and the C box's answers to the version 1 ones."""
+"""The example frames of ``docs/protocol.md`` (section 3, "Example bytes", section 7, the
+version 2 examples, and section 8, the version 3 ones), byte for byte: the fields written in the
+doc against the host's decoder and encoder, the CRC against ``binascii``, and the C box's
+answers to them."""
 
 from __future__ import annotations
 
@@ -26,7 +27,7 @@ def examples(version: int = 1) -> dict[str, tuple[dict[str, object], bytes, byte
     """name -> (fields as written, type|payload|crc, wire bytes) of one version's examples."""
     doc = DOC.read_text()
     text = (doc.split("### Example bytes\n", 1)[1].split("## 4.", 1)[0] if version == 1
-            else doc.split("### Example bytes (version 2)", 1)[1].split("### ", 1)[0])
+            else doc.split(f"### Example bytes (version {version})", 1)[1].split("### ", 1)[0])
     out = {}
     for m in EXAMPLE.finditer(text):
         fields: dict[str, object] = {}
@@ -43,19 +44,23 @@ def examples(version: int = 1) -> dict[str, tuple[dict[str, object], bytes, byte
 
 EXAMPLES = examples()
 EXAMPLES_V2 = examples(2)
+EXAMPLES_V3 = examples(3)
+BY_VERSION = {1: EXAMPLES, 2: EXAMPLES_V2, 3: EXAMPLES_V3}
 
 
 def test_the_doc_has_an_example_of_every_frame() -> None:
-    assert set(EXAMPLES) | set(EXAMPLES_V2) == {cls.__name__.upper().replace("FRAME", "")
-                                                for cls in FRAMES.values()}
-    assert {"STREAM", "TICK"} <= set(EXAMPLES_V2)
-    assert EXAMPLES_V2["HELLO"][0]["version"] == EXAMPLES_V2["INFO"][0]["version"] == 2
+    assert set(EXAMPLES) | set(EXAMPLES_V2) | set(EXAMPLES_V3) == {
+        cls.__name__.upper().replace("FRAME", "") for cls in FRAMES.values()}
+    assert {"STREAM", "TICK"} <= set(EXAMPLES_V2) and {"ZERO", "ZEROED"} <= set(EXAMPLES_V3)
+    for version in (2, 3):
+        examples = BY_VERSION[version]
+        assert examples["HELLO"][0]["version"] == examples["INFO"][0]["version"] == version
 
 
-@pytest.mark.parametrize("version,name", [(1, n) for n in sorted(EXAMPLES)]
-                         + [(2, n) for n in sorted(EXAMPLES_V2)])
+@pytest.mark.parametrize("version,name", [(v, n) for v, examples in BY_VERSION.items()
+                                          for n in sorted(examples)])
 def test_the_host_reads_and_writes_each_example(version: int, name: str) -> None:
-    fields, body, wire = (EXAMPLES if version == 1 else EXAMPLES_V2)[name]
+    fields, body, wire = BY_VERSION[version][name]
     assert binascii.crc_hqx(body[:-2], 0xFFFF).to_bytes(2, "little") == body[-2:]
     assert cobs.encode(body) + DELIMITER == wire
     frame = decode(wire[:-1])
@@ -82,7 +87,7 @@ def test_the_c_box_answers_the_examples_with_the_example_bytes() -> None:
     for name in ("HELLO", "CMD", "POLL"):
         box.serial(DELIMITER + EXAMPLES[name][2])
     assert box.sent() == b"".join(DELIMITER + EXAMPLES[n][2] for n in ("INFO", "SAMPLE"))
-    box.serial(DELIMITER + encode(Hello(3, 0)))  # the FAULT example's version
+    box.serial(DELIMITER + encode(Hello(4, 0)))  # the FAULT example's version
     assert box.sent().startswith(DELIMITER + EXAMPLES["FAULT"][2] + DELIMITER)
 
 
@@ -105,3 +110,15 @@ def test_the_c_box_streams_the_version_2_examples() -> None:
     ticks = [decode(c) for c in Deframer().feed(sent)]
     assert [t.seq for t in ticks] == list(range(8))  # type: ignore[union-attr]
     assert sent.endswith(DELIMITER + EXAMPLES_V2["TICK"][2])
+
+
+def test_the_c_box_zeroes_as_the_version_3_examples_say() -> None:
+    """HELLO v3, ZERO with the encoders at -1000 and 2000: ZEROED says so, and the next SAMPLE
+    reads 0 and 0 at the same place."""
+    ex = EXAMPLES_V3
+    box = example_box(ex["INFO"][0])
+    box.inputs(123_456, -1000, 2000)
+    box.service()
+    for name in ("HELLO", "ZERO", "POLL"):
+        box.serial(DELIMITER + ex[name][2])
+    assert box.sent() == b"".join(DELIMITER + ex[n][2] for n in ("INFO", "ZEROED", "SAMPLE"))

@@ -19,7 +19,12 @@ import can
 
 from ecp210.drivers.box.emulator import EmulatorBase, FaultInjector
 from ecp210.drivers.canmsg import CanCodec, database, default_base_id
-from ecp210.drivers.protocol import PROTOCOL_STREAM, PROTOCOL_VERSION, STREAM_PERIOD_US
+from ecp210.drivers.protocol import (
+    PROTOCOL_STREAM,
+    PROTOCOL_VERSION,
+    PROTOCOL_ZERO,
+    STREAM_PERIOD_US,
+)
 from ecp210.errors import ConfigError, ProtocolError
 from ecp210.sim.settings import PlantSettings
 
@@ -113,7 +118,7 @@ class CanEmulator(EmulatorBase):
     """The CAN protocol around the SIL plant; the host connects to :attr:`url` (which carries
     ``base_id`` when it is not the default)."""
 
-    versions = (PROTOCOL_VERSION, PROTOCOL_STREAM)
+    versions = (PROTOCOL_VERSION, PROTOCOL_STREAM, PROTOCOL_ZERO)
 
     def __init__(self, plant: PlantSettings, *, interface: str = "slcan",
                  channel: str | None = None, bitrate: int | None = None,
@@ -160,8 +165,9 @@ class CanEmulator(EmulatorBase):
             return
         if decoded is None:
             return  # someone else's message
-        if decoded[0] == "STREAM" and PROTOCOL_STREAM not in self.versions:
-            return  # a version 1 box knows no such message: someone else's id
+        if (decoded[0] == "STREAM" and PROTOCOL_STREAM not in self.versions) or (
+                decoded[0] == "ZERO" and PROTOCOL_ZERO not in self.versions):
+            return  # an older box knows no such message: someone else's id
         self.stats.frames += 1
         if self.inject.drop():
             return
@@ -190,6 +196,11 @@ class CanEmulator(EmulatorBase):
                 self.send_fault(255, f"stream period {period} us unsupported", period)
             else:
                 self.start_stream(period, now)
+        elif name == "ZERO":
+            if not self.codec.zero_ok(data):
+                self.stats.crc_errors += 1
+            elif (answer := self.zero(now, sig["Seq"])) is not None:
+                self.reply(self.codec.zeroed(*answer))
         elif name == "HELLO":
             self._session = self.open_session(sig["Version"], now)
             if not self._session:

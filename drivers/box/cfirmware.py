@@ -20,7 +20,7 @@ from ecp210.drivers.box.can_emulator import CanEmulator
 from ecp210.drivers.box.cbox import WIRE_CAN, WIRE_SERIAL, CBox
 from ecp210.drivers.box.emulator import EmulatorBase, SerialEmulator
 from ecp210.drivers.box.firmware import Firmware
-from ecp210.drivers.protocol import PROTOCOL_STREAM, PROTOCOL_VERSION
+from ecp210.drivers.protocol import PROTOCOL_STREAM, PROTOCOL_VERSION, PROTOCOL_ZERO
 from ecp210.errors import ConfigError
 from ecp210.sim.settings import PlantSettings
 
@@ -137,7 +137,7 @@ class CSerialEmulator(SerialEmulator):
     unparsed, so no single incoming frame can be dropped), the others act as in Python."""
 
     firmware: CFirmware
-    versions = (PROTOCOL_VERSION, PROTOCOL_STREAM)
+    versions = (PROTOCOL_VERSION, PROTOCOL_STREAM, PROTOCOL_ZERO)
     """The versions the C core serves on the serial wire."""
 
     def __init__(self, plant: PlantSettings, **kwargs: Any) -> None:
@@ -176,7 +176,7 @@ class CCanEmulator(CanEmulator):
     Python). The C box's HEARTBEATs go straight onto the wire, as the Python box's do."""
 
     firmware: CFirmware
-    versions = (PROTOCOL_VERSION, PROTOCOL_STREAM)
+    versions = (PROTOCOL_VERSION, PROTOCOL_STREAM, PROTOCOL_ZERO)
 
     def __init__(self, plant: PlantSettings, **kwargs: Any) -> None:
         super().__init__(plant, model=CCanFirmware, **kwargs)

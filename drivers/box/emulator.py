@@ -24,6 +24,7 @@ from ecp210.drivers.protocol import (
     DELIMITER,
     PROTOCOL_STREAM,
     PROTOCOL_VERSION,
+    PROTOCOL_ZERO,
     STREAM_PERIOD_US,
     Cmd,
     CrcError,
@@ -35,6 +36,8 @@ from ecp210.drivers.protocol import (
     SampleFrame,
     Stream,
     Tick,
+    Zero,
+    Zeroed,
     decode,
     encode,
 )
@@ -279,6 +282,15 @@ class EmulatorBase:
             self.first_command = now
         self.firmware.command(now, seq, counts, enable)
 
+    def zero(self, now: float, seq: int) -> Zeroed | None:
+        """A ZERO at rig time ``now``: the answer, or None outside a version 3 session (it is
+        ignored there, as STREAM outside a version 2 one)."""
+        if not self._session or self.firmware.protocol < PROTOCOL_ZERO:
+            self.stats.ignored += 1
+            return None
+        done, enc1, enc2 = self.firmware.zero_encoders(now)
+        return Zeroed(seq, 0 if done else 1, enc1, enc2)
+
     def receive(self, timeout: float) -> None:
         """Wait up to ``timeout`` s for incoming data and handle it."""
         raise NotImplementedError
@@ -300,7 +312,7 @@ class SerialEmulator(EmulatorBase):
     """The serial protocol on a pseudo-terminal or a TCP listener
     (:mod:`ecp210.drivers.box.emulator_line`); the host opens ``serial://`` + :attr:`port`."""
 
-    versions = (PROTOCOL_VERSION, PROTOCOL_STREAM)
+    versions = (PROTOCOL_VERSION, PROTOCOL_STREAM, PROTOCOL_ZERO)
 
     def __init__(self, plant: PlantSettings, *, listen: str | None = None,
                  **kwargs: Any) -> None:
@@ -339,8 +351,9 @@ class SerialEmulator(EmulatorBase):
         except ProtocolError:
             self.stats.protocol_errors += 1
             return
-        if isinstance(frame, Stream) and PROTOCOL_STREAM not in self.versions:
-            self.stats.protocol_errors += 1  # a version 1 box knows no such frame type
+        if (isinstance(frame, Stream) and PROTOCOL_STREAM not in self.versions) or (
+                isinstance(frame, Zero) and PROTOCOL_ZERO not in self.versions):
+            self.stats.protocol_errors += 1  # an older box knows no such frame type
             return
         self.stats.frames += 1
         if self.inject.drop():
@@ -364,6 +377,9 @@ class SerialEmulator(EmulatorBase):
                 self.send_fault(255, f"stream period {frame.period_us} us unsupported")
             else:
                 self.start_stream(frame.period_us, now)
+        elif isinstance(frame, Zero):
+            if (answer := self.zero(now, frame.seq)) is not None:
+                self.reply(answer)
         elif isinstance(frame, Hello):
             self._session = self.open_session(frame.version, now)
             if not self._session:

@@ -31,6 +31,11 @@ HW_WATCHDOG = 0.005
 """Period of the box's hardware watchdog (s): the C firmware's ``HAL_WATCHDOG_US``."""
 
 
+def wrap32(counts: int) -> int:
+    """``counts`` as the box's signed 32-bit count (two's complement: it wraps at ±2³¹)."""
+    return (counts + 0x8000_0000) % 0x1_0000_0000 - 0x8000_0000
+
+
 class Firmware:
     """Rig-side state machine: disabled -> enabled by a CMD with ``enable = 1``; no valid CMD for
     the watchdog period -> 0 N and :attr:`Status.WATCHDOG`, and a fault of the rig's own (the
@@ -82,6 +87,9 @@ class Firmware:
         """Resets by the hardware watchdog."""
         self.limit_active = False
         """The limit input at the last internal sample (its edge latches FAULT | LIMIT)."""
+        self.zero = (0, 0)
+        """The counts of each encoder taken as its zero (:meth:`zero_encoders`; 0 from
+        power-up, the counts at the instant of a hardware watchdog's reset)."""
         self.raised: list[int] = []
         """FAULT codes the box latched on its own inputs in :meth:`advance` (the limit), for
         the wire to send as FAULT frames and clear."""
@@ -171,6 +179,8 @@ class Firmware:
             self.cmd_seq = 0
             self.last_cmd = t
             self.limit_active = False  # sampled again from power-up: still active -> trips
+            st = self.plant.state  # positions count from the reset, as from a power-up
+            self.zero = self.encoder.counts(st.x1, st.x2)
             self._disable()
             self.raised.append(FAULT_OTHER)
 
@@ -205,12 +215,29 @@ class Firmware:
         if self.trace is not None:
             self.trace.append((t, counts))
 
+    def positions(self) -> tuple[int, int]:
+        """Both encoders now (counts from their zero, the box's 32-bit counts: they wrap)."""
+        st = self.plant.state
+        enc1, enc2 = self.encoder.counts(st.x1, st.x2)
+        z1, z2 = self.zero
+        return wrap32(enc1 - z1), wrap32(enc2 - z2)
+
+    def zero_encoders(self, t: float) -> tuple[bool, int, int]:
+        """A ZERO at rig time ``t`` (``docs/protocol.md`` section 8): unless the amplifier is
+        enabled, both encoders' counts now become their zero, together. Returns whether it
+        was done and the positions just before."""
+        self.advance(t)
+        enc1, enc2 = self.positions()
+        if self.enabled and not self.latched:
+            return False, enc1, enc2
+        z1, z2 = self.zero
+        self.zero = (z1 + enc1, z2 + enc2)
+        return True, enc1, enc2
+
     def sample(self, t: float) -> tuple[int, int, int]:
         """Encoder counts and status flags at rig time ``t``."""
         self.advance(t)
-        st = self.plant.state
-        x1, x2 = st.x1, st.x2
-        enc1, enc2 = self.encoder.counts(x1, x2)
+        enc1, enc2 = self.positions()
         status = self.latched
         if self.enabled and not status:
             status |= _ENABLED

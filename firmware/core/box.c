@@ -126,6 +126,24 @@ box_stream_t box_stream(box_t *b, uint32_t period_us)
     return BOX_STREAM_OK;
 }
 
+box_zero_t box_zero(box_t *b, int32_t before[2])
+{
+    if (!b->session || b->version < BOX_PROTOCOL_ZERO) {
+        b->ignored++;
+        return BOX_ZERO_IGNORED;
+    }
+    for (unsigned ch = 0; ch < 2; ch++) {
+        before[ch] = encoder_update(&b->enc[ch], hal_encoder_raw(ch));
+    }
+    if (box_status(b) & ST_ENABLED) {
+        return BOX_ZERO_ENABLED; /* the carts may be under control: no jump in their feedback */
+    }
+    for (unsigned ch = 0; ch < 2; ch++) {
+        encoder_zero(&b->enc[ch]);
+    }
+    return BOX_ZERO_DONE;
+}
+
 void box_command(box_t *b, uint16_t seq, int16_t counts, bool enable)
 {
     if (!b->session) {

@@ -11,6 +11,7 @@
 
 #define BOX_PROTOCOL_VERSION 1u /* polled (v1): every wire */
 #define BOX_PROTOCOL_STREAM 2u  /* v1 + box-timed streaming (v2): every wire */
+#define BOX_PROTOCOL_ZERO 3u    /* v2 + zeroing the encoders (v3): every wire */
 #define BOX_STREAM_MIN_US 100u
 #define BOX_STREAM_MAX_US 1000000u
 #define BOX_NAME_LEN 16u
@@ -88,8 +89,8 @@ void box_init(box_t *b, const box_config_t *cfg);
  * BOX_RAISED(code) for each fault latched by this call, or-ed (0 = none). */
 uint8_t box_service(box_t *b);
 
-/* A HELLO on a wire that serves versions 1 to `max_version`: stop the stream, disable, adopt
- * `watchdog_us` (0 = the default; at least BOX_WATCHDOG_MIN_US, at most BOX_WATCHDOG_MAX_US), clear the latch. Returns
+/* A HELLO on a wire that serves versions 1 to `max_version` (BOX_PROTOCOL_ZERO on both
+ * wires): stop the stream, disable, adopt `watchdog_us` (0 = the default; at least BOX_WATCHDOG_MIN_US, at most BOX_WATCHDOG_MAX_US), clear the latch. Returns
  * whether `version` is supported (it opens a session of that version; otherwise the session
  * ends). */
 bool box_open(box_t *b, uint16_t version, uint16_t max_version, uint32_t watchdog_us);
@@ -107,6 +108,15 @@ box_stream_t box_stream(box_t *b, uint32_t period_us);
  * move the timer one period on and return true (one TICK per pass: a loop that fell behind
  * sends the overdue ones in the next passes, none skipped). Otherwise false. */
 bool box_tick(box_t *b, uint16_t *seq, box_sample_t *s);
+
+/* Result of a ZERO frame (the ZEROED result codes, protocol section 8). */
+typedef enum { BOX_ZERO_DONE = 0, BOX_ZERO_ENABLED = 1, BOX_ZERO_IGNORED } box_zero_t;
+
+/* A valid ZERO (protocol section 8): outside a version 3 session ignored; while the amplifier
+ * is enabled (ST_ENABLED) refused; otherwise both encoders' counts now become their zero in
+ * this one call (no sample sees one zeroed and not the other). `before` gets the positions
+ * just before (the counts taken off when done). */
+box_zero_t box_zero(box_t *b, int32_t before[2]);
 
 /* A valid CMD (ignored outside a session). */
 void box_command(box_t *b, uint16_t seq, int16_t counts, bool enable);

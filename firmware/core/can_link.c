@@ -89,6 +89,17 @@ void can_link_service(const box_t *b)
     send(CAN_HEARTBEAT, f, 8);
 }
 
+/* ZEROED (v3): the low byte of the ZERO's Seq, the result, the positions just before. */
+static void send_zeroed(uint8_t seq8, box_zero_t result, const int32_t before[2])
+{
+    uint8_t f[8];
+    f[0] = seq8;
+    f[1] = (uint8_t)result;
+    put_u24(f + 2, (uint32_t)before[0]);
+    put_u24(f + 5, (uint32_t)before[1]);
+    send(CAN_ZEROED, f, 8);
+}
+
 static void send_info(const box_t *b)
 {
     uint8_t f[8];
@@ -129,8 +140,8 @@ void can_link_rx(box_t *b, uint16_t id, const uint8_t *data, uint8_t dlc)
     case CAN_HELLO:
         if (dlc == 6u) {
             fw_service();
-            if (!box_open(b, get_u16(data), BOX_PROTOCOL_STREAM, get_u32(data + 2))) {
-                can_link_send_fault(FAULT_VERSION, BOX_PROTOCOL_STREAM);
+            if (!box_open(b, get_u16(data), BOX_PROTOCOL_ZERO, get_u32(data + 2))) {
+                can_link_send_fault(FAULT_VERSION, BOX_PROTOCOL_ZERO);
             }
             send_info(b);
         }
@@ -141,6 +152,16 @@ void can_link_rx(box_t *b, uint16_t id, const uint8_t *data, uint8_t dlc)
             fw_service();
             if (box_stream(b, period) == BOX_STREAM_BAD_PERIOD) {
                 can_link_send_fault(FAULT_OTHER, period);
+            }
+        }
+        break;
+    case CAN_ZERO:
+        if (dlc == 3u && data[2] == (uint8_t)crc16(data, 2)) {
+            int32_t before[2];
+            fw_service();
+            box_zero_t zeroed = box_zero(b, before);
+            if (zeroed != BOX_ZERO_IGNORED) {
+                send_zeroed(data[0], zeroed, before);
             }
         }
         break;

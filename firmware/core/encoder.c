@@ -18,3 +18,8 @@ int32_t encoder_update(encoder_t *e, uint32_t raw)
     e->count = (int32_t)((uint32_t)e->count + delta);
     return e->count;
 }
+
+void encoder_zero(encoder_t *e)
+{
+    e->count = 0;
+}

@@ -18,4 +18,8 @@ void encoder_init(encoder_t *e, unsigned bits, uint32_t raw);
  * several seconds of the fastest cart motion; the core reads it every service call). */
 int32_t encoder_update(encoder_t *e, uint32_t raw);
 
+/* Take the position now as 0 (the counter's last reading stays its reference): positions then
+ * count from here. Call right after encoder_update. */
+void encoder_zero(encoder_t *e);
+
 #endif

@@ -8,8 +8,8 @@
 #include "hal.h"
 #include "wire.h"
 
-enum { T_HELLO = 0x01, T_CMD = 0x02, T_POLL = 0x03, T_STREAM = 0x04, T_INFO = 0x81,
-       T_SAMPLE = 0x82, T_FAULT = 0x83, T_TICK = 0x84 };
+enum { T_HELLO = 0x01, T_CMD = 0x02, T_POLL = 0x03, T_STREAM = 0x04, T_ZERO = 0x05,
+       T_INFO = 0x81, T_SAMPLE = 0x82, T_FAULT = 0x83, T_TICK = 0x84, T_ZEROED = 0x85 };
 #define DETAIL_LEN 32u
 #define BODY_MAX (1u + 38u + 2u) /* the longest frame: INFO */
 
@@ -68,6 +68,18 @@ void serial_link_send_tick(uint16_t seq, const box_sample_t *smp)
     send_latched(T_TICK, seq, smp);
 }
 
+/* ZEROED (v3): the ZERO's seq, the result, the positions just before. */
+static void send_zeroed(uint16_t seq, box_zero_t result, const int32_t before[2])
+{
+    uint8_t f[1u + 11u + 2u];
+    f[0] = T_ZEROED;
+    put_u16(f + 1, seq);
+    f[3] = (uint8_t)result;
+    put_u32(f + 4, (uint32_t)before[0]);
+    put_u32(f + 8, (uint32_t)before[1]);
+    send(f, 12);
+}
+
 void serial_link_send_fault(uint8_t code, const char *detail)
 {
     uint8_t f[2u + DETAIL_LEN + 2u];
@@ -113,8 +125,8 @@ static bool serve(box_t *b, const uint8_t *f, size_t len)
             return false;
         }
         uint16_t version = get_u16(p);
-        if (!box_open(b, version, BOX_PROTOCOL_STREAM, get_u32(p + 2))) {
-            send_number_fault(FAULT_VERSION, "version ", version, " refused; rig 1/2");
+        if (!box_open(b, version, BOX_PROTOCOL_ZERO, get_u32(p + 2))) {
+            send_number_fault(FAULT_VERSION, "version ", version, " refused; rig 1/2/3");
         }
         send_info(b);
         return true;
@@ -141,6 +153,16 @@ static bool serve(box_t *b, const uint8_t *f, size_t len)
             send_number_fault(FAULT_OTHER, "stream period ", period, " us unsupported");
         }
         return true;
+    case T_ZERO:
+        if (n != 2u) {
+            return false;
+        }
+        int32_t before[2];
+        box_zero_t zeroed = box_zero(b, before);
+        if (zeroed != BOX_ZERO_IGNORED) {
+            send_zeroed(get_u16(p), zeroed, before);
+        }
+        return true;
     default:
         return port_serial_frame(f[0], p, n);
     }
@@ -159,7 +181,8 @@ static bool to_host(const uint8_t *f, size_t len)
 {
     size_t n = len - 1u;
     return (f[0] == T_INFO && n == 38u) || ((f[0] == T_SAMPLE || f[0] == T_TICK) && n == 17u)
-           || (f[0] == T_FAULT && n >= 1u && n <= 1u + DETAIL_LEN);
+           || (f[0] == T_FAULT && n >= 1u && n <= 1u + DETAIL_LEN)
+           || (f[0] == T_ZEROED && n == 11u);
 }
 
 static void frame_end(serial_link_t *s, box_t *b)
