@@ -27,6 +27,7 @@ import importlib
 from typing import TYPE_CHECKING, Any
 from urllib.parse import parse_qs, urlsplit
 
+from ecp210.drivers import protocol
 from ecp210.drivers.settings import DriverSettings
 from ecp210.errors import ConfigError, DriverConfigError
 
@@ -141,9 +142,18 @@ def open_driver(url: str, *, settings: DriverSettings | None = None, period: flo
         settings = settings.replace(url=url, **changes)
     except ConfigError as exc:
         raise DriverConfigError(f"driver URL {url!r}: {exc}") from None
-    if settings.zero_on_open and not cls.zeroes:
-        raise DriverConfigError(f"driver URL {url!r}: [driver] zero_on_open: {scheme}:// "
-                                "cannot zero its encoders (serial://, can:// and sim:// can)")
+    asks = [k for k in ("zero_on_open", "store_scales") if getattr(settings, k)]
+    if asks and not cls.calibrates:
+        raise DriverConfigError(f"driver URL {url!r}: [driver] {asks[0]}: {scheme}:// cannot "
+                                "zero its encoders or store their scales (serial://, can:// "
+                                "and sim:// can: protocol 3)")
+    if settings.store_scales and not protocol.scales_ok(settings.counts_per_m1,
+                                                        settings.counts_per_m2):
+        lo, hi = protocol.SCALES_RANGE
+        raise DriverConfigError(
+            f"driver URL {url!r}: [driver] store_scales: counts_per_m1 = "
+            f"{settings.counts_per_m1:g}, counts_per_m2 = {settings.counts_per_m2:g}; a box "
+            f"stores {lo:g} to {hi:g} counts/m")
     return cls.from_url(url, location, options, settings=settings, period=period,
                         **backend_options)
 

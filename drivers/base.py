@@ -33,7 +33,7 @@ from typing import Any, ClassVar, NamedTuple, Protocol
 
 import numpy as np
 
-from ecp210.drivers.protocol import COUNTS_MAX, clip_counts
+from ecp210.drivers.protocol import COUNTS_MAX, SCALES_RANGE, clip_counts
 from ecp210.drivers.settings import DriverSettings
 from ecp210.errors import (
     DriverConfigError,
@@ -98,9 +98,9 @@ class RigInfo:
         return dataclasses.asdict(self)
 
 
-COUNTS_PER_M_RANGE = (1e3, 1e9)
+COUNTS_PER_M_RANGE = SCALES_RANGE
 """Encoder scales accepted from a rig (counts/m; 0 = not calibrated): coarser than 1 mm or
-finer than 1 nm per count is a corrupt INFO, not an encoder."""
+finer than 1 nm per count is a corrupt INFO, not an encoder (what a v3 box stores)."""
 FORCE_LIMIT_MAX = 1e3
 """Largest force limit accepted from a rig (N); the ECP 210's motor gives a few tens."""
 WATCHDOG_MAX = 10.0
@@ -269,9 +269,10 @@ class DriverBase(ABC):
     backend_options: ClassVar[tuple[str, ...]] = ()
     """Keywords of ``open_driver`` that only this backend takes (``sim://``: plant, lockstep)."""
     lockstep: bool = False
-    zeroes: ClassVar[bool] = False
-    """The backend can zero the encoders at open (``[driver] zero_on_open``); ``open_driver``
-    refuses the setting for one that cannot."""
+    calibrates: ClassVar[bool] = False
+    """The backend can zero the encoders and store the encoder scales in the box at open
+    (``[driver] zero_on_open``, ``store_scales``: protocol 3); ``open_driver`` refuses the
+    settings for one that cannot."""
     clocks: tuple[str, ...] = ("realtime",)
     """Loop clocks this driver can pace (``[loop] clock``): ``"hardware"`` when it offers
     ``wait_sample(timeout, newest) -> (RawSample, arrival ns) | None``, blocking until the

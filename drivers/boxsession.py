@@ -41,11 +41,18 @@ HANDSHAKE_TIMEOUT = 0.5
 HANDSHAKE_TRIES = 3
 
 
+def rig_info(frame: protocol.Info) -> RigInfo:
+    """What an INFO frame reports, in the host's units (the watchdog in s)."""
+    return RigInfo(frame.version, frame.counts_per_m1, frame.counts_per_m2,
+                   frame.newtons_per_count, frame.force_limit, frame.watchdog_us / 1e6,
+                   frame.name)
+
+
 class BoxSession(DriverBase, BoxStream):
     """A session with the box over a frame transport; see the module docstring. A wire
     subclass sets :attr:`clock_bits` and implements the transport methods."""
 
-    zeroes = True
+    calibrates = True
     clock_bits: ClassVar[int] = 32
     """Width of the box's clock on this wire (bits; it wraps)."""
 
@@ -53,10 +60,11 @@ class BoxSession(DriverBase, BoxStream):
                  *, stream: bool = False) -> None:
         super().__init__(url, settings, period)
         self.stream = stream
-        self.version = (protocol.PROTOCOL_ZERO if self.settings.zero_on_open else
+        s = self.settings
+        self.version = (protocol.PROTOCOL_ZERO if s.zero_on_open or s.store_scales else
                         protocol.PROTOCOL_STREAM if stream else protocol.PROTOCOL_VERSION)
-        """The protocol version asked for in HELLO: 3 to zero the encoders, else 2 to stream,
-        else 1."""
+        """The protocol version asked for in HELLO: 3 to zero the encoders or store their
+        scales, else 2 to stream, else 1."""
         self.clocks = ("hardware", "realtime") if stream else ("realtime",)
         self._poll_seq = 0
         self._cmd_seq = 0
@@ -105,6 +113,8 @@ class BoxSession(DriverBase, BoxStream):
         self._connect()
         try:
             info = self._handshake()
+            if self.settings.store_scales:
+                info = self._store_scales()
             if self.settings.zero_on_open:
                 self._zero()
             if self.stream:
@@ -126,9 +136,9 @@ class BoxSession(DriverBase, BoxStream):
                 if isinstance(frame, protocol.Fault):
                     self._note_fault(frame)
                     if protocol.FAULT_CODES.get(frame.code) == "version":
-                        hint = ("; it cannot zero its encoders: set [driver] zero_on_open = "
-                                "false (positions then count from its power-up)"
-                                if self.settings.zero_on_open else
+                        hint = ("; it cannot zero its encoders or store their scales: set "
+                                "[driver] zero_on_open and store_scales = false"
+                                if version == protocol.PROTOCOL_ZERO else
                                 "; it cannot stream: use stream=0 to poll it (protocol 1)"
                                 if self.stream else "")
                         raise DriverInitializationError(
@@ -139,9 +149,7 @@ class BoxSession(DriverBase, BoxStream):
                         raise DriverInitializationError(
                             f"{self.url}: protocol version mismatch: rig speaks "
                             f"{frame.version}, host speaks {version}")
-                    return RigInfo(frame.version, frame.counts_per_m1, frame.counts_per_m2,
-                                   frame.newtons_per_count, frame.force_limit,
-                                   frame.watchdog_us / 1e6, frame.name)
+                    return rig_info(frame)
                 elif isinstance(frame, protocol.Hello):
                     echoes += 1
         where, check = self._where()
@@ -152,6 +160,28 @@ class BoxSession(DriverBase, BoxStream):
         raise DriverInitializationError(
             f"{self.url}: no INFO from the rig on {where} after {HANDSHAKE_TRIES} HELLOs "
             f"({HANDSHAKE_TIMEOUT:g} s each); {check}")
+
+    def _store_scales(self) -> RigInfo:
+        """SCALES with the configured encoder scales (section 8), up to
+        :data:`HANDSHAKE_TRIES` times, until an INFO reports them: the box's scales from now
+        on. An INFO with others (a refusal, a garbled frame) is tried again, then refused."""
+        want = protocol.Scales.of(self.settings.counts_per_m1, self.settings.counts_per_m2)
+        got = None
+        for _ in range(HANDSHAKE_TRIES):
+            self._send(want)
+            deadline = time.monotonic() + HANDSHAKE_TIMEOUT
+            while (frame := self._receive(deadline)) is not None:
+                if not isinstance(frame, protocol.Info):
+                    self._other(frame)
+                    continue
+                got = (frame.counts_per_m1, frame.counts_per_m2)
+                if got == tuple(want):
+                    return rig_info(frame)
+                break
+        said = f"it reports {got[0]:g}, {got[1]:g}" if got else "no INFO came"
+        raise DriverInitializationError(
+            f"{self.url}: rig did not store the encoder scales {want[0]:g}, {want[1]:g} "
+            f"counts/m ([driver] store_scales) after {HANDSHAKE_TRIES} SCALES: {said}")
 
     def _zero(self) -> None:
         """ZERO (section 8), up to :data:`HANDSHAKE_TRIES` times, until its ZEROED comes: both

@@ -109,6 +109,9 @@ class CanDriver(BoxSession):
                 fid, data = codec.encode("STREAM", {"Period": period_us})
             case protocol.Zero(seq):
                 fid, data = codec.zero(seq)
+            case protocol.Scales(counts_per_m1, counts_per_m2):
+                fid, data = codec.encode("SCALES", {"CountsPerM1": counts_per_m1,
+                                                    "CountsPerM2": counts_per_m2})
             case protocol.Hello(version, watchdog_us):
                 fid, data = codec.encode("HELLO", {"Version": version, "Watchdog": watchdog_us})
             case _:

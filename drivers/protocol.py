@@ -1,6 +1,7 @@
 """Serial wire protocol of the interface box, versions 1 to 3 (``docs/protocol.md``): pure
 encode/decode. Version 2 adds STREAM (host -> rig) and TICK (rig -> host, box-timed samples);
-version 3 adds ZERO (host -> rig) and its answer ZEROED (the encoders' zeroing).
+version 3 adds ZERO (host -> rig) and its answer ZEROED (the encoders' zeroing), and SCALES
+(host -> rig, answered by INFO: the encoder scales stored in the box).
 
 A frame on the wire is ``COBS(type | payload | crc16) 0x00``; ``crc16`` is CRC-16/CCITT-FALSE
 (``binascii.crc_hqx(type | payload, 0xFFFF)``, little-endian); every field is little-endian.
@@ -23,7 +24,8 @@ PROTOCOL_VERSION = 1
 PROTOCOL_STREAM = 2
 """Version 2: v1 plus box-timed streaming (STREAM, TICK); a v2 box also serves v1."""
 PROTOCOL_ZERO = 3
-"""Version 3: v2 plus zeroing the encoders (ZERO, ZEROED); a v3 box also serves v1 and v2."""
+"""Version 3: v2 plus zeroing the encoders (ZERO, ZEROED) and storing the encoder scales
+(SCALES); a v3 box also serves v1 and v2."""
 STREAM_PERIOD_US = (100, 1_000_000)
 """Stream periods a v2 box accepts (µs, inclusive); 0 stops the stream."""
 WATCHDOG_MIN_US = 1000
@@ -111,6 +113,32 @@ class Zero(NamedTuple):
     FMT = struct.Struct("<H")
 
 
+class Scales(NamedTuple):
+    """Host -> rig (v3): the encoder scales INFO reports from now on (counts/m, each 0 or
+    :data:`SCALES_RANGE`); answered by INFO (after FAULT(255) when refused)."""
+
+    counts_per_m1: float
+    counts_per_m2: float
+    TYPE = 0x06
+    FMT = struct.Struct("<ff")
+
+    @classmethod
+    def of(cls, counts_per_m1: float, counts_per_m2: float) -> Scales:
+        """The SCALES of these values as the wire carries them (rounded to float32), so an
+        INFO that reports them equals it."""
+        return cls(*cls.FMT.unpack(cls.FMT.pack(counts_per_m1, counts_per_m2)))
+
+
+SCALES_RANGE = (1e3, 1e9)
+"""Encoder scales a v3 box stores (counts/m; 0 = not calibrated); both exact in float32."""
+
+
+def scales_ok(counts_per_m1: float, counts_per_m2: float) -> bool:
+    """Whether a box stores these SCALES (each 0 or within :data:`SCALES_RANGE`; not NaN)."""
+    lo, hi = SCALES_RANGE
+    return all(v == 0.0 or lo <= v <= hi for v in (counts_per_m1, counts_per_m2))
+
+
 class Info(NamedTuple):
     """Rig -> host: answer to HELLO. A scale of 0 means "not calibrated in the box"."""
 
@@ -180,8 +208,8 @@ ZERO_RESULTS = {0: "zeroed", 1: "refused: amplifier enabled"}
 FAULT_CODES = {1: "version", 2: "estop", 3: "amplifier", 4: "limit", 5: "encoder", 255: "other"}
 """FAULT codes -> names."""
 
-Frame = Hello | Cmd | Poll | Stream | Zero | Info | SampleFrame | Tick | Fault | Zeroed
-FRAMES: dict[int, type] = {f.TYPE: f for f in (Hello, Cmd, Poll, Stream, Zero, Info,
+Frame = Hello | Cmd | Poll | Stream | Zero | Scales | Info | SampleFrame | Tick | Fault | Zeroed
+FRAMES: dict[int, type] = {f.TYPE: f for f in (Hello, Cmd, Poll, Stream, Zero, Scales, Info,
                                                SampleFrame, Tick, Fault, Zeroed)}
 
 

@@ -22,3 +22,7 @@ class DriverSettings(Settings):
     zero_on_open: bool = param(False, boolean(), "zero both encoders at open (the box's ZERO, "
                                "protocol 3): positions count from where the carts rest then, "
                                "not from the box's power-up; a box that cannot zero is refused")
+    store_scales: bool = param(False, boolean(), "store counts_per_m1/counts_per_m2 in the box "
+                               "at open (its SCALES, protocol 3): its INFO reports them from "
+                               "then on, to every host, until its power-up; a box that cannot "
+                               "is refused")

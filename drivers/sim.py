@@ -14,6 +14,7 @@ from typing import ClassVar
 from ecp210.drivers import URL_FORMS, parse_option
 from ecp210.drivers.base import DriverBase, RawSample, RigInfo
 from ecp210.drivers.box.firmware import Firmware
+from ecp210.drivers.protocol import Scales
 from ecp210.drivers.settings import DriverSettings
 from ecp210.errors import DriverConfigError
 from ecp210.sim.settings import PlantSettings
@@ -30,7 +31,7 @@ class SimDriver(DriverBase):
     options: ClassVar[dict[str, str]] = {
         "lockstep": "1 = virtual clock advanced by each write, 0 = wall clock"}
     backend_options = ("plant", "lockstep")
-    zeroes = True
+    calibrates = True
 
     def __init__(self, url: str = "sim://", settings: DriverSettings | None = None,
                  period: float = 1e-3, plant: PlantSettings | None = None,
@@ -73,6 +74,10 @@ class SimDriver(DriverBase):
         self._t = fw.plant.state.t
         self._seq = 0
         info = fw.hello(self._now(), self.settings.watchdog)
+        s = self.settings
+        if s.store_scales:  # the box's SCALES (open_driver checked they are in its range)
+            fw.store_scales(*Scales.of(s.counts_per_m1, s.counts_per_m2))
+            info = fw.info()
         if self.settings.zero_on_open:  # the box's ZERO: disabled after the HELLO, so done
             self.zeroed = fw.zero_encoders(self._now())[1:]
         return info

@@ -37,7 +37,7 @@ def test_dbc_has_the_messages_of_the_protocol() -> None:
     names = {m.name for m in database().messages}
     assert names == {"FAULT", "CMD", "POLL", "SAMPLE", "STATUS", "TICK", "TICK_STATUS",
                      "STREAM", "HEARTBEAT", "HELLO", "INFO", "INFO_ENC", "INFO_DAC",
-                     "INFO_NAME", "ZERO", "ZEROED"}
+                     "INFO_NAME", "ZERO", "ZEROED", "SCALES"}
     for m in database().messages:
         assert m.length <= 8 and not m.is_extended_frame
 

@@ -84,8 +84,8 @@ def test_the_codec_moves_every_id_to_another_base() -> None:
     fid, data = moved.cmd(5, -3, True)
     assert fid == 0x301 and moved.decode(fid, data)[0] == "CMD"
     assert default.decode(fid, data) is None  # someone else's id for the default base
-    for bad in (-1, 0x7F1):
-        with pytest.raises(ConfigError, match="0x7f0"):
+    for bad in (-1, 0x7F0):
+        with pytest.raises(ConfigError, match="0x7ef"):
             CanCodec(bad)
 
 
@@ -97,7 +97,7 @@ def test_base_id_is_a_url_option(serve: Callable) -> None:
         assert d.info.protocol == 1 and d.read().seq == 1
     with pytest.raises(DriverInitializationError, match="base id 0x110"):
         open_driver("can://virtual/base300?watchdog=1").open()  # the default base: silence
-    for bad, why in (("0x800", "0x7f0"), ("zz", "integer")):
+    for bad, why in (("0x800", "0x7ef"), ("zz", "integer")):
         with pytest.raises(DriverConfigError, match=why):
             open_driver(f"can://virtual/x?base_id={bad}")
 

@@ -2,7 +2,7 @@
 ``drivers/box/emulator.py``): the same seeded random streams of frames, garbage, time steps, cart
 positions and E-stop pulses go into both, and every output byte and the state after every event
 must be equal -- versions 1 to 3 of the serial and the CAN wire, the stream timer's TICKs
-and the ZEROs included.
+the ZEROs and SCALES included.
 
 Times advance in even microseconds and every watchdog period is odd, so no event falls exactly
 on a watchdog deadline (the model compares float seconds, the box integer µs).
@@ -33,6 +33,7 @@ from ecp210.drivers.protocol import (
     Info,
     Poll,
     SampleFrame,
+    Scales,
     Stream,
     Tick,
     Zero,
@@ -119,6 +120,13 @@ def stream_period(rng: random.Random) -> int:
                        rng.randint(0, 99), 1_000_001, rng.randint(1_000_001, 2**32 - 1)))
 
 
+def scale(rng: random.Random) -> float:
+    """An encoder scale a SCALES carries: in range, 0 (-0 too), at or past the range's ends,
+    or not a number at all."""
+    return rng.choice((rng.uniform(1e3, 1e9), 226_000.0, 0.0, -0.0, 1e3, 1e9, 999.9,
+                       1.001e9, -5e4, math.nan, math.inf))
+
+
 def serial_event(rng: random.Random) -> bytes:
     """One burst of line bytes: a frame, several, part of one, or garbage."""
     r = rng.random()
@@ -138,6 +146,8 @@ def serial_event(rng: random.Random) -> bytes:
         frame = Stream(stream_period(rng))
     elif r < 0.77:
         frame = Zero(seq)
+    elif r < 0.79:
+        frame = Scales(scale(rng), scale(rng))
     else:
         return garbage(rng)
     wire = DELIMITER + encode(frame)  # type: ignore[arg-type]
@@ -160,7 +170,7 @@ def garbage(rng: random.Random) -> bytes:
         return bytes(rng.randrange(1, 256) for _ in range(rng.randint(60, 140))) + DELIMITER
     if r < 0.65:
         return DELIMITER * rng.randint(1, 3)
-    kind = rng.choice((0x01, 0x02, 0x03, 0x04, 0x05, 0x7F, 0x80, 0x84, 0x85, 0xFF))
+    kind = rng.choice((0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 0x7F, 0x80, 0x84, 0x85, 0xFF))
     body = bytes((kind,)) + bytes(rng.randrange(256) for _ in range(rng.randint(0, 12)))
     if kind == 0x02 and rng.random() < 0.5:  # hand-made bodies with a valid CRC
         body = bytes((2, 1, 0, 5, 0, rng.randrange(2, 256)))  # CMD flags beyond bit 0
@@ -246,6 +256,9 @@ def test_the_c_core_matches_the_python_model_on_random_serial_streams() -> None:
     results = [f.result for f in map(decode, Deframer().feed(bytes(lines[c])))
                if isinstance(f, Zeroed)]
     assert results.count(0) > 50 and results.count(1) > 10  # zeroed, and refused: enabled
+    infos = {(f.counts_per_m1, f.counts_per_m2) for f in map(decode, Deframer().feed(
+        bytes(lines[c]))) if isinstance(f, Info)}
+    assert len(infos) > 10 and lines[c].count(encode(Fault(255, "scales refused"))) > 10
 
 
 def can_event(rng: random.Random, codec: CanCodec) -> tuple[int, bytes]:
@@ -267,14 +280,16 @@ def can_event(rng: random.Random, codec: CanCodec) -> tuple[int, bytes]:
                                       "Watchdog": odd_watchdog(rng)})
     if r < 0.88:
         return codec.encode("STREAM", {"Period": stream_period(rng)})
-    if r < 0.92:
+    if r < 0.9:
+        return codec.encode("SCALES", {"CountsPerM1": scale(rng), "CountsPerM2": scale(rng)})
+    if r < 0.93:
         fid, data = codec.zero(rng.randrange(65536))
         if rng.random() < 0.2:
             data = data[:2] + bytes(((data[2] + 1) & 0xFF,))
         return fid, data
     fid = rng.choice((*(codec.ids[n] for n in ("CMD", "POLL", "HELLO", "SAMPLE", "INFO",
                                                "STREAM", "TICK", "HEARTBEAT", "ZERO",
-                                               "ZEROED")), 0x100, 0x123))
+                                               "ZEROED", "SCALES")), 0x100, 0x123))
     return fid, bytes(rng.randrange(256) for _ in range(rng.randint(0, 8)))
 
 
@@ -295,6 +310,7 @@ def test_the_c_core_matches_the_python_model_on_random_can_streams() -> None:
     ticks = streamed = limit_faults = 0
     beats: list[dict] = []
     zeroed: list[int] = []
+    scales: set[bytes] = set()
     for n in range(4_000):
         t_us += step_world(rng, track, cpm)
         now = t_us * 1e-6
@@ -317,6 +333,7 @@ def test_the_c_core_matches_the_python_model_on_random_can_streams() -> None:
         ticks += sum(fid == codec.ids["TICK_STATUS"] for fid, _ in sent[c])
         limit_faults += sent[c].count(codec.encode("FAULT", {"Code": 4, "Info": 0}))
         zeroed += [d[1] for f, d in sent[c] if f == codec.ids["ZEROED"]]
+        scales |= {d for f, d in sent[c] if f == codec.ids["INFO_ENC"]}
         beats += [codec.decode(f, d)[1] for f, d in sent[c] if f == codec.ids["HEARTBEAT"]]
         for em in (py, c):
             sent[em].clear()
@@ -324,6 +341,7 @@ def test_the_c_core_matches_the_python_model_on_random_can_streams() -> None:
         streamed += bool(c.firmware.box.state().stream_us)
     assert ticks > 2000 and streamed > 500 and limit_faults > 20
     assert zeroed.count(0) > 10 and zeroed.count(1) > 3  # zeroed, and refused: enabled
+    assert len(scales) > 2  # the INFO_ENCs of stored SCALES, not only the own ones
     assert c.heartbeats == py.heartbeats == len(beats) == t_us // period_us + 1
     assert {b["Version"] for b in beats} >= {0, 1, 2} and any(b["Streaming"] for b in beats)
     assert any(b["Enabled"] for b in beats) and any(b["Watchdog"] for b in beats)

@@ -10,13 +10,14 @@ move (the cases that need moving carts or an E-stop press are skipped there; ``e
 covers them).
 
 The version 2 cases (box-timed streaming, ``docs/protocol.md`` section 7) and the version 3
-ones (zeroing the encoders, section 8) run against the same three boxes (or the real box, which
-must then speak that version).
+ones (zeroing the encoders, storing their scales, section 8) run against the same three boxes
+(or the real box, which must then speak that version).
 """
 
 from __future__ import annotations
 
 import itertools
+import math
 import os
 import re
 import select
@@ -45,6 +46,7 @@ from ecp210.drivers.protocol import (
     Info,
     Poll,
     SampleFrame,
+    Scales,
     Stream,
     Tick,
     Zero,
@@ -907,3 +909,49 @@ def test_zero_does_not_feed_the_watchdog_and_works_while_latched(zlink: RawLink)
     z = zlink.expect(Zeroed)
     assert (z.seq, z.result) == (12, 0)  # type: ignore[attr-defined]
     assert zlink.poll(10).status & Status.WATCHDOG  # the latch is left as it was
+
+
+@pytest.fixture
+def own_scales(link: RawLink) -> Iterator[Info]:
+    """The box's INFO in a version 3 session; its own encoder scales stored back at the end."""
+    own = link.hello(PROTOCOL_ZERO)
+    yield own
+    link.hello(PROTOCOL_ZERO)
+    link.send(Scales(own.counts_per_m1, own.counts_per_m2))
+    back = link.expect(Info)
+    assert (back.counts_per_m1, back.counts_per_m2) == (  # type: ignore[attr-defined]
+        own.counts_per_m1, own.counts_per_m2)
+
+
+def test_scales_are_answered_by_info_and_kept_across_hellos(link: RawLink,
+                                                            own_scales: Info) -> None:
+    """Rule 14: INFO reports the stored scales at once and in every later session, whatever
+    its version; the rest of INFO is the box's own."""
+    want = Scales.of(230_000.5, 0.0)
+    link.send(want)
+    got = link.expect(Info)
+    assert got == own_scales._replace(counts_per_m1=want.counts_per_m1, counts_per_m2=0.0)
+    for version in (PROTOCOL_VERSION, PROTOCOL_STREAM, PROTOCOL_ZERO):
+        info = link.hello(version)
+        assert (info.counts_per_m1, info.counts_per_m2) == tuple(want)
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -226_000.0, 999.0, 1.01e9])
+def test_a_bad_scale_is_refused_with_a_fault_and_nothing_is_stored(
+        link: RawLink, own_scales: Info, bad: float) -> None:
+    link.send(Scales(230_000.0, bad))
+    fault = link.expect(Fault)
+    assert (fault.code, fault.detail) == (255, "scales refused")  # type: ignore[attr-defined]
+    info = link.expect(Info)
+    assert (info.counts_per_m1, info.counts_per_m2) == (  # type: ignore[attr-defined]
+        own_scales.counts_per_m1, own_scales.counts_per_m2)
+    assert not link.poll(1).status & Status.FAULT  # a report: nothing latched
+
+
+def test_scales_are_ignored_outside_a_version_3_session(link: RawLink, own_scales: Info) -> None:
+    for version in (PROTOCOL_VERSION, PROTOCOL_STREAM):
+        link.hello(version)
+        link.send(Scales(230_000.0, 230_000.0))
+        with pytest.raises(pytest.fail.Exception):
+            link.expect(Info, timeout=0.3)
+    assert link.hello(PROTOCOL_ZERO).counts_per_m1 == own_scales.counts_per_m1

@@ -112,13 +112,16 @@ def test_the_c_box_streams_the_version_2_examples() -> None:
     assert sent.endswith(DELIMITER + EXAMPLES_V2["TICK"][2])
 
 
-def test_the_c_box_zeroes_as_the_version_3_examples_say() -> None:
+def test_the_c_box_zeroes_and_stores_scales_as_the_version_3_examples_say() -> None:
     """HELLO v3, ZERO with the encoders at -1000 and 2000: ZEROED says so, and the next SAMPLE
-    reads 0 and 0 at the same place."""
+    reads 0 and 0 at the same place; SCALES is answered by INFO reporting them."""
     ex = EXAMPLES_V3
-    box = example_box(ex["INFO"][0])
+    box = example_box(EXAMPLES["INFO"][0])
     box.inputs(123_456, -1000, 2000)
     box.service()
-    for name in ("HELLO", "ZERO", "POLL"):
+    box.serial(DELIMITER + ex["HELLO"][2])
+    info = decode(box.sent()[1:-1])
+    assert info == decode(EXAMPLES["INFO"][2][:-1])._replace(version=3)  # type: ignore[union-attr]
+    for name in ("ZERO", "POLL", "SCALES"):
         box.serial(DELIMITER + ex[name][2])
-    assert box.sent() == b"".join(DELIMITER + ex[n][2] for n in ("INFO", "ZEROED", "SAMPLE"))
+    assert box.sent() == b"".join(DELIMITER + ex[n][2] for n in ("ZEROED", "SAMPLE", "INFO"))

@@ -17,6 +17,7 @@ from typing import Any
 
 import can
 
+from ecp210.drivers.base import RigInfo
 from ecp210.drivers.box.emulator import EmulatorBase, FaultInjector
 from ecp210.drivers.canmsg import CanCodec, database, default_base_id
 from ecp210.drivers.protocol import (
@@ -166,7 +167,7 @@ class CanEmulator(EmulatorBase):
         if decoded is None:
             return  # someone else's message
         if (decoded[0] == "STREAM" and PROTOCOL_STREAM not in self.versions) or (
-                decoded[0] == "ZERO" and PROTOCOL_ZERO not in self.versions):
+                decoded[0] in ("ZERO", "SCALES") and PROTOCOL_ZERO not in self.versions):
             return  # an older box knows no such message: someone else's id
         self.stats.frames += 1
         if self.inject.drop():
@@ -201,17 +202,21 @@ class CanEmulator(EmulatorBase):
                 self.stats.crc_errors += 1
             elif (answer := self.zero(now, sig["Seq"])) is not None:
                 self.reply(self.codec.zeroed(*answer))
+        elif name == "SCALES":
+            self.scales(now, sig["CountsPerM1"], sig["CountsPerM2"])
         elif name == "HELLO":
             self._session = self.open_session(sig["Version"], now)
             if not self._session:
                 self.send_fault(1, "unsupported protocol version", max(self.versions))
-            info = fw.hello(now, sig["Watchdog"] / 1e6)
-            for frame in self.codec.info(info.protocol, info.counts_per_m1, info.counts_per_m2,
-                                         info.newtons_per_count, info.force_limit,
-                                         round(info.watchdog * 1e6), info.name):
-                self.reply(frame)
+            self.send_info(fw.hello(now, sig["Watchdog"] / 1e6))
         else:
             self.stats.protocol_errors += 1  # a rig-to-host message sent to the rig
+
+    def send_info(self, info: RigInfo) -> None:
+        for frame in self.codec.info(info.protocol, info.counts_per_m1, info.counts_per_m2,
+                                     info.newtons_per_count, info.force_limit,
+                                     round(info.watchdog * 1e6), info.name):
+            self.reply(frame)
 
     def send_tick(self, seq: int, cmd_seq: int, t_us: int, enc1: int, enc2: int,
                   status: int) -> None:

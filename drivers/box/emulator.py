@@ -18,6 +18,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+from ecp210.drivers.base import RigInfo
 from ecp210.drivers.box.emulator_line import PtyLine, TcpLine
 from ecp210.drivers.box.firmware import FAULT_LIMIT, FAULT_OTHER, Firmware
 from ecp210.drivers.protocol import (
@@ -34,6 +35,7 @@ from ecp210.drivers.protocol import (
     Info,
     Poll,
     SampleFrame,
+    Scales,
     Stream,
     Tick,
     Zero,
@@ -291,8 +293,23 @@ class EmulatorBase:
         done, enc1, enc2 = self.firmware.zero_encoders(now)
         return Zeroed(seq, 0 if done else 1, enc1, enc2)
 
+    def scales(self, now: float, counts_per_m1: float, counts_per_m2: float) -> None:
+        """A SCALES at rig time ``now``: outside a version 3 session ignored; else stored (a
+        refusal sends FAULT(255) first) and answered by INFO."""
+        fw = self.firmware
+        if not self._session or fw.protocol < PROTOCOL_ZERO:
+            self.stats.ignored += 1
+            return
+        if not fw.store_scales(counts_per_m1, counts_per_m2):
+            self.send_fault(255, "scales refused")
+        self.send_info(fw.info())
+
     def receive(self, timeout: float) -> None:
         """Wait up to ``timeout`` s for incoming data and handle it."""
+        raise NotImplementedError
+
+    def send_info(self, info: RigInfo) -> None:
+        """Queue the INFO answering a HELLO or a SCALES."""
         raise NotImplementedError
 
     def transmit(self, item: Any) -> None:
@@ -352,7 +369,7 @@ class SerialEmulator(EmulatorBase):
             self.stats.protocol_errors += 1
             return
         if (isinstance(frame, Stream) and PROTOCOL_STREAM not in self.versions) or (
-                isinstance(frame, Zero) and PROTOCOL_ZERO not in self.versions):
+                isinstance(frame, Zero | Scales) and PROTOCOL_ZERO not in self.versions):
             self.stats.protocol_errors += 1  # an older box knows no such frame type
             return
         self.stats.frames += 1
@@ -380,17 +397,21 @@ class SerialEmulator(EmulatorBase):
         elif isinstance(frame, Zero):
             if (answer := self.zero(now, frame.seq)) is not None:
                 self.reply(answer)
+        elif isinstance(frame, Scales):
+            self.scales(now, frame.counts_per_m1, frame.counts_per_m2)
         elif isinstance(frame, Hello):
             self._session = self.open_session(frame.version, now)
             if not self._session:
                 self.send_fault(1, f"version {frame.version} refused; rig "
                                 f"{'/'.join(map(str, self.versions))}")
-            info = fw.hello(now, frame.watchdog_us / 1e6)
-            self.reply(Info(info.protocol, info.counts_per_m1, info.counts_per_m2,
-                            info.newtons_per_count, info.force_limit,
-                            round(info.watchdog * 1e6), info.name))
+            self.send_info(fw.hello(now, frame.watchdog_us / 1e6))
         else:
             self.stats.protocol_errors += 1  # a rig-to-host frame sent to the rig
+
+    def send_info(self, info: RigInfo) -> None:
+        self.reply(Info(info.protocol, info.counts_per_m1, info.counts_per_m2,
+                        info.newtons_per_count, info.force_limit, round(info.watchdog * 1e6),
+                        info.name))
 
     def send_fault(self, code: int, detail: str, info: int = 0) -> None:
         self.reply(Fault(code, detail))

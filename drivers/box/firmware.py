@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 
 from ecp210.drivers.base import RigInfo, Status
-from ecp210.drivers.protocol import COUNTS_MAX, WATCHDOG_MIN_US, clip_counts
+from ecp210.drivers.protocol import COUNTS_MAX, WATCHDOG_MIN_US, clip_counts, scales_ok
 from ecp210.sim.plant import Plant
 from ecp210.sim.sensors import Actuator, Delay, Encoder
 from ecp210.sim.settings import PlantSettings
@@ -87,6 +87,9 @@ class Firmware:
         """Resets by the hardware watchdog."""
         self.limit_active = False
         """The limit input at the last internal sample (its edge latches FAULT | LIMIT)."""
+        self.scales: tuple[float, float] | None = None
+        """The encoder scales a SCALES stored (:meth:`store_scales`), which INFO reports until
+        power-up; None: the box's own."""
         self.zero = (0, 0)
         """The counts of each encoder taken as its zero (:meth:`zero_encoders`; 0 from
         power-up, the counts at the instant of a hardware watchdog's reset)."""
@@ -97,9 +100,19 @@ class Firmware:
     def info(self) -> RigInfo:
         """What INFO reports."""
         c = 1.0 if self.calibrated else 0.0
-        return RigInfo(self.protocol, c * self.encoder.counts_per_m1,
-                       c * self.encoder.counts_per_m2, c * self.newtons_per_count,
+        cpm1, cpm2 = self.scales or (c * self.encoder.counts_per_m1,
+                                     c * self.encoder.counts_per_m2)
+        return RigInfo(self.protocol, cpm1, cpm2, c * self.newtons_per_count,
                        self.settings.actuator.force_limit, self.watchdog, self.name)
+
+    def store_scales(self, counts_per_m1: float, counts_per_m2: float) -> bool:
+        """A SCALES (``docs/protocol.md`` section 8): whether the box took both (each 0 or
+        within :data:`~ecp210.drivers.protocol.SCALES_RANGE`) as the scales INFO reports.
+        They only describe the encoders: the plant's are unchanged."""
+        if not scales_ok(counts_per_m1, counts_per_m2):
+            return False
+        self.scales = (counts_per_m1, counts_per_m2)
+        return True
 
     def hello(self, t: float, watchdog: float) -> RigInfo:
         """A handshake: disable, adopt the requested watchdog period (0 = the rig's default;
@@ -181,6 +194,7 @@ class Firmware:
             self.limit_active = False  # sampled again from power-up: still active -> trips
             st = self.plant.state  # positions count from the reset, as from a power-up
             self.zero = self.encoder.counts(st.x1, st.x2)
+            self.scales = None
             self._disable()
             self.raised.append(FAULT_OTHER)
 

@@ -40,6 +40,8 @@ static void disable(box_t *b)
 void box_init(box_t *b, const box_config_t *cfg)
 {
     b->cfg = *cfg;
+    b->scales[0] = cfg->counts_per_m1;
+    b->scales[1] = cfg->counts_per_m2;
     b->session = false;
     b->version = BOX_PROTOCOL_VERSION;
     b->stream_us = 0;
@@ -142,6 +144,26 @@ box_zero_t box_zero(box_t *b, int32_t before[2])
         encoder_zero(&b->enc[ch]);
     }
     return BOX_ZERO_DONE;
+}
+
+/* A scale SCALES may set: 0 (not calibrated) or 1e3 to 1e9 counts/m (false for NaN). */
+static bool scale_ok(float v)
+{
+    return v == 0.0f || (v >= 1e3f && v <= 1e9f);
+}
+
+box_scales_t box_scales(box_t *b, float counts_per_m1, float counts_per_m2)
+{
+    if (!b->session || b->version < BOX_PROTOCOL_ZERO) {
+        b->ignored++;
+        return BOX_SCALES_IGNORED;
+    }
+    if (!scale_ok(counts_per_m1) || !scale_ok(counts_per_m2)) {
+        return BOX_SCALES_REFUSED;
+    }
+    b->scales[0] = counts_per_m1;
+    b->scales[1] = counts_per_m2;
+    return BOX_SCALES_DONE;
 }
 
 void box_command(box_t *b, uint16_t seq, int16_t counts, bool enable)

@@ -11,7 +11,7 @@
 
 #define BOX_PROTOCOL_VERSION 1u /* polled (v1): every wire */
 #define BOX_PROTOCOL_STREAM 2u  /* v1 + box-timed streaming (v2): every wire */
-#define BOX_PROTOCOL_ZERO 3u    /* v2 + zeroing the encoders (v3): every wire */
+#define BOX_PROTOCOL_ZERO 3u    /* v2 + ZERO and SCALES (v3): every wire */
 #define BOX_STREAM_MIN_US 100u
 #define BOX_STREAM_MAX_US 1000000u
 #define BOX_NAME_LEN 16u
@@ -54,6 +54,7 @@ typedef struct {
 
 typedef struct {
     box_config_t cfg;
+    float scales[2];      /* the encoder scales INFO reports: cfg's, or a SCALES's (v3) */
     bool session;         /* a HELLO with a supported version was received */
     uint16_t version;     /* the session's protocol version (1 without a session) */
     bool enabled;         /* a CMD with enable = 1 was obeyed since the last disable */
@@ -117,6 +118,14 @@ typedef enum { BOX_ZERO_DONE = 0, BOX_ZERO_ENABLED = 1, BOX_ZERO_IGNORED } box_z
  * this one call (no sample sees one zeroed and not the other). `before` gets the positions
  * just before (the counts taken off when done). */
 box_zero_t box_zero(box_t *b, int32_t before[2]);
+
+/* Result of a SCALES frame (protocol section 8). */
+typedef enum { BOX_SCALES_DONE, BOX_SCALES_IGNORED, BOX_SCALES_REFUSED } box_scales_t;
+
+/* A valid SCALES (protocol section 8): outside a version 3 session ignored; a value that is
+ * neither 0 nor 1e3 to 1e9 counts/m (NaN, infinite, negative) refuses both; otherwise both
+ * become the scales INFO reports, until power-up (cfg's again then). */
+box_scales_t box_scales(box_t *b, float counts_per_m1, float counts_per_m2);
 
 /* A valid CMD (ignored outside a session). */
 void box_command(box_t *b, uint16_t seq, int16_t counts, bool enable);

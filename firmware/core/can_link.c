@@ -106,8 +106,8 @@ static void send_info(const box_t *b)
     put_u16(f, b->version);
     put_u32(f + 2, b->watchdog_us);
     send(CAN_INFO, f, 6);
-    put_f32(f, b->cfg.counts_per_m1);
-    put_f32(f + 4, b->cfg.counts_per_m2);
+    put_f32(f, b->scales[0]);
+    put_f32(f + 4, b->scales[1]);
     send(CAN_INFO_ENC, f, 8);
     put_f32(f, b->cfg.newtons_per_count);
     put_f32(f + 4, b->cfg.force_limit);
@@ -162,6 +162,18 @@ void can_link_rx(box_t *b, uint16_t id, const uint8_t *data, uint8_t dlc)
             box_zero_t zeroed = box_zero(b, before);
             if (zeroed != BOX_ZERO_IGNORED) {
                 send_zeroed(data[0], zeroed, before);
+            }
+        }
+        break;
+    case CAN_SCALES:
+        if (dlc == 8u) {
+            fw_service();
+            box_scales_t scales = box_scales(b, get_f32(data), get_f32(data + 4));
+            if (scales == BOX_SCALES_REFUSED) {
+                can_link_send_fault(FAULT_OTHER, 0);
+            }
+            if (scales != BOX_SCALES_IGNORED) {
+                send_info(b);
             }
         }
         break;

@@ -1,6 +1,6 @@
 /* The CAN wire (docs/protocol.md, sections 4 and 7, drivers/ecp210.dbc): frames to box calls
- * and back, protocol versions 1 to 3 (STREAM, TICK + TICK_STATUS; ZERO, ZEROED), the box's
- * HEARTBEAT.
+ * and back, protocol versions 1 to 3 (STREAM, TICK + TICK_STATUS; ZERO, ZEROED, SCALES), the
+ * box's HEARTBEAT.
  * Every id is the base id plus the message's offset below (the DBC's order). */
 #ifndef ECP210_CAN_LINK_H
 #define ECP210_CAN_LINK_H
@@ -20,7 +20,7 @@
 /* Offsets from the base id. */
 enum { CAN_FAULT = 0, CAN_CMD, CAN_POLL, CAN_SAMPLE, CAN_STATUS, CAN_TICK, CAN_TICK_STATUS,
        CAN_STREAM, CAN_HEARTBEAT, CAN_HELLO, CAN_INFO, CAN_INFO_ENC, CAN_INFO_DAC,
-       CAN_INFO_NAME, CAN_ZERO, CAN_ZEROED, CAN_IDS };
+       CAN_INFO_NAME, CAN_ZERO, CAN_ZEROED, CAN_SCALES, CAN_IDS };
 
 /* HEARTBEAT period (µs): the DBC's GenMsgCycleTime of HEARTBEAT (100 ms). */
 #define CAN_HEARTBEAT_US 100000u

@@ -9,7 +9,7 @@
 #include "wire.h"
 
 enum { T_HELLO = 0x01, T_CMD = 0x02, T_POLL = 0x03, T_STREAM = 0x04, T_ZERO = 0x05,
-       T_INFO = 0x81, T_SAMPLE = 0x82, T_FAULT = 0x83, T_TICK = 0x84, T_ZEROED = 0x85 };
+       T_SCALES = 0x06, T_INFO = 0x81, T_SAMPLE = 0x82, T_FAULT = 0x83, T_TICK = 0x84, T_ZEROED = 0x85 };
 #define DETAIL_LEN 32u
 #define BODY_MAX (1u + 38u + 2u) /* the longest frame: INFO */
 
@@ -35,8 +35,8 @@ static void send_info(const box_t *b)
     uint8_t f[BODY_MAX];
     f[0] = T_INFO;
     put_u16(f + 1, b->version);
-    put_f32(f + 3, b->cfg.counts_per_m1);
-    put_f32(f + 7, b->cfg.counts_per_m2);
+    put_f32(f + 3, b->scales[0]);
+    put_f32(f + 7, b->scales[1]);
     put_f32(f + 11, b->cfg.newtons_per_count);
     put_f32(f + 15, b->cfg.force_limit);
     put_u32(f + 19, b->watchdog_us);
@@ -161,6 +161,18 @@ static bool serve(box_t *b, const uint8_t *f, size_t len)
         box_zero_t zeroed = box_zero(b, before);
         if (zeroed != BOX_ZERO_IGNORED) {
             send_zeroed(get_u16(p), zeroed, before);
+        }
+        return true;
+    case T_SCALES:
+        if (n != 8u) {
+            return false;
+        }
+        box_scales_t scales = box_scales(b, get_f32(p), get_f32(p + 4));
+        if (scales == BOX_SCALES_REFUSED) {
+            serial_link_send_fault(FAULT_OTHER, "scales refused");
+        }
+        if (scales != BOX_SCALES_IGNORED) {
+            send_info(b);
         }
         return true;
     default:

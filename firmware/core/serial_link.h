@@ -1,5 +1,5 @@
 /* The serial wire (docs/protocol.md, sections 3 and 7): COBS + CRC-16 frames to box calls and
- * back; versions 1 to 3 (STREAM in, TICK out; ZERO in, ZEROED out). */
+ * back; versions 1 to 3 (STREAM in, TICK out; ZERO in, ZEROED out; SCALES in, INFO out). */
 #ifndef ECP210_SERIAL_LINK_H
 #define ECP210_SERIAL_LINK_H
 

@@ -40,4 +40,12 @@ static inline uint32_t get_u32(const uint8_t *p)
     return (uint32_t)get_u16(p) | ((uint32_t)get_u16(p + 2) << 16);
 }
 
+static inline float get_f32(const uint8_t *p)
+{
+    uint32_t v = get_u32(p);
+    float f;
+    memcpy(&f, &v, sizeof f);
+    return f;
+}
+
 #endif
