@@ -41,10 +41,18 @@ HANDSHAKE_TIMEOUT = 0.5
 HANDSHAKE_TRIES = 3
 
 
+def rig_info(frame: protocol.Info) -> RigInfo:
+    """What an INFO frame reports, in the host's units (the watchdog in s)."""
+    return RigInfo(frame.version, frame.counts_per_m1, frame.counts_per_m2,
+                   frame.newtons_per_count, frame.force_limit, frame.watchdog_us / 1e6,
+                   frame.name)
+
+
 class BoxSession(DriverBase, BoxStream):
     """A session with the box over a frame transport; see the module docstring. A wire
     subclass sets :attr:`clock_bits` and implements the transport methods."""
 
+    calibrates = True
     clock_bits: ClassVar[int] = 32
     """Width of the box's clock on this wire (bits; it wraps)."""
 
@@ -52,8 +60,11 @@ class BoxSession(DriverBase, BoxStream):
                  *, stream: bool = False) -> None:
         super().__init__(url, settings, period)
         self.stream = stream
-        self.version = protocol.PROTOCOL_STREAM if stream else protocol.PROTOCOL_VERSION
-        """The protocol version asked for in HELLO."""
+        s = self.settings
+        self.version = (protocol.PROTOCOL_ZERO if s.zero_on_open or s.store_scales else
+                        protocol.PROTOCOL_STREAM if stream else protocol.PROTOCOL_VERSION)
+        """The protocol version asked for in HELLO: 3 to zero the encoders or store their
+        scales, else 2 to stream, else 1."""
         self.clocks = ("hardware", "realtime") if stream else ("realtime",)
         self._poll_seq = 0
         self._cmd_seq = 0
@@ -102,6 +113,10 @@ class BoxSession(DriverBase, BoxStream):
         self._connect()
         try:
             info = self._handshake()
+            if self.settings.store_scales:
+                info = self._store_scales()
+            if self.settings.zero_on_open:
+                self._zero()
             if self.stream:
                 self._send(protocol.Stream(round(self.period * 1e6)))
         except BaseException:
@@ -121,7 +136,10 @@ class BoxSession(DriverBase, BoxStream):
                 if isinstance(frame, protocol.Fault):
                     self._note_fault(frame)
                     if protocol.FAULT_CODES.get(frame.code) == "version":
-                        hint = ("; it cannot stream: use stream=0 to poll it (protocol 1)"
+                        hint = ("; it cannot zero its encoders or store their scales: set "
+                                "[driver] zero_on_open and store_scales = false"
+                                if version == protocol.PROTOCOL_ZERO else
+                                "; it cannot stream: use stream=0 to poll it (protocol 1)"
                                 if self.stream else "")
                         raise DriverInitializationError(
                             f"{self.url}: rig rejected protocol version {version}: "
@@ -131,9 +149,7 @@ class BoxSession(DriverBase, BoxStream):
                         raise DriverInitializationError(
                             f"{self.url}: protocol version mismatch: rig speaks "
                             f"{frame.version}, host speaks {version}")
-                    return RigInfo(frame.version, frame.counts_per_m1, frame.counts_per_m2,
-                                   frame.newtons_per_count, frame.force_limit,
-                                   frame.watchdog_us / 1e6, frame.name)
+                    return rig_info(frame)
                 elif isinstance(frame, protocol.Hello):
                     echoes += 1
         where, check = self._where()
@@ -144,6 +160,49 @@ class BoxSession(DriverBase, BoxStream):
         raise DriverInitializationError(
             f"{self.url}: no INFO from the rig on {where} after {HANDSHAKE_TRIES} HELLOs "
             f"({HANDSHAKE_TIMEOUT:g} s each); {check}")
+
+    def _store_scales(self) -> RigInfo:
+        """SCALES with the configured encoder scales (section 8), up to
+        :data:`HANDSHAKE_TRIES` times, until an INFO reports them: the box's scales from now
+        on. An INFO with others (a refusal, a garbled frame) is tried again, then refused."""
+        want = protocol.Scales.of(self.settings.counts_per_m1, self.settings.counts_per_m2)
+        got = None
+        for _ in range(HANDSHAKE_TRIES):
+            self._send(want)
+            deadline = time.monotonic() + HANDSHAKE_TIMEOUT
+            while (frame := self._receive(deadline)) is not None:
+                if not isinstance(frame, protocol.Info):
+                    self._other(frame)
+                    continue
+                got = (frame.counts_per_m1, frame.counts_per_m2)
+                if got == tuple(want):
+                    return rig_info(frame)
+                break
+        said = f"it reports {got[0]:g}, {got[1]:g}" if got else "no INFO came"
+        raise DriverInitializationError(
+            f"{self.url}: rig did not store the encoder scales {want[0]:g}, {want[1]:g} "
+            f"counts/m ([driver] store_scales) after {HANDSHAKE_TRIES} SCALES: {said}")
+
+    def _zero(self) -> None:
+        """ZERO (section 8), up to :data:`HANDSHAKE_TRIES` times, until its ZEROED comes: both
+        encoders count from here (:attr:`zeroed` = the counts taken off). Right after the
+        HELLO the box is disabled, so a refusal is a box out of spec: one line naming it."""
+        for seq in range(1, HANDSHAKE_TRIES + 1):
+            self._send(protocol.Zero(seq))
+            deadline = time.monotonic() + HANDSHAKE_TIMEOUT
+            while (frame := self._receive(deadline)) is not None:
+                if not isinstance(frame, protocol.Zeroed) or frame.seq & 0xFF != seq:
+                    self._other(frame)  # CAN's ZEROED carries the seq's low byte
+                    continue
+                if frame.result:
+                    why = protocol.ZERO_RESULTS.get(frame.result, f"result {frame.result}")
+                    raise DriverInitializationError(
+                        f"{self.url}: rig did not zero its encoders: {why}")
+                self.zeroed = (frame.enc1, frame.enc2)
+                return
+        raise DriverInitializationError(
+            f"{self.url}: no ZEROED from the rig after {HANDSHAKE_TRIES} ZEROs "
+            f"({HANDSHAKE_TIMEOUT:g} s each), though it accepted protocol {self.version}")
 
     def _read_internal(self, timeout: float) -> RawSample | None:
         if self.stream:

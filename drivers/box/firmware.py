@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 
 from ecp210.drivers.base import RigInfo, Status
-from ecp210.drivers.protocol import COUNTS_MAX, WATCHDOG_MIN_US, clip_counts
+from ecp210.drivers.protocol import COUNTS_MAX, WATCHDOG_MIN_US, clip_counts, scales_ok
 from ecp210.sim.plant import Plant
 from ecp210.sim.sensors import Actuator, Delay, Encoder
 from ecp210.sim.settings import PlantSettings
@@ -29,6 +29,11 @@ FAULT_ESTOP, FAULT_LIMIT, FAULT_OTHER = 2, 4, 255
 Faults)."""
 HW_WATCHDOG = 0.005
 """Period of the box's hardware watchdog (s): the C firmware's ``HAL_WATCHDOG_US``."""
+
+
+def wrap32(counts: int) -> int:
+    """``counts`` as the box's signed 32-bit count (two's complement: it wraps at ±2³¹)."""
+    return (counts + 0x8000_0000) % 0x1_0000_0000 - 0x8000_0000
 
 
 class Firmware:
@@ -82,6 +87,12 @@ class Firmware:
         """Resets by the hardware watchdog."""
         self.limit_active = False
         """The limit input at the last internal sample (its edge latches FAULT | LIMIT)."""
+        self.scales: tuple[float, float] | None = None
+        """The encoder scales a SCALES stored (:meth:`store_scales`), which INFO reports until
+        power-up; None: the box's own."""
+        self.zero = (0, 0)
+        """The counts of each encoder taken as its zero (:meth:`zero_encoders`; 0 from
+        power-up, the counts at the instant of a hardware watchdog's reset)."""
         self.raised: list[int] = []
         """FAULT codes the box latched on its own inputs in :meth:`advance` (the limit), for
         the wire to send as FAULT frames and clear."""
@@ -89,9 +100,19 @@ class Firmware:
     def info(self) -> RigInfo:
         """What INFO reports."""
         c = 1.0 if self.calibrated else 0.0
-        return RigInfo(self.protocol, c * self.encoder.counts_per_m1,
-                       c * self.encoder.counts_per_m2, c * self.newtons_per_count,
+        cpm1, cpm2 = self.scales or (c * self.encoder.counts_per_m1,
+                                     c * self.encoder.counts_per_m2)
+        return RigInfo(self.protocol, cpm1, cpm2, c * self.newtons_per_count,
                        self.settings.actuator.force_limit, self.watchdog, self.name)
+
+    def store_scales(self, counts_per_m1: float, counts_per_m2: float) -> bool:
+        """A SCALES (``docs/protocol.md`` section 8): whether the box took both (each 0 or
+        within :data:`~ecp210.drivers.protocol.SCALES_RANGE`) as the scales INFO reports.
+        They only describe the encoders: the plant's are unchanged."""
+        if not scales_ok(counts_per_m1, counts_per_m2):
+            return False
+        self.scales = (counts_per_m1, counts_per_m2)
+        return True
 
     def hello(self, t: float, watchdog: float) -> RigInfo:
         """A handshake: disable, adopt the requested watchdog period (0 = the rig's default;
@@ -171,6 +192,9 @@ class Firmware:
             self.cmd_seq = 0
             self.last_cmd = t
             self.limit_active = False  # sampled again from power-up: still active -> trips
+            st = self.plant.state  # positions count from the reset, as from a power-up
+            self.zero = self.encoder.counts(st.x1, st.x2)
+            self.scales = None
             self._disable()
             self.raised.append(FAULT_OTHER)
 
@@ -205,12 +229,29 @@ class Firmware:
         if self.trace is not None:
             self.trace.append((t, counts))
 
+    def positions(self) -> tuple[int, int]:
+        """Both encoders now (counts from their zero, the box's 32-bit counts: they wrap)."""
+        st = self.plant.state
+        enc1, enc2 = self.encoder.counts(st.x1, st.x2)
+        z1, z2 = self.zero
+        return wrap32(enc1 - z1), wrap32(enc2 - z2)
+
+    def zero_encoders(self, t: float) -> tuple[bool, int, int]:
+        """A ZERO at rig time ``t`` (``docs/protocol.md`` section 8): unless the amplifier is
+        enabled, both encoders' counts now become their zero, together. Returns whether it
+        was done and the positions just before."""
+        self.advance(t)
+        enc1, enc2 = self.positions()
+        if self.enabled and not self.latched:
+            return False, enc1, enc2
+        z1, z2 = self.zero
+        self.zero = (z1 + enc1, z2 + enc2)
+        return True, enc1, enc2
+
     def sample(self, t: float) -> tuple[int, int, int]:
         """Encoder counts and status flags at rig time ``t``."""
         self.advance(t)
-        st = self.plant.state
-        x1, x2 = st.x1, st.x2
-        enc1, enc2 = self.encoder.counts(x1, x2)
+        enc1, enc2 = self.positions()
         status = self.latched
         if self.enabled and not status:
             status |= _ENABLED
