@@ -25,6 +25,7 @@ sweep, the tuner and a cluster's workers.
 
 from __future__ import annotations
 
+import functools
 import random
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -84,19 +85,30 @@ def _io(cfg: Config, plant: PlantSettings) -> tuple[np.ndarray, ...]:
     """A scenario read off its opened ``sim://`` driver (the very scales a single run uses):
     the host's scales and options (:data:`IO_SIZE`), the rig's
     (:func:`ecp210.sim.rig.rig_vector`), the plant's start state and flow table of the
-    period."""
+    period. They depend on the driver's settings, the period and the plant only, not on the
+    controller: :func:`_scenario_io` keeps them (a tuner runs the same plants for every
+    candidate; opening the driver and its flow table was ~15 % of a candidate)."""
+    return _scenario_io(cfg.driver, cfg.loop.period, plant)
+
+
+@functools.lru_cache(maxsize=4096)
+def _scenario_io(driver: Any, period: float, plant: PlantSettings) -> tuple[np.ndarray, ...]:
+    """:func:`_io` of a (driver settings, period, plant); the arrays are read-only (the
+    loop stacks copies of them)."""
     from ecp210.drivers import open_driver
 
-    drv = open_driver("sim://", settings=cfg.driver, period=cfg.loop.period, plant=plant,
-                      lockstep=True)
+    drv = open_driver("sim://", settings=driver, period=period, plant=plant, lockstep=True)
     info = drv.open()
     try:
         fw = drv.firmware  # type: ignore[attr-defined]
-        return (np.array([*host_scales(info), plant.encoder.noise > 0.0, fw.delay.steps]),
-                rig.rig_vector(fw.encoder, fw.actuator, fw.newtons_per_count),
-                fw.plant.state.vector.copy(), fw.plant.prepare(cfg.loop.period))
+        out = (np.array([*host_scales(info), plant.encoder.noise > 0.0, fw.delay.steps]),
+               rig.rig_vector(fw.encoder, fw.actuator, fw.newtons_per_count),
+               fw.plant.state.vector.copy(), np.array(fw.plant.prepare(period)))
     finally:
         drv.close()
+    for a in out:
+        a.flags.writeable = False
+    return out
 
 
 def _noise(plant: PlantSettings, n_ticks: int) -> np.ndarray:
