@@ -12,6 +12,12 @@ and grid in its header), so
 (``OUT.ckpt``) is written after every generation: after an interruption, the same command with
 ``--resume`` continues where it stopped (``--budget`` may be raised). Search space, objective
 and penalties: docs/report.md, "Tuning".
+
+Racing (default; ``--no-race`` turns it off): each generation's candidates run first on the
+grid's corners and a seeded random subset (``--race-first`` scenarios), then on twice as many,
+and so on to the whole grid; after each round only the better half whose objective so far (a
+lower bound of the grid's) is below the best so far goes on. The best is always a candidate
+that ran every scenario of the grid.
 """
 
 from __future__ import annotations
@@ -47,6 +53,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-error", type=float, default=None, metavar="M",
                    help="steady-error bound of every scenario (default 0.0005 m, the settling "
                         "band; smaller asks for a margin inside it)")
+    p.add_argument("--no-race", dest="race", action="store_false",
+                   help="run every candidate on the whole grid (default: racing, above)")
+    p.add_argument("--race-first", type=int, default=32, metavar="N",
+                   help="scenarios of racing's first round, the grid's corners and a seeded "
+                        "random subset (at least the corners; default 32)")
     p.add_argument("--out", default="runs/tune/tuned.toml", metavar="FILE",
                    help="best configuration so far (default runs/tune/tuned.toml)")
     p.add_argument("--checkpoint", default="", metavar="FILE",
@@ -69,7 +80,7 @@ def _tune(args: argparse.Namespace) -> int:
 
     setup = Setup(start=args.start, grid=grid_of(args), duration=args.duration,
                   seed=args.seed, sigma=args.sigma, popsize=args.popsize, backend=args.backend,
-                  block=args.block,
+                  block=args.block, race=args.race, race_first=args.race_first,
                   objective=Objective(**({} if args.max_error is None
                                          else {"max_error": args.max_error}),
                                       u_max=args.u_max, chattering=args.chattering))

@@ -47,8 +47,12 @@ class Objective:
             if not (math.isfinite(v) and v > 0):
                 raise ConfigError(f"tune objective {name} = {v!r}: must be > 0")
 
-    def evaluate(self, values: np.ndarray, duration: float) -> dict[str, float]:
-        """``f`` and its terms from the metrics (rows: scenarios, columns :data:`METRICS`)."""
+    def evaluate(self, values: np.ndarray, duration: float, of: int = 0) -> dict[str, float]:
+        """``f`` and its terms from the metrics (rows: scenarios, columns :data:`METRICS`).
+
+        With ``of`` (> the rows), the rows are some of a grid of ``of`` scenarios and the failed
+        share counts over all ``of``: every term only grows as scenarios are added, so this is
+        a lower bound on the grid's ``f`` (what racing drops a candidate on)."""
         col = {m: values[:, i] for i, m in enumerate(METRICS)}
         st, err = col["settle_time"], col["steady_error"]
         with np.errstate(invalid="ignore"):
@@ -58,7 +62,7 @@ class Objective:
         chat = float(np.nanmax(col["chattering"]))
         failed = int(np.count_nonzero(~ok))
         worst_err = float(np.max(np.where(np.isfinite(err), err, np.inf)))
-        f = (float(np.max(t)) + PENALTY * failed / len(t)
+        f = (float(np.max(t)) + PENALTY * failed / max(of, len(t))
              + min(PENALTY, max(0.0, worst_err / self.max_error - 1.0))
              + PENALTY * max(0.0, umax / self.u_max - 1.0)
              + PENALTY * max(0.0, chat / self.chattering - 1.0))

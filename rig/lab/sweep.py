@@ -235,13 +235,19 @@ def run_block(block: Block, progress: Any = None) -> np.ndarray:
                                    list(block.x2d) if block.x2d else None)
 
 
-def split(cfg: Config, grid: Grid, backend: str, size: int) -> list[Block]:
+def split(cfg: Config, grid: Grid, backend: str, size: int,
+          scenarios: Sequence[int] | None = None) -> list[Block]:
     """``grid``'s scenarios (plants from ``cfg.plant``) in blocks of ``size`` for ``backend``
-    (``""``: :func:`default_backend`; one ``cfg`` cannot run on: ConfigError)."""
+    (``""``: :func:`default_backend`; one ``cfg`` cannot run on: ConfigError); with
+    ``scenarios``, only those (indices, in that order; a block's ``first`` then counts
+    positions in it)."""
     backend = check_backend(cfg, backend)
     if size < 1:
         raise ConfigError(f"sweep: block = {size}: must be >= 1")
     plants, x2d = grid.plants(cfg.plant), grid.setpoints(cfg)
+    if scenarios is not None:
+        plants = [plants[i] for i in scenarios]
+        x2d = tuple(x2d[i] for i in scenarios) if x2d else ()
     return [Block(backend, cfg, i, tuple(plants[i:i + size]), x2d[i:i + size])
             for i in range(0, len(plants), size)]
 

@@ -9,6 +9,18 @@ after every generation, so ``resume`` continues as if never interrupted. The bud
 candidate evaluations (the start configuration is the first); generations run while a whole
 one fits. The best so far is written as a config file (the start's sections, its knobs
 changed) with its provenance in the header comments.
+
+Racing (``Setup.race``, on by default; ``ecp210 tune --no-race`` runs every candidate on the
+whole grid): a generation's candidates run in rounds of successive halving over the grid's
+scenarios in a fixed order (:func:`race_order`: the grid's corners, then the rest in an order
+drawn from the seed). The first round is ``race_first`` scenarios (at least the corners), each
+round doubles them, the last is the whole grid. After a round a candidate goes on only if it
+is among the better half on the scenarios run so far and its objective there, a lower bound of
+its objective over the grid (:meth:`~ecp210.rig.lab.objective.Objective.evaluate` with ``of``),
+is below the best so far; else it is dropped and the rest of the grid is not run. A dropped
+candidate tells CMA-ES its lower bound, ranked behind every candidate that outlasted it
+(:func:`fitness`). Only a candidate that ran every scenario can become the best: the winner is
+always checked on the whole grid.
 """
 
 from __future__ import annotations
@@ -56,6 +68,10 @@ class Setup:
     backend: str = ""
     block: int = 125
     objective: Objective = field(default_factory=Objective)
+    race: bool = True
+    """Racing (the module docstring); False: every candidate runs the whole grid."""
+    race_first: int = 32
+    """Scenarios of racing's first round (at least the grid's corners)."""
 
     def check(self) -> None:
         if self.seed < 1:
@@ -69,6 +85,8 @@ class Setup:
             raise ConfigError(f"tune --duration {self.duration!r}: must be > 0 s")
         if self.block < 1:
             raise ConfigError(f"tune --block {self.block}: must be >= 1")
+        if self.race_first < 1:
+            raise ConfigError(f"tune --race-first {self.race_first}: must be >= 1")
 
 
 @dataclass
@@ -94,6 +112,8 @@ class State:
     start_score: dict[str, float]
     best: Best
     history: list[dict[str, float]]
+    runs: int = 0
+    """Scenario runs done (a candidate over the whole grid is ``grid.size`` of them)."""
 
 
 def _cma() -> Any:
@@ -111,30 +131,121 @@ def base_config(setup: Setup) -> Config:
     return study_config(variant_of(setup.start), setup.duration)
 
 
-def evaluate(configs: Sequence[Config | None], setup: Setup, executor: Executor,
-             poll: Callable[[float], None] = lambda f: None) -> list[dict[str, float]]:
-    """The objective of each configuration over the grid (``None``: :data:`INVALID`), all
-    their blocks mapped at once on ``executor``; ``poll(fraction done)``."""
-    grid = setup.grid
+def _invalid(n: int) -> dict[str, float]:
+    """The score of a candidate the configuration rejects, on a grid of ``n``."""
+    return {"f": INVALID, "worst_settle": math.nan, "failed": n, "worst_error": math.nan,
+            "scenarios": n, "u_max": math.nan, "chattering": math.nan}
+
+
+def metrics_of(configs: Sequence[Config | None], setup: Setup, executor: Executor,
+               scenarios: Sequence[int] | None = None,
+               poll: Callable[[float], None] = lambda f: None) -> list[np.ndarray | None]:
+    """The metrics of each configuration (``None``: not run) on the grid's ``scenarios``
+    (indices, rows in that order; ``None``: all), all their blocks mapped at once on
+    ``executor``; ``poll(fraction done)``."""
+    n = setup.grid.size if scenarios is None else len(scenarios)
     blocks: list[Block] = []
     owner: list[int] = []
     for j, cfg in enumerate(configs):
-        if cfg is not None:
-            mine = split(cfg, grid, setup.backend, setup.block)
+        if cfg is not None and n:
+            mine = split(cfg, setup.grid, setup.backend, setup.block, scenarios)
             blocks += mine
             owner += [j] * len(mine)
     total = max(1, sum(b.ticks for b in blocks))
     results = executor.map(blocks, lambda done: poll(done / total)) if blocks else []
-    out = []
+    out: list[np.ndarray | None] = []
     for j, cfg in enumerate(configs):
-        if cfg is None:
-            out.append({"f": INVALID, "worst_settle": math.nan, "failed": grid.size,
-                        "worst_error": math.nan,
-                        "scenarios": grid.size, "u_max": math.nan, "chattering": math.nan})
-            continue
         idx = [i for i, o in enumerate(owner) if o == j]
-        values = gather([blocks[i] for i in idx], [results[i] for i in idx], grid.size)
-        out.append(setup.objective.evaluate(values, setup.duration))
+        out.append(None if cfg is None else
+                   gather([blocks[i] for i in idx], [results[i] for i in idx], n))
+    return out
+
+
+def evaluate(configs: Sequence[Config | None], setup: Setup, executor: Executor,
+             poll: Callable[[float], None] = lambda f: None) -> list[dict[str, float]]:
+    """The objective of each configuration over the whole grid (``None``: :data:`INVALID`),
+    all their blocks mapped at once on ``executor``; ``poll(fraction done)``."""
+    n = setup.grid.size
+    return [_invalid(n) if v is None else setup.objective.evaluate(v, setup.duration)
+            for v in metrics_of(configs, setup, executor, poll=poll)]
+
+
+def race_order(setup: Setup) -> np.ndarray:
+    """The grid's scenario indices in racing's order: the corners (every axis at an end), then
+    the others in an order drawn from ``setup.seed`` (its own generator: numpy's global one,
+    cma's, is left alone)."""
+    shape = setup.grid.shape
+    ends = [sorted({0, n - 1}) for n in shape]
+    corners = np.unique(np.ravel_multi_index(np.array(np.meshgrid(*ends, indexing="ij"))
+                                             .reshape(len(shape), -1), shape))
+    rest = np.setdiff1d(np.arange(setup.grid.size), corners)
+    return np.concatenate([corners, np.random.default_rng(setup.seed).permutation(rest)])
+
+
+def rounds(setup: Setup) -> list[int]:
+    """How many scenarios of :func:`race_order` have run after each round of racing: the
+    first ``race_first`` (at least the corners), doubling, the whole grid last (one round,
+    the whole grid, without racing)."""
+    n = setup.grid.size
+    if not setup.race:
+        return [n]
+    corners = math.prod(min(2, m) for m in setup.grid.shape)
+    out = [min(n, max(setup.race_first, corners))]
+    while out[-1] < n:
+        out.append(min(n, 2 * out[-1]))
+    return out
+
+
+def race(configs: Sequence[Config | None], setup: Setup, executor: Executor, bar: float,
+         poll: Callable[[float], None] = lambda f: None) -> tuple[list[dict[str, float]], int]:
+    """Race the configurations (``None``: :data:`INVALID`) over the grid, dropping after each
+    round of :func:`rounds` those not in the better half or whose lower bound is not below
+    ``bar`` (the best objective so far); returns each one's score (over the whole grid for
+    those that ran it, ``scenarios`` = the grid's size; else the lower bound on the scenarios it
+    ran, ``scenarios`` = how many) and the scenario runs done. ``poll(fraction done)``."""
+    n = setup.grid.size
+    order = race_order(setup)
+    steps = rounds(setup)
+    values: list[np.ndarray | None] = [None] * len(configs)
+    scores = [_invalid(n) if c is None else {} for c in configs]
+    alive = [j for j, c in enumerate(configs) if c is not None]
+    done, runs = 0, 0
+    for r, upto in enumerate(steps):
+        if not alive:
+            break
+        new = metrics_of([configs[j] for j in alive], setup, executor, order[done:upto],
+                         lambda f, r=r: poll((r + f) / len(steps)))
+        for j, v in zip(alive, new, strict=True):
+            values[j] = v if values[j] is None else np.concatenate([values[j], v])
+            scores[j] = setup.objective.evaluate(values[j], setup.duration, of=n)
+        runs += len(alive) * (upto - done)
+        done = upto
+        if upto < n:
+            ranked = sorted(alive, key=lambda j: scores[j]["f"])
+            alive = [j for j in ranked[:math.ceil(len(ranked) / 2)] if scores[j]["f"] < bar]
+    return scores, runs
+
+
+def racing(setup: Setup) -> str:
+    """How the search raced its candidates, in one phrase (for the provenance)."""
+    if not setup.race:
+        return "off (every candidate on the whole grid)"
+    return (f"rounds of {', '.join(map(str, rounds(setup)))} scenarios (corners first, the "
+            f"rest in the order of seed {setup.seed}), the better half below the best going on")
+
+
+def fitness(scores: Sequence[dict[str, float]]) -> list[float]:
+    """What CMA-ES is told of raced candidates: the objective, a dropped candidate's lower
+    bound raised to that of every candidate that ran more scenarios than it (racing ranks it
+    behind them); a rejected one's :data:`INVALID`."""
+    out = [s["f"] for s in scores]
+    ran = [j for j, s in enumerate(scores) if s["f"] < INVALID]
+    floor = -math.inf
+    for n in sorted({scores[j]["scenarios"] for j in ran}, reverse=True):
+        mine = [j for j in ran if scores[j]["scenarios"] == n]
+        for j in mine:
+            out[j] = max(out[j], floor)
+        floor = max(floor, *(out[j] for j in mine))
     return out
 
 
@@ -172,8 +283,10 @@ def start_state(setup: Setup, executor: Executor) -> State:
         cfg0 = None
     score = evaluate([cfg0], setup, executor)[0]
     best = Best(z0, settings_of(base, z0), score, 1)
+    n = setup.grid.size
     return State(setup, es, np.random.get_state(), 1, 0, score, best,
-                 [{"generation": 0, "evals": 1, "best": score["f"], "median": score["f"]}])
+                 [{"generation": 0, "evals": 1, "best": score["f"], "median": score["f"],
+                   "runs": n}], n)
 
 
 def run(state: State, budget: int, executor: Executor, *, checkpoint: Path | None = None,
@@ -203,19 +316,22 @@ def run(state: State, budget: int, executor: Executor, *, checkpoint: Path | Non
             except ConfigError:
                 cfgs.append(None)
         ev = state.evals
-        scores = evaluate(cfgs, setup, executor,
-                          lambda frac, ev=ev: bar.update(ev + frac * lam, text()))
-        fs = [s["f"] for s in scores]
+        scores, runs = race(cfgs, setup, executor, state.best.score["f"],
+                            lambda frac, ev=ev: bar.update(ev + frac * lam, text()))
+        fs = fitness(scores)
         state.es.tell(zs, fs)
         state.evals += lam
+        state.runs += runs
         state.generation += 1
         state.rng = np.random.get_state()
-        i = int(np.argmin(fs))
-        improved = fs[i] < state.best.score["f"]
+        whole = [j for j, s in enumerate(scores) if s["scenarios"] == setup.grid.size]
+        i = min(whole, key=lambda j: fs[j]) if whole else -1
+        improved = i >= 0 and fs[i] < state.best.score["f"]
         if improved:
             state.best = Best(zs[i], settings_of(base, zs[i]), scores[i], state.evals)
         state.history.append({"generation": state.generation, "evals": state.evals,
-                              "best": state.best.score["f"], "median": float(np.median(fs))})
+                              "best": state.best.score["f"], "median": float(np.median(fs)),
+                              "runs": state.runs})
         if checkpoint is not None:
             _save(state, checkpoint)
         if improved:
@@ -248,6 +364,9 @@ def tuned_toml(state: State, budget: int, command: str = "") -> str:
         f"# Scenarios: grid {' x '.join(map(str, g.shape))} = {g.size} ({axes}), "
         f"{setup.duration:g} s each, backend {setup.backend or default_backend(base)}.",
         f"# Objective: {setup.objective.doc()}.",
+        f"# Racing: {racing(setup)}; {state.runs} scenario runs ("
+        f"{state.runs / (state.evals * g.size):.3g} of every candidate on every scenario); "
+        f"the best checked on all {g.size} scenarios.",
         f"# Best f = {s['f']:.6g} at evaluation {best.evals}: worst settle "
         f"{s['worst_settle']:.4g} s, {s['failed']}/{s['scenarios']} scenarios failed, peak |u| "
         f"{s['u_max']:.4g} N, chattering {s['chattering']:.4g} N/s; start f = "
