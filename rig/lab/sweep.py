@@ -28,6 +28,7 @@ scenario index (:func:`gather`). A progress bar counts scenario-ticks.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 import multiprocessing as mp
@@ -235,6 +236,13 @@ def run_block(block: Block, progress: Any = None) -> np.ndarray:
                                    list(block.x2d) if block.x2d else None)
 
 
+@functools.lru_cache(maxsize=8)
+def grid_plants(grid: Grid, base: PlantSettings) -> tuple[PlantSettings, ...]:
+    """:meth:`Grid.plants` of ``base``, kept: a tuner splits the same grid for every candidate
+    of every round (building the 1000 plants was a quarter of a raced candidate)."""
+    return tuple(grid.plants(base))
+
+
 def split(cfg: Config, grid: Grid, backend: str, size: int,
           scenarios: Sequence[int] | None = None) -> list[Block]:
     """``grid``'s scenarios (plants from ``cfg.plant``) in blocks of ``size`` for ``backend``
@@ -244,7 +252,7 @@ def split(cfg: Config, grid: Grid, backend: str, size: int,
     backend = check_backend(cfg, backend)
     if size < 1:
         raise ConfigError(f"sweep: block = {size}: must be >= 1")
-    plants, x2d = grid.plants(cfg.plant), grid.setpoints(cfg)
+    plants, x2d = grid_plants(grid, cfg.plant), grid.setpoints(cfg)
     if scenarios is not None:
         plants = [plants[i] for i in scenarios]
         x2d = tuple(x2d[i] for i in scenarios) if x2d else ()
