@@ -10,7 +10,7 @@ the ratio to refsim, the scenario runs racing did and whether the best passes ev
 docs/benchmarks.md. Figures vary with the machine's load; the ratio is what means something.
 
     python tools/bench_tune.py [--budget 1500] [--n 10 5 4 5] [--duration 10] [--plain 12]
-                               [--no-write]
+                               [--race-first 32] [--no-write]
 """
 
 from __future__ import annotations
@@ -70,6 +70,9 @@ def main() -> int:
         default=12,
         help="evaluations of the --no-race run (0: skip it; default 12)",
     )
+    ap.add_argument(
+        "--race-first", type=int, default=32, help="tune --race-first (default 32, tune's)"
+    )
     ap.add_argument("--no-write", action="store_true", help="do not touch docs/benchmarks.md")
     args = ap.parse_args()
     grid = ["--n", *map(str, args.n), "--duration", f"{args.duration:g}"]
@@ -77,7 +80,9 @@ def main() -> int:
     ref = refsim()
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "raced.toml"
-        wall = tune([*grid, "--budget", str(args.budget)], out)
+        wall = tune(
+            [*grid, "--budget", str(args.budget), "--race-first", str(args.race_first)], out
+        )
         state = load_state(str(out) + ".ckpt")
         plain = (
             tune([*grid, "--budget", str(args.plain), "--no-race"], Path(tmp) / "plain.toml")
@@ -90,7 +95,7 @@ def main() -> int:
     best = state.best.score
     passes = best["failed"] == 0 and best["scenarios"] == size
     cmd = f"python tools/bench_tune.py --budget {args.budget} --n {' '.join(map(str, args.n))} "
-    cmd += f"--duration {args.duration:g} --plain {args.plain}"
+    cmd += f"--duration {args.duration:g} --plain {args.plain} --race-first {args.race_first}"
     lines = [
         SECTION,
         "",
