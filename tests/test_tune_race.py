@@ -52,7 +52,7 @@ def test_racing_runs_the_corners_first_then_the_grid_in_the_seeds_order() -> Non
     k, fc = np.unravel_index(order[:4], SETUP.grid.shape[:2])
     assert set(zip(k.tolist(), fc.tolist(), strict=True)) == {(0, 0), (0, 1), (3, 0), (3, 1)}
     assert rounds(SETUP) == [4, 8]
-    assert rounds(Setup(grid=Grid.make()))[0] == 32 and rounds(Setup(grid=Grid.make()))[-1] == 1000
+    assert rounds(Setup(grid=Grid.make()))[0] == 16 and rounds(Setup(grid=Grid.make()))[-1] == 1000
     assert rounds(Setup(grid=SETUP.grid, race=False)) == [8]
     other = Setup(grid=Grid.make((10, 5, 1, 1)), seed=2)
     assert (race_order(other)[4:] != race_order(Setup(grid=other.grid))[4:]).any()

@@ -10,7 +10,7 @@ the ratio to refsim, the scenario runs racing did and whether the best passes ev
 docs/benchmarks.md. Figures vary with the machine's load; the ratio is what means something.
 
     python tools/bench_tune.py [--budget 1500] [--n 10 5 4 5] [--duration 10] [--plain 12]
-                               [--race-first 32] [--no-write]
+                               [--race-first 16] [--no-write]
 """
 
 from __future__ import annotations
@@ -71,7 +71,7 @@ def main() -> int:
         help="evaluations of the --no-race run (0: skip it; default 12)",
     )
     ap.add_argument(
-        "--race-first", type=int, default=32, help="tune --race-first (default 32, tune's)"
+        "--race-first", type=int, default=16, help="tune --race-first (default 16, tune's)"
     )
     ap.add_argument("--no-write", action="store_true", help="do not touch docs/benchmarks.md")
     args = ap.parse_args()

@@ -14,10 +14,10 @@ and grid in its header), so
 and penalties: docs/report.md, "Tuning".
 
 Racing (default; ``--no-race`` turns it off): each generation's candidates run first on the
-grid's corners and a seeded random subset (``--race-first`` scenarios), then on twice as many,
-and so on to the whole grid; after each round only the better half whose objective so far (a
-lower bound of the grid's) is below the best so far goes on. The best is always a candidate
-that ran every scenario of the grid.
+grid's corners (``--race-first`` scenarios, default 16: the corners of the default grid), then
+on twice as many (the corners and a seeded random subset), and so on to the whole grid; after
+each round only the better half whose objective so far (a lower bound of the grid's) is below
+the best so far goes on. The best is always a candidate that ran every scenario of the grid.
 """
 
 from __future__ import annotations
@@ -55,9 +55,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "band; smaller asks for a margin inside it)")
     p.add_argument("--no-race", dest="race", action="store_false",
                    help="run every candidate on the whole grid (default: racing, above)")
-    p.add_argument("--race-first", type=int, default=32, metavar="N",
-                   help="scenarios of racing's first round, the grid's corners and a seeded "
-                        "random subset (at least the corners; default 32)")
+    p.add_argument("--race-first", type=int, default=16, metavar="N",
+                   help="scenarios of racing's first round: the grid's corners, then a seeded "
+                        "random subset if N is more (default 16, the default grid's corners)")
     p.add_argument("--out", default="runs/tune/tuned.toml", metavar="FILE",
                    help="best configuration so far (default runs/tune/tuned.toml)")
     p.add_argument("--checkpoint", default="", metavar="FILE",

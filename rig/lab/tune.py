@@ -70,8 +70,8 @@ class Setup:
     objective: Objective = field(default_factory=Objective)
     race: bool = True
     """Racing (the module docstring); False: every candidate runs the whole grid."""
-    race_first: int = 32
-    """Scenarios of racing's first round (at least the grid's corners)."""
+    race_first: int = 16
+    """Scenarios of racing's first round (at least the grid's corners: 16 on the default grid)."""
 
     def check(self) -> None:
         if self.seed < 1:
