@@ -20,8 +20,9 @@ M1, M2, C, S1, S2, FC1, FC2, K = 1.0, 0.6, 0.01, 10.0, 17.0, 0.1, 0.1, 375.0
 KP, KD, X2D, UMAX = 60.0, 8.0, 0.02, 20.0
 
 
-def simulate(duration: float = 10.0, substep: float = 1e-5, period: float = 1e-3) -> tuple[
-        float, float]:
+def simulate(
+    duration: float = 10.0, substep: float = 1e-5, period: float = 1e-3
+) -> tuple[float, float]:
     """Cart positions (m) after ``duration`` s; the law runs every ``period``, the plant every
     ``substep``."""
     x1 = v1 = x2 = v2 = 0.0
