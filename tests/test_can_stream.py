@@ -131,9 +131,10 @@ def test_the_box_streams_on_its_timer_exactly_one_period_apart(raw: tuple) -> No
 
 
 def test_a_cmd_with_reserved_flag_bits_is_ignored_as_on_serial(raw: tuple) -> None:
-    """docs/protocol.md section 4 (issue 25, item 9): bits 33-39 of CMD are reserved; a CMD
+    """docs/protocol.md section 4 (issue 25 item 9): bits 33-39 of CMD are reserved; a CMD
     setting one, with a valid check byte, is invalid: not obeyed, no watchdog feed, no
-    CmdSeq."""
+    CmdSeq. On the Python box and the C host build: QEMU's STM32F405 models no CAN
+    controller (CAN1 and CAN2 are unimplemented devices there)."""
     em, host = raw
     host.hello(1)
     fid, data = codec.cmd(7, 625, True)

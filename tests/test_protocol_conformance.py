@@ -21,6 +21,7 @@ import math
 import os
 import re
 import select
+import signal
 import struct
 import subprocess
 import sys
@@ -148,6 +149,8 @@ class Box:
     link: RawLink
     counters: tuple[int, int] = (0, 0)
     """The QEMU build's stand-in counters, as last set."""
+    proc: subprocess.Popen[str] | None = None
+    """The box's process (an emulator, QEMU); None for a real box."""
 
     def stim(self, enc1: int, enc2: int, estop: bool = False, limit: bool = False) -> None:
         """Set the QEMU build's stand-in counters (positions modulo 2^16) and inputs."""
@@ -234,7 +237,7 @@ def box(request: pytest.FixtureRequest) -> Iterator[Box]:
     link = RawLink(port, baud)
     if kind == "qemu":
         first_info(link)
-    yield Box(kind, link)
+    yield Box(kind, link, proc=proc)
     release(link, proc)
 
 
@@ -248,6 +251,15 @@ def link(box: Box) -> Iterator[RawLink]:
 def moving(box: Box) -> None:
     if box.kind == "rig":
         pytest.skip("moves the carts or presses the E-stop: `ecp210 rig check` covers it")
+
+
+def no_frame(link: RawLink, kind: type, timeout: float = 0.3) -> bool:
+    """No frame of ``kind`` arrives within ``timeout`` s."""
+    try:
+        link.expect(kind, timeout=timeout)
+    except pytest.fail.Exception:
+        return True
+    return False
 
 
 def test_handshake_reports_version_scales_and_adopts_the_watchdog(link: RawLink) -> None:
@@ -356,8 +368,8 @@ def test_version_mismatch_is_rejected_and_commands_ignored(link: RawLink) -> Non
 
 def test_a_rejected_hello_says_the_versions_served_whole_then_info_version_1(
         link: RawLink) -> None:
-    """Items 1 and 8: FAULT(version) whose detail, for the longest version number, still ends
-    with the versions the box serves; then INFO with version 1 (no session)."""
+    """FAULT(version) whose detail, for the longest version number, still ends with the
+    versions the box serves; then INFO with version 1, no session (issue 25 items 1 and 8)."""
     link.send(Hello(65535, WATCHDOG_US))
     fault = link.expect(Fault)
     assert FAULT_CODES[fault.code] == "version"  # type: ignore[attr-defined]
@@ -367,7 +379,7 @@ def test_a_rejected_hello_says_the_versions_served_whole_then_info_version_1(
 
 
 def test_a_watchdog_trip_sends_no_fault_frame_the_flag_tells(link: RawLink) -> None:
-    """Item 3: the trip shows as WATCHDOG in the samples, without a FAULT frame."""
+    """The trip shows as WATCHDOG in the samples, without a FAULT frame (issue 25 item 3)."""
     link.hello()
     link.send(Cmd(1, 0, True))
     time.sleep(3 * WATCHDOG_US / 1e6)
@@ -378,14 +390,14 @@ def test_a_watchdog_trip_sends_no_fault_frame_the_flag_tells(link: RawLink) -> N
 
 
 def test_a_watchdog_below_1_ms_is_raised_to_1_ms(link: RawLink) -> None:
-    """Item 7: a HELLO asking for 1 µs gets 1 ms, and INFO says so."""
+    """A HELLO asking for 1 µs gets 1 ms, and INFO says so (issue 25 item 7)."""
     assert link.hello(watchdog_us=1).watchdog_us == 1000
     assert link.hello(watchdog_us=999).watchdog_us == 1000
     assert link.hello(watchdog_us=1000).watchdog_us == 1000
 
 
 def test_a_hello_does_not_zero_the_encoders(box: Box, link: RawLink) -> None:
-    """Item 10: positions count from power-up; a HELLO leaves them."""
+    """Positions count from power-up; a HELLO leaves them (issue 25 item 10)."""
     link.hello()
     if box.kind == "qemu":
         box.stim(1234, -4321)
@@ -399,8 +411,8 @@ def test_a_hello_does_not_zero_the_encoders(box: Box, link: RawLink) -> None:
 
 
 def test_the_clip_is_n_max_of_the_info_values_exactly(box: Box, link: RawLink) -> None:
-    """Item 11: ``N_max`` from INFO's float32 values (``clip_counts``): -N_max is obeyed
-    unclipped, -(N_max + 1) is clipped and flagged."""
+    """``N_max`` from INFO's float32 values (``clip_counts``): -N_max is obeyed unclipped,
+    -(N_max + 1) is clipped and flagged (issue 25 item 11)."""
     moving(box)
     info = link.hello()
     top = clip_counts(info.force_limit, info.newtons_per_count)
@@ -428,6 +440,10 @@ def test_a_corrupted_command_is_not_obeyed(link: RawLink) -> None:
     bytes((0x05, 22, 0, 0, 0, 0)),        # no such frame type
 ], ids=["flags", "long", "short", "type"])
 def test_a_frame_with_a_valid_crc_but_a_bad_layout_is_dropped(link: RawLink, body: bytes) -> None:
+    """Section 3's receiver: such a frame is dropped and changes nothing. ``flags`` is the
+    serial side of issue 25 item 9 (a reserved CMD bit makes the frame invalid); its CAN side
+    is ``test_can_stream.py``, on the Python box and the C host build only: QEMU's STM32F405
+    models no CAN controller (CAN1 and CAN2 are unimplemented devices there)."""
     link.hello()
     link.send(Cmd(21, 0, True))
     link.send_body(body)
@@ -478,27 +494,49 @@ def test_encoders_count_both_ways_across_counter_wrap_with_sign(box: Box,
     assert back < 0 < forward and abs(back) < 0.1 * info.counts_per_m1  # below 0, signed
 
 
-def test_an_estop_press_latches_fault_and_rearms_only_once_released(box: Box,
-                                                                    link: RawLink) -> None:
+ESTOP_LATCH = Status.FAULT | Status.ESTOP | Status.ENABLED
+"""The flags of an E-stop case: FAULT | ESTOP while latched, ENABLED once re-armed."""
+
+
+def rearm(link: RawLink, how: str, seq: int) -> None:
+    """The host's re-arm: a CMD with ``enable = 0``, or a HELLO."""
+    if how == "HELLO":
+        link.hello()
+    else:
+        link.send(Cmd(seq, 0, False))
+
+
+@pytest.mark.parametrize("how", ["enable 0", "HELLO"])
+def test_an_estop_press_latches_fault_and_rearms_only_once_released(box: Box, link: RawLink,
+                                                                    how: str) -> None:
+    """Rule 6 and the status table's ESTOP (issue 25 item 2): ESTOP is the latched E-stop
+    fault, not the input. The loop opening sets FAULT | ESTOP and sends one FAULT(2); a
+    re-arm (a CMD with enable = 0, or a HELLO) while the loop is open leaves both latched and
+    sends no second FAULT frame; with the loop closed again both stay set until a re-arm,
+    which then clears them. QEMU's loop is held open through STIM; the emulators' E-stop is
+    pressed and released at once (``--estop-at``), so their loop is closed before the first
+    sample after the press."""
     moving(box)
     if box.kind != "qemu":
-        estop_on_its_own_emulator(box.kind)
+        estop_on_its_own_emulator(box.kind, how)
         return
     link.hello()
     link.send(Cmd(1, 0, True))
     box.stim(0, 0, estop=True)
     fault = link.expect(Fault)
     assert FAULT_CODES[fault.code] == "estop"  # type: ignore[attr-defined]
-    link.send(Cmd(2, 0, False))  # still pressed: the latch stays
-    s = link.poll(1)
-    assert s.status & (Status.FAULT | Status.ESTOP) == Status.FAULT | Status.ESTOP
-    box.stim(0, 0)
-    link.send(Cmd(3, 0, False))
+    rearm(link, how, 2)  # the loop still open: the latch stays, no second FAULT frame
+    assert no_frame(link, Fault)
+    assert link.poll(1).status & ESTOP_LATCH == Status.FAULT | Status.ESTOP
+    box.stim(0, 0)  # the loop closed again: the latch is not the input
+    assert link.poll(2).status & ESTOP_LATCH == Status.FAULT | Status.ESTOP
+    rearm(link, how, 3)
     link.send(Cmd(4, 0, True))
-    assert link.poll(2).status & (Status.FAULT | Status.ENABLED) == Status.ENABLED
+    assert link.poll(3).status & ESTOP_LATCH == Status.ENABLED
+    assert no_frame(link, Fault)
 
 
-def estop_on_its_own_emulator(kind: str) -> None:
+def estop_on_its_own_emulator(kind: str, how: str) -> None:
     """The emulators press (and release) their E-stop once, ``--estop-at`` after the first
     handshake: a fresh one for this case."""
     proc, port = start_emulator("--estop-at", "0.3",
@@ -509,13 +547,14 @@ def estop_on_its_own_emulator(kind: str) -> None:
         seq = link.hold(0, 0.6)
         fault = link.expect(Fault)
         assert FAULT_CODES[fault.code] == "estop"  # type: ignore[attr-defined]
-        s = link.poll(1)
-        assert s.status & (Status.FAULT | Status.ESTOP) == Status.FAULT | Status.ESTOP
+        # the loop is closed again already: the latch is not the input
+        assert link.poll(1).status & ESTOP_LATCH == Status.FAULT | Status.ESTOP
         link.send(Cmd(seq, 0, True))  # latched: ignored
-        assert link.poll(2).status & Status.FAULT
-        link.send(Cmd(seq + 1, 0, False))
+        assert link.poll(2).status & ESTOP_LATCH == Status.FAULT | Status.ESTOP
+        rearm(link, how, seq + 1)
         link.send(Cmd(seq + 2, 0, True))
-        assert link.poll(3).status & (Status.FAULT | Status.ENABLED) == Status.ENABLED
+        assert link.poll(3).status & ESTOP_LATCH == Status.ENABLED
+        assert no_frame(link, Fault)
     finally:
         link.close()
         proc.terminate()
@@ -627,11 +666,7 @@ def ticks(link: RawLink, n: int) -> list[Tick]:
 def no_tick(link: RawLink) -> bool:
     """No TICK arrives within 0.2 s (after those already on their way are drained)."""
     link.drain()
-    try:
-        link.expect(Tick, timeout=0.2)
-    except pytest.fail.Exception:
-        return True
-    return False
+    return no_frame(link, Tick, 0.2)
 
 
 def test_v2_box_negotiates_version_2_and_still_serves_version_1(link: RawLink) -> None:
@@ -738,7 +773,8 @@ def test_an_unsupported_stream_period_is_refused_with_a_fault(stream: RawLink,
 
 
 def test_a_refused_stream_latches_nothing(stream: RawLink) -> None:
-    """Item 4: the FAULT answering a bad period is a refusal: no flag set, commands obeyed."""
+    """The FAULT answering a bad period is a refusal: no flag set, commands obeyed (issue 25
+    item 4)."""
     stream.send(Cmd(1, 0, True))
     stream.send(Stream(50))
     assert FAULT_CODES[stream.expect(Fault).code] == "other"  # type: ignore[attr-defined]
@@ -749,11 +785,16 @@ def test_a_refused_stream_latches_nothing(stream: RawLink) -> None:
 
 def test_a_stream_faster_than_the_line_loses_no_tick_unreported(box: Box,
                                                                stream: RawLink) -> None:
-    """Item 6: STREAM(100) is accepted; every TICK the host does not get is one the box
-    reported dropping (FAULT 255 "tx overflow: N frames lost"), none torn or silent."""
+    """Rule 8's stream the line cannot carry (issue 25 item 6): STREAM(100) is accepted;
+    every TICK the host does not get is one the box reported dropping (FAULT 255 "tx
+    overflow: N frames lost"), none torn or silent. Not on the emulators: their line has no
+    line rate (a pseudo-terminal written at memory speed carries all 10 000 TICKs a second of
+    STREAM(100), 2.3 Mbit/s, so the case would pass without a byte queued), and a write the
+    pty cannot take is lost unknown to the box (``emulator_line.PtyLine.send``)."""
     if box.kind in ("python", "c"):
-        pytest.skip("the emulators' pseudo-terminal drops the writes it cannot take "
-                    "(emulator_line.PtyLine.send), unreported: an emulator limit, not the box's")
+        pytest.skip("the emulators' line has no line rate, and the writes their pty cannot "
+                    "take are lost unknown to the box (emulator_line.PtyLine.send): an "
+                    "emulator limit, not the box's")
     stream.send(Stream(100))
     frames: list[object] = []
     deadline = time.monotonic() + 1.0
@@ -774,6 +815,46 @@ def test_a_stream_faster_than_the_line_loses_no_tick_unreported(box: Box,
                if isinstance(f, Fault) and f.detail.startswith("tx overflow")]
     reported = int(re.search(r"(\d+) frames", reports[-1]).group(1)) if reports else 0
     assert lost <= reported + torn
+
+
+STALL = 0.5
+"""How long the overdue-TICK case stops the box's process (s): five watchdog periods."""
+
+
+def test_overdue_ticks_after_a_stalled_main_loop_are_all_sent_on_the_grid(
+        box: Box, stream: RawLink) -> None:
+    """Rule 8's overdue TICKs (issue 25 item 5): the box's process stopped for many periods
+    (SIGSTOP, then SIGCONT: its clock runs on), the box sends every TICK it owes, oldest
+    first, each with its own ``seq`` and ``t_us = T_n`` (none skipped, repeated or re-timed),
+    late (a burst after the stall, not lost samples); their data are latched at ``T_n`` or
+    later, never earlier: each TICK latched after the watchdog's deadline, which passed during
+    the stall, carries the trip."""
+    if box.proc is None:
+        pytest.skip("stops the box's process: an emulator's or QEMU's")
+    period = 5000
+    stream.send(Cmd(1, 0, True))
+    armed = stream.poll(1)  # the CMD came before this POLL: the box's last_cmd_time <= t_us
+    assert armed.status & Status.ENABLED
+    stream.send(Stream(period))
+    got = [stream.expect(Tick)]
+    came = [time.monotonic()]
+    os.kill(box.proc.pid, signal.SIGSTOP)
+    try:
+        time.sleep(STALL)
+    finally:
+        os.kill(box.proc.pid, signal.SIGCONT)
+    while (got[-1].t_us - got[0].t_us) & 0xFFFFFFFF < (STALL + 0.1) * 1e6:
+        got.append(stream.expect(Tick))  # type: ignore[arg-type]
+        came.append(time.monotonic())
+    assert got[0].seq == 0
+    consecutive(got, period)
+    offsets = [a - ((t.t_us - got[0].t_us) & 0xFFFFFFFF) / 1e6 for a, t in zip(came, got,
+                                                                          strict=True)]
+    assert max(offsets) - min(offsets) >= STALL / 2  # samples came late, in a burst
+    deadline = WATCHDOG_US + 100  # one internal sample period after the watchdog's W
+    tripped = [t for t in got if (t.t_us - armed.t_us) & 0xFFFFFFFF > deadline]
+    assert tripped and all(t.status & (Status.WATCHDOG | Status.ENABLED) == Status.WATCHDOG
+                           for t in tripped)
 
 
 def test_ticks_do_not_feed_the_watchdog_and_carry_its_trip(stream: RawLink) -> None:
