@@ -2,7 +2,7 @@
 cantools, plus the check bytes that protect CMD and the SAMPLE/STATUS and TICK/TICK_STATUS pairs.
 
 Every id is a base id plus the message's fixed offset; the DBC holds the ids for its default
-base (its ``BaseId`` attribute, 0x110: CANopen's unused range 0x101-0x17F), and
+base (its ``BaseId`` attribute, 0x110: CANopen's unused range 0x101-0x180), and
 :class:`CanCodec` moves them all to another base (``can://...?base_id=``).
 
 The check byte is the low byte of CRC-16/CCITT-FALSE (as on the serial line): CAN's own CRC
