@@ -188,7 +188,9 @@ def layout(fields: Sequence[str], limits: Mapping[str, float] = ()) -> tuple[
 def blueprint(fields: Sequence[str], limits: Mapping[str, float] = ()) -> rrb.Blueprint:
     """The positions as the large main view with the tracking error and the force beside it,
     the strip of marks under them, the other plots in a grid below, phase portraits at the side
-    and the events as a wide text log at the bottom; the viewer opens on :data:`TIMELINE`
+    and the events as a wide text log at the bottom; the time panel collapsed to its play bar
+    (the plots get its height: at 1600×1000 each plot of the grid is readable); the viewer opens
+    on :data:`TIMELINE`
     (Rerun is imported here, not with the module: the loop's process never loads it)."""
     import rerun.blueprint as rrb
 
@@ -214,11 +216,11 @@ def blueprint(fields: Sequence[str], limits: Mapping[str, float] = ()) -> rrb.Bl
     portraits = [rrb.Spatial2DView(origin=p.entity, name=p.title, time_ranges=window,
                                    rulers=True) for p in phases]
     top = rrb.Horizontal(*main, rrb.Vertical(*beside), column_shares=[2, 1]) if beside else main[0]
-    body = rrb.Grid(*views.values(), grid_columns=3)
+    body = rrb.Grid(*views.values(), grid_columns=4)
     strip = rrb.TimeSeriesView(origin=STRIP, name=strip_title(), time_ranges=window,
                                plot_legend=rrb.PlotLegend(visible=False),
                                axis_y=rrb.ScalarAxis(range=(0.0, float(len(KINDS)))))
-    left = rrb.Vertical(top, strip, body, row_shares=[3, 0.6, 2])
+    left = rrb.Vertical(top, strip, body, row_shares=[3, 0.5, 2.6])
     side = rrb.Vertical(*portraits) if portraits else None
     upper = rrb.Horizontal(left, side, column_shares=[4, 1]) if side else left
     events = rrb.TextLogView(origin=EVENTS, name="events", columns=rrb.TextLogColumns(
@@ -226,6 +228,6 @@ def blueprint(fields: Sequence[str], limits: Mapping[str, float] = ()) -> rrb.Bl
         text_log_columns=[rrb.encodings.TextLogColumn(k) for k in ("LogLevel", "Body")]))
     return rrb.Blueprint(
         rrb.Vertical(upper, events, row_shares=[6, 1]),
-        rrb.TimePanel(timeline=TIMELINE),
+        rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
         collapse_panels=True,
     )
