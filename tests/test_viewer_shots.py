@@ -4,7 +4,6 @@ pixels (tools/viewer_shots.py)."""
 
 from __future__ import annotations
 
-import os
 import shutil
 import subprocess
 import sys
@@ -29,13 +28,10 @@ def coloured(path: Path) -> np.ndarray:
     return (rgb.max(axis=2) - rgb.min(axis=2)) > 60
 
 
-@pytest.mark.skipif(not os.environ.get("ECP210_VIEWER_SHOTS"),
-                    reason="opt-in (ECP210_VIEWER_SHOTS=1): the software-rendered viewer takes "
-                           "30 s to minutes a screenshot on a 2-core VM (issue 27 note)")
 def test_every_view_shows_data_on_the_default_timeline(tmp_path: Path) -> None:
     if shutil.which("Xvfb") is None or not VULKAN_ICD.is_file():
         pytest.skip("no Xvfb or no Vulkan software renderer (apt-get install xvfb "
-                    "mesa-vulkan-drivers)")
+                    "mesa-vulkan-drivers; .ci/run installs them)")
     log = tmp_path / "run.mcap"
     assert main(["run", "--reference", "minjerk:0.02@1.5,hold@1.5", "--out", str(log),
                  "-q"]) == 0
