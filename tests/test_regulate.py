@@ -166,3 +166,18 @@ def test_a_live_set_early_in_a_realtime_run_is_followed(tmp_path: Path) -> None:
     landed = float(t[seq >= tick][0])
     out_of_band = t[(e > BAND) & (seq >= tick)]
     assert out_of_band[-1] - landed <= WITHIN, (tick, out_of_band[-1])
+
+
+@pytest.mark.xfail(strict=True, reason="issue 21, open: the paper's gains (the default "
+                   "configuration) overshoot a reverse step by about 4 mm (the backlash gap "
+                   "crossed at speed), and with the state's geometry cart 1 then pushes back "
+                   "from the other side with the same overshoot: a sustained ±4 mm limit cycle "
+                   "(with geometry plan it stops 3.3 mm past instead); robust and tuned settle")
+def test_the_default_law_follows_a_step_down_after_arrival() -> None:
+    cfg = ecp210.load_config(None).with_overrides(reference={"profile": "0.02@3, 0.01@5"})
+    result = ecp210.run(cfg, out="", duration=8.0, handle_signals=False)
+    assert result.exit_code == 0, result.message
+    t, x2 = column(result, "t"), column(result, "x2")
+    late = x2[t > 6.0]
+    assert settled_after(result) - 3.0 <= WITHIN, (
+        f"x2 in {1e3 * late.min():.2f}..{1e3 * late.max():.2f} mm after 6 s, x2d 10 mm")
