@@ -16,7 +16,7 @@ import platform
 import time
 
 import numpy as np
-from benchdoc import write_section  # tools/ is on the path of a script in it
+from benchdoc import publish  # tools/ is on the path of a script in it
 
 from ecp210.rig.lab.cluster import connect
 from ecp210.rig.lab.experiment import EXPERIMENTS, VARIANTS, experiment_config
@@ -72,9 +72,7 @@ def main() -> int:
         "(a few kB) and its metrics back.",
     ]
     text = "\n".join(lines)
-    print(text)
-    if not args.no_write:
-        write_section(text)
+    publish(text, write=not args.no_write)
     return 0 if all(r[3] for r in rows) else 1
 
 

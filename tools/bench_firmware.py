@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 import serial
-from benchdoc import write_section  # tools/ is on the path of a script in it
+from benchdoc import publish  # tools/ is on the path of a script in it
 
 from ecp210.drivers import protocol as wire
 
@@ -112,9 +112,7 @@ def main() -> None:
         "ticks).", "",
         "| box | median µs | p99 µs | median / Python | box clock / wall |",
         "|---|---|---|---|---|", *rows])
-    print(text)
-    if not args.no_write:
-        write_section(text)
+    publish(text, write=not args.no_write)
 
 
 if __name__ == "__main__":

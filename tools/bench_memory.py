@@ -18,7 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from benchdoc import write_section  # tools/ is on the path of a script in it
+from benchdoc import publish  # tools/ is on the path of a script in it
 
 from ecp210.rig.config import dump_config, load_config
 
@@ -88,9 +88,7 @@ def main() -> int:
         "records for the summary; the telemetry ring and the MCAP chunk are bounded.", "",
         "| clock | run | wall | log | RSS at start | at half time | peak | peak / short run |",
         "|---|---|---|---|---|---|---|---|", *rows])
-    print(text)
-    if not args.no_write:
-        write_section(text)
+    publish(text, write=not args.no_write)
     return 0
 
 

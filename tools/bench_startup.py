@@ -41,7 +41,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from benchdoc import write_section  # tools/ is on the path of a script in it
+from benchdoc import publish  # tools/ is on the path of a script in it
 
 ROOT = Path(__file__).resolve().parent.parent
 SECTION = "## startup"
@@ -271,9 +271,7 @@ the {TOP} largest; ratios to refsim's wall median):
 
 {chr(10).join(import_rows(imports, ref.w))}
 """
-    print(text)
-    if not args.no_write:
-        write_section(text)
+    publish(text, write=not args.no_write)
     return 0
 
 

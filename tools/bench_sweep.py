@@ -21,7 +21,7 @@ import resource
 import time
 
 import numpy as np
-from benchdoc import write_section  # tools/ is on the path of a script in it
+from benchdoc import publish  # tools/ is on the path of a script in it
 
 from ecp210.rig.lab.experiment import EXPERIMENTS, VARIANTS, experiment_config
 from ecp210.rig.lab.kernel import evaluate
@@ -97,9 +97,7 @@ def main() -> int:
                       f"(`ecp210 experiment sweep --config {args.controller}` does this and "
                       f"draws the heat maps)."]
     text = "\n".join(lines)
-    print(text)
-    if not args.no_write:
-        write_section(text)
+    publish(text, write=not args.no_write)
     return 0 if agree else 1
 
 

@@ -31,7 +31,7 @@ from collections import deque
 from pathlib import Path
 
 import numpy as np
-from benchdoc import write_section  # tools/ is on the path of a script in it
+from benchdoc import publish  # tools/ is on the path of a script in it
 from mcap.reader import NonSeekingReader
 from mcap.writer import Writer
 
@@ -223,9 +223,7 @@ def main() -> int:
         f"Goals: push p99 <= 2 µs; writer >= 50 000 ticks/s (measured {rate:,.0f}, the lower "
         "of the two writer rows); "
         f"replay of 600 000 ticks <= 10 s (measured {replay:.1f} s for {args.ticks}).", ""])
-    print(text)
-    if not args.no_write:
-        write_section(text)
+    publish(text, write=not args.no_write)
     return 0
 
 

@@ -25,7 +25,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from benchdoc import write_section  # tools/ is on the path of a script in it
+from benchdoc import publish  # tools/ is on the path of a script in it
 from refsim import simulate
 
 from ecp210.rig.lab.tune import load_state
@@ -129,9 +129,7 @@ def main() -> int:
         f"({'passes every scenario' if passes else 'does NOT pass every scenario'}).",
     ]
     text = "\n".join(lines)
-    print(text)
-    if not args.no_write:
-        write_section(text)
+    publish(text, write=not args.no_write)
     return 0
 
 

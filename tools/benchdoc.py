@@ -32,6 +32,14 @@ def write_section(text: str) -> None:
     DOC.write_text(doc, encoding="utf-8")
 
 
+def publish(text: str, write: bool = True) -> None:
+    """Print a benchmark's section ``text`` and, with ``write``, put it into the file
+    (:func:`write_section`)."""
+    print(text)
+    if write:
+        write_section(text)
+
+
 class _Tee(io.TextIOBase):
     def __init__(self, *streams: TextIO) -> None:
         self.streams = streams
