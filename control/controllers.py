@@ -119,10 +119,10 @@ class ControllerBase:
         self.params[:kernel.OBS_PARAMS] = self.observer.op
         self.observer.op = self.params[:kernel.OBS_PARAMS]
         self.params[[kernel.PERIOD, kernel.MAX_GAP, kernel.WARMUP, kernel.RIG_TIME,
-                     kernel.SIDE_BAND, kernel.SIDE_VMAX]] = (
+                     kernel.SIDE_BAND, kernel.SIDE_VMAX, kernel.SIDE_RATE]] = (
             self.period, self.max_gap, self.warmup, self.rig_time,
             controller.side_band if controller.geometry == "state" else math.inf,
-            controller.side_vmax)
+            controller.side_vmax, controller.side_rate)
         self.state = np.zeros(kernel.STATE)
         """The kernel's state; the observer's estimate is a view of its first entries."""
         self.observer.ob = self.state[:kernel.OBS_STATE]

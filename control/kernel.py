@@ -62,7 +62,9 @@ OBS_PARAMS = 20
 IQ1, IUINF, I3, Q1_PREV, UINF_PREV, T_PREV, T_ON, U, STARTED, ACTIVE = range(6, 16)
 """Controller state after the observer's: the surface's integrals ∫q1, ∫u∞, the integral on
 q3, last tick's q1 and u∞, the time base, the activation time, the last command, flags."""
-STATE = 16
+CROSS_TO, CROSSING = 16, 17
+"""Cart 1 on its way round the backlash gap (:func:`cross_step`): the x1d it goes to, a flag."""
+STATE = 18
 (LM1, SIGMA01, BETA, LAM, SLIDING, DELTA0, ALPHA, POW, S_CUT, S_FLAT, G1) = range(
     OBS_PARAMS, OBS_PARAMS + 11)
 (KI3, I3_ZONE, I3_VMAX, PERIOD, MAX_GAP, WARMUP, RIG_TIME, S0_LITERAL) = range(
@@ -82,12 +84,12 @@ the integral (``umax / ki``), the controlled cart (1/0: cart 1 to x1d, else cart
 a derivative term (1/0)."""
 INTEGRAL, E_PREV, WINDING = 6, 7, 8
 """PI state (in place of the surface's)."""
-SIDE_BAND, SIDE_VMAX = A1D + 1, A1D + 2
+SIDE_BAND, SIDE_VMAX, SIDE_RATE = A1D + 1, A1D + 2, A1D + 3
 """Setpoint geometry from the state (:func:`choose_side`): how far (m) cart 2 may stand on
 the wrong side of its target before cart 1 goes round the backlash gap (inf: never, the
-planned side of :class:`~ecp210.control.reference.Reference` only), and below which speed
-(m/s) cart 2 counts as stopped there."""
-PARAMS = SIDE_VMAX + 1
+planned side of :class:`~ecp210.control.reference.Reference` only), below which speed
+(m/s) cart 2 counts as stopped there, and the speed (m/s) of x1d round the gap (0: a step)."""
+PARAMS = SIDE_RATE + 1
 SLIDING_GAINS = (BETA, LAM, DELTA0, ALPHA, POW, S_CUT, S_FLAT, KI3, I3_ZONE, I3_VMAX)
 """The entries of the sliding laws' gains a live change writes (their live keys are declared
 in :mod:`ecp210.control.laws`)."""
@@ -257,7 +259,27 @@ def choose_side(st: np.ndarray, prm: np.ndarray, x2: float, vmax: float) -> None
         return
     side = 1.0 if e > 0.0 else -1.0
     if (x1d - x2d) * side <= 0.0:
-        observer_retarget(st, prm, x2d + side * 0.5 * prm[MC], x2d, 0.0, 0.0)
+        goal = x2d + side * 0.5 * prm[MC]
+        if prm[SIDE_RATE] > 0.0:
+            st[CROSS_TO], st[CROSSING] = goal, 1.0
+            observer_retarget(st, prm, x1d, x2d, side * prm[SIDE_RATE], 0.0)
+        else:
+            observer_retarget(st, prm, goal, x2d, 0.0, 0.0)
+
+
+@kernel
+def cross_step(st: np.ndarray, prm: np.ndarray, h: float) -> None:
+    """x1d ``h`` s further round the gap at ``SIDE_RATE`` (a ramp with its velocity, as a moving
+    setpoint of the reference: (8) re-expressed, :func:`observer_retarget`), held at the side
+    :func:`choose_side` chose once there. Cart 1 then meets cart 2 at about that speed: a step of
+    c would let the law cross the gap at its own speed and push cart 2 past its target again."""
+    v = prm[V1D]
+    x1d = prm[X1D] + v * h
+    if (st[CROSS_TO] - x1d) * v <= 0.0:
+        st[CROSSING] = 0.0
+        observer_retarget(st, prm, st[CROSS_TO], prm[X2D], 0.0, 0.0)
+    else:
+        observer_retarget(st, prm, x1d, prm[X2D], v, 0.0)
 
 
 @kernel
@@ -268,6 +290,7 @@ def retarget(st: np.ndarray, prm: np.ndarray, x1d: float, x2d: float, v: float,
     (:func:`observer_retarget`), the law's feed-forward (:func:`law_terms`) set. Once the
     run has started, a new setpoint at rest takes cart 1's side from where cart 2 was last
     measured (:func:`choose_side`, whatever cart 2's speed), not from the plan."""
+    st[CROSSING] = 0.0
     observer_retarget(st, prm, x1d, x2d, v, v)
     prm[A1D] = a
     if st[STARTED]:
@@ -294,7 +317,9 @@ def tick(st: np.ndarray, prm: np.ndarray, t: float, x1: float, x2: float,
     period), over which the observer (44) advances (the first tick starts the warm-up clock
     instead). Before that, cart 1's side at rest is checked against where cart 2 stands
     (:func:`choose_side`)."""
-    if st[STARTED]:
+    if st[CROSSING]:
+        cross_step(st, prm, prm[PERIOD])
+    elif st[STARTED]:
         choose_side(st, prm, x2, prm[SIDE_VMAX])
     q1 = x1 - prm[X1D]
     q3 = x2 - prm[X2D]

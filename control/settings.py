@@ -160,6 +160,11 @@ class ControllerSettings(Settings):
         0.005, positive(),
         "with geometry 'state': cart 2 counts as stopped on the wrong side below this "
         "observed speed |q̂4| (a setpoint change decides at once, whatever the speed)", "m/s")
+    side_rate: float = param(
+        0.03, nonneg(),
+        "with geometry 'state': the speed of x1d round the backlash gap when cart 1 changes "
+        "side with no setpoint change (a ramp of c at this speed; 0 = a step of c, with which "
+        "the paper's gains push cart 2 ~4 mm past again: a limit cycle, docs/report.md)", "m/s")
     timebase: str = param(
         "tick", choice("tick", "rig"),
         "interval the observer (44), the surface (14) and the PI integrate over: 'tick' = "

@@ -38,8 +38,7 @@ BY_DESIGN = {
     "pd1": "collocated PD without integral: cart 2 stops 0.73 mm short (Fc2 and the spring)",
     "pd2": "PD on cart 2 without integral: stiction leaves cart 2 1.3 mm off",
     "pi": "the PI's gains settle in 3.5-4 s, not 2.5 s",
-    "pid1": "the PID's integral settles in 3-3.2 s",
-    "lqr": "the LQR weights of [controller] lqr_q settle a step from rest in 2.8 s",
+    "pid1": "the PID's integral settles in 3-3.4 s",
 }
 """The laws that cannot settle into ±0.5 mm within 2.5 s by their design (and what they do
 instead); for them the test asserts what docs/report.md reports: they end on the right side
@@ -168,16 +167,30 @@ def test_a_live_set_early_in_a_realtime_run_is_followed(tmp_path: Path) -> None:
     assert out_of_band[-1] - landed <= WITHIN, (tick, out_of_band[-1])
 
 
-@pytest.mark.xfail(strict=True, reason="issue 21, open: the paper's gains (the default "
-                   "configuration) overshoot a reverse step by about 4 mm (the backlash gap "
-                   "crossed at speed), and with the state's geometry cart 1 then pushes back "
-                   "from the other side with the same overshoot: a sustained ±4 mm limit cycle "
-                   "(with geometry plan it stops 3.3 mm past instead); robust and tuned settle")
-def test_the_default_law_follows_a_step_down_after_arrival() -> None:
-    cfg = ecp210.load_config(None).with_overrides(reference={"profile": "0.02@3, 0.01@5"})
-    result = ecp210.run(cfg, out="", duration=8.0, handle_signals=False)
-    assert result.exit_code == 0, result.message
-    t, x2 = column(result, "t"), column(result, "x2")
-    late = x2[t > 6.0]
-    assert settled_after(result) - 3.0 <= WITHIN, (
-        f"x2 in {1e3 * late.min():.2f}..{1e3 * late.max():.2f} mm after 6 s, x2d 10 mm")
+DEFAULT_CASES = {"down after arrival": ("0.02@3, 0.01@5", 8.0),
+                 "down and up": ("0.02@6, 0.01@6, 0.02@8", 20.0),
+                 "smooth moves": ("minjerk:0.02@1.5, hold@3, minjerk:-0.01@1.5, hold@4", 10.0)}
+
+
+@pytest.mark.parametrize("case", DEFAULT_CASES)
+def test_the_default_law_comes_to_rest_near_every_setpoint(case: str) -> None:
+    """The default configuration (the paper's gains) after a reverse move: cart 1 goes round
+    the gap at ``side_rate`` and cart 2 comes to rest within 1.5 mm of its target (the paper's
+    gains have no integral on q3: stiction leaves up to 0.9 mm). With ``side_rate = 0`` (a step
+    of c) cart 1 crosses the gap at the law's own speed, carries cart 2 ~4 mm past, goes round
+    again: a limit cycle of several mm that never ends."""
+    text, duration = DEFAULT_CASES[case]
+
+    def tail(**controller: float) -> np.ndarray:
+        cfg = ecp210.load_config(None).with_overrides(reference={"profile": text},
+                                                      controller=controller)
+        result = ecp210.run(cfg, out="", duration=duration, handle_signals=False)
+        assert result.exit_code == 0, result.message
+        t = column(result, "t")
+        return (column(result, "x2") - column(result, "x2d"))[t > duration - 1.0]
+
+    ramped = tail()
+    assert np.ptp(ramped) < 0.05e-3 and np.max(np.abs(ramped)) < BY_DESIGN_ERROR, (
+        f"x2 − x2d in {1e3 * ramped.min():+.2f}..{1e3 * ramped.max():+.2f} mm in the last s")
+    stepped = tail(side_rate=0.0)
+    assert np.ptp(stepped) > 2e-3  # the cycle the ramp removes
