@@ -150,11 +150,16 @@ def run_time(viewer: Any) -> float:
     return 0.0
 
 
-def live(args: argparse.Namespace) -> list[Path]:
+def live(args: argparse.Namespace, tmp: Path) -> list[Path]:
+    """Screenshots of a live run; its MCAP log goes to ``tmp`` unless ``--live`` names one. A
+    run that ends before the viewer has received ``t`` s of it is an error, not a picture of an
+    empty viewer."""
     port = free_port()
     viewer = spawn(args.size, None, port)
+    words = shlex.split(args.live)
+    out = [] if "--out" in words else ["--out", str(tmp / "live.mcap")]
     cmd = [sys.executable, "-m", "ecp210", "run", "--realtime", "-q", "--rerun-connect",
-           f"rerun+http://127.0.0.1:{port}/proxy", *shlex.split(args.live)]
+           f"rerun+http://127.0.0.1:{port}/proxy", *out, *words]
     files: list[Path] = []
     run = subprocess.Popen(cmd, stdout=subprocess.DEVNULL)
     try:
@@ -162,11 +167,15 @@ def live(args: argparse.Namespace) -> list[Path]:
             # the screenshot at t s of the run as the viewer received it, the viewer following
             while run_time(viewer) < t and run.poll() is None:
                 time.sleep(0.05)
+            if run_time(viewer) < t:
+                raise SystemExit(f"viewer_shots: the live run ended (exit {run.returncode}) "
+                                 f"before the viewer had {t:g} s of it")
             with contextlib.suppress(ConnectionError, TimeoutError):  # it follows by default
                 viewer.set_time(play_state="following")
             files += shoot(viewer, args.out, f"{args.prefix or 'live'}-{t:g}s", args.views,
                            args.timeout, settle=0.0)
-        run.wait(timeout=600)
+        if run.wait(timeout=600):
+            raise SystemExit(f"viewer_shots: the live run failed (exit {run.returncode})")
     finally:
         if run.poll() is None:
             run.terminate()
@@ -196,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("WINIT_X11_SCALE_FACTOR", "1")  # software rendering: 1 px per point
     with tempfile.TemporaryDirectory() as tmp, display():
         os.environ.setdefault("XDG_RUNTIME_DIR", tmp)
-        files = live(args) if args.live else replayed(args, Path(tmp))
+        files = live(args, Path(tmp)) if args.live else replayed(args, Path(tmp))
     for f in files:
         print(f)
     return 0 if files and all(f.is_file() for f in files) else 1
