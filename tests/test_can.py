@@ -192,6 +192,7 @@ def test_slcan_corruption_is_counted_not_obeyed(host_loop: callable) -> None:
     assert fresh and all(abs(s.x1) < 0.1 and abs(s.x2) < 0.1 for s in fresh)
 
 
+@pytest.mark.slow  # a CAN emulator process over a pty; the virtual bus loop is the fast one
 def test_slcan_pty_emulator_subprocess_end_to_end(host_loop: callable) -> None:
     proc = subprocess.Popen([sys.executable, "-m", "ecp210.rig.cli.main", "emulate", "can"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

@@ -266,6 +266,7 @@ def check_streamed_log(log: Any, missed: int) -> None:
     assert np.all(np.diff(t["host_us"]) > 0)
 
 
+@pytest.mark.slow  # 4 s of streamed real time (issue 23 item 11 saw it fail at load 4.8)
 def test_a_streamed_run_on_the_virtual_bus(serve: Callable, tmp_path: Path) -> None:
     em = serve(CanEmulator(PlantSettings(), interface="virtual", channel="run2"))
     out = tmp_path / "can_stream.mcap"

@@ -178,6 +178,7 @@ def test_main_returns_the_exit_code_in_process(capsys: pytest.CaptureFixture[str
     assert "[controller]" in capsys.readouterr().out  # -q keeps what was asked for
 
 
+@pytest.mark.slow  # figures; test_report.py renders them in the fast subset
 def test_quiet_report_and_export_write_their_files_and_print_nothing(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "run.mcap"

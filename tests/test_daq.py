@@ -256,6 +256,7 @@ def _settle(samples: list, x2d: float) -> tuple[float, float]:
     return float(err[-1]), float(np.max(err[t >= t[-1] - 0.5]))
 
 
+@pytest.mark.slow  # 6 s a board on the wall clock; the board path is also in the stall test below
 @pytest.mark.parametrize("scheme", BOARDS)
 def test_paper_controller_settles_through_the_board_like_sim(
         fake_sdk: ModuleType, scheme: str, host_loop: Callable[..., list]) -> None:

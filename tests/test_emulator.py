@@ -70,6 +70,7 @@ def threaded(serve: callable) -> callable:
     return start
 
 
+@pytest.mark.slow  # 3 s on the wall clock with a settle bound that a host stall breaks
 def test_paper_controller_converges_over_the_serial_wire(
         emulator: Emulator, host_loop: callable) -> None:
     cfg = load_config("paper")
@@ -166,6 +167,7 @@ def test_emergency_stop_latches_zero_force_says_why_and_rearms(
         estop_check(d, em, "estop: emergency stop pressed")
 
 
+@pytest.mark.slow  # the CLI end to end; the E-stop latch: the fast test above, conformance
 def test_ecp210_run_stops_on_the_rigs_emergency_stop(tmp_path: Path) -> None:
     """The whole CLI: the rig's FAULT ends the run at once, exit 1, one line with the rig's
     reason; the log holds the fault event."""
@@ -255,6 +257,7 @@ def test_silent_port_and_missing_port_fail_the_handshake_naming_the_port() -> No
         open_driver("serial:///dev/nonexistent-tty").open()
 
 
+@pytest.mark.slow  # the CLI end to end; the driver's error is in the disconnect test
 def test_ecp210_run_over_a_vanishing_port_faults_and_says_so(tmp_path: Path) -> None:
     """The whole CLI: the host faults, closes the log, exits non-zero with one line naming
     the port."""

@@ -49,7 +49,8 @@ def catches(pid: int, signum: int) -> bool:
     return False
 
 
-@pytest.mark.parametrize("signum", [signal.SIGHUP, signal.SIGQUIT, signal.SIGTERM])
+@pytest.mark.parametrize("signum", [signal.SIGHUP, *(pytest.param(s, marks=pytest.mark.slow)
+                                                     for s in (signal.SIGQUIT, signal.SIGTERM))])
 def test_a_stop_signal_mid_run_ends_it_at_zero_newtons_with_a_closed_log(
         tmp_path: Path, signum: int) -> None:
     out = tmp_path / "run.mcap"

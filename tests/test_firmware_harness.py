@@ -168,6 +168,7 @@ def test_the_teensy4_port_writes_the_reference_manuals_register_values() -> None
     assert board.dac_word == 0x8000 and not board.enable  # offset binary 0 N, disabled
 
 
+@pytest.mark.slow  # 10 s of board time per board
 def test_a_10_s_1_khz_stream_loses_no_byte_and_no_tick(board: Board) -> None:
     """A v2 session at the default 1 Mbit/s: every byte (every frame decodes), every TICK
     (consecutive seq, t_us exactly 1 ms apart), no transmit overflow, the bytes per second, and

@@ -83,7 +83,7 @@ def _small_disk() -> None:
 
 
 @pytest.mark.realtime
-@pytest.mark.parametrize("clock", ["lockstep", "realtime"])
+@pytest.mark.parametrize("clock", ["lockstep", pytest.param("realtime", marks=pytest.mark.slow)])
 def test_a_log_that_fails_mid_run_is_a_failed_run_and_says_so(tmp_path: Path,
                                                               clock: str) -> None:
     """Lockstep may finish its ticks before the telemetry thread meets the full disk; a

@@ -169,6 +169,7 @@ def test_a_profile_run_marks_its_segment_edges_live_and_in_replay(tmp_path: Path
         check_views(rec, run, ecp210.load_config("paper"))
 
 
+@pytest.mark.slow  # a real-time run with a live set; the marks' times are the fast tests above
 @pytest.mark.realtime
 def test_a_live_set_and_the_fault_it_causes_are_marked_live_and_in_replay(
         tmp_path: Path) -> None:

@@ -165,10 +165,13 @@ def rig_port() -> tuple[str, int]:
 
 
 def boxes() -> list[object]:
-    """The boxes to check; the ARM binary under QEMU is slow to start and real-time."""
+    """The boxes to check; the ARM binary under QEMU is slow to start and real-time. The fast
+    subset checks the C core, the firmware itself (the Python model is held to it case by case
+    in test_firmware_differential.py); the whole suite checks all three."""
     if os.environ.get("ECP210_RIG_PORT"):
         return ["rig"]
-    return ["python", "c", pytest.param("qemu", marks=pytest.mark.slow)]
+    return [pytest.param("python", marks=pytest.mark.slow), "c",
+            pytest.param("qemu", marks=pytest.mark.slow)]
 
 
 def start_emulator(*extra: str) -> tuple[subprocess.Popen[str], str]:

@@ -109,6 +109,7 @@ def _legends(svg: Path) -> int:
     return len(re.findall(r'<g id="legend_\d+"', svg.read_text()))
 
 
+@pytest.mark.slow  # two more renderings; the PNG report is the fast one
 def test_report_as_svg_or_pdf_at_a_given_size(logs: dict[str, Path], tmp_path: Path) -> None:
     paths = [str(logs[n]) for n in ("smc", "pi")]
     svg, pdf = tmp_path / "svg", tmp_path / "pdf"

@@ -149,6 +149,7 @@ def test_the_writer_finishes_the_recording_when_the_loop_process_dies(tmp_path: 
     assert np.array_equal(tick, np.arange(1500))
 
 
+@pytest.mark.slow  # CPU placement, which a loaded machine blurs
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs")
 def test_the_writer_keeps_off_the_loops_cpu(tmp_path: Path) -> None:
     """With ``[loop] cpu`` set, the writer process and every thread Rerun starts in it run on

@@ -55,6 +55,7 @@ def scale3_config(tmp_path: Path) -> Path:
     return p
 
 
+@pytest.mark.slow  # a second rig check over the wire; the healthy one stays in the fast subset
 def test_miscalibrated_encoder_scale_fails(scale3_config: Path,
                                            capsys: pytest.CaptureFixture) -> None:
     """The box counts 3x the host's 226 000 counts/m and reports no scale of its own."""

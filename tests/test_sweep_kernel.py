@@ -45,7 +45,7 @@ def plants(base: PlantSettings) -> list[PlantSettings]:
 
 @pytest.mark.parametrize("variant", ["smc-hinf-printed", "smc-hinf-synth", "hinf", "robust",
                                      "pi", "pd1", "pid1", "pd2"])
-@pytest.mark.parametrize("experiment", [0, 2])
+@pytest.mark.parametrize("experiment", [0, pytest.param(2, marks=pytest.mark.slow)])
 def test_every_logged_state_equals_the_single_run(variant: str, experiment: int) -> None:
     """x1, x2 (as measured) and u (as written) of each tick within 1e-9 m / N of the lockstep
     single run, the run ending at the same tick with the same fault; the scenarios differ."""

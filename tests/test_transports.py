@@ -172,8 +172,9 @@ def test_pyserial_line_options_reach_the_port() -> None:
     assert cflag & termios.CSTOPB and cflag & termios.CRTSCTS
 
 
-@pytest.mark.parametrize("bad", ["udp://127.0.0.1:5000", "tcp://127.0.0.1", "127.0.0.1:5000",
-                                 "tcp://127.0.0.1:99999", "tcp://192.0.2.1:5000"])
+@pytest.mark.parametrize("bad", ["udp://127.0.0.1:5000", "tcp://127.0.0.1", *(
+    pytest.param(b, marks=pytest.mark.slow)  # a process each: the rest in the whole suite
+    for b in ("127.0.0.1:5000", "tcp://127.0.0.1:99999", "tcp://192.0.2.1:5000"))])
 def test_a_bad_listen_address_is_one_line_and_exit_2(bad: str) -> None:
     run = subprocess.run([*CLI, "emulate", "serial", "--listen", bad, "--duration", "1"],
                          capture_output=True, text=True, timeout=60)
