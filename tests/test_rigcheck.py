@@ -11,6 +11,8 @@ import pytest
 
 from ecp210.rig.cli.main import main
 
+pytestmark = pytest.mark.realtime  # pulses timed on the wall clock against an emulator
+
 
 @pytest.fixture
 def emulator() -> Iterator[str]:
