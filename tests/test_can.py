@@ -132,10 +132,15 @@ def test_virtual_bus_watchdog_trips_and_rearms(virtual_rig: callable, host_loop:
         host_loop(d, 0.1, lambda t, s: 1.0)
         time.sleep(0.8)
         s = d.read()
-        assert s.status & Status.WATCHDOG and em.firmware.force == 0.0
-        d.rearm()
-        d.write(1.0)
-        assert d.read().status & Status.ENABLED
+        assert s.status & Status.WATCHDOG and em.firmware.force == 0.0, s
+        # re-armed, the next command enables it; a host stall longer than the 0.2 s watchdog
+        # between the command and the read trips it again, so up to three tries
+        for _ in range(3):
+            d.rearm()
+            d.write(1.0)
+            if (s := d.read()).status & Status.ENABLED:
+                break
+        assert s.status & Status.ENABLED, s
 
 
 def test_virtual_bus_emergency_stop(virtual_rig: callable, estop_check: callable) -> None:

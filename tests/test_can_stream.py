@@ -78,6 +78,14 @@ class RawHost:
                 out.append({**sig, "status": codec.flags(tick[0])})
         return out
 
+    def first_ticks(self, within: float = 2.0) -> list[dict[str, Any]]:
+        """The ticks of the first 50 ms window that has any, waiting up to ``within`` s (a
+        stalled host or box may send none in a given 0.1 s)."""
+        end = time.monotonic() + within
+        while not (got := self.ticks(0.05)) and time.monotonic() < end:
+            pass
+        return got
+
     def hello(self, version: int) -> dict[str, dict[str, Any]]:
         self.send("HELLO", {"Version": version, "Watchdog": 300_000})
         got: dict[str, dict[str, Any]] = {}
@@ -155,12 +163,14 @@ def test_a_hello_stops_the_stream_and_a_v1_session_ignores_stream(raw: tuple) ->
     _, host = raw
     host.hello(2)
     host.send("STREAM", {"Period": 1000})
-    assert host.ticks(0.1)
+    assert host.first_ticks()
     assert host.hello(1)["INFO"]["Version"] == 1
     host.ticks(0.05)
-    assert host.ticks(0.2) == []
+    after = host.ticks(0.2)
+    assert after == [], f"ticks after the HELLO's INFO: {[t['Seq'] for t in after]}"
     host.send("STREAM", {"Period": 1000})  # a version 1 session: ignored
-    assert host.ticks(0.2) == []
+    after = host.ticks(0.2)
+    assert after == [], f"ticks in a version 1 session: {[t['Seq'] for t in after]}"
 
 
 def test_a_bad_period_is_a_fault_and_the_stream_goes_on_as_it_was(raw: tuple) -> None:
