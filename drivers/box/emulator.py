@@ -333,8 +333,13 @@ class SerialEmulator(EmulatorBase):
 
     def __init__(self, plant: PlantSettings, *, listen: str | None = None,
                  **kwargs: Any) -> None:
-        super().__init__(plant, **kwargs)
-        self.line = PtyLine() if listen is None else TcpLine.from_url(listen)
+        line = PtyLine() if listen is None else TcpLine.from_url(listen)  # refused before
+        try:  # the box is built (its plant loads the compiled kernels: a second or so)
+            super().__init__(plant, **kwargs)
+        except BaseException:
+            line.close()
+            raise
+        self.line = line
         """The wire: a pseudo-terminal, or with ``listen`` (``tcp://HOST:PORT``) a TCP
         listener the host reaches as ``serial://socket://HOST:PORT``."""
         self.port = self.line.port
