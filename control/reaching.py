@@ -6,7 +6,6 @@ import math
 import sys
 from typing import NamedTuple
 
-from ecp210.control import kernel
 from ecp210.control.checks import require
 from ecp210.errors import DesignError
 from ecp210.settings import nonneg, positive, real
@@ -42,7 +41,7 @@ class ReachingLaw:
     without the power and the exponential (for the paper's α = p = 10: every ``|s| < 0.012``).
     """
 
-    __slots__ = ("alpha", "delta0", "p", "s_cut", "s_flat")
+    __slots__ = ("_n", "alpha", "delta0", "p", "s_cut", "s_flat")
 
     def __init__(self, *, delta0: float, alpha: float, p: float) -> None:
         require("delta0", delta0, real(0.0, 1.0, lo_open=True), "reaching law (16)")
@@ -58,10 +57,12 @@ class ReachingLaw:
         while flat > 0.0 and self.alpha * flat ** self.p > _EXP_FLAT:  # pow rounding
             flat *= 1.0 - 1e-12
         self.s_flat = flat
+        from ecp210.control import kernel  # compiled: not for reaching_refusal, which a
+        self._n = kernel.reaching  # configuration's check calls (numba is ~0.3 s to load)
 
     def __call__(self, s: float) -> float:
         """N(s) of (16), in ``[δ0, 1]``."""
-        return kernel.reaching(s, self.delta0, self.alpha, self.p, self.s_flat, self.s_cut)
+        return self._n(s, self.delta0, self.alpha, self.p, self.s_flat, self.s_cut)
 
 
 class SlidingCondition(NamedTuple):

@@ -34,7 +34,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
-import importlib.util
 import io
 import os
 import random
@@ -486,14 +485,9 @@ def log_cases() -> list[Case]:
 # -- socket cases of the security work -------------------------------------------------------
 
 def socket_cases() -> list[Case]:
-    path = Path(__file__).with_name("adversary_socket.py")
-    if not path.exists():
-        return []
-    spec = importlib.util.spec_from_file_location("adversary_socket", path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return [(f"socket: {name}", fn) for name, fn in module.cases()]
+    import adversary_socket  # tools/ is on the path of a script in it
+
+    return [(f"socket: {name}", fn) for name, fn in adversary_socket.cases()]
 
 
 # -- the replay --------------------------------------------------------------------------------

@@ -118,12 +118,13 @@ def overrides(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
 
 def main(args: argparse.Namespace) -> int:
     from ecp210.rig.config import load_config
-    from ecp210.rig.lab.progress import LiveStatus
+
+    cfg = load_config(args.config).with_overrides(**overrides(args))  # refused before the
+    from ecp210.rig.lab.progress import LiveStatus  # loop's imports (numba's kernels: ~0.3 s)
     from ecp210.rig.remote.auth import token_path
     from ecp210.rig.remote.server import ControlServer
     from ecp210.rig.session import build
 
-    cfg = load_config(args.config).with_overrides(**overrides(args))
     server = (ControlServer(args.control, allow_remote=args.control_remote,
                             token_file=token_path(cfg.log.out) if cfg.log.out else None)
               if args.control else None)  # listening (or refused) before the driver opens
