@@ -12,6 +12,9 @@ the standard library, so that the guard is in place before the heavy imports sta
 from __future__ import annotations
 
 import signal
+import sys
+from collections.abc import Callable
+from typing import Any
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT)
 """Each stops a run like Ctrl-C does."""
@@ -32,15 +35,48 @@ class Interrupted(BaseException):
         return 128 + self.signum
 
 
+_pending: list[int] = []
+"""Stop signals whose :class:`Interrupted` was raised during the start-up (see
+:func:`pending`)."""
+
+
 def _raise(signum: int, frame: object) -> None:
+    _pending.append(signum)
     raise Interrupted(signum)
+
+
+def _unraisable(hook: Callable[[Any], object]) -> Callable[[Any], object]:
+    """``sys.unraisablehook`` that keeps quiet about an :class:`Interrupted` a finalizer or a
+    C callback swallowed (the signal stays in :func:`pending`) and reports anything else as
+    ``hook`` does."""
+
+    def report(unraisable: Any) -> object:
+        if isinstance(unraisable.exc_value, Interrupted):
+            return None
+        return hook(unraisable)
+
+    return report
 
 
 def guard_startup() -> None:
     """From now on (main thread) every stop signal raises :class:`Interrupted` -- until the
-    loop installs its own handlers (and puts these back when it ends)."""
+    loop installs its own handlers (and puts these back when it ends). A signal that lands in
+    a finalizer or a C callback (numba's compiler calls back into Python) cannot unwind the
+    start-up: Python prints "Exception ignored" and goes on. That print is kept quiet, and the
+    signal waits in :func:`pending` for the loop, which stops on it at once."""
+    sys.unraisablehook = _unraisable(sys.unraisablehook)
     for sig in STOP_SIGNALS:
         signal.signal(sig, _raise)
+
+
+def pending(take: bool = False) -> int:
+    """The first stop signal of the start-up whose :class:`Interrupted` was swallowed before it
+    could unwind anything, else 0 (one that did unwind ended the start-up); ``take``: the loop
+    stops on it, and it is pending no more."""
+    signum = _pending[0] if _pending else 0
+    if take:
+        _pending.clear()
+    return signum
 
 
 def ignore_stops() -> None:

@@ -111,3 +111,35 @@ def test_a_rerun_sink_that_cannot_work_is_refused_before_anything_moves(
     assert main(["run", "--out", "", "-q", option, value]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "rerun_addr = " in err[0] and repr(value) in err[0], err
+
+
+SWALLOWED = """
+import gc, signal, sys
+
+def collect(phase, info):  # the first collection once the start-up guard is in place
+    if callable(signal.getsignal(signal.SIGTERM)) and not fired:
+        fired.append(phase)
+        signal.raise_signal(signal.SIGTERM)  # its handler raises here, inside gc's callback
+
+fired = []
+gc.callbacks.append(collect)
+sys.argv = ["ecp210", "run", *sys.argv[1:]]
+from ecp210.rig.cli.main import main
+main()
+"""
+"""A stop signal whose exception is swallowed: Python runs the handler inside a gc callback
+(as inside numba's compiler callbacks, where a SIGTERM under load was once lost: the run went
+on for its hour), prints "Exception ignored" and goes on."""
+
+
+def test_a_stop_signal_swallowed_during_the_start_up_still_stops_the_run(tmp_path: Path
+                                                                          ) -> None:
+    out = tmp_path / "run.mcap"
+    run = subprocess.run([sys.executable, "-c", SWALLOWED, "--config", str(patient(tmp_path)),
+                          "--duration", "3600", "--out", str(out)], capture_output=True,
+                         text=True, timeout=300)
+    assert run.returncode == 128 + signal.SIGTERM, run.stderr[-2000:]
+    assert "Traceback" not in run.stderr and "Exception ignored" not in run.stderr, run.stderr
+    log = ecp210.read_log(out)  # the loop stopped on it at once: 0 N, the stop event, closed
+    assert not (log.truncated or log.damaged) and len(log) == 0
+    assert [e.text for e in log.events if e.kind == "stop"] == ["sigterm (exit 143); 0 N written"]

@@ -20,9 +20,10 @@ from pathlib import Path
 from typing import Any
 
 from ecp210.control.registry import names as laws
+from ecp210.errors import Ecp210Error
 from ecp210.rig.cli.output import print_json, quiet
 from ecp210.rig.config import shipped
-from ecp210.rig.signals import Interrupted, ignore_stops
+from ecp210.rig.signals import Interrupted, ignore_stops, pending
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -137,10 +138,16 @@ def main(args: argparse.Namespace) -> int:
         changes = server.serve(session) if server is not None else None
         reference = session.reference
         result = session.run(live=None if quiet(args) else LiveStatus(), changes=changes)
-    except Interrupted:  # before the loop started: the log of a run that never ran is ours
-        if fresh and log is not None:
-            log.unlink(missing_ok=True)
-        raise
+    except (Interrupted, Ecp210Error) as exc:
+        # a signal that landed in a C callback of the start-up (numba's compiler) could not
+        # unwind it, and what it broke fails later: the signal is still the cause
+        stopped = exc if isinstance(exc, Interrupted) else (
+            Interrupted(signum) if (signum := pending()) else None)
+        if stopped is None:
+            raise
+        if fresh and log is not None:  # before the loop started: the log of a run that never
+            log.unlink(missing_ok=True)  # ran is ours
+        raise stopped from None
     finally:
         if server is not None:
             server.close()
