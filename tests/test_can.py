@@ -20,6 +20,7 @@ from ecp210.drivers.canmsg import CanCodec, database
 from ecp210.errors import DriverInitializationError, ProtocolError
 from ecp210.rig.config import load_config
 from ecp210.rig.session import controller_for
+from ecp210.sample import Sample
 from ecp210.sim.settings import PlantSettings
 
 pytestmark = pytest.mark.realtime
@@ -126,19 +127,27 @@ def test_virtual_bus_closed_loop_converges(virtual_rig: callable, host_loop: cal
     assert em.stats.polls > 0 and em.firmware.trips == 0
 
 
+def fresh(d: DriverBase) -> Sample:
+    """The next sample the rig answered: a read that timed out under load gives the last one
+    again, marked STALE (at most ``max_errors`` of them in a row)."""
+    while (s := d.read()).status & Status.STALE:
+        pass
+    return s
+
+
 def test_virtual_bus_watchdog_trips_and_rearms(virtual_rig: callable, host_loop: callable) -> None:
     em = virtual_rig("wd")
     with open_driver(with_opts(em.url, WD_OPTS)) as d:
         host_loop(d, 0.1, lambda t, s: 1.0)
         time.sleep(0.8)
-        s = d.read()
+        s = fresh(d)
         assert s.status & Status.WATCHDOG and em.firmware.force == 0.0, s
         # re-armed, the next command enables it; a host stall longer than the 0.2 s watchdog
         # between the command and the read trips it again, so up to three tries
         for _ in range(3):
             d.rearm()
             d.write(1.0)
-            if (s := d.read()).status & Status.ENABLED:
+            if (s := fresh(d)).status & Status.ENABLED:
                 break
         assert s.status & Status.ENABLED, s
 
