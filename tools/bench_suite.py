@@ -7,8 +7,9 @@ subset (``-m "not slow"``) on the machine as it is, then ``--loaded`` times unde
 core kept busy by a spinning process and every CPU stalled for 50 ms about every 0.8 s at
 SCHED_FIFO 99 (``tools/stall.py --ms 50 --every 0.8``; needs root or CAP_SYS_NICE) -- and with
 ``--full`` the whole suite (the README's test command). The reference is ``tools/refsim.py``
-(a plain-Python 10 s paper run) timed in the same invocation, so the figures read as ratios on
-any machine; the goals are in seconds here, as the issues give them: the fast subset ≤ 2 min
+(a plain-Python 10 s paper run, :func:`refsim.wall_times`, as ``tools/bench_tune.py`` times
+it): the median of three runs before the suites and three after, so the figures read as ratios
+on any machine; the goals are in seconds here, as the issues give them: the fast subset ≤ 2 min
 quiet and ≤ 3 min loaded (passing every time), the whole suite ≤ 8 min. Each row says how the
 run ended (pytest's last line). Writes the ``## suite`` section of docs/benchmarks.md.
 """
@@ -18,6 +19,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
+import statistics
 import subprocess
 import sys
 import time
@@ -25,6 +27,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from benchdoc import publish  # tools/ is on the path of a script in it
+from refsim import wall_times
 
 ROOT = Path(__file__).resolve().parent.parent
 TOOLS = ROOT / "tools"
@@ -62,35 +65,35 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-write", action="store_true", help="print, do not write the doc")
     args = ap.parse_args(argv)
 
-    ref, rc, _ = timed([sys.executable, str(TOOLS / "refsim.py")])
-    if rc:
-        raise SystemExit("bench_suite: tools/refsim.py failed")
-    rows = []
+    before = wall_times()
+    runs: list[tuple[str, float, float, str]] = []  # what, wall (s), goal (s), outcome
 
-    def row(what: str, argv: list[str], goal: float) -> None:
+    def run(what: str, argv: list[str], goal: float) -> None:
         wall, code, last = timed(argv)
-        rows.append(f"| {what} | {wall:.0f} s | {wall / ref:.0f}× | {goal:.0f} s | "
-                    f"{'pass' if code == 0 else f'exit {code}'}: {last} |")
-        print(rows[-1], flush=True)
+        runs.append((what, wall, goal, f"{'pass' if code == 0 else f'exit {code}'}: {last}"))
+        print(f"{what}: {wall:.0f} s, {runs[-1][3]}", flush=True)
 
-    row("fast subset, as the machine is", [*PYTEST, "-m", "not slow"], 120)
+    run("fast subset, as the machine is", [*PYTEST, "-m", "not slow"], 120)
     for i in range(args.loaded):
         with busy_core():
-            row(f"fast subset, loaded ({i + 1} of {args.loaded})",
+            run(f"fast subset, loaded ({i + 1} of {args.loaded})",
                 [*STALL, *PYTEST, "-m", "not slow"], 180)
     if args.full:
-        row("whole suite", PYTEST, 480)
+        run("whole suite", PYTEST, 480)
+    ref = statistics.median(before + wall_times())
+    rows = [f"| {what} | {wall:.0f} s | {wall / ref:.0f}× | {goal:.0f} s | {outcome} |"
+            for what, wall, goal, outcome in runs]
     load = " / ".join(f"{x:.1f}" for x in os.getloadavg())
     text = "\n".join([
         "## suite", "",
         f"`python tools/bench_suite.py --loaded {args.loaded}{' --full' if args.full else ''}`"
         f": whole pytest processes of this checkout on {os.cpu_count()} CPUs (load average "
         f"{load} at the end); loaded = one core spinning and every CPU stalled 50 ms about "
-        f"every 0.8 s (`tools/stall.py`). Reference: `tools/refsim.py` {ref:.2f} s in the same "
-        "invocation.", "",
+        f"every 0.8 s (`tools/stall.py`). Reference: a `tools/refsim.py` 10 s run, {ref:.2f} s "
+        "(the median of three before and three after the suites).", "",
         "| run | wall | / refsim | goal | outcome |", "|---|---|---|---|---|", *rows, ""])
     publish(text, write=not args.no_write)
-    return 0 if all("| pass:" in r for r in rows) else 1
+    return 0 if all(outcome.startswith("pass:") for *_, outcome in runs) else 1
 
 
 if __name__ == "__main__":

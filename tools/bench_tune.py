@@ -26,22 +26,12 @@ import time
 from pathlib import Path
 
 from benchdoc import publish  # tools/ is on the path of a script in it
-from refsim import simulate
+from refsim import wall_times
 
 from ecp210.rig.lab.tune import load_state
 
 SECTION = "## tune"
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def refsim(times: int = 3) -> list[float]:
-    """Wall times (s) of ``times`` refsim 10 s runs."""
-    out = []
-    for _ in range(times):
-        w0 = time.perf_counter()
-        simulate(10.0)
-        out.append(time.perf_counter() - w0)
-    return out
 
 
 def tune(argv: list[str], out: Path) -> float:
@@ -77,7 +67,7 @@ def main() -> int:
     args = ap.parse_args()
     grid = ["--n", *map(str, args.n), "--duration", f"{args.duration:g}"]
     load = os.getloadavg()[0]
-    ref = refsim()
+    ref = wall_times()
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "raced.toml"
         wall = tune(
@@ -89,7 +79,7 @@ def main() -> int:
             if args.plain
             else 0.0
         )
-    ref += refsim()
+    ref += wall_times()
     r = statistics.median(ref)
     size = state.setup.grid.size
     best = state.best.score

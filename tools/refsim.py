@@ -53,6 +53,18 @@ def simulate(
     return x1, x2
 
 
+
+def wall_times(times: int = 3) -> list[float]:
+    """Wall times (s) of ``times`` 10 s runs in this process: the reference the benchmarks
+    divide by."""
+    out = []
+    for _ in range(times):
+        w0 = time.perf_counter()
+        simulate(10.0)
+        out.append(time.perf_counter() - w0)
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=10.0, help="simulated seconds")
