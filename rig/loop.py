@@ -53,7 +53,7 @@ from ecp210.rig.config import Config
 from ecp210.rig.lab.metrics import RunMetrics, percentiles, run_metrics
 from ecp210.rig.rt import RtState, apply_rt
 from ecp210.rig.safety import SafetySupervisor
-from ecp210.rig.signals import STOP_SIGNALS, pending
+from ecp210.rig.signals import STOP_SIGNALS, take_over
 from ecp210.rig.telemetry.handoff import TICK_BASE_FIELDS, TelemetryPort, TelemetryStats, TickBase
 from ecp210.sample import Controller
 
@@ -272,7 +272,7 @@ class Executive:
         if self.handle_signals and threading.current_thread() is threading.main_thread():
             for sig in STOP_SIGNALS:
                 self._old_handlers[sig] = signal.signal(sig, self._on_signal)
-            if signum := pending(take=True):  # a start-up signal a callback swallowed
+            if signum := take_over():  # a start-up signal a callback swallowed
                 self._on_signal(signum, None)
 
     def _restore_signals(self) -> None:

@@ -38,9 +38,13 @@ class Interrupted(BaseException):
 _pending: list[int] = []
 """Stop signals whose :class:`Interrupted` was raised during the start-up (see
 :func:`pending`)."""
+_over = False
+"""The loop has taken the stop signals over (:func:`take_over`): the start-up is over."""
 
 
 def _raise(signum: int, frame: object) -> None:
+    if _over:  # put back by the loop after its run, before ignore_stops: a late signal
+        return  # (the second of two) must not turn a finished run into a start-up stop
     _pending.append(signum)
     raise Interrupted(signum)
 
@@ -69,13 +73,21 @@ def guard_startup() -> None:
         signal.signal(sig, _raise)
 
 
-def pending(take: bool = False) -> int:
+def pending() -> int:
     """The first stop signal of the start-up whose :class:`Interrupted` was swallowed before it
-    could unwind anything, else 0 (one that did unwind ended the start-up); ``take``: the loop
-    stops on it, and it is pending no more."""
-    signum = _pending[0] if _pending else 0
-    if take:
-        _pending.clear()
+    could unwind anything, else 0 (one that did unwind ended the start-up)."""
+    return _pending[0] if _pending else 0
+
+
+def take_over() -> int:
+    """The loop takes the stop signals over: the start-up is over, and the guard ignores a
+    signal from now on (the loop puts it back when its run ends). Returns the signal a
+    finalizer or a C callback swallowed during the start-up, which the loop stops on at once
+    (0: none)."""
+    global _over
+    _over = True
+    signum = pending()
+    _pending.clear()
     return signum
 
 
