@@ -8,8 +8,9 @@ rig's INFO (a scale the rig reports as 0 is taken from :class:`DriverSettings`).
 
 Error policy of :meth:`DriverBase.read`: an isolated miss (timeout, bad frame) returns the previous
 sample again with :attr:`Status.STALE` set and its ``seq`` unchanged, so the safety supervisor sees
-stale data; ``max_errors`` misses in a row raise :class:`DriverTimeoutError` with the error
-counters. A lost connection raises :class:`DriverError` at once, naming the port.
+stale data; before the first sample, with none to repeat, it reads again; ``max_errors`` misses
+in a row raise :class:`DriverTimeoutError` with the error counters. A lost connection raises
+:class:`DriverError` at once, naming the port.
 
 Every value of the rig's INFO is checked in :meth:`DriverBase.open` (:func:`check_info`): a
 non-finite, negative or absurd scale, limit or watchdog is a one-line
@@ -377,31 +378,35 @@ class DriverBase(ABC):
         """The freshest sample in SI units; see the module docstring for the error policy."""
         if self._closed:
             raise DriverError(f"{self.url}: driver is not open (call open() or use 'with')")
-        t0 = time.perf_counter()
-        raw = self._read_internal(self.settings.read_timeout if timeout is None else timeout)
+        wait = self.settings.read_timeout if timeout is None else timeout
         st = self.stats
-        st.reads += 1
-        dt = time.perf_counter() - t0
-        if dt > st.read_max:
-            st.read_max = dt
-        if raw is None:
-            return self._miss()
+        while True:
+            t0 = time.perf_counter()
+            raw = self._read_internal(wait)
+            st.reads += 1
+            dt = time.perf_counter() - t0
+            if dt > st.read_max:
+                st.read_max = dt
+            if raw is not None:
+                break
+            if (stale := self._miss()) is not None:
+                return stale  # else no sample to repeat yet: read again
         st.consecutive = 0
         seq, t, enc1, enc2, status = raw
         s = Sample(seq, t, enc1 * self._m1, enc2 * self._m2, int(status))
         self._last = s
         return s
 
-    def _miss(self) -> Sample:
+    def _miss(self) -> Sample | None:
         st = self.stats
         st.consecutive += 1
-        if st.consecutive >= self.settings.max_errors or self._last is None:
+        if st.consecutive >= self.settings.max_errors:
             raise DriverTimeoutError(
                 f"{self.url}: no valid sample in {st.consecutive} reads in a row (so far: "
                 f"{st.timeouts} timeouts, {st.crc_errors} CRC errors, {st.protocol_errors} "
                 f"bad frames, {st.seq_gaps} late or lost)")
-        last = self._last
-        return last._replace(status=int(last.status | Status.STALE))
+        last = self._last  # None before the first sample: nothing to repeat
+        return None if last is None else last._replace(status=int(last.status | Status.STALE))
 
     def note_error(self, kind: str) -> None:
         """Backends call this for each problem: ``crc``, ``protocol``, ``gap``, ``timeout`` or
