@@ -19,6 +19,7 @@ from ecp210.errors import (
     DriverConfigError,
     DriverError,
     DriverInitializationError,
+    DriverTimeoutError,
 )
 from ecp210.sim.settings import ActuatorSettings, PlantSettings
 
@@ -285,3 +286,29 @@ def test_realtime_sim_follows_the_wall_clock() -> None:
         b = d.read()
         assert b.seq > a.seq
         assert b.t - a.t >= 0.03  # at least the sleep, however late the reading
+
+
+class LateRig(InfoRig):
+    """A rig whose first ``misses`` reads time out (a host stall delayed its first sample)."""
+
+    def __init__(self, misses: int) -> None:
+        super().__init__(GOOD_INFO)
+        self.misses = misses
+
+    def _read_internal(self, timeout: float) -> RawSample | None:
+        if self.misses:
+            self.misses -= 1
+            return None
+        return super()._read_internal(timeout)
+
+
+def test_before_the_first_sample_a_miss_reads_again_up_to_max_errors() -> None:
+    """With no sample to repeat as STALE, a read that misses reads again: a late first sample
+    is the first sample; ``max_errors`` misses in a row still raise, naming the count."""
+    with LateRig(misses=DriverSettings().max_errors - 1) as d:
+        s = d.read()
+        assert s.seq == 1 and not s.status & Status.STALE
+        assert d.read().seq == 1 and d.stats.reads == DriverSettings().max_errors + 1
+    with LateRig(misses=100) as d, pytest.raises(
+            DriverTimeoutError, match=f"no valid sample in {DriverSettings().max_errors} reads"):
+        d.read()
