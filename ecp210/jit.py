@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import importlib.metadata
 import importlib.util
 import os
 import subprocess
@@ -36,8 +37,6 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
-
-import numba
 
 MODULES = ("ecp210.jit", "ecp210.sim.wave", "ecp210.sim.moreau", "ecp210.sim.gap",
            "ecp210.sim.events", "ecp210.sim.exact", "ecp210.sim.sensors", "ecp210.sim.rig",
@@ -48,8 +47,9 @@ MODULES = ("ecp210.jit", "ecp210.sim.wave", "ecp210.sim.moreau", "ecp210.sim.gap
 
 @functools.cache
 def _stamp() -> str:
-    """A hash of the kernels' sources and of the numba and Python versions."""
-    h = hashlib.sha256(f"{numba.__version__} {sys.version}".encode())
+    """A hash of the kernels' sources and of the numba and Python versions (numba's from its
+    metadata: importing numba is what a process running uncompiled does without)."""
+    h = hashlib.sha256(f"{importlib.metadata.version('numba')} {sys.version}".encode())
     for name in MODULES:
         spec = importlib.util.find_spec(name)
         if spec is not None and spec.origin:
@@ -73,20 +73,22 @@ def marker() -> Path:
 
 
 def _choose() -> bool:
-    """Whether this process compiles its kernels (see the module docstring)."""
+    """Whether this process compiles its kernels (see the module docstring); numba itself is
+    imported only then (0.25 s here, and its target context 0.5 s more at the first kernel)."""
     mode = os.environ.get("ECP210_JIT", "compile")
     if mode == "python":
         return False
-    if mode != "auto":
-        return True
-    try:
-        done = marker()
-    except OSError:
-        return True
-    if done.exists():
-        return True
-    _compile_in_background(done)
-    return False
+    if mode == "auto":
+        try:
+            done = marker()
+        except OSError:
+            done = None
+        if done is not None and not done.exists():
+            _compile_in_background(done)
+            return False
+    import numba
+
+    return not numba.config.DISABLE_JIT
 
 
 WARM = "ecp210.rig.lab.warm"
@@ -109,15 +111,18 @@ def _compile_in_background(done: Path) -> None:
         return
 
 
-COMPILED = _choose() and not numba.config.DISABLE_JIT
+COMPILED = _choose()
 """Whether the kernels of this process are compiled."""
-if COMPILED:
-    numba.config.CACHE_DIR = str(cache_dir())  # read by each kernel's decorator below
 
 
 def _plain(fn: Callable[..., Any]) -> Callable[..., Any]:
     return fn
 
+
+if COMPILED:
+    import numba
+
+    numba.config.CACHE_DIR = str(cache_dir())  # read by each kernel's decorator below
 
 kernel: Any = numba.njit(cache=True) if COMPILED else _plain
 """Compile a function once (nopython, cached). It keeps the GIL: a single run's tick calls

@@ -39,10 +39,25 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     config = session.config
     if hasattr(config, "workerinput") or not config.getoption("numprocesses", None):
         return
+    compile_bytecode()
     from ecp210.jit import COMPILED, WARM, marker
 
     if COMPILED and not marker().exists():
         subprocess.run([sys.executable, "-m", WARM], check=True, stdout=subprocess.DEVNULL)
+
+
+def compile_bytecode() -> None:
+    """Write the package's bytecode, as an install from a wheel does (an editable one does
+    not): under ``PYTHONDONTWRITEBYTECODE`` each of the suite's ~100 ``ecp210`` processes
+    would compile every module it imports from source again (~0.1 s of CPU each here)."""
+    import compileall
+
+    import ecp210
+
+    package = Path(ecp210.__file__).resolve().parent
+    for folder in (package, *(p.resolve() for p in package.iterdir() if p.is_symlink())):
+        if folder.is_dir():  # compileall does not follow the package's links to its folders
+            compileall.compile_dir(folder, quiet=1, workers=0)
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:

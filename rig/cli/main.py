@@ -132,10 +132,6 @@ def _main(args_list: list[str], command: str | None) -> int:
         except ValueError:  # an open quote
             words = line.split()[skip:]
         _complete(build_parser(_command(words[:-1] if line[-1:] != " " else words)))
-    if command == "run" and not any(a == "--realtime" or "lockstep=0" in a for a in args_list):
-        # a single run never waits for the kernels to compile (ecp210.jit); a real-time SIL
-        # plant needs them compiled (uncompiled, its 0.1 ms steps take most of the period)
-        os.environ.setdefault("ECP210_JIT", "auto")
     parser = build_parser(command)
     args = parser.parse_args(args_list)
     if output.verbose(args):  # ecp210's own messages (not every library's debug output)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -22,7 +23,7 @@ from typing import Any
 from ecp210.control.registry import names as laws
 from ecp210.errors import Ecp210Error
 from ecp210.rig.cli.output import print_json, quiet
-from ecp210.rig.config import shipped
+from ecp210.rig.config import Config, shipped
 from ecp210.rig.signals import Interrupted, ignore_stops, pending
 
 
@@ -117,14 +118,43 @@ def overrides(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     return out
 
 
+SHORT_RUN = 5.0
+"""The longest lockstep run (s) that runs its kernels uncompiled: numba's start-up and the
+kernels' cache load cost a process ~0.6 s here, and an uncompiled paper tick ~0.07 ms more
+than a compiled one, so a paper run breaks even at ~8 s (docs/benchmarks.md ## startup)."""
+
+
+def kernel_mode(cfg: Config) -> str | None:
+    """The ``ECP210_JIT`` (:mod:`ecp210.jit`) of this run when the environment names none:
+    ``python`` for a lockstep SIL run of at most :data:`SHORT_RUN` (it answers sooner, with the
+    same ticks); none (compiled, in the foreground) for a real-time SIL run, whose plant's
+    steps would take most of each period uncompiled; else ``auto`` (compiled once the cache
+    holds the kernels, never waiting for a compilation)."""
+    from ecp210.drivers import split_url
+
+    scheme, _, options = split_url(cfg.driver.url)
+    if scheme != "sim":
+        return "auto"
+    if cfg.loop.clock in ("auto", "lockstep") and options.get("lockstep", "1") == "1":
+        return "python" if cfg.loop.duration <= SHORT_RUN else "auto"
+    return None
+
+
 def main(args: argparse.Namespace) -> int:
     from ecp210.rig.config import load_config
 
     cfg = load_config(args.config).with_overrides(**overrides(args))  # refused before the
-    from ecp210.rig.lab.progress import LiveStatus  # loop's imports (numba's kernels: ~0.3 s)
-    from ecp210.rig.remote.auth import token_path
-    from ecp210.rig.remote.server import ControlServer
-    from ecp210.rig.session import build
+    mode = None if "ECP210_JIT" in os.environ or "ecp210.jit" in sys.modules else kernel_mode(cfg)
+    if mode is not None:  # read once, when the loop's imports below import the kernels
+        os.environ["ECP210_JIT"] = mode
+    try:
+        from ecp210.rig.lab.progress import LiveStatus
+        from ecp210.rig.remote.auth import token_path
+        from ecp210.rig.remote.server import ControlServer
+        from ecp210.rig.session import build
+    finally:  # not this process's children's (the kernels' background compilation has it)
+        if mode is not None:
+            del os.environ["ECP210_JIT"]
 
     server = (ControlServer(args.control, allow_remote=args.control_remote,
                             token_file=token_path(cfg.log.out) if cfg.log.out else None)
