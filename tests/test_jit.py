@@ -61,7 +61,7 @@ def test_a_short_lockstep_run_is_uncompiled_and_never_loads_numba() -> None:
 
 
 def test_a_long_lockstep_run_is_compiled_once_cached_and_a_realtime_one_always() -> None:
-    code, compiled, cached, numba, left = run_mode("--duration", "6")
+    code, compiled, cached, numba, left = run_mode("--duration", "5.5")
     assert (code, compiled, left) == ("0", cached, "None")  # ECP210_JIT=auto
     code, compiled, _, numba, left = run_mode("--duration", "0.2", "--realtime")
     assert (code, compiled, numba, left) == ("0", "True", "True", "None")
@@ -70,3 +70,28 @@ def test_a_long_lockstep_run_is_compiled_once_cached_and_a_realtime_one_always()
 def test_ecp210_jit_in_the_environment_is_kept() -> None:
     code, compiled, _, numba, left = run_mode("--duration", "0.1", mode="compile")
     assert (code, compiled, numba, left) == ("0", "True", "True", "compile")
+
+
+def test_a_run_uncompiled_and_compiled_logs_the_same_ticks(tmp_path: Path) -> None:
+    """The same ticks whichever way ``ecp210 run`` chose (a push at 0.3 s: the plant's
+    events)."""
+    import numpy as np
+
+    import ecp210
+
+    config = tmp_path / "push.toml"
+    config.write_text('[plant.w2]\nkind = "pulse"\namplitude = 3.75\nt0 = 0.3\n'
+                      'duration = 0.05\n', encoding="utf-8")
+    logs = []
+    for mode in ("python", "compile"):
+        out = tmp_path / f"{mode}.mcap"
+        env = {**os.environ, "ECP210_JIT": mode}
+        run = subprocess.run([sys.executable, "-m", "ecp210", "run", "--config", str(config),
+                              "--duration", "0.6", "--out", str(out), "-q"],
+                             capture_output=True, text=True, env=env, timeout=300)
+        assert run.returncode == 0, run.stderr
+        logs.append(ecp210.read_log(out))
+    timing = {f for f in logs[0].fields if f.endswith("_us")}
+    assert logs[0].fields == logs[1].fields and len(logs[0]) == 600
+    for name in set(logs[0].fields) - timing:
+        np.testing.assert_array_equal(logs[0].ticks[name], logs[1].ticks[name], err_msg=name)
