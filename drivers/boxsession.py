@@ -36,9 +36,9 @@ from ecp210.drivers.boxstream import BoxStream, TickFields
 from ecp210.drivers.settings import DriverSettings
 from ecp210.errors import DriverError, DriverInitializationError
 
-HANDSHAKE_TIMEOUT = 0.5
-"""Seconds to wait for INFO after each HELLO."""
 HANDSHAKE_TRIES = 3
+"""How many times a HELLO (ZERO, SCALES) is sent at open, each waiting ``[driver]
+open_timeout`` for the answer."""
 
 
 def rig_info(frame: protocol.Info) -> RigInfo:
@@ -131,7 +131,7 @@ class BoxSession(DriverBase, BoxStream):
         echoes = 0
         for _ in range(HANDSHAKE_TRIES):
             self._send(hello)
-            deadline = time.monotonic() + HANDSHAKE_TIMEOUT
+            deadline = time.monotonic() + self.settings.open_timeout
             while (frame := self._receive(deadline)) is not None:
                 if isinstance(frame, protocol.Fault):
                     self._note_fault(frame)
@@ -159,7 +159,7 @@ class BoxSession(DriverBase, BoxStream):
                 "HELLOs came back (a loopback such as loop://, not a rig)")
         raise DriverInitializationError(
             f"{self.url}: no INFO from the rig on {where} after {HANDSHAKE_TRIES} HELLOs "
-            f"({HANDSHAKE_TIMEOUT:g} s each); {check}")
+            f"({self.settings.open_timeout:g} s each); {check}")
 
     def _store_scales(self) -> RigInfo:
         """SCALES with the configured encoder scales (section 8), up to
@@ -169,7 +169,7 @@ class BoxSession(DriverBase, BoxStream):
         got = None
         for _ in range(HANDSHAKE_TRIES):
             self._send(want)
-            deadline = time.monotonic() + HANDSHAKE_TIMEOUT
+            deadline = time.monotonic() + self.settings.open_timeout
             while (frame := self._receive(deadline)) is not None:
                 if not isinstance(frame, protocol.Info):
                     self._other(frame)
@@ -189,7 +189,7 @@ class BoxSession(DriverBase, BoxStream):
         HELLO the box is disabled, so a refusal is a box out of spec: one line naming it."""
         for seq in range(1, HANDSHAKE_TRIES + 1):
             self._send(protocol.Zero(seq))
-            deadline = time.monotonic() + HANDSHAKE_TIMEOUT
+            deadline = time.monotonic() + self.settings.open_timeout
             while (frame := self._receive(deadline)) is not None:
                 if not isinstance(frame, protocol.Zeroed) or frame.seq & 0xFF != seq:
                     self._other(frame)  # CAN's ZEROED carries the seq's low byte
@@ -202,7 +202,7 @@ class BoxSession(DriverBase, BoxStream):
                 return
         raise DriverInitializationError(
             f"{self.url}: no ZEROED from the rig after {HANDSHAKE_TRIES} ZEROs "
-            f"({HANDSHAKE_TIMEOUT:g} s each), though it accepted protocol {self.version}")
+            f"({self.settings.open_timeout:g} s each), though it accepted protocol {self.version}")
 
     def _read_internal(self, timeout: float) -> RawSample | None:
         if self.stream:

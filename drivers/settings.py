@@ -14,6 +14,9 @@ class DriverSettings(Settings):
     url: str = param("sim://", text(), "driver URL (sim://, serial:///dev/..., can://...)")
     read_timeout: float = param(0.005, real(1e-4, 10.0), "time to wait for a sample", "s")
     watchdog: float = param(0.010, real(1e-3, 10.0), "rig-side watchdog period", "s")
+    open_timeout: float = param(0.5, real(0.01, 60.0), "time the box has to answer each "
+                                "HELLO (ZERO, SCALES) at open, tried 3 times: longer for a "
+                                "slow bridge (rfc2217:// over a network)", "s")
     max_errors: int = param(5, integer(1, 10_000), "consecutive bad frames/timeouts -> fault")
     counts_per_m1: float = param(226_000.0, positive(), "cart 1 encoder scale if the rig "
                                  "does not report it", "counts/m")

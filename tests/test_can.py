@@ -17,6 +17,7 @@ from ecp210.drivers.base import DriverBase, Status
 from ecp210.drivers.box.can_emulator import CanEmulator
 from ecp210.drivers.box.emulator import Faults
 from ecp210.drivers.canmsg import CanCodec, database
+from ecp210.drivers.settings import DriverSettings
 from ecp210.errors import DriverInitializationError, ProtocolError
 from ecp210.rig.config import load_config
 from ecp210.rig.session import controller_for
@@ -182,7 +183,7 @@ def test_a_rig_reporting_an_absurd_dac_scale_is_refused_and_gets_0_n(
 
 def test_silent_bus_fails_the_handshake_naming_the_channel() -> None:
     with pytest.raises(DriverInitializationError, match="channel nobody"):
-        open_driver("can://virtual/nobody").open()
+        open_driver("can://virtual/nobody", settings=DriverSettings(open_timeout=0.1)).open()
 
 
 def test_slcan_corruption_is_counted_not_obeyed(host_loop: callable) -> None:

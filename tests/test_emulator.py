@@ -21,6 +21,7 @@ import pytest
 from ecp210.drivers import open_driver
 from ecp210.drivers.base import Status
 from ecp210.drivers.box.emulator import Faults, SerialEmulator
+from ecp210.drivers.settings import DriverSettings
 from ecp210.errors import DriverError, DriverInitializationError, DriverTimeoutError
 from ecp210.rig.config import load_config
 from ecp210.rig.session import controller_for
@@ -244,17 +245,22 @@ def test_a_rig_reporting_a_bad_scale_is_refused_and_gets_0_n(threaded: callable,
     assert em.stats.commands == 1 and not fw.enabled and fw.force == 0.0
 
 
+QUICK = DriverSettings(open_timeout=0.1)
+"""A silent box is given up after 3 × 0.1 s (``[driver] open_timeout``; 0.5 s by default)."""
+
+
 def test_silent_port_and_missing_port_fail_the_handshake_naming_the_port() -> None:
     master, slave = os.openpty()
     try:
         port = os.ttyname(slave)
-        with pytest.raises(DriverInitializationError, match=re.escape(port)):
-            open_driver(f"serial://{port}").open()
+        with pytest.raises(DriverInitializationError,
+                           match=re.escape(port) + r".* 3 HELLOs \(0\.1 s each\)"):
+            open_driver(f"serial://{port}", settings=QUICK).open()
     finally:
         os.close(master)
         os.close(slave)
     with pytest.raises(DriverInitializationError, match="/dev/nonexistent-tty"):
-        open_driver("serial:///dev/nonexistent-tty").open()
+        open_driver("serial:///dev/nonexistent-tty", settings=QUICK).open()
 
 
 @pytest.mark.slow  # the CLI end to end; the driver's error is in the disconnect test

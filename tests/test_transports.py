@@ -15,6 +15,7 @@ import pytest
 
 from ecp210.drivers import open_driver
 from ecp210.drivers.box.emulator import SerialEmulator
+from ecp210.drivers.settings import DriverSettings
 from ecp210.errors import DriverConfigError, DriverInitializationError
 from ecp210.rig.config import dump_config, load_config
 from ecp210.rig.telemetry.reader import read_log
@@ -26,6 +27,8 @@ from rfc2217_pty import Rfc2217Server  # a tool: pyserial's server in front of t
 pytestmark = pytest.mark.realtime
 
 OPTS = "?watchdog=1&timeout=0.02&max_errors=20"
+QUICK = DriverSettings(open_timeout=0.1)
+"""A silent (or echoing) line is given up after 3 × 0.1 s (``[driver] open_timeout``)."""
 CLI = [sys.executable, "-m", "ecp210.rig.cli.main"]
 
 
@@ -102,14 +105,17 @@ def test_the_tcp_emulator_listens_on_ipv6_too() -> None:
 
 def test_loop_url_is_a_protocol_error_not_a_missing_file() -> None:
     with pytest.raises(DriverInitializationError) as exc:
-        open_driver("serial://loop://" + OPTS).open()
+        open_driver("serial://loop://" + OPTS, settings=QUICK).open()
     msg = str(exc.value)
     assert "no box answering" in msg and "No such file" not in msg and "\n" not in msg
 
 
 def test_ecp210_run_on_loop_fails_in_one_line_naming_the_cause(tmp_path: Path) -> None:
-    run = subprocess.run([*CLI, "run", "--driver", "serial://loop://", "--duration", "1",
-                          "--out", ""], capture_output=True, text=True, timeout=60)
+    config = tmp_path / "quick.toml"
+    config.write_text("[driver]\nopen_timeout = 0.1\n", encoding="utf-8")
+    run = subprocess.run([*CLI, "run", "--config", str(config), "--driver", "serial://loop://",
+                          "--duration", "1", "--out", ""], capture_output=True, text=True,
+                         timeout=60)
     assert run.returncode == 1
     lines = run.stderr.strip().splitlines()
     assert len(lines) == 1 and "no box answering" in lines[0], run.stderr
@@ -161,7 +167,7 @@ def test_pyserial_line_options_reach_the_port() -> None:
         port = os.ttyname(slave)
         with pytest.raises(DriverInitializationError, match="baudrate=115200"):
             open_driver(f"serial://{port}?baudrate=115200&parity=e&stopbits=2&bytesize=7"
-                        "&rtscts=1").open()
+                        "&rtscts=1", settings=QUICK).open()
         _, _, cflag, _, ispeed, ospeed, _ = termios.tcgetattr(slave)
     finally:
         os.close(master)
