@@ -32,6 +32,9 @@ WATCHDOG_MIN_US = 1000
 """The shortest watchdog period a box runs (µs): a HELLO asking for less (not 0) gets this."""
 COUNTS_MAX = 0x7FFF
 """Largest magnitude of a force command in DAC counts (an int16 on both wires)."""
+BAUD = 1_000_000
+"""The serial line's rate (bit/s, 8N1) unless configured: the host driver's ``baudrate`` and
+the emulated box's ``--baud`` (``docs/protocol.md`` section 3)."""
 DELIMITER = b"\x00"
 MAX_FRAME = 64
 """Longest encoded frame (bytes, without the delimiter); longer runs are garbage."""

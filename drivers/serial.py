@@ -55,7 +55,7 @@ from serial.urlhandler import protocol_socket
 from ecp210.drivers import COMMON_OPTIONS, URL_FORMS, parse_option
 from ecp210.drivers.boxsession import BoxSession
 from ecp210.drivers.boxstream import stream_period_us
-from ecp210.drivers.protocol import DELIMITER, CrcError, Deframer, Frame, decode, encode
+from ecp210.drivers.protocol import BAUD, DELIMITER, CrcError, Deframer, Frame, decode, encode
 from ecp210.drivers.settings import DriverSettings
 from ecp210.errors import DriverConfigError, DriverError, DriverInitializationError, ProtocolError
 
@@ -63,7 +63,7 @@ POLL = 2e-4
 """Read timeout (s) of the handlers without a usable file descriptor (``loop://``...)."""
 
 LINE_OPTIONS: dict[str, tuple[str, Any, str]] = {
-    "baudrate": ("1000000", int, "line rate in bit/s (default 1000000)"),
+    "baudrate": (str(BAUD), int, f"line rate in bit/s (default {BAUD})"),
     "bytesize": ("8", int, "data bits: 5, 6, 7 or 8 (default 8)"),
     "parity": ("N", str, "N, E, O, M or S (default N)"),
     "stopbits": ("1", float, "1, 1.5 or 2 (default 1)"),
