@@ -191,16 +191,27 @@ def step_world(rng: random.Random, track: Track, cpm: float) -> int:
 
 
 def pair(kind: type, **kwargs: object) -> tuple[object, object, Track]:
-    """The Python and the C emulator over one stand-in track, their replies put on the line
-    at once and collected."""
+    """The Python and the C emulator over one stand-in track (the serial ones' replies put
+    on the line at once and collected: :func:`collect`)."""
     plant = PlantSettings()
     track = Track()
     ems = (kind[0](plant, **kwargs), kind[1](plant, **kwargs))  # type: ignore[index]
     for em in ems:
         em.firmware.plant = StandInPlant(StandInState(track))
         em.firmware.at_limit = lambda x1, x2: track.limit  # type: ignore[method-assign]
-        em.reply = em.transmit
     return ems[0], ems[1], track
+
+
+def collect(em: SerialEmulator) -> bytearray:
+    """The bytes of every frame the serial emulator ``em`` sends, as it sends them (a frame
+    of the Python box, the bytes of the C box): no latency, no line rate."""
+    line = bytearray()
+
+    def reply(item: object, at: float | None = None) -> None:
+        line.extend(item if isinstance(item, bytes) else DELIMITER + encode(item))
+
+    em.reply = reply  # type: ignore[method-assign]
+    return line
 
 
 def same_state(py: Firmware, c: CFirmware) -> None:
@@ -212,9 +223,7 @@ def same_state(py: Firmware, c: CFirmware) -> None:
 
 def test_the_c_core_matches_the_python_model_on_random_serial_streams() -> None:
     py, c, track = pair((SerialEmulator, CSerialEmulator), watchdog=DEFAULT_WATCHDOG, name=NAME)
-    lines: dict[object, bytearray] = {py: bytearray(), c: bytearray()}
-    for em in (py, c):
-        em.write = lines[em].extend  # type: ignore[method-assign]
+    lines = {py: collect(py), c: collect(c)}
     rng = random.Random(2010)
     cpm = py.firmware.encoder.counts_per_m1
     t_us = 0

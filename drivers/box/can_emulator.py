@@ -246,7 +246,7 @@ class CanEmulator(EmulatorBase):
     def send_fault(self, code: int, detail: str, info: int = 0) -> None:
         self.reply(self.codec.encode("FAULT", {"Code": code, "Info": info}))
 
-    def transmit(self, item: Any) -> None:
+    def transmit(self, item: Any, t: float) -> None:
         if not self.inject.drop():
             self.wire.send(item)
 

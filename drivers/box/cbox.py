@@ -21,6 +21,8 @@ LIBRARY = Path(__file__).resolve().parents[2] / "firmware" / "build" / "host" / 
 """Where ``make -C firmware host`` puts the library (``ECP210_BOX_LIB`` overrides it)."""
 WIRE_SERIAL, WIRE_CAN = 1, 2
 NAME_LEN = 16
+UNBOUNDED = 0xFFFFFFFF
+"""A transmit queue's room that never runs out (:attr:`CBox.tx_room`'s default)."""
 
 
 class _Config(ctypes.Structure):
@@ -37,7 +39,8 @@ class _CanFrame(ctypes.Structure):
 
 class _Io(ctypes.Structure):
     _fields_ = [("now_us", ctypes.c_uint32), ("enc_raw", ctypes.c_uint32 * 2),
-                ("estop_open", ctypes.c_uint8), ("limit", ctypes.c_uint8),
+                ("tx_room", ctypes.c_uint32), ("estop_open", ctypes.c_uint8),
+                ("limit", ctypes.c_uint8),
                 ("dac", ctypes.c_int16), ("amp_enabled", ctypes.c_uint8),
                 ("pad", ctypes.c_uint8 * 3), ("tx_len", ctypes.c_uint32),
                 ("can_len", ctypes.c_uint32), ("overflow", ctypes.c_uint32),
@@ -164,6 +167,7 @@ class CBox:
         self._state = _State()
         ctypes.memset(ctypes.addressof(self.io), 0, ctypes.sizeof(_Io))
         self.io.now_us = now_us & 0xFFFFFFFF
+        self.io.tx_room = UNBOUNDED
         cfg = _Config(counts_per_m1, counts_per_m2, newtons_per_count, force_limit,
                       max_counts, watchdog_us, enc_bits, raw)
         self._lib.host_power_up(ctypes.byref(cfg), wires)
@@ -181,6 +185,17 @@ class CBox:
         io.enc_raw[1] = enc2 & self._mask
         io.estop_open = estop
         io.limit = limit
+
+    @property
+    def tx_room(self) -> int:
+        """Bytes the serial transmit queue can take (each frame sent comes off it; one that
+        does not fit is dropped, counted and reported by the core). The caller's model of
+        the line sets it before a call; default :data:`UNBOUNDED`."""
+        return int(self.io.tx_room)
+
+    @tx_room.setter
+    def tx_room(self, n: int) -> None:
+        self.io.tx_room = min(n, UNBOUNDED)
 
     def service(self) -> None:
         """One pass of the box's main loop (encoders, E-stop, watchdog)."""

@@ -6,7 +6,8 @@ protocol logic replaced by the C core: it keeps the model's plant, encoders and 
 the C box the plant's encoder counts through the HAL (as 16-bit counters, so the core's wrap
 handling runs on every negative position) and applies the DAC counts the box writes.
 :class:`CSerialEmulator` passes the line's bytes to the C core unparsed; the core's own stream
-timer (protocol v2) sends its TICKs from the service passes the emulator runs.
+timer (protocol v2) sends its TICKs from the service passes the emulator runs, into a transmit
+queue the line sizes (the core drops, counts and reports a frame that does not fit).
 :class:`CCanEmulator` hands it each CAN frame (the C core's CAN link speaks versions 1 and 2 and
 sends the HEARTBEAT from its own timer).
 """
@@ -125,7 +126,7 @@ def mirror(em: EmulatorBase, fw: CFirmware, now: float) -> None:
     st.commands, st.ignored, st.polls = state.commands, state.ignored, state.samples
     st.frames, st.crc_errors, st.protocol_errors = (state.frames, state.crc_errors,
                                                     state.bad_frames)
-    st.ticks = state.ticks
+    st.ticks, st.tx_dropped = state.ticks, state.tx_dropped
     em.stream_us = state.stream_us
     ahead = (state.next_us - fw.now_us) & 0xFFFFFFFF  # the box's 32-bit clock, unwrapped
     em._next_us = fw.now_us + (ahead - (1 << 32) if ahead >= 1 << 31 else ahead)
@@ -143,31 +144,50 @@ class CSerialEmulator(SerialEmulator):
     def __init__(self, plant: PlantSettings, **kwargs: Any) -> None:
         super().__init__(plant, model=CFirmware, **kwargs)
 
+    def _room(self, now: float) -> None:
+        """Before a call into the C box at rig time ``now``: the room of its transmit queue
+        (``hal_serial_write`` refuses a frame that does not fit, and the core counts and
+        reports it)."""
+        self.firmware.box.tx_room = max(self.tx_room(now), 0)
+
     def _collect(self, out: bytes, now: float) -> None:
         """After a call into the C box at rig time ``now``: its counters and stream timer
         mirrored here, what it sent queued."""
         mirror(self, self.firmware, now)
         if out:
-            self.reply(out)
+            self.reply(out, now)
+
+    def reply(self, item: bytes, at: float | None = None) -> None:
+        """Queue the bytes the C box sent at rig time ``at``: its own transmit queue took them
+        (:meth:`_room`), so they are not checked again."""
+        EmulatorBase.reply(self, item, at)
 
     def feed(self, data: bytes, now: float) -> None:
+        self.run_stream(now)
+        self._room(now)
         self._collect(self.firmware.serial(now, data), now)
 
     def advance(self, now: float) -> None:
-        """The C box serviced up to rig time ``now``: its stream timer may have sent a TICK."""
+        """The C box serviced up to rig time ``now``: first the pass of every TICK due by
+        then, each with the queue's room at its instant (a board's UART drains while its
+        main loop catches up), so the emulator's own stalls cost no TICK."""
+        self.run_stream(now)
+        self._service(now)
+
+    def _service(self, now: float) -> None:
+        """The C box serviced up to rig time ``now``: its stream timer may have sent a TICK,
+        its serial link an overflow report."""
+        self._room(now)
         self.firmware.advance(now)
         self._collect(self.firmware.sent(), now)
 
     def stream_tick(self) -> None:
         """Service the C box at the latch instant due: its timer sends the TICK."""
-        self.advance(self._next_us * 1e-6)
+        self._service(self._next_us * 1e-6)
 
     def send_fault(self, code: int, detail: str, info: int = 0) -> None:
         """The C box sends its own FAULT frame (its text, not ``detail``)."""
         self._collect(self.firmware.sent(), self.firmware.now_us * 1e-6)
-
-    def transmit(self, item: Any) -> None:
-        self.write(item)
 
 
 class CCanEmulator(CanEmulator):

@@ -22,6 +22,7 @@ from ecp210.drivers.base import RigInfo
 from ecp210.drivers.box.emulator_line import PtyLine, TcpLine
 from ecp210.drivers.box.firmware import FAULT_LIMIT, FAULT_OTHER, Firmware
 from ecp210.drivers.protocol import (
+    BAUD,
     DELIMITER,
     PROTOCOL_STREAM,
     PROTOCOL_VERSION,
@@ -94,6 +95,9 @@ class EmulatorStats:
     watchdog_trips: int = 0
     rig_faults: int = 0
     """Faults the rig raised itself (the injected emergency stop)."""
+    tx_dropped: int = 0
+    """Serial frames the box's transmit queue could not take (each dropped whole and
+    reported: FAULT 255 "tx overflow: N frames lost"), since its power-up or last reset."""
     disconnected: bool = False
 
     def to_dict(self) -> dict[str, Any]:
@@ -167,10 +171,19 @@ class EmulatorBase:
         """Ask :meth:`serve` to return (thread safe)."""
         self._stop.set()
 
-    def reply(self, item: Any) -> None:
-        """Queue an outgoing frame, after the configured latency."""
+    def reply(self, item: Any, at: float | None = None) -> None:
+        """Queue an outgoing frame the box sends at rig time ``at`` (default now), to go on
+        the wire after the configured latency."""
         self._n_out += 1
-        heapq.heappush(self._outbox, (self.now() + self.faults.latency, self._n_out, item))
+        heapq.heappush(self._outbox, ((self.now() if at is None else at) + self.faults.latency,
+                                      self._n_out, item))
+
+    def release(self, now: float) -> None:
+        """Put every queued frame due by rig time ``now`` on the wire, oldest first."""
+        outbox = self._outbox
+        while outbox and outbox[0][0] <= now:
+            due, _, item = heapq.heappop(outbox)
+            self.transmit(item, due)
 
     def serve(self, duration: float | None = None) -> EmulatorStats:
         """Run until :meth:`stop`, ``duration`` s, or the injected disconnect."""
@@ -201,8 +214,7 @@ class EmulatorBase:
                     self.firmware.hang(now)
                 self.run_stream(now)
                 self.periodic(now)
-                while self._outbox and self._outbox[0][0] <= now:
-                    self.transmit(heapq.heappop(self._outbox)[2])
+                self.release(now)
                 wait = TICK if not self._outbox else min(TICK, self._outbox[0][0] - now)
                 if self.stream_us:
                     wait = min(wait, self._next_us * 1e-6 - now)
@@ -237,11 +249,16 @@ class EmulatorBase:
         fw.advance(now)
         while fw.raised:
             code = fw.raised.pop(0)
-            if code == FAULT_OTHER:  # the hardware watchdog reset the box: no session
-                self._session = False
-                self.stream_us = 0
-                fw.protocol = PROTOCOL_VERSION
+            if code == FAULT_OTHER:  # the hardware watchdog reset the box
+                self.restart()
             self.send_fault(code, FAULT_TEXT[code])
+
+    def restart(self) -> None:
+        """The wire's part of the box after its hardware watchdog reset it: no session, no
+        stream."""
+        self._session = False
+        self.stream_us = 0
+        self.firmware.protocol = PROTOCOL_VERSION
 
     def run_stream(self, now: float) -> None:
         """Every TICK whose latch instant is due by rig time ``now``, oldest first: none is
@@ -270,8 +287,8 @@ class EmulatorBase:
 
     def send_tick(self, seq: int, cmd_seq: int, t_us: int, enc1: int, enc2: int,
                   status: int) -> None:
-        """Queue the stream's sample ``seq`` latched at rig time ``t_us`` (µs)."""
-        self.reply(Tick(seq, cmd_seq, t_us & 0xFFFFFFFF, enc1, enc2, status))
+        """Queue the stream's sample ``seq`` latched at rig time ``t_us`` (µs), sent then."""
+        self.reply(Tick(seq, cmd_seq, t_us & 0xFFFFFFFF, enc1, enc2, status), t_us * 1e-6)
 
     def periodic(self, now: float) -> None:
         """Called on every pass of :meth:`serve`: what the box sends on its own timers besides
@@ -312,8 +329,8 @@ class EmulatorBase:
         """Queue the INFO answering a HELLO or a SCALES."""
         raise NotImplementedError
 
-    def transmit(self, item: Any) -> None:
-        """Put one queued reply on the wire."""
+    def transmit(self, item: Any, t: float) -> None:
+        """Put one queued reply on the wire at rig time ``t`` (when it was due)."""
         raise NotImplementedError
 
     def send_fault(self, code: int, detail: str, info: int = 0) -> None:
@@ -326,15 +343,18 @@ class EmulatorBase:
 
 
 class SerialEmulator(EmulatorBase):
-    """The serial protocol on a pseudo-terminal or a TCP listener
-    (:mod:`ecp210.drivers.box.emulator_line`); the host opens ``serial://`` + :attr:`port`."""
+    """The serial protocol on a pseudo-terminal or a TCP listener at ``baud`` bit/s
+    (:mod:`ecp210.drivers.box.emulator_line`); the host opens ``serial://`` + :attr:`port`.
+    The box queues each frame whole in its transmit queue or drops it: counted, and reported
+    by one FAULT(255, "tx overflow: N frames lost") once the queue has room (the firmware's
+    ``serial_link_report``)."""
 
     versions = (PROTOCOL_VERSION, PROTOCOL_STREAM, PROTOCOL_ZERO)
 
     def __init__(self, plant: PlantSettings, *, listen: str | None = None,
-                 **kwargs: Any) -> None:
-        line = PtyLine() if listen is None else TcpLine.from_url(listen)  # refused before
-        try:  # the box is built (its plant loads the compiled kernels: a second or so)
+                 baud: int | str = BAUD, **kwargs: Any) -> None:
+        line = PtyLine(baud) if listen is None else TcpLine.from_url(listen, baud)  # refused
+        try:  # before the box is built (its plant loads the compiled kernels: a second or so)
             super().__init__(plant, **kwargs)
         except BaseException:
             line.close()
@@ -344,6 +364,8 @@ class SerialEmulator(EmulatorBase):
         listener the host reaches as ``serial://socket://HOST:PORT``."""
         self.port = self.line.port
         self._deframer = Deframer()
+        self._tx_reported = 0
+        """``stats.tx_dropped`` when the last overflow report went out."""
 
     @property
     def url(self) -> str:
@@ -351,7 +373,12 @@ class SerialEmulator(EmulatorBase):
         return f"serial://{self.port}"
 
     def receive(self, timeout: float) -> None:
-        data = self.line.recv(timeout)
+        """The bytes the line has shifted out go to the host; then wait for the host's, up to
+        ``timeout`` s or until the line's queue is due to have drained."""
+        line = self.line
+        now = self.now()
+        line.pump(now)
+        data = line.recv(min(timeout, line.drained_in(now)))
         if data:
             self.feed(self.inject.corrupt(data), self.now())
 
@@ -421,14 +448,50 @@ class SerialEmulator(EmulatorBase):
     def send_fault(self, code: int, detail: str, info: int = 0) -> None:
         self.reply(Fault(code, detail))
 
-    def transmit(self, item: Any) -> None:
-        self.write(DELIMITER + encode(item))
+    def reply(self, item: Any, at: float | None = None) -> None:
+        """Queue a frame in the box's transmit queue at rig time ``at`` (default now), whole
+        or not at all: one that does not fit is dropped and counted (:meth:`advance` reports
+        it)."""
+        data = DELIMITER + encode(item)
+        t = self.now() if at is None else at
+        if len(data) > self.tx_room(t):
+            self.stats.tx_dropped += 1
+        else:
+            super().reply(data, t)
 
-    def write(self, data: bytes) -> None:
-        """Put bytes on the line, unless the injected faults drop or alter them."""
+    def tx_room(self, t: float) -> int:
+        """Bytes the box's transmit queue can take at rig time ``t``: the line's room once
+        the frames due by then are on it, less those still waiting out the injected
+        latency."""
+        self.release(t)
+        return self.line.room(t) - sum(len(item) for _, _, item in self._outbox)
+
+    def advance(self, now: float) -> None:
+        """The box's own work up to rig time ``now``, then, as the firmware's service pass
+        ends: frames dropped since the last report -> one FAULT(255, "tx overflow: N frames
+        lost"), N the count since power-up (once the queue has room: a report that did not
+        fit is counted and tried again)."""
+        super().advance(now)
+        dropped = self.stats.tx_dropped
+        if dropped != self._tx_reported:
+            self.reply(Fault(FAULT_OTHER, f"tx overflow: {dropped} frames lost"), now)
+            if self.stats.tx_dropped == dropped:  # it went out
+                self._tx_reported = dropped
+
+    def restart(self) -> None:
+        """No session, no stream, and the transmit queue's count from 0."""
+        super().restart()
+        self.stats.tx_dropped = self._tx_reported = 0
+
+    def transmit(self, item: bytes, t: float) -> None:
+        self.write(item, t)
+
+    def write(self, data: bytes, t: float) -> None:
+        """Put bytes on the line at rig time ``t``, unless the injected faults drop or alter
+        them."""
         if self.inject.drop():
             return
-        self.line.send(self.inject.corrupt(data))
+        self.line.send(self.inject.corrupt(data), t)
 
     def close(self) -> None:
         self.line.close()

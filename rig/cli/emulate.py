@@ -3,7 +3,8 @@
 The first line on stdout is the driver URL for the host (``ecp210 run --driver URL``); the
 emulator then runs until interrupted, ``--duration`` or the injected disconnect, and prints its
 counters on stderr. ``ecp210 emulate serial --listen tcp://HOST:PORT`` serves on TCP (the host
-opens ``serial://socket://HOST:PORT``).
+opens ``serial://socket://HOST:PORT``); ``--baud`` is the serial line's rate, which the box's
+transmit queue drains at (a frame that does not fit is dropped and reported, as on a board).
 """
 
 from __future__ import annotations
@@ -30,6 +31,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="serve on TCP instead of a pseudo-terminal, one host at a time (port 0: "
                         "any free port, the printed URL names it); e.g. tcp://0.0.0.0:5000 to "
                         "reach the emulated rig from another machine")
+    s.add_argument("--baud", default=None, metavar="BIT/S",
+                   help="the line rate (default 1000000, the host driver's): the box's transmit "
+                        "queue (1023 bytes, the board ports') drains at BIT/S / 10 bytes a "
+                        "second; a frame that does not fit is dropped, counted and reported "
+                        "(FAULT 255 'tx overflow: N frames lost')")
     s.add_argument("--firmware", choices=("python", "c"), default="python",
                    help="the box's protocol logic: the Python model (default) or the C core of "
                         "firmware/ (build it with: make -C firmware host)")
@@ -105,12 +111,13 @@ def _run(args: argparse.Namespace) -> int:
     watchdog = cfg.driver.watchdog if args.watchdog is None else args.watchdog
     if args.wire == "serial":
         from ecp210.drivers.box.emulator import SerialEmulator
+        from ecp210.drivers.protocol import BAUD
 
         kind = SerialEmulator
         if args.firmware == "c":
             from ecp210.drivers.box.cfirmware import CSerialEmulator as kind
         em = kind(cfg.plant, watchdog=watchdog, faults=faults, calibrated=not args.uncalibrated,
-                  listen=args.listen)
+                  listen=args.listen, baud=BAUD if args.baud is None else args.baud)
     else:
         from ecp210.drivers.box.can_emulator import CanEmulator
 

@@ -18,6 +18,8 @@ typedef struct {
 typedef struct {
     uint32_t now_us;
     uint32_t enc_raw[2];
+    uint32_t tx_room; /* bytes the serial transmit queue can take (the caller's line; each
+                         frame hal_serial_write takes comes off it) */
     uint8_t estop_open;
     uint8_t limit;
     int16_t dac;
@@ -60,12 +62,16 @@ bool hal_limit_active(void) { return host_io.limit != 0; }
 
 bool hal_serial_write(const uint8_t *data, size_t len)
 {
+    if (len > host_io.tx_room) {
+        return false; /* the transmit queue is full: the core counts and reports the frame */
+    }
     if (host_io.tx_len + len > TX_MAX) {
         host_io.overflow++;
         return false;
     }
     memcpy(host_io.tx + host_io.tx_len, data, len);
     host_io.tx_len += (uint32_t)len;
+    host_io.tx_room -= (uint32_t)len;
     return true;
 }
 
