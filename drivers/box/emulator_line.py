@@ -60,9 +60,13 @@ class Line:
         """Queued bytes not yet handed to the pty or socket."""
         self._free_at = -math.inf
         """When the line will have shifted out every byte queued so far."""
+        self._held = False
+        """The pty or socket refused bytes at the last :meth:`pump`: the queue holds them."""
 
     def room(self, t: float) -> int:
         """Bytes the transmit queue can take at rig time ``t``."""
+        if self._held:
+            return TX_QUEUE - len(self._queue)
         busy = self._free_at - t
         return TX_QUEUE if busy <= 0.0 else TX_QUEUE - math.ceil(busy / self._byte_time - 1e-6)
 
@@ -85,7 +89,8 @@ class Line:
             return
         taken = self._write(queue[:n])
         del queue[:taken]
-        if taken < n:
+        self._held = taken < n
+        if self._held:
             self._free_at = now + len(queue) * self._byte_time
 
     def drained_in(self, now: float) -> float:
