@@ -7,6 +7,7 @@ of ms.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import re
@@ -21,6 +22,7 @@ import pytest
 from ecp210.drivers import open_driver
 from ecp210.drivers.base import Status
 from ecp210.drivers.box.emulator import Faults, SerialEmulator
+from ecp210.drivers.box.emulator_line import TX_QUEUE, PtyLine
 from ecp210.errors import DriverError, DriverInitializationError, DriverTimeoutError
 from ecp210.rig.config import load_config
 from ecp210.rig.session import controller_for
@@ -283,3 +285,58 @@ def test_injected_latency_delays_every_answer(threaded: callable) -> None:
             assert time.perf_counter() - t >= 0.004  # a lower bound: the reply waited
             assert not s.status & Status.STALE
             d.write(0.0)
+
+
+def test_the_line_carries_baud_over_10_bytes_a_second_and_keeps_what_the_pty_refuses() -> None:
+    """The emulated box's line (``emulator_line.Line``): its transmit queue holds the board
+    ports' 1023 bytes and drains at baud / 10 bytes a second of rig time (8N1); bytes reach
+    the pty only once shifted out, and those a full pty refuses (a host that does not read)
+    stay queued, the queue full for the box to drop, count and report frames: every byte
+    the line took reaches the host, none is lost."""
+    line = PtyLine(baud=100_000)  # 10 kB/s: 100 µs a byte
+    host = os.open(line.port, os.O_RDONLY | os.O_NONBLOCK | os.O_NOCTTY)
+
+    def read() -> bytes:
+        got = b""
+        with contextlib.suppress(BlockingIOError):
+            while chunk := os.read(host, 65536):
+                got += chunk
+        return got
+
+    try:
+        data = bytes(range(100)) * 10
+        assert line.room(0.0) == TX_QUEUE
+        line.send(data, 0.0)
+        assert line.room(0.0) == TX_QUEUE - 1000
+        assert line.room(0.05) == TX_QUEUE - 500  # 500 bytes shifted out in 50 ms
+        line.pump(0.05)
+        assert read() == data[:500]  # only those
+        line.send(b"\xff" * 23, 0.06)  # behind the rest: on the line from 0.1 s to 0.1023 s
+        assert line.room(0.1) == TX_QUEUE - 23 and line.drained_in(0.1) == pytest.approx(23e-4)
+        sent, t = 1023, 1.0
+        line.pump(t)
+        while line.room(t) == TX_QUEUE:  # the host reads nothing: the pty fills up
+            line.send(b"\x01" * 1000, t)
+            sent += 1000
+            t += 1.0  # the line has shifted it out: the pty took it, or refused the rest
+            line.pump(t)
+        assert sent > 2000 and line.room(t + 1.0) < TX_QUEUE  # kept, not lost
+        got = 500
+        while line.room(t) < TX_QUEUE:  # the host reads again: the queue moves on
+            got += len(read())
+            t += 1.0
+            line.pump(t)
+        assert got + len(read()) == sent
+    finally:
+        os.close(host)
+        line.close()
+
+
+@pytest.mark.parametrize("bad", ["0", pytest.param("fast", marks=pytest.mark.slow)])
+def test_a_bad_baud_is_one_line_and_exit_2(bad: str) -> None:
+    run = subprocess.run([sys.executable, "-m", "ecp210.rig.cli.main", "emulate", "serial",
+                          "--baud", bad, "--duration", "1"],
+                         capture_output=True, text=True, timeout=60)
+    assert run.returncode == 2
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--baud" in lines[0] and "positive integer" in lines[0], lines

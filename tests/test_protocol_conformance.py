@@ -790,34 +790,44 @@ def test_a_stream_faster_than_the_line_loses_no_tick_unreported(box: Box,
                                                                stream: RawLink) -> None:
     """Rule 8's stream the line cannot carry (issue 25 item 6): STREAM(100) is accepted;
     every TICK the host does not get is one the box reported dropping (FAULT 255 "tx
-    overflow: N frames lost"), none torn or silent. Not on the emulators: their line has no
-    line rate (a pseudo-terminal written at memory speed carries all 10 000 TICKs a second of
-    STREAM(100), 2.3 Mbit/s, so the case would pass without a byte queued), and a write the
-    pty cannot take is lost unknown to the box (``emulator_line.PtyLine.send``)."""
-    if box.kind in ("python", "c"):
-        pytest.skip("the emulators' line has no line rate, and the writes their pty cannot "
-                    "take are lost unknown to the box (emulator_line.PtyLine.send): an "
-                    "emulator limit, not the box's")
+    overflow: N frames lost"), none torn or silent. The report goes out once the transmit
+    queue has room, which a stream that keeps it full may not leave: after STREAM(0) the case
+    reads on until the box has accounted for every gap (PATIENCE s at most). The emulators'
+    line carries their ``--baud``, 1 Mbit/s (about 4 300 of the 10 000 TICKs a second), so
+    there TICKs are lost, and reported; QEMU's UART sends at once."""
     stream.send(Stream(100))
-    frames: list[object] = []
+    seqs: list[int] = []
+    reported = torn = 0  # torn: frames the test's own line damaged (a pty under load)
+
+    def read() -> None:
+        nonlocal reported, torn
+        stream.chunks += stream.deframer.feed(stream.ser.read(max(1, stream.ser.in_waiting)))
+        for chunk in stream.chunks:
+            try:
+                frame = decode(chunk)
+            except ProtocolError:
+                torn += 1  # one TICK each
+                continue
+            if isinstance(frame, Tick):
+                seqs.append(frame.seq)
+            elif isinstance(frame, Fault) and frame.detail.startswith("tx overflow"):
+                reported = max(reported, int(re.search(r"(\d+) frames", frame.detail)[1]))
+        stream.chunks.clear()
+
+    def lost() -> int:
+        return sum(b - a - 1 for a, b in itertools.pairwise(seqs))
+
     deadline = time.monotonic() + 1.0
     while time.monotonic() < deadline:
-        stream.chunks += stream.deframer.feed(stream.ser.read(max(1, stream.ser.in_waiting)))
+        read()
     stream.send(Stream(0))
-    torn = 0  # frames the test's own line damaged (an emulator's pty under load): one TICK each
-    for chunk in stream.chunks:
-        try:
-            frames.append(decode(chunk))
-        except ProtocolError:
-            torn += 1
-    stream.chunks.clear()
-    seqs = [f.seq for f in frames if isinstance(f, Tick)]  # type: ignore[attr-defined]
+    deadline = time.monotonic() + PATIENCE
+    while lost() > reported + torn and time.monotonic() < deadline:
+        read()
     assert len(seqs) > 100 and seqs[0] == 0
-    lost = sum(b - a - 1 for a, b in itertools.pairwise(seqs))
-    reports = [f.detail for f in frames  # type: ignore[attr-defined]
-               if isinstance(f, Fault) and f.detail.startswith("tx overflow")]
-    reported = int(re.search(r"(\d+) frames", reports[-1]).group(1)) if reports else 0
-    assert lost <= reported + torn
+    assert lost() <= reported + torn
+    if box.kind in ("python", "c"):  # the line rate is in force: the box drops, and says so
+        assert lost() > 0 and reported > 0
 
 
 STALL = 0.5
