@@ -828,6 +828,9 @@ def test_a_stream_faster_than_the_line_loses_no_tick_unreported(box: Box,
     assert lost() <= reported + torn
     if box.kind in ("python", "c"):  # the line rate is in force: the box drops, and says so
         assert lost() > 0 and reported > 0
+        # N counts lost frames, not the report's own retries while the queue stays full (it
+        # was ~4x the gaps so); the slack is the TICKs dropped after the last one received
+        assert reported <= 2 * (lost() + torn) + 100
 
 
 STALL = 0.5

@@ -470,13 +470,15 @@ class SerialEmulator(EmulatorBase):
         """The box's own work up to rig time ``now``, then, as the firmware's service pass
         ends: frames dropped since the last report -> one FAULT(255, "tx overflow: N frames
         lost"), N the count since power-up (once the queue has room: a report that did not
-        fit is counted and tried again)."""
+        fit is tried again, and not counted)."""
         super().advance(now)
         dropped = self.stats.tx_dropped
         if dropped != self._tx_reported:
             self.reply(Fault(FAULT_OTHER, f"tx overflow: {dropped} frames lost"), now)
             if self.stats.tx_dropped == dropped:  # it went out
                 self._tx_reported = dropped
+            else:  # it did not fit: tried again at the next pass, and not a lost frame of N
+                self.stats.tx_dropped = dropped
 
     def restart(self) -> None:
         """No session, no stream, and the transmit queue's count from 0."""

@@ -232,6 +232,8 @@ void serial_link_report(void)
         send_number_fault(FAULT_OTHER, "tx overflow: ", dropped, " frames lost");
         if (tx_dropped == dropped) { /* it went out */
             tx_reported = dropped;
+        } else { /* it did not fit: tried again at the next pass, and not a lost frame of N */
+            tx_dropped = dropped;
         }
     }
 }
