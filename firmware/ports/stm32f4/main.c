@@ -74,7 +74,7 @@ uint32_t hal_now_us(void)
 }
 #endif
 
-/* ---- serial: both ways through rings served by the USART1 interrupt ----------------------
+/* ---- serial: both ways through rings served by the USART's interrupt ----------------------
  * RX: RXNE fills `rx`, the main loop drains it. TX: the main loop queues whole frames in `tx`
  * (one producer), the TXE interrupt moves them to the UART (one consumer), so the line is kept
  * busy between the main loop's wake-ups: at 1 Mbit/s a byte leaves every 10 us, 100 kB/s, and a
@@ -94,48 +94,76 @@ static uint16_t ring_free(const ring_t *r)
     return (uint16_t)((r->tail + RING - r->head - 1u) % RING);
 }
 
-void USART1_IRQHandler(void)
+/* The interrupt of `usart`: received bytes into `in`, queued bytes of `out` to the UART. */
+static void uart_irq(uint32_t usart, ring_t *in, ring_t *out)
 {
-    while (USART_SR & (USART_SR_RXNE | USART_SR_ORE)) {
-        uint8_t b = (uint8_t)USART_DR;
-        if (ring_free(&rx)) { /* full: the byte is lost, the frame's CRC will tell */
-            rx.buf[rx.head] = b;
-            rx.head = (uint16_t)((rx.head + 1u) % RING);
+    while (USART_SR(usart) & (USART_SR_RXNE | USART_SR_ORE)) {
+        uint8_t b = (uint8_t)USART_DR(usart);
+        if (ring_free(in)) { /* full: the byte is lost, the frame's CRC will tell */
+            in->buf[in->head] = b;
+            in->head = (uint16_t)((in->head + 1u) % RING);
         }
     }
-    while ((USART_SR & USART_SR_TXE) && tx.tail != tx.head) {
-        USART_DR = tx.buf[tx.tail];
-        tx.tail = (uint16_t)((tx.tail + 1u) % RING);
+    while ((USART_SR(usart) & USART_SR_TXE) && out->tail != out->head) {
+        USART_DR(usart) = out->buf[out->tail];
+        out->tail = (uint16_t)((out->tail + 1u) % RING);
     }
-    if (tx.tail == tx.head) {
-        USART_TXEIE_BB = 0u; /* nothing left: no TXE interrupts until the next frame */
+    if (out->tail == out->head) {
+        USART_TXEIE_BB(usart) = 0u; /* nothing left: no TXE interrupts until the next frame */
     }
+}
+
+/* Queue all of `data` on `out` (USART `usart`, interrupt `irq`), or none when it does not fit. */
+static bool uart_write(uint32_t usart, unsigned irq, ring_t *out, const uint8_t *data,
+                       size_t len)
+{
+    if (len > ring_free(out)) {
+        return false;
+    }
+    uint16_t head = out->head;
+    for (size_t i = 0; i < len; i++) {
+        out->buf[head] = data[i];
+        head = (uint16_t)((head + 1u) % RING);
+    }
+    out->head = head; /* the frame is visible to the interrupt whole */
+    USART_TXEIE_BB(usart) = 1u;
+    NVIC_ISPR(irq / 32u) = 1u << (irq % 32u); /* start at once (QEMU too) */
+    return true;
+}
+
+/* Up to `max` received bytes of `in` into `chunk`; how many. */
+static size_t ring_take(ring_t *in, uint8_t *chunk, size_t max)
+{
+    size_t n = 0;
+    while (in->tail != in->head && n < max) {
+        chunk[n++] = in->buf[in->tail];
+        in->tail = (uint16_t)((in->tail + 1u) % RING);
+    }
+    return n;
+}
+
+/* 8N1, RX interrupt on; `brr` from the USART's APB clock (RM0090 30.6.3). */
+static void uart_init(uint32_t usart, unsigned irq, uint32_t brr)
+{
+    USART_BRR(usart) = brr;
+    USART_CR1(usart) = (1u << 13) | (1u << 5) | (1u << 3) | (1u << 2); /* UE, RXNEIE, TE, RE */
+    NVIC_ISER(irq / 32u) = 1u << (irq % 32u);
+}
+
+void USART1_IRQHandler(void)
+{
+    uart_irq(USART1, &rx, &tx);
 }
 
 bool hal_serial_write(const uint8_t *data, size_t len)
 {
-    if (len > ring_free(&tx)) {
-        return false;
-    }
-    uint16_t head = tx.head;
-    for (size_t i = 0; i < len; i++) {
-        tx.buf[head] = data[i];
-        head = (uint16_t)((head + 1u) % RING);
-    }
-    tx.head = head; /* the frame is visible to the interrupt whole */
-    USART_TXEIE_BB = 1u;
-    NVIC_ISPR(USART1_IRQ / 32u) = 1u << (USART1_IRQ % 32u); /* start at once (QEMU too) */
-    return true;
+    return uart_write(USART1, USART1_IRQ, &tx, data, len);
 }
 
 static void serial_pump(void)
 {
     uint8_t chunk[32];
-    size_t n = 0;
-    while (rx.tail != rx.head && n < sizeof chunk) {
-        chunk[n++] = rx.buf[rx.tail];
-        rx.tail = (uint16_t)((rx.tail + 1u) % RING);
-    }
+    size_t n = ring_take(&rx, chunk, sizeof chunk);
     if (n) {
         fw_serial_rx(chunk, n);
     }
@@ -143,9 +171,7 @@ static void serial_pump(void)
 
 static void usart_init(void)
 {
-    USART_BRR = 84u; /* APB2 84 MHz / 1 Mbit/s, 16x oversampling: 84 = 0x54, RM0090 30.6.3 */
-    USART_CR1 = (1u << 13) | (1u << 5) | (1u << 3) | (1u << 2); /* UE, RXNEIE, TE, RE */
-    NVIC_ISER(USART1_IRQ / 32u) = 1u << (USART1_IRQ % 32u);
+    uart_init(USART1, USART1_IRQ, 84u); /* APB2 84 MHz / 1 Mbit/s, 16x oversampling: 0x54 */
 }
 
 #ifdef BOX_QEMU

@@ -65,17 +65,17 @@
 
 /* USART1 (the serial wire) */
 #define USART1 0x40011000u
-#define USART_SR REG(USART1 + 0x00u)
-#define USART_DR REG(USART1 + 0x04u)
-#define USART_BRR REG(USART1 + 0x08u)
-#define USART_CR1 REG(USART1 + 0x0Cu)
+#define USART_SR(u) REG((u) + 0x00u)
+#define USART_DR(u) REG((u) + 0x04u)
+#define USART_BRR(u) REG((u) + 0x08u)
+#define USART_CR1(u) REG((u) + 0x0Cu)
 #define USART_SR_RXNE (1u << 5)
 #define USART_SR_TXE (1u << 7)
 #define USART_SR_ORE (1u << 3)
 #define USART_CR1_TXEIE (1u << 7)
 /* CR1 bit 7 (TXEIE) through the peripheral bit-band alias (RM0090 2.3.3): a single-bit write,
  * atomic between the main loop and the interrupt */
-#define USART_TXEIE_BB REG(0x42000000u + (USART1 + 0x0Cu - 0x40000000u) * 32u + 7u * 4u)
+#define USART_TXEIE_BB(u) REG(0x42000000u + ((u) + 0x0Cu - 0x40000000u) * 32u + 7u * 4u)
 
 /* bxCAN1 (the CAN wire) */
 #define CAN1 0x40006400u
