@@ -7,11 +7,12 @@
  * bxCAN1 PB8/PB9 at 1 Mbit/s. HSE 8 MHz -> 168 MHz.
  *
  * BOX_QEMU builds the same port for `qemu-system-arm -M netduinoplus2`, which models the core,
- * SysTick, TIM2 and USART1 but not RCC, GPIO, encoder mode, SPI devices or CAN: there the clock
- * tree is left as reset (QEMU runs SysTick at 168 MHz regardless), the microsecond clock is
- * TIM2 (see clock_us_init), the encoders are 16-bit stand-in
+ * SysTick, TIM2 and the USARTs but not RCC, GPIO, encoder mode, SPI devices or CAN: there the
+ * clock tree is left as reset (QEMU runs SysTick at 168 MHz regardless), the microsecond clock
+ * is TIM2 (see clock_us_init), the encoders are 16-bit stand-in
  * counters, E-stop and limit inputs stand-in bits, all three set by the debug frame STIM
- * (type 0x7E) that only this build accepts, and the DAC writes a variable. */
+ * (type 0x7E) that only this build accepts, the DAC writes a variable, and the CAN wire goes
+ * out on USART2 as an slcan (USB-CAN adapter) line, so the core's CAN code runs on the ARM. */
 #include <string.h>
 
 #include "board_config.h"
@@ -79,7 +80,8 @@ uint32_t hal_now_us(void)
  * (one producer), the TXE interrupt moves them to the UART (one consumer), so the line is kept
  * busy between the main loop's wake-ups: at 1 Mbit/s a byte leaves every 10 us, 100 kB/s, and a
  * 1 kHz TICK stream needs 23 kB/s (docs/protocol.md section 7). A frame that does not fit is
- * not queued (hal_serial_write says so; the core counts and reports it). */
+ * not queued (hal_serial_write says so; the core counts and reports it). The same rings and
+ * interrupt code serve USART2, the QEMU build's CAN wire (slcan, below). */
 
 #define RING 1024u
 typedef struct {
@@ -201,17 +203,172 @@ void hal_dac_write(int16_t counts) { stand_in_dac = counts; }
 void hal_amp_enable(bool on) { (void)on; }
 bool hal_estop_open(void) { return stand_in_inputs & 1u; }
 bool hal_limit_active(void) { return (stand_in_inputs & 2u) != 0; }
-void hal_can_write(uint16_t id, const uint8_t *data, uint8_t dlc) { (void)id; (void)data; (void)dlc; }
-
 void CAN1_RX0_IRQHandler(void) {}
 /* QEMU's netduinoplus2 models no IWDG: the watchdog is the host harness's to check */
 void hal_watchdog_start(void) {}
 void hal_watchdog_kick(void) {}
 bool hal_watchdog_reset(void) { return false; }
-static void board_init(void) {}
-static void can_pump(void) {}
+
+/* ---- QEMU: the CAN wire as an slcan adapter on USART2 ----------------------------------------
+ * QEMU models no bxCAN, so this build speaks the CAN wire's frames over a second serial line
+ * (QEMU's second -serial) in the Lawicel ASCII protocol of a USB-CAN adapter, as python-can's
+ * slcan interface (and drivers/box/can_emulator.py's SlcanWire) speaks it: `O` or `L` opens,
+ * `C` closes, `S0`-`S8` (a bit rate) is accepted, each answered with CR; `tIIILDD..` is a
+ * standard frame, given to the core (fw_can_rx, the board build's can_pump path) while open,
+ * no answer; `T`, `r`, `R` (extended and remote frames: not the box's) are dropped; an empty
+ * line is ignored; anything else, a malformed frame or a frame while closed is answered with
+ * BEL. While open, every frame the core sends (hal_can_write) goes out as `tIIILDD..` CR,
+ * whole or not at all (a full ring is a lost frame, as all three bxCAN mailboxes busy). */
+
+#define USART2_IRQ 38u
+#define SLCAN_LINE 32u /* the longest line taken: `T` + 8 + 1 + 16 digits = 26 */
+static ring_t slcan_rx, slcan_tx;
+static bool slcan_open;
+static char slcan_line[SLCAN_LINE];
+static size_t slcan_len;
+static bool slcan_overlong;
+
+void USART2_IRQHandler(void);
+void USART2_IRQHandler(void)
+{
+    uart_irq(USART2, &slcan_rx, &slcan_tx);
+}
+
+static void slcan_reply(uint8_t c)
+{
+    (void)uart_write(USART2, USART2_IRQ, &slcan_tx, &c, 1u);
+}
+
+/* `n` hex digits of `s` as a number, false if one is not a hex digit. */
+static bool slcan_hex(const char *s, size_t n, uint32_t *out)
+{
+    uint32_t v = 0;
+    for (size_t i = 0; i < n; i++) {
+        char c = s[i];
+        uint32_t d;
+        if (c >= '0' && c <= '9') {
+            d = (uint32_t)(c - '0');
+        } else if (c >= 'A' && c <= 'F') {
+            d = (uint32_t)(c - 'A' + 10);
+        } else if (c >= 'a' && c <= 'f') {
+            d = (uint32_t)(c - 'a' + 10);
+        } else {
+            return false;
+        }
+        v = v << 4 | d;
+    }
+    *out = v;
+    return true;
+}
+
+/* `tIIILDD..`: the frame to the core; false when malformed. */
+static bool slcan_frame(const char *s, size_t n)
+{
+    uint32_t id, dlc, byte;
+    uint8_t d[8];
+    if (n < 5u || !slcan_hex(s + 1, 3u, &id) || id > 0x7FFu || !slcan_hex(s + 4, 1u, &dlc) ||
+        dlc > 8u || n != 5u + 2u * dlc) {
+        return false;
+    }
+    for (uint32_t i = 0; i < dlc; i++) {
+        if (!slcan_hex(s + 5u + 2u * i, 2u, &byte)) {
+            return false;
+        }
+        d[i] = (uint8_t)byte;
+    }
+    fw_can_rx((uint16_t)id, d, (uint8_t)dlc);
+    return true;
+}
+
+static void slcan_command(const char *s, size_t n)
+{
+    bool ok;
+    switch (n ? s[0] : '\0') {
+    case '\0':
+        return; /* python-can writes an empty data-bit-rate command after `Sn` */
+    case 'O':
+    case 'L':
+        ok = n == 1u;
+        slcan_open = slcan_open || ok;
+        break;
+    case 'C':
+        ok = n == 1u;
+        slcan_open = slcan_open && !ok;
+        break;
+    case 'S':
+        ok = n == 2u && s[1] >= '0' && s[1] <= '8';
+        break;
+    case 't':
+        if (slcan_open && slcan_frame(s, n)) {
+            return;
+        }
+        ok = false;
+        break;
+    case 'T':
+    case 'r':
+    case 'R':
+        return;
+    default:
+        ok = false;
+        break;
+    }
+    slcan_reply(ok ? '\r' : '\a');
+}
+
+static void can_pump(void)
+{
+    uint8_t chunk[32];
+    size_t n;
+    while ((n = ring_take(&slcan_rx, chunk, sizeof chunk)) != 0u) {
+        for (size_t i = 0; i < n; i++) {
+            char c = (char)chunk[i];
+            if (c == '\r') {
+                if (slcan_overlong) {
+                    slcan_reply('\a');
+                } else {
+                    slcan_command(slcan_line, slcan_len);
+                }
+                slcan_len = 0;
+                slcan_overlong = false;
+            } else if (c == '\n') {
+                continue; /* a terminal's CR LF */
+            } else if (slcan_len < SLCAN_LINE) {
+                slcan_line[slcan_len++] = c;
+            } else {
+                slcan_overlong = true;
+            }
+        }
+    }
+}
+
+void hal_can_write(uint16_t id, const uint8_t *data, uint8_t dlc)
+{
+    static const char digits[] = "0123456789ABCDEF";
+    uint8_t line[5u + 16u + 1u];
+    size_t n = 0;
+    if (!slcan_open || dlc > 8u) {
+        return; /* no adapter open: nobody on the bus */
+    }
+    line[n++] = 't';
+    for (unsigned shift = 12u; shift > 0u;) {
+        shift -= 4u;
+        line[n++] = (uint8_t)digits[(id >> shift) & 0xFu];
+    }
+    line[n++] = (uint8_t)digits[dlc];
+    for (unsigned i = 0; i < dlc; i++) {
+        line[n++] = (uint8_t)digits[data[i] >> 4];
+        line[n++] = (uint8_t)digits[data[i] & 0xFu];
+    }
+    line[n++] = '\r';
+    (void)uart_write(USART2, USART2_IRQ, &slcan_tx, line, n);
+}
+
+static void board_init(void)
+{
+    uart_init(USART2, USART2_IRQ, 42u); /* APB1 42 MHz / 1 Mbit/s: 0x2A (QEMU ignores it) */
+}
 #define ENC_BITS 16u
-#define WIRES FW_WIRE_SERIAL
+#define WIRES (FW_WIRE_SERIAL | FW_WIRE_CAN)
 #define BOX_NAME "ecp210-qemu"
 #else
 /* ---- the board -------------------------------------------------------------------------- */

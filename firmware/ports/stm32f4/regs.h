@@ -63,8 +63,9 @@
 #define SPI_SR REG(SPI1 + 0x08u)
 #define SPI_DR REG(SPI1 + 0x0Cu)
 
-/* USART1 (the serial wire) */
+/* USARTs: USART1 the serial wire; USART2 the QEMU build's CAN wire (slcan, main.c) */
 #define USART1 0x40011000u
+#define USART2 0x40004400u
 #define USART_SR(u) REG((u) + 0x00u)
 #define USART_DR(u) REG((u) + 0x04u)
 #define USART_BRR(u) REG((u) + 0x08u)

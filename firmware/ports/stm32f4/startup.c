@@ -10,6 +10,12 @@ int main(void);
 void SysTick_Handler(void);
 void USART1_IRQHandler(void);
 void CAN1_RX0_IRQHandler(void);
+#ifdef BOX_QEMU
+void USART2_IRQHandler(void); /* the CAN wire as slcan */
+#define IRQS 39 /* up to USART2 (IRQ 38) */
+#else
+#define IRQS 38 /* up to USART1 (IRQ 37) */
+#endif
 
 void Reset_Handler(void);
 void Default_Handler(void);
@@ -37,9 +43,9 @@ void Default_Handler(void)
 
 typedef void (*vector_t)(void);
 
-/* 16 system exceptions, then the peripheral interrupts up to USART1 (IRQ 37); the ones never
+/* 16 system exceptions, then the peripheral interrupts up to the last one used; the ones never
  * enabled stay 0. */
-__attribute__((section(".isr_vector"), used)) static const vector_t vectors[16 + 38] = {
+__attribute__((section(".isr_vector"), used)) static const vector_t vectors[16 + IRQS] = {
     [0] = (vector_t)(uintptr_t)&_estack,
     [1] = Reset_Handler,
     [2] = Default_Handler,  /* NMI */
@@ -53,4 +59,7 @@ __attribute__((section(".isr_vector"), used)) static const vector_t vectors[16 +
     [15] = SysTick_Handler,
     [16 + 20] = CAN1_RX0_IRQHandler,
     [16 + 37] = USART1_IRQHandler,
+#ifdef BOX_QEMU
+    [16 + 38] = USART2_IRQHandler,
+#endif
 };
