@@ -1,8 +1,9 @@
 """The CAN conventions of ``drivers/ecp210.dbc``, read from the file itself (issue 15): a
 strict load, ids on a documented base away from CANopen's function codes, a cycle time and a
 send type on every message, physical scaling where the scale is fixed, the heartbeat of the
-Python box and of the C firmware as section 4 says, the base id movable on the host and the
-emulator, and ``docs/protocol.md`` saying what the DBC says (issue 25 item 12)."""
+Python box, of the C firmware's host build and of the STM32F4 build under QEMU as section 4
+says, the base id movable on the host and the emulator, and ``docs/protocol.md`` saying what
+the DBC says (issue 25 item 12)."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ import can
 import cantools
 import pytest
 from firmware_build import build
+from qemu_box import open_can, start_qemu, stop_qemu
 
 import ecp210.drivers
 from ecp210.drivers import open_driver
@@ -111,8 +113,8 @@ def test_base_id_is_a_url_option(serve: Callable) -> None:
 class Listener:
     """A bus node beside the box: sends raw frames, keeps every HEARTBEAT it hears."""
 
-    def __init__(self, channel: str) -> None:
-        self.bus = can.Bus(interface="virtual", channel=channel)
+    def __init__(self, bus: can.BusABC) -> None:
+        self.bus = bus
         self.beats: list[dict[str, Any]] = []
 
     def send(self, frame: tuple[int, bytes]) -> None:
@@ -135,20 +137,30 @@ class Listener:
         return any(want(self.hear()) for _ in range(beats))
 
 
-@pytest.mark.parametrize("kind", ["python", "c"])
+@pytest.mark.parametrize("kind", ["python", "c", pytest.param("qemu", marks=pytest.mark.slow)])
 def test_every_box_sends_its_heartbeat_as_the_spec_says(serve: Callable, kind: str) -> None:
     """Section 4's heartbeat (issue 25 item 12: ``docs/hardware.md`` once said the C firmware
-    sends none), on the Python box and the C firmware's host build; QEMU's STM32F405 models no
-    CAN controller (its CAN1 and CAN2 are unimplemented devices), so the third box has none to
-    send it on. From power-up, before any session: every 100 ms (the DBC's cycle time) on the
-    box clock's grid, its counter stepping by 1, ``Version`` 0; in a session: its version, the
-    status flags and the last ``CmdSeq``, ``Streaming`` while a stream runs; it does not feed
-    the watchdog (an enabled box left without CMDs trips, and its heartbeat says so)."""
-    if kind == "c":
-        build("host")
-    box = CCanEmulator if kind == "c" else CanEmulator
-    node = Listener(f"hb{kind}")
-    serve(box(PlantSettings(), interface="virtual", channel=f"hb{kind}"))
+    sends none), on the Python box, the C firmware's host build and the STM32F4 build under
+    QEMU (the core's CAN code on the ARM, its frames on the slcan wire of that build: QEMU
+    models no CAN controller). From power-up, before any session: every 100 ms (the DBC's
+    cycle time) on the box clock's grid, its counter stepping by 1, ``Version`` 0; in a
+    session: its version, the status flags and the last ``CmdSeq``, ``Streaming`` while a
+    stream runs; it does not feed the watchdog (an enabled box left without CMDs trips, and
+    its heartbeat says so)."""
+    proc = None
+    if kind == "qemu":
+        proc, _, port = start_qemu()
+        try:
+            node = Listener(open_can(port))
+        except BaseException:
+            stop_qemu(proc)
+            raise
+    else:
+        if kind == "c":
+            build("host")
+        box = CCanEmulator if kind == "c" else CanEmulator
+        node = Listener(can.Bus(interface="virtual", channel=f"hb{kind}"))
+        serve(box(PlantSettings(), interface="virtual", channel=f"hb{kind}"))
     try:
         for _ in range(4):
             node.hear()
@@ -163,6 +175,8 @@ def test_every_box_sends_its_heartbeat_as_the_spec_says(serve: Callable, kind: s
         assert node.beat_until(lambda b: b["Watchdog"], beats=30)  # no CMD for the watchdog's W
     finally:
         node.bus.shutdown()
+        if proc is not None:
+            stop_qemu(proc)
     last = node.beats[-1]
     assert (last["Version"], last["Enabled"], last["CmdSeq"], last["Streaming"]) == (2, 0, 7, 0)
     counters = [b["Counter"] for b in node.beats]

@@ -1,8 +1,9 @@
-"""Protocol v2 on the CAN wire (``docs/protocol.md`` section 7, issue 14): the Python box's and
-the C firmware's stream spoken to in raw frames, the host driver's ``stream=1`` (negotiation,
-lost samples counted, a version 1 box refused), the session's hardware clock, and streamed
-closed-loop runs (in-process on python-can's virtual bus; over slcan on a pty beside a polled
-run, with either box)."""
+"""Protocol v2 on the CAN wire (``docs/protocol.md`` section 7, issue 14): the stream of the
+Python box, of the C firmware's host build and of the STM32F4 build under QEMU (its CAN wire
+as slcan on a second pty: ``tests/qemu_box.py``) spoken to in raw frames, the host driver's
+``stream=1`` (negotiation, lost samples counted, a version 1 box refused), the session's
+hardware clock, and streamed closed-loop runs (in-process on python-can's virtual bus; over
+slcan on a pty beside a polled run, with either emulated box)."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ import can
 import numpy as np
 import pytest
 from firmware_build import build
+from qemu_box import open_can, start_qemu, stop_qemu
 from wire_run import run_through
 
 import ecp210
@@ -43,8 +45,8 @@ class RawHost:
     """A host speaking CAN frames to a box directly (no driver), as the conformance suite
     speaks serial frames."""
 
-    def __init__(self, channel: str) -> None:
-        self.bus = can.Bus(interface="virtual", channel=channel)
+    def __init__(self, bus: can.BusABC) -> None:
+        self.bus = bus
         self._tick: tuple[dict[str, Any], bytes] | None = None
 
     def send(self, name: str, values: dict[str, Any]) -> None:
@@ -86,6 +88,17 @@ class RawHost:
             pass
         return got
 
+    def poll(self, seq: int) -> tuple[dict[str, Any], dict[str, Any]]:
+        """POLL ``seq``: the SAMPLE and the STATUS answering it."""
+        self.send("POLL", {"Seq": seq})
+        sample: dict[str, Any] | None = None
+        for name, sig, _ in self.frames(2.0):
+            if name == "SAMPLE":
+                sample = sig
+            elif name == "STATUS" and sig["Seq"] == seq and sample is not None:
+                return sample, sig
+        pytest.fail(f"no SAMPLE + STATUS answering POLL {seq}")
+
     def hello(self, version: int) -> dict[str, dict[str, Any]]:
         self.send("HELLO", {"Version": version, "Watchdog": 300_000})
         got: dict[str, dict[str, Any]] = {}
@@ -96,14 +109,39 @@ class RawHost:
         return got
 
 
-@pytest.fixture(params=["python", "c"])
-def raw(request: pytest.FixtureRequest, serve: Callable) -> Iterator[tuple[CanEmulator, RawHost]]:
-    """The Python box or the C firmware's host build, on python-can's virtual bus."""
+@pytest.fixture(scope="module")
+def qemu_can() -> Iterator[can.BusABC]:
+    """The STM32F4 build under QEMU, its CAN wire open as slcan (one box for the module: each
+    case starts with its own HELLO)."""
+    proc, _, port = start_qemu()
+    try:
+        bus = open_can(port)
+    except BaseException:
+        stop_qemu(proc)
+        raise
+    yield bus
+    bus.shutdown()
+    stop_qemu(proc)
+
+
+@pytest.fixture(params=["python", "c", pytest.param("qemu", marks=pytest.mark.slow)])
+def raw(request: pytest.FixtureRequest, serve: Callable
+        ) -> Iterator[tuple[CanEmulator | None, RawHost]]:
+    """The Python box or the C firmware's host build on python-can's virtual bus, or the
+    STM32F4 build under QEMU over slcan (no emulator: None; a HELLO before and after each case
+    stops its session and stream, so no case sees the last one's and QEMU is not left
+    streaming into a pty nobody reads)."""
+    if request.param == "qemu":
+        host = RawHost(request.getfixturevalue("qemu_can"))
+        host.hello(1)
+        yield None, host
+        host.hello(1)
+        return
     if request.param == "c":
         build("host")
     kind = CCanEmulator if request.param == "c" else CanEmulator
     em = serve(kind(PlantSettings(), interface="virtual", channel=f"raw2{request.param}"))
-    host = RawHost(f"raw2{request.param}")
+    host = RawHost(can.Bus(interface="virtual", channel=f"raw2{request.param}"))
     yield em, host
     host.bus.shutdown()
 
@@ -112,6 +150,13 @@ def force(em: CanEmulator) -> float:
     """The force the box applies (N)."""
     fw = em.firmware
     return fw.box.dac * fw.newtons_per_count if isinstance(fw, CFirmware) else fw.force
+
+
+def check_force(em: CanEmulator | None, counts: int) -> None:
+    """The box applies ``counts`` DAC counts, where its DAC can be read: the emulators' (QEMU's
+    is a variable no frame reports; its frames' Enabled flag and CmdSeq are checked instead)."""
+    if em is not None:
+        assert force(em) == pytest.approx(counts * em.firmware.newtons_per_count)
 
 
 def test_the_box_streams_on_its_timer_exactly_one_period_apart(raw: tuple) -> None:
@@ -129,10 +174,12 @@ def test_the_box_streams_on_its_timer_exactly_one_period_apart(raw: tuple) -> No
     host.send("CMD", {"Seq": n, "Force": 625, "Enable": 1})
     later = host.ticks(0.1)
     assert later and later[-1]["CmdSeq"] == n and later[-1]["status"] & Status.ENABLED
-    assert force(em) == pytest.approx(625 * em.firmware.newtons_per_count)
+    check_force(em, 625)
     # a CMD answering an old TICK is obeyed when it comes: held until then (zero-order hold)
     host.send("CMD", {"Seq": later[0]["Seq"], "Force": 0, "Enable": 0})
-    assert host.ticks(0.1)[-1]["CmdSeq"] == later[0]["Seq"] and force(em) == 0.0
+    last = host.ticks(0.1)[-1]
+    assert last["CmdSeq"] == later[0]["Seq"] and not last["status"] & Status.ENABLED
+    check_force(em, 0)
     host.send("STREAM", {"Period": 0})
     host.ticks(0.1)  # what was in flight
     assert host.ticks(0.2) == []
@@ -141,21 +188,21 @@ def test_the_box_streams_on_its_timer_exactly_one_period_apart(raw: tuple) -> No
 def test_a_cmd_with_reserved_flag_bits_is_ignored_as_on_serial(raw: tuple) -> None:
     """docs/protocol.md section 4 (issue 25 item 9): bits 33-39 of CMD are reserved; a CMD
     setting one, with a valid check byte, is invalid: not obeyed, no watchdog feed, no
-    CmdSeq. On the Python box and the C host build: QEMU's STM32F405 models no CAN
-    controller (CAN1 and CAN2 are unimplemented devices there)."""
+    CmdSeq. On all three boxes: the STM32F4 build under QEMU runs the core's CAN code on the
+    ARM through its slcan wire (QEMU models no CAN controller)."""
     em, host = raw
     host.hello(1)
     fid, data = codec.cmd(7, 625, True)
     flags = bytes((data[4] | 0x02,))
     bad = data[:4] + flags + bytes((binascii.crc_hqx(data[:4] + flags, 0xFFFF) & 0xFF,))
     host.bus.send(can.Message(arbitration_id=fid, data=bad, is_extended_id=False))
-    host.send("POLL", {"Seq": 1})
-    status = next(sig for name, sig, _ in host.frames(2.0) if name == "STATUS")
-    assert status["CmdSeq"] == 0 and force(em) == 0.0
+    sample, status = host.poll(1)
+    assert status["CmdSeq"] == 0 and not codec.flags(sample) & Status.ENABLED
+    check_force(em, 0)
     host.send("CMD", {"Seq": 8, "Force": 625, "Enable": 1})  # the same CMD, flags clean
-    host.send("POLL", {"Seq": 2})
-    status = next(sig for name, sig, _ in host.frames(2.0) if name == "STATUS")
-    assert status["CmdSeq"] == 8 and force(em) == pytest.approx(625 * em.firmware.newtons_per_count)
+    sample, status = host.poll(2)
+    assert status["CmdSeq"] == 8 and codec.flags(sample) & Status.ENABLED
+    check_force(em, 625)
     host.send("CMD", {"Seq": 9, "Force": 0, "Enable": 0})
 
 
@@ -195,7 +242,10 @@ def test_ticks_do_not_feed_the_watchdog(raw: tuple) -> None:
     host.send("STREAM", {"Period": 1000})
     ticks = host.ticks(0.6)  # watchdog 0.3 s
     assert ticks[0]["status"] & Status.ENABLED and ticks[-1]["status"] & Status.WATCHDOG
-    assert em.firmware.trips == 1 and force(em) == 0.0
+    assert not ticks[-1]["status"] & Status.ENABLED
+    check_force(em, 0)
+    if em is not None:
+        assert em.firmware.trips == 1
 
 
 # -- the host driver with stream=1 -----------------------------------------------------------

@@ -20,7 +20,6 @@ import itertools
 import math
 import os
 import re
-import select
 import signal
 import struct
 import subprocess
@@ -31,7 +30,8 @@ from dataclasses import dataclass
 
 import pytest
 import serial
-from firmware_build import QEMU_ELF, build
+from firmware_build import build
+from qemu_box import start_qemu
 
 from ecp210.drivers.base import Status
 from ecp210.drivers.protocol import (
@@ -182,27 +182,6 @@ def start_emulator(*extra: str) -> tuple[subprocess.Popen[str], str]:
     return proc, url[len("serial://"):]
 
 
-def start_qemu() -> tuple[subprocess.Popen[str], str]:
-    build("qemu")
-    proc = subprocess.Popen(["qemu-system-arm", "-M", "netduinoplus2", "-nographic",
-                             "-monitor", "none", "-serial", "pty", "-kernel", str(QEMU_ELF)],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    seen = ""
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:  # wait for QEMU to name its pseudo-terminal
-        ready, _, _ = select.select((proc.stdout,), (), (), 1.0)
-        if ready:
-            line = proc.stdout.readline()  # type: ignore[union-attr]
-            seen += line
-            m = re.search(r"(/dev/pts/\d+)", line)
-            if m:
-                return proc, m.group(1)
-            if not line:
-                break
-    proc.kill()
-    pytest.fail(f"qemu-system-arm named no pseudo-terminal: {seen!r}")
-
-
 def first_info(link: RawLink) -> None:
     """QEMU notices a new reader of its pty within ~1 s; until then its output is lost."""
     deadline = time.monotonic() + 60
@@ -231,7 +210,7 @@ def box(request: pytest.FixtureRequest) -> Iterator[Box]:
     if kind == "rig":
         port, baud = rig_port()
     elif kind == "qemu":
-        (proc, port), baud = start_qemu(), 1_000_000
+        (proc, port, _), baud = start_qemu(), 1_000_000
     else:
         if kind == "c":
             build("host")
@@ -445,8 +424,8 @@ def test_a_corrupted_command_is_not_obeyed(link: RawLink) -> None:
 def test_a_frame_with_a_valid_crc_but_a_bad_layout_is_dropped(link: RawLink, body: bytes) -> None:
     """Section 3's receiver: such a frame is dropped and changes nothing. ``flags`` is the
     serial side of issue 25 item 9 (a reserved CMD bit makes the frame invalid); its CAN side
-    is ``test_can_stream.py``, on the Python box and the C host build only: QEMU's STM32F405
-    models no CAN controller (CAN1 and CAN2 are unimplemented devices there)."""
+    is ``test_can_stream.py``, on the same three boxes (QEMU's over the slcan wire of its
+    build: QEMU models no CAN controller)."""
     link.hello()
     link.send(Cmd(21, 0, True))
     link.send_body(body)
