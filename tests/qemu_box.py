@@ -9,12 +9,15 @@ sends, and often what the host wrote too: a host repeats its first request until
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import select
 import subprocess
 import time
+from collections.abc import Iterator
 
+import can
 import pytest
 from firmware_build import QEMU_ELF, build
 
@@ -66,6 +69,22 @@ def open_can(port: str) -> BufferedSlcanBus:
                 return bus
     bus.shutdown()
     pytest.fail(f"the QEMU box's CAN wire sent no HEARTBEAT within {PATIENCE:.0f} s")
+
+
+@contextlib.contextmanager
+def qemu_can_box() -> Iterator[can.BusABC]:
+    """A QEMU box of its own, its CAN wire open (:func:`open_can`); afterwards the adapter closed
+    (``C``: the box sends nothing more) and QEMU ended, so no idle box is left sending into a
+    pty nobody reads (QEMU then spins in its blocking write) while other tests run."""
+    proc, _, port = start_qemu()
+    try:
+        bus = open_can(port)
+        try:
+            yield bus
+        finally:
+            bus.shutdown()
+    finally:
+        stop_qemu(proc)
 
 
 def stop_qemu(proc: subprocess.Popen[str]) -> None:

@@ -7,6 +7,7 @@ the DBC says (issue 25 item 12)."""
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import re
 import time
@@ -18,7 +19,7 @@ import can
 import cantools
 import pytest
 from firmware_build import build
-from qemu_box import open_can, start_qemu, stop_qemu
+from qemu_box import qemu_can_box
 
 import ecp210.drivers
 from ecp210.drivers import open_driver
@@ -147,21 +148,16 @@ def test_every_box_sends_its_heartbeat_as_the_spec_says(serve: Callable, kind: s
     session: its version, the status flags and the last ``CmdSeq``, ``Streaming`` while a
     stream runs; it does not feed the watchdog (an enabled box left without CMDs trips, and
     its heartbeat says so)."""
-    proc = None
-    if kind == "qemu":
-        proc, _, port = start_qemu()
-        try:
-            node = Listener(open_can(port))
-        except BaseException:
-            stop_qemu(proc)
-            raise
-    else:
-        if kind == "c":
-            build("host")
-        box = CCanEmulator if kind == "c" else CanEmulator
-        node = Listener(can.Bus(interface="virtual", channel=f"hb{kind}"))
-        serve(box(PlantSettings(), interface="virtual", channel=f"hb{kind}"))
-    try:
+    with contextlib.ExitStack() as stack:
+        if kind == "qemu":
+            node = Listener(stack.enter_context(qemu_can_box()))
+        else:
+            if kind == "c":
+                build("host")
+            box = CCanEmulator if kind == "c" else CanEmulator
+            node = Listener(can.Bus(interface="virtual", channel=f"hb{kind}"))
+            stack.callback(node.bus.shutdown)
+            serve(box(PlantSettings(), interface="virtual", channel=f"hb{kind}"))
         for _ in range(4):
             node.hear()
         assert all(b["Version"] == 0 and not b["Enabled"] for b in node.beats)  # no session
@@ -173,10 +169,6 @@ def test_every_box_sends_its_heartbeat_as_the_spec_says(serve: Callable, kind: s
         assert node.beat_until(lambda b: b["Streaming"], beats=5)
         node.send(CODEC.encode("STREAM", {"Period": 0}))
         assert node.beat_until(lambda b: b["Watchdog"], beats=30)  # no CMD for the watchdog's W
-    finally:
-        node.bus.shutdown()
-        if proc is not None:
-            stop_qemu(proc)
     last = node.beats[-1]
     assert (last["Version"], last["Enabled"], last["CmdSeq"], last["Streaming"]) == (2, 0, 7, 0)
     counters = [b["Counter"] for b in node.beats]

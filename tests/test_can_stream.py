@@ -18,7 +18,7 @@ import can
 import numpy as np
 import pytest
 from firmware_build import build
-from qemu_box import open_can, start_qemu, stop_qemu
+from qemu_box import qemu_can_box
 from wire_run import run_through
 
 import ecp210
@@ -109,33 +109,17 @@ class RawHost:
         return got
 
 
-@pytest.fixture(scope="module")
-def qemu_can() -> Iterator[can.BusABC]:
-    """The STM32F4 build under QEMU, its CAN wire open as slcan (one box for the module: each
-    case starts with its own HELLO)."""
-    proc, _, port = start_qemu()
-    try:
-        bus = open_can(port)
-    except BaseException:
-        stop_qemu(proc)
-        raise
-    yield bus
-    bus.shutdown()
-    stop_qemu(proc)
-
-
 @pytest.fixture(params=["python", "c", pytest.param("qemu", marks=pytest.mark.slow)])
 def raw(request: pytest.FixtureRequest, serve: Callable
         ) -> Iterator[tuple[CanEmulator | None, RawHost]]:
     """The Python box or the C firmware's host build on python-can's virtual bus, or the
-    STM32F4 build under QEMU over slcan (no emulator: None; a HELLO before and after each case
-    stops its session and stream, so no case sees the last one's and QEMU is not left
-    streaming into a pty nobody reads)."""
+    STM32F4 build under QEMU over slcan (no emulator: None; a fresh box per case, as the
+    others; a HELLO at the end stops its stream before the adapter is closed)."""
     if request.param == "qemu":
-        host = RawHost(request.getfixturevalue("qemu_can"))
-        host.hello(1)
-        yield None, host
-        host.hello(1)
+        with qemu_can_box() as bus:
+            host = RawHost(bus)
+            yield None, host
+            host.hello(1)
         return
     if request.param == "c":
         build("host")
