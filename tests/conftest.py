@@ -23,12 +23,14 @@ its source, compiles) it, which takes seconds once; timing is never a test's ver
 
 
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int | None:
-    """``-n auto`` (pyproject's addopts): one worker per CPU for the suite or a folder; a run
-    of named test files or tests stays in this process (its workers would each import what
-    the whole run imports, for a few tests)."""
+    """``-n auto`` (pyproject's addopts): one worker more than the CPUs for the suite or a
+    folder (a third of the fast subset's time is waiting: the wall-clock tests, the processes
+    tests start; with 3 workers on 2 CPUs it took 1:50 here instead of 2:05); a run of named
+    test files or tests stays in this process (its workers would each import what the whole
+    run imports, for a few tests)."""
     if any(Path(arg.split("::")[0]).is_file() for arg in config.args):
         return 0
-    return None
+    return len(os.sched_getaffinity(0)) + 1
 
 
 def pytest_sessionstart(session: pytest.Session) -> None:
