@@ -80,6 +80,8 @@ class Case:
     wall: list[float] = field(default_factory=list)
     cpu: list[float] = field(default_factory=list)
     speed: list[float] = field(default_factory=list)
+    jit: str | None = None
+    """``ECP210_JIT`` of the child (none: what the command chooses)."""
 
     def once(self, cwd: Path) -> tuple[float, float, str]:
         """Run the command once; (wall, CPU, stdout) of the child."""
@@ -88,7 +90,7 @@ class Case:
         out = subprocess.run(
             self.argv,
             cwd=cwd,
-            env=child_env(self.root),
+            env={**child_env(self.root), **({"ECP210_JIT": self.jit} if self.jit else {})},
             capture_output=True,
             text=True,
             check=False,
@@ -133,13 +135,18 @@ def run_argv(scratch: Path, duration: int) -> list[str]:
 
 
 def cases(root: Path, label: str, scratch: Path) -> list[Case]:
-    """``ecp210 --version`` and the 10 s and 100 s lockstep paper runs of checkout ``root``."""
+    """``ecp210 --version``, the 10 s and 100 s lockstep paper runs of checkout ``root``, and a
+    2 s one as ``ecp210 run`` chooses (uncompiled: ``rig/cli/run.py`` ``SHORT_RUN``) and
+    compiled."""
     py = sys.executable
     tag = f" ({label})" if label else ""
     return [
         Case(f"ecp210 --version{tag}", [py, "-m", "ecp210", "--version"], root),
         Case(f"run 10 s{tag}", [py, *run_argv(scratch, 10)], root),
         Case(f"run 100 s{tag}", [py, *run_argv(scratch, 100)], root),
+        Case(f"run 2 s{tag}", [py, *run_argv(scratch, 2)], root),
+        Case(f"run 2 s, ECP210_JIT=compile{tag}", [py, *run_argv(scratch, 2)], root,
+             jit="compile"),
     ]
 
 
@@ -257,7 +264,9 @@ def main() -> int:
 Whole processes, warm caches (bytecode, the kernels' cache), medians of {args.repeat} rounds;
 refsim = `tools/refsim.py` (plain Python, the paper's plant at 10 µs substeps for 10 s) in the
 same rounds. `run D s` = `ecp210 run --config paper --duration D --out FILE --force --json`
-(lockstep, MCAP log); its tick loop's speed is the run's own (`speed` of the summary).
+(lockstep, MCAP log); its tick loop's speed is the run's own (`speed` of the summary). A run
+of at most 5 s runs its kernels uncompiled (`ecp210 run`'s choice, docs/usage.md); `run 2 s,
+ECP210_JIT=compile` is the same run compiled.
 `numba's start-up alone` = numba imported and its target context built, then `os._exit`
 (no kernel): what a process pays before numba loads its first cached kernel,
 {floor.w / ref.w:.2f}× refsim (wall), the floor of a run as long as numba loads its kernels.
