@@ -84,12 +84,13 @@ def qemu_can_box() -> Iterator[can.BusABC]:
         finally:
             bus.shutdown()
     finally:
-        stop_qemu(proc)
+        end_box(proc)
 
 
-def stop_qemu(proc: subprocess.Popen[str]) -> None:
-    """The QEMU process ended: SIGTERM, then SIGKILL if it is still there after 10 s (a box
-    still sending into a pty nobody reads holds QEMU in its blocking write, deaf to SIGTERM)."""
+def end_box(proc: subprocess.Popen[str]) -> None:
+    """A box's process (QEMU, an emulator) ended: SIGTERM, then SIGKILL if it is still there
+    after 10 s (a box still sending into a pty nobody reads holds QEMU in its blocking write,
+    deaf to SIGTERM)."""
     proc.terminate()
     try:
         proc.communicate(timeout=10)

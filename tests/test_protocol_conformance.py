@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import pytest
 import serial
 from firmware_build import build
-from qemu_box import start_qemu
+from qemu_box import end_box, start_qemu
 
 from ecp210.drivers.base import Status
 from ecp210.drivers.protocol import (
@@ -199,8 +199,7 @@ def release(link: RawLink, proc: subprocess.Popen[str] | None) -> None:
     """0 N, the port closed, the box's process ended."""
     link.close()
     if proc is not None:
-        proc.terminate()
-        proc.communicate(timeout=10)
+        end_box(proc)
 
 
 @pytest.fixture(scope="module", params=boxes())
