@@ -334,3 +334,29 @@ def test_a_streamed_slcan_run_beside_a_polled_one(tmp_path: Path, box: str) -> N
     assert len(polled.ticks["seq"]) > 0
     missed = int(err.split("missed ticks ")[1].split(",")[0])
     check_streamed_log(streamed, missed)
+
+
+@pytest.mark.parametrize("kind", [CanEmulator, CCanEmulator], ids=["python", "c"])
+def test_a_frame_read_after_a_stall_comes_after_every_tick_owed_and_is_answered(
+        kind: type[CanEmulator]) -> None:
+    """The emulator's process stalled 200 ms mid-stream (no thread here: its steps by hand),
+    then reads a HELLO: the 200 TICK pairs owed before it go out first, then its INFO (the C
+    box's 64-frame CAN queue had overflowed in one catch-up, and the INFO was lost)."""
+    if kind is CCanEmulator:
+        build("host")
+    channel = f"stall{kind.__name__}"
+    em = kind(PlantSettings(), interface="virtual", channel=channel)
+    host = RawHost(can.Bus(interface="virtual", channel=channel))
+    try:
+        for name, values, t in (("HELLO", {"Version": 2, "Watchdog": 1_000_000}, 0.0),
+                                ("STREAM", {"Period": 1000}, 0.0),
+                                ("HELLO", {"Version": 1, "Watchdog": 1_000_000}, 0.2)):
+            em.handle(*codec.encode(name, values), t)
+            em.release(t)
+        names = [name for name, _, _ in host.frames(0.5)]
+        info = names[:4]  # INFO, INFO_ENC, INFO_DAC, INFO_NAME: the first HELLO's answer
+        assert info[0] == "INFO" and names[-4:] == info and len(names) == 408
+        assert names[4:-4] == ["TICK", "TICK_STATUS"] * 200
+    finally:
+        host.bus.shutdown()
+        em.close()

@@ -155,7 +155,10 @@ class CanEmulator(EmulatorBase):
             self.handle(fid, data, now)
 
     def handle(self, fid: int, data: bytes, now: float) -> None:
-        """One received frame: decode, obey, answer (nothing while the box hangs)."""
+        """One received frame at rig time ``now``: decode, obey, answer (nothing while the box
+        hangs), after every TICK due by then (a frame the emulator reads late, after a stall
+        of its process, does not cancel the TICKs the box owed before it came)."""
+        self.run_stream(now)
         self.advance(now)
         if self.firmware.hung:
             return

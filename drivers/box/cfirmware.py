@@ -212,6 +212,10 @@ class CCanEmulator(CanEmulator):
                 self.reply(frame)
 
     def handle(self, fid: int, data: bytes, now: float) -> None:
+        """One frame at rig time ``now``, after the pass of every TICK due by then, each with
+        its frames collected (a catch-up after a stall of the emulator's process sent more
+        than the host port's 64 CAN frames in one call, and the box's answer was lost)."""
+        self.run_stream(now)
         self.firmware.advance(now)
         if not self.firmware.hung:  # a hung box reads nothing
             self.firmware.box.can(fid, data)
