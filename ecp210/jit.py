@@ -16,11 +16,14 @@ compiling all of them takes about half a minute of CPU.
 ``ECP210_JIT`` chooses how a process gets its kernels:
 
 - ``compile`` (default): compiled (from the cache once it is there);
-- ``auto`` (``ecp210 run``'s default): compiled if the cache holds this version's kernels,
-  else the same functions run as Python for this process -- a single run's tick costs no
-  more that way -- while ``python -m ecp210.rig.lab.warm`` compiles them in the background,
-  so the next process finds them cached;
-- ``python``: uncompiled, as ``NUMBA_DISABLE_JIT=1`` (debugging, coverage).
+- ``auto``: compiled if the cache holds this version's kernels, else the same functions run
+  as Python for this process while ``python -m ecp210.rig.lab.warm`` compiles them in the
+  background, so the next process finds them cached;
+- ``python``: uncompiled, as ``NUMBA_DISABLE_JIT=1``, and numba never imported.
+
+``ecp210 run`` asks for ``python`` for a lockstep SIL run of at most 5 s (it answers sooner),
+``auto`` for a longer one or a rig's, and ``compile`` in real time on the SIL plant, unless
+``ECP210_JIT`` is set (``rig/cli/run.py``, ``kernel_mode``).
 
 """
 

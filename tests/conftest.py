@@ -27,9 +27,11 @@ def pytest_xdist_auto_num_workers(config: pytest.Config) -> int | None:
     folder (a third of the fast subset's time is waiting: the wall-clock tests, the processes
     tests start; with 3 workers on 2 CPUs it took 1:50 here instead of 2:05); a run of named
     test files or tests stays in this process (its workers would each import what the whole
-    run imports, for a few tests)."""
+    run imports, for a few tests). ``PYTEST_XDIST_AUTO_NUM_WORKERS`` still says otherwise."""
     if any(Path(arg.split("::")[0]).is_file() for arg in config.args):
         return 0
+    if os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS"):
+        return None
     return len(os.sched_getaffinity(0)) + 1
 
 

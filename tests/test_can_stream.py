@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import binascii
 import itertools
+import math
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -352,7 +353,7 @@ def test_a_frame_read_after_a_stall_comes_after_every_tick_owed_and_is_answered(
                                 ("STREAM", {"Period": 1000}, 0.0),
                                 ("HELLO", {"Version": 1, "Watchdog": 1_000_000}, 0.2)):
             em.handle(*codec.encode(name, values), t)
-            em.release(t)
+        em.release(math.inf)  # replies are stamped on the wall clock, the handling by hand
         names = [name for name, _, _ in host.frames(0.5)]
         info = names[:4]  # INFO, INFO_ENC, INFO_DAC, INFO_NAME: the first HELLO's answer
         assert info[0] == "INFO" and names[-4:] == info and len(names) == 408

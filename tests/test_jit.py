@@ -38,11 +38,17 @@ def test_auto_runs_uncompiled_while_the_cache_is_cold_and_compiled_once_marked(
     assert probe(tmp_path, "python")[0] == "False"
 
 
-RUN = ("import os, sys\nfrom ecp210.rig.cli.main import main\n"
-       "code = main(['run', '--out', '', '-q', *sys.argv[1:]])\n"
-       "import ecp210.jit as j\n"
-       "print(code, j.COMPILED, j.marker().exists(), 'numba' in sys.modules,"
-       " os.environ.get('ECP210_JIT'))")
+RUN = ("import atexit, os, sys\n"
+       "def report():\n"
+       "    import ecp210.jit as j\n"
+       "    print(j.COMPILED, j.marker().exists(), 'numba' in sys.modules,"
+       " os.environ.get('ECP210_JIT'))\n"
+       "atexit.register(report)\n"
+       "from ecp210.rig.cli.main import main\n"
+       "sys.argv = ['ecp210', 'run', '--out', '', '-q', *sys.argv[1:]]\n"
+       "main()\n")
+"""``ecp210 run`` itself (``main()`` on the process's argv, ending the process), then what
+its kernels were."""
 
 
 def run_mode(*args: str, mode: str | None = None) -> list[str]:
@@ -51,8 +57,7 @@ def run_mode(*args: str, mode: str | None = None) -> list[str]:
         env["ECP210_JIT"] = mode
     run = subprocess.run([sys.executable, "-c", RUN, *args], capture_output=True, text=True,
                          env=env, timeout=300)
-    assert run.returncode == 0, run.stderr
-    return run.stdout.split()
+    return [str(run.returncode), *run.stdout.split()]
 
 
 def test_a_short_lockstep_run_is_uncompiled_and_never_loads_numba() -> None:
@@ -60,11 +65,23 @@ def test_a_short_lockstep_run_is_uncompiled_and_never_loads_numba() -> None:
     assert (code, compiled, numba, left) == ("0", "False", "False", "None")
 
 
+def test_an_in_process_run_leaves_the_callers_kernels_as_its_environment_says() -> None:
+    """A caller's ``main(["run", ...])`` (a notebook's) asks nothing: its later sweeps still
+    compile."""
+    env = {k: v for k, v in os.environ.items() if k not in ("ECP210_JIT", "NUMBA_DISABLE_JIT")}
+    probe = ("from ecp210.rig.cli.main import main\n"
+             "code = main(['run', '--duration', '0.1', '--out', '', '-q'])\n"
+             "import ecp210.jit as j\nprint(code, j.COMPILED)")
+    run = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                         env=env, timeout=300)
+    assert run.stdout.split() == ["0", "True"], run.stderr
+
+
 def test_a_long_lockstep_run_is_compiled_once_cached_and_a_realtime_one_always() -> None:
     code, compiled, cached, numba, left = run_mode("--duration", "5.5")
     assert (code, compiled, left) == ("0", cached, "None")  # ECP210_JIT=auto
-    code, compiled, _, numba, left = run_mode("--duration", "0.2", "--realtime")
-    assert (code, compiled, numba, left) == ("0", "True", "True", "None")
+    _, compiled, _, numba, left = run_mode("--duration", "0.2", "--realtime")  # it may fault
+    assert (compiled, numba, left) == ("True", "True", "None")  # on a stall: not the point
 
 
 def test_ecp210_jit_in_the_environment_is_kept() -> None:

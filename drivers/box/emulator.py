@@ -388,7 +388,9 @@ class SerialEmulator(EmulatorBase):
             self.handle(chunk, now)
 
     def handle(self, chunk: bytes, now: float) -> None:
-        """One received chunk: decode, obey, answer (nothing while the box hangs)."""
+        """One received chunk at rig time ``now``: decode, obey, answer (nothing while the box
+        hangs), after every TICK due by then (as the CAN emulators and the C box do)."""
+        self.run_stream(now)
         self.advance(now)
         if self.firmware.hung:
             return

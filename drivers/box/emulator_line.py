@@ -32,6 +32,8 @@ LISTEN_FORM = "tcp://HOST:PORT (e.g. tcp://127.0.0.1:5000; port 0: any free port
 TX_QUEUE = 1023
 """Bytes the box's transmit queue holds: the board ports' 1024-byte ring, one slot kept free
 (``firmware/ports/stm32f4/main.c`` ``RING``, ``firmware/ports/teensy4/main.c`` ``TX_RING``)."""
+HELD_RETRY = 1e-3
+"""How often (s) the line offers held bytes again to a pty or socket that refused them."""
 BITS_PER_BYTE = 10
 """Bits a byte takes on the line: 8N1 (a start bit, 8 data bits, a stop bit)."""
 
@@ -95,8 +97,12 @@ class Line:
 
     def drained_in(self, now: float) -> float:
         """Seconds from rig time ``now`` until every queued byte is on the line (inf: none
-        is queued): when :meth:`pump` is next due."""
-        return max(self._free_at - now, 0.0) if self._queue else math.inf
+        is queued): when :meth:`pump` is next due; while the pty or socket refuses bytes, not
+        sooner than :data:`HELD_RETRY` (a host that does not read is not polled in a spin)."""
+        if not self._queue:
+            return math.inf
+        wait = max(self._free_at - now, 0.0)
+        return max(wait, HELD_RETRY) if self._held else wait
 
     def _write(self, data: bytearray) -> int:
         """Hand ``data`` to the pty or socket; returns how many bytes it took."""
@@ -123,8 +129,9 @@ class PtyLine(Line):
             return b""
 
     def _write(self, data: bytearray) -> int:
-        """A full pty (EAGAIN) takes nothing; a pty without a host (EIO) loses the bytes,
-        as a line without a host does."""
+        """A full pty (EAGAIN: its host does not read, or none has it open -- the line holds
+        its own end open, so the bytes wait there for the next host) takes nothing; any other
+        error loses the bytes."""
         try:
             return os.write(self._master, data)
         except BlockingIOError:

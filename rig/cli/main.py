@@ -87,7 +87,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if program:
         signals.guard_startup()  # before the heavy imports: a signal gets one line, 128 + N
     try:
-        code = _main(args_list, command)
+        code = _main(args_list, command, program)
     except signals.Interrupted as exc:
         print(f"ecp210: {exc}", file=sys.stderr)
         code = exc.exit_code
@@ -120,7 +120,7 @@ def _end(code: int) -> None:
     os._exit(code)
 
 
-def _main(args_list: list[str], command: str | None) -> int:
+def _main(args_list: list[str], command: str | None, program: bool) -> int:
     from ecp210.errors import ConfigError, Ecp210Error
     from ecp210.rig.cli import output
 
@@ -134,6 +134,7 @@ def _main(args_list: list[str], command: str | None) -> int:
         _complete(build_parser(_command(words[:-1] if line[-1:] != " " else words)))
     parser = build_parser(command)
     args = parser.parse_args(args_list)
+    args.program = program  # this process is `ecp210 run` itself (run.py: its kernels)
     if output.verbose(args):  # ecp210's own messages (not every library's debug output)
         handler = logging.StreamHandler()
         handler.setFormatter(logging.Formatter("%(name)s: %(levelname)s: %(message)s"))

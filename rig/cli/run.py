@@ -121,7 +121,8 @@ def overrides(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
 SHORT_RUN = 5.0
 """The longest lockstep run (s) that runs its kernels uncompiled: numba's start-up and the
 kernels' cache load cost a process ~0.6 s here, and an uncompiled paper tick ~0.07 ms more
-than a compiled one, so a paper run breaks even at ~8 s (docs/benchmarks.md ## startup)."""
+than a compiled one, so a paper run breaks even at ~8 s (docs/benchmarks.md ## startup: the
+2 s runs)."""
 
 
 def kernel_mode(cfg: Config) -> str | None:
@@ -129,13 +130,14 @@ def kernel_mode(cfg: Config) -> str | None:
     ``python`` for a lockstep SIL run of at most :data:`SHORT_RUN` (it answers sooner, with the
     same ticks); none (compiled, in the foreground) for a real-time SIL run, whose plant's
     steps would take most of each period uncompiled; else ``auto`` (compiled once the cache
-    holds the kernels, never waiting for a compilation)."""
-    from ecp210.drivers import split_url
+    holds the kernels; a rig's first run on a cold cache never waits for a compilation)."""
+    from ecp210.drivers import parse_option, split_url
 
     scheme, _, options = split_url(cfg.driver.url)
     if scheme != "sim":
         return "auto"
-    if cfg.loop.clock in ("auto", "lockstep") and options.get("lockstep", "1") == "1":
+    lockstep = parse_option(cfg.driver.url, "lockstep", options.get("lockstep", "1"), bool)
+    if cfg.loop.clock in ("auto", "lockstep") and lockstep:
         return "python" if cfg.loop.duration <= SHORT_RUN else "auto"
     return None
 
@@ -144,8 +146,11 @@ def main(args: argparse.Namespace) -> int:
     from ecp210.rig.config import load_config
 
     cfg = load_config(args.config).with_overrides(**overrides(args))  # refused before the
-    mode = None if "ECP210_JIT" in os.environ or "ecp210.jit" in sys.modules else kernel_mode(cfg)
-    if mode is not None:  # read once, when the loop's imports below import the kernels
+    # loop's imports; they import the kernels, as this process asks when it is `ecp210 run`
+    # itself (an in-process caller's kernels stay as its environment says)
+    mode = kernel_mode(cfg) if args.program and "ECP210_JIT" not in os.environ \
+        and "ecp210.jit" not in sys.modules else None
+    if mode is not None:
         os.environ["ECP210_JIT"] = mode
     try:
         from ecp210.rig.lab.progress import LiveStatus
