@@ -23,16 +23,18 @@ its source, compiles) it, which takes seconds once; timing is never a test's ver
 
 
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int | None:
-    """``-n auto`` (pyproject's addopts): one worker more than the CPUs for the suite or a
-    folder (a third of the fast subset's time is waiting: the wall-clock tests, the processes
-    tests start; with 3 workers on 2 CPUs it took 1:50 here instead of 2:05); a run of named
-    test files or tests stays in this process (its workers would each import what the whole
-    run imports, for a few tests). ``PYTEST_XDIST_AUTO_NUM_WORKERS`` still says otherwise."""
+    """``-n auto`` (pyproject's addopts): for the suite or a folder, one worker per CPU, and
+    one more for the fast subset (``-m "not slow"``: a third of its time is waiting, the
+    wall-clock tests and the processes tests start; 1:50 here instead of 2:05 on 2 CPUs) --
+    not beside the ``slow`` tests, which need a quiet machine; a run of named test files or
+    tests stays in this process (its workers would each import what the whole run imports, for
+    a few tests). ``PYTEST_XDIST_AUTO_NUM_WORKERS`` still says otherwise."""
     if any(Path(arg.split("::")[0]).is_file() for arg in config.args):
         return 0
     if os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS"):
         return None
-    return len(os.sched_getaffinity(0)) + 1
+    fast = "not slow" in (config.getoption("markexpr", "") or "")
+    return len(os.sched_getaffinity(0)) + fast
 
 
 def pytest_sessionstart(session: pytest.Session) -> None:

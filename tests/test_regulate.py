@@ -156,9 +156,10 @@ def test_a_live_set_early_in_a_realtime_run_is_followed(tmp_path: Path) -> None:
     result = ecp210.run(cfg, control=sock, out=out, duration=5.0)
     th.join(10)
     assert result.exit_code == 0, result.message
-    tick = replies["set"]["tick"]
-    log = ecp210.read_log(out)
+    assert replies["set"]["values"] == {"reference.x2d": 0.01}  # applied, or queued if the
+    log = ecp210.read_log(out)  # host stalled past the acknowledgement's wait: the log says
     seq, x2, x2d, t = (log.ticks[k] for k in ("seq", "x2", "x2d", "t"))
+    tick = int(seq[np.argmax(x2d == 0.01)])
     assert np.all(x2d[seq >= tick] == 0.01)
     e = np.abs(x2 - x2d)
     assert e[-1] < BAND
