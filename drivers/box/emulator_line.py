@@ -67,10 +67,12 @@ class Line:
 
     def room(self, t: float) -> int:
         """Bytes the transmit queue can take at rig time ``t``."""
-        if self._held:
-            return TX_QUEUE - len(self._queue)
+        return TX_QUEUE - (len(self._queue) if self._held else self._unsent(t))
+
+    def _unsent(self, t: float) -> int:
+        """Bytes queued so far that the line has not shifted out by rig time ``t``."""
         busy = self._free_at - t
-        return TX_QUEUE if busy <= 0.0 else TX_QUEUE - math.ceil(busy / self._byte_time - 1e-6)
+        return 0 if busy <= 0.0 else math.ceil(busy / self._byte_time - 1e-6)
 
     def send(self, data: bytes, t: float) -> None:
         """Queue ``data`` at rig time ``t`` (the caller checked :meth:`room`): it leaves
@@ -85,8 +87,7 @@ class Line:
         queue = self._queue
         if not queue:
             return
-        left = max(0, math.ceil((self._free_at - now) / self._byte_time - 1e-6))
-        n = len(queue) - left
+        n = len(queue) - self._unsent(now)
         if n <= 0:
             return
         taken = self._write(queue[:n])
