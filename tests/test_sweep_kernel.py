@@ -4,7 +4,6 @@ kernels run uncompiled (``NUMBA_DISABLE_JIT=1``)."""
 from __future__ import annotations
 
 import json
-import math
 import os
 import subprocess
 import sys
@@ -21,8 +20,6 @@ from ecp210.rig.lab.experiment import (
     run_sil,
 )
 from ecp210.rig.lab.kernel import evaluate, trajectories
-from ecp210.rig.lab.metrics import BAND
-from ecp210.rig.lab.objective import Objective, capped
 from ecp210.rig.lab.sweep import (
     METRICS,
     Block,
@@ -197,34 +194,3 @@ def test_the_kernels_run_uncompiled_with_the_same_result() -> None:
         a, b = np.array(outs[0][name]), np.array(outs[1][name])
         assert np.abs(a - b).max() <= 1e-12
         assert np.ptp(b[1]) > 0.0  # it moved
-
-
-def test_a_cap_ends_a_scenario_at_its_first_tick_outside_the_band_after_it() -> None:
-    cfg = experiment_config(EXPERIMENTS[0], VARIANTS["robust"], 2.0)
-    grid = Grid(k=(105.0, 375.0), fc=(0.5, 2.0), w1=(0.0, 0.3), m2=(1.0,))
-    plants = list(grid.plants(cfg.plant))
-    full = evaluate(cfg, plants)
-    _, x2, _, ends, _ = trajectories(cfg, plants)
-    col = {m: i for i, m in enumerate(METRICS)}
-    x2d, period = cfg.controller.x2d, cfg.loop.period
-    for cap in (0.0, 0.6, 1.2, 5.0):
-        got = evaluate(cfg, plants, cap=cap)
-        assert np.array_equal(capped(got), np.isnan(got[:, col["steady_error"]]))
-        for i in range(len(plants)):
-            t = np.arange(ends[i]) * period
-            late = np.flatnonzero((t >= cap) & (np.abs(x2[i, : ends[i]] - x2d) > BAND))
-            if len(late) == 0:  # never outside the band after the cap: the whole run
-                assert not capped(got)[i]
-                np.testing.assert_array_equal(got[i], full[i])
-                continue
-            assert capped(got)[i]
-            assert got[i, col["settle_time"]] == pytest.approx(t[late[0]] + period, abs=1e-12)
-            assert got[i, col["settle_time"]] > cap
-            # lower bounds of the whole run's: a settling time (nan: never) beyond it
-            whole = full[i, col["settle_time"]]
-            assert math.isnan(whole) or whole >= got[i, col["settle_time"]]
-            for m in ("u_max", "chattering", "overshoot"):
-                assert got[i, col[m]] <= full[i, col[m]]
-        assert Objective().evaluate(got, 2.0)["f"] <= Objective().evaluate(full, 2.0)["f"]
-    assert capped(evaluate(cfg, plants, cap=0.0)).all()  # the carts start outside the band
-    assert not capped(evaluate(cfg, plants, cap=3.0)).any()  # past the run's end

@@ -121,8 +121,6 @@ def test_objective_is_the_worst_settling_plus_penalties() -> None:
     (["--start", "no-such-controller"], "variant"),
     (["--jobs", "0"], "jobs"),
     (["--race-first", "0"], "--race-first"),
-    (["--race-cap", "0.5"], "--race-cap"),
-    (["--race-cap", "nan"], "--race-cap"),
 ])
 def test_bad_options_exit_2(argv: list[str], what: str, tmp_path: Path,
                             capsys: pytest.CaptureFixture[str]) -> None:

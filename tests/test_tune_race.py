@@ -6,13 +6,11 @@ scenario (``--no-race``: every candidate on every scenario)."""
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from ecp210.errors import ConfigError
 from ecp210.rig.cli.main import main
 from ecp210.rig.lab.sweep import METRICS, Grid, KernelBlocks
 
@@ -31,8 +29,8 @@ from ecp210.rig.lab.tune import (
     rounds,
 )
 
-SETUP = Setup(grid=Grid.make((4, 2, 1, 1)), duration=1.5, race_first=2, block=3, cap=0.0)
-"""8 scenarios, 4 of them corners: rounds of 4 and 8; no capping."""
+SETUP = Setup(grid=Grid.make((4, 2, 1, 1)), duration=1.5, race_first=2, block=3)
+"""8 scenarios, 4 of them corners: rounds of 4 and 8."""
 
 
 def test_the_objective_on_some_scenarios_is_a_lower_bound_of_the_grids() -> None:
@@ -89,26 +87,6 @@ def test_a_raced_candidate_scores_its_grid_objective_or_a_lower_bound_of_it() ->
     assert scores[4] == full[4] and fitness(scores)[4] == full[4]["f"]
     # none below the bar: every one dropped after the corners
     assert all(s["scenarios"] == 4 for s in dropped[:4])
-
-
-def test_capping_drops_the_same_candidates_told_lower_bounds() -> None:
-    cfgs = [*candidates(), None]
-    with KernelBlocks(2) as ex:
-        full = evaluate(cfgs, SETUP, ex)
-        bar = sorted(s["f"] for s in full[:4])[2]  # two of the four are below it
-        plain, plain_runs = race(cfgs, SETUP, ex, bar)
-        for cap in (1.0, 1.5):
-            got, runs = race(cfgs, replace(SETUP, cap=cap), ex, bar)
-            assert runs == plain_runs
-            for s, p, f in zip(got, plain, full, strict=True):
-                if p["scenarios"] == 8:  # ran the grid without capping: the same
-                    assert s == p == f
-                    continue
-                assert s["scenarios"] < 8 and s["f"] <= p["f"] <= f["f"]
-                if s["capped"]:  # cut where its settling time passed the cap
-                    assert s["f"] > cap * bar and f["worst_settle"] > cap * bar
-    with pytest.raises(ConfigError, match=r"race-cap 0\.5: must be 0"):
-        replace(SETUP, cap=0.5).check()
 
 
 @pytest.mark.parametrize("race", [True, False])

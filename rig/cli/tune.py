@@ -18,10 +18,6 @@ grid's corners (``--race-first`` scenarios, default 16: the corners of the defau
 on twice as many (the corners and a seeded random subset), and so on to the whole grid; after
 each round only the better half whose objective so far (a lower bound of the grid's) is below
 the best so far goes on. The best is always a candidate that ran every scenario of the grid.
-Adaptive capping (``--race-cap F``, default 2; 0 turns it off): a scenario whose cart 2 is
-still outside the band at F times the best objective so far ends there, since its settling
-time, and so its candidate's objective, is then known to exceed the best; its candidate is
-dropped after that round, told CMA-ES its lower bound.
 """
 
 from __future__ import annotations
@@ -62,10 +58,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--race-first", type=int, default=16, metavar="N",
                    help="scenarios of racing's first round: the grid's corners, then a seeded "
                         "random subset if N is more (default 16, the default grid's corners)")
-    p.add_argument("--race-cap", type=float, default=2.0, metavar="F",
-                   help="adaptive capping while racing: a scenario still outside the band at "
-                        "F x the best objective so far ends there and drops its candidate; "
-                        "0: off, else >= 1 (default 2)")
     p.add_argument("--out", default="runs/tune/tuned.toml", metavar="FILE",
                    help="best configuration so far (default runs/tune/tuned.toml)")
     p.add_argument("--checkpoint", default="", metavar="FILE",
@@ -89,7 +81,6 @@ def _tune(args: argparse.Namespace) -> int:
     setup = Setup(start=args.start, grid=grid_of(args), duration=args.duration,
                   seed=args.seed, sigma=args.sigma, popsize=args.popsize, backend=args.backend,
                   block=args.block, race=args.race, race_first=args.race_first,
-                  cap=args.race_cap,
                   objective=Objective(**({} if args.max_error is None
                                          else {"max_error": args.max_error}),
                                       u_max=args.u_max, chattering=args.chattering))

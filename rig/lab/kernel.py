@@ -26,7 +26,6 @@ sweep, the tuner and a cluster's workers.
 from __future__ import annotations
 
 import functools
-import math
 import random
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -40,7 +39,7 @@ from ecp210.drivers.base import dac_counts, host_scales
 from ecp210.errors import ConfigError
 from ecp210.jit import kernel, parallel_kernel, prange
 from ecp210.rig.config import Config
-from ecp210.rig.lab.metrics import BAND, run_metrics
+from ecp210.rig.lab.metrics import run_metrics
 from ecp210.rig.safety import check
 from ecp210.sim import rig
 from ecp210.sim.params import pack
@@ -58,8 +57,6 @@ CHUNK = 16
 and largest count, whether encoder noise is drawn, the actuation delay in plant steps
 (ticks)."""
 IO_SIZE = 6
-CAPPED = -1
-"""The end code of a scenario cut short at its cap (:func:`evaluate`); fault codes are > 0."""
 
 
 def kernel_types() -> tuple[str, ...]:
@@ -125,12 +122,11 @@ def _noise(plant: PlantSettings, n_ticks: int) -> np.ndarray:
 @kernel
 def _scenario(p: np.ndarray, fl: np.ndarray, io: np.ndarray, r: np.ndarray, s: np.ndarray,
               st: np.ndarray, prm: np.ndarray, lim: np.ndarray, noise: np.ndarray,
-              period: float, x1r: np.ndarray, x2r: np.ndarray, ur: np.ndarray, x2d: float,
-              cap: float) -> tuple[int, int]:
+              period: float, x1r: np.ndarray, x2r: np.ndarray, ur: np.ndarray
+              ) -> tuple[int, int]:
     """One scenario, tick by tick as the lockstep single run, from the plant state ``s`` (the
     rig's scales ``r``); records the measured positions and the force written. Returns
-    ``(ticks run, fault code)``; the code :data:`CAPPED` when it ended at the first tick at or
-    after ``cap`` (s) whose measured x2 is outside ``x2d`` ± :data:`BAND` (:func:`evaluate`)."""
+    ``(ticks run, fault code)``."""
     ring = np.zeros(int(io[DELAY]))
     steps = 0
     rig_t = 0.0
@@ -151,8 +147,6 @@ def _scenario(p: np.ndarray, fl: np.ndarray, io: np.ndarray, r: np.ndarray, s: n
         x1r[k], x2r[k], ur[k] = m1, m2, u
         if code:
             return k + 1, code
-        if t >= cap and abs(m2 - x2d) > BAND:
-            return k + 1, CAPPED
         rig_t += period
         j = k + 1 if noisy and k + 1 < n else 0
         c1, c2, taken = rig.tick(s, ring, steps, r, p, fl, dac_counts(u, io[NPC], io[COUNTS]),
@@ -165,12 +159,12 @@ def _scenario(p: np.ndarray, fl: np.ndarray, io: np.ndarray, r: np.ndarray, s: n
 @parallel_kernel
 def _run(P: np.ndarray, FL: np.ndarray, IO: np.ndarray, R: np.ndarray, S: np.ndarray,
          ST: np.ndarray, PRM: np.ndarray, lim: np.ndarray, noise: np.ndarray, period: float,
-         X1: np.ndarray, X2: np.ndarray, U: np.ndarray, X2D: np.ndarray, cap: float,
-         ends: np.ndarray, codes: np.ndarray) -> None:
+         X1: np.ndarray, X2: np.ndarray, U: np.ndarray, ends: np.ndarray, codes: np.ndarray
+         ) -> None:
     """:func:`_scenario` of every row, in parallel (rows: scenarios)."""
     for i in prange(P.shape[0]):
         ends[i], codes[i] = _scenario(P[i], FL[i], IO[i], R[i], S[i], ST[i], PRM[i], lim,
-                                      noise[i], period, X1[i], X2[i], U[i], X2D[i], cap)
+                                      noise[i], period, X1[i], X2[i], U[i])
 
 
 class _Setup:
@@ -209,16 +203,14 @@ class _Setup:
             row = self._rows[x2d] = self.controller.params.copy()  # type: ignore[attr-defined]
         return row
 
-    def run(self, plants: Sequence[PlantSettings], x2d: Sequence[float] | None = None,
-            cap: float = math.inf) -> tuple[np.ndarray, ...]:
+    def run(self, plants: Sequence[PlantSettings], x2d: Sequence[float] | None = None
+            ) -> tuple[np.ndarray, ...]:
         """``(x1, x2, u, ends, codes)`` of the plants (with their setpoints ``x2d``, m; None:
         the configuration's): measured positions and force written per tick (rows:
-        scenarios; valid up to ``ends``), the fault code of each (0 none, :data:`CAPPED`
-        cut at ``cap``: :func:`evaluate`)."""
+        scenarios; valid up to ``ends``), the fault code of each (0 none)."""
         m, n_ticks, period = len(plants), self.n_ticks, self.period
         PRM = (np.tile(self.prm, (m, 1)) if x2d is None
                else np.stack([self.params(float(x)) for x in x2d]))
-        X2D = np.full(m, self.cfg.controller.x2d) if x2d is None else np.asarray(x2d, float)
         P = np.stack([pack(p) for p in plants])
         IO, R, S, FL = (np.stack(rows) for rows in zip(*(_io(self.cfg, p) for p in plants),
                                                         strict=True))
@@ -227,26 +219,8 @@ class _Setup:
         X1, X2, U = (np.zeros((m, n_ticks)) for _ in range(3))
         ends, codes = np.zeros(m, np.int64), np.zeros(m, np.int64)
         _run(P, FL, IO, R, S, np.zeros((m, ck.STATE)), PRM, self.lim, noise, period, X1, X2,
-             U, X2D, cap, ends, codes)
+             U, ends, codes)
         return X1, X2, U, ends, codes
-
-
-def capped_row(row: np.ndarray, ticks: dict[str, np.ndarray], period: float,
-               duration: float) -> np.ndarray:
-    """The metrics ``row`` of a scenario cut short at its cap (``ticks``: what it ran of a
-    ``duration`` s run at ``period`` s) as lower bounds of the whole run's: the settling time
-    the time of the tick after its last (cart 2 was outside the band at the last), the steady
-    error ``nan`` (unknown: the mark of a capped row, :func:`ecp210.rig.lab.objective.capped`),
-    the chattering its total variation over the whole ``duration``; overshoot and peak force
-    are those so far, u_rms and the time stuck ``nan``."""
-    out = row.copy()
-    col = {m: i for i, m in enumerate(METRICS)}
-    t = ticks["t"]
-    out[col["settle_time"]] = min(duration, float(t[-1]) + period)
-    out[col["steady_error"]] = math.nan
-    out[col["chattering"]] = float(np.sum(np.abs(np.diff(ticks["u"])))) / duration
-    out[col["u_rms"]] = out[col["time_stuck"]] = math.nan
-    return out
 
 
 def trajectories(cfg: Config, plants: Sequence[PlantSettings],
@@ -262,16 +236,12 @@ def trajectories(cfg: Config, plants: Sequence[PlantSettings],
 
 def evaluate(cfg: Config, plants: Sequence[PlantSettings],
              progress: Callable[[int], Any] | None = None,
-             x2d: Sequence[float] | None = None, cap: float = math.inf) -> np.ndarray:
+             x2d: Sequence[float] | None = None) -> np.ndarray:
     """Metrics (rows: the plants, columns: :data:`METRICS`) of ``cfg``'s controller, one
     lockstep run of ``[loop] duration`` on each plant, in the compiled loop; with ``x2d``,
     scenario ``i`` runs to and is measured against the setpoint ``x2d[i]`` (m). ``progress``
     is called with the scenario-ticks done since its last call. Raises ConfigError for a
-    controller without a kernel (:func:`kernel_types`) or a setpoint its configuration refuses.
-
-    With ``cap`` (s), a scenario whose measured x2 is outside the band at a tick at or after
-    ``cap`` ends there (a tuner's adaptive capping: its settling time is then known to exceed
-    ``cap``); its row holds lower bounds of the whole run's (:func:`capped_row`)."""
+    controller without a kernel (:func:`kernel_types`) or a setpoint its configuration refuses."""
     out = np.empty((len(plants), len(METRICS)))
     if not plants:
         return out
@@ -283,17 +253,13 @@ def evaluate(cfg: Config, plants: Sequence[PlantSettings],
     goals = [cfg.controller.x2d] * len(plants) if x2d is None else [float(x) for x in x2d]
     for a in range(0, len(plants), CHUNK):
         X1, X2, U, ends, codes = setup.run(plants[a:a + CHUNK],
-                                           None if x2d is None else goals[a:a + CHUNK], cap)
+                                           None if x2d is None else goals[a:a + CHUNK])
         for j, e in enumerate(ends):
             fault = np.zeros(e)
-            fault[-1] = max(0, codes[j])
-            ticks = {"t": t[:e], "x1": X1[j, :e], "x2": X2[j, :e], "u": U[j, :e],
-                     "fault": fault, "seq": seq[:e]}
-            r = run_metrics(ticks, goals[a + j])
+            fault[-1] = codes[j]
+            r = run_metrics({"t": t[:e], "x1": X1[j, :e], "x2": X2[j, :e], "u": U[j, :e],
+                             "fault": fault, "seq": seq[:e]}, goals[a + j])
             out[a + j] = [getattr(r, f) for f in METRICS]
-            if codes[j] == CAPPED:
-                out[a + j] = capped_row(out[a + j], ticks, setup.period,
-                                        setup.n_ticks * setup.period)
         if progress is not None:
             progress(len(ends) * setup.n_ticks)
     return out

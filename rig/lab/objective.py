@@ -11,10 +11,6 @@ settling, steady error beyond ``e_max``, or a safety fault); ``e_i`` its steady 
 bound. ``e_max`` is the band by default; a smaller one asks for a margin inside the band. A
 candidate the configuration rejects (a range, the sliding condition (18), P not positive
 definite, ...) scores :data:`INVALID` and is never run.
-
-A row of a scenario racing cut short at its cap (:func:`capped`,
-:func:`ecp210.rig.lab.kernel.capped_row`) holds lower bounds: it counts as settled at its
-settling time's bound, its steady error unknown; ``f`` over such rows is a lower bound.
 """
 
 from __future__ import annotations
@@ -32,13 +28,6 @@ INVALID = 1000.0
 """Objective of a candidate the configuration rejects."""
 PENALTY = 10.0
 """Weight of each penalty term of the objective."""
-
-
-def capped(values: np.ndarray) -> np.ndarray:
-    """Which rows (metrics, columns :data:`METRICS`) are of scenarios cut short at a cap:
-    a steady error of ``nan`` beside a settling time (:func:`ecp210.rig.lab.kernel.capped_row`)."""
-    st, err = values[:, METRICS.index("settle_time")], values[:, METRICS.index("steady_error")]
-    return np.isnan(err) & np.isfinite(st)
 
 
 @dataclass(frozen=True)
@@ -65,22 +54,21 @@ class Objective:
         share counts over all ``of``: every term only grows as scenarios are added, so this is
         a lower bound on the grid's ``f`` (what racing drops a candidate on)."""
         col = {m: values[:, i] for i, m in enumerate(METRICS)}
-        st, err, cut = col["settle_time"], col["steady_error"], capped(values)
+        st, err = col["settle_time"], col["steady_error"]
         with np.errstate(invalid="ignore"):
-            ok = np.isfinite(st) & ((err <= self.max_error) | cut) & (col["faults"] == 0)
+            ok = np.isfinite(st) & (err <= self.max_error) & (col["faults"] == 0)
         t = np.where(ok, st, duration)
         umax = float(np.nanmax(col["u_max"]))
         chat = float(np.nanmax(col["chattering"]))
         failed = int(np.count_nonzero(~ok))
-        worst_err = float(np.max(np.where(cut, 0.0, np.where(np.isfinite(err), err, np.inf))))
+        worst_err = float(np.max(np.where(np.isfinite(err), err, np.inf)))
         f = (float(np.max(t)) + PENALTY * failed / max(of, len(t))
              + min(PENALTY, max(0.0, worst_err / self.max_error - 1.0))
              + PENALTY * max(0.0, umax / self.u_max - 1.0)
              + PENALTY * max(0.0, chat / self.chattering - 1.0))
         return {"f": f, "worst_settle": float(np.max(t)), "failed": failed,
                 "worst_error": worst_err,
-                "scenarios": len(t), "u_max": umax, "chattering": chat,
-                "capped": int(np.count_nonzero(cut))}
+                "scenarios": len(t), "u_max": umax, "chattering": chat}
 
     def doc(self) -> str:
         return (f"max settle (failed = duration) + {PENALTY:g}·failed/n + excess of the worst "

@@ -191,11 +191,10 @@ def scenario_plant(base: PlantSettings, k: float, fc: float, w1: float, m2: floa
 
 
 def run_single(cfg: Config, plants: Sequence[PlantSettings], progress: Any = None,
-               x2d: Sequence[float] | None = None, cap: float = math.inf) -> np.ndarray:
+               x2d: Sequence[float] | None = None) -> np.ndarray:
     """Metrics (rows: scenarios, columns: :data:`METRICS`) of ``cfg``'s controller on each plant,
     one :func:`~ecp210.rig.lab.experiment.run_sil` per plant (the per-run path); with ``x2d``,
-    scenario ``i``'s configuration has ``[controller] x2d = x2d[i]``. ``cap`` is not applied
-    (every run goes to its end: exact rows are lower bounds too)."""
+    scenario ``i``'s configuration has ``[controller] x2d = x2d[i]``."""
     from ecp210.rig.lab.experiment import run_sil
 
     out = np.empty((len(plants), len(METRICS)))
@@ -224,9 +223,6 @@ class Block:
     plants: tuple[PlantSettings, ...]
     x2d: tuple[float, ...] = ()
     """The scenarios' setpoints (m) when the grid sweeps them (``()``: ``cfg``'s)."""
-    cap: float = math.inf
-    """A tuner's cap (s): a scenario outside the band at or after it may end there
-    (:func:`ecp210.rig.lab.kernel.evaluate`)."""
 
     @property
     def ticks(self) -> int:
@@ -237,7 +233,7 @@ class Block:
 def run_block(block: Block, progress: Any = None) -> np.ndarray:
     """Metrics of the block's scenarios (rows, in order; columns :data:`METRICS`)."""
     return BACKENDS[block.backend](block.cfg, list(block.plants), progress,
-                                   list(block.x2d) if block.x2d else None, block.cap)
+                                   list(block.x2d) if block.x2d else None)
 
 
 @functools.lru_cache(maxsize=8)
@@ -248,11 +244,11 @@ def grid_plants(grid: Grid, base: PlantSettings) -> tuple[PlantSettings, ...]:
 
 
 def split(cfg: Config, grid: Grid, backend: str, size: int,
-          scenarios: Sequence[int] | None = None, cap: float = math.inf) -> list[Block]:
+          scenarios: Sequence[int] | None = None) -> list[Block]:
     """``grid``'s scenarios (plants from ``cfg.plant``) in blocks of ``size`` for ``backend``
     (``""``: :func:`default_backend`; one ``cfg`` cannot run on: ConfigError); with
     ``scenarios``, only those (indices, in that order; a block's ``first`` then counts
-    positions in it); ``cap``: :attr:`Block.cap`."""
+    positions in it)."""
     backend = check_backend(cfg, backend)
     if size < 1:
         raise ConfigError(f"sweep: block = {size}: must be >= 1")
@@ -260,7 +256,7 @@ def split(cfg: Config, grid: Grid, backend: str, size: int,
     if scenarios is not None:
         plants = [plants[i] for i in scenarios]
         x2d = tuple(x2d[i] for i in scenarios) if x2d else ()
-    return [Block(backend, cfg, i, tuple(plants[i:i + size]), x2d[i:i + size], cap)
+    return [Block(backend, cfg, i, tuple(plants[i:i + size]), x2d[i:i + size])
             for i in range(0, len(plants), size)]
 
 

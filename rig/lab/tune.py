@@ -21,15 +21,6 @@ is below the best so far; else it is dropped and the rest of the grid is not run
 candidate tells CMA-ES its lower bound, ranked behind every candidate that outlasted it
 (:func:`fitness`). Only a candidate that ran every scenario can become the best: the winner is
 always checked on the whole grid.
-
-Adaptive capping (``Setup.cap`` = F, 2 by default; 0: off), inside a round: a scenario whose
-measured cart 2 is outside the settling band at a tick at or after F × the best objective so
-far ends there (:func:`ecp210.rig.lab.kernel.evaluate`, the compiled loop; the per-run path
-runs every scenario to its end). Its settling time, so its candidate's objective, is then
-known to exceed F × the best (F ≥ 1): the candidate would be dropped, and is, after the round;
-its row holds lower bounds (:func:`~ecp210.rig.lab.objective.capped`), so what CMA-ES is told
-is its lower bound as for any dropped candidate. With F = 1 every candidate worse than the best
-would be told about the same value; F = 2 keeps the ranking of those within twice the best.
 """
 
 from __future__ import annotations
@@ -81,9 +72,6 @@ class Setup:
     """Racing (the module docstring); False: every candidate runs the whole grid."""
     race_first: int = 16
     """Scenarios of racing's first round (at least the grid's corners: 16 on the default grid)."""
-    cap: float = 2.0
-    """Adaptive capping while racing, as a factor of the best objective so far (the module
-    docstring); 0: off, every scenario a candidate starts runs to its end."""
 
     def check(self) -> None:
         if self.seed < 1:
@@ -99,10 +87,6 @@ class Setup:
             raise ConfigError(f"tune --block {self.block}: must be >= 1")
         if self.race_first < 1:
             raise ConfigError(f"tune --race-first {self.race_first}: must be >= 1")
-        if not (self.cap == 0.0 or (math.isfinite(self.cap) and self.cap >= 1.0)):
-            raise ConfigError(f"tune --race-cap {self.cap!r}: must be 0 (off) or >= 1 (a "
-                              "factor of the best so far: below 1 it would drop candidates "
-                              "better than the best)")
 
 
 @dataclass
@@ -155,18 +139,16 @@ def _invalid(n: int) -> dict[str, float]:
 
 def metrics_of(configs: Sequence[Config | None], setup: Setup, executor: Executor,
                scenarios: Sequence[int] | None = None,
-               poll: Callable[[float], None] = lambda f: None,
-               cap: float = math.inf) -> list[np.ndarray | None]:
+               poll: Callable[[float], None] = lambda f: None) -> list[np.ndarray | None]:
     """The metrics of each configuration (``None``: not run) on the grid's ``scenarios``
     (indices, rows in that order; ``None``: all), all their blocks mapped at once on
-    ``executor``; ``poll(fraction done)``; ``cap``: a scenario outside the band at or after
-    ``cap`` s may end there, its row lower bounds (:attr:`~ecp210.rig.lab.sweep.Block.cap`)."""
+    ``executor``; ``poll(fraction done)``."""
     n = setup.grid.size if scenarios is None else len(scenarios)
     blocks: list[Block] = []
     owner: list[int] = []
     for j, cfg in enumerate(configs):
         if cfg is not None and n:
-            mine = split(cfg, setup.grid, setup.backend, setup.block, scenarios, cap)
+            mine = split(cfg, setup.grid, setup.backend, setup.block, scenarios)
             blocks += mine
             owner += [j] * len(mine)
     total = max(1, sum(b.ticks for b in blocks))
@@ -232,19 +214,15 @@ def race(configs: Sequence[Config | None], setup: Setup, executor: Executor, bar
         if not alive:
             break
         new = metrics_of([configs[j] for j in alive], setup, executor, order[done:upto],
-                         lambda f, r=r: poll((r + f) / len(steps)),
-                         setup.cap * bar if setup.cap else math.inf)
+                         lambda f, r=r: poll((r + f) / len(steps)))
         for j, v in zip(alive, new, strict=True):
             values[j] = v if values[j] is None else np.concatenate([values[j], v])
             scores[j] = setup.objective.evaluate(values[j], setup.duration, of=n)
-            if scores[j]["capped"]:  # outside the band past the bar: f > bar, dropped here
-                scores[j]["scenarios"] = done
         runs += len(alive) * (upto - done)
         done = upto
-        if upto < n:  # a capped one (above the bar) is ranked as without capping
+        if upto < n:
             ranked = sorted(alive, key=lambda j: scores[j]["f"])
             alive = [j for j in ranked[:math.ceil(len(ranked) / 2)] if scores[j]["f"] < bar]
-        alive = [j for j in alive if not scores[j]["capped"]]
     return scores, runs
 
 
@@ -252,11 +230,8 @@ def racing(setup: Setup) -> str:
     """How the search raced its candidates, in one phrase (for the provenance)."""
     if not setup.race:
         return "off (every candidate on the whole grid)"
-    cap = (f", a scenario outside the band at {setup.cap:g} x the best ending there"
-           if setup.cap else ", no capping")
     return (f"rounds of {', '.join(map(str, rounds(setup)))} scenarios (corners first, the "
-            f"rest in the order of seed {setup.seed}), the better half below the best going "
-            f"on{cap}")
+            f"rest in the order of seed {setup.seed}), the better half below the best going on")
 
 
 def fitness(scores: Sequence[dict[str, float]]) -> list[float]:
