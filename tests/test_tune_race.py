@@ -17,7 +17,7 @@ from ecp210.rig.lab.sweep import METRICS, Grid, KernelBlocks
 pytest.importorskip("cma")
 
 from ecp210.rig.lab.knobs import candidate, knob_values, knobs_of
-from ecp210.rig.lab.objective import Objective
+from ecp210.rig.lab.objective import INVALID, Objective
 from ecp210.rig.lab.tune import (
     Setup,
     base_config,
@@ -87,6 +87,21 @@ def test_a_raced_candidate_scores_its_grid_objective_or_a_lower_bound_of_it() ->
     assert scores[4] == full[4] and fitness(scores)[4] == full[4]["f"]
     # none below the bar: every one dropped after the corners
     assert all(s["scenarios"] == 4 for s in dropped[:4])
+
+
+def test_dropped_candidates_rank_behind_in_the_order_of_their_bounds() -> None:
+    """Raised to the floor, all three dropped ones were told 2.0, and CMA-ES stopped on the
+    flat fitness (the search from the paper's settings on the whole grid, after 3 of 136
+    generations)."""
+    scores = [{"f": 2.0, "scenarios": 8}, {"f": 1.2, "scenarios": 4},
+              {"f": 0.9, "scenarios": 4}, {"f": 1.5, "scenarios": 4},
+              {"f": 0.5, "scenarios": 2}, {"f": INVALID, "scenarios": 8}]
+    got = fitness(scores)
+    assert got[0] == 2.0 and got[5] == INVALID
+    assert got[2] == 2.0 and got[2] < got[1] < got[3]  # shifted together behind the 8
+    assert got[1] - got[2] == pytest.approx(0.3) and got[3] - got[2] == pytest.approx(0.6)
+    assert got[4] == got[3]  # behind every one that ran 4
+    assert fitness([{"f": 1.0, "scenarios": 8}, {"f": 3.0, "scenarios": 4}]) == [1.0, 3.0]
 
 
 @pytest.mark.parametrize("race", [True, False])

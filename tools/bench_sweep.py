@@ -5,10 +5,15 @@ The same scenarios (the default grid's, or a sample of it) run two ways, one aft
 ``kernel`` (the compiled loop of ``rig/lab/kernel.py``, parallel over scenarios on ``--jobs``
 threads, warm cache) and ``runs`` (one lockstep ``run_sil`` per scenario in ``--jobs``
 processes, the reference). Prints scenarios/s and ticks/s of both, the ratio, and whether the
-metrics agree; then the full grid on the kernel alone (``--full``). Figures vary with the
-machine's load; the ratio is what means something.
+metrics agree; then the full grid on the kernel alone (``--full``): in this process, and as
+the whole ``ecp210 experiment sweep --config C`` process (start-up, the kernels' cache load,
+the sweep, its heat maps and files; the median of ``--repeat``) against refsim
+(``tools/refsim.py``, one 10 s run, timed before and after in the same run: issue 26's goal is
+the whole process ≤ 2.5× refsim). Figures vary with the machine's load; the ratio is what
+means something.
 
-    python tools/bench_sweep.py [--scenarios 40] [--duration 10] [--full] [--no-write]
+    python tools/bench_sweep.py [--scenarios 40] [--duration 10] [--full] [--repeat 3]
+                                [--no-write]
 """
 
 from __future__ import annotations
@@ -18,16 +23,40 @@ import io
 import os
 import platform
 import resource
+import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 from benchdoc import publish  # tools/ is on the path of a script in it
+from refsim import wall_times
 
 from ecp210.rig.lab.experiment import EXPERIMENTS, VARIANTS, experiment_config
 from ecp210.rig.lab.kernel import evaluate
 from ecp210.rig.lab.sweep import DEFAULT_N, Grid, sweep
 
 SECTION = "## sweep"
+ROOT = Path(__file__).resolve().parent.parent
+GOAL = 2.5
+"""Issue 26: the whole 1000-scenario sweep process within this many refsim 10 s runs."""
+
+
+def whole_process(controller: str, repeat: int) -> list[float]:
+    """Wall times (s) of ``ecp210 experiment sweep --config CONTROLLER`` as child processes
+    (default grid, heat maps and files written to a temporary folder)."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    out = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(repeat):
+            cmd = [sys.executable, "-m", "ecp210", "experiment", "sweep", "--config",
+                   controller, "--out", str(Path(tmp) / str(i)), "-q"]
+            w0 = time.perf_counter()
+            subprocess.run(cmd, check=True, env=env, cwd=ROOT, stdout=subprocess.DEVNULL)
+            out.append(time.perf_counter() - w0)
+    return out
 
 
 def cpu() -> float:
@@ -47,6 +76,8 @@ def main() -> int:
                     choices=sorted(v for v in VARIANTS if v != "pi"))
     ap.add_argument("--full", action="store_true",
                     help="also the default 1000-scenario grid on the kernel")
+    ap.add_argument("--repeat", type=int, default=3,
+                    help="whole-process sweeps of --full (the median is reported; default 3)")
     ap.add_argument("--no-write", action="store_true", help="do not touch docs/benchmarks.md")
     args = ap.parse_args()
     cfg = experiment_config(EXPERIMENTS[0], VARIANTS[args.controller], args.duration)
@@ -90,12 +121,23 @@ def main() -> int:
         w0, c0 = time.perf_counter(), cpu()
         sweep(cfg, full, backend="kernel", jobs=args.jobs, stream=io.StringIO())
         wall, used = time.perf_counter() - w0, cpu() - c0
+        per_tick = used / (full.size * ticks) * 1e6
         lines += ["", f"Default grid, {full.size} scenarios × {args.duration:g} s on the kernel "
-                      f"({args.jobs} threads): {wall:.1f} s wall ({used:.1f} s CPU, load "
-                      f"average {os.getloadavg()[0]:.1f} after), {full.size / wall:.0f} "
-                      f"scenarios/s, {full.size * ticks / wall:,.0f} ticks/s "
-                      f"(`ecp210 experiment sweep --config {args.controller}` does this and "
-                      f"draws the heat maps)."]
+                      f"({args.jobs} threads): {wall:.1f} s wall ({used:.1f} s CPU, "
+                      f"{per_tick:.2f} CPU-µs a scenario-tick; load average "
+                      f"{os.getloadavg()[0]:.1f} after), {full.size / wall:.0f} "
+                      f"scenarios/s, {full.size * ticks / wall:,.0f} ticks/s."]
+        ref = wall_times()
+        whole = whole_process(args.controller, args.repeat)
+        ref += wall_times()
+        r, w = statistics.median(ref), statistics.median(whole)
+        lines += ["", f"The whole process, `ecp210 experiment sweep --config {args.controller}` "
+                      f"(the same grid, its heat maps and files), median of {args.repeat}: "
+                      f"{w:.2f} s ({', '.join(f'{x:.2f}' for x in whole)}) = {w / r:.1f}× "
+                      f"refsim ({r:.3f} s, the median of {len(ref)} before and after); the "
+                      f"sweep itself {wall / r:.1f}×, the rest (start-up, imports, figures) "
+                      f"{(w - wall) / r:.1f}×. Goal ≤ {GOAL:g}×: "
+                      f"{'met' if w / r <= GOAL else 'not met'}."]
     text = "\n".join(lines)
     publish(text, write=not args.no_write)
     return 0 if agree else 1

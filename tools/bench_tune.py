@@ -66,13 +66,12 @@ def main() -> int:
     ap.add_argument("--no-write", action="store_true", help="do not touch docs/benchmarks.md")
     args = ap.parse_args()
     grid = ["--n", *map(str, args.n), "--duration", f"{args.duration:g}"]
+    search = [*grid, "--budget", str(args.budget), "--race-first", str(args.race_first)]
     load = os.getloadavg()[0]
     ref = wall_times()
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "raced.toml"
-        wall = tune(
-            [*grid, "--budget", str(args.budget), "--race-first", str(args.race_first)], out
-        )
+        wall = tune(search, out)
         state = load_state(str(out) + ".ckpt")
         plain = (
             tune([*grid, "--budget", str(args.plain), "--no-race"], Path(tmp) / "plain.toml")
@@ -86,6 +85,7 @@ def main() -> int:
     passes = best["failed"] == 0 and best["scenarios"] == size
     cmd = f"python tools/bench_tune.py --budget {args.budget} --n {' '.join(map(str, args.n))} "
     cmd += f"--duration {args.duration:g} --plain {args.plain} --race-first {args.race_first}"
+    goal = 700.0
     lines = [
         SECTION,
         "",
@@ -97,8 +97,8 @@ def main() -> int:
         "| what | wall (s) | × refsim 10 s |",
         "|---|---:|---:|",
         f"| `ecp210 tune --budget {args.budget}` over {size} plants × {args.duration:g} s, "
-        f"racing ({state.evals} evaluations, {state.generation} generations) | {wall:.1f} | "
-        f"{wall / r:.0f}× |",
+        f"racing ({state.evals} evaluations, {state.generation} generations, best f = "
+        f"{best['f']:.4g}) | {wall:.1f} | {wall / r:.0f}× |",
     ]
     if args.plain:
         per = plain / args.plain
@@ -116,7 +116,9 @@ def main() -> int:
         f"every candidate on every scenario. The best (f = {best['f']:.4g}, worst settle "
         f"{best['worst_settle']:.4g} s, start f = {state.start_score['f']:.4g}) was run on all "
         f"{best['scenarios']} scenarios: {best['failed']} failed "
-        f"({'passes every scenario' if passes else 'does NOT pass every scenario'}).",
+        f"({'passes every scenario' if passes else 'does NOT pass every scenario'}). "
+        f"Goal: ≤ {goal:g}× refsim and passing every scenario: "
+        f"{'met' if wall / r <= goal and passes else 'not met'}.",
     ]
     text = "\n".join(lines)
     publish(text, write=not args.no_write)

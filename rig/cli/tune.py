@@ -76,7 +76,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _tune(args: argparse.Namespace) -> int:
     from ecp210.rig.lab.sweep import default_backend, local_executor
-    from ecp210.rig.lab.tune import Objective, Setup, base_config, tune
+    from ecp210.rig.lab.tune import Objective, Setup, base_config, stopped, tune
 
     setup = Setup(start=args.start, grid=grid_of(args), duration=args.duration,
                   seed=args.seed, sigma=args.sigma, popsize=args.popsize, backend=args.backend,
@@ -109,5 +109,7 @@ def _tune(args: argparse.Namespace) -> int:
           f"generations)")
     for name, v in state.best.settings.items():
         print(f"  {name:10s} {v:.6g}")
+    if why := stopped(state, args.budget):
+        print(f"ended at {state.evals} of {args.budget} evaluations: {why}")
     print(f"written: {args.out}")
     return 0

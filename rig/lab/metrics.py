@@ -40,11 +40,13 @@ def settle_time(t: np.ndarray, x2: np.ndarray, x2d: Goal, band: float = BAND) ->
     return float(t[i] - t[0]) if i < len(t) else math.nan
 
 
-def steady_error(t: np.ndarray, x2: np.ndarray, x2d: Goal, window: float = 1.0) -> float:
-    """Mean |x2 − x2d| over the last ``window`` seconds (m)."""
+def steady_error(t: np.ndarray, x2: np.ndarray, x2d: Goal, window: float = 1.0,
+                 dt: float | None = None) -> float:
+    """Mean |x2 − x2d| over the last ``window`` seconds (m); ``dt``: the median tick of ``t``
+    if the caller has it."""
     if len(t) == 0:
         return math.nan
-    sel = t >= t[-1] - window + 0.5 * _dt(t)
+    sel = t >= t[-1] - window + 0.5 * (_dt(t) if dt is None else dt)
     return float(np.mean(np.abs(np.asarray(x2)[sel] - np.broadcast_to(x2d, len(t))[sel])))
 
 
@@ -81,11 +83,11 @@ def actuator_work(x1: np.ndarray, u: np.ndarray) -> float:
 
 
 def time_stuck(t: np.ndarray, x1: np.ndarray, x2: np.ndarray, window: float = 0.02,
-               tol: float = 1e-6) -> float:
+               tol: float = 1e-6, dt: float | None = None) -> float:
     """Time both carts stand still (s): a sample counts when neither position moves more than
     ``tol`` over the next ``window`` seconds. Logs hold no true velocity; ``tol`` below one
-    encoder count (4.4 µm) means "no count changed"."""
-    dt = _dt(t)
+    encoder count (4.4 µm) means "no count changed". ``dt``: as :func:`steady_error`'s."""
+    dt = _dt(t) if dt is None else dt
     if dt <= 0:
         return 0.0
     m = max(1, round(window / dt))
@@ -139,14 +141,15 @@ def run_metrics(ticks: Mapping[str, np.ndarray], x2d: Goal | None = None,
     if x2d is None:
         x2d = np.asarray(ticks["x2d"], dtype=float)
     fault = np.asarray(ticks.get("fault", np.zeros(len(t))))
+    dt = _dt(t)
     return RunMetrics(
         settle_time=settle_time(t, x2, x2d, band),
-        steady_error=steady_error(t, x2, x2d),
+        steady_error=steady_error(t, x2, x2d, dt=dt),
         overshoot=overshoot(x2, x2d),
         u_rms=u_rms(u),
         u_max=u_max(u),
         chattering=chattering(t, u),
-        time_stuck=time_stuck(t, x1, x2),
+        time_stuck=time_stuck(t, x1, x2, dt=dt),
         faults=int(np.count_nonzero(np.diff(np.concatenate(([0.0], fault))) > 0)),
         missed=missed_ticks(ticks["seq"]) if "seq" in ticks else 0,
         energy=actuator_work(x1, u),

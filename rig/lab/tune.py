@@ -235,16 +235,23 @@ def racing(setup: Setup) -> str:
 
 
 def fitness(scores: Sequence[dict[str, float]]) -> list[float]:
-    """What CMA-ES is told of raced candidates: the objective, a dropped candidate's lower
-    bound raised to that of every candidate that ran more scenarios than it (racing ranks it
-    behind them); a rejected one's :data:`INVALID`."""
+    """What CMA-ES is told of raced candidates: the objective; the lower bounds of the
+    candidates dropped after the same round, shifted together so that the least of them is
+    that of every candidate that ran more scenarios (racing ranks them behind those, in the
+    order of their bounds); a rejected one's :data:`INVALID`.
+
+    A shift, not each bound raised to the floor: raised, the dropped candidates all told the
+    same value, and CMA-ES stops on a flat fitness (``tolflatfitness``) as soon as the better
+    three quarters of a generation tie, which a search from far away (the paper's settings on
+    the whole grid) did after 3 of 136 generations."""
     out = [s["f"] for s in scores]
     ran = [j for j, s in enumerate(scores) if s["f"] < INVALID]
     floor = -math.inf
     for n in sorted({scores[j]["scenarios"] for j in ran}, reverse=True):
         mine = [j for j in ran if scores[j]["scenarios"] == n]
+        shift = max(0.0, floor - min(out[j] for j in mine))
         for j in mine:
-            out[j] = max(out[j], floor)
+            out[j] += shift
         floor = max(floor, *(out[j] for j in mine))
     return out
 
@@ -341,6 +348,15 @@ def run(state: State, budget: int, executor: Executor, *, checkpoint: Path | Non
     return state
 
 
+def stopped(state: State, budget: int) -> str:
+    """Why the search ended before ``budget`` allowed another generation, in one phrase
+    (``""``: it did not, or was interrupted): CMA-ES's own termination criteria."""
+    if state.evals + state.es.popsize > budget:
+        return ""
+    why = state.es.stop()
+    return f"CMA-ES stopped it ({', '.join(map(str, why))})" if why else ""
+
+
 def tuned_toml(state: State, budget: int, command: str = "") -> str:
     """The best candidate as a config file (the sections the start writes, its controller
     sections changed on the knobs only, like configs/robust.toml) with its provenance in the
@@ -360,7 +376,8 @@ def tuned_toml(state: State, budget: int, command: str = "") -> str:
     head = [
         f"# Tuned by `ecp210 tune` (CMA-ES, cma {cma.__version__}): seed {setup.seed}, budget "
         f"{budget} evaluations ({state.evals} done, {state.generation} generations of "
-        f"{state.es.popsize}), sigma0 {setup.sigma:g}, start {setup.start!r}.",
+        f"{state.es.popsize}{'; ' + end if (end := stopped(state, budget)) else ''}), sigma0 "
+        f"{setup.sigma:g}, start {setup.start!r}.",
         f"# Scenarios: grid {' x '.join(map(str, g.shape))} = {g.size} ({axes}), "
         f"{setup.duration:g} s each, backend {setup.backend or default_backend(base)}.",
         f"# Objective: {setup.objective.doc()}.",
