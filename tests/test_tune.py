@@ -26,7 +26,7 @@ pytest.importorskip("cma")
 from ecp210.control.registry import laws
 from ecp210.rig.lab.knobs import candidate, knob_values, knobs_of
 from ecp210.rig.lab.objective import Objective
-from ecp210.rig.lab.tune import Setup, base_config, load_state
+from ecp210.rig.lab.tune import Setup, base_config, load_state, stopped, tuned_toml
 
 pytestmark = pytest.mark.xdist_group("test_tune")
 """The module's fixtures are built once: its tests run on one worker (pytest-xdist)."""
@@ -268,3 +268,18 @@ def test_tune_takes_the_sweep_grid_options(tmp_path: Path,
     assert rc == 0, capsys.readouterr().err
     head = out.read_text(encoding="utf-8")
     assert "grid 1 x 1 x 1 x 1 x 2 = 2 (k 105-105, fc 1-1, w1 0-0, m2 1-1, noise 0-2e-06)" in head
+
+
+def test_a_search_cma_es_ends_before_its_budget_says_why(tmp_path: Path,
+                                                           capsys: pytest.CaptureFixture[str]
+                                                           ) -> None:
+    out = tmp_path / "t.toml"
+    argv = ["tune", "--n", "1", "1", "1", "1", "--duration", "0.5", "--budget", "5",
+            "--popsize", "4", "--out", str(out)]
+    assert main(argv) == 0
+    assert "ended at" not in capsys.readouterr().out  # the budget ended it
+    state = load_state(str(out) + ".ckpt")
+    assert stopped(state, 5) == ""
+    state.es.opts["maxiter"] = 1  # cma's own criterion, met after its 1 generation
+    assert stopped(state, 100) == "CMA-ES stopped it (maxiter)"
+    assert "1 generations of 4; CMA-ES stopped it (maxiter))" in tuned_toml(state, 100)
