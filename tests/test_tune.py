@@ -226,11 +226,12 @@ def test_an_interrupted_search_resumes_as_if_never_stopped(reference) -> None:  
     assert r.best.z == a.best.z and r.best.score == a.best.score
 
 
-def test_the_shipped_tuned_config_beats_robust_on_the_corners_it_was_tuned_on() -> None:
+def test_the_shipped_tuned_config_beats_robust_on_the_corners() -> None:
     """configs/tuned.toml (searched from the paper's settings on the 16 corners of the sweep
-    grid, 10 s each): every corner settles, its steady error inside the 0.3 mm it was asked
-    for, and its worst settling time beats robust's by more than 0.2 s (the header: 1.439 s
-    against 1.723 s; robust's worst case of the full grid is on a corner)."""
+    grid, 10 s each, then kept by a search on the whole grid): every corner settles, its
+    steady error inside the 0.3 mm it was asked for, and its worst settling time beats
+    robust's by more than 0.2 s (the header: 1.439 s against 1.723 s; robust's worst case of
+    the full grid is on a corner)."""
     grid = Grid.make((2, 2, 2, 2))
     worst = {}
     for name in ("robust", "tuned"):
@@ -241,6 +242,23 @@ def test_the_shipped_tuned_config_beats_robust_on_the_corners_it_was_tuned_on() 
         if name == "tuned":
             assert float(np.max(res.metric("steady_error"))) <= 3e-4
     assert worst["tuned"] < worst["robust"] - 0.2
+
+
+@pytest.mark.slow
+def test_the_shipped_tuned_config_passes_the_whole_grid_it_was_searched_on() -> None:
+    """The whole grid (1000 plants, 10 s each), where configs/tuned.toml's header says a
+    search of 1500 evaluations found nothing better: every scenario passes, the steady error
+    inside 0.3 mm, the peak force within the objective's 5 N, the worst settle the header's
+    1.439 s (robust: 1.723 s)."""
+    worst = {}
+    for name in ("robust", "tuned"):
+        res = sweep(experiment_config(EXPERIMENTS[0], variant_of(name), 10.0), Grid.make(),
+                    name=name)
+        assert res.passed().all(), name
+        worst[name] = float(np.max(res.metric("settle_time")))
+    assert float(np.max(res.metric("steady_error"))) <= 3e-4
+    assert float(np.max(res.metric("u_max"))) <= 5.0
+    assert worst["tuned"] <= 1.44 and worst["tuned"] < worst["robust"] - 0.2  # its header
 
 
 @pytest.mark.parametrize("module, argv, extra", [
