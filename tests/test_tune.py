@@ -5,6 +5,7 @@ physics right, and a small search is reproducible, improves on its start, writes
 from __future__ import annotations
 
 import math
+import pickle
 import signal
 import subprocess
 import sys
@@ -26,7 +27,7 @@ pytest.importorskip("cma")
 from ecp210.control.registry import laws
 from ecp210.rig.lab.knobs import candidate, knob_values, knobs_of
 from ecp210.rig.lab.objective import Objective
-from ecp210.rig.lab.tune import Setup, base_config, load_state, stopped, tuned_toml
+from ecp210.rig.lab.tune import Setup, base_config, load_state, stopped
 
 pytestmark = pytest.mark.xdist_group("test_tune")
 """The module's fixtures are built once: its tests run on one worker (pytest-xdist)."""
@@ -292,12 +293,17 @@ def test_a_search_cma_es_ends_before_its_budget_says_why(tmp_path: Path,
                                                            capsys: pytest.CaptureFixture[str]
                                                            ) -> None:
     out = tmp_path / "t.toml"
-    argv = ["tune", "--n", "1", "1", "1", "1", "--duration", "0.5", "--budget", "5",
-            "--popsize", "4", "--out", str(out)]
-    assert main(argv) == 0
+    argv = ["tune", "--n", "1", "1", "1", "1", "--duration", "0.5", "--popsize", "4",
+            "--out", str(out)]
+    assert main([*argv, "--budget", "5"]) == 0
     assert "ended at" not in capsys.readouterr().out  # the budget ended it
-    state = load_state(str(out) + ".ckpt")
+    ck = Path(str(out) + ".ckpt")
+    state = load_state(ck)
     assert stopped(state, 5) == ""
     state.es.opts["maxiter"] = 1  # cma's own criterion, met after its 1 generation
-    assert stopped(state, 100) == "CMA-ES stopped it (maxiter)"
-    assert "1 generations of 4; CMA-ES stopped it (maxiter))" in tuned_toml(state, 100)
+    ck.write_bytes(pickle.dumps(state))
+    assert main([*argv, "--budget", "100", "--resume"]) == 0
+    assert ("ended at 5 of 100 evaluations: CMA-ES stopped it (maxiter)"
+            in capsys.readouterr().out)
+    assert "1 generations of 4; CMA-ES stopped it (maxiter))" in out.read_text(encoding="utf-8")
+    assert load_state(ck).evals == 5

@@ -95,13 +95,34 @@ def test_dropped_candidates_rank_behind_in_the_order_of_their_bounds() -> None:
     generations)."""
     scores = [{"f": 2.0, "scenarios": 8}, {"f": 1.2, "scenarios": 4},
               {"f": 0.9, "scenarios": 4}, {"f": 1.5, "scenarios": 4},
-              {"f": 0.5, "scenarios": 2}, {"f": INVALID, "scenarios": 8}]
+              {"f": 0.5, "scenarios": 2}, {"f": INVALID, "scenarios": 8, "rejected": 1}]
     got = fitness(scores)
-    assert got[0] == 2.0 and got[5] == INVALID
-    assert got[2] == 2.0 and got[2] < got[1] < got[3]  # shifted together behind the 8
+    assert got[0] == 2.0
+    assert 2.0 < got[2] < got[1] < got[3] < got[4] < got[5]  # each round behind the one before
     assert got[1] - got[2] == pytest.approx(0.3) and got[3] - got[2] == pytest.approx(0.6)
-    assert got[4] == got[3]  # behind every one that ran 4
+    assert got[2] == pytest.approx(2.0) and got[4] == pytest.approx(got[3])
+    assert got[5] == INVALID
     assert fitness([{"f": 1.0, "scenarios": 8}, {"f": 3.0, "scenarios": 4}]) == [1.0, 3.0]
+    # the shift rounds: 0.5679 + (1.57 - 0.5679) is one ulp below 1.57
+    lost = fitness([{"f": 1.57, "scenarios": 1000}, {"f": 0.5679, "scenarios": 16}])
+    assert lost[1] > lost[0]
+    # wide groups push the shifted bounds past INVALID: a rejected one is still last
+    wide = fitness([{"f": f, "scenarios": n} for f, n in
+                    ((5, 1000), (2, 64), (600, 64), (3, 16), (500, 16))]
+                   + [{"f": INVALID, "scenarios": 1000, "rejected": 1}])
+    assert wide[-1] > max(wide[:-1]) > INVALID
+
+
+@pytest.mark.parametrize("lam", [2, 3, 5, 11])
+def test_a_generation_of_one_winner_and_singly_dropped_ones_is_not_flat(lam: int) -> None:
+    """cma's flat-fitness test (cma 4.6): the best value equal to the one at three quarters of
+    the generation. One candidate ran the grid, each other was dropped alone after its own
+    round, every bound below the winner's objective."""
+    rng = np.random.default_rng(lam)
+    scores = [{"f": 1.5, "scenarios": 1000}] + [
+        {"f": float(rng.uniform(0.5, 1.4)), "scenarios": 16 * 2 ** i} for i in range(lam - 1)]
+    fvals = sorted(fitness(scores))
+    assert fvals[0] < fvals[int(0.75 * lam)]
 
 
 @pytest.mark.parametrize("race", [True, False])

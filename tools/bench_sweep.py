@@ -44,15 +44,17 @@ GOAL = 2.5
 """Issue 26: the whole 1000-scenario sweep process within this many refsim 10 s runs."""
 
 
-def whole_process(controller: str, repeat: int) -> list[float]:
-    """Wall times (s) of ``ecp210 experiment sweep --config CONTROLLER`` as child processes
-    (default grid, heat maps and files written to a temporary folder)."""
+def whole_process(controller: str, duration: float, jobs: int, repeat: int) -> list[float]:
+    """Wall times (s) of ``ecp210 experiment sweep --config CONTROLLER --duration D --jobs J``
+    as child processes (the default grid, heat maps and files written to a temporary
+    folder)."""
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     out = []
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(repeat):
             cmd = [sys.executable, "-m", "ecp210", "experiment", "sweep", "--config",
-                   controller, "--out", str(Path(tmp) / str(i)), "-q"]
+                   controller, "--duration", f"{duration:g}", "--jobs", str(jobs), "--out",
+                   str(Path(tmp) / str(i)), "-q"]
             w0 = time.perf_counter()
             subprocess.run(cmd, check=True, env=env, cwd=ROOT, stdout=subprocess.DEVNULL)
             out.append(time.perf_counter() - w0)
@@ -128,11 +130,12 @@ def main() -> int:
                       f"{os.getloadavg()[0]:.1f} after), {full.size / wall:.0f} "
                       f"scenarios/s, {full.size * ticks / wall:,.0f} ticks/s."]
         ref = wall_times()
-        whole = whole_process(args.controller, args.repeat)
+        whole = whole_process(args.controller, args.duration, args.jobs, args.repeat)
         ref += wall_times()
         r, w = statistics.median(ref), statistics.median(whole)
-        lines += ["", f"The whole process, `ecp210 experiment sweep --config {args.controller}` "
-                      f"(the same grid, its heat maps and files), median of {args.repeat}: "
+        lines += ["", f"The whole process, `ecp210 experiment sweep --config {args.controller} "
+                      f"--duration {args.duration:g} --jobs {args.jobs}` (the same grid, its "
+                      f"heat maps and files), median of {args.repeat}: "
                       f"{w:.2f} s ({', '.join(f'{x:.2f}' for x in whole)}) = {w / r:.1f}× "
                       f"refsim ({r:.3f} s, the median of {len(ref)} before and after); the "
                       f"sweep itself {wall / r:.1f}×, the rest (start-up, imports, figures) "

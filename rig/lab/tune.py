@@ -17,10 +17,10 @@ drawn from the seed). The first round is ``race_first`` scenarios (at least the 
 round doubles them, the last is the whole grid. After a round a candidate goes on only if it
 is among the better half on the scenarios run so far and its objective there, a lower bound of
 its objective over the grid (:meth:`~ecp210.rig.lab.objective.Objective.evaluate` with ``of``),
-is below the best so far; else it is dropped and the rest of the grid is not run. A dropped
-candidate tells CMA-ES its lower bound, ranked behind every candidate that outlasted it
-(:func:`fitness`). Only a candidate that ran every scenario can become the best: the winner is
-always checked on the whole grid.
+is below the best so far; else it is dropped and the rest of the grid is not run. CMA-ES is
+told a dropped candidate's lower bound, shifted with those of the others dropped in the same
+round behind every candidate that outlasted them (:func:`fitness`). Only a candidate that
+ran every scenario can become the best: the winner is always checked on the whole grid.
 """
 
 from __future__ import annotations
@@ -134,7 +134,7 @@ def base_config(setup: Setup) -> Config:
 def _invalid(n: int) -> dict[str, float]:
     """The score of a candidate the configuration rejects, on a grid of ``n``."""
     return {"f": INVALID, "worst_settle": math.nan, "failed": n, "worst_error": math.nan,
-            "scenarios": n, "u_max": math.nan, "chattering": math.nan}
+            "scenarios": n, "u_max": math.nan, "chattering": math.nan, "rejected": 1}
 
 
 def metrics_of(configs: Sequence[Config | None], setup: Setup, executor: Executor,
@@ -235,25 +235,31 @@ def racing(setup: Setup) -> str:
 
 
 def fitness(scores: Sequence[dict[str, float]]) -> list[float]:
-    """What CMA-ES is told of raced candidates: the objective; the lower bounds of the
-    candidates dropped after the same round, shifted together so that the least of them is
-    that of every candidate that ran more scenarios (racing ranks them behind those, in the
-    order of their bounds); a rejected one's :data:`INVALID`.
+    """What CMA-ES is told of raced candidates: the objective of those that ran the most
+    scenarios; the lower bounds of the candidates dropped after one round, shifted together
+    (their order kept) so that the least of them is just behind every candidate that ran
+    more scenarios, when it is not already; a rejected candidate (:data:`INVALID`) just
+    behind all of those.
 
-    A shift, not each bound raised to the floor: raised, the dropped candidates all told the
-    same value, and CMA-ES stops on a flat fitness (``tolflatfitness``) as soon as the better
-    three quarters of a generation tie, which a search from far away (the paper's settings on
-    the whole grid) did after 3 of 136 generations."""
+    A shift, not each bound raised to the floor: raised, the dropped candidates were all told
+    the same value, and CMA-ES stops on a flat fitness (``tolflatfitness``: its best value and
+    the one at three quarters of the generation equal in two generations in a row), which a
+    search from the paper's settings on the whole grid did after 3 of 136 generations. "Just
+    behind" is one ulp: a tie with the floor chained over the rounds would still make a small
+    generation flat."""
     out = [s["f"] for s in scores]
-    ran = [j for j, s in enumerate(scores) if s["f"] < INVALID]
+    ran = [j for j, s in enumerate(scores) if not s.get("rejected")]
     floor = -math.inf
     for n in sorted({scores[j]["scenarios"] for j in ran}, reverse=True):
         mine = [j for j in ran if scores[j]["scenarios"] == n]
-        shift = max(0.0, floor - min(out[j] for j in mine))
-        for j in mine:
-            out[j] += shift
+        if floor > -math.inf:
+            shift = max(0.0, floor - min(out[j] for j in mine))
+            behind = math.nextafter(floor, math.inf)
+            for j in mine:
+                out[j] = max(out[j] + shift, behind)
         floor = max(floor, *(out[j] for j in mine))
-    return out
+    last = max(INVALID, math.nextafter(floor, math.inf))
+    return [last if s.get("rejected") else f for s, f in zip(scores, out, strict=True)]
 
 
 def _save(state: State, path: Path) -> None:
