@@ -248,18 +248,19 @@ def test_the_shipped_tuned_config_beats_robust_on_the_corners() -> None:
 @pytest.mark.slow
 def test_the_shipped_tuned_config_passes_the_whole_grid_it_was_searched_on() -> None:
     """The whole grid (1000 plants, 10 s each), where configs/tuned.toml's header says a
-    search of 1500 evaluations found nothing better: every scenario passes, the steady error
-    inside 0.3 mm, the peak force within the objective's 5 N, the worst settle the header's
-    1.439 s (robust: 1.723 s)."""
-    worst = {}
-    for name in ("robust", "tuned"):
-        res = sweep(experiment_config(EXPERIMENTS[0], variant_of(name), 10.0), Grid.make(),
-                    name=name)
-        assert res.passed().all(), name
-        worst[name] = float(np.max(res.metric("settle_time")))
+    search of 1500 evaluations kept it: every scenario passes, the steady error inside
+    0.3 mm, the peak force within the objective's 5 N, the worst settle the header's 1.439 s,
+    more than 0.2 s below robust's on the corners alone (a lower bound of robust's over the
+    grid: 1.723 s, on a corner)."""
+    res = sweep(experiment_config(EXPERIMENTS[0], variant_of("tuned"), 10.0), Grid.make(),
+                name="tuned")
+    assert res.passed().all()
     assert float(np.max(res.metric("steady_error"))) <= 3e-4
     assert float(np.max(res.metric("u_max"))) <= 5.0
-    assert worst["tuned"] <= 1.44 and worst["tuned"] < worst["robust"] - 0.2  # its header
+    corners = sweep(experiment_config(EXPERIMENTS[0], variant_of("robust"), 10.0),
+                    Grid.make((2, 2, 2, 2)), name="robust")
+    worst = float(np.max(res.metric("settle_time")))
+    assert worst <= 1.44 and worst < float(np.max(corners.metric("settle_time"))) - 0.2
 
 
 @pytest.mark.parametrize("module, argv, extra", [
