@@ -41,7 +41,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from benchdoc import publish  # tools/ is on the path of a script in it
+from benchdoc import child_env, publish  # tools/ is on the path of a script in it
 
 ROOT = Path(__file__).resolve().parent.parent
 SECTION = "## startup"
@@ -55,18 +55,6 @@ NUMBA_FLOOR = (
 and its target context built (its registries, numba's BLAS check importing ``scipy.linalg``),
 no kernel, no teardown. A floor for a run whose kernels numba loads."""
 _IMPORT = re.compile(r"import time:\s+(\d+) \|\s+\d+ \| +([\w.]+)")
-
-
-def child_env(root: Path) -> dict[str, str]:
-    """The environment of a child process running checkout ``root`` as a lab would (bytecode
-    written, the kernels compiled unless the command chooses otherwise)."""
-    env = {
-        k: v
-        for k, v in os.environ.items()
-        if k not in ("PYTHONDONTWRITEBYTECODE", "ECP210_JIT", "NUMBA_DISABLE_JIT")
-    }
-    env["PYTHONPATH"] = str(root)
-    return env
 
 
 @dataclass

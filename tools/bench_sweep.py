@@ -31,7 +31,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from benchdoc import publish  # tools/ is on the path of a script in it
+from benchdoc import child_env, publish  # tools/ is on the path of a script in it
 from refsim import wall_times
 
 from ecp210.rig.lab.experiment import EXPERIMENTS, VARIANTS, experiment_config
@@ -48,7 +48,7 @@ def whole_process(controller: str, duration: float, jobs: int, repeat: int) -> l
     """Wall times (s) of ``ecp210 experiment sweep --config CONTROLLER --duration D --jobs J``
     as child processes (the default grid, heat maps and files written to a temporary
     folder)."""
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env = child_env(ROOT)
     out = []
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(repeat):

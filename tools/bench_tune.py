@@ -25,7 +25,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from benchdoc import publish  # tools/ is on the path of a script in it
+from benchdoc import child_env, publish  # tools/ is on the path of a script in it
 from refsim import wall_times
 
 from ecp210.rig.lab.tune import load_state
@@ -36,7 +36,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def tune(argv: list[str], out: Path) -> float:
     """Wall time (s) of ``ecp210 tune ARGV --out OUT`` as a child process."""
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env = child_env(ROOT)
     cmd = [sys.executable, "-m", "ecp210", "tune", *argv, "--out", str(out)]
     w0 = time.perf_counter()
     subprocess.run(cmd, check=True, env=env, cwd=ROOT, stdout=subprocess.DEVNULL)

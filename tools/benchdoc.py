@@ -1,10 +1,11 @@
 """Shared by the benchmarks: put one ``## name`` section into docs/benchmarks.md (written, or
-the printout of a block)."""
+the printout of a block); the environment of a child process they time."""
 
 from __future__ import annotations
 
 import contextlib
 import io
+import os
 import sys
 import time
 from collections.abc import Iterator
@@ -12,6 +13,18 @@ from pathlib import Path
 from typing import TextIO
 
 DOC = Path(__file__).resolve().parent.parent / "docs" / "benchmarks.md"
+
+
+def child_env(root: Path) -> dict[str, str]:
+    """The environment of a child process running checkout ``root`` as a lab would (bytecode
+    written, the kernels compiled unless the command chooses otherwise)."""
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("PYTHONDONTWRITEBYTECODE", "ECP210_JIT", "NUMBA_DISABLE_JIT")
+    }
+    env["PYTHONPATH"] = str(root)
+    return env
 
 
 def write_section(text: str) -> None:
